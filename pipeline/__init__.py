@@ -1,0 +1,35 @@
+"""The perception orchestrator: frame sources, stages, results and the command line.
+
+Importing this package opens no camera and starts no CUDA work.
+"""
+
+from .demo import DemoBox, DemoSceneConfig, FrameSourceDemo
+from .errors import ConfigError, FrameError, PipelineError, SourceError
+from .frame import Frame, Intrinsics, Pose
+from .perception import Perception, PerceptionConfig
+from .realsense import FrameSourceBag, FrameSourceRealSense
+from .recording import FrameSourceRecording, RecordingWriter
+from .results import PerceptionResult, ResultWriter
+from .sources import open_source
+
+__all__ = [
+    "ConfigError",
+    "DemoBox",
+    "DemoSceneConfig",
+    "Frame",
+    "FrameError",
+    "FrameSourceBag",
+    "FrameSourceDemo",
+    "FrameSourceRealSense",
+    "FrameSourceRecording",
+    "Intrinsics",
+    "Perception",
+    "PerceptionConfig",
+    "PerceptionResult",
+    "PipelineError",
+    "Pose",
+    "RecordingWriter",
+    "ResultWriter",
+    "SourceError",
+    "open_source",
+]

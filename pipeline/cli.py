@@ -1,0 +1,108 @@
+"""The ``exocross`` command line (SPEC section 4)."""
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+import warp as wp
+
+from exocross.kernels import KernelError
+
+from .errors import PipelineError
+
+EXIT_BAD_INPUT = 2
+
+
+def _device(name: str) -> str:
+    return "cuda:0" if name == "cuda" else name
+
+
+def _cmd_run(args) -> int:
+    from tqdm import tqdm
+
+    from .perception import Perception
+    from .results import ResultWriter
+    from .sources import open_source
+
+    device = _device(args.device)
+    with wp.ScopedDevice(device):
+        perception = Perception(device=device)
+        source = open_source(args.source, device=device)
+        out = ResultWriter(args.out if args.out else sys.stdout)
+        with source, out, tqdm(total=source.frame_count, unit="frame", desc="exocross run",
+                               disable=args.quiet, file=sys.stderr) as progress:
+            for frame in source:
+                out.write(perception.process(frame))
+                progress.update(1)
+    if args.out:
+        print(f"exocross: {out.count} frames -> {args.out}", file=sys.stderr)
+    return 0
+
+
+def _cmd_record(args) -> int:
+    from .realsense import FrameSourceRealSense
+    from .recording import RecordingWriter
+
+    source = FrameSourceRealSense(width=args.width, height=args.height, fps=args.fps)
+    deadline = time.monotonic() + args.seconds if args.seconds else None
+    with source:
+        frames = iter(source)
+        first = next(frames)
+        with RecordingWriter(args.out_dir, first.intrinsics, first.depth_scale,
+                             extra_meta={"sensor": source.device_name, "source": "exocross record"}) as writer:
+            writer.write(first)
+            try:
+                for frame in frames:
+                    writer.write(frame)
+                    if (args.frames and writer.frame_count >= args.frames) or (deadline and time.monotonic() > deadline):
+                        break
+            except KeyboardInterrupt:
+                pass
+    print(f"exocross: {writer.frame_count} frames -> {args.out_dir}", file=sys.stderr)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of ``exocross``."""
+    parser = argparse.ArgumentParser(prog="exocross", description="Obstacle perception for lower-limb exoskeletons.")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    run = sub.add_parser("run", help="run perception on a source and write one JSON line per frame")
+    run.add_argument("source", help="recording directory, RealSense .bag, 'realsense' (live) or 'demo'")
+    run.add_argument("--out", help="results JSON-lines file (default: standard output)")
+    run.add_argument("--device", default="cpu", help="Warp device: cpu, cuda or cuda:N (default: cpu)")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(handler=_cmd_run)
+
+    record = sub.add_parser("record", help="save a live RealSense stream as a recording directory")
+    record.add_argument("out_dir", type=Path)
+    record.add_argument("--frames", type=int, default=0, help="stop after this many frames (default: until Ctrl-C)")
+    record.add_argument("--seconds", type=float, default=0.0, help="stop after this long [s]")
+    record.add_argument("--width", type=int, default=640)
+    record.add_argument("--height", type=int, default=480)
+    record.add_argument("--fps", type=int, default=30)
+    record.set_defaults(handler=_cmd_record)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``exocross`` console script; returns the exit code."""
+    args = build_parser().parse_args(argv)
+    # Warp logs its start-up banner and module loads to stdout, where the JSON lines go
+    wp.config.log_level = wp.LOG_INFO if args.debug else wp.LOG_WARNING
+    try:
+        return args.handler(args)
+    except (PipelineError, KernelError) as exc:
+        if args.debug:
+            raise
+        print(f"exocross: error: {exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+    except KeyboardInterrupt:
+        print("exocross: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

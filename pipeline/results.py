@@ -1,0 +1,82 @@
+"""The per-frame result (SPEC section 3) and its JSON-lines writer."""
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import IO
+
+from .errors import SourceError
+
+
+@dataclass(kw_only=True)
+class PerceptionResult:
+    """What perception reports for one frame. Sections no stage has computed stay None and are
+    left out of the JSON rather than filled with placeholders."""
+
+    index: int
+    """Frame index of the source."""
+    t: float
+    """Frame time [s]."""
+    ground: dict | None = None
+    """SPEC ``ground`` object."""
+    obstacles: list[dict] | None = None
+    """SPEC ``obstacles`` list."""
+    path: dict | None = None
+    """SPEC ``path`` object."""
+    timing_ms: dict[str, float] = field(default_factory=dict)
+    """Wall time per stage and ``total`` [ms]."""
+
+    def to_json(self) -> dict:
+        """The SPEC section 3 object."""
+        out: dict = {"index": self.index, "t": self.t}
+        for key in ("ground", "obstacles", "path"):
+            value = getattr(self, key)
+            if value is not None:
+                out[key] = value
+        out["timing_ms"] = {k: round(v, 4) for k, v in self.timing_ms.items()}
+        return out
+
+
+class ResultWriter:
+    """Writes one JSON line per result and flushes it, so a later failure loses nothing written.
+
+    Args:
+        target: Output path, or an open text stream (e.g. ``sys.stdout``).
+    """
+
+    def __init__(self, target: str | Path | IO[str]):
+        if isinstance(target, (str, Path)):
+            try:
+                self._stream = open(target, "w", encoding="utf-8")
+            except OSError as exc:
+                raise SourceError(f"{target}: cannot open for writing ({exc.strerror})") from None
+            self._owned = True
+        else:
+            self._stream, self._owned = target, False
+        self.count = 0
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+    def write(self, result: PerceptionResult) -> None:
+        """Append one result line."""
+        self._stream.write(json.dumps(result.to_json(), allow_nan=False, default=_json_default) + "\n")
+        self._stream.flush()
+        self.count += 1
+
+    def close(self) -> None:
+        """Close the file if this writer opened it."""
+        if self._owned:
+            self._stream.close()
+
+
+def _json_default(value):
+    # NumPy scalars and arrays that reach the writer
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+

@@ -1,0 +1,94 @@
+"""The exocross command line: run on every source kind, and exit 2 with one line on bad input."""
+
+import json
+import shutil
+import subprocess
+import sys
+
+import pytest
+
+from exocross.pipeline.cli import main
+
+
+def _lines(path):
+    return [json.loads(line) for line in path.read_text().splitlines()]
+
+
+def _assert_results(results, count):
+    assert len(results) == count
+    assert [r["index"] for r in results] == sorted(r["index"] for r in results)
+    for r in results:
+        assert isinstance(r["t"], float) and r["timing_ms"]["total"] >= 0.0
+
+
+def test_run_demo(tmp_path):
+    """Run the built-in demo end to end: one valid line per rendered frame."""
+    out = tmp_path / "r.jsonl"
+    assert main(["run", "demo", "--out", str(out), "--quiet"]) == 0
+    _assert_results(_lines(out), 20)
+
+
+def test_run_fixture_to_stdout(demo_fixture, capsys):
+    """Write JSON lines alone on standard output when no --out is given."""
+    assert main(["run", str(demo_fixture), "--quiet"]) == 0
+    results = [json.loads(line) for line in capsys.readouterr().out.splitlines()]
+    _assert_results(results, 4)
+
+
+def test_run_realdata(tmp_path, realdata):
+    """Run the polylidar recording and the librealsense .bag."""
+    out = tmp_path / "r.jsonl"
+    assert main(["run", str(realdata / "recordings" / "polylidar_d435_basement"), "--out", str(out), "--quiet"]) == 0
+    _assert_results(_lines(out), 5)
+    bag = realdata / "raw" / "librealsense" / "single_depth_color_640x480.bag"
+    pytest.importorskip("pyrealsense2", exc_type=ImportError)
+    assert main(["run", str(bag), "--out", str(out), "--quiet"]) == 0
+    _assert_results(_lines(out), 1)
+
+
+def _exocross(*args):
+    return subprocess.run([sys.executable, "-m", "exocross.pipeline.cli", *args], capture_output=True, text=True)
+
+
+def test_exit_2_keeps_earlier_results(tmp_path, demo_fixture):
+    """Exit 2 with one line naming the truncated PNG, keeping the results before it."""
+    rec = tmp_path / "rec"
+    shutil.copytree(demo_fixture, rec)
+    png = rec / "depth" / "000002.png"
+    png.write_bytes(png.read_bytes()[:100])
+    out = tmp_path / "r.jsonl"
+    proc = _exocross("run", str(rec), "--out", str(out), "--quiet")
+    assert proc.returncode == 2
+    errors = [line for line in proc.stderr.splitlines() if line.startswith("exocross:")]
+    assert len(errors) == 1 and "000002.png" in errors[0]
+    assert "Traceback" not in proc.stderr
+    _assert_results(_lines(out), 2)
+
+
+@pytest.mark.parametrize("corrupt, name", [
+    (lambda rec: shutil.rmtree(rec / "color"), "000000.png"),
+    (lambda rec: (rec / "frames.jsonl").write_text("{oops\n"), "frames.jsonl:1"),
+    (lambda rec: (rec / "meta.json").unlink(), "meta.json"),
+])
+def test_exit_2_bad_inputs(tmp_path, demo_fixture, corrupt, name):
+    """Exit 2 with one line naming the bad file, no traceback."""
+    rec = tmp_path / "rec"
+    shutil.copytree(demo_fixture, rec)
+    corrupt(rec)
+    proc = _exocross("run", str(rec), "--quiet")
+    assert proc.returncode == 2
+    assert proc.stderr.count("exocross: error:") == 1 and name in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
+def test_exit_2_missing_source(tmp_path):
+    """Exit 2 naming a source that does not exist."""
+    proc = _exocross("run", str(tmp_path / "nothing"))
+    assert proc.returncode == 2 and "nothing: no such recording" in proc.stderr
+
+
+def test_console_script_installed():
+    """Install the exocross console script with the package."""
+    exe = shutil.which("exocross") or pytest.skip("exocross script not on PATH")
+    proc = subprocess.run([exe, "--help"], capture_output=True, text=True)
+    assert proc.returncode == 0 and "run" in proc.stdout and "record" in proc.stdout

@@ -1,0 +1,42 @@
+"""Packaging and layout rules: the wheel imports under exocross.*, kernels stay in kernels/."""
+
+import re
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_wheel_imports_namespace(tmp_path):
+    """Build a wheel and import exocross.kernels/pipeline/control from it, outside the checkout."""
+    subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(tmp_path), str(ROOT)],
+                   check=True, capture_output=True)
+    wheel = next(tmp_path.glob("exocross-*.whl"))
+    names = zipfile.ZipFile(wheel).namelist()
+    for package in ("kernels", "pipeline", "control"):
+        assert f"exocross/{package}/__init__.py" in names
+    assert not any(n.startswith(("tests/", "bench/", "fixtures/")) for n in names)
+    site = tmp_path / "site"
+    subprocess.run([sys.executable, "-m", "pip", "install", "-q", "--no-deps", "--target", str(site), str(wheel)],
+                   check=True, capture_output=True)
+    code = "import exocross.kernels, exocross.pipeline, exocross.control as c; print(exocross.pipeline.__file__)"
+    proc = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, env={"PYTHONPATH": str(site)},
+                          capture_output=True, text=True, check=True)
+    assert str(site) in proc.stdout
+
+
+def test_launches_only_in_kernels():
+    """Keep every wp.launch and Warp kernel decorator inside kernels/."""
+    for folder in ("pipeline", "control"):
+        for path in (ROOT / folder).rglob("*.py"):
+            text = path.read_text()
+            assert not re.search(r"wp\.launch|@wp\.(kernel|func|struct)", text), path
+
+
+def test_control_needs_no_warp():
+    """Keep control/ free of Warp, the camera and the pipeline."""
+    for path in (ROOT / "control").rglob("*.py"):
+        text = path.read_text()
+        assert not re.search(r"^\s*(import|from)\s+(warp|pyrealsense2|exocross\.(kernels|pipeline))", text, re.M), path
