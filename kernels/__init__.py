@@ -2,14 +2,47 @@
 
 Each public function here checks its arguments in Python, launches on the device of its first array
 argument and accepts preallocated outputs, so a stage can allocate once and reuse buffers.
+Invalid pixels travel as NaN (points, depth, angles) or -1 (labels, bins).
 """
 
+from .color import ColorNormalization, l0_smooth, normalize_color
 from .errors import DeviceError, KernelError, ShapeError
+from .gradients import GradientKernel, depth_from_points, depth_gradients, gradient_angles
+from .gravity import band_compensation, gait_from_points
+from .normals import normals_from_points, smooth_normals
+from .planes import label_planes
+from .pointcloud import Distortion, points_from_depth
+from .reduce import bin_indices, color_bin_indices, label_histograms, label_stats
+from .regions import BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_TOP, hole_regions, label_regions
 from .render import render_floor_boxes
 
 __all__ = [
+    "BORDER_BOTTOM",
+    "BORDER_LEFT",
+    "BORDER_RIGHT",
+    "BORDER_TOP",
+    "ColorNormalization",
     "DeviceError",
+    "Distortion",
+    "GradientKernel",
     "KernelError",
     "ShapeError",
+    "band_compensation",
+    "bin_indices",
+    "color_bin_indices",
+    "depth_from_points",
+    "depth_gradients",
+    "gait_from_points",
+    "gradient_angles",
+    "hole_regions",
+    "l0_smooth",
+    "label_histograms",
+    "label_planes",
+    "label_regions",
+    "label_stats",
+    "normalize_color",
+    "normals_from_points",
+    "points_from_depth",
     "render_floor_boxes",
+    "smooth_normals",
 ]

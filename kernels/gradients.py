@@ -1,0 +1,147 @@
+"""Depth gradients and the two per-pixel angles the noise metric histograms.
+
+Definitions (image axes: u right, v down; z(u, v) the depth in metres):
+
+* ``gx = dz/du``, ``gy = dz/dv`` [m/px], from a 3x3 Sobel (weights 1-2-1, divided by 8) or Scharr
+  (3-10-3, divided by 32) kernel, with replicated borders (as kornia's ``spatial_gradient``).
+* Gradient orientation ``theta = atan(gy / gx)`` in [-pi/2, pi/2]: the axis of steepest depth change,
+  without its sign, so a slope and its mirror image share a bin (18 bins of 10 deg in the paper).
+* 2-D surface-normal angle ``phi = atan2(-gy, -gx)`` in (-pi, pi]: the image-plane direction of the
+  depth surface's normal (-gx, -gy, 1), i.e. where the surface faces (36 bins of 10 deg).
+
+A pixel whose 3x3 neighbourhood holds an invalid depth (NaN) has NaN gradients and angles.
+"""
+
+from enum import IntEnum
+
+import warp as wp
+
+from ._checks import check_array, output_array
+
+NAN = wp.constant(float("nan"))
+
+
+class GradientKernel(IntEnum):
+    """3x3 derivative stencils."""
+
+    SOBEL = 0
+    SCHARR = 1
+
+
+@wp.kernel
+def _depth_gradients_kernel(depth: wp.array2d[float], side: float, centre: float, norm: float,
+                            gx_out: wp.array2d[float], gy_out: wp.array2d[float]):
+    i, j = wp.tid()
+    h = depth.shape[0]
+    w = depth.shape[1]
+    gx = float(0.0)
+    gy = float(0.0)
+    for di in range(-1, 2):
+        for dj in range(-1, 2):
+            z = depth[wp.clamp(i + di, 0, h - 1), wp.clamp(j + dj, 0, w - 1)]
+            # smoothing weight across the derivative axis
+            wx = side
+            if di == 0:
+                wx = centre
+            wy = side
+            if dj == 0:
+                wy = centre
+            gx += wx * float(dj) * z
+            gy += wy * float(di) * z
+    gx_out[i, j] = gx * norm
+    gy_out[i, j] = gy * norm
+
+
+def depth_gradients(
+    depth: wp.array,
+    *,
+    kernel: GradientKernel = GradientKernel.SOBEL,
+    gx_out: wp.array | None = None,
+    gy_out: wp.array | None = None,
+) -> tuple[wp.array, wp.array]:
+    """x and y derivatives of a metric depth image (see the module docstring for the stencils).
+
+    Args:
+        depth: Depth [m], shape (H, W), float32; NaN marks invalid (and spreads to its neighbours).
+        kernel: Sobel or Scharr.
+        gx_out, gy_out: Buffers, shape (H, W), float32.
+
+    Returns:
+        (gx, gy) [m/px], shape (H, W), on ``depth.device``. Allocates only where no buffer is given.
+    """
+    check_array("depth", depth, shape=("H", "W"), dtype=wp.float32)
+    gx_out = output_array("gx_out", gx_out, depth.shape, wp.float32, depth.device)
+    gy_out = output_array("gy_out", gy_out, depth.shape, wp.float32, depth.device)
+    side, centre, norm = (1.0, 2.0, 1.0 / 8.0) if kernel == GradientKernel.SOBEL else (3.0, 10.0, 1.0 / 32.0)
+    wp.launch(_depth_gradients_kernel, dim=depth.shape, inputs=[depth, side, centre, norm],
+              outputs=[gx_out, gy_out], device=depth.device)
+    return gx_out, gy_out
+
+
+@wp.kernel
+def _depth_from_points_kernel(points: wp.array2d[wp.vec3], depth_out: wp.array2d[float]):
+    i, j = wp.tid()
+    depth_out[i, j] = points[i, j][2]
+
+
+def depth_from_points(points: wp.array, *, out: wp.array | None = None) -> wp.array:
+    """The z component of an organized cloud: metric depth with NaN where invalid.
+
+    Args:
+        points: Points [m], shape (H, W), vec3.
+        out: Buffer, shape (H, W), float32.
+
+    Returns:
+        Depth [m], shape (H, W), float32, on ``points.device``. Allocates only when ``out`` is None.
+    """
+    check_array("points", points, shape=("H", "W"), dtype=wp.vec3)
+    out = output_array("out", out, points.shape, wp.float32, points.device)
+    wp.launch(_depth_from_points_kernel, dim=points.shape, inputs=[points], outputs=[out], device=points.device)
+    return out
+
+
+@wp.kernel
+def _gradient_angles_kernel(gx: wp.array2d[float], gy: wp.array2d[float], min_magnitude: float,
+                            orientation_out: wp.array2d[float], normal_angle_out: wp.array2d[float]):
+    i, j = wp.tid()
+    x = gx[i, j]
+    y = gy[i, j]
+    if wp.isnan(x) or wp.isnan(y) or x * x + y * y < min_magnitude * min_magnitude:
+        orientation_out[i, j] = NAN
+        normal_angle_out[i, j] = NAN
+        return
+    # atan(y / x) without the division: fold the gradient into the half plane x >= 0
+    if x < 0.0 or (x == 0.0 and y < 0.0):
+        orientation_out[i, j] = wp.atan2(-y, -x)
+    else:
+        orientation_out[i, j] = wp.atan2(y, x)
+    normal_angle_out[i, j] = wp.atan2(-y, -x)
+
+
+def gradient_angles(
+    gx: wp.array,
+    gy: wp.array,
+    *,
+    min_magnitude: float = 0.0,
+    orientation_out: wp.array | None = None,
+    normal_angle_out: wp.array | None = None,
+) -> tuple[wp.array, wp.array]:
+    """Per-pixel gradient orientation and 2-D surface-normal angle (module docstring).
+
+    Args:
+        gx, gy: Depth derivatives [m/px], shape (H, W), float32.
+        min_magnitude: Below this gradient magnitude [m/px] the direction is noise; NaN is written.
+        orientation_out, normal_angle_out: Buffers, shape (H, W), float32.
+
+    Returns:
+        (orientation in [-pi/2, pi/2], normal angle in (-pi, pi]) [rad], shape (H, W), on ``gx.device``;
+        NaN where a gradient is NaN or too small. Allocates only where no buffer is given.
+    """
+    dims: dict[str, int] = {}
+    check_array("gx", gx, shape=("H", "W"), dtype=wp.float32, bindings=dims)
+    check_array("gy", gy, shape=("H", "W"), dtype=wp.float32, device=gx.device, bindings=dims)
+    orientation_out = output_array("orientation_out", orientation_out, gx.shape, wp.float32, gx.device)
+    normal_angle_out = output_array("normal_angle_out", normal_angle_out, gx.shape, wp.float32, gx.device)
+    wp.launch(_gradient_angles_kernel, dim=gx.shape, inputs=[gx, gy, float(min_magnitude)],
+              outputs=[orientation_out, normal_angle_out], device=gx.device)
+    return orientation_out, normal_angle_out

@@ -1,0 +1,113 @@
+"""Per-pixel coordinates in the gait frame: exact (plane + gravity) and the paper's band method.
+
+Gait frame (SPEC): origin on the ground below the camera, x forward = the optical axis projected
+on the ground, y left, z up along the ground normal.
+
+The exact method transforms each valid 3-D point. The band method reproduces the paper's
+inclination compensation, which knows only the IMU pitch and each pixel's depth reading: the image
+is cut into ``band_count`` horizontal bands of equal height; the centre band's rays are taken to be
+inclined by the IMU pitch, and each band further down (up) by ``band_step`` more (less). A pixel of
+band b with depth reading D then lies at
+
+    alpha_b = pitch + (b - (band_count - 1) / 2) * band_step
+    d_oe = D * cos(alpha_b)             (forward distance from the point below the camera)
+    h    = camera_height - D * sin(alpha_b)   (height above the ground)
+
+With ``band_step`` = vertical field of view / ``band_count`` the bands tile the field of view, the
+paper's geometry. The approximation ignores each pixel's own ray angle inside its band and the
+difference between optical-axis depth and range, which is the error the exact method removes.
+"""
+
+import warp as wp
+
+from ._checks import check_array, output_array
+from .errors import KernelError
+
+NAN = wp.constant(float("nan"))
+
+
+@wp.kernel
+def _gait_from_points_kernel(points: wp.array2d[wp.vec3], up: wp.vec3, camera_height: float,
+                             gait_out: wp.array2d[wp.vec3]):
+    i, j = wp.tid()
+    p = points[i, j]
+    if wp.isnan(p[2]):
+        gait_out[i, j] = wp.vec3(NAN, NAN, NAN)
+        return
+    forward = wp.normalize(wp.vec3(0.0, 0.0, 1.0) - up * up[2])
+    left = wp.cross(up, forward)
+    gait_out[i, j] = wp.vec3(wp.dot(forward, p), wp.dot(left, p), wp.dot(up, p) + camera_height)
+
+
+def gait_from_points(points: wp.array, up: wp.vec3, camera_height: float, *,
+                     out: wp.array | None = None) -> wp.array:
+    """Exact gait-frame coordinates of every point.
+
+    Args:
+        points: Points [m] in the optical frame, shape (H, W), vec3; NaN marks invalid.
+        up: Unit ground normal pointing up, in the optical frame (from the ground plane, or the
+            accelerometer's specific force direction when no plane is known). Must not be parallel to
+            the optical axis.
+        camera_height: Camera centre above the ground along ``up`` [m].
+        out: Buffer, shape (H, W), vec3.
+
+    Returns:
+        (forward x, left y, up z) [m] per pixel, shape (H, W), on ``points.device``; NaN where
+        invalid. Allocates only when ``out`` is None.
+    """
+    check_array("points", points, shape=("H", "W"), dtype=wp.vec3)
+    out = output_array("out", out, points.shape, wp.vec3, points.device)
+    wp.launch(_gait_from_points_kernel, dim=points.shape, inputs=[points, wp.normalize(up), float(camera_height)],
+              outputs=[out], device=points.device)
+    return out
+
+
+@wp.kernel
+def _band_compensation_kernel(depth: wp.array2d[float], band_count: int, pitch: float, band_step: float,
+                              camera_height: float, distance_out: wp.array2d[float],
+                              height_out: wp.array2d[float]):
+    i, j = wp.tid()
+    d = depth[i, j]
+    if wp.isnan(d):
+        distance_out[i, j] = NAN
+        height_out[i, j] = NAN
+        return
+    band = (i * band_count) // depth.shape[0]
+    alpha = pitch + (float(band) - 0.5 * float(band_count - 1)) * band_step
+    distance_out[i, j] = d * wp.cos(alpha)
+    height_out[i, j] = camera_height - d * wp.sin(alpha)
+
+
+def band_compensation(
+    depth: wp.array,
+    *,
+    band_count: int,
+    pitch: float,
+    band_step: float,
+    camera_height: float,
+    distance_out: wp.array | None = None,
+    height_out: wp.array | None = None,
+) -> tuple[wp.array, wp.array]:
+    """The paper's horizontal-band inclination compensation (module docstring).
+
+    Args:
+        depth: Depth readings [m], shape (H, W), float32; NaN marks invalid.
+        band_count: Number of horizontal bands N_hb (>= 1).
+        pitch: IMU inclination of the optical axis below the horizon [rad], assigned to the centre band.
+        band_step: Angle between neighbouring bands theta_i [rad].
+        camera_height: Camera above the ground [m].
+        distance_out, height_out: Buffers, shape (H, W), float32.
+
+    Returns:
+        (d_oe forward distance, h height above ground) [m], shape (H, W), on ``depth.device``; NaN where
+        invalid. Allocates only where no buffer is given.
+    """
+    check_array("depth", depth, shape=("H", "W"), dtype=wp.float32)
+    if band_count < 1:
+        raise KernelError(f"band_count: expected >= 1, got {band_count}")
+    distance_out = output_array("distance_out", distance_out, depth.shape, wp.float32, depth.device)
+    height_out = output_array("height_out", height_out, depth.shape, wp.float32, depth.device)
+    wp.launch(_band_compensation_kernel, dim=depth.shape,
+              inputs=[depth, int(band_count), float(pitch), float(band_step), float(camera_height)],
+              outputs=[distance_out, height_out], device=depth.device)
+    return distance_out, height_out

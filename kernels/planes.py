@@ -1,0 +1,70 @@
+"""Per-pixel plane membership: which of several planes a point fits, by distance and normal angle."""
+
+import math
+
+import warp as wp
+
+from ._checks import check_array, output_array
+from .errors import KernelError
+
+
+@wp.kernel
+def _label_planes_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3],
+                         plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float],
+                         max_distance: float, min_cos: float, labels_out: wp.array2d[wp.int32]):
+    i, j = wp.tid()
+    p = points[i, j]
+    n = normals[i, j]
+    best = int(-1)
+    best_distance = max_distance
+    if not wp.isnan(p[2]) and not wp.isnan(n[2]):
+        for k in range(plane_normals.shape[0]):
+            distance = wp.abs(wp.dot(plane_normals[k], p) + plane_offsets[k])
+            # normals are oriented towards the camera; a plane's normal may point either way
+            if distance <= best_distance and wp.abs(wp.dot(plane_normals[k], n)) >= min_cos:
+                best = k
+                best_distance = distance
+    labels_out[i, j] = best
+
+
+def label_planes(
+    points: wp.array,
+    normals: wp.array,
+    plane_normals: wp.array,
+    plane_offsets: wp.array,
+    *,
+    max_distance: float,
+    max_angle: float,
+    out: wp.array | None = None,
+) -> wp.array:
+    """Label each pixel with the nearest plane it fits, or -1.
+
+    A point p with normal n fits plane k (unit normal m_k, offset d_k: m_k . x + d_k = 0) when
+    |m_k . p + d_k| <= ``max_distance`` and the angle between n and +-m_k is <= ``max_angle``.
+
+    Args:
+        points: Points [m], shape (H, W), vec3; NaN marks invalid.
+        normals: Unit normals, shape (H, W), vec3; NaN marks invalid.
+        plane_normals: Unit plane normals, shape (P,), vec3.
+        plane_offsets: Plane offsets d [m], shape (P,), float32.
+        max_distance: Inlier distance bound [m].
+        max_angle: Inlier normal-angle bound [rad].
+        out: Buffer, shape (H, W), int32.
+
+    Returns:
+        Plane index per pixel (-1: none or invalid), shape (H, W), int32, on ``points.device``; ties go to
+        the later plane. Allocates only when ``out`` is None.
+    """
+    dims: dict[str, int] = {}
+    check_array("points", points, shape=("H", "W"), dtype=wp.vec3, bindings=dims)
+    device = points.device
+    check_array("normals", normals, shape=("H", "W"), dtype=wp.vec3, device=device, bindings=dims)
+    check_array("plane_normals", plane_normals, shape=("P",), dtype=wp.vec3, device=device, bindings=dims)
+    check_array("plane_offsets", plane_offsets, shape=("P",), dtype=wp.float32, device=device, bindings=dims)
+    if max_distance < 0.0 or not 0.0 <= max_angle <= math.pi / 2:
+        raise KernelError(f"expected max_distance >= 0 and 0 <= max_angle <= pi/2, got {max_distance}, {max_angle}")
+    out = output_array("out", out, points.shape, wp.int32, device)
+    wp.launch(_label_planes_kernel, dim=points.shape,
+              inputs=[points, normals, plane_normals, plane_offsets, float(max_distance), math.cos(max_angle)],
+              outputs=[out], device=device)
+    return out

@@ -1,0 +1,179 @@
+"""Per-region reductions with atomics: bin indices, histograms, counts and min/max/mean."""
+
+import warp as wp
+
+from ._checks import check_array, output_array
+from .errors import KernelError
+
+INF = wp.constant(float("inf"))
+
+
+@wp.kernel
+def _bin_indices_kernel(values: wp.array2d[float], lo: float, hi: float, bin_count: int,
+                        bins_out: wp.array2d[wp.int32]):
+    i, j = wp.tid()
+    v = values[i, j]
+    b = int(-1)
+    if not wp.isnan(v) and v >= lo and v <= hi:
+        # hi itself belongs to the last bin, so a closed range like [-pi/2, pi/2] loses nothing
+        b = wp.min(int((v - lo) / (hi - lo) * float(bin_count)), bin_count - 1)
+    bins_out[i, j] = b
+
+
+def bin_indices(values: wp.array, *, lo: float, hi: float, bin_count: int,
+                out: wp.array | None = None) -> wp.array:
+    """Equal-width bin of each value over [lo, hi].
+
+    Args:
+        values: Values (any unit), shape (H, W), float32; NaN marks invalid.
+        lo, hi: Range covered by the bins, lo < hi; ``hi`` falls in the last bin.
+        bin_count: Number of bins (>= 1).
+        out: Buffer, shape (H, W), int32.
+
+    Returns:
+        Bin per pixel in 0..bin_count-1, -1 for NaN or out of range, shape (H, W), int32, on
+        ``values.device``. Allocates only when ``out`` is None.
+    """
+    check_array("values", values, shape=("H", "W"), dtype=wp.float32)
+    if not lo < hi or bin_count < 1:
+        raise KernelError(f"expected lo < hi and bin_count >= 1, got lo={lo}, hi={hi}, bin_count={bin_count}")
+    out = output_array("out", out, values.shape, wp.int32, values.device)
+    wp.launch(_bin_indices_kernel, dim=values.shape, inputs=[values, float(lo), float(hi), int(bin_count)],
+              outputs=[out], device=values.device)
+    return out
+
+
+@wp.kernel
+def _color_bin_indices_kernel(color: wp.array3d[float], bins_per_channel: int, bins_out: wp.array2d[wp.int32]):
+    i, j = wp.tid()
+    index = int(0)
+    for c in range(3):
+        v = color[i, j, c]
+        if wp.isnan(v):
+            bins_out[i, j] = -1
+            return
+        b = wp.clamp(int(v * float(bins_per_channel)), 0, bins_per_channel - 1)
+        index = index * bins_per_channel + b
+    bins_out[i, j] = index
+
+
+def color_bin_indices(color: wp.array, *, bins_per_channel: int, out: wp.array | None = None) -> wp.array:
+    """Joint colour bin of each pixel: (b0 * n + b1) * n + b2 with n = ``bins_per_channel``.
+
+    Args:
+        color: Three channels in [0, 1], shape (H, W, 3), float32; NaN marks invalid.
+        bins_per_channel: Equal-width bins per channel (>= 1); values of exactly 1 go to the last.
+        out: Buffer, shape (H, W), int32.
+
+    Returns:
+        Bin per pixel in 0..n^3-1 (-1 invalid), shape (H, W), int32, on ``color.device``. Allocates only
+        when ``out`` is None.
+    """
+    check_array("color", color, shape=("H", "W", 3), dtype=wp.float32)
+    if bins_per_channel < 1:
+        raise KernelError(f"bins_per_channel: expected >= 1, got {bins_per_channel}")
+    out = output_array("out", out, color.shape[:2], wp.int32, color.device)
+    wp.launch(_color_bin_indices_kernel, dim=color.shape[:2], inputs=[color, int(bins_per_channel)],
+              outputs=[out], device=color.device)
+    return out
+
+
+@wp.kernel
+def _label_histograms_kernel(labels: wp.array2d[wp.int32], bins: wp.array2d[wp.int32],
+                             histograms_out: wp.array2d[wp.int32]):
+    i, j = wp.tid()
+    label = labels[i, j]
+    b = bins[i, j]
+    if label >= 0 and label < histograms_out.shape[0] and b >= 0 and b < histograms_out.shape[1]:
+        wp.atomic_add(histograms_out, label, b, 1)
+
+
+def label_histograms(labels: wp.array, bins: wp.array, *, label_count: int, bin_count: int,
+                     out: wp.array | None = None) -> wp.array:
+    """Histogram of bin indices per region.
+
+    Args:
+        labels: Region per pixel, shape (H, W), int32; labels outside 0..label_count-1 are skipped.
+        bins: Bin per pixel, shape (H, W), int32; -1 (or >= bin_count) is skipped.
+        label_count: Number of regions L.
+        bin_count: Number of bins B.
+        out: Buffer, shape (L, B), int32; zeroed here.
+
+    Returns:
+        Pixel counts, shape (L, B), int32, on ``labels.device``. Allocates only when ``out`` is None.
+    """
+    dims: dict[str, int] = {}
+    check_array("labels", labels, shape=("H", "W"), dtype=wp.int32, bindings=dims)
+    check_array("bins", bins, shape=("H", "W"), dtype=wp.int32, device=labels.device, bindings=dims)
+    out = output_array("out", out, (label_count, bin_count), wp.int32, labels.device)
+    out.zero_()
+    wp.launch(_label_histograms_kernel, dim=labels.shape, inputs=[labels, bins], outputs=[out], device=labels.device)
+    return out
+
+
+@wp.kernel
+def _init_stats_kernel(count_out: wp.array[wp.int32], min_out: wp.array[float], max_out: wp.array[float],
+                       sum_out: wp.array[float]):
+    k = wp.tid()
+    count_out[k] = 0
+    min_out[k] = INF
+    max_out[k] = -INF
+    sum_out[k] = 0.0
+
+
+@wp.kernel
+def _accumulate_stats_kernel(labels: wp.array2d[wp.int32], values: wp.array2d[float],
+                             count_out: wp.array[wp.int32], min_out: wp.array[float],
+                             max_out: wp.array[float], sum_out: wp.array[float]):
+    i, j = wp.tid()
+    label = labels[i, j]
+    v = values[i, j]
+    if label < 0 or label >= count_out.shape[0] or wp.isnan(v):
+        return
+    wp.atomic_add(count_out, label, 1)
+    wp.atomic_min(min_out, label, v)
+    wp.atomic_max(max_out, label, v)
+    wp.atomic_add(sum_out, label, v)
+
+
+@wp.kernel
+def _mean_kernel(count: wp.array[wp.int32], sums: wp.array[float], mean_out: wp.array[float]):
+    k = wp.tid()
+    if count[k] > 0:
+        mean_out[k] = sums[k] / float(count[k])
+    else:
+        mean_out[k] = wp.nan
+
+
+def label_stats(labels: wp.array, values: wp.array, *, label_count: int,
+                out: tuple[wp.array, wp.array, wp.array, wp.array, wp.array] | None = None):
+    """Count, min, max, sum and mean of a per-pixel value over each region, skipping NaN.
+
+    Args:
+        labels: Region per pixel, shape (H, W), int32; labels outside 0..label_count-1 are skipped.
+        values: Value per pixel (e.g. distance [m] or height [m]), shape (H, W), float32; NaN skipped.
+        label_count: Number of regions L.
+        out: Buffers (count int32, min, max, sum, mean float32), each shape (L,).
+
+    Returns:
+        (count, min, max, sum, mean), each shape (L,), on ``labels.device``; a region with no valid value
+        has count 0, min +inf, max -inf, sum 0 and mean NaN. Allocates only when ``out`` is None.
+    """
+    dims: dict[str, int] = {}
+    device = labels.device
+    check_array("labels", labels, shape=("H", "W"), dtype=wp.int32, bindings=dims)
+    check_array("values", values, shape=("H", "W"), dtype=wp.float32, device=device, bindings=dims)
+    if out is None:
+        out = (wp.empty(label_count, dtype=wp.int32, device=device),
+               *(wp.empty(label_count, dtype=wp.float32, device=device) for _ in range(4)))
+    count, vmin, vmax, vsum, vmean = out
+    check_array("count_out", count, shape=(label_count,), dtype=wp.int32, device=device)
+    for name, arr in (("min_out", vmin), ("max_out", vmax), ("sum_out", vsum), ("mean_out", vmean)):
+        check_array(name, arr, shape=(label_count,), dtype=wp.float32, device=device)
+    if label_count == 0:
+        return out
+    wp.launch(_init_stats_kernel, dim=label_count, inputs=[], outputs=[count, vmin, vmax, vsum], device=device)
+    wp.launch(_accumulate_stats_kernel, dim=labels.shape, inputs=[labels, values],
+              outputs=[count, vmin, vmax, vsum], device=device)
+    wp.launch(_mean_kernel, dim=label_count, inputs=[count, vsum], outputs=[vmean], device=device)
+    return out
