@@ -1,0 +1,112 @@
+"""normalize_color and l0_smooth against NumPy; L0 against a plain implementation of Xu et al. 2011."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+from exocross.kernels import ColorNormalization, KernelError, l0_smooth, normalize_color
+
+
+def test_normalize_matches_numpy(device):
+    """Divide by 255, or by R + G + B with black mapped to grey."""
+    c = np.random.default_rng(16).integers(0, 256, (20, 30, 3)).astype(np.uint8)
+    c[0, 0] = 0
+    unit = normalize_color(wp.array(c, device=device), mode=ColorNormalization.UNIT).numpy()
+    np.testing.assert_allclose(unit, c / 255.0, rtol=1e-6)
+    chroma = normalize_color(wp.array(c, device=device)).numpy()
+    total = c.astype(np.float64).sum(-1, keepdims=True)
+    want = np.where(total > 0, c / np.maximum(total, 1), 1.0 / 3.0)
+    np.testing.assert_allclose(chroma, want, rtol=1e-6)
+    # a uniformly dimmer light leaves chromaticity unchanged
+    dim = (c.astype(np.float64) * 0.5).round().astype(np.uint8)
+    bright = c[(total[..., 0] > 300)]
+    half = normalize_color(wp.array(dim, device=device)).numpy()[(total[..., 0] > 300)]
+    np.testing.assert_allclose(half, bright / bright.sum(-1, keepdims=True), atol=0.02)
+
+
+def _psf2otf_forward_difference(shape, axis):
+    """OTF of the [1, -1] kernel as MATLAB's psf2otf builds it (centre moved to the origin)."""
+    psf = np.zeros(shape)
+    if axis == 1:
+        psf[0, 0], psf[0, -1] = -1.0, 1.0
+    else:
+        psf[0, 0], psf[-1, 0] = -1.0, 1.0
+    return np.fft.fft2(psf)
+
+
+def _ref_l0_smooth(image, lam, kappa, beta_max):
+    """Xu et al. 2011, Algorithm 1, in the form of the authors' MATLAB code, float64."""
+    s = image.astype(np.float64).copy()
+    h_, w_ = image.shape[:2]
+    otf_x = _psf2otf_forward_difference((h_, w_), 1)
+    otf_y = _psf2otf_forward_difference((h_, w_), 0)
+    normin1 = np.fft.fft2(s, axes=(0, 1))
+    denormin2 = (np.abs(otf_x) ** 2 + np.abs(otf_y) ** 2)[..., None]
+    beta = 2 * lam
+    while beta < beta_max:
+        h = np.roll(s, -1, axis=1) - s
+        v = np.roll(s, -1, axis=0) - s
+        small = (h**2 + v**2).sum(-1) < lam / beta
+        h[small] = 0
+        v[small] = 0
+        normin2 = np.conj(otf_x)[..., None] * np.fft.fft2(h, axes=(0, 1)) + np.conj(otf_y)[..., None] * np.fft.fft2(v, axes=(0, 1))
+        s = np.real(np.fft.ifft2((normin1 + beta * normin2) / (1 + beta * denormin2), axes=(0, 1)))
+        beta *= kappa
+    return s
+
+
+def _piecewise_image(shape, rng):
+    img = np.zeros((*shape, 3))
+    img[:, : shape[1] // 3] = (0.8, 0.2, 0.1)
+    img[:, shape[1] // 3:] = (0.2, 0.5, 0.7)
+    img[shape[0] // 2:, shape[1] // 2:] = (0.9, 0.9, 0.2)
+    return (img + rng.normal(0, 0.04, img.shape)).astype(np.float32)
+
+
+@pytest.mark.parametrize("shape, lam", [((32, 48), 2e-2), ((45, 61), 5e-3)])
+def test_l0_matches_reference(device, shape, lam):
+    """Match the float64 reference of the published algorithm on a noisy piecewise-constant image."""
+    pytest.importorskip("torch")
+    img = _piecewise_image(shape, np.random.default_rng(17))
+    got = l0_smooth(wp.array(img, device=device), lam=lam).numpy()
+    want = _ref_l0_smooth(img, lam, 2.0, 1e5)
+    # the threshold is a hard switch: allow a handful of float32 flips near it
+    close = np.abs(got - want) < 1e-3
+    assert close.mean() > 0.99
+    assert np.abs(got - want).mean() < 2e-3
+
+
+def test_l0_flattens_noise(device):
+    """Remove the noise inside regions while keeping the step between them."""
+    img = _piecewise_image((40, 60), np.random.default_rng(18))
+    got = l0_smooth(wp.array(img, device=device)).numpy()
+    assert got[:, :15].std(axis=(0, 1)).max() < 0.01 < img[:, :15].std(axis=(0, 1)).max()
+    assert np.abs(got[5, 5] - got[5, 45]).max() > 0.3
+
+
+def test_l0_numpy_fallback_matches_torch(monkeypatch):
+    """Give the same result through NumPy's FFT when torch is not installed (CPU)."""
+    pytest.importorskip("torch")
+    img = _piecewise_image((24, 36), np.random.default_rng(19))
+    with_torch = l0_smooth(wp.array(img, device="cpu")).numpy()
+    import builtins
+
+    real_import = builtins.__import__
+
+    def no_torch(name, *args, **kwargs):
+        if name == "torch":
+            raise ImportError("no torch")
+        return real_import(name, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "__import__", no_torch)
+    without = l0_smooth(wp.array(img, device="cpu")).numpy()
+    np.testing.assert_allclose(without, with_torch, atol=1e-3)  # float64 NumPy FFT vs float32 torch
+
+
+def test_exception():
+    """Reject kappa <= 1 and an output aliasing the input."""
+    img = wp.zeros((4, 4, 3), dtype=wp.float32, device="cpu")
+    with pytest.raises(KernelError, match="kappa"):
+        l0_smooth(img, kappa=1.0)
+    with pytest.raises(KernelError, match="alias"):
+        l0_smooth(img, out=img)
