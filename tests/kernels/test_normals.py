@@ -117,7 +117,8 @@ def _ref_smooth_normals(p, n, radius, sp, sa):
             weight = np.exp(-dist2 / (2 * sp**2) - angle**2 / (2 * sa**2))
             weight[np.isnan(nq[..., 0])] = 0.0
             acc += np.nan_to_num(nq) * np.nan_to_num(weight)[..., None]
-    out = acc / np.linalg.norm(acc, axis=-1, keepdims=True)
+    with np.errstate(invalid="ignore"):  # pixels without any valid neighbour are NaN either way
+        out = acc / np.linalg.norm(acc, axis=-1, keepdims=True)
     out[np.isnan(n[..., 0])] = np.nan
     return out
 

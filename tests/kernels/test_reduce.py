@@ -8,9 +8,9 @@ from exocross.kernels import KernelError, bin_indices, color_bin_indices, label_
 
 
 def _ref_bins(values, lo, hi, n):
-    b = np.floor((values - lo) / (hi - lo) * n).astype(np.int64)
-    b = np.minimum(b, n - 1)
-    return np.where(np.isnan(values) | (values < lo) | (values > hi), -1, b)
+    valid = ~np.isnan(values) & (values >= lo) & (values <= hi)
+    b = np.floor((np.where(valid, values, lo) - lo) / (hi - lo) * n).astype(np.int64)
+    return np.where(valid, np.minimum(b, n - 1), -1)
 
 
 @pytest.mark.parametrize("bin_count, lo, hi", [(18, -np.pi / 2, np.pi / 2), (36, -np.pi, np.pi), (1, 0.0, 1.0)])
@@ -44,7 +44,7 @@ def test_color_bins_match_numpy(device):
     c[0, 0] = (1.0, 0.0, 0.5)
     c[0, 1, 1] = np.nan
     got = color_bin_indices(wp.array(c, device=device), bins_per_channel=4).numpy()
-    b = np.clip((c * 4).astype(np.int64), 0, 3)
+    b = np.clip((np.nan_to_num(c) * 4).astype(np.int64), 0, 3)
     want = (b[..., 0] * 4 + b[..., 1]) * 4 + b[..., 2]
     want[0, 1] = -1
     np.testing.assert_array_equal(got, want)
