@@ -9,13 +9,19 @@ import warp as wp
 
 from exocross.kernels import KernelError
 
-from .errors import PipelineError
+from .errors import ConfigError, PipelineError
 
 EXIT_BAD_INPUT = 2
 
 
-def _device(name: str) -> str:
-    return "cuda:0" if name == "cuda" else name
+def _device(name: str) -> wp.Device:
+    """The Warp device of ``--device``; ``cuda`` means the first CUDA device."""
+    alias = "cuda:0" if name == "cuda" else name
+    try:
+        return wp.get_device(alias)
+    except ValueError:
+        available = ", ".join(d.alias for d in wp.get_devices())
+        raise ConfigError(f"--device {name}: no such device here (available: {available})") from None
 
 
 def _cmd_run(args) -> int:

@@ -87,6 +87,13 @@ def test_exit_2_missing_source(tmp_path):
     assert proc.returncode == 2 and "nothing: no such recording" in proc.stderr
 
 
+def test_exit_2_unknown_device():
+    """Exit 2 naming a device Warp does not have."""
+    proc = _exocross("run", "demo", "--device", "cuda:7")
+    assert proc.returncode == 2 and "--device cuda:7: no such device" in proc.stderr
+    assert "Traceback" not in proc.stderr
+
+
 def test_console_script_installed():
     """Install the exocross console script with the package."""
     exe = shutil.which("exocross") or pytest.skip("exocross script not on PATH")
