@@ -13,7 +13,8 @@ def test_normalize_matches_numpy(device):
     c[0, 0] = 0
     unit = normalize_color(wp.array(c, device=device), mode=ColorNormalization.UNIT).numpy()
     np.testing.assert_allclose(unit, c / 255.0, rtol=1e-6)
-    chroma = normalize_color(wp.array(c, device=device)).numpy()
+    chroma = normalize_color(wp.array(c, device=device),
+                             out=wp.full(c.shape, 9.0, dtype=wp.float32, device=device)).numpy()
     total = c.astype(np.float64).sum(-1, keepdims=True)
     want = np.where(total > 0, c / np.maximum(total, 1), 1.0 / 3.0)
     np.testing.assert_allclose(chroma, want, rtol=1e-6)

@@ -93,5 +93,5 @@ def test_depth_from_points(device):
     """Take z of every point, NaN kept."""
     p = np.random.default_rng(8).uniform(0, 2, (6, 7, 3)).astype(np.float32)
     p[2, 3] = np.nan
-    got = depth_from_points(wp.array(p, dtype=wp.vec3, device=device)).numpy()
+    got = depth_from_points(wp.array(p, dtype=wp.vec3, device=device), out=_poison((6, 7), device)).numpy()
     np.testing.assert_array_equal(got, p[..., 2])

@@ -28,7 +28,8 @@ def test_exact_matches_world_geometry(device, pitch_deg, roll_deg, height):
     """Recover forward, lateral and height of floor points to 0.1 mm for any pitch and roll."""
     points, world, rot = _scene_points(np.radians(pitch_deg), np.radians(roll_deg), height)
     up = rot.T @ np.array([0.0, 0.0, 1.0])
-    got = gait_from_points(wp.array(points, dtype=wp.vec3, device=device), wp.vec3(*up), height).numpy()
+    poisoned = wp.full(SHAPE, wp.vec3(9.0, 9.0, 9.0), dtype=wp.vec3, device=device)
+    got = gait_from_points(wp.array(points, dtype=wp.vec3, device=device), wp.vec3(*up), height, out=poisoned).numpy()
     # gait x is the optical axis projected on the floor: with roll the world x axis is that projection
     forward = rot[:, 2] - rot[:, 2] @ np.array([0, 0, 1.0]) * np.array([0, 0, 1.0])
     forward /= np.linalg.norm(forward)
@@ -60,7 +61,8 @@ def test_band_matches_numpy(device, band_count):
     depth = np.random.default_rng(9).uniform(0.3, 2.0, SHAPE).astype(np.float32)
     depth[3, 4] = np.nan
     d, h = band_compensation(wp.array(depth, device=device), band_count=band_count, pitch=0.9, band_step=0.08,
-                             camera_height=0.85)
+                             camera_height=0.85, distance_out=wp.full(SHAPE, 9.0, dtype=wp.float32, device=device),
+                             height_out=wp.full(SHAPE, 9.0, dtype=wp.float32, device=device))
     want_d, want_h = _ref_band(depth.astype(np.float64), band_count, 0.9, 0.08, 0.85)
     np.testing.assert_allclose(d.numpy(), want_d, atol=1e-5, equal_nan=True)
     np.testing.assert_allclose(h.numpy(), want_h, atol=1e-5, equal_nan=True)
