@@ -5,6 +5,7 @@ argument and accepts preallocated outputs, so a stage can allocate once and reus
 Invalid pixels travel as NaN (points, depth, angles) or -1 (labels, bins).
 """
 
+from .candidates import CandidateBuffers, candidate_regions, select_ground
 from .color import ColorNormalization, l0_smooth, normalize_color
 from .errors import DeviceError, KernelError, ShapeError
 from .gradients import GradientKernel, depth_from_points, depth_gradients, gradient_angles
@@ -15,23 +16,28 @@ from .pointcloud import Distortion, points_from_depth
 from .reduce import bin_indices, color_bin_indices, label_histograms, label_stats
 from .regions import BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_TOP, hole_regions, label_regions
 from .render import render_floor_boxes
+from .segmentation import PlaneBuffers, detect_planes, plane_areas
 
 __all__ = [
     "BORDER_BOTTOM",
     "BORDER_LEFT",
     "BORDER_RIGHT",
     "BORDER_TOP",
+    "CandidateBuffers",
     "ColorNormalization",
     "DeviceError",
     "Distortion",
     "GradientKernel",
+    "PlaneBuffers",
     "KernelError",
     "ShapeError",
     "band_compensation",
     "bin_indices",
+    "candidate_regions",
     "color_bin_indices",
     "depth_from_points",
     "depth_gradients",
+    "detect_planes",
     "gait_from_points",
     "gradient_angles",
     "hole_regions",
@@ -42,7 +48,9 @@ __all__ = [
     "label_stats",
     "normalize_color",
     "normals_from_points",
+    "plane_areas",
     "points_from_depth",
     "render_floor_boxes",
+    "select_ground",
     "smooth_normals",
 ]

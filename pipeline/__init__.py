@@ -6,6 +6,7 @@ Importing this package opens no camera and starts no CUDA work.
 from .demo import DemoBox, DemoSceneConfig, FrameSourceDemo
 from .errors import ConfigError, FrameError, PipelineError, SourceError
 from .frame import Frame, Intrinsics, Pose
+from .ground import GroundConfig, GroundResult, GroundStage, Plane
 from .perception import Perception, PerceptionConfig
 from .realsense import FrameSourceBag, FrameSourceRealSense
 from .recording import FrameSourceRecording, RecordingWriter
@@ -22,11 +23,15 @@ __all__ = [
     "FrameSourceDemo",
     "FrameSourceRealSense",
     "FrameSourceRecording",
+    "GroundConfig",
+    "GroundResult",
+    "GroundStage",
     "Intrinsics",
     "Perception",
     "PerceptionConfig",
     "PerceptionResult",
     "PipelineError",
+    "Plane",
     "Pose",
     "RecordingWriter",
     "ResultWriter",

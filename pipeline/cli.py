@@ -27,13 +27,14 @@ def _device(name: str) -> wp.Device:
 def _cmd_run(args) -> int:
     from tqdm import tqdm
 
-    from .perception import Perception
+    from .perception import Perception, PerceptionConfig
     from .results import ResultWriter
     from .sources import open_source
 
     device = _device(args.device)
+    config = PerceptionConfig.from_file(args.config) if args.config else PerceptionConfig()
     with wp.ScopedDevice(device):
-        perception = Perception(device=device)
+        perception = Perception(config, device=device)
         source = open_source(args.source, device=device)
         out = ResultWriter(args.out if args.out else sys.stdout)
         with source, out, tqdm(total=source.frame_count, unit="frame", desc="exocross run",
@@ -79,6 +80,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("source", help="recording directory, RealSense .bag, 'realsense' (live) or 'demo'")
     run.add_argument("--out", help="results JSON-lines file (default: standard output)")
     run.add_argument("--device", default="cpu", help="Warp device: cpu, cuda or cuda:N (default: cpu)")
+    run.add_argument("--config", help="JSON file of PerceptionConfig settings (see docs/config.md)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(handler=_cmd_run)
 

@@ -1,7 +1,10 @@
 """The per-frame orchestrator: uploads a frame once, runs the stages on the device, copies back once."""
 
+import dataclasses
+import json
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from pathlib import Path
 
 import numpy as np
 import warp as wp
@@ -10,6 +13,7 @@ from exocross.kernels import Distortion, normals_from_points, points_from_depth
 
 from .errors import ConfigError
 from .frame import Frame, Intrinsics
+from .ground import GroundConfig, GroundResult, GroundStage
 from .results import PerceptionResult
 
 _DISTORTION = {"none": Distortion.NONE, "brown_conrady": Distortion.BROWN_CONRADY,
@@ -19,18 +23,64 @@ _DISTORTION = {"none": Distortion.NONE, "brown_conrady": Distortion.BROWN_CONRAD
 
 @dataclass(frozen=True, kw_only=True)
 class PerceptionConfig:
-    """Settings of the perception stages. Later stages add their own nested configs here."""
+    """Settings of the perception stages, one nested config per stage."""
 
-    max_range_m: float = 4.0
-    """Depth beyond this is treated as invalid [m] (D4xx error grows with the square of range)."""
-    normal_stride_px: int = 2
-    """Neighbour distance of the normal estimate [px]; 2 averages D4xx's ~1 cm depth noise at 424x240."""
+    max_range_m: float = 3.0
+    """Depth beyond this is invalid [m]: D4xx error grows with range squared (about 4 cm at 3 m), and
+    stepping needs the first 1.5 m."""
+    normal_stride_px: int = 3
+    """Neighbour distance of the normal estimate [px]: wide enough that D4xx depth noise (about
+    4 mm at 1 m) does not swamp the depth change between the neighbours."""
+    ground: GroundConfig = field(default_factory=GroundConfig)
+    """Planes, ground selection and obstacle candidates."""
 
     def __post_init__(self):
         if not 0.1 < self.max_range_m <= 20.0:
             raise ConfigError(f"max_range_m: expected 0.1 < value <= 20 m, got {self.max_range_m}")
         if not 1 <= self.normal_stride_px <= 16:
             raise ConfigError(f"normal_stride_px: expected 1..16, got {self.normal_stride_px}")
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "PerceptionConfig":
+        """Build from a JSON object such as ``{"max_range_m": 3.0, "ground": {"self_zone_m": 0.25}}``;
+        unknown keys raise ``ConfigError``."""
+        nested = {"ground": GroundConfig}
+        kwargs = {}
+        for key, value in data.items():
+            if key in nested:
+                if not isinstance(value, dict):
+                    raise ConfigError(f"{key}: expected an object, got {value!r}")
+                kwargs[key] = _build(nested[key], value, prefix=f"{key}.")
+            else:
+                kwargs[key] = value
+        return _build(cls, kwargs)
+
+    @classmethod
+    def from_file(cls, path: str | Path) -> "PerceptionConfig":
+        """Read a JSON config file."""
+        try:
+            data = json.loads(Path(path).read_text(encoding="utf-8"))
+        except FileNotFoundError:
+            raise ConfigError(f"{path}: no such file") from None
+        except (OSError, json.JSONDecodeError) as exc:
+            raise ConfigError(f"{path}: not a readable JSON config ({exc})") from None
+        if not isinstance(data, dict):
+            raise ConfigError(f"{path}: expected a JSON object")
+        try:
+            return cls.from_dict(data)
+        except ConfigError as exc:
+            raise ConfigError(f"{path}: {exc}") from None
+
+
+def _build(cls, data: dict, prefix: str = ""):
+    names = {f.name for f in dataclasses.fields(cls)}
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ConfigError(f"unknown setting {prefix}{unknown[0]} (known: {', '.join(sorted(names))})")
+    try:
+        return cls(**data)
+    except TypeError as exc:
+        raise ConfigError(f"{prefix}: {exc}") from None
 
 
 class Perception:
@@ -46,7 +96,9 @@ class Perception:
     def __init__(self, config: PerceptionConfig | None = None, device: wp.DeviceLike = "cpu"):
         self.config = config or PerceptionConfig()
         self.device = wp.get_device(device)
+        self.ground_stage = GroundStage(self.config.ground, device=self.device)
         self._intrinsics: Intrinsics | None = None
+        self.last_ground: GroundResult | None = None
 
     def _allocate(self, intrinsics: Intrinsics) -> None:
         shape = (intrinsics.height, intrinsics.width)
@@ -78,5 +130,13 @@ class Perception:
                           max_range=self.config.max_range_m, out=self._points)
         normals_from_points(self._points, stride=self.config.normal_stride_px, out=self._normals)
         lap("geometry")
+        up = self.ground_stage.up_vector(frame.accel)
+        self.ground_stage.launch(self._points, self._normals, self._k, up, self.config.max_range_m)
+        lap("ground")
+        ground = self.ground_stage.read(up)
+        self.last_ground = ground
+        lap("readback")
         timing["total"] = (time.perf_counter() - start) * 1000.0
-        return PerceptionResult(index=frame.index, t=frame.t, timing_ms=timing)
+        obstacles = [{k: v for k, v in c.items() if not k.startswith("_")} for c in ground.candidates]
+        return PerceptionResult(index=frame.index, t=frame.t, ground=ground.ground_json(), obstacles=obstacles,
+                                timing_ms=timing)

@@ -1,0 +1,361 @@
+"""Obstacle candidates around a ground plane: what stands on the ground and cuts into its region.
+
+A pixel is a candidate when it is not a ground inlier and the ground surrounds it in the image:
+ground lies both left and right of it in its row (an enclosed hole, or a bay open to one side),
+or ground lies below it in its column (it stands on the ground, possibly running off the far
+border). Candidate pixels are grouped into objects in a top view of the ground: each pixel drops
+onto a grid cell below its point (or, where depth is missing, where its ray meets the ground),
+cells holding enough pixels form connected regions, and each pixel takes its cell's region. So a
+bin in front of a wall of boxes is its own region even where filtered depth smooths the edge
+between them, and a depth dropout covers the ground patch it hides.
+"""
+
+import math
+
+import warp as wp
+
+from ._checks import check_array, output_array
+from .regions import BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_TOP, label_regions
+
+INF = wp.constant(float("inf"))
+NAN = wp.constant(float("nan"))
+
+
+@wp.kernel
+def _select_ground_kernel(plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float],
+                          plane_support: wp.array[wp.int32], plane_count: wp.array[wp.int32], up: wp.vec3,
+                          min_cos: float, tie_angle: float, ground_out: wp.array[wp.int32]):
+    # one thread over a short list
+    best = int(-1)
+    best_cos = min_cos
+    for k in range(plane_count[0]):
+        c = wp.dot(plane_normals[k], up)
+        if c >= best_cos:
+            best = k
+            best_cos = c
+    # planes as level as the best (within the tie angle) compete on support: the floor, not a box top
+    if best >= 0:
+        level = wp.acos(wp.min(best_cos, 1.0))
+        for k in range(plane_count[0]):
+            c = wp.dot(plane_normals[k], up)
+            if c >= min_cos and wp.acos(wp.min(c, 1.0)) <= level + tie_angle:
+                if plane_support[k] > plane_support[best]:
+                    best = k
+    ground_out[0] = best
+
+
+def select_ground(plane_normals: wp.array, plane_offsets: wp.array, plane_support: wp.array,
+                  plane_count: wp.array, up: wp.vec3, *, max_angle: float, tie_angle: float,
+                  out: wp.array | None = None) -> wp.array:
+    """Index of the ground plane: the plane whose normal is closest to ``up`` within ``max_angle``;
+    planes within ``tie_angle`` of that closest angle compete on support (inlier count).
+
+    Args:
+        plane_normals: Unit normals facing the camera, shape (P,), vec3.
+        plane_offsets: Offsets d [m] (n . p + d = 0), shape (P,), float32.
+        plane_support: Inlier counts [px], shape (P,), int32.
+        plane_count: Valid planes, shape (1,), int32.
+        up: Unit up vector (against gravity) in the optical frame.
+        max_angle: Acceptance bound [rad].
+        tie_angle: Tolerance [rad] within which a larger plane wins.
+        out: Buffer, shape (1,), int32.
+
+    Returns:
+        Ground plane index, or -1 for no ground, shape (1,), int32, on ``plane_normals.device``.
+    """
+    device = plane_normals.device
+    dims: dict[str, int] = {}
+    check_array("plane_normals", plane_normals, shape=("P",), dtype=wp.vec3, bindings=dims)
+    check_array("plane_offsets", plane_offsets, shape=("P",), dtype=wp.float32, device=device, bindings=dims)
+    check_array("plane_support", plane_support, shape=("P",), dtype=wp.int32, device=device, bindings=dims)
+    check_array("plane_count", plane_count, shape=(1,), dtype=wp.int32, device=device)
+    out = output_array("out", out, (1,), wp.int32, device)
+    wp.launch(_select_ground_kernel, dim=1,
+              inputs=[plane_normals, plane_offsets, plane_support, plane_count, wp.normalize(up),
+                      math.cos(max_angle), float(tie_angle)],
+              outputs=[out], device=device)
+    return out
+
+
+@wp.kernel
+def _ground_extents_kernel(labels: wp.array2d[wp.int32], ground: wp.array[wp.int32],
+                           row_lo_out: wp.array[wp.int32], row_hi_out: wp.array[wp.int32],
+                           col_hi_out: wp.array[wp.int32]):
+    i, j = wp.tid()
+    g = ground[0]
+    if g < 0 or labels[i, j] != g:
+        return
+    wp.atomic_min(row_lo_out, i, j)
+    wp.atomic_max(row_hi_out, i, j)
+    wp.atomic_max(col_hi_out, j, i)
+
+
+@wp.kernel
+def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.vec3], ground: wp.array[wp.int32],
+                           plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float], k: wp.vec4,
+                           row_lo: wp.array[wp.int32], row_hi: wp.array[wp.int32], col_hi: wp.array[wp.int32],
+                           self_zone: float, max_range: float, mask_out: wp.array2d[wp.uint8],
+                           forward_out: wp.array2d[float], lateral_out: wp.array2d[float],
+                           footprint_out: wp.array2d[float]):
+    i, j = wp.tid()
+    mask_out[i, j] = wp.uint8(0)
+    forward_out[i, j] = NAN
+    lateral_out[i, j] = NAN
+    footprint_out[i, j] = 0.0
+    g = ground[0]
+    if g < 0:
+        return
+    n = plane_normals[g]
+    d = plane_offsets[g]
+    ray = wp.vec3((float(j) - k[2]) / k[0], (float(i) - k[3]) / k[1], 1.0)
+    along = wp.dot(n, ray)
+    forward_axis = wp.normalize(wp.vec3(0.0, 0.0, 1.0) - n * n[2])
+    left_axis = wp.cross(n, forward_axis)
+    if along < 0.0:
+        # where this pixel's ray meets the ground, and the ground area the pixel covers there:
+        # dA = d^2 / (fx fy |n . r|^3) for the unnormalised ray r = (x, y, 1)
+        t = -d / along
+        if t < max_range:
+            footprint_out[i, j] = d * d / (k[0] * k[1] * (-along) * along * along)
+            forward_out[i, j] = wp.dot(forward_axis, ray * t)
+            lateral_out[i, j] = wp.dot(left_axis, ray * t)
+    p = points[i, j]
+    if not wp.isnan(p[2]):
+        forward_out[i, j] = wp.dot(forward_axis, p)
+        lateral_out[i, j] = wp.dot(left_axis, p)
+    if labels[i, j] == g:
+        return
+    f = forward_out[i, j]
+    if wp.isnan(f) or f < self_zone:  # nothing to place on the ground, or the user's own feet
+        return
+    enclosed_in_row = row_lo[i] < j and j < row_hi[i]
+    on_ground_below = i < col_hi[j]
+    if enclosed_in_row or on_ground_below:
+        mask_out[i, j] = wp.uint8(1)
+
+
+@wp.kernel
+def _erode_kernel(mask: wp.array2d[wp.uint8], mask_out: wp.array2d[wp.uint8]):
+    i, j = wp.tid()
+    keep = mask[i, j] != wp.uint8(0)
+    for di in range(-1, 2):
+        for dj in range(-1, 2):
+            ii = wp.clamp(i + di, 0, mask.shape[0] - 1)
+            jj = wp.clamp(j + dj, 0, mask.shape[1] - 1)
+            if mask[ii, jj] == wp.uint8(0):
+                keep = False
+    mask_out[i, j] = wp.uint8(1) if keep else wp.uint8(0)
+
+
+@wp.kernel
+def _dilate_within_kernel(mask: wp.array2d[wp.uint8], allowed: wp.array2d[wp.uint8], mask_out: wp.array2d[wp.uint8]):
+    i, j = wp.tid()
+    hit = False
+    for di in range(-1, 2):
+        for dj in range(-1, 2):
+            ii = wp.clamp(i + di, 0, mask.shape[0] - 1)
+            jj = wp.clamp(j + dj, 0, mask.shape[1] - 1)
+            if mask[ii, jj] != wp.uint8(0):
+                hit = True
+    mask_out[i, j] = wp.uint8(1) if hit and allowed[i, j] != wp.uint8(0) else wp.uint8(0)
+
+
+@wp.func
+def _cell(forward: float, lateral: float, cell_size: float, rows: int, cols: int) -> wp.vec2i:
+    """Top-view cell (row = forward, col = lateral from the right edge), or (-1, -1) outside the grid."""
+    r = int(wp.floor(forward / cell_size))
+    c = int(wp.floor(lateral / cell_size)) + cols / 2
+    if wp.isnan(forward) or wp.isnan(lateral) or r < 0 or r >= rows or c < 0 or c >= cols:
+        return wp.vec2i(-1, -1)
+    return wp.vec2i(r, c)
+
+
+@wp.kernel
+def _grid_count_kernel(mask: wp.array2d[wp.uint8], forward: wp.array2d[float], lateral: wp.array2d[float],
+                       cell_size: float, grid_out: wp.array2d[wp.int32]):
+    i, j = wp.tid()
+    if mask[i, j] == wp.uint8(0):
+        return
+    cell = _cell(forward[i, j], lateral[i, j], cell_size, grid_out.shape[0], grid_out.shape[1])
+    if cell[0] >= 0:
+        wp.atomic_add(grid_out, cell[0], cell[1], 1)
+
+
+@wp.kernel
+def _grid_occupied_kernel(grid: wp.array2d[wp.int32], min_pixels: int, occupied_out: wp.array2d[wp.uint8]):
+    r, c = wp.tid()
+    occupied_out[r, c] = wp.uint8(1) if grid[r, c] >= min_pixels else wp.uint8(0)
+
+
+@wp.kernel
+def _pixel_regions_kernel(mask: wp.array2d[wp.uint8], forward: wp.array2d[float], lateral: wp.array2d[float],
+                          cell_size: float, grid_labels: wp.array2d[wp.int32], labels_out: wp.array2d[wp.int32]):
+    i, j = wp.tid()
+    labels_out[i, j] = -1
+    if mask[i, j] == wp.uint8(0):
+        return
+    cell = _cell(forward[i, j], lateral[i, j], cell_size, grid_labels.shape[0], grid_labels.shape[1])
+    if cell[0] >= 0:
+        labels_out[i, j] = grid_labels[cell[0], cell[1]]
+
+
+class CandidateBuffers:
+    """Device buffers of ``candidate_regions`` for one image size.
+
+    Args:
+        shape: Image size (H, W) [px].
+        device: Warp device.
+        max_regions: Capacity of the per-region properties; regions past it are counted but not described.
+        grid_shape: Top-view grid (forward cells, lateral cells); lateral cells are centred on the
+            walking direction.
+    """
+
+    def __init__(self, shape: tuple[int, int], device, *, max_regions: int = 1024,
+                 grid_shape: tuple[int, int] = (120, 160)):
+        h, w = shape
+        self.shape = shape
+        self.device = wp.get_device(device)
+        self.max_regions = max_regions
+        self.ground = wp.zeros(1, dtype=wp.int32, device=device)
+        self.row_lo = wp.zeros(h, dtype=wp.int32, device=device)
+        self.row_hi = wp.zeros(h, dtype=wp.int32, device=device)
+        self.col_hi = wp.zeros(w, dtype=wp.int32, device=device)
+        self.raw_mask = wp.zeros(shape, dtype=wp.uint8, device=device)
+        self.eroded = wp.zeros(shape, dtype=wp.uint8, device=device)
+        self.mask = wp.zeros(shape, dtype=wp.uint8, device=device)
+        self.forward = wp.zeros(shape, dtype=wp.float32, device=device)
+        self.lateral = wp.zeros(shape, dtype=wp.float32, device=device)
+        self.grid = wp.zeros(grid_shape, dtype=wp.int32, device=device)
+        self.grid_occupied = wp.zeros(grid_shape, dtype=wp.uint8, device=device)
+        self.grid_labels = wp.zeros(grid_shape, dtype=wp.int32, device=device)
+        self.footprint = wp.zeros(shape, dtype=wp.float32, device=device)
+        self.labels = wp.zeros(shape, dtype=wp.int32, device=device)
+        self.count = wp.zeros(1, dtype=wp.int32, device=device)
+        self.scratch = tuple(wp.zeros(grid_shape[0] * grid_shape[1], dtype=wp.int32, device=device) for _ in range(3))
+        self.pixel_count = wp.zeros(max_regions, dtype=wp.int32, device=device)
+        self.bbox = wp.zeros((max_regions, 4), dtype=wp.int32, device=device)
+        self.centroid_sum = wp.zeros(max_regions, dtype=wp.vec2, device=device)
+        self.area = wp.zeros(max_regions, dtype=wp.float32, device=device)
+        self.min_forward = wp.zeros(max_regions, dtype=wp.float32, device=device)
+        self.border = wp.zeros(max_regions, dtype=wp.int32, device=device)
+
+
+@wp.kernel
+def _init_region_props_kernel(pixel_count: wp.array[wp.int32], bbox: wp.array2d[wp.int32],
+                              centroid_sum: wp.array[wp.vec2], area: wp.array[float], min_forward: wp.array[float],
+                              border: wp.array[wp.int32]):
+    r = wp.tid()
+    pixel_count[r] = 0
+    bbox[r, 0] = 1 << 30
+    bbox[r, 1] = 1 << 30
+    bbox[r, 2] = -1
+    bbox[r, 3] = -1
+    centroid_sum[r] = wp.vec2(0.0, 0.0)
+    area[r] = 0.0
+    min_forward[r] = INF
+    border[r] = 0
+
+
+@wp.kernel
+def _region_props_kernel(labels: wp.array2d[wp.int32], footprint: wp.array2d[float], forward: wp.array2d[float],
+                         pixel_count: wp.array[wp.int32], bbox: wp.array2d[wp.int32],
+                         centroid_sum: wp.array[wp.vec2], area: wp.array[float], min_forward: wp.array[float],
+                         border: wp.array[wp.int32]):
+    i, j = wp.tid()
+    r = labels[i, j]
+    if r < 0 or r >= pixel_count.shape[0]:
+        return
+    wp.atomic_add(pixel_count, r, 1)
+    wp.atomic_min(bbox, r, 0, j)
+    wp.atomic_min(bbox, r, 1, i)
+    wp.atomic_max(bbox, r, 2, j)
+    wp.atomic_max(bbox, r, 3, i)
+    wp.atomic_add(centroid_sum, r, wp.vec2(float(j), float(i)))
+    wp.atomic_add(area, r, footprint[i, j])
+    f = forward[i, j]
+    if not wp.isnan(f):
+        wp.atomic_min(min_forward, r, f)
+    flag = int(0)
+    if i == 0:
+        flag = flag | BORDER_TOP
+    if i == labels.shape[0] - 1:
+        flag = flag | BORDER_BOTTOM
+    if j == 0:
+        flag = flag | BORDER_LEFT
+    if j == labels.shape[1] - 1:
+        flag = flag | BORDER_RIGHT
+    if flag != 0:
+        wp.atomic_or(border, r, flag)
+
+
+def candidate_regions(
+    plane_labels: wp.array,
+    points: wp.array,
+    ground: wp.array,
+    plane_normals: wp.array,
+    plane_offsets: wp.array,
+    k: wp.vec4,
+    buffers: CandidateBuffers,
+    *,
+    self_zone: float,
+    max_range: float,
+    cell_size: float,
+    min_cell_pixels: int,
+) -> CandidateBuffers:
+    """Candidate mask, its regions and per-region properties, for the ground plane ``ground[0]``.
+
+    Args:
+        plane_labels: Plane per pixel (-1 none), shape (H, W), int32.
+        points: Points [m], shape (H, W), vec3; NaN marks invalid (dropouts still become candidates).
+        ground: Ground plane index, shape (1,), int32; -1 gives no candidates.
+        plane_normals, plane_offsets: The planes (n . p + d = 0) [m], shape (P,).
+        k: Pinhole intrinsics (fx, fy, cx, cy) [px].
+        buffers: ``CandidateBuffers`` for this image size and device.
+        self_zone: Pixels whose ground point is nearer than this to the point below the camera [m]
+            are the user's own feet and never candidates.
+        max_range: Ground farther than this along the ray [m] is not considered.
+        cell_size: Side of a top-view grid cell [m].
+        min_cell_pixels: Cells with fewer candidate pixels are empty: stray points between two
+            objects do not join them.
+
+    Returns:
+        ``buffers`` filled on the device: ``mask`` (candidate pixels after a 3x3 opening), ``labels``/``count`` (regions of the top-view
+        grid in raster order, -1 for pixels in sparse cells), ``forward``/``lateral`` (gait-frame
+        position of each pixel's point, or of its ray's ground point, [m]),
+        ``footprint`` (ground area per pixel [m^2]), and for the first ``max_regions`` regions
+        ``pixel_count``, ``bbox`` (u0, v0, u1, v1) [px], ``centroid_sum`` [px], ``area`` [m^2],
+        ``min_forward`` [m] and ``border`` bits.
+    """
+    dims: dict[str, int] = {}
+    check_array("plane_labels", plane_labels, shape=("H", "W"), dtype=wp.int32, bindings=dims)
+    device = plane_labels.device
+    check_array("points", points, shape=("H", "W"), dtype=wp.vec3, device=device, bindings=dims)
+    check_array("ground", ground, shape=(1,), dtype=wp.int32, device=device)
+    b = buffers
+    b.row_lo.fill_(1 << 30)
+    b.row_hi.fill_(-1)
+    b.col_hi.fill_(-1)
+    wp.launch(_ground_extents_kernel, dim=plane_labels.shape, inputs=[plane_labels, ground],
+              outputs=[b.row_lo, b.row_hi, b.col_hi], device=device)
+    wp.launch(_candidate_mask_kernel, dim=plane_labels.shape,
+              inputs=[plane_labels, points, ground, plane_normals, plane_offsets, k, b.row_lo, b.row_hi, b.col_hi,
+                      float(self_zone), float(max_range)],
+              outputs=[b.raw_mask, b.forward, b.lateral, b.footprint], device=device)
+    # a 3x3 opening removes the one- and two-pixel speckle that depth noise leaves in the ground
+    wp.launch(_erode_kernel, dim=plane_labels.shape, inputs=[b.raw_mask], outputs=[b.eroded], device=device)
+    wp.launch(_dilate_within_kernel, dim=plane_labels.shape, inputs=[b.eroded, b.raw_mask], outputs=[b.mask],
+              device=device)
+    b.grid.zero_()
+    wp.launch(_grid_count_kernel, dim=plane_labels.shape, inputs=[b.mask, b.forward, b.lateral, float(cell_size)],
+              outputs=[b.grid], device=device)
+    wp.launch(_grid_occupied_kernel, dim=b.grid.shape, inputs=[b.grid, int(min_cell_pixels)],
+              outputs=[b.grid_occupied], device=device)
+    label_regions(b.grid_occupied, connectivity=8, out=b.grid_labels, count_out=b.count, scratch=b.scratch)
+    wp.launch(_pixel_regions_kernel, dim=plane_labels.shape,
+              inputs=[b.mask, b.forward, b.lateral, float(cell_size), b.grid_labels], outputs=[b.labels],
+              device=device)
+    wp.launch(_init_region_props_kernel, dim=b.max_regions, inputs=[],
+              outputs=[b.pixel_count, b.bbox, b.centroid_sum, b.area, b.min_forward, b.border], device=device)
+    wp.launch(_region_props_kernel, dim=plane_labels.shape, inputs=[b.labels, b.footprint, b.forward],
+              outputs=[b.pixel_count, b.bbox, b.centroid_sum, b.area, b.min_forward, b.border], device=device)
+    return b

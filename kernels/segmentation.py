@@ -1,0 +1,452 @@
+"""Plane detection in an organized cloud, all on the device (PolyLidar3D-class planes, GPU-friendly).
+
+Steps, each a kernel over pixels or over histogram bins:
+
+1. histogram of the normals on the sphere (octahedral map of the camera-facing hemisphere, so
+   normals facing the camera fall in one continuous diamond of the square grid);
+2. dominant normals: local maxima of the 3x3-smoothed histogram, refined to the mean normal of the
+   pixels within an angle of each peak;
+3. per dominant normal, a histogram of plane offsets d = -n . p over its pixels; each local maximum
+   is a plane candidate (n, d), so parallel planes (floor, step treads, box tops) separate;
+4. the candidates, sorted by support, are labelled per pixel (``label_planes``) and refitted by least
+   squares over their inliers (covariance of the inliers, smallest eigenvector), each point weighted
+   by 1 / z^4, the inverse of a D4xx's depth variance, so the accurate near floor sets the plane.
+
+Every list is fixed-capacity and lives on the device; nothing returns to the host mid-frame.
+"""
+
+import math
+
+import warp as wp
+
+from ._checks import check_array, output_array
+from .errors import KernelError
+from .planes import label_planes
+
+NAN = wp.constant(float("nan"))
+
+
+@wp.func
+def _octahedral_xy(n: wp.vec3) -> wp.vec2:
+    """Map a unit vector to [-1, 1]^2; -z (facing the camera) maps inside the centre diamond."""
+    m = wp.vec3(n[0], n[1], -n[2])
+    s = wp.abs(m[0]) + wp.abs(m[1]) + wp.abs(m[2])
+    x = m[0] / s
+    y = m[1] / s
+    if m[2] < 0.0:
+        sx = float(1.0)
+        if x < 0.0:
+            sx = -1.0
+        sy = float(1.0)
+        if y < 0.0:
+            sy = -1.0
+        xf = (1.0 - wp.abs(y)) * sx
+        y = (1.0 - wp.abs(x)) * sy
+        x = xf
+    return wp.vec2(x, y)
+
+
+@wp.func
+def _octahedral_normal(x: float, y: float) -> wp.vec3:
+    """Inverse of ``_octahedral_xy``."""
+    z = 1.0 - wp.abs(x) - wp.abs(y)
+    if z < 0.0:
+        sx = float(1.0)
+        if x < 0.0:
+            sx = -1.0
+        sy = float(1.0)
+        if y < 0.0:
+            sy = -1.0
+        xf = (1.0 - wp.abs(y)) * sx
+        y = (1.0 - wp.abs(x)) * sy
+        x = xf
+    m = wp.normalize(wp.vec3(x, y, z))
+    return wp.vec3(m[0], m[1], -m[2])
+
+
+@wp.kernel
+def _normal_histogram_kernel(normals: wp.array2d[wp.vec3], bins: int, hist_out: wp.array2d[wp.int32]):
+    i, j = wp.tid()
+    n = normals[i, j]
+    if wp.isnan(n[0]):
+        return
+    xy = _octahedral_xy(n)
+    bu = wp.clamp(int((xy[0] * 0.5 + 0.5) * float(bins)), 0, bins - 1)
+    bv = wp.clamp(int((xy[1] * 0.5 + 0.5) * float(bins)), 0, bins - 1)
+    wp.atomic_add(hist_out, bv, bu, 1)
+
+
+@wp.kernel
+def _smooth3_kernel(hist: wp.array2d[wp.int32], smooth_out: wp.array2d[wp.int32]):
+    i, j = wp.tid()
+    total = int(0)
+    for di in range(-1, 2):
+        for dj in range(-1, 2):
+            ii = i + di
+            jj = j + dj
+            if ii >= 0 and ii < hist.shape[0] and jj >= 0 and jj < hist.shape[1]:
+                total += hist[ii, jj]
+    smooth_out[i, j] = total
+
+
+@wp.kernel
+def _normal_peaks_kernel(smooth: wp.array2d[wp.int32], min_count: int, peak_normals_out: wp.array[wp.vec3],
+                         peak_support_out: wp.array[wp.int32], peak_count_out: wp.array[wp.int32]):
+    i, j = wp.tid()
+    c = smooth[i, j]
+    if c < min_count:
+        return
+    for di in range(-1, 2):
+        for dj in range(-1, 2):
+            ii = i + di
+            jj = j + dj
+            if ii >= 0 and ii < smooth.shape[0] and jj >= 0 and jj < smooth.shape[1] and (di != 0 or dj != 0):
+                other = smooth[ii, jj]
+                # strict maximum, ties broken towards the lower raster index so a flat top gives one peak
+                if other > c or (other == c and ii * smooth.shape[1] + jj < i * smooth.shape[1] + j):
+                    return
+    slot = wp.atomic_add(peak_count_out, 0, 1)
+    if slot < peak_normals_out.shape[0]:
+        bins = float(smooth.shape[0])
+        peak_normals_out[slot] = _octahedral_normal((float(j) + 0.5) / bins * 2.0 - 1.0,
+                                                    (float(i) + 0.5) / bins * 2.0 - 1.0)
+        peak_support_out[slot] = c
+
+
+@wp.kernel
+def _peak_normal_sums_kernel(normals: wp.array2d[wp.vec3], peak_normals: wp.array[wp.vec3],
+                             peak_count: wp.array[wp.int32], min_cos: float, sums_out: wp.array[wp.vec3]):
+    i, j = wp.tid()
+    n = normals[i, j]
+    if wp.isnan(n[0]):
+        return
+    count = wp.min(peak_count[0], peak_normals.shape[0])
+    best = int(-1)
+    best_cos = min_cos
+    for k in range(count):
+        c = wp.dot(n, peak_normals[k])
+        if c >= best_cos:
+            best = k
+            best_cos = c
+    if best >= 0:
+        wp.atomic_add(sums_out, best, n)
+
+
+@wp.kernel
+def _normalize_peaks_kernel(sums: wp.array[wp.vec3], peak_count: wp.array[wp.int32],
+                            peak_normals: wp.array[wp.vec3]):
+    k = wp.tid()
+    if k < peak_count[0] and wp.length(sums[k]) > 0.0:
+        peak_normals[k] = wp.normalize(sums[k])
+
+
+@wp.kernel
+def _offset_histogram_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3],
+                             peak_normals: wp.array[wp.vec3], peak_count: wp.array[wp.int32], min_cos: float,
+                             bin_size: float, hist_out: wp.array2d[wp.int32]):
+    i, j = wp.tid()
+    n = normals[i, j]
+    p = points[i, j]
+    if wp.isnan(n[0]) or wp.isnan(p[0]):
+        return
+    count = wp.min(peak_count[0], peak_normals.shape[0])
+    for k in range(count):
+        m = peak_normals[k]
+        if wp.dot(n, m) >= min_cos:
+            b = int(-wp.dot(m, p) / bin_size)  # normals face the camera, so d = -m . p > 0
+            if b >= 0 and b < hist_out.shape[1]:
+                wp.atomic_add(hist_out, k, b, 1)
+
+
+@wp.kernel
+def _offset_peaks_kernel(hist: wp.array2d[wp.int32], peak_normals: wp.array[wp.vec3],
+                         peak_count: wp.array[wp.int32], min_count: int, bin_size: float,
+                         plane_normals_out: wp.array[wp.vec3], plane_offsets_out: wp.array[float],
+                         plane_support_out: wp.array[wp.int32], plane_count_out: wp.array[wp.int32]):
+    k, b = wp.tid()
+    if k >= wp.min(peak_count[0], peak_normals.shape[0]):
+        return
+    bins = hist.shape[1]
+    # support of a 3-bin window: a plane's offsets straddle bin edges
+    c = hist[k, b]
+    if b > 0:
+        c += hist[k, b - 1]
+    if b + 1 < bins:
+        c += hist[k, b + 1]
+    if c < min_count:
+        return
+    for db in range(-2, 3):
+        bb = b + db
+        if db != 0 and bb >= 0 and bb < bins:
+            o = hist[k, bb]
+            if bb > 0:
+                o += hist[k, bb - 1]
+            if bb + 1 < bins:
+                o += hist[k, bb + 1]
+            if o > c or (o == c and bb < b):
+                return
+    # offset: count-weighted centre of the 3-bin window
+    weighted = float(0.0)
+    total = float(0.0)
+    for db in range(-1, 2):
+        bb = b + db
+        if bb >= 0 and bb < bins:
+            weighted += float(hist[k, bb]) * (float(bb) + 0.5) * bin_size
+            total += float(hist[k, bb])
+    slot = wp.atomic_add(plane_count_out, 0, 1)
+    if slot < plane_normals_out.shape[0]:
+        plane_normals_out[slot] = peak_normals[k]
+        plane_offsets_out[slot] = weighted / total
+        plane_support_out[slot] = c
+
+
+@wp.kernel
+def _sort_planes_kernel(plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float],
+                        plane_support: wp.array[wp.int32], plane_count: wp.array[wp.int32], max_planes: int,
+                        merge_cos: float, merge_distance: float):
+    # one thread: insertion sort of a short list by support, descending; then drop planes that
+    # repeat a better-supported one (a dominant normal split over neighbouring bins), then truncate
+    n = wp.min(plane_count[0], plane_normals.shape[0])
+    for a in range(1, n):
+        b = a
+        while b > 0 and plane_support[b] > plane_support[b - 1]:
+            tn = plane_normals[b]
+            plane_normals[b] = plane_normals[b - 1]
+            plane_normals[b - 1] = tn
+            to = plane_offsets[b]
+            plane_offsets[b] = plane_offsets[b - 1]
+            plane_offsets[b - 1] = to
+            ts = plane_support[b]
+            plane_support[b] = plane_support[b - 1]
+            plane_support[b - 1] = ts
+            b -= 1
+    kept = int(0)
+    for a in range(n):
+        duplicate = bool(False)
+        for b in range(kept):
+            if wp.dot(plane_normals[a], plane_normals[b]) >= merge_cos and wp.abs(plane_offsets[a] - plane_offsets[b]) <= merge_distance:
+                duplicate = True
+        if not duplicate and kept < max_planes:
+            plane_normals[kept] = plane_normals[a]
+            plane_offsets[kept] = plane_offsets[a]
+            plane_support[kept] = plane_support[a]
+            kept += 1
+    plane_count[0] = kept
+
+
+@wp.kernel
+def _plane_moments_kernel(points: wp.array2d[wp.vec3], labels: wp.array2d[wp.int32],
+                          plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float],
+                          count_out: wp.array[wp.int32], weight_out: wp.array[float], sum_out: wp.array[wp.vec3],
+                          outer_out: wp.array[wp.mat33]):
+    i, j = wp.tid()
+    k = labels[i, j]
+    if k < 0:
+        return
+    p = points[i, j]
+    # D4xx depth noise grows with z^2, so its variance with z^4: weight points by 1 / z^4
+    z2 = wp.max(p[2] * p[2], 0.01)
+    w = 1.0 / (z2 * z2)
+    # centre on the plane's foot point so float32 sums keep their precision
+    q = p + plane_normals[k] * plane_offsets[k]
+    wp.atomic_add(count_out, k, 1)
+    wp.atomic_add(weight_out, k, w)
+    wp.atomic_add(sum_out, k, q * w)
+    wp.atomic_add(outer_out, k, wp.outer(q, q) * w)
+
+
+@wp.kernel
+def _refit_planes_kernel(count: wp.array[wp.int32], weight: wp.array[float], sums: wp.array[wp.vec3],
+                         outer: wp.array[wp.mat33], plane_count: wp.array[wp.int32],
+                         plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float],
+                         plane_support: wp.array[wp.int32]):
+    k = wp.tid()
+    if k >= plane_count[0]:
+        return
+    plane_support[k] = count[k]
+    if count[k] < 3:
+        return
+    inv = 1.0 / weight[k]
+    mean = sums[k] * inv
+    cov = outer[k] * inv - wp.outer(mean, mean)
+    q, d = wp.eig3(cov)
+    smallest = int(0)
+    if d[1] < d[smallest]:
+        smallest = 1
+    if d[2] < d[smallest]:
+        smallest = 2
+    normal = wp.vec3(q[0, smallest], q[1, smallest], q[2, smallest])
+    if wp.dot(normal, plane_normals[k]) < 0.0:
+        normal = -normal
+    centroid = mean - plane_normals[k] * plane_offsets[k]  # back from the foot-point frame
+    plane_normals[k] = normal
+    plane_offsets[k] = -wp.dot(normal, centroid)
+
+
+class PlaneBuffers:
+    """Fixed-capacity device buffers of ``detect_planes``, allocated once per image size.
+
+    Args:
+        shape: Image size (H, W) [px].
+        device: Warp device.
+        normal_bins: Octahedral histogram side (bins per axis).
+        offset_bins: Offset histogram length per dominant normal.
+        max_normals: Capacity of the dominant-normal list.
+        max_planes: Capacity of the plane list.
+    """
+
+    def __init__(self, shape: tuple[int, int], device, *, normal_bins: int = 40, offset_bins: int = 256,
+                 max_normals: int = 8, max_planes: int = 8):
+        self.shape = shape
+        self.device = wp.get_device(device)
+        self.max_planes = max_planes
+        cap = max(max_planes * max_normals, max_planes)
+        self.normal_hist = wp.zeros((normal_bins, normal_bins), dtype=wp.int32, device=device)
+        self.normal_smooth = wp.zeros_like(self.normal_hist)
+        self.peak_normals = wp.zeros(max_normals, dtype=wp.vec3, device=device)
+        self.peak_support = wp.zeros(max_normals, dtype=wp.int32, device=device)
+        self.peak_count = wp.zeros(1, dtype=wp.int32, device=device)
+        self.peak_sums = wp.zeros(max_normals, dtype=wp.vec3, device=device)
+        self.offset_hist = wp.zeros((max_normals, offset_bins), dtype=wp.int32, device=device)
+        self.normals = wp.zeros(cap, dtype=wp.vec3, device=device)
+        self.offsets = wp.zeros(cap, dtype=wp.float32, device=device)
+        self.support = wp.zeros(cap, dtype=wp.int32, device=device)
+        self.count = wp.zeros(1, dtype=wp.int32, device=device)
+        self.moment_count = wp.zeros(cap, dtype=wp.int32, device=device)
+        self.moment_weight = wp.zeros(cap, dtype=wp.float32, device=device)
+        self.moment_sum = wp.zeros(cap, dtype=wp.vec3, device=device)
+        self.moment_outer = wp.zeros(cap, dtype=wp.mat33, device=device)
+        self.labels = wp.zeros(shape, dtype=wp.int32, device=device)
+        self.areas = wp.zeros(cap, dtype=wp.float32, device=device)
+
+
+def detect_planes(
+    points: wp.array,
+    normals: wp.array,
+    buffers: PlaneBuffers,
+    *,
+    normal_angle: float,
+    inlier_angle: float,
+    inlier_distance: float,
+    inlier_distance_per_sq_range: float,
+    min_plane_pixels: int,
+    offset_bin_size: float,
+    merge_distance: float,
+    refit_iterations: int = 1,
+) -> PlaneBuffers:
+    """Find up to ``buffers.max_planes`` planes and label every pixel with its plane.
+
+    Args:
+        points: Points [m] in the optical frame, shape (H, W), vec3; NaN marks invalid.
+        normals: Unit normals facing the camera, shape (H, W), vec3; NaN marks invalid.
+        buffers: Preallocated ``PlaneBuffers`` for this image size and device.
+        normal_angle: Angle between a pixel's normal and a dominant normal for clustering, and
+            between two candidates that are the same plane [rad].
+        inlier_angle: Angle between a pixel's normal and its plane's normal for inlier labelling
+            [rad]; wider than ``normal_angle`` since far-range normals are noisy and the distance
+            bound does the real work.
+        inlier_distance: Point-to-plane distance bound at zero range [m].
+        inlier_distance_per_sq_range: Growth of the bound with squared depth [1/m] (D4xx noise grows
+            with z^2).
+        min_plane_pixels: Support below which a peak is not a plane [px].
+        offset_bin_size: Offset histogram resolution [m].
+        merge_distance: Candidates within ``normal_angle`` and this offset difference [m] of a
+            better-supported one are the same plane and are dropped.
+        refit_iterations: Least-squares refits, each followed by relabelling.
+
+    Returns:
+        ``buffers``, filled in on the device: ``normals``/``offsets`` (n . p + d = 0, n towards the
+        camera, so d is the camera's distance to the plane [m]) and ``support`` [px] of the first
+        ``count[0]`` planes sorted by support, and ``labels`` (plane per pixel, -1 none).
+    """
+    dims: dict[str, int] = {}
+    check_array("points", points, shape=("H", "W"), dtype=wp.vec3, bindings=dims)
+    device = points.device
+    check_array("normals", normals, shape=("H", "W"), dtype=wp.vec3, device=device, bindings=dims)
+    if buffers.shape != points.shape or buffers.device != device:
+        raise KernelError(f"buffers: expected shape {points.shape} on {device}, got {buffers.shape} on {buffers.device}")
+    if not (0.0 < normal_angle < math.pi / 2 and 0.0 < inlier_angle <= math.pi / 2) or min_plane_pixels < 1 \
+            or offset_bin_size <= 0.0:
+        raise KernelError("expected 0 < normal_angle, inlier_angle < pi/2, min_plane_pixels >= 1, offset_bin_size > 0")
+    b = buffers
+    min_cos = math.cos(normal_angle)
+    bins = b.normal_hist.shape[0]
+    for arr in (b.normal_hist, b.peak_count, b.peak_sums, b.offset_hist, b.count):
+        arr.zero_()
+    wp.launch(_normal_histogram_kernel, dim=points.shape, inputs=[normals, bins], outputs=[b.normal_hist], device=device)
+    wp.launch(_smooth3_kernel, dim=b.normal_hist.shape, inputs=[b.normal_hist], outputs=[b.normal_smooth], device=device)
+    wp.launch(_normal_peaks_kernel, dim=b.normal_hist.shape, inputs=[b.normal_smooth, int(min_plane_pixels)],
+              outputs=[b.peak_normals, b.peak_support, b.peak_count], device=device)
+    wp.launch(_peak_normal_sums_kernel, dim=points.shape, inputs=[normals, b.peak_normals, b.peak_count, min_cos],
+              outputs=[b.peak_sums], device=device)
+    wp.launch(_normalize_peaks_kernel, dim=b.peak_normals.shape[0], inputs=[b.peak_sums, b.peak_count],
+              outputs=[b.peak_normals], device=device)
+    wp.launch(_offset_histogram_kernel, dim=points.shape,
+              inputs=[points, normals, b.peak_normals, b.peak_count, min_cos, float(offset_bin_size)],
+              outputs=[b.offset_hist], device=device)
+    wp.launch(_offset_peaks_kernel, dim=b.offset_hist.shape,
+              inputs=[b.offset_hist, b.peak_normals, b.peak_count, int(min_plane_pixels), float(offset_bin_size)],
+              outputs=[b.normals, b.offsets, b.support, b.count], device=device)
+    wp.launch(_sort_planes_kernel, dim=1,
+              inputs=[b.normals, b.offsets, b.support, b.count, b.max_planes, min_cos, float(merge_distance)],
+              outputs=[], device=device)
+    _label(points, normals, b, inlier_angle, inlier_distance, inlier_distance_per_sq_range)
+    for _ in range(refit_iterations):
+        for arr in (b.moment_count, b.moment_weight, b.moment_sum, b.moment_outer):
+            arr.zero_()
+        wp.launch(_plane_moments_kernel, dim=points.shape, inputs=[points, b.labels, b.normals, b.offsets],
+                  outputs=[b.moment_count, b.moment_weight, b.moment_sum, b.moment_outer], device=device)
+        wp.launch(_refit_planes_kernel, dim=b.normals.shape[0],
+                  inputs=[b.moment_count, b.moment_weight, b.moment_sum, b.moment_outer, b.count],
+                  outputs=[b.normals, b.offsets, b.support], device=device)
+        # refitted planes that converged onto one surface become duplicates
+        wp.launch(_sort_planes_kernel, dim=1,
+                  inputs=[b.normals, b.offsets, b.support, b.count, b.max_planes, min_cos, float(merge_distance)],
+                  outputs=[], device=device)
+        _label(points, normals, b, inlier_angle, inlier_distance, inlier_distance_per_sq_range)
+    return b
+
+
+def _label(points, normals, b: PlaneBuffers, inlier_angle, inlier_distance, inlier_distance_per_sq_range):
+    label_planes(points, normals, b.normals, b.offsets, max_distance=inlier_distance, max_angle=inlier_angle,
+                 distance_per_sq_range=inlier_distance_per_sq_range, plane_count=b.count, out=b.labels)
+
+
+@wp.kernel
+def _plane_areas_kernel(labels: wp.array2d[wp.int32], plane_normals: wp.array[wp.vec3],
+                        plane_offsets: wp.array[float], k: wp.vec4, areas_out: wp.array[float]):
+    i, j = wp.tid()
+    p = labels[i, j]
+    if p < 0:
+        return
+    ray = wp.vec3((float(j) - k[2]) / k[0], (float(i) - k[3]) / k[1], 1.0)
+    c = wp.abs(wp.dot(plane_normals[p], ray))
+    d = plane_offsets[p]
+    if c > 1.0e-6:
+        # the pixel's footprint on its plane: d^2 / (fx fy |n . r|^3) for the ray r = (x, y, 1)
+        wp.atomic_add(areas_out, p, d * d / (k[0] * k[1] * c * c * c))
+
+
+def plane_areas(labels: wp.array, plane_normals: wp.array, plane_offsets: wp.array, k: wp.vec4, *,
+                out: wp.array | None = None) -> wp.array:
+    """Area of each plane's inlier pixels, measured on the plane.
+
+    Args:
+        labels: Plane per pixel (-1 none), shape (H, W), int32.
+        plane_normals, plane_offsets: Planes n . p + d = 0 [m], shape (P,).
+        k: Pinhole intrinsics (fx, fy, cx, cy) [px].
+        out: Buffer, shape (P,), float32; zeroed here.
+
+    Returns:
+        Areas [m^2], shape (P,), on ``labels.device``. Allocates only when ``out`` is None.
+    """
+    check_array("labels", labels, shape=("H", "W"), dtype=wp.int32)
+    device = labels.device
+    dims: dict[str, int] = {}
+    check_array("plane_normals", plane_normals, shape=("P",), dtype=wp.vec3, device=device, bindings=dims)
+    check_array("plane_offsets", plane_offsets, shape=("P",), dtype=wp.float32, device=device, bindings=dims)
+    out = output_array("out", out, plane_normals.shape, wp.float32, device)
+    out.zero_()
+    wp.launch(_plane_areas_kernel, dim=labels.shape, inputs=[labels, plane_normals, plane_offsets, k],
+              outputs=[out], device=device)
+    return out

@@ -1,0 +1,254 @@
+"""Stage 1 of the paper: planes, the ground plane, and obstacle candidates around it.
+
+Runs on the device with the frame's point cloud and normals; ``read`` is the one copy back.
+"""
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import warp as wp
+
+from exocross.kernels import (CandidateBuffers, PlaneBuffers, candidate_regions, detect_planes, plane_areas,
+                              select_ground)
+from exocross.kernels import BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_TOP
+
+from .errors import ConfigError
+from .geometry import world_from_camera
+
+
+@dataclass(frozen=True, kw_only=True)
+class GroundConfig:
+    """Plane segmentation, ground selection and candidate extraction. Defaults suit D4xx/L515 depth at
+    424x240 to 1024x768 (pixel counts are fractions of the image, distances metric)."""
+
+    cluster_angle_deg: float = 12.0
+    """Normals within this of a dominant normal form its cluster; also the angle below which two
+    candidate planes are the same [deg]."""
+    inlier_angle_deg: float = 45.0
+    """Normal-angle bound of a plane's inliers [deg]; wide, since per-pixel normals of raw D4xx
+    depth scatter by tens of degrees and the distance bound does the real work."""
+    inlier_distance_m: float = 0.02
+    """Point-to-plane bound of a plane's inliers at zero range [m]."""
+    inlier_distance_per_m2: float = 0.01
+    """Growth of that bound with squared depth [1/m]: D4xx depth noise is about 0.004 z^2, so this
+    keeps 2.5 sigma of it."""
+    min_plane_fraction: float = 0.01
+    """A plane needs at least this fraction of the image's pixels."""
+    offset_bin_m: float = 0.02
+    """Resolution of the plane-offset histogram [m]; parallel planes closer than ~2 bins merge."""
+    merge_distance_m: float = 0.04
+    """Planes within ``cluster_angle_deg`` whose offsets differ by less than this are one [m]."""
+    refit_iterations: int = 2
+    """Weighted least-squares refits of every plane on its inliers."""
+    max_planes: int = 8
+    """Planes kept per frame, by support."""
+    max_ground_angle_deg: float = 30.0
+    """The ground's normal must be within this of the up vector (the paper's 30 deg) [deg]."""
+    ground_tie_angle_deg: float = 5.0
+    """Level planes within this of the most level one compete on size, so a box top or a tread in
+    view does not replace the floor [deg]."""
+    mount_pitch_deg: float | None = None
+    """Camera pitch below the horizon for frames without an accelerometer [deg]; None: such frames
+    report no ground."""
+    mount_roll_deg: float = 0.0
+    """Camera roll used with ``mount_pitch_deg`` [deg]."""
+    self_zone_m: float = 0.20
+    """Pixels whose ground point is nearer than this to the point below the camera are the user's
+    own feet, never candidates, so an obstacle the foot touches stays separate from the foot [m]."""
+    cell_size_m: float = 0.025
+    """Top-view grid cell in which candidate pixels are grouped into objects [m]."""
+    min_cell_pixels: int = 3
+    """A grid cell needs this many candidate pixels to count, so stray edge points do not bridge
+    two objects."""
+    grid_length_m: float = 3.0
+    """Forward extent of the top-view grid [m]."""
+    grid_width_m: float = 4.0
+    """Lateral extent of the top-view grid, centred on the walking direction [m]."""
+    min_candidate_area_m2: float = 0.0015
+    """Candidates covering less ground than this are dropped (about 4 x 4 cm) [m^2]."""
+    max_candidate_distance_m: float = 2.5
+    """Candidates whose nearest point is farther ahead than this are dropped [m]."""
+    max_regions: int = 1024
+    """Capacity of the candidate-region list per frame (speckle beyond it is ignored)."""
+
+    def __post_init__(self):
+        checks = [
+            ("cluster_angle_deg", 0.0 < self.cluster_angle_deg < 45.0),
+            ("inlier_angle_deg", 0.0 < self.inlier_angle_deg <= 90.0),
+            ("inlier_distance_m", self.inlier_distance_m > 0.0),
+            ("inlier_distance_per_m2", self.inlier_distance_per_m2 >= 0.0),
+            ("min_plane_fraction", 0.0 < self.min_plane_fraction < 1.0),
+            ("offset_bin_m", self.offset_bin_m > 0.0),
+            ("merge_distance_m", self.merge_distance_m >= 0.0),
+            ("refit_iterations", self.refit_iterations >= 0),
+            ("max_planes", 1 <= self.max_planes <= 64),
+            ("max_ground_angle_deg", 0.0 < self.max_ground_angle_deg < 90.0),
+            ("ground_tie_angle_deg", self.ground_tie_angle_deg >= 0.0),
+            ("mount_pitch_deg", self.mount_pitch_deg is None or -90.0 <= self.mount_pitch_deg <= 90.0),
+            ("self_zone_m", self.self_zone_m >= 0.0),
+            ("cell_size_m", 0.0 < self.cell_size_m <= 0.5),
+            ("min_cell_pixels", self.min_cell_pixels >= 1),
+            ("grid_length_m", 0.0 < self.grid_length_m <= 20.0),
+            ("grid_width_m", 0.0 < self.grid_width_m <= 20.0),
+            ("min_candidate_area_m2", self.min_candidate_area_m2 >= 0.0),
+            ("max_candidate_distance_m", self.max_candidate_distance_m > 0.0),
+            ("max_regions", self.max_regions >= 1),
+        ]
+        for name, ok in checks:
+            if not ok:
+                raise ConfigError(f"ground.{name}: out of range, got {getattr(self, name)!r}")
+
+
+@dataclass
+class Plane:
+    """A plane found in a frame: n . p + d = 0 in the optical frame, n towards the camera."""
+
+    normal: np.ndarray
+    """Unit normal, shape (3,)."""
+    offset: float
+    """d: distance from the camera to the plane [m]."""
+    pixel_count: int
+    """Inlier pixels [px]."""
+    area: float
+    """Inlier area on the plane [m^2]."""
+    index: int
+    """Label of its inliers in the plane label image."""
+
+    def polygons(self, labels: np.ndarray) -> list[tuple[np.ndarray, list[np.ndarray]]]:
+        """Outline and interior holes of each connected inlier region, as (outer, [holes]) pixel
+        contours (N, 2) in (u, v), from the plane label image ``labels`` (H, W)."""
+        import cv2
+
+        mask = (labels == self.index).astype(np.uint8)
+        contours, hierarchy = cv2.findContours(mask, cv2.RETR_CCOMP, cv2.CHAIN_APPROX_SIMPLE)
+        if hierarchy is None:
+            return []
+        out = []
+        for c, h in zip(contours, hierarchy[0]):
+            if h[3] < 0:  # an outer boundary; its children are its holes
+                holes, child = [], h[2]
+                while child >= 0:
+                    holes.append(contours[child][:, 0, :])
+                    child = hierarchy[0][child][0]
+                out.append((c[:, 0, :], holes))
+        return out
+
+
+@dataclass
+class GroundResult:
+    """Host-side result of the stage for one frame."""
+
+    planes: list[Plane]
+    ground: Plane | None
+    up: np.ndarray | None
+    reason: str = ""
+    candidates: list[dict] = field(default_factory=list)
+    regions_truncated: bool = False
+
+    def ground_json(self) -> dict:
+        """SPEC ``ground`` object (``reason`` and ``plane_count`` are extensions)."""
+        if self.ground is None:
+            return {"detected": False, "reason": self.reason, "plane_count": len(self.planes)}
+        angle = math.degrees(math.acos(min(1.0, float(self.ground.normal @ self.up))))
+        return {"detected": True, "normal_camera": [round(float(x), 6) for x in self.ground.normal],
+                "angle_to_gravity_deg": round(angle, 3), "camera_height_m": round(self.ground.offset, 4),
+                "area_m2": round(self.ground.area, 4), "plane_count": len(self.planes)}
+
+
+class GroundStage:
+    """Planes, ground and candidates on the device; one read back per frame.
+
+    Args:
+        config: Stage settings.
+        device: Warp device.
+    """
+
+    def __init__(self, config: GroundConfig, *, device: wp.DeviceLike = None):
+        self.config = config
+        self.device = wp.get_device(device)
+        self._shape: tuple[int, int] | None = None
+
+    def _allocate(self, shape: tuple[int, int]) -> None:
+        c = self.config
+        self.planes = PlaneBuffers(shape, self.device, max_planes=c.max_planes)
+        grid = (math.ceil(c.grid_length_m / c.cell_size_m), 2 * math.ceil(c.grid_width_m / c.cell_size_m / 2))
+        self.candidates = CandidateBuffers(shape, self.device, max_regions=c.max_regions, grid_shape=grid)
+        self._shape = shape
+
+    def up_vector(self, accel: np.ndarray | None) -> np.ndarray | None:
+        """Unit up vector in the optical frame from the accelerometer, else from the mount."""
+        if accel is not None:
+            return accel / np.linalg.norm(accel)
+        if self.config.mount_pitch_deg is not None:
+            rot = world_from_camera(math.radians(self.config.mount_pitch_deg), math.radians(self.config.mount_roll_deg))
+            return rot.T @ np.array([0.0, 0.0, 1.0])
+        return None
+
+    def launch(self, points: wp.array, normals: wp.array, k: wp.vec4, up: np.ndarray | None, max_range: float) -> None:
+        """Queue the stage's kernels for one frame (no host synchronisation)."""
+        c = self.config
+        if points.shape != self._shape:
+            self._allocate(points.shape)
+        detect_planes(points, normals, self.planes, normal_angle=math.radians(c.cluster_angle_deg),
+                      inlier_angle=math.radians(c.inlier_angle_deg), inlier_distance=c.inlier_distance_m,
+                      inlier_distance_per_sq_range=c.inlier_distance_per_m2,
+                      min_plane_pixels=max(1, int(c.min_plane_fraction * points.shape[0] * points.shape[1])),
+                      offset_bin_size=c.offset_bin_m, merge_distance=c.merge_distance_m,
+                      refit_iterations=c.refit_iterations)
+        b = self.planes
+        plane_areas(b.labels, b.normals, b.offsets, k, out=b.areas)
+        ground = self.candidates.ground
+        if up is None:
+            ground.fill_(-1)
+        else:
+            select_ground(b.normals, b.offsets, b.support, b.count, wp.vec3(*up.astype(np.float32)),
+                          max_angle=math.radians(c.max_ground_angle_deg),
+                          tie_angle=math.radians(c.ground_tie_angle_deg), out=ground)
+        candidate_regions(b.labels, points, ground, b.normals, b.offsets, k, self.candidates,
+                          self_zone=c.self_zone_m, max_range=max_range, cell_size=c.cell_size_m,
+                          min_cell_pixels=c.min_cell_pixels)
+
+    def read(self, up: np.ndarray | None) -> GroundResult:
+        """Copy the stage's small outputs back and build the host result."""
+        c = self.config
+        b = self.planes
+        count = int(b.count.numpy()[0])
+        normals, offsets, support, areas = (a.numpy()[:count] for a in (b.normals, b.offsets, b.support, b.areas))
+        planes = [Plane(normal=normals[i].astype(np.float64), offset=float(offsets[i]), pixel_count=int(support[i]),
+                        area=float(areas[i]), index=i) for i in range(count)]
+        if up is None:
+            return GroundResult(planes=planes, ground=None, up=None,
+                                reason="no accelerometer and no mount orientation configured")
+        g = int(self.candidates.ground.numpy()[0])
+        if g < 0:
+            reason = (f"no plane within {c.max_ground_angle_deg:g} deg of the up vector" if planes
+                      else "no plane found")
+            return GroundResult(planes=planes, ground=None, up=up, reason=reason)
+        cb = self.candidates
+        region_count = int(cb.count.numpy()[0])
+        n = min(region_count, cb.max_regions)
+        pixel_count, bbox, centroid, area, min_forward, border = (
+            a.numpy()[:n] for a in (cb.pixel_count, cb.bbox, cb.centroid_sum, cb.area, cb.min_forward, cb.border))
+        candidates = []
+        for r in range(n):
+            if area[r] < c.min_candidate_area_m2 or not min_forward[r] <= c.max_candidate_distance_m:
+                continue
+            candidates.append({
+                "id": len(candidates),
+                "mask_centroid_px": [round(float(x), 2) for x in centroid[r] / pixel_count[r]],
+                "bbox_px": [int(x) for x in bbox[r]],
+                "pixel_count": int(pixel_count[r]),
+                "ground_area_m2": round(float(area[r]), 5),
+                "nearest_m": round(float(min_forward[r]), 4),
+                "border": _border_names(int(border[r])),
+                "visible": True,
+                "_region": r,
+            })
+        return GroundResult(planes=planes, ground=planes[g], up=up, candidates=candidates,
+                            regions_truncated=region_count > cb.max_regions)
+
+
+def _border_names(bits: int) -> list[str]:
+    names = ((BORDER_TOP, "far"), (BORDER_BOTTOM, "near"), (BORDER_LEFT, "left"), (BORDER_RIGHT, "right"))
+    return [name for bit, name in names if bits & int(bit)]
