@@ -65,10 +65,11 @@ def _octahedral_normal(x: float, y: float) -> wp.vec3:
 
 
 @wp.kernel
-def _normal_histogram_kernel(normals: wp.array2d[wp.vec3], bins: int, hist_out: wp.array2d[wp.int32]):
+def _normal_histogram_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3], fit_range: float, bins: int,
+                             hist_out: wp.array2d[wp.int32]):
     i, j = wp.tid()
     n = normals[i, j]
-    if wp.isnan(n[0]):
+    if wp.isnan(n[0]) or points[i, j][2] > fit_range:
         return
     xy = _octahedral_xy(n)
     bu = wp.clamp(int((xy[0] * 0.5 + 0.5) * float(bins)), 0, bins - 1)
@@ -114,11 +115,12 @@ def _normal_peaks_kernel(smooth: wp.array2d[wp.int32], min_count: int, peak_norm
 
 
 @wp.kernel
-def _peak_normal_sums_kernel(normals: wp.array2d[wp.vec3], peak_normals: wp.array[wp.vec3],
-                             peak_count: wp.array[wp.int32], min_cos: float, sums_out: wp.array[wp.vec3]):
+def _peak_normal_sums_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3], fit_range: float,
+                             peak_normals: wp.array[wp.vec3], peak_count: wp.array[wp.int32], min_cos: float,
+                             sums_out: wp.array[wp.vec3]):
     i, j = wp.tid()
     n = normals[i, j]
-    if wp.isnan(n[0]):
+    if wp.isnan(n[0]) or points[i, j][2] > fit_range:
         return
     count = wp.min(peak_count[0], peak_normals.shape[0])
     best = int(-1)
@@ -141,13 +143,13 @@ def _normalize_peaks_kernel(sums: wp.array[wp.vec3], peak_count: wp.array[wp.int
 
 
 @wp.kernel
-def _offset_histogram_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3],
+def _offset_histogram_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3], fit_range: float,
                              peak_normals: wp.array[wp.vec3], peak_count: wp.array[wp.int32], min_cos: float,
                              bin_size: float, hist_out: wp.array2d[wp.int32]):
     i, j = wp.tid()
     n = normals[i, j]
     p = points[i, j]
-    if wp.isnan(n[0]) or wp.isnan(p[0]):
+    if wp.isnan(n[0]) or wp.isnan(p[0]) or p[2] > fit_range:
         return
     count = wp.min(peak_count[0], peak_normals.shape[0])
     for k in range(count):
@@ -235,15 +237,15 @@ def _sort_planes_kernel(plane_normals: wp.array[wp.vec3], plane_offsets: wp.arra
 
 
 @wp.kernel
-def _plane_moments_kernel(points: wp.array2d[wp.vec3], labels: wp.array2d[wp.int32],
+def _plane_moments_kernel(points: wp.array2d[wp.vec3], labels: wp.array2d[wp.int32], fit_range: float,
                           plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float],
                           count_out: wp.array[wp.int32], weight_out: wp.array[float], sum_out: wp.array[wp.vec3],
                           outer_out: wp.array[wp.mat33]):
     i, j = wp.tid()
     k = labels[i, j]
-    if k < 0:
-        return
     p = points[i, j]
+    if k < 0 or p[2] > fit_range:
+        return
     # D4xx depth noise grows with z^2, so its variance with z^4: weight points by 1 / z^4
     z2 = wp.max(p[2] * p[2], 0.01)
     w = 1.0 / (z2 * z2)
@@ -332,6 +334,7 @@ def detect_planes(
     min_plane_pixels: int,
     offset_bin_size: float,
     merge_distance: float,
+    fit_range: float,
     refit_iterations: int = 1,
 ) -> PlaneBuffers:
     """Find up to ``buffers.max_planes`` planes and label every pixel with its plane.
@@ -352,6 +355,7 @@ def detect_planes(
         offset_bin_size: Offset histogram resolution [m].
         merge_distance: Candidates within ``normal_angle`` and this offset difference [m] of a
             better-supported one are the same plane and are dropped.
+        fit_range: Only points nearer than this depth [m] find and fit planes; every point is labelled.
         refit_iterations: Least-squares refits, each followed by relabelling.
 
     Returns:
@@ -373,16 +377,19 @@ def detect_planes(
     bins = b.normal_hist.shape[0]
     for arr in (b.normal_hist, b.peak_count, b.peak_sums, b.offset_hist, b.count):
         arr.zero_()
-    wp.launch(_normal_histogram_kernel, dim=points.shape, inputs=[normals, bins], outputs=[b.normal_hist], device=device)
+    fit_range = float(fit_range)
+    wp.launch(_normal_histogram_kernel, dim=points.shape, inputs=[points, normals, fit_range, bins],
+              outputs=[b.normal_hist], device=device)
     wp.launch(_smooth3_kernel, dim=b.normal_hist.shape, inputs=[b.normal_hist], outputs=[b.normal_smooth], device=device)
     wp.launch(_normal_peaks_kernel, dim=b.normal_hist.shape, inputs=[b.normal_smooth, int(min_plane_pixels)],
               outputs=[b.peak_normals, b.peak_support, b.peak_count], device=device)
-    wp.launch(_peak_normal_sums_kernel, dim=points.shape, inputs=[normals, b.peak_normals, b.peak_count, min_cos],
+    wp.launch(_peak_normal_sums_kernel, dim=points.shape,
+              inputs=[points, normals, fit_range, b.peak_normals, b.peak_count, min_cos],
               outputs=[b.peak_sums], device=device)
     wp.launch(_normalize_peaks_kernel, dim=b.peak_normals.shape[0], inputs=[b.peak_sums, b.peak_count],
               outputs=[b.peak_normals], device=device)
     wp.launch(_offset_histogram_kernel, dim=points.shape,
-              inputs=[points, normals, b.peak_normals, b.peak_count, min_cos, float(offset_bin_size)],
+              inputs=[points, normals, fit_range, b.peak_normals, b.peak_count, min_cos, float(offset_bin_size)],
               outputs=[b.offset_hist], device=device)
     wp.launch(_offset_peaks_kernel, dim=b.offset_hist.shape,
               inputs=[b.offset_hist, b.peak_normals, b.peak_count, int(min_plane_pixels), float(offset_bin_size)],
@@ -394,7 +401,7 @@ def detect_planes(
     for _ in range(refit_iterations):
         for arr in (b.moment_count, b.moment_weight, b.moment_sum, b.moment_outer):
             arr.zero_()
-        wp.launch(_plane_moments_kernel, dim=points.shape, inputs=[points, b.labels, b.normals, b.offsets],
+        wp.launch(_plane_moments_kernel, dim=points.shape, inputs=[points, b.labels, fit_range, b.normals, b.offsets],
                   outputs=[b.moment_count, b.moment_weight, b.moment_sum, b.moment_outer], device=device)
         wp.launch(_refit_planes_kernel, dim=b.normals.shape[0],
                   inputs=[b.moment_count, b.moment_weight, b.moment_sum, b.moment_outer, b.count],

@@ -39,6 +39,9 @@ class GroundConfig:
     """Resolution of the plane-offset histogram [m]; parallel planes closer than ~2 bins merge."""
     merge_distance_m: float = 0.04
     """Planes within ``cluster_angle_deg`` whose offsets differ by less than this are one [m]."""
+    fit_range_m: float = 2.0
+    """Planes are found and fitted on points nearer than this [m] (D4xx depth error is ~1.6 cm at
+    2 m and biased beyond); farther points are still labelled with the fitted planes."""
     refit_iterations: int = 2
     """Weighted least-squares refits of every plane on its inliers."""
     max_planes: int = 8
@@ -81,6 +84,7 @@ class GroundConfig:
             ("min_plane_fraction", 0.0 < self.min_plane_fraction < 1.0),
             ("offset_bin_m", self.offset_bin_m > 0.0),
             ("merge_distance_m", self.merge_distance_m >= 0.0),
+            ("fit_range_m", self.fit_range_m > 0.0),
             ("refit_iterations", self.refit_iterations >= 0),
             ("max_planes", 1 <= self.max_planes <= 64),
             ("max_ground_angle_deg", 0.0 < self.max_ground_angle_deg < 90.0),
@@ -195,7 +199,7 @@ class GroundStage:
                       inlier_distance_per_sq_range=c.inlier_distance_per_m2,
                       min_plane_pixels=max(1, int(c.min_plane_fraction * points.shape[0] * points.shape[1])),
                       offset_bin_size=c.offset_bin_m, merge_distance=c.merge_distance_m,
-                      refit_iterations=c.refit_iterations)
+                      fit_range=c.fit_range_m, refit_iterations=c.refit_iterations)
         b = self.planes
         plane_areas(b.labels, b.normals, b.offsets, k, out=b.areas)
         ground = self.candidates.ground
