@@ -1,0 +1,204 @@
+"""detect_planes, plane_areas, select_ground and candidate_regions against analytic scenes and NumPy."""
+
+import math
+
+import numpy as np
+import pytest
+import warp as wp
+
+from exocross.kernels import (BORDER_TOP, CandidateBuffers, KernelError, PlaneBuffers, candidate_regions,
+                              detect_planes, plane_areas, points_from_depth, normals_from_points,
+                              render_floor_boxes, select_ground)
+from exocross.pipeline.geometry import world_from_camera
+
+K = (200.0, 200.0, 159.5, 119.5)
+SHAPE = (240, 320)
+
+
+def _scene(device, boxes, pitch_deg=50.0, roll_deg=0.0, height=0.8, dropout=(0.0, 0.0, 0.0)):
+    """Noise-free rendered scene: (points, normals, world_from_camera) on ``device``."""
+    rot = world_from_camera(math.radians(pitch_deg), math.radians(roll_deg))
+    lo = np.array([b[0] for b in boxes], np.float32).reshape(-1, 3)
+    hi = np.array([b[1] for b in boxes], np.float32).reshape(-1, 3)
+    depth, _ = render_floor_boxes(
+        wp.array(lo, dtype=wp.vec3, device=device), wp.array(hi, dtype=wp.vec3, device=device),
+        wp.array(np.full((len(boxes), 3), 100.0, np.float32).reshape(-1, 3), dtype=wp.vec3, device=device),
+        wp.vec4(*K), wp.mat33(*rot.astype(np.float32).ravel()), wp.vec3(0.0, 0.0, height), shape=SHAPE,
+        floor_color=wp.vec3(150.0, 150.0, 150.0), dropout=wp.vec3(*dropout), noise_coeff=0.0, depth_scale=0.0005,
+        max_range=4.0, seed=0)
+    points = points_from_depth(depth, 0.0005, wp.vec4(*K), wp.zeros(5, dtype=wp.float32, device=device), max_range=4.0)
+    return points, normals_from_points(points, stride=2), rot
+
+
+def _detect(points, normals, buffers):
+    return detect_planes(points, normals, buffers, normal_angle=math.radians(12), inlier_angle=math.radians(45),
+                         inlier_distance=0.01, inlier_distance_per_sq_range=0.0, min_plane_pixels=500,
+                         offset_bin_size=0.02, merge_distance=0.04, fit_range=3.0, refit_iterations=2)
+
+
+def _angle_deg(a, b):
+    return math.degrees(math.acos(min(1.0, abs(float(np.dot(a, b))))))
+
+
+def test_detect_planes_floor_box_top_and_wall(device):
+    """Find floor, a box top 15 cm above it and a wall, each within 0.5 deg and 5 mm, and label them."""
+    boxes = [((0.7, -0.4, 0.0), (1.3, 0.4, 0.15)),     # wide low box: its top is parallel to the floor
+             ((1.8, -3.0, 0.0), (2.0, 3.0, 2.0))]      # a wall across the path
+    points, normals, rot = _scene(device, boxes)
+    b = _detect(points, normals, PlaneBuffers(SHAPE, device))
+    count = int(b.count.numpy()[0])
+    n, d, support = b.normals.numpy()[:count], b.offsets.numpy()[:count], b.support.numpy()[:count]
+    up = rot.T @ np.array([0.0, 0.0, 1.0])
+    facing_back = rot.T @ np.array([-1.0, 0.0, 0.0])  # the wall's face towards the camera
+    expected = [(up, 0.8), (up, 0.8 - 0.15), (facing_back, 1.8)]
+    labels = b.labels.numpy()
+    for normal, offset in expected:
+        match = [k for k in range(count) if _angle_deg(n[k], normal) < 0.5 and abs(d[k] - offset) < 0.005]
+        assert len(match) == 1, (normal, offset, n, d)
+        assert (labels == match[0]).sum() == support[match[0]] > 500
+    assert list(support) == sorted(support, reverse=True)
+
+
+def test_detect_planes_separates_stair_treads(device):
+    """Keep parallel treads 12 cm apart as separate planes, not one."""
+    boxes = [((0.8, -1.0, 0.0), (3.0, 1.0, 0.12)), ((1.2, -1.0, 0.0), (3.0, 1.0, 0.24))]
+    points, normals, rot = _scene(device, boxes, pitch_deg=40.0)
+    b = _detect(points, normals, PlaneBuffers(SHAPE, device))
+    count = int(b.count.numpy()[0])
+    up = rot.T @ np.array([0.0, 0.0, 1.0])
+    level = sorted(round(float(b.offsets.numpy()[k]), 3) for k in range(count)
+                   if _angle_deg(b.normals.numpy()[k], up) < 1.0)
+    np.testing.assert_allclose(level, [0.8 - 0.24, 0.8 - 0.12, 0.8], atol=0.005)
+
+
+def test_edge_no_valid_points(device):
+    """Report no planes for an image without depth."""
+    nan = wp.full(SHAPE, wp.vec3(float("nan")), dtype=wp.vec3, device=device)
+    b = _detect(nan, nan, PlaneBuffers(SHAPE, device))
+    assert int(b.count.numpy()[0]) == 0 and (b.labels.numpy() == -1).all()
+
+
+def _ref_plane_areas(labels, normals, offsets, k):
+    fx, fy, cx, cy = k
+    v, u = np.indices(labels.shape)
+    rays = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones(labels.shape)], -1)
+    out = np.zeros(len(offsets))
+    for p in range(len(offsets)):
+        c = np.abs(rays[labels == p] @ normals[p])
+        out[p] = np.sum(offsets[p] ** 2 / (fx * fy * c**3))
+    return out
+
+
+def test_plane_areas_match_numpy_and_geometry(device):
+    """Give a fronto-parallel plane filling the image its true area (W d / fx) (H d / fy)."""
+    labels = np.zeros(SHAPE, np.int32)
+    labels[:, 200:] = 1
+    labels[:10] = -1
+    normals = np.array([[0, 0, -1.0], [0.0, -0.6, -0.8]], np.float32)
+    offsets = np.array([1.5, 0.9], np.float32)
+    got = plane_areas(wp.array(labels, device=device), wp.array(normals, dtype=wp.vec3, device=device),
+                      wp.array(offsets, device=device), wp.vec4(*K)).numpy()
+    # float32 atomic sums over ~50k pixels: 1e-3
+    np.testing.assert_allclose(got, _ref_plane_areas(labels, normals.astype(np.float64), offsets.astype(np.float64), K),
+                               rtol=1e-3)
+    full = plane_areas(wp.zeros(SHAPE, dtype=wp.int32, device=device), wp.array(normals[:1], dtype=wp.vec3, device=device),
+                       wp.array(offsets[:1], device=device), wp.vec4(*K)).numpy()[0]
+    np.testing.assert_allclose(full, (SHAPE[1] * 1.5 / K[0]) * (SHAPE[0] * 1.5 / K[1]), rtol=1e-3)
+
+
+def _ref_select_ground(normals, support, up, max_angle, tie_angle):
+    angles = np.degrees(np.arccos(np.clip(normals @ up, -1, 1)))
+    ok = angles <= max_angle
+    if not ok.any():
+        return -1
+    best = np.min(angles[ok])
+    near = ok & (angles <= best + tie_angle)
+    return int(np.flatnonzero(near)[np.argmax(support[near])])
+
+
+@pytest.mark.parametrize("tilt_deg, tie_deg", [(0.0, 5.0), (3.0, 5.0), (3.0, 1.0), (40.0, 5.0)])
+def test_select_ground_matches_numpy(device, tilt_deg, tie_deg):
+    """Pick the most level plane within 30 deg, ties within the tolerance going to the larger one."""
+    up = np.array([0.0, -math.cos(math.radians(tilt_deg)), -math.sin(math.radians(tilt_deg))])
+    normals = np.array([[0.0, -1.0, 0.0], [0.0, -0.999, -0.0436], [1.0, 0.0, 0.0], [0.0, -0.9, -0.436]])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    support = np.array([500, 900, 3000, 100], np.int32)
+    got = select_ground(wp.array(normals.astype(np.float32), dtype=wp.vec3, device=device),
+                        wp.zeros(4, dtype=wp.float32, device=device), wp.array(support, device=device),
+                        wp.array([4], dtype=wp.int32, device=device), wp.vec3(*up.astype(np.float32)),
+                        max_angle=math.radians(30.0), tie_angle=math.radians(tie_deg)).numpy()[0]
+    assert got == _ref_select_ground(normals, support, up, 30.0, tie_deg)
+
+
+def _candidates(device, boxes, dropout=(0.0, 0.0, 0.0), self_zone=0.2, min_cell_pixels=3, **scene):
+    points, normals, rot = _scene(device, boxes, dropout=dropout, **scene)
+    planes = _detect(points, normals, PlaneBuffers(SHAPE, device))
+    up = rot.T @ np.array([0.0, 0.0, 1.0])
+    ground = select_ground(planes.normals, planes.offsets, planes.support, planes.count,
+                           wp.vec3(*up.astype(np.float32)), max_angle=math.radians(30), tie_angle=math.radians(5))
+    b = candidate_regions(planes.labels, points, ground, planes.normals, planes.offsets, wp.vec4(*K),
+                          CandidateBuffers(SHAPE, device, grid_shape=(120, 160)), self_zone=self_zone,
+                          max_range=4.0, cell_size=0.025, min_cell_pixels=min_cell_pixels)
+    return planes, b, int(ground.numpy()[0])
+
+
+def _ref_candidate_mask(labels, ground, forward, self_zone):
+    g = labels == ground
+    h, w = labels.shape
+    rows = [np.flatnonzero(r) for r in g]
+    lo = np.array([r.min() if r.size else 1 << 30 for r in rows])
+    hi = np.array([r.max() if r.size else -1 for r in rows])
+    cols = [np.flatnonzero(c) for c in g.T]
+    col_hi = np.array([c.max() if c.size else -1 for c in cols])
+    v, u = np.indices((h, w))
+    enclosed = ((lo[:, None] < u) & (u < hi[:, None])) | (v < col_hi[None, :])
+    return enclosed & ~g & ~np.isnan(forward) & (np.nan_to_num(forward, nan=-1) >= self_zone)
+
+
+def test_candidate_mask_matches_numpy(device):
+    """Select non-ground pixels enclosed in their row or above ground in their column, as NumPy does."""
+    planes, b, g = _candidates(device, [((0.6, -0.1, 0.0), (0.8, 0.1, 0.1))], dropout=(0.45, 0.2, 0.05))
+    want = _ref_candidate_mask(planes.labels.numpy(), g, b.forward.numpy(), 0.2)
+    np.testing.assert_array_equal(b.raw_mask.numpy().astype(bool), want)
+    mask = b.mask.numpy().astype(bool)
+    assert (mask <= want).all()  # the opening only removes pixels
+
+
+def test_candidate_regions_box_and_dropout(device):
+    """Make one region per box and one for the dropout, with NumPy-equal pixel counts and boxes."""
+    boxes = [((0.6, -0.15, 0.0), (0.8, 0.15, 0.1)), ((1.0, 0.1, 0.0), (1.15, 0.3, 0.2))]
+    planes, b, g = _candidates(device, boxes, dropout=(0.45, -0.25, 0.05))
+    labels = b.labels.numpy()
+    count = int(b.count.numpy()[0])
+    forward = b.forward.numpy()
+    big = [r for r in range(count) if (labels == r).sum() > 100]
+    nearest = sorted(round(float(np.nanmin(forward[labels == r])), 2) for r in big)
+    # dropout edge at 0.40 m, box fronts at 0.60 and 1.00 m
+    np.testing.assert_allclose(nearest, [0.40, 0.60, 1.00], atol=0.02)
+    for r in big:
+        sel = labels == r
+        v, u = np.nonzero(sel)
+        assert b.pixel_count.numpy()[r] == sel.sum()
+        np.testing.assert_array_equal(b.bbox.numpy()[r], [u.min(), v.min(), u.max(), v.max()])
+        np.testing.assert_allclose(b.centroid_sum.numpy()[r], [u.sum(), v.sum()], rtol=1e-5)
+        np.testing.assert_allclose(b.area.numpy()[r], b.footprint.numpy()[sel].sum(), rtol=1e-4)
+        np.testing.assert_allclose(b.min_forward.numpy()[r], np.nanmin(forward[sel]), rtol=1e-6)
+
+
+def test_edge_far_border_and_no_ground(device):
+    """Flag a box running off the far border, and give no candidates without a ground plane."""
+    planes, b, g = _candidates(device, [((1.1, -0.2, 0.0), (3.0, 0.2, 0.3))], pitch_deg=60.0)
+    labels = b.labels.numpy()
+    far = [r for r in range(int(b.count.numpy()[0])) if (labels == r).sum() > 100]
+    assert any(b.border.numpy()[r] & int(BORDER_TOP) for r in far)
+    b.ground.fill_(-1)
+    candidate_regions(planes.labels, wp.zeros(SHAPE, dtype=wp.vec3, device=device), b.ground, planes.normals,
+                      planes.offsets, wp.vec4(*K), b, self_zone=0.2, max_range=4.0, cell_size=0.025, min_cell_pixels=3)
+    assert b.mask.numpy().sum() == 0 and int(b.count.numpy()[0]) == 0
+
+
+def test_exception():
+    """Reject buffers made for another image size."""
+    p = wp.zeros(SHAPE, dtype=wp.vec3, device="cpu")
+    with pytest.raises(KernelError, match="buffers"):
+        _detect(p, p, PlaneBuffers((10, 10), "cpu"))
