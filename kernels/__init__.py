@@ -16,7 +16,7 @@ from .pointcloud import Distortion, points_from_depth
 from .reduce import bin_indices, color_bin_indices, label_histograms, label_stats
 from .regions import BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_TOP, hole_regions, label_regions
 from .render import render_floor_boxes
-from .segmentation import PlaneBuffers, detect_planes, plane_areas
+from .segmentation import PlaneBuffers, detect_planes, plane_coverage
 
 __all__ = [
     "BORDER_BOTTOM",
@@ -48,7 +48,7 @@ __all__ = [
     "label_stats",
     "normalize_color",
     "normals_from_points",
-    "plane_areas",
+    "plane_coverage",
     "points_from_depth",
     "render_floor_boxes",
     "select_ground",

@@ -6,8 +6,8 @@ or ground lies below it in its column (it stands on the ground, possibly running
 border). Candidate pixels are grouped into objects in a top view of the ground: each pixel drops
 onto a grid cell below its point (or, where depth is missing, where its ray meets the ground),
 cells holding enough pixels form connected regions, and each pixel takes its cell's region. So a
-bin in front of a wall of boxes is its own region even where filtered depth smooths the edge
-between them, and a depth dropout covers the ground patch it hides.
+bin in front of a wall of boxes is its own region where there is floor between them, and a depth
+dropout covers the ground patch it hides.
 """
 
 import math
@@ -91,8 +91,22 @@ def _ground_extents_kernel(labels: wp.array2d[wp.int32], ground: wp.array[wp.int
 
 
 @wp.kernel
+def _ground_axes_kernel(ground: wp.array[wp.int32], plane_normals: wp.array[wp.vec3],
+                        axes_out: wp.array[wp.vec3]):
+    # one thread: the gait-frame axes in the optical frame (up, forward, left), once per frame
+    g = ground[0]
+    if g < 0:
+        return
+    up = plane_normals[g]
+    forward = wp.normalize(wp.vec3(0.0, 0.0, 1.0) - up * up[2])
+    axes_out[0] = up
+    axes_out[1] = forward
+    axes_out[2] = wp.cross(up, forward)
+
+
+@wp.kernel
 def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.vec3], ground: wp.array[wp.int32],
-                           plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float], k: wp.vec4,
+                           plane_offsets: wp.array[float], axes: wp.array[wp.vec3], k: wp.vec4,
                            row_lo: wp.array[wp.int32], row_hi: wp.array[wp.int32], col_hi: wp.array[wp.int32],
                            self_zone: float, max_range: float, mask_out: wp.array2d[wp.uint8],
                            forward_out: wp.array2d[float], lateral_out: wp.array2d[float],
@@ -103,28 +117,24 @@ def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.v
     lateral_out[i, j] = NAN
     footprint_out[i, j] = 0.0
     g = ground[0]
-    if g < 0:
+    if g < 0 or labels[i, j] == g:  # ground pixels need no position: only candidates are placed
         return
-    n = plane_normals[g]
+    up = axes[0]
     d = plane_offsets[g]
     ray = wp.vec3((float(j) - k[2]) / k[0], (float(i) - k[3]) / k[1], 1.0)
-    along = wp.dot(n, ray)
-    forward_axis = wp.normalize(wp.vec3(0.0, 0.0, 1.0) - n * n[2])
-    left_axis = wp.cross(n, forward_axis)
+    along = wp.dot(up, ray)
     if along < 0.0:
         # where this pixel's ray meets the ground, and the ground area the pixel covers there:
         # dA = d^2 / (fx fy |n . r|^3) for the unnormalised ray r = (x, y, 1)
         t = -d / along
         if t < max_range:
             footprint_out[i, j] = d * d / (k[0] * k[1] * (-along) * along * along)
-            forward_out[i, j] = wp.dot(forward_axis, ray * t)
-            lateral_out[i, j] = wp.dot(left_axis, ray * t)
+            forward_out[i, j] = wp.dot(axes[1], ray) * t
+            lateral_out[i, j] = wp.dot(axes[2], ray) * t
     p = points[i, j]
     if not wp.isnan(p[2]):
-        forward_out[i, j] = wp.dot(forward_axis, p)
-        lateral_out[i, j] = wp.dot(left_axis, p)
-    if labels[i, j] == g:
-        return
+        forward_out[i, j] = wp.dot(axes[1], p)
+        lateral_out[i, j] = wp.dot(axes[2], p)
     f = forward_out[i, j]
     if wp.isnan(f) or f < self_zone:  # nothing to place on the ground, or the user's own feet
         return
@@ -134,48 +144,38 @@ def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.v
         mask_out[i, j] = wp.uint8(1)
 
 
-@wp.kernel
-def _erode_kernel(mask: wp.array2d[wp.uint8], mask_out: wp.array2d[wp.uint8]):
-    i, j = wp.tid()
-    keep = mask[i, j] != wp.uint8(0)
-    for di in range(-1, 2):
-        for dj in range(-1, 2):
-            ii = wp.clamp(i + di, 0, mask.shape[0] - 1)
-            jj = wp.clamp(j + dj, 0, mask.shape[1] - 1)
-            if mask[ii, jj] == wp.uint8(0):
-                keep = False
-    mask_out[i, j] = wp.uint8(1) if keep else wp.uint8(0)
-
-
-@wp.kernel
-def _dilate_within_kernel(mask: wp.array2d[wp.uint8], allowed: wp.array2d[wp.uint8], mask_out: wp.array2d[wp.uint8]):
-    i, j = wp.tid()
-    hit = False
-    for di in range(-1, 2):
-        for dj in range(-1, 2):
-            ii = wp.clamp(i + di, 0, mask.shape[0] - 1)
-            jj = wp.clamp(j + dj, 0, mask.shape[1] - 1)
-            if mask[ii, jj] != wp.uint8(0):
-                hit = True
-    mask_out[i, j] = wp.uint8(1) if hit and allowed[i, j] != wp.uint8(0) else wp.uint8(0)
-
-
 @wp.func
 def _cell(forward: float, lateral: float, cell_size: float, rows: int, cols: int) -> wp.vec2i:
     """Top-view cell (row = forward, col = lateral from the right edge), or (-1, -1) outside the grid."""
+    if wp.isnan(forward) or wp.isnan(lateral):
+        return wp.vec2i(-1, -1)
     r = int(wp.floor(forward / cell_size))
     c = int(wp.floor(lateral / cell_size)) + cols / 2
-    if wp.isnan(forward) or wp.isnan(lateral) or r < 0 or r >= rows or c < 0 or c >= cols:
+    if r < 0 or r >= rows or c < 0 or c >= cols:
         return wp.vec2i(-1, -1)
     return wp.vec2i(r, c)
 
 
 @wp.kernel
-def _grid_count_kernel(mask: wp.array2d[wp.uint8], forward: wp.array2d[float], lateral: wp.array2d[float],
-                       cell_size: float, grid_out: wp.array2d[wp.int32]):
+def _despeckle_count_kernel(raw: wp.array2d[wp.uint8], forward: wp.array2d[float], lateral: wp.array2d[float],
+                            min_neighbours: int, cell_size: float, mask_out: wp.array2d[wp.uint8],
+                            grid_out: wp.array2d[wp.int32]):
     i, j = wp.tid()
-    if mask[i, j] == wp.uint8(0):
+    mask_out[i, j] = wp.uint8(0)
+    if raw[i, j] == wp.uint8(0):
         return
+    # depth noise leaves isolated non-ground pixels in the floor: a candidate needs candidate neighbours
+    neighbours = int(0)
+    for di in range(-1, 2):
+        for dj in range(-1, 2):
+            ii = i + di
+            jj = j + dj
+            if (di != 0 or dj != 0) and ii >= 0 and ii < raw.shape[0] and jj >= 0 and jj < raw.shape[1]:
+                if raw[ii, jj] != wp.uint8(0):
+                    neighbours += 1
+    if neighbours < min_neighbours:
+        return
+    mask_out[i, j] = wp.uint8(1)
     cell = _cell(forward[i, j], lateral[i, j], cell_size, grid_out.shape[0], grid_out.shape[1])
     if cell[0] >= 0:
         wp.atomic_add(grid_out, cell[0], cell[1], 1)
@@ -185,18 +185,6 @@ def _grid_count_kernel(mask: wp.array2d[wp.uint8], forward: wp.array2d[float], l
 def _grid_occupied_kernel(grid: wp.array2d[wp.int32], min_pixels: int, occupied_out: wp.array2d[wp.uint8]):
     r, c = wp.tid()
     occupied_out[r, c] = wp.uint8(1) if grid[r, c] >= min_pixels else wp.uint8(0)
-
-
-@wp.kernel
-def _pixel_regions_kernel(mask: wp.array2d[wp.uint8], forward: wp.array2d[float], lateral: wp.array2d[float],
-                          cell_size: float, grid_labels: wp.array2d[wp.int32], labels_out: wp.array2d[wp.int32]):
-    i, j = wp.tid()
-    labels_out[i, j] = -1
-    if mask[i, j] == wp.uint8(0):
-        return
-    cell = _cell(forward[i, j], lateral[i, j], cell_size, grid_labels.shape[0], grid_labels.shape[1])
-    if cell[0] >= 0:
-        labels_out[i, j] = grid_labels[cell[0], cell[1]]
 
 
 class CandidateBuffers:
@@ -217,18 +205,18 @@ class CandidateBuffers:
         self.device = wp.get_device(device)
         self.max_regions = max_regions
         self.ground = wp.zeros(1, dtype=wp.int32, device=device)
+        self.axes = wp.zeros(3, dtype=wp.vec3, device=device)
         self.row_lo = wp.zeros(h, dtype=wp.int32, device=device)
         self.row_hi = wp.zeros(h, dtype=wp.int32, device=device)
         self.col_hi = wp.zeros(w, dtype=wp.int32, device=device)
         self.raw_mask = wp.zeros(shape, dtype=wp.uint8, device=device)
-        self.eroded = wp.zeros(shape, dtype=wp.uint8, device=device)
         self.mask = wp.zeros(shape, dtype=wp.uint8, device=device)
         self.forward = wp.zeros(shape, dtype=wp.float32, device=device)
         self.lateral = wp.zeros(shape, dtype=wp.float32, device=device)
+        self.footprint = wp.zeros(shape, dtype=wp.float32, device=device)
         self.grid = wp.zeros(grid_shape, dtype=wp.int32, device=device)
         self.grid_occupied = wp.zeros(grid_shape, dtype=wp.uint8, device=device)
         self.grid_labels = wp.zeros(grid_shape, dtype=wp.int32, device=device)
-        self.footprint = wp.zeros(shape, dtype=wp.float32, device=device)
         self.labels = wp.zeros(shape, dtype=wp.int32, device=device)
         self.count = wp.zeros(1, dtype=wp.int32, device=device)
         self.scratch = tuple(wp.zeros(grid_shape[0] * grid_shape[1], dtype=wp.int32, device=device) for _ in range(3))
@@ -257,12 +245,20 @@ def _init_region_props_kernel(pixel_count: wp.array[wp.int32], bbox: wp.array2d[
 
 
 @wp.kernel
-def _region_props_kernel(labels: wp.array2d[wp.int32], footprint: wp.array2d[float], forward: wp.array2d[float],
-                         pixel_count: wp.array[wp.int32], bbox: wp.array2d[wp.int32],
-                         centroid_sum: wp.array[wp.vec2], area: wp.array[float], min_forward: wp.array[float],
-                         border: wp.array[wp.int32]):
+def _region_labels_props_kernel(mask: wp.array2d[wp.uint8], forward: wp.array2d[float], lateral: wp.array2d[float],
+                                footprint: wp.array2d[float], cell_size: float, grid_labels: wp.array2d[wp.int32],
+                                labels_out: wp.array2d[wp.int32], pixel_count: wp.array[wp.int32],
+                                bbox: wp.array2d[wp.int32], centroid_sum: wp.array[wp.vec2], area: wp.array[float],
+                                min_forward: wp.array[float], border: wp.array[wp.int32]):
     i, j = wp.tid()
-    r = labels[i, j]
+    labels_out[i, j] = -1
+    if mask[i, j] == wp.uint8(0):
+        return
+    cell = _cell(forward[i, j], lateral[i, j], cell_size, grid_labels.shape[0], grid_labels.shape[1])
+    if cell[0] < 0:
+        return
+    r = grid_labels[cell[0], cell[1]]
+    labels_out[i, j] = r
     if r < 0 or r >= pixel_count.shape[0]:
         return
     wp.atomic_add(pixel_count, r, 1)
@@ -272,17 +268,15 @@ def _region_props_kernel(labels: wp.array2d[wp.int32], footprint: wp.array2d[flo
     wp.atomic_max(bbox, r, 3, i)
     wp.atomic_add(centroid_sum, r, wp.vec2(float(j), float(i)))
     wp.atomic_add(area, r, footprint[i, j])
-    f = forward[i, j]
-    if not wp.isnan(f):
-        wp.atomic_min(min_forward, r, f)
+    wp.atomic_min(min_forward, r, forward[i, j])
     flag = int(0)
     if i == 0:
         flag = flag | BORDER_TOP
-    if i == labels.shape[0] - 1:
+    if i == mask.shape[0] - 1:
         flag = flag | BORDER_BOTTOM
     if j == 0:
         flag = flag | BORDER_LEFT
-    if j == labels.shape[1] - 1:
+    if j == mask.shape[1] - 1:
         flag = flag | BORDER_RIGHT
     if flag != 0:
         wp.atomic_or(border, r, flag)
@@ -301,6 +295,7 @@ def candidate_regions(
     max_range: float,
     cell_size: float,
     min_cell_pixels: int,
+    min_neighbours: int = 3,
 ) -> CandidateBuffers:
     """Candidate mask, its regions and per-region properties, for the ground plane ``ground[0]``.
 
@@ -317,14 +312,16 @@ def candidate_regions(
         cell_size: Side of a top-view grid cell [m].
         min_cell_pixels: Cells with fewer candidate pixels are empty: stray points between two
             objects do not join them.
+        min_neighbours: A candidate pixel needs this many of its 8 neighbours to be candidates too.
 
     Returns:
-        ``buffers`` filled on the device: ``mask`` (candidate pixels after a 3x3 opening), ``labels``/``count`` (regions of the top-view
-        grid in raster order, -1 for pixels in sparse cells), ``forward``/``lateral`` (gait-frame
-        position of each pixel's point, or of its ray's ground point, [m]),
-        ``footprint`` (ground area per pixel [m^2]), and for the first ``max_regions`` regions
-        ``pixel_count``, ``bbox`` (u0, v0, u1, v1) [px], ``centroid_sum`` [px], ``area`` [m^2],
-        ``min_forward`` [m] and ``border`` bits.
+        ``buffers`` filled on the device: ``raw_mask`` and ``mask`` (candidate pixels before and after
+        despeckling), ``labels``/``count`` (regions of the top-view grid in raster order, -1 for
+        pixels in sparse cells), ``forward``/``lateral`` (gait-frame position of each non-ground
+        pixel's point, or of its ray's ground point, [m]; NaN on the ground), ``footprint`` (ground
+        area per non-ground pixel [m^2]), and for the
+        first ``max_regions`` regions ``pixel_count``, ``bbox`` (u0, v0, u1, v1) [px],
+        ``centroid_sum`` [px], ``area`` [m^2], ``min_forward`` [m] and ``border`` bits.
     """
     dims: dict[str, int] = {}
     check_array("plane_labels", plane_labels, shape=("H", "W"), dtype=wp.int32, bindings=dims)
@@ -332,30 +329,28 @@ def candidate_regions(
     check_array("points", points, shape=("H", "W"), dtype=wp.vec3, device=device, bindings=dims)
     check_array("ground", ground, shape=(1,), dtype=wp.int32, device=device)
     b = buffers
+    shape = plane_labels.shape
     b.row_lo.fill_(1 << 30)
     b.row_hi.fill_(-1)
     b.col_hi.fill_(-1)
-    wp.launch(_ground_extents_kernel, dim=plane_labels.shape, inputs=[plane_labels, ground],
+    b.grid.zero_()
+    wp.launch(_ground_extents_kernel, dim=shape, inputs=[plane_labels, ground],
               outputs=[b.row_lo, b.row_hi, b.col_hi], device=device)
-    wp.launch(_candidate_mask_kernel, dim=plane_labels.shape,
-              inputs=[plane_labels, points, ground, plane_normals, plane_offsets, k, b.row_lo, b.row_hi, b.col_hi,
+    wp.launch(_ground_axes_kernel, dim=1, inputs=[ground, plane_normals], outputs=[b.axes], device=device)
+    wp.launch(_candidate_mask_kernel, dim=shape,
+              inputs=[plane_labels, points, ground, plane_offsets, b.axes, k, b.row_lo, b.row_hi, b.col_hi,
                       float(self_zone), float(max_range)],
               outputs=[b.raw_mask, b.forward, b.lateral, b.footprint], device=device)
-    # a 3x3 opening removes the one- and two-pixel speckle that depth noise leaves in the ground
-    wp.launch(_erode_kernel, dim=plane_labels.shape, inputs=[b.raw_mask], outputs=[b.eroded], device=device)
-    wp.launch(_dilate_within_kernel, dim=plane_labels.shape, inputs=[b.eroded, b.raw_mask], outputs=[b.mask],
-              device=device)
-    b.grid.zero_()
-    wp.launch(_grid_count_kernel, dim=plane_labels.shape, inputs=[b.mask, b.forward, b.lateral, float(cell_size)],
-              outputs=[b.grid], device=device)
+    wp.launch(_despeckle_count_kernel, dim=shape,
+              inputs=[b.raw_mask, b.forward, b.lateral, int(min_neighbours), float(cell_size)],
+              outputs=[b.mask, b.grid], device=device)
     wp.launch(_grid_occupied_kernel, dim=b.grid.shape, inputs=[b.grid, int(min_cell_pixels)],
               outputs=[b.grid_occupied], device=device)
     label_regions(b.grid_occupied, connectivity=8, out=b.grid_labels, count_out=b.count, scratch=b.scratch)
-    wp.launch(_pixel_regions_kernel, dim=plane_labels.shape,
-              inputs=[b.mask, b.forward, b.lateral, float(cell_size), b.grid_labels], outputs=[b.labels],
-              device=device)
     wp.launch(_init_region_props_kernel, dim=b.max_regions, inputs=[],
               outputs=[b.pixel_count, b.bbox, b.centroid_sum, b.area, b.min_forward, b.border], device=device)
-    wp.launch(_region_props_kernel, dim=plane_labels.shape, inputs=[b.labels, b.footprint, b.forward],
-              outputs=[b.pixel_count, b.bbox, b.centroid_sum, b.area, b.min_forward, b.border], device=device)
+    wp.launch(_region_labels_props_kernel, dim=shape,
+              inputs=[b.mask, b.forward, b.lateral, b.footprint, float(cell_size), b.grid_labels],
+              outputs=[b.labels, b.pixel_count, b.bbox, b.centroid_sum, b.area, b.min_forward, b.border],
+              device=device)
     return b

@@ -8,24 +8,30 @@ from ._checks import check_array, output_array
 from .errors import KernelError
 
 
+@wp.func
+def best_plane(p: wp.vec3, n: wp.vec3, plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float],
+               plane_count: int, max_distance: float, distance_per_sq_range: float, min_cos: float) -> int:
+    """Index of the nearest plane that the point p with normal n fits, or -1 (see ``label_planes``)."""
+    best = int(-1)
+    best_distance = max_distance + distance_per_sq_range * p[2] * p[2]
+    if not wp.isnan(p[2]) and not wp.isnan(n[2]):
+        for k in range(wp.min(plane_count, plane_normals.shape[0])):
+            distance = wp.abs(wp.dot(plane_normals[k], p) + plane_offsets[k])
+            # normals are oriented towards the camera; a plane's normal may point either way
+            if distance <= best_distance and wp.abs(wp.dot(plane_normals[k], n)) >= min_cos:
+                best = k
+                best_distance = distance
+    return best
+
+
 @wp.kernel
 def _label_planes_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3],
                          plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float],
                          plane_count: wp.array[wp.int32], max_distance: float, distance_per_sq_range: float,
                          min_cos: float, labels_out: wp.array2d[wp.int32]):
     i, j = wp.tid()
-    p = points[i, j]
-    n = normals[i, j]
-    best = int(-1)
-    best_distance = max_distance + distance_per_sq_range * p[2] * p[2]
-    if not wp.isnan(p[2]) and not wp.isnan(n[2]):
-        for k in range(wp.min(plane_count[0], plane_normals.shape[0])):
-            distance = wp.abs(wp.dot(plane_normals[k], p) + plane_offsets[k])
-            # normals are oriented towards the camera; a plane's normal may point either way
-            if distance <= best_distance and wp.abs(wp.dot(plane_normals[k], n)) >= min_cos:
-                best = k
-                best_distance = distance
-    labels_out[i, j] = best
+    labels_out[i, j] = best_plane(points[i, j], normals[i, j], plane_normals, plane_offsets, plane_count[0],
+                                  max_distance, distance_per_sq_range, min_cos)
 
 
 def label_planes(

@@ -8,9 +8,10 @@ Steps, each a kernel over pixels or over histogram bins:
    pixels within an angle of each peak;
 3. per dominant normal, a histogram of plane offsets d = -n . p over its pixels; each local maximum
    is a plane candidate (n, d), so parallel planes (floor, step treads, box tops) separate;
-4. the candidates, sorted by support, are labelled per pixel (``label_planes``) and refitted by least
-   squares over their inliers (covariance of the inliers, smallest eigenvector), each point weighted
-   by 1 / z^4, the inverse of a D4xx's depth variance, so the accurate near floor sets the plane.
+4. the candidates, sorted by support, are refitted by least squares over their inliers (covariance
+   of the inliers, smallest eigenvector), each point weighted by 1 / z^4, the inverse of a D4xx's
+   depth variance, so the accurate near floor sets the plane;
+5. every pixel is labelled with the plane it fits (``label_planes``).
 
 Every list is fixed-capacity and lives on the device; nothing returns to the host mid-frame.
 """
@@ -21,7 +22,7 @@ import warp as wp
 
 from ._checks import check_array, output_array
 from .errors import KernelError
-from .planes import label_planes
+from .planes import best_plane, label_planes
 
 NAN = wp.constant(float("nan"))
 
@@ -65,9 +66,11 @@ def _octahedral_normal(x: float, y: float) -> wp.vec3:
 
 
 @wp.kernel
-def _normal_histogram_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3], fit_range: float, bins: int,
-                             hist_out: wp.array2d[wp.int32]):
-    i, j = wp.tid()
+def _normal_histogram_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3], fit_range: float,
+                             stride: int, bins: int, hist_out: wp.array2d[wp.int32]):
+    si, sj = wp.tid()
+    i = si * stride
+    j = sj * stride
     n = normals[i, j]
     if wp.isnan(n[0]) or points[i, j][2] > fit_range:
         return
@@ -116,9 +119,11 @@ def _normal_peaks_kernel(smooth: wp.array2d[wp.int32], min_count: int, peak_norm
 
 @wp.kernel
 def _peak_normal_sums_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3], fit_range: float,
-                             peak_normals: wp.array[wp.vec3], peak_count: wp.array[wp.int32], min_cos: float,
-                             sums_out: wp.array[wp.vec3]):
-    i, j = wp.tid()
+                             stride: int, peak_normals: wp.array[wp.vec3], peak_count: wp.array[wp.int32],
+                             min_cos: float, sums_out: wp.array[wp.vec3]):
+    si, sj = wp.tid()
+    i = si * stride
+    j = sj * stride
     n = normals[i, j]
     if wp.isnan(n[0]) or points[i, j][2] > fit_range:
         return
@@ -144,9 +149,11 @@ def _normalize_peaks_kernel(sums: wp.array[wp.vec3], peak_count: wp.array[wp.int
 
 @wp.kernel
 def _offset_histogram_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3], fit_range: float,
-                             peak_normals: wp.array[wp.vec3], peak_count: wp.array[wp.int32], min_cos: float,
-                             bin_size: float, hist_out: wp.array2d[wp.int32]):
-    i, j = wp.tid()
+                             stride: int, peak_normals: wp.array[wp.vec3], peak_count: wp.array[wp.int32],
+                             min_cos: float, bin_size: float, hist_out: wp.array2d[wp.int32]):
+    si, sj = wp.tid()
+    i = si * stride
+    j = sj * stride
     n = normals[i, j]
     p = points[i, j]
     if wp.isnan(n[0]) or wp.isnan(p[0]) or p[2] > fit_range:
@@ -237,14 +244,21 @@ def _sort_planes_kernel(plane_normals: wp.array[wp.vec3], plane_offsets: wp.arra
 
 
 @wp.kernel
-def _plane_moments_kernel(points: wp.array2d[wp.vec3], labels: wp.array2d[wp.int32], fit_range: float,
-                          plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float],
-                          count_out: wp.array[wp.int32], weight_out: wp.array[float], sum_out: wp.array[wp.vec3],
-                          outer_out: wp.array[wp.mat33]):
-    i, j = wp.tid()
-    k = labels[i, j]
+def _plane_moments_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3], fit_range: float,
+                          stride: int, plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float],
+                          plane_count: wp.array[wp.int32], max_distance: float, distance_per_sq_range: float,
+                          min_cos: float, count_out: wp.array[wp.int32], weight_out: wp.array[float],
+                          sum_out: wp.array[wp.vec3], outer_out: wp.array[wp.mat33]):
+    si, sj = wp.tid()
+    i = si * stride
+    j = sj * stride
     p = points[i, j]
-    if k < 0 or p[2] > fit_range:
+    if wp.isnan(p[2]) or p[2] > fit_range:
+        return
+    # each sample finds its plane here, so refits need no full-resolution labelling
+    k = best_plane(p, normals[i, j], plane_normals, plane_offsets, plane_count[0], max_distance,
+                   distance_per_sq_range, min_cos)
+    if k < 0:
         return
     # D4xx depth noise grows with z^2, so its variance with z^4: weight points by 1 / z^4
     z2 = wp.max(p[2] * p[2], 0.01)
@@ -259,13 +273,13 @@ def _plane_moments_kernel(points: wp.array2d[wp.vec3], labels: wp.array2d[wp.int
 
 @wp.kernel
 def _refit_planes_kernel(count: wp.array[wp.int32], weight: wp.array[float], sums: wp.array[wp.vec3],
-                         outer: wp.array[wp.mat33], plane_count: wp.array[wp.int32],
+                         outer: wp.array[wp.mat33], sample_area: int, plane_count: wp.array[wp.int32],
                          plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float],
                          plane_support: wp.array[wp.int32]):
     k = wp.tid()
     if k >= plane_count[0]:
         return
-    plane_support[k] = count[k]
+    plane_support[k] = count[k] * sample_area
     if count[k] < 3:
         return
     inv = 1.0 / weight[k]
@@ -319,6 +333,7 @@ class PlaneBuffers:
         self.moment_sum = wp.zeros(cap, dtype=wp.vec3, device=device)
         self.moment_outer = wp.zeros(cap, dtype=wp.mat33, device=device)
         self.labels = wp.zeros(shape, dtype=wp.int32, device=device)
+        self.pixel_counts = wp.zeros(cap, dtype=wp.int32, device=device)
         self.areas = wp.zeros(cap, dtype=wp.float32, device=device)
 
 
@@ -336,6 +351,7 @@ def detect_planes(
     merge_distance: float,
     fit_range: float,
     refit_iterations: int = 1,
+    sample_stride: int = 1,
 ) -> PlaneBuffers:
     """Find up to ``buffers.max_planes`` planes and label every pixel with its plane.
 
@@ -357,11 +373,15 @@ def detect_planes(
             better-supported one are the same plane and are dropped.
         fit_range: Only points nearer than this depth [m] find and fit planes; every point is labelled.
         refit_iterations: Least-squares refits, each followed by relabelling.
+        sample_stride: Histograms and fits read every ``sample_stride``-th pixel along each axis (a
+            plane of thousands of pixels is found and fitted as well from a quarter of them);
+            labelling reads every pixel. Supports are then estimates [px].
 
     Returns:
         ``buffers``, filled in on the device: ``normals``/``offsets`` (n . p + d = 0, n towards the
-        camera, so d is the camera's distance to the plane [m]) and ``support`` [px] of the first
-        ``count[0]`` planes sorted by support, and ``labels`` (plane per pixel, -1 none).
+        camera, so d is the camera's distance to the plane [m]) and ``support`` (estimated inliers
+        within ``fit_range`` [px]) of the first ``count[0]`` planes sorted by support, and ``labels``
+        (plane per pixel, -1 none).
     """
     dims: dict[str, int] = {}
     check_array("points", points, shape=("H", "W"), dtype=wp.vec3, bindings=dims)
@@ -370,47 +390,54 @@ def detect_planes(
     if buffers.shape != points.shape or buffers.device != device:
         raise KernelError(f"buffers: expected shape {points.shape} on {device}, got {buffers.shape} on {buffers.device}")
     if not (0.0 < normal_angle < math.pi / 2 and 0.0 < inlier_angle <= math.pi / 2) or min_plane_pixels < 1 \
-            or offset_bin_size <= 0.0:
-        raise KernelError("expected 0 < normal_angle, inlier_angle < pi/2, min_plane_pixels >= 1, offset_bin_size > 0")
+            or offset_bin_size <= 0.0 or sample_stride < 1:
+        raise KernelError("expected 0 < normal_angle, inlier_angle < pi/2, min_plane_pixels >= 1, offset_bin_size > 0, "
+                          "sample_stride >= 1")
     b = buffers
     min_cos = math.cos(normal_angle)
     bins = b.normal_hist.shape[0]
     for arr in (b.normal_hist, b.peak_count, b.peak_sums, b.offset_hist, b.count):
         arr.zero_()
     fit_range = float(fit_range)
-    wp.launch(_normal_histogram_kernel, dim=points.shape, inputs=[points, normals, fit_range, bins],
+    sampled = ((points.shape[0] + sample_stride - 1) // sample_stride, (points.shape[1] + sample_stride - 1) // sample_stride)
+    min_samples = max(1, min_plane_pixels // (sample_stride * sample_stride))
+    wp.launch(_normal_histogram_kernel, dim=sampled, inputs=[points, normals, fit_range, sample_stride, bins],
               outputs=[b.normal_hist], device=device)
     wp.launch(_smooth3_kernel, dim=b.normal_hist.shape, inputs=[b.normal_hist], outputs=[b.normal_smooth], device=device)
-    wp.launch(_normal_peaks_kernel, dim=b.normal_hist.shape, inputs=[b.normal_smooth, int(min_plane_pixels)],
+    wp.launch(_normal_peaks_kernel, dim=b.normal_hist.shape, inputs=[b.normal_smooth, min_samples],
               outputs=[b.peak_normals, b.peak_support, b.peak_count], device=device)
-    wp.launch(_peak_normal_sums_kernel, dim=points.shape,
-              inputs=[points, normals, fit_range, b.peak_normals, b.peak_count, min_cos],
+    wp.launch(_peak_normal_sums_kernel, dim=sampled,
+              inputs=[points, normals, fit_range, sample_stride, b.peak_normals, b.peak_count, min_cos],
               outputs=[b.peak_sums], device=device)
     wp.launch(_normalize_peaks_kernel, dim=b.peak_normals.shape[0], inputs=[b.peak_sums, b.peak_count],
               outputs=[b.peak_normals], device=device)
-    wp.launch(_offset_histogram_kernel, dim=points.shape,
-              inputs=[points, normals, fit_range, b.peak_normals, b.peak_count, min_cos, float(offset_bin_size)],
+    wp.launch(_offset_histogram_kernel, dim=sampled,
+              inputs=[points, normals, fit_range, sample_stride, b.peak_normals, b.peak_count, min_cos,
+                      float(offset_bin_size)],
               outputs=[b.offset_hist], device=device)
     wp.launch(_offset_peaks_kernel, dim=b.offset_hist.shape,
-              inputs=[b.offset_hist, b.peak_normals, b.peak_count, int(min_plane_pixels), float(offset_bin_size)],
+              inputs=[b.offset_hist, b.peak_normals, b.peak_count, min_samples, float(offset_bin_size)],
               outputs=[b.normals, b.offsets, b.support, b.count], device=device)
     wp.launch(_sort_planes_kernel, dim=1,
               inputs=[b.normals, b.offsets, b.support, b.count, b.max_planes, min_cos, float(merge_distance)],
               outputs=[], device=device)
-    _label(points, normals, b, inlier_angle, inlier_distance, inlier_distance_per_sq_range)
+    inlier_cos = math.cos(inlier_angle)
     for _ in range(refit_iterations):
         for arr in (b.moment_count, b.moment_weight, b.moment_sum, b.moment_outer):
             arr.zero_()
-        wp.launch(_plane_moments_kernel, dim=points.shape, inputs=[points, b.labels, fit_range, b.normals, b.offsets],
+        wp.launch(_plane_moments_kernel, dim=sampled,
+                  inputs=[points, normals, fit_range, sample_stride, b.normals, b.offsets, b.count,
+                          float(inlier_distance), float(inlier_distance_per_sq_range), inlier_cos],
                   outputs=[b.moment_count, b.moment_weight, b.moment_sum, b.moment_outer], device=device)
         wp.launch(_refit_planes_kernel, dim=b.normals.shape[0],
-                  inputs=[b.moment_count, b.moment_weight, b.moment_sum, b.moment_outer, b.count],
+                  inputs=[b.moment_count, b.moment_weight, b.moment_sum, b.moment_outer,
+                          sample_stride * sample_stride, b.count],
                   outputs=[b.normals, b.offsets, b.support], device=device)
         # refitted planes that converged onto one surface become duplicates
         wp.launch(_sort_planes_kernel, dim=1,
                   inputs=[b.normals, b.offsets, b.support, b.count, b.max_planes, min_cos, float(merge_distance)],
                   outputs=[], device=device)
-        _label(points, normals, b, inlier_angle, inlier_distance, inlier_distance_per_sq_range)
+    _label(points, normals, b, inlier_angle, inlier_distance, inlier_distance_per_sq_range)
     return b
 
 
@@ -420,12 +447,14 @@ def _label(points, normals, b: PlaneBuffers, inlier_angle, inlier_distance, inli
 
 
 @wp.kernel
-def _plane_areas_kernel(labels: wp.array2d[wp.int32], plane_normals: wp.array[wp.vec3],
-                        plane_offsets: wp.array[float], k: wp.vec4, areas_out: wp.array[float]):
+def _plane_coverage_kernel(labels: wp.array2d[wp.int32], plane_normals: wp.array[wp.vec3],
+                           plane_offsets: wp.array[float], k: wp.vec4, counts_out: wp.array[wp.int32],
+                           areas_out: wp.array[float]):
     i, j = wp.tid()
     p = labels[i, j]
     if p < 0:
         return
+    wp.atomic_add(counts_out, p, 1)
     ray = wp.vec3((float(j) - k[2]) / k[0], (float(i) - k[3]) / k[1], 1.0)
     c = wp.abs(wp.dot(plane_normals[p], ray))
     d = plane_offsets[p]
@@ -434,26 +463,30 @@ def _plane_areas_kernel(labels: wp.array2d[wp.int32], plane_normals: wp.array[wp
         wp.atomic_add(areas_out, p, d * d / (k[0] * k[1] * c * c * c))
 
 
-def plane_areas(labels: wp.array, plane_normals: wp.array, plane_offsets: wp.array, k: wp.vec4, *,
-                out: wp.array | None = None) -> wp.array:
-    """Area of each plane's inlier pixels, measured on the plane.
+def plane_coverage(labels: wp.array, plane_normals: wp.array, plane_offsets: wp.array, k: wp.vec4, *,
+                   counts_out: wp.array | None = None, areas_out: wp.array | None = None) -> tuple[wp.array, wp.array]:
+    """Inlier pixel count and inlier area of each plane, the area measured on the plane.
 
     Args:
         labels: Plane per pixel (-1 none), shape (H, W), int32.
         plane_normals, plane_offsets: Planes n . p + d = 0 [m], shape (P,).
         k: Pinhole intrinsics (fx, fy, cx, cy) [px].
-        out: Buffer, shape (P,), float32; zeroed here.
+        counts_out: Buffer, shape (P,), int32; zeroed here.
+        areas_out: Buffer, shape (P,), float32; zeroed here.
 
     Returns:
-        Areas [m^2], shape (P,), on ``labels.device``. Allocates only when ``out`` is None.
+        (counts [px], areas [m^2]), each shape (P,), on ``labels.device``. Allocates only where no
+        buffer is given.
     """
     check_array("labels", labels, shape=("H", "W"), dtype=wp.int32)
     device = labels.device
     dims: dict[str, int] = {}
     check_array("plane_normals", plane_normals, shape=("P",), dtype=wp.vec3, device=device, bindings=dims)
     check_array("plane_offsets", plane_offsets, shape=("P",), dtype=wp.float32, device=device, bindings=dims)
-    out = output_array("out", out, plane_normals.shape, wp.float32, device)
-    out.zero_()
-    wp.launch(_plane_areas_kernel, dim=labels.shape, inputs=[labels, plane_normals, plane_offsets, k],
-              outputs=[out], device=device)
-    return out
+    counts_out = output_array("counts_out", counts_out, plane_normals.shape, wp.int32, device)
+    areas_out = output_array("areas_out", areas_out, plane_normals.shape, wp.float32, device)
+    counts_out.zero_()
+    areas_out.zero_()
+    wp.launch(_plane_coverage_kernel, dim=labels.shape, inputs=[labels, plane_normals, plane_offsets, k],
+              outputs=[counts_out, areas_out], device=device)
+    return counts_out, areas_out

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
-from exocross.kernels import (CandidateBuffers, PlaneBuffers, candidate_regions, detect_planes, plane_areas,
+from exocross.kernels import (CandidateBuffers, PlaneBuffers, candidate_regions, detect_planes, plane_coverage,
                               select_ground)
 from exocross.kernels import BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_TOP
 
@@ -44,6 +44,9 @@ class GroundConfig:
     2 m and biased beyond); farther points are still labelled with the fitted planes."""
     refit_iterations: int = 2
     """Weighted least-squares refits of every plane on its inliers."""
+    sample_stride: int = 2
+    """Plane finding and fitting read every n-th pixel along each axis (labelling reads all): a
+    quarter of the work at 424x240, with thousands of samples per plane left."""
     max_planes: int = 8
     """Planes kept per frame, by support."""
     max_ground_angle_deg: float = 30.0
@@ -86,6 +89,7 @@ class GroundConfig:
             ("merge_distance_m", self.merge_distance_m >= 0.0),
             ("fit_range_m", self.fit_range_m > 0.0),
             ("refit_iterations", self.refit_iterations >= 0),
+            ("sample_stride", 1 <= self.sample_stride <= 8),
             ("max_planes", 1 <= self.max_planes <= 64),
             ("max_ground_angle_deg", 0.0 < self.max_ground_angle_deg < 90.0),
             ("ground_tie_angle_deg", self.ground_tie_angle_deg >= 0.0),
@@ -199,14 +203,14 @@ class GroundStage:
                       inlier_distance_per_sq_range=c.inlier_distance_per_m2,
                       min_plane_pixels=max(1, int(c.min_plane_fraction * points.shape[0] * points.shape[1])),
                       offset_bin_size=c.offset_bin_m, merge_distance=c.merge_distance_m,
-                      fit_range=c.fit_range_m, refit_iterations=c.refit_iterations)
+                      fit_range=c.fit_range_m, refit_iterations=c.refit_iterations, sample_stride=c.sample_stride)
         b = self.planes
-        plane_areas(b.labels, b.normals, b.offsets, k, out=b.areas)
+        plane_coverage(b.labels, b.normals, b.offsets, k, counts_out=b.pixel_counts, areas_out=b.areas)
         ground = self.candidates.ground
         if up is None:
             ground.fill_(-1)
         else:
-            select_ground(b.normals, b.offsets, b.support, b.count, wp.vec3(*up.astype(np.float32)),
+            select_ground(b.normals, b.offsets, b.pixel_counts, b.count, wp.vec3(*up.astype(np.float32)),
                           max_angle=math.radians(c.max_ground_angle_deg),
                           tie_angle=math.radians(c.ground_tie_angle_deg), out=ground)
         candidate_regions(b.labels, points, ground, b.normals, b.offsets, k, self.candidates,
@@ -218,7 +222,7 @@ class GroundStage:
         c = self.config
         b = self.planes
         count = int(b.count.numpy()[0])
-        normals, offsets, support, areas = (a.numpy()[:count] for a in (b.normals, b.offsets, b.support, b.areas))
+        normals, offsets, support, areas = (a.numpy()[:count] for a in (b.normals, b.offsets, b.pixel_counts, b.areas))
         planes = [Plane(normal=normals[i].astype(np.float64), offset=float(offsets[i]), pixel_count=int(support[i]),
                         area=float(areas[i]), index=i) for i in range(count)]
         if up is None:

@@ -1,4 +1,4 @@
-"""detect_planes, plane_areas, select_ground and candidate_regions against analytic scenes and NumPy."""
+"""detect_planes, plane_coverage, select_ground and candidate_regions against analytic scenes and NumPy."""
 
 import math
 
@@ -7,7 +7,7 @@ import pytest
 import warp as wp
 
 from exocross.kernels import (BORDER_TOP, CandidateBuffers, KernelError, PlaneBuffers, candidate_regions,
-                              detect_planes, plane_areas, points_from_depth, normals_from_points,
+                              detect_planes, plane_coverage, points_from_depth, normals_from_points,
                               render_floor_boxes, select_ground)
 from exocross.pipeline.geometry import world_from_camera
 
@@ -30,22 +30,24 @@ def _scene(device, boxes, pitch_deg=50.0, roll_deg=0.0, height=0.8, dropout=(0.0
     return points, normals_from_points(points, stride=2), rot
 
 
-def _detect(points, normals, buffers):
+def _detect(points, normals, buffers, sample_stride=1):
     return detect_planes(points, normals, buffers, normal_angle=math.radians(12), inlier_angle=math.radians(45),
                          inlier_distance=0.01, inlier_distance_per_sq_range=0.0, min_plane_pixels=500,
-                         offset_bin_size=0.02, merge_distance=0.04, fit_range=3.0, refit_iterations=2)
+                         offset_bin_size=0.02, merge_distance=0.04, fit_range=3.0, refit_iterations=2,
+                         sample_stride=sample_stride)
 
 
 def _angle_deg(a, b):
     return math.degrees(math.acos(min(1.0, abs(float(np.dot(a, b))))))
 
 
-def test_detect_planes_floor_box_top_and_wall(device):
+@pytest.mark.parametrize("sample_stride", [1, 2])
+def test_detect_planes_floor_box_top_and_wall(device, sample_stride):
     """Find floor, a box top 15 cm above it and a wall, each within 0.5 deg and 5 mm, and label them."""
     boxes = [((0.7, -0.4, 0.0), (1.3, 0.4, 0.15)),     # wide low box: its top is parallel to the floor
              ((1.8, -3.0, 0.0), (2.0, 3.0, 2.0))]      # a wall across the path
     points, normals, rot = _scene(device, boxes)
-    b = _detect(points, normals, PlaneBuffers(SHAPE, device))
+    b = _detect(points, normals, PlaneBuffers(SHAPE, device), sample_stride)
     count = int(b.count.numpy()[0])
     n, d, support = b.normals.numpy()[:count], b.offsets.numpy()[:count], b.support.numpy()[:count]
     up = rot.T @ np.array([0.0, 0.0, 1.0])
@@ -55,8 +57,9 @@ def test_detect_planes_floor_box_top_and_wall(device):
     for normal, offset in expected:
         match = [k for k in range(count) if _angle_deg(n[k], normal) < 0.5 and abs(d[k] - offset) < 0.005]
         assert len(match) == 1, (normal, offset, n, d)
-        assert (labels == match[0]).sum() == support[match[0]] > 500
-    assert list(support) == sorted(support, reverse=True)
+        # support estimates the inliers from every sample_stride-th pixel
+        assert abs((labels == match[0]).sum() - support[match[0]]) < 0.05 * support[match[0]] + 50
+        assert support[match[0]] > 500
 
 
 def test_detect_planes_separates_stair_treads(device):
@@ -78,7 +81,7 @@ def test_edge_no_valid_points(device):
     assert int(b.count.numpy()[0]) == 0 and (b.labels.numpy() == -1).all()
 
 
-def _ref_plane_areas(labels, normals, offsets, k):
+def _ref_plane_coverage_areas(labels, normals, offsets, k):
     fx, fy, cx, cy = k
     v, u = np.indices(labels.shape)
     rays = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones(labels.shape)], -1)
@@ -89,20 +92,23 @@ def _ref_plane_areas(labels, normals, offsets, k):
     return out
 
 
-def test_plane_areas_match_numpy_and_geometry(device):
-    """Give a fronto-parallel plane filling the image its true area (W d / fx) (H d / fy)."""
+def test_plane_coverage_matches_numpy_and_geometry(device):
+    """Count inliers, and give a fronto-parallel plane filling the image its true area (W d / fx) (H d / fy)."""
     labels = np.zeros(SHAPE, np.int32)
     labels[:, 200:] = 1
     labels[:10] = -1
     normals = np.array([[0, 0, -1.0], [0.0, -0.6, -0.8]], np.float32)
     offsets = np.array([1.5, 0.9], np.float32)
-    got = plane_areas(wp.array(labels, device=device), wp.array(normals, dtype=wp.vec3, device=device),
-                      wp.array(offsets, device=device), wp.vec4(*K)).numpy()
+    counts, areas = plane_coverage(wp.array(labels, device=device), wp.array(normals, dtype=wp.vec3, device=device),
+                                   wp.array(offsets, device=device), wp.vec4(*K))
+    np.testing.assert_array_equal(counts.numpy(), [(labels == 0).sum(), (labels == 1).sum()])
+    got = areas.numpy()
     # float32 atomic sums over ~50k pixels: 1e-3
-    np.testing.assert_allclose(got, _ref_plane_areas(labels, normals.astype(np.float64), offsets.astype(np.float64), K),
+    np.testing.assert_allclose(got, _ref_plane_coverage_areas(labels, normals.astype(np.float64), offsets.astype(np.float64), K),
                                rtol=1e-3)
-    full = plane_areas(wp.zeros(SHAPE, dtype=wp.int32, device=device), wp.array(normals[:1], dtype=wp.vec3, device=device),
-                       wp.array(offsets[:1], device=device), wp.vec4(*K)).numpy()[0]
+    full = plane_coverage(wp.zeros(SHAPE, dtype=wp.int32, device=device),
+                          wp.array(normals[:1], dtype=wp.vec3, device=device), wp.array(offsets[:1], device=device),
+                          wp.vec4(*K))[1].numpy()[0]
     np.testing.assert_allclose(full, (SHAPE[1] * 1.5 / K[0]) * (SHAPE[0] * 1.5 / K[1]), rtol=1e-3)
 
 
