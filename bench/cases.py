@@ -60,6 +60,24 @@ def make_cases(width: int, height: int, device: str) -> list[Case]:
     hist = wp.zeros((region_count, 18), dtype=wp.int32, device=device)
     stats = (wp.empty(region_count, dtype=wp.int32, device=device),
              *(wp.empty(region_count, dtype=wp.float32, device=device) for _ in range(4)))
+    plane_buffers = K.PlaneBuffers(shape, device)
+    candidate_buffers = K.CandidateBuffers(shape, device)
+
+    def detect():
+        return K.detect_planes(points, normals, plane_buffers, normal_angle=0.21, inlier_angle=0.79,
+                               inlier_distance=0.02, inlier_distance_per_sq_range=0.01,
+                               min_plane_pixels=shape[0] * shape[1] // 100, offset_bin_size=0.02,
+                               merge_distance=0.04, fit_range=2.0, refit_iterations=2, sample_stride=2)
+
+    detect()
+    ground = K.select_ground(plane_buffers.normals, plane_buffers.offsets, plane_buffers.support,
+                             plane_buffers.count, wp.vec3(*up), max_angle=0.52, tie_angle=0.09)
+
+    def candidates():
+        return K.candidate_regions(plane_buffers.labels, points, ground, plane_buffers.normals, plane_buffers.offsets,
+                                   k, candidate_buffers, self_zone=0.2, max_range=3.0, cell_size=0.025,
+                                   min_cell_pixels=3)
+
     buffers = {name: wp.empty_like(arr) for name, arr in
                [("points", points), ("normals", normals), ("smooth", normals), ("gx", gx), ("gy", gy),
                 ("o", orientation), ("a", normal_angle), ("gait", points), ("d", z), ("h", z),
@@ -106,4 +124,6 @@ def make_cases(width: int, height: int, device: str) -> list[Case]:
         Case("label_stats", lambda: K.label_stats(hole_labels, z, label_count=region_count, out=stats), None),
         Case("normalize_color", lambda: K.normalize_color(color_u8, out=buffers["color"]), None),
         Case("l0_smooth", lambda: K.l0_smooth(color, out=buffers["l0"]), None),
+        Case("detect_planes", detect, None),
+        Case("candidate_regions", candidates, None),
     ]
