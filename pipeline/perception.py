@@ -28,16 +28,17 @@ class PerceptionConfig:
     max_range_m: float = 3.0
     """Depth beyond this is invalid [m]: D4xx error grows with range squared (about 4 cm at 3 m), and
     stepping needs the first 1.5 m."""
-    normal_stride_px: int = 3
-    """Neighbour distance of the normal estimate [px]: wide enough that D4xx depth noise (about
-    4 mm at 1 m) does not swamp the depth change between the neighbours."""
+    normal_stride_px: int | None = None
+    """Neighbour distance of the normal estimate [px]; None scales it with the focal length,
+    max(2, round(fx / 85)) (3 at 424x240, 5 at 640x480, 7 at 1024x768 for a D435), so D4xx depth
+    noise (about 4 mm at 1 m) tilts normals equally at every resolution."""
     ground: GroundConfig = field(default_factory=GroundConfig)
     """Planes, ground selection and obstacle candidates."""
 
     def __post_init__(self):
         if not 0.1 < self.max_range_m <= 20.0:
             raise ConfigError(f"max_range_m: expected 0.1 < value <= 20 m, got {self.max_range_m}")
-        if not 1 <= self.normal_stride_px <= 16:
+        if self.normal_stride_px is not None and not 1 <= self.normal_stride_px <= 16:
             raise ConfigError(f"normal_stride_px: expected 1..16, got {self.normal_stride_px}")
 
     @classmethod
@@ -108,6 +109,7 @@ class Perception:
         self._coeffs = wp.array(np.asarray(intrinsics.coeffs, np.float32), device=self.device)
         self._k = wp.vec4(intrinsics.fx, intrinsics.fy, intrinsics.ppx, intrinsics.ppy)
         self._distortion = _DISTORTION[intrinsics.model] if intrinsics.has_distortion else Distortion.NONE
+        self._normal_stride = self.config.normal_stride_px or max(2, round(intrinsics.fx / 85.0))
         self._intrinsics = intrinsics
 
     def process(self, frame: Frame) -> PerceptionResult:
@@ -128,7 +130,7 @@ class Perception:
         lap("upload")
         points_from_depth(self._depth, frame.depth_scale, self._k, self._coeffs, model=self._distortion,
                           max_range=self.config.max_range_m, out=self._points)
-        normals_from_points(self._points, stride=self.config.normal_stride_px, out=self._normals)
+        normals_from_points(self._points, stride=self._normal_stride, out=self._normals)
         lap("geometry")
         up = self.ground_stage.up_vector(frame.accel)
         self.ground_stage.launch(self._points, self._normals, self._k, up, self.config.max_range_m)

@@ -196,3 +196,28 @@ def test_realdata_felix_without_imu(realdata):
         assert result["ground"]["detected"] is False
         assert "no accelerometer" in result["ground"]["reason"] and result["ground"]["plane_count"] >= 1
         assert result["obstacles"] == []
+
+
+@pytest.mark.parametrize("width, height", [(640, 480), (1024, 768)])
+def test_synthetic_resolutions(width, height):
+    """Keep ground and candidates at D4xx resolutions up to 1024x768 with the default config."""
+    f = 385.0 * width / 640.0
+    config = DemoSceneConfig(width=width, height=height, fx=f, fy=f)
+    frame = FrameSourceDemo(config, device="cpu").render(0)
+    result = Perception().process(frame).to_json()
+    assert abs(result["ground"]["camera_height_m"] - config.camera_height) < 0.01
+    nearest = sorted(o["nearest_m"] for o in result["obstacles"])
+    # the dropout's near edge and the two box fronts
+    np.testing.assert_allclose(nearest, [0.38, 0.65, 1.175], atol=0.03)
+
+
+def test_every_setting_documented():
+    """List every config setting in docs/config.md."""
+    import dataclasses
+    from pathlib import Path
+
+    text = (Path(__file__).resolve().parents[2] / "docs" / "config.md").read_text()
+    for f in dataclasses.fields(PerceptionConfig):
+        assert f"`{f.name}`" in text
+    for f in dataclasses.fields(GroundConfig):
+        assert f"`ground.{f.name}`" in text
