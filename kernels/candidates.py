@@ -17,6 +17,8 @@ import warp as wp
 from ._checks import check_array, output_array
 from .regions import BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_TOP, label_regions
 
+wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
+
 INF = wp.constant(float("inf"))
 NAN = wp.constant(float("nan"))
 

@@ -17,6 +17,8 @@ import warp as wp
 from ._checks import check_array, output_array
 from .errors import KernelError
 
+wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
+
 
 class ColorNormalization(IntEnum):
     """How ``normalize_color`` maps 8-bit RGB to floats."""

@@ -7,6 +7,8 @@ import warp as wp
 from ._checks import check_array, output_array
 from .errors import KernelError
 
+wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
+
 
 @wp.func
 def best_plane(p: wp.vec3, n: wp.vec3, plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float],

@@ -6,6 +6,8 @@ import warp as wp
 
 from ._checks import check_array, output_array
 
+wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
+
 NAN = wp.constant(float("nan"))
 
 

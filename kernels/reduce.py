@@ -5,6 +5,8 @@ import warp as wp
 from ._checks import check_array, output_array
 from .errors import KernelError
 
+wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
+
 INF = wp.constant(float("inf"))
 
 

@@ -12,6 +12,8 @@ import warp as wp
 from ._checks import check_array, output_array
 from .errors import KernelError
 
+wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
+
 BORDER_TOP = wp.constant(1)
 BORDER_BOTTOM = wp.constant(2)
 BORDER_LEFT = wp.constant(4)

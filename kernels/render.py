@@ -8,6 +8,8 @@ import warp as wp
 
 from ._checks import check_array, output_array
 
+wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
+
 _MISS = 1.0e30
 
 

@@ -24,6 +24,8 @@ from ._checks import check_array, output_array
 from .errors import KernelError
 from .planes import best_plane, label_planes
 
+wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
+
 NAN = wp.constant(float("nan"))
 
 
