@@ -6,7 +6,7 @@ Invalid pixels travel as NaN (points, depth, angles) or -1 (labels, bins).
 """
 
 from .candidates import CandidateBuffers, candidate_regions, select_ground
-from .color import ColorNormalization, l0_smooth, normalize_color
+from .color import ColorNormalization, L0Buffers, downsample, l0_smooth, normalize_color
 from .errors import DeviceError, KernelError, ShapeError
 from .gradients import GradientKernel, depth_from_points, depth_gradients, gradient_angles
 from .gravity import band_compensation, gait_from_points
@@ -17,6 +17,7 @@ from .reduce import bin_indices, color_bin_indices, label_histograms, label_stat
 from .regions import BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_TOP, hole_regions, label_regions
 from .render import render_floor_boxes
 from .segmentation import PlaneBuffers, detect_planes, plane_coverage
+from .similarity import SimilarityBuffers, similarity_histograms
 
 __all__ = [
     "BORDER_BOTTOM",
@@ -30,7 +31,9 @@ __all__ = [
     "GradientKernel",
     "PlaneBuffers",
     "KernelError",
+    "L0Buffers",
     "ShapeError",
+    "SimilarityBuffers",
     "band_compensation",
     "bin_indices",
     "candidate_regions",
@@ -38,6 +41,7 @@ __all__ = [
     "depth_from_points",
     "depth_gradients",
     "detect_planes",
+    "downsample",
     "gait_from_points",
     "gradient_angles",
     "hole_regions",
@@ -52,5 +56,6 @@ __all__ = [
     "points_from_depth",
     "render_floor_boxes",
     "select_ground",
+    "similarity_histograms",
     "smooth_normals",
 ]

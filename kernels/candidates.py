@@ -227,13 +227,14 @@ class CandidateBuffers:
         self.centroid_sum = wp.zeros(max_regions, dtype=wp.vec2, device=device)
         self.area = wp.zeros(max_regions, dtype=wp.float32, device=device)
         self.min_forward = wp.zeros(max_regions, dtype=wp.float32, device=device)
+        self.lateral_range = wp.zeros((max_regions, 2), dtype=wp.float32, device=device)
         self.border = wp.zeros(max_regions, dtype=wp.int32, device=device)
 
 
 @wp.kernel
 def _init_region_props_kernel(pixel_count: wp.array[wp.int32], bbox: wp.array2d[wp.int32],
                               centroid_sum: wp.array[wp.vec2], area: wp.array[float], min_forward: wp.array[float],
-                              border: wp.array[wp.int32]):
+                              lateral_range: wp.array2d[float], border: wp.array[wp.int32]):
     r = wp.tid()
     pixel_count[r] = 0
     bbox[r, 0] = 1 << 30
@@ -243,6 +244,8 @@ def _init_region_props_kernel(pixel_count: wp.array[wp.int32], bbox: wp.array2d[
     centroid_sum[r] = wp.vec2(0.0, 0.0)
     area[r] = 0.0
     min_forward[r] = INF
+    lateral_range[r, 0] = INF
+    lateral_range[r, 1] = -INF
     border[r] = 0
 
 
@@ -251,7 +254,8 @@ def _region_labels_props_kernel(mask: wp.array2d[wp.uint8], forward: wp.array2d[
                                 footprint: wp.array2d[float], cell_size: float, grid_labels: wp.array2d[wp.int32],
                                 labels_out: wp.array2d[wp.int32], pixel_count: wp.array[wp.int32],
                                 bbox: wp.array2d[wp.int32], centroid_sum: wp.array[wp.vec2], area: wp.array[float],
-                                min_forward: wp.array[float], border: wp.array[wp.int32]):
+                                min_forward: wp.array[float], lateral_range: wp.array2d[float],
+                                border: wp.array[wp.int32]):
     i, j = wp.tid()
     labels_out[i, j] = -1
     if mask[i, j] == wp.uint8(0):
@@ -271,6 +275,8 @@ def _region_labels_props_kernel(mask: wp.array2d[wp.uint8], forward: wp.array2d[
     wp.atomic_add(centroid_sum, r, wp.vec2(float(j), float(i)))
     wp.atomic_add(area, r, footprint[i, j])
     wp.atomic_min(min_forward, r, forward[i, j])
+    wp.atomic_min(lateral_range, r, 0, lateral[i, j])
+    wp.atomic_max(lateral_range, r, 1, lateral[i, j])
     flag = int(0)
     if i == 0:
         flag = flag | BORDER_TOP
@@ -323,7 +329,8 @@ def candidate_regions(
         pixel's point, or of its ray's ground point, [m]; NaN on the ground), ``footprint`` (ground
         area per non-ground pixel [m^2]), and for the
         first ``max_regions`` regions ``pixel_count``, ``bbox`` (u0, v0, u1, v1) [px],
-        ``centroid_sum`` [px], ``area`` [m^2], ``min_forward`` [m] and ``border`` bits.
+        ``centroid_sum`` [px], ``area`` [m^2], ``min_forward`` [m], ``lateral_range`` (min, max
+        lateral position [m]) and ``border`` bits.
     """
     dims: dict[str, int] = {}
     check_array("plane_labels", plane_labels, shape=("H", "W"), dtype=wp.int32, bindings=dims)
@@ -350,9 +357,10 @@ def candidate_regions(
               outputs=[b.grid_occupied], device=device)
     label_regions(b.grid_occupied, connectivity=8, out=b.grid_labels, count_out=b.count, scratch=b.scratch)
     wp.launch(_init_region_props_kernel, dim=b.max_regions, inputs=[],
-              outputs=[b.pixel_count, b.bbox, b.centroid_sum, b.area, b.min_forward, b.border], device=device)
+              outputs=[b.pixel_count, b.bbox, b.centroid_sum, b.area, b.min_forward, b.lateral_range, b.border],
+              device=device)
     wp.launch(_region_labels_props_kernel, dim=shape,
               inputs=[b.mask, b.forward, b.lateral, b.footprint, float(cell_size), b.grid_labels],
-              outputs=[b.labels, b.pixel_count, b.bbox, b.centroid_sum, b.area, b.min_forward, b.border],
-              device=device)
+              outputs=[b.labels, b.pixel_count, b.bbox, b.centroid_sum, b.area, b.min_forward, b.lateral_range,
+                       b.border], device=device)
     return b

@@ -27,15 +27,33 @@ class ColorNormalization(IntEnum):
     """c / 255: no lighting correction."""
     CHROMATICITY = 1
     """c / (R + G + B): removes the brightness of the light, keeping the hue of the surface."""
+    GREY_WORLD = 2
+    """c / (2 mean_c) per channel, clamped to 1: removes the light's level and colour cast from the
+    whole image (each channel's mean becomes 0.5) while keeping brightness differences between
+    surfaces, so a light box on a grey floor stays distinct."""
 
 
 @wp.kernel
-def _normalize_color_kernel(color: wp.array3d[wp.uint8], mode: int, color_out: wp.array3d[float]):
+def _channel_sums_kernel(color: wp.array3d[wp.uint8], sums_out: wp.array[float]):
+    i, j = wp.tid()
+    for c in range(3):
+        wp.atomic_add(sums_out, c, float(color[i, j, c]))
+
+
+@wp.kernel
+def _normalize_color_kernel(color: wp.array3d[wp.uint8], mode: int, sums: wp.array[float],
+                            color_out: wp.array3d[float]):
     i, j = wp.tid()
     r = float(color[i, j, 0])
     g = float(color[i, j, 1])
     b = float(color[i, j, 2])
     scale = 1.0 / 255.0
+    if mode == 2:
+        count = float(color.shape[0] * color.shape[1])
+        for c in range(3):
+            mean = wp.max(sums[c] / count, 1.0)
+            color_out[i, j, c] = wp.min(float(color[i, j, c]) * 0.5 / mean, 1.0)
+        return
     if mode == 1:
         total = r + g + b
         if total < 1.0:  # black: no hue to recover
@@ -50,22 +68,60 @@ def _normalize_color_kernel(color: wp.array3d[wp.uint8], mode: int, color_out: w
 
 
 def normalize_color(color: wp.array, *, mode: ColorNormalization = ColorNormalization.CHROMATICITY,
-                    out: wp.array | None = None) -> wp.array:
+                    out: wp.array | None = None, scratch: wp.array | None = None) -> wp.array:
     """Normalise an 8-bit RGB image against lighting.
 
     Args:
         color: RGB, shape (H, W, 3), uint8.
         mode: ``ColorNormalization``.
         out: Buffer, shape (H, W, 3), float32.
+        scratch: Channel-sum buffer, shape (3,), float32 (``GREY_WORLD`` only).
 
     Returns:
-        Normalised colour in [0, 1], shape (H, W, 3), float32, on ``color.device``. Allocates only when
-        ``out`` is None.
+        Normalised colour in [0, 1], shape (H, W, 3), float32, on ``color.device``. Allocates only where
+        no buffer is given.
     """
     check_array("color", color, shape=("H", "W", 3), dtype=wp.uint8)
     out = output_array("out", out, color.shape, wp.float32, color.device)
-    wp.launch(_normalize_color_kernel, dim=color.shape[:2], inputs=[color, int(mode)], outputs=[out],
+    scratch = output_array("scratch", scratch, (3,), wp.float32, color.device)
+    if mode == ColorNormalization.GREY_WORLD:
+        scratch.zero_()
+        wp.launch(_channel_sums_kernel, dim=color.shape[:2], inputs=[color], outputs=[scratch], device=color.device)
+    wp.launch(_normalize_color_kernel, dim=color.shape[:2], inputs=[color, int(mode), scratch], outputs=[out],
               device=color.device)
+    return out
+
+
+@wp.kernel
+def _downsample_kernel(image: wp.array3d[float], factor: int, image_out: wp.array3d[float]):
+    i, j = wp.tid()
+    inv = 1.0 / float(factor * factor)
+    for c in range(image.shape[2]):
+        acc = float(0.0)
+        for di in range(factor):
+            for dj in range(factor):
+                acc += image[i * factor + di, j * factor + dj, c]
+        image_out[i, j, c] = acc * inv
+
+
+def downsample(image: wp.array, *, factor: int, out: wp.array | None = None) -> wp.array:
+    """Box-filter an image down by an integer factor (the last rows/columns that do not fill a block
+    are dropped).
+
+    Args:
+        image: Image, shape (H, W, C), float32.
+        factor: Integer reduction (>= 1).
+        out: Buffer, shape (H // factor, W // factor, C), float32.
+
+    Returns:
+        The reduced image on ``image.device``. Allocates only when ``out`` is None.
+    """
+    check_array("image", image, shape=("H", "W", "C"), dtype=wp.float32)
+    if factor < 1:
+        raise KernelError(f"factor: expected >= 1, got {factor}")
+    shape = (image.shape[0] // factor, image.shape[1] // factor, image.shape[2])
+    out = output_array("out", out, shape, wp.float32, image.device)
+    wp.launch(_downsample_kernel, dim=shape[:2], inputs=[image, int(factor)], outputs=[out], device=image.device)
     return out
 
 
@@ -135,6 +191,22 @@ class _FFT:
         return np.fft.irfft2(x, s=self.size, axes=(0, 1)).astype(np.float32)
 
 
+class L0Buffers:
+    """Work buffers and FFT setup of ``l0_smooth`` for one image shape, reused across frames.
+
+    Args:
+        like: An array of the image shape (H, W, C), float32, on the target device.
+    """
+
+    def __init__(self, like: wp.array):
+        self.shape = like.shape
+        self.device = like.device
+        self.h = wp.empty_like(like)
+        self.v = wp.empty_like(like)
+        self.div = wp.empty_like(like)
+        self.fft = _FFT(like)
+
+
 def l0_smooth(
     image: wp.array,
     *,
@@ -142,6 +214,7 @@ def l0_smooth(
     kappa: float = 2.0,
     beta_max: float = 1.0e5,
     out: wp.array | None = None,
+    buffers: L0Buffers | None = None,
 ) -> wp.array:
     """L0 gradient minimisation: flattens texture and noise into piecewise-constant regions.
 
@@ -157,10 +230,11 @@ def l0_smooth(
         kappa: Growth factor of beta (> 1).
         beta_max: Last beta.
         out: Buffer, shape (H, W, C), float32; may not alias ``image``.
+        buffers: ``L0Buffers`` for this shape; allocated per call when None.
 
     Returns:
         Smoothed image, shape (H, W, C), float32, on ``image.device``. Allocates the result when ``out``
-        is None, and per call its gradient and spectrum work buffers.
+        is None, the work buffers when ``buffers`` is None, and the spectra on every call.
     """
     check_array("image", image, shape=("H", "W", "C"), dtype=wp.float32)
     if lam <= 0.0 or kappa <= 1.0 or beta_max <= 2.0 * lam:
@@ -169,11 +243,12 @@ def l0_smooth(
     out = output_array("out", out, image.shape, wp.float32, device)
     if out.ptr == image.ptr:
         raise KernelError("out: must not alias image")
-    fft = _FFT(image)
+    if buffers is None:
+        buffers = L0Buffers(image)
+    if buffers.shape != image.shape or buffers.device != device:
+        raise KernelError(f"buffers: expected shape {image.shape} on {device}, got {buffers.shape} on {buffers.device}")
+    fft, h, v, div = buffers.fft, buffers.h, buffers.v, buffers.div
     wp.copy(out, image)
-    h = wp.empty_like(image)
-    v = wp.empty_like(image)
-    div = wp.empty_like(image)
     spectrum_i = fft.forward(fft.view(image))
     s_view = fft.view(out)
     beta = 2.0 * lam

@@ -3,7 +3,8 @@
 Definitions (image axes: u right, v down; z(u, v) the depth in metres):
 
 * ``gx = dz/du``, ``gy = dz/dv`` [m/px], from a 3x3 Sobel (weights 1-2-1, divided by 8) or Scharr
-  (3-10-3, divided by 32) kernel, with replicated borders (as kornia's ``spatial_gradient``).
+  (3-10-3, divided by 32) kernel, with replicated borders (as kornia's ``spatial_gradient``); its
+  taps may be spread ``stride`` pixels apart (the result divided by the stride).
 * Gradient orientation ``theta = atan(gy / gx)`` in [-pi/2, pi/2]: the axis of steepest depth change,
   without its sign, so a slope and its mirror image share a bin (18 bins of 10 deg in the paper).
 * 2-D surface-normal angle ``phi = atan2(-gy, -gx)`` in (-pi, pi]: the image-plane direction of the
@@ -17,6 +18,7 @@ from enum import IntEnum
 import warp as wp
 
 from ._checks import check_array, output_array
+from .errors import KernelError
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
 
@@ -31,7 +33,7 @@ class GradientKernel(IntEnum):
 
 
 @wp.kernel
-def _depth_gradients_kernel(depth: wp.array2d[float], side: float, centre: float, norm: float,
+def _depth_gradients_kernel(depth: wp.array2d[float], side: float, centre: float, norm: float, stride: int,
                             gx_out: wp.array2d[float], gy_out: wp.array2d[float]):
     i, j = wp.tid()
     h = depth.shape[0]
@@ -40,7 +42,7 @@ def _depth_gradients_kernel(depth: wp.array2d[float], side: float, centre: float
     gy = float(0.0)
     for di in range(-1, 2):
         for dj in range(-1, 2):
-            z = depth[wp.clamp(i + di, 0, h - 1), wp.clamp(j + dj, 0, w - 1)]
+            z = depth[wp.clamp(i + di * stride, 0, h - 1), wp.clamp(j + dj * stride, 0, w - 1)]
             # smoothing weight across the derivative axis
             wx = side
             if di == 0:
@@ -50,14 +52,15 @@ def _depth_gradients_kernel(depth: wp.array2d[float], side: float, centre: float
                 wy = centre
             gx += wx * float(dj) * z
             gy += wy * float(di) * z
-    gx_out[i, j] = gx * norm
-    gy_out[i, j] = gy * norm
+    gx_out[i, j] = gx * norm / float(stride)
+    gy_out[i, j] = gy * norm / float(stride)
 
 
 def depth_gradients(
     depth: wp.array,
     *,
     kernel: GradientKernel = GradientKernel.SOBEL,
+    stride: int = 1,
     gx_out: wp.array | None = None,
     gy_out: wp.array | None = None,
 ) -> tuple[wp.array, wp.array]:
@@ -66,16 +69,20 @@ def depth_gradients(
     Args:
         depth: Depth [m], shape (H, W), float32; NaN marks invalid (and spreads to its neighbours).
         kernel: Sobel or Scharr.
+        stride: Spacing of the stencil's taps [px]: the derivative at a coarser scale, still in
+            m/px, with depth noise reduced by about the stride.
         gx_out, gy_out: Buffers, shape (H, W), float32.
 
     Returns:
         (gx, gy) [m/px], shape (H, W), on ``depth.device``. Allocates only where no buffer is given.
     """
     check_array("depth", depth, shape=("H", "W"), dtype=wp.float32)
+    if stride < 1:
+        raise KernelError(f"stride: expected >= 1, got {stride}")
     gx_out = output_array("gx_out", gx_out, depth.shape, wp.float32, depth.device)
     gy_out = output_array("gy_out", gy_out, depth.shape, wp.float32, depth.device)
     side, centre, norm = (1.0, 2.0, 1.0 / 8.0) if kernel == GradientKernel.SOBEL else (3.0, 10.0, 1.0 / 32.0)
-    wp.launch(_depth_gradients_kernel, dim=depth.shape, inputs=[depth, side, centre, norm],
+    wp.launch(_depth_gradients_kernel, dim=depth.shape, inputs=[depth, side, centre, norm, int(stride)],
               outputs=[gx_out, gy_out], device=depth.device)
     return gx_out, gy_out
 

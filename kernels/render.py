@@ -54,6 +54,8 @@ def _render_floor_boxes_kernel(
     cam_position: wp.vec3,
     floor_color: wp.vec3,
     dropout: wp.vec3,
+    dropout_fill: float,
+    dropout_noise: float,
     noise_coeff: float,
     depth_scale: float,
     max_range: float,
@@ -87,6 +89,10 @@ def _render_floor_boxes_kernel(
         point = cam_position + ray * t_hit
         in_dropout = on_floor == 1 and wp.length(wp.vec2(point[0] - dropout[0], point[1] - dropout[1])) < dropout[2]
         z = t_hit + wp.randn(rng) * noise_coeff * t_hit * t_hit
+        if in_dropout:
+            # a patch the sensor reads badly: most pixels missing, the rest scattered by extra noise
+            in_dropout = wp.randf(rng) >= dropout_fill
+            z = z + wp.randn(rng) * dropout_noise
         if not in_dropout and z > 0.0:
             raw = wp.min(int(wp.round(z / depth_scale)), 65535)
         if on_floor == 1:
@@ -114,6 +120,8 @@ def render_floor_boxes(
     shape: tuple[int, int],
     floor_color: wp.vec3,
     dropout: wp.vec3,
+    dropout_fill: float = 0.0,
+    dropout_noise: float = 0.0,
     noise_coeff: float,
     depth_scale: float,
     max_range: float,
@@ -134,6 +142,9 @@ def render_floor_boxes(
         floor_color: RGB albedo of the floor in 0..255.
         dropout: Floor disc (x, y, radius) [m] where the sensor returns no depth, the kind of
             artefact a dark or shiny patch gives a RealSense; radius 0 disables it.
+        dropout_fill: Fraction of the disc's pixels that still return depth (0: a clean hole; about
+            0.5: speckle).
+        dropout_noise: Extra depth noise of the returns inside the disc [m].
         noise_coeff: Depth noise standard deviation per squared range [1/m]: sigma(z) = noise_coeff * z^2.
         depth_scale: Metres per depth unit [m]; depth is rounded to it.
         max_range: Beyond this optical-axis depth [m] the sensor returns 0.
@@ -157,7 +168,7 @@ def render_floor_boxes(
         _render_floor_boxes_kernel,
         dim=(height, width),
         inputs=[box_min, box_max, box_color, k, world_from_cam, cam_position, floor_color, dropout,
-                float(noise_coeff), float(depth_scale), float(max_range), int(seed)],
+                float(dropout_fill), float(dropout_noise), float(noise_coeff), float(depth_scale), float(max_range), int(seed)],
         outputs=[depth_out, color_out],
         device=device,
     )

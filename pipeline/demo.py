@@ -62,6 +62,10 @@ class DemoSceneConfig:
     """RGB albedo of the floor in 0..255."""
     dropout: tuple[float, float, float] = (0.45, 0.22, 0.07)
     """Floor disc (x, y, radius) [m] with no depth return: a sensing artefact, not an obstacle."""
+    dropout_fill: float = 0.0
+    """Fraction of the disc that still returns depth (0: a clean hole; about 0.5: speckle)."""
+    dropout_noise: float = 0.0
+    """Extra depth noise of those returns [m]."""
     noise_coeff: float = 0.004
     """Depth noise sigma per squared range [1/m] (about 4 mm at 1 m, as a D435 at 640x480)."""
     depth_scale: float = 0.001
@@ -142,6 +146,7 @@ class FrameSourceDemo:
             wp.vec4(intr.fx, intr.fy, intr.ppx, intr.ppy),
             wp.mat33(*self._rotation.astype(np.float32).ravel()), wp.vec3(*position.astype(np.float32)),
             shape=(c.height, c.width), floor_color=wp.vec3(*c.floor_color), dropout=wp.vec3(*c.dropout),
+            dropout_fill=c.dropout_fill, dropout_noise=c.dropout_noise,
             noise_coeff=c.noise_coeff, depth_scale=c.depth_scale, max_range=c.max_range,
             seed=c.seed * 100003 + index, depth_out=self._depth, color_out=self._color,
         )

@@ -236,8 +236,9 @@ class GroundStage:
         cb = self.candidates
         region_count = int(cb.count.numpy()[0])
         n = min(region_count, cb.max_regions)
-        pixel_count, bbox, centroid, area, min_forward, border = (
-            a.numpy()[:n] for a in (cb.pixel_count, cb.bbox, cb.centroid_sum, cb.area, cb.min_forward, cb.border))
+        pixel_count, bbox, centroid, area, min_forward, lateral, border = (
+            a.numpy()[:n] for a in (cb.pixel_count, cb.bbox, cb.centroid_sum, cb.area, cb.min_forward,
+                                    cb.lateral_range, cb.border))
         candidates = []
         for r in range(n):
             if area[r] < c.min_candidate_area_m2 or not min_forward[r] <= c.max_candidate_distance_m:
@@ -252,6 +253,7 @@ class GroundStage:
                 "border": _border_names(int(border[r])),
                 "visible": True,
                 "_region": r,
+                "_lateral": (float(lateral[r, 0]), float(lateral[r, 1])),
             })
         return GroundResult(planes=planes, ground=planes[g], up=up, candidates=candidates,
                             regions_truncated=region_count > cb.max_regions)

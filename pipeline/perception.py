@@ -15,6 +15,7 @@ from .errors import ConfigError
 from .frame import Frame, Intrinsics
 from .ground import GroundConfig, GroundResult, GroundStage
 from .results import PerceptionResult
+from .similarity import SimilarityConfig, SimilarityStage
 
 _DISTORTION = {"none": Distortion.NONE, "brown_conrady": Distortion.BROWN_CONRADY,
                "modified_brown_conrady": Distortion.BROWN_CONRADY,
@@ -34,6 +35,8 @@ class PerceptionConfig:
     noise (about 4 mm at 1 m) tilts normals equally at every resolution."""
     ground: GroundConfig = field(default_factory=GroundConfig)
     """Planes, ground selection and obstacle candidates."""
+    similarity: SimilarityConfig = field(default_factory=SimilarityConfig)
+    """Noise-vs-obstacle metric of the candidates."""
 
     def __post_init__(self):
         if not 0.1 < self.max_range_m <= 20.0:
@@ -45,7 +48,7 @@ class PerceptionConfig:
     def from_dict(cls, data: dict) -> "PerceptionConfig":
         """Build from a JSON object such as ``{"max_range_m": 3.0, "ground": {"self_zone_m": 0.25}}``;
         unknown keys raise ``ConfigError``."""
-        nested = {"ground": GroundConfig}
+        nested = {"ground": GroundConfig, "similarity": SimilarityConfig}
         kwargs = {}
         for key, value in data.items():
             if key in nested:
@@ -98,6 +101,7 @@ class Perception:
         self.config = config or PerceptionConfig()
         self.device = wp.get_device(device)
         self.ground_stage = GroundStage(self.config.ground, device=self.device)
+        self.similarity_stage = SimilarityStage(self.config.similarity, device=self.device)
         self._intrinsics: Intrinsics | None = None
         self.last_ground: GroundResult | None = None
 
@@ -135,7 +139,12 @@ class Perception:
         up = self.ground_stage.up_vector(frame.accel)
         self.ground_stage.launch(self._points, self._normals, self._k, up, self.config.max_range_m)
         lap("ground")
+        planes = self.ground_stage.planes
+        self.similarity_stage.launch(self._points, frame.color, planes.labels, planes.normals, planes.offsets,
+                                     self.ground_stage.candidates, self._normal_stride)
+        lap("similarity")
         ground = self.ground_stage.read(up)
+        self.similarity_stage.annotate(ground.candidates, self.similarity_stage.read())
         self.last_ground = ground
         lap("readback")
         timing["total"] = (time.perf_counter() - start) * 1000.0

@@ -73,7 +73,9 @@ def test_candidate_json_fields():
         u0, v0, u1, v1 = o["bbox_px"]
         assert 0 <= u0 <= o["mask_centroid_px"][0] <= u1 < 424 and 0 <= v0 <= o["mask_centroid_px"][1] <= v1 < 240
         assert o["pixel_count"] > 0 and o["ground_area_m2"] > 0
-        assert "is_obstacle" not in o and "distance_min_m" not in o  # issues 5 and 6
+        assert set(o["similarity"]) == {"color", "orientation", "normal", "elevation"}
+        assert isinstance(o["is_obstacle"], bool) and isinstance(o["in_path"], bool)
+        assert "distance_min_m" not in o and "height_m" not in o  # measurement: issue 6
 
 
 def test_foot_touching_obstacle_keeps_obstacle():
@@ -211,13 +213,13 @@ def test_synthetic_resolutions(width, height):
     np.testing.assert_allclose(nearest, [0.38, 0.65, 1.175], atol=0.03)
 
 
-def test_every_setting_documented():
-    """List every config setting in docs/config.md."""
-    import dataclasses
+def test_config_doc_is_current():
+    """Keep docs/config.md equal to what docs/make_config.py generates from the config classes."""
+    import importlib.util
     from pathlib import Path
 
-    text = (Path(__file__).resolve().parents[2] / "docs" / "config.md").read_text()
-    for f in dataclasses.fields(PerceptionConfig):
-        assert f"`{f.name}`" in text
-    for f in dataclasses.fields(GroundConfig):
-        assert f"`ground.{f.name}`" in text
+    root = Path(__file__).resolve().parents[2]
+    spec = importlib.util.spec_from_file_location("make_config", root / "docs" / "make_config.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    assert (root / "docs" / "config.md").read_text() == module.render()

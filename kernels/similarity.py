@@ -1,0 +1,173 @@
+"""Per-candidate histograms for the noise-vs-obstacle metric: colour, gradient orientation and 2-D
+surface normal of each candidate region and of a ground sample around it, and the region's
+elevation (how many of its valid points stand off the ground plane).
+
+The ground sample of a candidate is every ground inlier inside its bounding box grown by
+``margin`` times its size (at least ``min_margin`` pixels) on each side: floor right next to the
+hole, so a lighting gradient across the floor changes both histograms alike.
+"""
+
+import warp as wp
+
+from ._checks import check_array
+
+wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
+
+
+@wp.kernel
+def _similarity_histograms_kernel(
+    region_labels: wp.array2d[wp.int32],
+    plane_labels: wp.array2d[wp.int32],
+    points: wp.array2d[wp.vec3],
+    plane_normals: wp.array[wp.vec3],
+    plane_offsets: wp.array[float],
+    ground: wp.array[wp.int32],
+    bbox: wp.array2d[wp.int32],
+    region_count: wp.array[wp.int32],
+    color_bins: wp.array2d[wp.int32],
+    color_factor: int,
+    orientation_bins: wp.array2d[wp.int32],
+    normal_bins: wp.array2d[wp.int32],
+    margin: float,
+    min_margin: int,
+    min_elevation: float,
+    region_color_out: wp.array2d[wp.int32],
+    region_orientation_out: wp.array2d[wp.int32],
+    region_normal_out: wp.array2d[wp.int32],
+    ground_color_out: wp.array2d[wp.int32],
+    ground_orientation_out: wp.array2d[wp.int32],
+    ground_normal_out: wp.array2d[wp.int32],
+    region_elevation_out: wp.array2d[wp.int32],
+):
+    i, j = wp.tid()
+    slots = wp.min(region_count[0], region_color_out.shape[0])
+    ci = wp.min(i / color_factor, color_bins.shape[0] - 1)
+    cj = wp.min(j / color_factor, color_bins.shape[1] - 1)
+    cb = color_bins[ci, cj]
+    ob = orientation_bins[i, j]
+    nb = normal_bins[i, j]
+    r = region_labels[i, j]
+    if r >= 0 and r < slots:
+        if cb >= 0:
+            wp.atomic_add(region_color_out, r, cb, 1)
+        if ob >= 0:
+            wp.atomic_add(region_orientation_out, r, ob, 1)
+        if nb >= 0:
+            wp.atomic_add(region_normal_out, r, nb, 1)
+        g = ground[0]
+        p = points[i, j]
+        if g >= 0 and not wp.isnan(p[2]):
+            # bin 0: valid depth near the ground plane; bin 1: standing off it (above or below)
+            height = wp.dot(plane_normals[g], p) + plane_offsets[g]
+            wp.atomic_add(region_elevation_out, r, wp.where(wp.abs(height) > min_elevation, 1, 0), 1)
+        return
+    g = ground[0]
+    if g < 0 or plane_labels[i, j] != g:
+        return
+    for s in range(slots):
+        u0 = bbox[s, 0]
+        v0 = bbox[s, 1]
+        u1 = bbox[s, 2]
+        v1 = bbox[s, 3]
+        if u1 < u0:  # region without pixels
+            continue
+        mu = wp.max(int(margin * float(u1 - u0 + 1)), min_margin)
+        mv = wp.max(int(margin * float(v1 - v0 + 1)), min_margin)
+        if j >= u0 - mu and j <= u1 + mu and i >= v0 - mv and i <= v1 + mv:
+            if cb >= 0:
+                wp.atomic_add(ground_color_out, s, cb, 1)
+            if ob >= 0:
+                wp.atomic_add(ground_orientation_out, s, ob, 1)
+            if nb >= 0:
+                wp.atomic_add(ground_normal_out, s, nb, 1)
+
+
+class SimilarityBuffers:
+    """Histogram buffers for the first ``slots`` candidate regions of a frame.
+
+    Args:
+        device: Warp device.
+        slots: Regions measured per frame (regions numbered past it get no histograms).
+        color_bins, orientation_bins, normal_bins: Bin counts of the three histograms.
+    """
+
+    def __init__(self, device, *, slots: int = 64, color_bins: int = 64, orientation_bins: int = 18,
+                 normal_bins: int = 36):
+        self.device = wp.get_device(device)
+        self.slots = slots
+        self.region_color = wp.zeros((slots, color_bins), dtype=wp.int32, device=device)
+        self.region_orientation = wp.zeros((slots, orientation_bins), dtype=wp.int32, device=device)
+        self.region_normal = wp.zeros((slots, normal_bins), dtype=wp.int32, device=device)
+        self.ground_color = wp.zeros((slots, color_bins), dtype=wp.int32, device=device)
+        self.ground_orientation = wp.zeros((slots, orientation_bins), dtype=wp.int32, device=device)
+        self.ground_normal = wp.zeros((slots, normal_bins), dtype=wp.int32, device=device)
+        self.region_elevation = wp.zeros((slots, 2), dtype=wp.int32, device=device)
+
+    def all(self) -> tuple[wp.array, ...]:
+        """The seven histogram arrays: region colour, orientation, normal; ground colour,
+        orientation, normal; region elevation (valid pixels near / off the ground plane)."""
+        return (self.region_color, self.region_orientation, self.region_normal, self.ground_color,
+                self.ground_orientation, self.ground_normal, self.region_elevation)
+
+
+def similarity_histograms(
+    region_labels: wp.array,
+    plane_labels: wp.array,
+    points: wp.array,
+    plane_normals: wp.array,
+    plane_offsets: wp.array,
+    ground: wp.array,
+    bbox: wp.array,
+    region_count: wp.array,
+    color_bins: wp.array,
+    orientation_bins: wp.array,
+    normal_bins: wp.array,
+    buffers: SimilarityBuffers,
+    *,
+    color_factor: int = 1,
+    margin: float = 0.5,
+    min_margin: int = 8,
+    min_elevation: float = 0.04,
+) -> SimilarityBuffers:
+    """Histograms of each candidate region and of the ground sample around it, in one pass.
+
+    Args:
+        region_labels: Candidate region per pixel (-1 none), shape (H, W), int32.
+        plane_labels: Plane per pixel, shape (H, W), int32.
+        points: Points [m], shape (H, W), vec3; NaN marks invalid.
+        plane_normals, plane_offsets: The planes (n . p + d = 0) [m], shape (P,).
+        ground: Ground plane index, shape (1,), int32.
+        bbox: Region boxes (u0, v0, u1, v1) [px], shape (R, 4), int32; R >= ``buffers.slots``.
+        region_count: Regions in the frame, shape (1,), int32.
+        color_bins: Colour bin per pixel of a colour image reduced by ``color_factor`` (-1 none),
+            shape (H // f, W // f), int32; a (1, 1) array of -1 when the frame has no colour.
+        orientation_bins: Gradient-orientation bin per pixel (-1 none), shape (H, W), int32.
+        normal_bins: Surface-normal-angle bin per pixel (-1 none), shape (H, W), int32.
+        buffers: ``SimilarityBuffers`` whose bin counts match the bin indices.
+        color_factor: Pixel (i, j) reads colour bin (i // f, j // f).
+        margin: Ground sample box growth per side, as a fraction of the region's size.
+        min_margin: Least growth per side [px].
+        min_elevation: A region pixel with valid depth farther than this from the ground plane [m]
+            counts as standing off it.
+
+    Returns:
+        ``buffers``, filled on the device (counts per slot and bin).
+    """
+    dims: dict[str, int] = {}
+    check_array("region_labels", region_labels, shape=("H", "W"), dtype=wp.int32, bindings=dims)
+    device = region_labels.device
+    for name, arr in (("plane_labels", plane_labels), ("orientation_bins", orientation_bins),
+                      ("normal_bins", normal_bins)):
+        check_array(name, arr, shape=("H", "W"), dtype=wp.int32, device=device, bindings=dims)
+    check_array("points", points, shape=("H", "W"), dtype=wp.vec3, device=device, bindings=dims)
+    check_array("color_bins", color_bins, shape=("h", "w"), dtype=wp.int32, device=device)
+    check_array("bbox", bbox, shape=("R", 4), dtype=wp.int32, device=device)
+    outputs = buffers.all()
+    for arr in outputs:
+        arr.zero_()
+    wp.launch(_similarity_histograms_kernel, dim=region_labels.shape,
+              inputs=[region_labels, plane_labels, points, plane_normals, plane_offsets, ground, bbox, region_count,
+                      color_bins, int(color_factor), orientation_bins, normal_bins, float(margin), int(min_margin),
+                      float(min_elevation)],
+              outputs=list(outputs), device=device)
+    return buffers

@@ -1,0 +1,221 @@
+"""Stage 1b of the paper: tell obstacles from depth-sensing artefacts by comparing each candidate
+with the ground next to it.
+
+Appearance: the colour image is normalised against the light (grey world: each channel's image
+mean scaled to 0.5), reduced by ``color_scale``, flattened by L0 gradient minimisation, and
+histogrammed in ``color_bins_per_channel``^3 joint bins. Shape: the depth image's Sobel gradients
+give each pixel a gradient orientation (18 bins over -90..90 deg) and a 2-D surface-normal angle
+(36 bins over -180..180 deg). Each candidate's three histograms are compared with those of its
+ground sample (ground inliers in its bounding box grown by ``ground_margin``) by the Euclidean
+distance of the normalised histograms; a candidate is an obstacle when its colour distance or
+either shape distance exceeds its threshold. A histogram with fewer than ``min_samples`` pixels
+is no evidence: its distance is reported as 0 and cannot make the candidate an obstacle.
+
+One shape cue is added to the paper's: elevation, the fraction of the candidate's pixels whose
+valid depth stands more than ``min_elevation_m`` off the ground plane. A floor-coloured box seen
+from above shows mostly its top, whose colour and depth-gradient field are the floor's, so neither
+histogram separates it; its height does. Depth dropouts have no valid depth and speckle has few
+valid pixels, so neither reaches ``elevation_threshold``.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from exocross.kernels import (ColorNormalization, L0Buffers, SimilarityBuffers, bin_indices, color_bin_indices,
+                              depth_from_points, depth_gradients, downsample, gradient_angles, l0_smooth,
+                              normalize_color, similarity_histograms)
+
+from .errors import ConfigError
+
+METRICS = ("color", "orientation", "normal")
+"""The paper's three histogram distances, in SPEC ``similarity``; ``elevation`` is added beside them."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class SimilarityConfig:
+    """Noise-vs-obstacle metric settings; thresholds default to the paper's."""
+
+    color_threshold: float = 0.35
+    """Colour histogram distance above which a candidate looks unlike the ground."""
+    orientation_threshold: float = 0.2
+    """Gradient-orientation histogram distance above which its shape differs."""
+    normal_threshold: float = 0.25
+    """Surface-normal histogram distance above which its shape differs."""
+    elevation_threshold: float = 0.5
+    """Fraction of a candidate's pixels that must have valid depth off the ground plane for its
+    height alone to make it an obstacle."""
+    min_elevation_m: float = 0.04
+    """A point farther than this from the ground plane stands off it [m] (above the inlier band and
+    D4xx noise at 2 m)."""
+    color_normalization: str = "grey_world"
+    """"grey_world", "chromaticity" or "unit" (see ``exocross.kernels.ColorNormalization``)."""
+    color_bins_per_channel: int = 5
+    """Colour bins per channel; the histogram has this cubed. Odd, so the grey-world mean (0.5)
+    sits inside a bin, not on an edge where noise would split the floor between two bins."""
+    color_scale: int = 2
+    """Colour is reduced by this factor before L0 smoothing (the L0 cost falls with its square)."""
+    l0_lambda: float = 0.02
+    """L0 smoothing weight lambda (Xu et al. 2011)."""
+    l0_kappa: float = 2.0
+    """L0 beta growth factor kappa; the paper's 2.0 takes 22 FFT iterations, 4.0 takes 11."""
+    min_gradient_m_per_px: float = 0.0005
+    """Depth gradients weaker than this have no direction [m/px]."""
+    gradient_stride_px: int | None = None
+    """Tap spacing of the Sobel depth gradient [px]; None uses the normal estimate's stride, so D4xx
+    noise does not scatter the floor's gradient directions."""
+    orientation_bins: int = 18
+    """Gradient-orientation bins over -90..90 deg."""
+    normal_bins: int = 36
+    """Surface-normal-angle bins over -180..180 deg."""
+    ground_margin: float = 0.5
+    """The ground sample box grows by this fraction of the candidate's size on each side."""
+    ground_min_margin_px: int = 8
+    """...and by at least this many pixels [px]."""
+    min_samples: int = 30
+    """Histograms with fewer pixels give no evidence [px]."""
+    corridor_width_m: float = 0.6
+    """Width of the walking corridor for ``in_path``, centred on the walking direction [m]."""
+    max_candidates: int = 64
+    """Candidate regions measured per frame; regions numbered past it stay obstacles (safe side)."""
+
+    def __post_init__(self):
+        checks = [
+            ("color_threshold", self.color_threshold > 0.0),
+            ("orientation_threshold", self.orientation_threshold > 0.0),
+            ("normal_threshold", self.normal_threshold > 0.0),
+            ("elevation_threshold", 0.0 < self.elevation_threshold <= 1.0),
+            ("min_elevation_m", self.min_elevation_m > 0.0),
+            ("color_normalization", self.color_normalization in ("grey_world", "chromaticity", "unit")),
+            ("color_bins_per_channel", 1 <= self.color_bins_per_channel <= 16),
+            ("color_scale", 1 <= self.color_scale <= 8),
+            ("l0_lambda", self.l0_lambda > 0.0),
+            ("l0_kappa", self.l0_kappa > 1.0),
+            ("min_gradient_m_per_px", self.min_gradient_m_per_px >= 0.0),
+            ("gradient_stride_px", self.gradient_stride_px is None or 1 <= self.gradient_stride_px <= 16),
+            ("orientation_bins", self.orientation_bins >= 2),
+            ("normal_bins", self.normal_bins >= 2),
+            ("ground_margin", self.ground_margin >= 0.0),
+            ("ground_min_margin_px", self.ground_min_margin_px >= 1),
+            ("min_samples", self.min_samples >= 1),
+            ("corridor_width_m", self.corridor_width_m > 0.0),
+            ("max_candidates", self.max_candidates >= 1),
+        ]
+        for name, ok in checks:
+            if not ok:
+                raise ConfigError(f"similarity.{name}: out of range, got {getattr(self, name)!r}")
+
+
+def histogram_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Euclidean distance of two histograms after normalising each to sum 1 (0 if either is empty)."""
+    sa, sb = a.sum(), b.sum()
+    if sa == 0 or sb == 0:
+        return 0.0
+    return float(np.linalg.norm(a / sa - b / sb))
+
+
+class SimilarityStage:
+    """Histograms on the device, distances and decisions on the host after the frame's read-back.
+
+    Args:
+        config: Stage settings.
+        device: Warp device.
+    """
+
+    def __init__(self, config: SimilarityConfig, *, device: wp.DeviceLike = None):
+        self.config = config
+        self.device = wp.get_device(device)
+        self._shape: tuple[int, int] | None = None
+        c = config
+        self.histograms = SimilarityBuffers(self.device, slots=c.max_candidates,
+                                            color_bins=c.color_bins_per_channel ** 3,
+                                            orientation_bins=c.orientation_bins, normal_bins=c.normal_bins)
+        self._no_color = wp.full((1, 1), -1, dtype=wp.int32, device=self.device)
+
+    def _allocate(self, shape: tuple[int, int]) -> None:
+        f = self.config.color_scale
+        small = (shape[0] // f, shape[1] // f)
+        d = self.device
+        self.color_u8 = wp.empty((*shape, 3), dtype=wp.uint8, device=d)
+        self.color_norm = wp.empty((*shape, 3), dtype=wp.float32, device=d)
+        self.color_small = wp.empty((*small, 3), dtype=wp.float32, device=d)
+        self.color_smooth = wp.empty((*small, 3), dtype=wp.float32, device=d)
+        self.color_sums = wp.zeros(3, dtype=wp.float32, device=d)
+        self.color_bins = wp.empty(small, dtype=wp.int32, device=d)
+        self.l0 = None  # built on first colour frame: it needs torch or NumPy set up for the FFT
+        self.depth = wp.empty(shape, dtype=wp.float32, device=d)
+        self.gx = wp.empty(shape, dtype=wp.float32, device=d)
+        self.gy = wp.empty(shape, dtype=wp.float32, device=d)
+        self.orientation = wp.empty(shape, dtype=wp.float32, device=d)
+        self.normal_angle = wp.empty(shape, dtype=wp.float32, device=d)
+        self.orientation_bins = wp.empty(shape, dtype=wp.int32, device=d)
+        self.normal_bins = wp.empty(shape, dtype=wp.int32, device=d)
+        self._shape = shape
+
+    def launch(self, points: wp.array, color: np.ndarray | None, plane_labels: wp.array, plane_normals: wp.array,
+               plane_offsets: wp.array, candidates, default_stride: int) -> None:
+        """Queue the histograms of this frame's candidates (``candidates``: the ground stage's
+        ``CandidateBuffers``; ``default_stride``: the normal estimate's stride [px])."""
+        c = self.config
+        if points.shape != self._shape:
+            self._allocate(points.shape)
+        self.has_color = color is not None
+        color_bins, factor = self._no_color, 1
+        if color is not None:
+            wp.copy(self.color_u8, wp.array(np.ascontiguousarray(color), dtype=wp.uint8, device="cpu"))
+            normalize_color(self.color_u8, mode=ColorNormalization[c.color_normalization.upper()],
+                            out=self.color_norm, scratch=self.color_sums)
+            small = self.color_norm
+            if c.color_scale > 1:
+                small = downsample(self.color_norm, factor=c.color_scale, out=self.color_small)
+            if self.l0 is None:
+                self.l0 = L0Buffers(small)
+            l0_smooth(small, lam=c.l0_lambda, kappa=c.l0_kappa, out=self.color_smooth, buffers=self.l0)
+            color_bin_indices(self.color_smooth, bins_per_channel=c.color_bins_per_channel, out=self.color_bins)
+            color_bins, factor = self.color_bins, c.color_scale
+        depth_from_points(points, out=self.depth)
+        depth_gradients(self.depth, stride=c.gradient_stride_px or default_stride, gx_out=self.gx, gy_out=self.gy)
+        gradient_angles(self.gx, self.gy, min_magnitude=c.min_gradient_m_per_px,
+                        orientation_out=self.orientation, normal_angle_out=self.normal_angle)
+        bin_indices(self.orientation, lo=-math.pi / 2, hi=math.pi / 2, bin_count=c.orientation_bins,
+                    out=self.orientation_bins)
+        bin_indices(self.normal_angle, lo=-math.pi, hi=math.pi, bin_count=c.normal_bins, out=self.normal_bins)
+        similarity_histograms(candidates.labels, plane_labels, points, plane_normals, plane_offsets,
+                              candidates.ground, candidates.bbox, candidates.count, color_bins, self.orientation_bins,
+                              self.normal_bins, self.histograms, color_factor=factor, margin=c.ground_margin,
+                              min_margin=c.ground_min_margin_px, min_elevation=c.min_elevation_m)
+
+    def read(self) -> tuple[np.ndarray, ...]:
+        """Copy the histogram arrays back (``SimilarityBuffers.all`` order)."""
+        return tuple(a.numpy() for a in self.histograms.all())
+
+    def annotate(self, candidates: list[dict], histograms: tuple[np.ndarray, ...]) -> None:
+        """Add ``similarity``, ``is_obstacle`` and ``in_path`` to each candidate dict (in place)."""
+        c = self.config
+        thresholds = {"color": c.color_threshold, "orientation": c.orientation_threshold,
+                      "normal": c.normal_threshold}
+        region_hist = dict(zip(METRICS, histograms[:3]))
+        ground_hist = dict(zip(METRICS, histograms[3:6]))
+        elevation = histograms[6]
+        for cand in candidates:
+            r = cand["_region"]
+            lo, hi = cand["_lateral"]
+            cand["in_path"] = bool(lo <= c.corridor_width_m / 2 and hi >= -c.corridor_width_m / 2)
+            if r >= c.max_candidates:
+                cand["is_obstacle"] = True  # not measured: never dismiss it as noise
+                continue
+            distances, samples = {}, {}
+            for m in METRICS:
+                a, b = region_hist[m][r], ground_hist[m][r]
+                samples[m] = int(min(a.sum(), b.sum()))
+                enough = samples[m] >= c.min_samples and not (m == "color" and not self.has_color)
+                distances[m] = round(histogram_distance(a, b), 4) if enough else 0.0
+            near, off = (int(x) for x in elevation[r])
+            samples["elevation"] = near + off
+            distances["elevation"] = round(off / cand["pixel_count"], 4) if near + off >= c.min_samples else 0.0
+            cand["similarity"] = distances
+            cand["similarity_samples"] = samples
+            cand["is_obstacle"] = (any(distances[m] > thresholds[m] for m in METRICS)
+                                   or distances["elevation"] >= c.elevation_threshold)
