@@ -70,6 +70,22 @@ def _cmd_record(args) -> int:
     return 0
 
 
+def _cmd_calibrate(args) -> int:
+    import json
+
+    from .calibrate import format_report, measure, read_labels, summarize
+    from .perception import Perception, PerceptionConfig
+
+    config = PerceptionConfig.from_file(args.config) if args.config else PerceptionConfig()
+    device = _device(args.device)
+    with wp.ScopedDevice(device):
+        report = summarize(measure(Perception(config, device=device), read_labels(args.labels)))
+    print(format_report(report))
+    if args.json:
+        Path(args.json).write_text(json.dumps(report, indent=1))
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``exocross``."""
     parser = argparse.ArgumentParser(prog="exocross", description="Obstacle perception for lower-limb exoskeletons.")
@@ -83,6 +99,13 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--config", help="JSON file of PerceptionConfig settings (see docs/config.md)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(handler=_cmd_run)
+
+    calibrate = sub.add_parser("calibrate", help="distance distributions and thresholds from labelled candidates")
+    calibrate.add_argument("labels", help="JSON lines of {recording, index, u, v, label: obstacle|artifact}")
+    calibrate.add_argument("--config", help="JSON file of PerceptionConfig settings")
+    calibrate.add_argument("--device", default="cpu")
+    calibrate.add_argument("--json", help="also write the report as JSON")
+    calibrate.set_defaults(handler=_cmd_calibrate)
 
     record = sub.add_parser("record", help="save a live RealSense stream as a recording directory")
     record.add_argument("out_dir", type=Path)

@@ -59,8 +59,9 @@ class SimilarityConfig:
     """Colour is reduced by this factor before L0 smoothing (the L0 cost falls with its square)."""
     l0_lambda: float = 0.02
     """L0 smoothing weight lambda (Xu et al. 2011)."""
-    l0_kappa: float = 2.0
-    """L0 beta growth factor kappa; the paper's 2.0 takes 22 FFT iterations, 4.0 takes 11."""
+    l0_kappa: float = 4.0
+    """L0 beta growth factor kappa: 4.0 takes 11 FFT iterations where Xu et al.'s 2.0 takes 22;
+    bench/similarity_report.py finds the same decisions as kappa 2 at full size on its cases."""
     min_gradient_m_per_px: float = 0.0005
     """Depth gradients weaker than this have no direction [m/px]."""
     gradient_stride_px: int | None = None
