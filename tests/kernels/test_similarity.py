@@ -1,0 +1,107 @@
+"""similarity_histograms, downsample, grey-world colour and strided gradients against NumPy."""
+
+import numpy as np
+import pytest
+import warp as wp
+
+from exocross.kernels import (ColorNormalization, SimilarityBuffers, depth_gradients, downsample, normalize_color,
+                              similarity_histograms)
+
+
+def _ref_histograms(region, plane, points, normal, offset, ground, bbox, count, cbins, f, obins, nbins,
+                    margin, min_margin, min_elev, slots, nc, no, nn):
+    h, w = region.shape
+    out = {k: np.zeros((slots, n), np.int64) for k, n in
+           [("rc", nc), ("ro", no), ("rn", nn), ("gc", nc), ("go", no), ("gn", nn), ("re", 2)]}
+    v, u = np.indices((h, w))
+    cb = cbins[np.minimum(v // f, cbins.shape[0] - 1), np.minimum(u // f, cbins.shape[1] - 1)]
+    height = points @ normal + offset
+    for s in range(min(count, slots)):
+        sel = region == s
+        for key, bins, n in (("rc", cb, nc), ("ro", obins, no), ("rn", nbins, nn)):
+            b = bins[sel]
+            out[key][s] += np.bincount(b[b >= 0], minlength=n)
+        valid = sel & ~np.isnan(points[..., 2])
+        out["re"][s, 1] = np.sum(np.abs(height[valid]) > min_elev)
+        out["re"][s, 0] = valid.sum() - out["re"][s, 1]
+        u0, v0, u1, v1 = bbox[s]
+        if u1 < u0:
+            continue
+        mu, mv = max(int(margin * (u1 - u0 + 1)), min_margin), max(int(margin * (v1 - v0 + 1)), min_margin)
+        sample = (plane == ground) & ~((region >= 0) & (region < min(count, slots)))
+        sample &= (u >= u0 - mu) & (u <= u1 + mu) & (v >= v0 - mv) & (v <= v1 + mv)
+        for key, bins, n in (("gc", cb, nc), ("go", obins, no), ("gn", nbins, nn)):
+            b = bins[sample]
+            out[key][s] += np.bincount(b[b >= 0], minlength=n)
+    return out
+
+
+def test_histograms_match_numpy(device):
+    """Count region and ground-sample histograms and elevation like the NumPy reference."""
+    rng = np.random.default_rng(20)
+    h, w, slots = 60, 80, 4
+    region = np.full((h, w), -1, np.int32)
+    region[10:20, 10:30] = 0
+    region[30:45, 40:50] = 1
+    region[50:55, 70:78] = 2
+    region[0:3, 0:3] = 5  # past the slots: not measured
+    plane = np.where(region < 0, 0, -1).astype(np.int32)
+    plane[rng.random((h, w)) < 0.2] = 1  # another plane, not ground
+    points = rng.normal(0, 0.05, (h, w, 3)).astype(np.float32)
+    points[rng.random((h, w)) < 0.1] = np.nan
+    bbox = np.array([[10, 10, 29, 19], [40, 30, 49, 44], [70, 50, 77, 54], [1 << 30, 1 << 30, -1, -1],
+                     [0, 0, 0, 0], [0, 0, 2, 2]], np.int32)
+    cbins = rng.integers(-1, 8, (h // 2, w // 2)).astype(np.int32)
+    obins = rng.integers(-1, 18, (h, w)).astype(np.int32)
+    nbins = rng.integers(-1, 36, (h, w)).astype(np.int32)
+    normal = np.array([0.0, -0.8, -0.6], np.float32)
+    b = SimilarityBuffers(device, slots=slots, color_bins=8, orientation_bins=18, normal_bins=36)
+    for arr in b.all():
+        arr.fill_(7)  # poisoned: the call must zero them
+    similarity_histograms(
+        wp.array(region, device=device), wp.array(plane, device=device), wp.array(points, dtype=wp.vec3, device=device),
+        wp.array(normal[None], dtype=wp.vec3, device=device), wp.array([0.02], dtype=wp.float32, device=device),
+        wp.array([0], dtype=wp.int32, device=device), wp.array(bbox, device=device),
+        wp.array([6], dtype=wp.int32, device=device), wp.array(cbins, device=device), wp.array(obins, device=device),
+        wp.array(nbins, device=device), b, color_factor=2, margin=0.5, min_margin=4, min_elevation=0.04)
+    want = _ref_histograms(region, plane, points.astype(np.float64), normal.astype(np.float64), 0.02, 0, bbox, 6,
+                           cbins, 2, obins, nbins, 0.5, 4, 0.04, slots, 8, 18, 36)
+    for key, got in zip(("rc", "ro", "rn", "gc", "go", "gn", "re"), b.all()):
+        np.testing.assert_array_equal(got.numpy(), want[key], err_msg=key)
+
+
+def test_downsample_matches_numpy(device):
+    """Average factor x factor blocks, dropping the incomplete last ones."""
+    img = np.random.default_rng(21).random((13, 17, 3)).astype(np.float32)
+    got = downsample(wp.array(img, device=device), factor=3).numpy()
+    want = img[:12, :15].reshape(4, 3, 5, 3, 3).mean(axis=(1, 3))
+    np.testing.assert_allclose(got, want, rtol=1e-5)
+
+
+def test_grey_world_matches_numpy(device):
+    """Scale each channel so its image mean becomes 0.5, clamped at 1."""
+    c = np.random.default_rng(22).integers(0, 256, (30, 40, 3)).astype(np.uint8)
+    got = normalize_color(wp.array(c, device=device), mode=ColorNormalization.GREY_WORLD).numpy()
+    want = np.minimum(c * 0.5 / c.reshape(-1, 3).mean(0), 1.0)
+    np.testing.assert_allclose(got, want, rtol=1e-4)
+    darker = normalize_color(wp.array((c // 2).astype(np.uint8), device=device),
+                             mode=ColorNormalization.GREY_WORLD).numpy()
+    np.testing.assert_allclose(darker, want, atol=0.02)  # a dimmer light changes little
+
+
+@pytest.mark.parametrize("stride", [2, 3])
+def test_strided_gradients_match_numpy(device, stride):
+    """Spread the Sobel taps stride pixels apart and divide by the stride."""
+    depth = np.random.default_rng(23).uniform(0.5, 3, (30, 40)).astype(np.float32)
+    gx, gy = depth_gradients(wp.array(depth, device=device), stride=stride)
+    h, w = depth.shape
+    v, u = np.indices((h, w))
+    want_x = np.zeros((h, w))
+    want_y = np.zeros((h, w))
+    for di in (-1, 0, 1):
+        for dj in (-1, 0, 1):
+            z = depth[np.clip(v + di * stride, 0, h - 1), np.clip(u + dj * stride, 0, w - 1)]
+            want_x += (2 if di == 0 else 1) * dj * z
+            want_y += (2 if dj == 0 else 1) * di * z
+    np.testing.assert_allclose(gx.numpy(), want_x / 8 / stride, atol=1e-5)
+    np.testing.assert_allclose(gy.numpy(), want_y / 8 / stride, atol=1e-5)
