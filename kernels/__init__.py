@@ -9,11 +9,12 @@ from .candidates import CandidateBuffers, candidate_regions, select_ground
 from .color import ColorNormalization, L0Buffers, downsample, l0_smooth, normalize_color
 from .errors import DeviceError, KernelError, ShapeError
 from .gradients import GradientKernel, depth_from_points, depth_gradients, gradient_angles
-from .gravity import band_compensation, gait_from_points
+from .gravity import band_compensation, elevated_labels, gait_from_plane, gait_from_points
 from .normals import normals_from_points, smooth_normals
 from .planes import label_planes
 from .pointcloud import Distortion, points_from_depth
-from .reduce import bin_indices, color_bin_indices, label_histograms, label_stats
+from .reduce import (bin_indices, color_bin_indices, label_histograms, label_range_histograms, label_stats,
+                     split_vec3)
 from .regions import BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_TOP, hole_regions, label_regions
 from .render import render_floor_boxes
 from .segmentation import PlaneBuffers, detect_planes, plane_coverage
@@ -42,12 +43,15 @@ __all__ = [
     "depth_gradients",
     "detect_planes",
     "downsample",
+    "elevated_labels",
+    "gait_from_plane",
     "gait_from_points",
     "gradient_angles",
     "hole_regions",
     "l0_smooth",
     "label_histograms",
     "label_planes",
+    "label_range_histograms",
     "label_regions",
     "label_stats",
     "normalize_color",
@@ -58,4 +62,5 @@ __all__ = [
     "select_ground",
     "similarity_histograms",
     "smooth_normals",
+    "split_vec3",
 ]

@@ -113,3 +113,71 @@ def band_compensation(
               inputs=[depth, int(band_count), float(pitch), float(band_step), float(camera_height)],
               outputs=[distance_out, height_out], device=depth.device)
     return distance_out, height_out
+
+
+@wp.kernel
+def _gait_from_plane_kernel(points: wp.array2d[wp.vec3], plane_normals: wp.array[wp.vec3],
+                            plane_offsets: wp.array[float], ground: wp.array[wp.int32],
+                            gait_out: wp.array2d[wp.vec3]):
+    i, j = wp.tid()
+    p = points[i, j]
+    g = ground[0]
+    if g < 0 or wp.isnan(p[2]):
+        gait_out[i, j] = wp.vec3(NAN, NAN, NAN)
+        return
+    up = plane_normals[g]
+    forward = wp.normalize(wp.vec3(0.0, 0.0, 1.0) - up * up[2])
+    left = wp.cross(up, forward)
+    gait_out[i, j] = wp.vec3(wp.dot(forward, p), wp.dot(left, p), wp.dot(up, p) + plane_offsets[g])
+
+
+def gait_from_plane(points: wp.array, plane_normals: wp.array, plane_offsets: wp.array, ground: wp.array, *,
+                    out: wp.array | None = None) -> wp.array:
+    """``gait_from_points`` with the ground plane read on the device: plane ``ground[0]`` (n . p + d = 0,
+    n up towards the camera, so d is the camera height).
+
+    Args:
+        points: Points [m], shape (H, W), vec3; NaN marks invalid.
+        plane_normals, plane_offsets: Planes, shape (P,).
+        ground: Ground plane index, shape (1,), int32; -1 gives NaN everywhere.
+        out: Buffer, shape (H, W), vec3.
+
+    Returns:
+        (forward x, left y, up z) [m] per pixel, shape (H, W), on ``points.device``. Allocates only when
+        ``out`` is None.
+    """
+    check_array("points", points, shape=("H", "W"), dtype=wp.vec3)
+    check_array("ground", ground, shape=(1,), dtype=wp.int32, device=points.device)
+    out = output_array("out", out, points.shape, wp.vec3, points.device)
+    wp.launch(_gait_from_plane_kernel, dim=points.shape, inputs=[points, plane_normals, plane_offsets, ground],
+              outputs=[out], device=points.device)
+    return out
+
+
+@wp.kernel
+def _elevated_labels_kernel(labels: wp.array2d[wp.int32], gait: wp.array2d[wp.vec3], min_height: float,
+                            labels_out: wp.array2d[wp.int32]):
+    i, j = wp.tid()
+    z = gait[i, j][2]
+    labels_out[i, j] = labels[i, j] if (not wp.isnan(z) and wp.abs(z) >= min_height) else -1
+
+
+def elevated_labels(labels: wp.array, gait: wp.array, *, min_height: float, out: wp.array | None = None) -> wp.array:
+    """Region labels kept only where the point stands at least ``min_height`` off the ground.
+
+    Args:
+        labels: Region per pixel (-1 none), shape (H, W), int32.
+        gait: Gait-frame coordinates [m] (z up from the ground), shape (H, W), vec3; NaN invalid.
+        min_height: Height bound [m]; below it (or invalid) the label becomes -1.
+        out: Buffer, shape (H, W), int32.
+
+    Returns:
+        Labels, shape (H, W), int32, on ``labels.device``. Allocates only when ``out`` is None.
+    """
+    dims: dict[str, int] = {}
+    check_array("labels", labels, shape=("H", "W"), dtype=wp.int32, bindings=dims)
+    check_array("gait", gait, shape=("H", "W"), dtype=wp.vec3, device=labels.device, bindings=dims)
+    out = output_array("out", out, labels.shape, wp.int32, labels.device)
+    wp.launch(_elevated_labels_kernel, dim=labels.shape, inputs=[labels, gait, float(min_height)], outputs=[out],
+              device=labels.device)
+    return out

@@ -179,3 +179,80 @@ def label_stats(labels: wp.array, values: wp.array, *, label_count: int,
               outputs=[count, vmin, vmax, vsum], device=device)
     wp.launch(_mean_kernel, dim=label_count, inputs=[count, vsum], outputs=[vmean], device=device)
     return out
+
+
+@wp.kernel
+def _label_range_histograms_kernel(labels: wp.array2d[wp.int32], values: wp.array2d[float], lo: wp.array[float],
+                                   hi: wp.array[float], histograms_out: wp.array2d[wp.int32]):
+    i, j = wp.tid()
+    label = labels[i, j]
+    v = values[i, j]
+    if label < 0 or label >= histograms_out.shape[0] or wp.isnan(v):
+        return
+    span = hi[label] - lo[label]
+    bins = histograms_out.shape[1]
+    b = int(0)
+    if span > 0.0:
+        b = wp.clamp(int((v - lo[label]) / span * float(bins)), 0, bins - 1)
+    wp.atomic_add(histograms_out, label, b, 1)
+
+
+def label_range_histograms(labels: wp.array, values: wp.array, lo: wp.array, hi: wp.array, *, bin_count: int,
+                           out: wp.array | None = None) -> wp.array:
+    """Histogram of a per-pixel value over each region, its bins spanning that region's own range.
+
+    With ``lo``/``hi`` from ``label_stats`` (min, max), the bins resolve each region finely whatever
+    its size, so percentiles read from them are precise to (max - min) / bin_count.
+
+    Args:
+        labels: Region per pixel, shape (H, W), int32; labels outside 0..L-1 are skipped.
+        values: Value per pixel, shape (H, W), float32; NaN skipped.
+        lo, hi: Range of each region, shape (L,), float32; values outside are clamped to the end bins.
+        bin_count: Bins per region B.
+        out: Buffer, shape (L, B), int32; zeroed here.
+
+    Returns:
+        Counts, shape (L, B), int32, on ``labels.device``. Allocates only when ``out`` is None.
+    """
+    dims: dict[str, int] = {}
+    device = labels.device
+    check_array("labels", labels, shape=("H", "W"), dtype=wp.int32, bindings=dims)
+    check_array("values", values, shape=("H", "W"), dtype=wp.float32, device=device, bindings=dims)
+    check_array("lo", lo, shape=("L",), dtype=wp.float32, device=device, bindings=dims)
+    check_array("hi", hi, shape=("L",), dtype=wp.float32, device=device, bindings=dims)
+    if bin_count < 1:
+        raise KernelError(f"bin_count: expected >= 1, got {bin_count}")
+    out = output_array("out", out, (lo.shape[0], bin_count), wp.int32, device)
+    out.zero_()
+    wp.launch(_label_range_histograms_kernel, dim=labels.shape, inputs=[labels, values, lo, hi], outputs=[out],
+              device=device)
+    return out
+
+
+@wp.kernel
+def _split_vec3_kernel(vectors: wp.array2d[wp.vec3], x_out: wp.array2d[float], y_out: wp.array2d[float],
+                       z_out: wp.array2d[float]):
+    i, j = wp.tid()
+    v = vectors[i, j]
+    x_out[i, j] = v[0]
+    y_out[i, j] = v[1]
+    z_out[i, j] = v[2]
+
+
+def split_vec3(vectors: wp.array, *, out: tuple[wp.array, wp.array, wp.array] | None = None):
+    """The three components of a vec3 image as float32 images.
+
+    Args:
+        vectors: Vectors, shape (H, W), vec3.
+        out: Three buffers, shape (H, W), float32.
+
+    Returns:
+        (x, y, z), each shape (H, W), float32, on ``vectors.device``. Allocates only when ``out`` is None.
+    """
+    check_array("vectors", vectors, shape=("H", "W"), dtype=wp.vec3)
+    if out is None:
+        out = tuple(wp.empty(vectors.shape, dtype=wp.float32, device=vectors.device) for _ in range(3))
+    for name, arr in zip(("x", "y", "z"), out):
+        check_array(f"out.{name}", arr, shape=vectors.shape, dtype=wp.float32, device=vectors.device)
+    wp.launch(_split_vec3_kernel, dim=vectors.shape, inputs=[vectors], outputs=list(out), device=vectors.device)
+    return out

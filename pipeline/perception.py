@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import math
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -14,6 +15,8 @@ from exocross.kernels import Distortion, normals_from_points, points_from_depth
 from .errors import ConfigError
 from .frame import Frame, Intrinsics
 from .ground import GroundConfig, GroundResult, GroundStage
+from .measure import MeasureConfig, MeasureStage
+from .path import PathConfig, decide, is_crossable, merge_obstacles
 from .results import PerceptionResult
 from .similarity import SimilarityConfig, SimilarityStage
 
@@ -37,6 +40,10 @@ class PerceptionConfig:
     """Planes, ground selection and obstacle candidates."""
     similarity: SimilarityConfig = field(default_factory=SimilarityConfig)
     """Noise-vs-obstacle metric of the candidates."""
+    measure: MeasureConfig = field(default_factory=MeasureConfig)
+    """Obstacle distances, extents and heights."""
+    path: PathConfig = field(default_factory=PathConfig)
+    """The exoskeleton's limits for merging, crossability and the path decision."""
 
     def __post_init__(self):
         if not 0.1 < self.max_range_m <= 20.0:
@@ -48,7 +55,8 @@ class PerceptionConfig:
     def from_dict(cls, data: dict) -> "PerceptionConfig":
         """Build from a JSON object such as ``{"max_range_m": 3.0, "ground": {"self_zone_m": 0.25}}``;
         unknown keys raise ``ConfigError``."""
-        nested = {"ground": GroundConfig, "similarity": SimilarityConfig}
+        nested = {"ground": GroundConfig, "similarity": SimilarityConfig, "measure": MeasureConfig,
+                  "path": PathConfig}
         kwargs = {}
         for key, value in data.items():
             if key in nested:
@@ -102,6 +110,8 @@ class Perception:
         self.device = wp.get_device(device)
         self.ground_stage = GroundStage(self.config.ground, device=self.device)
         self.similarity_stage = SimilarityStage(self.config.similarity, device=self.device)
+        self.measure_stage = MeasureStage(self.config.measure, device=self.device,
+                                          slots=self.config.similarity.max_candidates)
         self._intrinsics: Intrinsics | None = None
         self.last_ground: GroundResult | None = None
 
@@ -114,6 +124,10 @@ class Perception:
         self._k = wp.vec4(intrinsics.fx, intrinsics.fy, intrinsics.ppx, intrinsics.ppy)
         self._distortion = _DISTORTION[intrinsics.model] if intrinsics.has_distortion else Distortion.NONE
         self._normal_stride = self.config.normal_stride_px or max(2, round(intrinsics.fx / 85.0))
+        measure = self.config.measure
+        vertical_fov = 2.0 * math.atan(intrinsics.height / (2.0 * intrinsics.fy))
+        self._band_step = (math.radians(measure.band_step_deg) if measure.band_step_deg is not None
+                           else vertical_fov / measure.band_count)
         self._intrinsics = intrinsics
 
     def process(self, frame: Frame) -> PerceptionResult:
@@ -140,14 +154,41 @@ class Perception:
         self.ground_stage.launch(self._points, self._normals, self._k, up, self.config.max_range_m)
         lap("ground")
         planes = self.ground_stage.planes
+        candidates = self.ground_stage.candidates
         self.similarity_stage.launch(self._points, frame.color, planes.labels, planes.normals, planes.offsets,
-                                     self.ground_stage.candidates, self._normal_stride)
+                                     candidates, self._normal_stride)
         lap("similarity")
+        if up is not None:
+            pitch = math.asin(max(-1.0, min(1.0, -float(up[2]))))
+            self.measure_stage.launch(self._points, self.similarity_stage.depth, candidates.labels, planes,
+                                      candidates.ground, pitch, self._band_step)
+        lap("measure")
         ground = self.ground_stage.read(up)
         self.similarity_stage.annotate(ground.candidates, self.similarity_stage.read())
+        reach = None
+        if ground.ground is not None:
+            reduced = self.measure_stage.read()
+            self.measure_stage.annotate(ground.candidates, reduced, ground.ground.offset)
+            reach = float(reduced["reach"][ground.ground.index])
         self.last_ground = ground
         lap("readback")
-        timing["total"] = (time.perf_counter() - start) * 1000.0
         obstacles = [{k: v for k, v in c.items() if not k.startswith("_")} for c in ground.candidates]
+        path = self._plan(ground.ground is not None, obstacles, reach)
+        timing["total"] = (time.perf_counter() - start) * 1000.0
         return PerceptionResult(index=frame.index, t=frame.t, ground=ground.ground_json(), obstacles=obstacles,
-                                timing_ms=timing)
+                                path=path, timing_ms=timing)
+
+    def _plan(self, ground_detected: bool, obstacles: list[dict], reach: float | None) -> dict:
+        """Crossability of each measured obstacle, merging (eq. 1-2) and the path decision, in place."""
+        config = self.config.path
+        for o in obstacles:
+            if "height_m" in o:
+                o["crossable"] = is_crossable(o, config)
+        corridor = [o for o in obstacles if o.get("is_obstacle") and o.get("in_path") and "height_m" in o]
+        for merged in merge_obstacles(corridor, config, next_id=len(obstacles)):
+            merged["crossable"] = is_crossable(merged, config)
+            for o in obstacles:
+                if o["id"] in merged["merged_from"]:
+                    o["merged_into"] = merged["id"]
+            obstacles.append(merged)
+        return decide(ground_detected, obstacles, reach, config)

@@ -1,0 +1,98 @@
+"""Accuracy of obstacle distance, height and width (issue 6): exact vs the paper's band method.
+
+    python bench/measure_report.py [--scenes 150] [--device cpu]
+
+Generated scenes: camera 0.7-1.0 m high, pitch 35-75 deg, roll -5..5 deg, one box 3-20 cm high whose
+near face is 0.25-1.0 m ahead, D4xx-like depth noise growing with range. Errors are reported for
+boxes fully in view, per range of the near face; the goal for the exact method is max |error| <= 1 cm
+for distance_min and height and <= 2 cm for width at 0.25-0.8 m.
+"""
+
+import argparse
+import itertools
+
+import numpy as np
+import warp as wp
+
+from exocross.pipeline import DemoBox, DemoSceneConfig, FrameSourceDemo, Perception, PerceptionConfig
+from exocross.pipeline.measure import MeasureConfig
+
+
+def make_scenes(count: int, seed: int = 9, width: int = 424, height: int = 240):
+    rng = np.random.default_rng(seed)
+    f = 385.0 * width / 640.0
+    scenes = []
+    while len(scenes) < count:
+        pitch, cam_h, roll = rng.uniform(35, 75), rng.uniform(0.7, 1.0), rng.uniform(-5, 5)
+        near = rng.uniform(0.25, 1.0)
+        h = rng.uniform(0.03, 0.20)
+        length, wide = rng.uniform(0.1, 0.3), rng.uniform(0.15, 0.4)
+        box = DemoBox(x=near + length / 2, y=rng.uniform(-0.15, 0.15), length=length, width=wide, height=h,
+                      color=tuple(rng.uniform(30, 230, 3)))
+        config = DemoSceneConfig(width=width, height=height, fx=f, fy=f, pitch_deg=pitch, camera_height=cam_h,
+                                 roll_deg=roll, boxes=(box,), dropout=(0.0, 0.0, 0.0), seed=int(rng.integers(1 << 30)))
+        if _fully_in_view(config, box):
+            scenes.append((config, box))
+    return scenes
+
+
+def _fully_in_view(config, box) -> bool:
+    rot = config.world_from_camera()
+    corners = np.array([(box.x + sx * box.length / 2, box.y + sy * box.width / 2, z)
+                        for sx, sy, z in itertools.product((-1, 1), (-1, 1), (0.0, box.height))])
+    cam = (corners - config.camera_position(0)) @ rot
+    i = config.intrinsics
+    u = i.fx * cam[:, 0] / cam[:, 2] + i.ppx
+    v = i.fy * cam[:, 1] / cam[:, 2] + i.ppy
+    return bool((cam[:, 2] > 0).all() and (u >= 1).all() and (u < config.width - 1).all() and (v >= 1).all()
+                and (v < config.height - 1).all())
+
+
+def measure(scenes, method: str, device: str):
+    perception = Perception(PerceptionConfig(measure=MeasureConfig(method=method)), device=device)
+    rows = []
+    for config, box in scenes:
+        result = perception.process(FrameSourceDemo(config, device="cpu").render(0)).to_json()
+        near = box.x - box.length / 2
+        measured = [o for o in result["obstacles"] if "height_m" in o and "merged_from" not in o]
+        # the candidate whose extent covers the box centre
+        hit = [o for o in measured if o["distance_min_m"] - 0.1 <= box.x <= o["distance_max_m"] + 0.1
+               and o["lateral_min_m"] - 0.1 <= box.y <= o["lateral_max_m"] + 0.1]
+        row = {"near": near, "height": box.height, "found": bool(hit)}
+        if hit:
+            o = max(hit, key=lambda o: o["pixel_count"])
+            row.update(d_err=o["distance_min_m"] - near, h_err=o["height_m"] - box.height, w_err=o["width_m"] - box.width)
+        rows.append(row)
+    return rows
+
+
+def summary(rows, lo, hi) -> str:
+    sel = [r for r in rows if lo <= r["near"] < hi]
+    found = [r for r in sel if r["found"]]
+    if not found:
+        return f"{lo:.2f}-{hi:.2f} m: {len(sel)} boxes, none measured"
+    d = np.abs([r["d_err"] for r in found]) * 100
+    h = np.abs([r["h_err"] for r in found]) * 100
+    w = np.abs([r["w_err"] for r in found]) * 100
+    return (f"{lo:.2f}-{hi:.2f} m: {len(found)}/{len(sel)} measured | distance_min |err| median {np.median(d):.2f} "
+            f"max {d.max():.2f} cm | height median {np.median(h):.2f} max {h.max():.2f} cm | width median "
+            f"{np.median(w):.2f} max {w.max():.2f} cm")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scenes", type=int, default=150)
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args()
+    wp.config.log_level = wp.LOG_WARNING
+    wp.init()
+    scenes = make_scenes(args.scenes)
+    for method in ("exact", "band"):
+        rows = measure(scenes, method, args.device)
+        print(f"\n{method} method, {len(scenes)} boxes fully in view")
+        for lo, hi in ((0.25, 0.8), (0.8, 1.0), (0.25, 1.0)):
+            print("  " + summary(rows, lo, hi))
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,170 @@
+"""Stage 2 of the paper: where each candidate is and how big, by two methods.
+
+``exact`` (default): every valid point of the candidate goes into the gait frame through the ground
+plane (x forward along the walking direction from the point below the camera, y left, z up).
+``band``: the paper's compensation, knowing only the IMU pitch and each pixel's depth reading
+(``exocross.kernels.band_compensation``): d_oe = D cos(alpha_b), height = H - D sin(alpha_b).
+
+Only the candidate's points standing ``min_height_m`` or more off the ground are measured: the
+obstacle itself, not floor pixels next to its base that missed the ground label. Both methods are
+robust to boundary noise by reading trimmed extremes from per-candidate histograms:
+distance_min / distance_max are the ``near_quantile`` / 1 - ``near_quantile`` points along x,
+lateral_min / lateral_max the ``side_quantile`` / 1 - ``side_quantile`` points along y (width is
+their difference), and the height is the median of the top surface: the points within
+``top_band_m`` below the 98th-percentile height.
+"""
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from exocross.kernels import (band_compensation, elevated_labels, gait_from_plane, label_range_histograms, label_stats,
+                              split_vec3)
+
+from .errors import ConfigError
+
+QUANTITIES = ("x", "y", "z", "band_d", "band_h")
+
+
+@dataclass(frozen=True, kw_only=True)
+class MeasureConfig:
+    """Obstacle measurement settings."""
+
+    method: str = "exact"
+    """"exact" (per-pixel gait frame through the ground plane) or "band" (the paper's bands)."""
+    band_count: int = 9
+    """Horizontal bands N_hb of the band method."""
+    band_step_deg: float | None = None
+    """Angle between bands theta_i [deg]; None: vertical field of view / band_count, so the bands
+    tile the view."""
+    near_quantile: float = 0.02
+    """Trimmed extreme along the walking direction (0.02: ignore the nearest and farthest 2 %)."""
+    side_quantile: float = 0.01
+    """Trimmed extreme across it."""
+    top_band_m: float = 0.02
+    """The top surface: points within this below the 98th-percentile height [m]."""
+    bins: int = 256
+    """Histogram bins per candidate and quantity (resolution: the candidate's extent / bins)."""
+    min_points: int = 20
+    """Candidates with fewer valid points (e.g. depth dropouts) get no measurement [px]."""
+    min_height_m: float = 0.015
+    """Points lower than this above (or below) the ground are not part of the obstacle [m]."""
+
+    def __post_init__(self):
+        checks = [("method", self.method in ("exact", "band")), ("band_count", self.band_count >= 1),
+                  ("band_step_deg", self.band_step_deg is None or 0.0 <= self.band_step_deg < 30.0),
+                  ("near_quantile", 0.0 <= self.near_quantile < 0.5), ("side_quantile", 0.0 <= self.side_quantile < 0.5),
+                  ("top_band_m", self.top_band_m >= 0.0), ("bins", self.bins >= 8), ("min_points", self.min_points >= 1),
+                  ("min_height_m", self.min_height_m >= 0.0)]
+        for name, ok in checks:
+            if not ok:
+                raise ConfigError(f"measure.{name}: out of range, got {getattr(self, name)!r}")
+
+
+def quantile_from_histogram(counts: np.ndarray, lo: float, hi: float, q: float) -> float:
+    """Value below which a fraction q of the samples lie, interpolated within the bin."""
+    total = counts.sum()
+    cum = np.cumsum(counts)
+    target = q * total
+    b = int(np.searchsorted(cum, target, side="left"))
+    b = min(b, len(counts) - 1)
+    before = cum[b - 1] if b > 0 else 0
+    frac = (target - before) / counts[b] if counts[b] else 0.0
+    width = (hi - lo) / len(counts)
+    return float(lo + (b + frac) * width)
+
+
+class MeasureStage:
+    """Per-candidate reductions on the device; measurements on the host after the read-back.
+
+    Args:
+        config: Stage settings.
+        device: Warp device.
+        slots: Candidates measured per frame (those numbered past it are not measured).
+    """
+
+    def __init__(self, config: MeasureConfig, *, device: wp.DeviceLike = None, slots: int = 64):
+        self.config = config
+        self.device = wp.get_device(device)
+        self.slots = slots
+        self._shape: tuple[int, int] | None = None
+
+    def _allocate(self, shape):
+        d, s, b = self.device, self.slots, self.config.bins
+        self.gait = wp.empty(shape, dtype=wp.vec3, device=d)
+        self.labels = wp.empty(shape, dtype=wp.int32, device=d)
+        self.values = {q: wp.empty(shape, dtype=wp.float32, device=d) for q in QUANTITIES}
+        self.stats = {q: (wp.empty(s, dtype=wp.int32, device=d), *(wp.empty(s, dtype=wp.float32, device=d)
+                                                                   for _ in range(4))) for q in QUANTITIES}
+        self.hist = {q: wp.zeros((s, b), dtype=wp.int32, device=d) for q in QUANTITIES}
+        self._shape = shape
+
+    def launch(self, points, depth, region_labels, planes, ground, pitch: float, band_step: float) -> None:
+        """Queue the reductions (``depth``: metric depth image; ``planes``: ``PlaneBuffers``; ``pitch``:
+        IMU inclination of the optical axis below the horizon [rad]; ``band_step`` [rad])."""
+        c = self.config
+        if points.shape != self._shape:
+            self._allocate(points.shape)
+        v = self.values
+        gait_from_plane(points, planes.normals, planes.offsets, ground, out=self.gait)
+        split_vec3(self.gait, out=(v["x"], v["y"], v["z"]))
+        elevated_labels(region_labels, self.gait, min_height=c.min_height_m, out=self.labels)
+        quantities = ["x", "y", "z"]
+        if c.method == "band":
+            # with camera height 0 the band height is -D sin(alpha); the camera height is added on the host
+            band_compensation(depth, band_count=c.band_count, pitch=pitch, band_step=band_step, camera_height=0.0,
+                              distance_out=v["band_d"], height_out=v["band_h"])
+            quantities += ["band_d", "band_h"]
+        for q in quantities:
+            count, vmin, vmax, vsum, vmean = label_stats(self.labels, v[q], label_count=self.slots, out=self.stats[q])
+            label_range_histograms(self.labels, v[q], vmin, vmax, bin_count=c.bins, out=self.hist[q])
+        # how far each plane reaches ahead: the ground's is the free length of a clear path
+        self.plane_reach = label_stats(planes.labels, v["x"], label_count=planes.normals.shape[0])
+
+    def read(self) -> dict:
+        """Copy the reductions back: {quantity: (count, min, max, histograms)}, and ``reach``: the
+        farthest point ahead of each plane [m]."""
+        quantities = QUANTITIES if self.config.method == "band" else QUANTITIES[:3]
+        out = {q: (self.stats[q][0].numpy(), self.stats[q][1].numpy(), self.stats[q][2].numpy(),
+                   self.hist[q].numpy()) for q in quantities}
+        out["reach"] = self.plane_reach[2].numpy()
+        return out
+
+    def annotate(self, candidates: list[dict], reduced: dict, camera_height: float) -> None:
+        """Add distances, lateral extent, width and height (SPEC section 3) to measured candidates."""
+        c = self.config
+        for cand in candidates:
+            r = cand["_region"]
+            if r >= self.slots or reduced["x"][0][r] < c.min_points:
+                continue
+
+            def quantile(name, q):
+                count, lo, hi, hist = reduced[name]
+                return quantile_from_histogram(hist[r], float(lo[r]), float(hi[r]), q)
+
+            y_lo, y_hi = quantile("y", c.side_quantile), quantile("y", 1 - c.side_quantile)
+            if c.method == "exact":
+                d_lo, d_hi = quantile("x", c.near_quantile), quantile("x", 1 - c.near_quantile)
+                height = self._top_height(reduced["z"], r)
+            else:
+                d_lo, d_hi = quantile("band_d", c.near_quantile), quantile("band_d", 1 - c.near_quantile)
+                height = camera_height + self._top_height(reduced["band_h"], r)
+            cand.update({"distance_min_m": round(d_lo, 4), "distance_max_m": round(d_hi, 4),
+                         "lateral_min_m": round(y_lo, 4), "lateral_max_m": round(y_hi, 4),
+                         "width_m": round(y_hi - y_lo, 4), "height_m": round(height, 4),
+                         "measurement": c.method})
+
+    def _top_height(self, reduced_q, r) -> float:
+        """Median of the points within ``top_band_m`` below the 98th-percentile height."""
+        count, lo, hi, hist = reduced_q
+        counts = hist[r]
+        lo_r, hi_r = float(lo[r]), float(hi[r])
+        span = hi_r - lo_r
+        if span <= 0.0:
+            return lo_r
+        top = quantile_from_histogram(counts, lo_r, hi_r, 0.98)
+        centres = lo_r + (np.arange(len(counts)) + 0.5) * span / len(counts)
+        near_top = counts * ((centres >= top - self.config.top_band_m) & (centres <= top + span / len(counts)))
+        return quantile_from_histogram(near_top, lo_r, hi_r, 0.5) if near_top.sum() else top
