@@ -5,6 +5,8 @@ import dataclasses
 from pathlib import Path
 
 from exocross.pipeline import GroundConfig, PerceptionConfig
+from exocross.pipeline.measure import MeasureConfig
+from exocross.pipeline.path import PathConfig
 from exocross.pipeline.similarity import SimilarityConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -14,8 +16,10 @@ SECTIONS = [
      "ground."),
     ("`similarity` (`SimilarityConfig`): obstacle or depth noise", SimilarityConfig, "pipeline/similarity.py",
      "similarity."),
+    ("`measure` (`MeasureConfig`): distances, extents, heights", MeasureConfig, "pipeline/measure.py", "measure."),
+    ("`path` (`PathConfig`): merging, crossability, decision", PathConfig, "pipeline/path.py", "path."),
 ]
-NESTED = {"ground", "similarity"}
+NESTED = {"ground", "similarity", "measure", "path"}
 
 
 def field_docs(path: Path, cls_name: str) -> dict[str, str]:
