@@ -75,7 +75,7 @@ def test_candidate_json_fields():
         assert o["pixel_count"] > 0 and o["ground_area_m2"] > 0
         assert set(o["similarity"]) == {"color", "orientation", "normal", "elevation"}
         assert isinstance(o["is_obstacle"], bool) and isinstance(o["in_path"], bool)
-        assert "distance_min_m" not in o and "height_m" not in o  # measurement: issue 6
+    assert result["path"]["decision"] in ("walk", "cross", "turn", "stop")
 
 
 def test_foot_touching_obstacle_keeps_obstacle():

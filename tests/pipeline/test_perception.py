@@ -14,8 +14,8 @@ def test_smoke(device):
         for frame in FrameSourceDemo(config, device="cpu"):
             out = perception.process(frame).to_json()
             assert out["index"] == frame.index and out["t"] == frame.t
-            assert set(out) == {"index", "t", "ground", "obstacles", "timing_ms"}  # path comes with issue 6
-            assert {"upload", "geometry", "ground", "readback", "total"} <= set(out["timing_ms"])
+            assert set(out) == {"index", "t", "ground", "obstacles", "path", "timing_ms"}
+            assert {"upload", "geometry", "ground", "similarity", "measure", "readback", "total"} <= set(out["timing_ms"])
             assert out["timing_ms"]["total"] >= out["timing_ms"]["geometry"] >= 0.0
 
 
