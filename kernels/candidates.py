@@ -15,7 +15,7 @@ import math
 import warp as wp
 
 from ._checks import check_array, output_array
-from .regions import BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_TOP, label_regions
+from .regions import border_bits, label_regions
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
 
@@ -277,17 +277,9 @@ def _region_labels_props_kernel(mask: wp.array2d[wp.uint8], forward: wp.array2d[
     wp.atomic_min(min_forward, r, forward[i, j])
     wp.atomic_min(lateral_range, r, 0, lateral[i, j])
     wp.atomic_max(lateral_range, r, 1, lateral[i, j])
-    flag = int(0)
-    if i == 0:
-        flag = flag | BORDER_TOP
-    if i == mask.shape[0] - 1:
-        flag = flag | BORDER_BOTTOM
-    if j == 0:
-        flag = flag | BORDER_LEFT
-    if j == mask.shape[1] - 1:
-        flag = flag | BORDER_RIGHT
-    if flag != 0:
-        wp.atomic_or(border, r, flag)
+    bits = border_bits(i, j, mask.shape[0], mask.shape[1])
+    if bits != 0:
+        wp.atomic_or(border, r, bits)
 
 
 def candidate_regions(

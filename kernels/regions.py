@@ -156,23 +156,30 @@ def _not_inlier_kernel(inliers: wp.array2d[wp.uint8], mask_out: wp.array2d[wp.ui
         mask_out[i, j] = wp.uint8(0)
 
 
+@wp.func
+def border_bits(i: int, j: int, height: int, width: int) -> int:
+    """The image borders pixel (i, j) lies on, as ``BORDER_*`` bits (0 inside)."""
+    bits = int(0)
+    if i == 0:
+        bits = bits | BORDER_TOP
+    if i == height - 1:
+        bits = bits | BORDER_BOTTOM
+    if j == 0:
+        bits = bits | BORDER_LEFT
+    if j == width - 1:
+        bits = bits | BORDER_RIGHT
+    return bits
+
+
 @wp.kernel
 def _border_flags_kernel(labels: wp.array2d[wp.int32], flags_out: wp.array[wp.int32]):
     i, j = wp.tid()
     label = labels[i, j]
     if label < 0:
         return
-    flag = int(0)
-    if i == 0:
-        flag = flag | BORDER_TOP
-    if i == labels.shape[0] - 1:
-        flag = flag | BORDER_BOTTOM
-    if j == 0:
-        flag = flag | BORDER_LEFT
-    if j == labels.shape[1] - 1:
-        flag = flag | BORDER_RIGHT
-    if flag != 0:
-        wp.atomic_or(flags_out, label, flag)
+    bits = border_bits(i, j, labels.shape[0], labels.shape[1])
+    if bits != 0:
+        wp.atomic_or(flags_out, label, bits)
 
 
 def hole_regions(

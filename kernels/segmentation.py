@@ -30,40 +30,37 @@ NAN = wp.constant(float("nan"))
 
 
 @wp.func
+def _octahedral_fold(x: float, y: float) -> wp.vec2:
+    """Reflect a point between the outer triangles and the centre diamond of the octahedral square
+    (the fold is its own inverse)."""
+    sx = float(1.0)
+    if x < 0.0:
+        sx = -1.0
+    sy = float(1.0)
+    if y < 0.0:
+        sy = -1.0
+    return wp.vec2((1.0 - wp.abs(y)) * sx, (1.0 - wp.abs(x)) * sy)
+
+
+@wp.func
 def _octahedral_xy(n: wp.vec3) -> wp.vec2:
     """Map a unit vector to [-1, 1]^2; -z (facing the camera) maps inside the centre diamond."""
     m = wp.vec3(n[0], n[1], -n[2])
     s = wp.abs(m[0]) + wp.abs(m[1]) + wp.abs(m[2])
-    x = m[0] / s
-    y = m[1] / s
+    xy = wp.vec2(m[0] / s, m[1] / s)
     if m[2] < 0.0:
-        sx = float(1.0)
-        if x < 0.0:
-            sx = -1.0
-        sy = float(1.0)
-        if y < 0.0:
-            sy = -1.0
-        xf = (1.0 - wp.abs(y)) * sx
-        y = (1.0 - wp.abs(x)) * sy
-        x = xf
-    return wp.vec2(x, y)
+        xy = _octahedral_fold(xy[0], xy[1])
+    return xy
 
 
 @wp.func
 def _octahedral_normal(x: float, y: float) -> wp.vec3:
     """Inverse of ``_octahedral_xy``."""
     z = 1.0 - wp.abs(x) - wp.abs(y)
+    xy = wp.vec2(x, y)
     if z < 0.0:
-        sx = float(1.0)
-        if x < 0.0:
-            sx = -1.0
-        sy = float(1.0)
-        if y < 0.0:
-            sy = -1.0
-        xf = (1.0 - wp.abs(y)) * sx
-        y = (1.0 - wp.abs(x)) * sy
-        x = xf
-    m = wp.normalize(wp.vec3(x, y, z))
+        xy = _octahedral_fold(x, y)
+    m = wp.normalize(wp.vec3(xy[0], xy[1], z))
     return wp.vec3(m[0], m[1], -m[2])
 
 

@@ -15,3 +15,10 @@ class SourceError(PipelineError, RuntimeError):
 
 class ConfigError(PipelineError, ValueError):
     """A configuration value is out of range or a config file is malformed."""
+
+
+def check_ranges(prefix: str, config, checks: list[tuple[str, bool]]) -> None:
+    """Raise ``ConfigError`` naming the first setting whose check failed, with its value."""
+    for name, ok in checks:
+        if not ok:
+            raise ConfigError(f"{prefix}.{name}: out of range, got {getattr(config, name)!r}")

@@ -13,7 +13,7 @@ from exocross.kernels import (CandidateBuffers, PlaneBuffers, candidate_regions,
                               select_ground)
 from exocross.kernels import BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_TOP
 
-from .errors import ConfigError
+from .errors import check_ranges
 from .geometry import world_from_camera
 
 
@@ -103,9 +103,7 @@ class GroundConfig:
             ("max_candidate_distance_m", self.max_candidate_distance_m > 0.0),
             ("max_regions", self.max_regions >= 1),
         ]
-        for name, ok in checks:
-            if not ok:
-                raise ConfigError(f"ground.{name}: out of range, got {getattr(self, name)!r}")
+        check_ranges("ground", self, checks)
 
 
 @dataclass

@@ -23,7 +23,7 @@ import warp as wp
 from exocross.kernels import (band_compensation, elevated_labels, gait_from_plane, label_range_histograms, label_stats,
                               split_vec3)
 
-from .errors import ConfigError
+from .errors import check_ranges
 
 QUANTITIES = ("x", "y", "z", "band_d", "band_h")
 
@@ -58,9 +58,7 @@ class MeasureConfig:
                   ("near_quantile", 0.0 <= self.near_quantile < 0.5), ("side_quantile", 0.0 <= self.side_quantile < 0.5),
                   ("top_band_m", self.top_band_m >= 0.0), ("bins", self.bins >= 8), ("min_points", self.min_points >= 1),
                   ("min_height_m", self.min_height_m >= 0.0)]
-        for name, ok in checks:
-            if not ok:
-                raise ConfigError(f"measure.{name}: out of range, got {getattr(self, name)!r}")
+        check_ranges("measure", self, checks)
 
 
 def quantile_from_histogram(counts: np.ndarray, lo: float, hi: float, q: float) -> float:

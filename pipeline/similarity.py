@@ -28,7 +28,7 @@ from exocross.kernels import (ColorNormalization, L0Buffers, SimilarityBuffers, 
                               depth_from_points, depth_gradients, downsample, gradient_angles, l0_smooth,
                               normalize_color, similarity_histograms)
 
-from .errors import ConfigError
+from .errors import check_ranges
 
 METRICS = ("color", "orientation", "normal")
 """The paper's three histogram distances, in SPEC ``similarity``; ``elevation`` is added beside them."""
@@ -104,9 +104,7 @@ class SimilarityConfig:
             ("corridor_width_m", self.corridor_width_m > 0.0),
             ("max_candidates", self.max_candidates >= 1),
         ]
-        for name, ok in checks:
-            if not ok:
-                raise ConfigError(f"similarity.{name}: out of range, got {getattr(self, name)!r}")
+        check_ranges("similarity", self, checks)
 
 
 def histogram_distance(a: np.ndarray, b: np.ndarray) -> float:
