@@ -14,6 +14,18 @@ from ._checks import check_array
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
 
 
+@wp.func
+def _add_bins(color_out: wp.array2d[wp.int32], orientation_out: wp.array2d[wp.int32],
+              normal_out: wp.array2d[wp.int32], slot: int, cb: int, ob: int, nb: int):
+    """Count one pixel's colour, orientation and normal bins (-1: none) in a slot's histograms."""
+    if cb >= 0:
+        wp.atomic_add(color_out, slot, cb, 1)
+    if ob >= 0:
+        wp.atomic_add(orientation_out, slot, ob, 1)
+    if nb >= 0:
+        wp.atomic_add(normal_out, slot, nb, 1)
+
+
 @wp.kernel
 def _similarity_histograms_kernel(
     region_labels: wp.array2d[wp.int32],
@@ -48,12 +60,7 @@ def _similarity_histograms_kernel(
     nb = normal_bins[i, j]
     r = region_labels[i, j]
     if r >= 0 and r < slots:
-        if cb >= 0:
-            wp.atomic_add(region_color_out, r, cb, 1)
-        if ob >= 0:
-            wp.atomic_add(region_orientation_out, r, ob, 1)
-        if nb >= 0:
-            wp.atomic_add(region_normal_out, r, nb, 1)
+        _add_bins(region_color_out, region_orientation_out, region_normal_out, r, cb, ob, nb)
         g = ground[0]
         p = points[i, j]
         if g >= 0 and not wp.isnan(p[2]):
@@ -74,12 +81,7 @@ def _similarity_histograms_kernel(
         mu = wp.max(int(margin * float(u1 - u0 + 1)), min_margin)
         mv = wp.max(int(margin * float(v1 - v0 + 1)), min_margin)
         if j >= u0 - mu and j <= u1 + mu and i >= v0 - mv and i <= v1 + mv:
-            if cb >= 0:
-                wp.atomic_add(ground_color_out, s, cb, 1)
-            if ob >= 0:
-                wp.atomic_add(ground_orientation_out, s, ob, 1)
-            if nb >= 0:
-                wp.atomic_add(ground_normal_out, s, nb, 1)
+            _add_bins(ground_color_out, ground_orientation_out, ground_normal_out, s, cb, ob, nb)
 
 
 class SimilarityBuffers:
