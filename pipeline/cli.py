@@ -86,6 +86,20 @@ def _cmd_calibrate(args) -> int:
     return 0
 
 
+def _cmd_bench(args) -> int:
+    from .bench import format_bench, run_bench, write_bench
+    from .perception import PerceptionConfig
+
+    config = PerceptionConfig.from_file(args.config) if args.config else PerceptionConfig()
+    device = _device(args.device)
+    with wp.ScopedDevice(device):
+        report = run_bench(str(device), frames=args.frames, repeats=args.repeats, config=config)
+    print(format_bench(report))
+    if args.json:
+        write_bench(report, args.json)
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``exocross``."""
     parser = argparse.ArgumentParser(prog="exocross", description="Obstacle perception for lower-limb exoskeletons.")
@@ -106,6 +120,14 @@ def build_parser() -> argparse.ArgumentParser:
     calibrate.add_argument("--device", default="cpu")
     calibrate.add_argument("--json", help="also write the report as JSON")
     calibrate.set_defaults(handler=_cmd_calibrate)
+
+    bench = sub.add_parser("bench", help="per-stage latency on the demo scene at 424x240 and 640x480")
+    bench.add_argument("--json", help="write the results (SPEC bench format)")
+    bench.add_argument("--device", default="cpu", help="Warp device: cpu, cuda or cuda:N (CPU is the baseline)")
+    bench.add_argument("--frames", type=int, default=5)
+    bench.add_argument("--repeats", type=int, default=4)
+    bench.add_argument("--config", help="JSON file of PerceptionConfig settings")
+    bench.set_defaults(handler=_cmd_bench)
 
     record = sub.add_parser("record", help="save a live RealSense stream as a recording directory")
     record.add_argument("out_dir", type=Path)

@@ -99,3 +99,17 @@ def test_console_script_installed():
     exe = shutil.which("exocross") or pytest.skip("exocross script not on PATH")
     proc = subprocess.run([exe, "--help"], capture_output=True, text=True)
     assert proc.returncode == 0 and "run" in proc.stdout and "record" in proc.stdout
+
+
+def test_bench_json(tmp_path):
+    """Write the SPEC bench JSON with a total stage per resolution."""
+    out = tmp_path / "b.json"
+    assert main(["bench", "--json", str(out), "--frames", "2", "--repeats", "1"]) == 0
+    report = json.loads(out.read_text())
+    rows = report["results"]
+    assert {r["resolution"] for r in rows} == {"424x240", "640x480"}
+    totals = [r for r in rows if r["stage"] == "total"]
+    assert len(totals) == 2
+    for r in rows:
+        assert set(r) == {"device", "resolution", "stage", "median_ms", "p99_ms", "baseline_ratio"}
+        assert r["device"] == "cpu" and r["p99_ms"] >= r["median_ms"] >= 0.0
