@@ -81,7 +81,7 @@ def main() -> None:
         print(f"exported {len(cases)} cases to {args.export}")
     variants = {
         "default (colour /2, kappa 4)": PerceptionConfig(),
-        "paper cues only": PerceptionConfig(similarity=SimilarityConfig(min_elevation_m=1e3)),
+        "paper cues only": PerceptionConfig(similarity=SimilarityConfig(elevation_cue=False)),
         "reference (colour full size, kappa 2)": PerceptionConfig(
             similarity=SimilarityConfig(color_scale=1, l0_kappa=2.0)),
         "colour /2, kappa 2": PerceptionConfig(similarity=SimilarityConfig(l0_kappa=2.0)),

@@ -44,6 +44,8 @@ class SimilarityConfig:
     """Gradient-orientation histogram distance above which its shape differs."""
     normal_threshold: float = 0.25
     """Surface-normal histogram distance above which its shape differs."""
+    elevation_cue: bool = True
+    """Use the added elevation cue; False keeps the paper's rule exactly (colour or shape histograms)."""
     elevation_threshold: float = 0.5
     """Fraction of a candidate's pixels that must have valid depth off the ground plane for its
     height alone to make it an obstacle."""
@@ -217,4 +219,4 @@ class SimilarityStage:
             cand["similarity"] = distances
             cand["similarity_samples"] = samples
             cand["is_obstacle"] = (any(distances[m] > thresholds[m] for m in METRICS)
-                                   or distances["elevation"] >= c.elevation_threshold)
+                                   or (c.elevation_cue and distances["elevation"] >= c.elevation_threshold))

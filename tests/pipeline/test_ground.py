@@ -223,3 +223,20 @@ def test_config_doc_is_current():
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
     assert (root / "docs" / "config.md").read_text() == module.render()
+
+
+def test_plane_polygons_outline_and_holes():
+    """Give the floor's outline with the dropout and the box footprint as interior holes."""
+    from exocross.pipeline.ground import Plane
+
+    labels = np.full((60, 80), -1, np.int32)
+    labels[10:55, 5:75] = 0
+    labels[20:30, 20:30] = -1   # a hole
+    labels[35:45, 50:60] = 1    # another plane inside
+    plane = Plane(normal=np.array([0.0, -1.0, 0.0]), offset=0.8, pixel_count=int((labels == 0).sum()), area=1.0,
+                  index=0)
+    polygons = plane.polygons(labels)
+    assert len(polygons) == 1
+    outer, holes = polygons[0]
+    assert outer[:, 0].min() == 5 and outer[:, 0].max() == 74 and outer[:, 1].min() == 10 and outer[:, 1].max() == 54
+    assert len(holes) == 2
