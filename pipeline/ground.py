@@ -15,6 +15,7 @@ from exocross.kernels import BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_TO
 
 from .errors import check_ranges
 from .geometry import world_from_camera
+from .transfer import HostMirror
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -215,28 +216,28 @@ class GroundStage:
                           self_zone=c.self_zone_m, max_range=max_range, cell_size=c.cell_size_m,
                           min_cell_pixels=c.min_cell_pixels)
 
-    def read(self, up: np.ndarray | None) -> GroundResult:
-        """Copy the stage's small outputs back and build the host result."""
+    def read(self, up: np.ndarray | None, mirror: HostMirror) -> GroundResult:
+        """Copy the stage's small outputs back (through ``mirror``) and build the host result."""
         c = self.config
         b = self.planes
-        count = int(b.count.numpy()[0])
-        normals, offsets, support, areas = (a.numpy()[:count] for a in (b.normals, b.offsets, b.pixel_counts, b.areas))
+        cb = self.candidates
+        (count, normals, offsets, support, areas, ground, region_count, pixel_count, bbox, centroid, area,
+         min_forward, lateral, border) = mirror.fetch(
+            [b.count, b.normals, b.offsets, b.pixel_counts, b.areas, cb.ground, cb.count, cb.pixel_count, cb.bbox,
+             cb.centroid_sum, cb.area, cb.min_forward, cb.lateral_range, cb.border])
+        count = int(count[0])
         planes = [Plane(normal=normals[i].astype(np.float64), offset=float(offsets[i]), pixel_count=int(support[i]),
                         area=float(areas[i]), index=i) for i in range(count)]
         if up is None:
             return GroundResult(planes=planes, ground=None, up=None,
                                 reason="no accelerometer and no mount orientation configured")
-        g = int(self.candidates.ground.numpy()[0])
+        g = int(ground[0])
         if g < 0:
             reason = (f"no plane within {c.max_ground_angle_deg:g} deg of the up vector" if planes
                       else "no plane found")
             return GroundResult(planes=planes, ground=None, up=up, reason=reason)
-        cb = self.candidates
-        region_count = int(cb.count.numpy()[0])
+        region_count = int(region_count[0])
         n = min(region_count, cb.max_regions)
-        pixel_count, bbox, centroid, area, min_forward, lateral, border = (
-            a.numpy()[:n] for a in (cb.pixel_count, cb.bbox, cb.centroid_sum, cb.area, cb.min_forward,
-                                    cb.lateral_range, cb.border))
         candidates = []
         for r in range(n):
             if area[r] < c.min_candidate_area_m2 or not min_forward[r] <= c.max_candidate_distance_m:

@@ -24,6 +24,7 @@ from exocross.kernels import (band_compensation, elevated_labels, gait_from_plan
                               split_vec3)
 
 from .errors import check_ranges
+from .transfer import HostMirror
 
 QUANTITIES = ("x", "y", "z", "band_d", "band_h")
 
@@ -121,13 +122,14 @@ class MeasureStage:
         # how far each plane reaches ahead: the ground's is the free length of a clear path
         self.plane_reach = label_stats(planes.labels, v["x"], label_count=planes.normals.shape[0])
 
-    def read(self) -> dict:
-        """Copy the reductions back: {quantity: (count, min, max, histograms)}, and ``reach``: the
-        farthest point ahead of each plane [m]."""
+    def read(self, mirror: HostMirror) -> dict:
+        """Copy the reductions back through ``mirror``: {quantity: (count, min, max, histograms)}, and
+        ``reach``: the farthest point ahead of each plane [m]."""
         quantities = QUANTITIES if self.config.method == "band" else QUANTITIES[:3]
-        out = {q: (self.stats[q][0].numpy(), self.stats[q][1].numpy(), self.stats[q][2].numpy(),
-                   self.hist[q].numpy()) for q in quantities}
-        out["reach"] = self.plane_reach[2].numpy()
+        arrays = [a for q in quantities for a in (*self.stats[q][:3], self.hist[q])] + [self.plane_reach[2]]
+        host = mirror.fetch(arrays)
+        out = {q: tuple(host[4 * k:4 * k + 4]) for k, q in enumerate(quantities)}
+        out["reach"] = host[-1]
         return out
 
     def annotate(self, candidates: list[dict], reduced: dict, camera_height: float) -> None:

@@ -19,6 +19,7 @@ from .measure import MeasureConfig, MeasureStage
 from .path import PathConfig, decide, is_crossable, merge_obstacles
 from .results import PerceptionResult
 from .similarity import SimilarityConfig, SimilarityStage
+from .transfer import HostMirror
 
 _DISTORTION = {"none": Distortion.NONE, "brown_conrady": Distortion.BROWN_CONRADY,
                "modified_brown_conrady": Distortion.BROWN_CONRADY,
@@ -113,6 +114,7 @@ class Perception:
         self.measure_stage = MeasureStage(self.config.measure, device=self.device,
                                           slots=self.config.similarity.max_candidates)
         self._intrinsics: Intrinsics | None = None
+        self._mirror = HostMirror()
         self.last_ground: GroundResult | None = None
 
     def _allocate(self, intrinsics: Intrinsics) -> None:
@@ -163,11 +165,11 @@ class Perception:
             self.measure_stage.launch(self._points, self.similarity_stage.depth, candidates.labels, planes,
                                       candidates.ground, pitch, self._band_step)
         lap("measure")
-        ground = self.ground_stage.read(up)
-        self.similarity_stage.annotate(ground.candidates, self.similarity_stage.read())
+        ground = self.ground_stage.read(up, self._mirror)
+        self.similarity_stage.annotate(ground.candidates, self.similarity_stage.read(self._mirror))
         reach = None
         if ground.ground is not None:
-            reduced = self.measure_stage.read()
+            reduced = self.measure_stage.read(self._mirror)
             self.measure_stage.annotate(ground.candidates, reduced, ground.ground.offset)
             reach = float(reduced["reach"][ground.ground.index])
         self.last_ground = ground

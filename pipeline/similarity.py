@@ -29,6 +29,7 @@ from exocross.kernels import (ColorNormalization, L0Buffers, SimilarityBuffers, 
                               normalize_color, similarity_histograms)
 
 from .errors import check_ranges
+from .transfer import HostMirror
 
 METRICS = ("color", "orientation", "normal")
 """The paper's three histogram distances, in SPEC ``similarity``; ``elevation`` is added beside them."""
@@ -188,9 +189,9 @@ class SimilarityStage:
                               self.normal_bins, self.histograms, color_factor=factor, margin=c.ground_margin,
                               min_margin=c.ground_min_margin_px, min_elevation=c.min_elevation_m)
 
-    def read(self) -> tuple[np.ndarray, ...]:
-        """Copy the histogram arrays back (``SimilarityBuffers.all`` order)."""
-        return tuple(a.numpy() for a in self.histograms.all())
+    def read(self, mirror: HostMirror) -> tuple[np.ndarray, ...]:
+        """Copy the histogram arrays back through ``mirror`` (``SimilarityBuffers.all`` order)."""
+        return tuple(mirror.fetch(list(self.histograms.all())))
 
     def annotate(self, candidates: list[dict], histograms: tuple[np.ndarray, ...]) -> None:
         """Add ``similarity``, ``is_obstacle`` and ``in_path`` to each candidate dict (in place)."""
