@@ -7,10 +7,13 @@ from .demo import DemoBox, DemoSceneConfig, FrameSourceDemo
 from .errors import ConfigError, FrameError, PipelineError, SourceError
 from .frame import Frame, Intrinsics, Pose
 from .ground import GroundConfig, GroundResult, GroundStage, Plane
+from .measure import MeasureConfig, MeasureStage
+from .path import PathConfig, decide, is_crossable, merge_obstacles
 from .perception import Perception, PerceptionConfig
 from .realsense import FrameSourceBag, FrameSourceRealSense
 from .recording import FrameSourceRecording, RecordingWriter
 from .results import PerceptionResult, ResultWriter
+from .similarity import SimilarityConfig, SimilarityStage
 from .sources import open_source
 
 __all__ = [
@@ -27,6 +30,9 @@ __all__ = [
     "GroundResult",
     "GroundStage",
     "Intrinsics",
+    "MeasureConfig",
+    "MeasureStage",
+    "PathConfig",
     "Perception",
     "PerceptionConfig",
     "PerceptionResult",
@@ -35,6 +41,11 @@ __all__ = [
     "Pose",
     "RecordingWriter",
     "ResultWriter",
+    "SimilarityConfig",
+    "SimilarityStage",
     "SourceError",
+    "decide",
+    "is_crossable",
+    "merge_obstacles",
     "open_source",
 ]
