@@ -15,6 +15,7 @@ import math
 import warp as wp
 
 from ._checks import check_array, output_array
+from .gravity import gait_rotation
 from .regions import border_bits, label_regions
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
@@ -99,11 +100,10 @@ def _ground_axes_kernel(ground: wp.array[wp.int32], plane_normals: wp.array[wp.v
     g = ground[0]
     if g < 0:
         return
-    up = plane_normals[g]
-    forward = wp.normalize(wp.vec3(0.0, 0.0, 1.0) - up * up[2])
-    axes_out[0] = up
-    axes_out[1] = forward
-    axes_out[2] = wp.cross(up, forward)
+    rot = gait_rotation(plane_normals[g])
+    axes_out[0] = rot[2]
+    axes_out[1] = rot[0]
+    axes_out[2] = rot[1]
 
 
 @wp.kernel

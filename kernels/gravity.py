@@ -28,6 +28,15 @@ wp.set_module_options({"enable_backward": False})  # forward only: nothing here 
 NAN = wp.constant(float("nan"))
 
 
+@wp.func
+def gait_rotation(up: wp.vec3) -> wp.mat33:
+    """Rotation optical -> gait frame for a unit ``up``: rows forward (the optical axis projected
+    off ``up``), left, up."""
+    forward = wp.normalize(wp.vec3(0.0, 0.0, 1.0) - up * up[2])
+    left = wp.cross(up, forward)
+    return wp.mat33(forward[0], forward[1], forward[2], left[0], left[1], left[2], up[0], up[1], up[2])
+
+
 @wp.kernel
 def _gait_from_points_kernel(points: wp.array2d[wp.vec3], up: wp.vec3, camera_height: float,
                              gait_out: wp.array2d[wp.vec3]):
@@ -36,9 +45,7 @@ def _gait_from_points_kernel(points: wp.array2d[wp.vec3], up: wp.vec3, camera_he
     if wp.isnan(p[2]):
         gait_out[i, j] = wp.vec3(NAN, NAN, NAN)
         return
-    forward = wp.normalize(wp.vec3(0.0, 0.0, 1.0) - up * up[2])
-    left = wp.cross(up, forward)
-    gait_out[i, j] = wp.vec3(wp.dot(forward, p), wp.dot(left, p), wp.dot(up, p) + camera_height)
+    gait_out[i, j] = gait_rotation(up) * p + wp.vec3(0.0, 0.0, camera_height)
 
 
 def gait_from_points(points: wp.array, up: wp.vec3, camera_height: float, *,
@@ -125,10 +132,7 @@ def _gait_from_plane_kernel(points: wp.array2d[wp.vec3], plane_normals: wp.array
     if g < 0 or wp.isnan(p[2]):
         gait_out[i, j] = wp.vec3(NAN, NAN, NAN)
         return
-    up = plane_normals[g]
-    forward = wp.normalize(wp.vec3(0.0, 0.0, 1.0) - up * up[2])
-    left = wp.cross(up, forward)
-    gait_out[i, j] = wp.vec3(wp.dot(forward, p), wp.dot(left, p), wp.dot(up, p) + plane_offsets[g])
+    gait_out[i, j] = gait_rotation(plane_normals[g]) * p + wp.vec3(0.0, 0.0, plane_offsets[g])
 
 
 def gait_from_plane(points: wp.array, plane_normals: wp.array, plane_offsets: wp.array, ground: wp.array, *,

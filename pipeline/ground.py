@@ -9,9 +9,8 @@ from dataclasses import dataclass, field
 import numpy as np
 import warp as wp
 
-from exocross.kernels import (CandidateBuffers, PlaneBuffers, candidate_regions, detect_planes, plane_coverage,
-                              select_ground)
-from exocross.kernels import BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_TOP
+from exocross.kernels import (BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_TOP, CandidateBuffers, PlaneBuffers,
+                              candidate_regions, detect_planes, plane_coverage, select_ground)
 
 from .errors import check_ranges
 from .geometry import world_from_camera
@@ -151,7 +150,6 @@ class GroundResult:
     up: np.ndarray | None
     reason: str = ""
     candidates: list[dict] = field(default_factory=list)
-    regions_truncated: bool = False
 
     def ground_json(self) -> dict:
         """SPEC ``ground`` object (``reason`` and ``plane_count`` are extensions)."""
@@ -254,8 +252,7 @@ class GroundStage:
                 "_region": r,
                 "_lateral": (float(lateral[r, 0]), float(lateral[r, 1])),
             })
-        return GroundResult(planes=planes, ground=planes[g], up=up, candidates=candidates,
-                            regions_truncated=region_count > cb.max_regions)
+        return GroundResult(planes=planes, ground=planes[g], up=up, candidates=candidates)
 
 
 def _border_names(bits: int) -> list[str]:
