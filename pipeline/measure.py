@@ -98,7 +98,13 @@ class MeasureStage:
         self.stats = {q: (wp.empty(s, dtype=wp.int32, device=d), *(wp.empty(s, dtype=wp.float32, device=d)
                                                                    for _ in range(4))) for q in QUANTITIES}
         self.hist = {q: wp.zeros((s, b), dtype=wp.int32, device=d) for q in QUANTITIES}
+        self._reach: tuple[wp.array, ...] | None = None
         self._shape = shape
+
+    @property
+    def _quantities(self) -> tuple[str, ...]:
+        """The reduced quantities: the band method's two only when it measures."""
+        return QUANTITIES if self.config.method == "band" else QUANTITIES[:3]
 
     def launch(self, points, depth, region_labels, planes, ground, pitch: float, band_step: float) -> None:
         """Queue the reductions (``depth``: metric depth image; ``planes``: ``PlaneBuffers``; ``pitch``:
@@ -110,23 +116,25 @@ class MeasureStage:
         gait_from_plane(points, planes.normals, planes.offsets, ground, out=self.gait)
         split_vec3(self.gait, out=(v["x"], v["y"], v["z"]))
         elevated_labels(region_labels, self.gait, min_height=c.min_height_m, out=self.labels)
-        quantities = ["x", "y", "z"]
         if c.method == "band":
             # with camera height 0 the band height is -D sin(alpha); the camera height is added on the host
             band_compensation(depth, band_count=c.band_count, pitch=pitch, band_step=band_step, camera_height=0.0,
                               distance_out=v["band_d"], height_out=v["band_h"])
-            quantities += ["band_d", "band_h"]
-        for q in quantities:
+        for q in self._quantities:
             count, vmin, vmax, vsum, vmean = label_stats(self.labels, v[q], label_count=self.slots, out=self.stats[q])
             label_range_histograms(self.labels, v[q], vmin, vmax, bin_count=c.bins, out=self.hist[q])
         # how far each plane reaches ahead: the ground's is the free length of a clear path
-        self.plane_reach = label_stats(planes.labels, v["x"], label_count=planes.normals.shape[0])
+        plane_count = planes.normals.shape[0]
+        if self._reach is None or self._reach[0].shape[0] != plane_count:
+            self._reach = (wp.empty(plane_count, dtype=wp.int32, device=self.device),
+                           *(wp.empty(plane_count, dtype=wp.float32, device=self.device) for _ in range(4)))
+        label_stats(planes.labels, v["x"], label_count=plane_count, out=self._reach)
 
     def read(self, mirror: HostMirror) -> dict:
         """Copy the reductions back through ``mirror``: {quantity: (count, min, max, histograms)}, and
         ``reach``: the farthest point ahead of each plane [m]."""
-        quantities = QUANTITIES if self.config.method == "band" else QUANTITIES[:3]
-        arrays = [a for q in quantities for a in (*self.stats[q][:3], self.hist[q])] + [self.plane_reach[2]]
+        quantities = self._quantities
+        arrays = [a for q in quantities for a in (*self.stats[q][:3], self.hist[q])] + [self._reach[2]]
         host = mirror.fetch(arrays)
         out = {q: tuple(host[4 * k:4 * k + 4]) for k, q in enumerate(quantities)}
         out["reach"] = host[-1]
