@@ -74,8 +74,11 @@ def make_cases(width: int, height: int, device: str) -> list[Case]:
                              plane_buffers.count, wp.vec3(*up), max_angle=0.52, tie_angle=0.09)
 
     def candidates():
-        return K.candidate_regions(plane_buffers.labels, points, ground, plane_buffers.normals, plane_buffers.offsets,
-                                   k, candidate_buffers, self_zone=0.2, max_range=3.0, cell_size=0.025,
+        b = plane_buffers
+        K.plane_coverage(b.labels, b.normals, b.offsets, k, counts_out=b.pixel_counts, areas_out=b.areas,
+                         row_first_out=b.row_first, row_last_out=b.row_last, column_last_out=b.column_last)
+        return K.candidate_regions(b.labels, points, ground, b.normals, b.offsets, b.row_first, b.row_last,
+                                   b.column_last, k, candidate_buffers, self_zone=0.2, max_range=3.0, cell_size=0.025,
                                    min_cell_pixels=3)
 
     buffers = {name: wp.empty_like(arr) for name, arr in

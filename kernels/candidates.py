@@ -15,6 +15,7 @@ import math
 import warp as wp
 
 from ._checks import check_array, output_array
+from ._launch import row_span, span_dim
 from .gravity import gait_rotation
 from .regions import border_bits, label_regions
 
@@ -81,19 +82,6 @@ def select_ground(plane_normals: wp.array, plane_offsets: wp.array, plane_suppor
 
 
 @wp.kernel
-def _ground_extents_kernel(labels: wp.array2d[wp.int32], ground: wp.array[wp.int32],
-                           row_lo_out: wp.array[wp.int32], row_hi_out: wp.array[wp.int32],
-                           col_hi_out: wp.array[wp.int32]):
-    i, j = wp.tid()
-    g = ground[0]
-    if g < 0 or labels[i, j] != g:
-        return
-    wp.atomic_min(row_lo_out, i, j)
-    wp.atomic_max(row_hi_out, i, j)
-    wp.atomic_max(col_hi_out, j, i)
-
-
-@wp.kernel
 def _ground_axes_kernel(ground: wp.array[wp.int32], plane_normals: wp.array[wp.vec3],
                         axes_out: wp.array[wp.vec3]):
     # one thread: the gait-frame axes in the optical frame (up, forward, left), once per frame
@@ -109,41 +97,56 @@ def _ground_axes_kernel(ground: wp.array[wp.int32], plane_normals: wp.array[wp.v
 @wp.kernel
 def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.vec3], ground: wp.array[wp.int32],
                            plane_offsets: wp.array[float], axes: wp.array[wp.vec3], k: wp.vec4,
-                           row_lo: wp.array[wp.int32], row_hi: wp.array[wp.int32], col_hi: wp.array[wp.int32],
-                           self_zone: float, max_range: float, mask_out: wp.array2d[wp.uint8],
-                           forward_out: wp.array2d[float], lateral_out: wp.array2d[float],
-                           footprint_out: wp.array2d[float]):
-    i, j = wp.tid()
-    mask_out[i, j] = wp.uint8(0)
-    forward_out[i, j] = NAN
-    lateral_out[i, j] = NAN
-    footprint_out[i, j] = 0.0
+                           row_first: wp.array2d[wp.int32], row_last: wp.array2d[wp.int32],
+                           column_last: wp.array2d[wp.int32], self_zone: float, max_range: float, span: int,
+                           mask_out: wp.array2d[wp.uint8], forward_out: wp.array2d[float],
+                           lateral_out: wp.array2d[float], footprint_out: wp.array2d[float]):
+    i, s = wp.tid()
     g = ground[0]
-    if g < 0 or labels[i, j] == g:  # ground pixels need no position: only candidates are placed
+    j0 = s * span
+    j1 = wp.min(j0 + span, labels.shape[1])
+    if g < 0:
+        for j in range(j0, j1):
+            mask_out[i, j] = wp.uint8(0)
+            forward_out[i, j] = NAN
+            lateral_out[i, j] = NAN
+            footprint_out[i, j] = 0.0
         return
     up = axes[0]
+    forward_axis = axes[1]
+    lateral_axis = axes[2]
     d = plane_offsets[g]
-    ray = wp.vec3((float(j) - k[2]) / k[0], (float(i) - k[3]) / k[1], 1.0)
-    along = wp.dot(up, ray)
-    if along < 0.0:
-        # where this pixel's ray meets the ground, and the ground area the pixel covers there:
-        # dA = d^2 / (fx fy |n . r|^3) for the unnormalised ray r = (x, y, 1)
-        t = -d / along
-        if t < max_range:
-            footprint_out[i, j] = d * d / (k[0] * k[1] * (-along) * along * along)
-            forward_out[i, j] = wp.dot(axes[1], ray) * t
-            lateral_out[i, j] = wp.dot(axes[2], ray) * t
-    p = points[i, j]
-    if not wp.isnan(p[2]):
-        forward_out[i, j] = wp.dot(axes[1], p)
-        lateral_out[i, j] = wp.dot(axes[2], p)
-    f = forward_out[i, j]
-    if wp.isnan(f) or f < self_zone:  # nothing to place on the ground, or the user's own feet
-        return
-    enclosed_in_row = row_lo[i] < j and j < row_hi[i]
-    on_ground_below = i < col_hi[j]
-    if enclosed_in_row or on_ground_below:
-        mask_out[i, j] = wp.uint8(1)
+    scale = d * d / (k[0] * k[1])
+    y = (float(i) - k[3]) / k[1]
+    first = row_first[g, i]
+    last = row_last[g, i]
+    for j in range(j0, j1):
+        m = wp.uint8(0)
+        forward = NAN
+        lateral = NAN
+        footprint = float(0.0)
+        if labels[i, j] != g:  # ground pixels need no position: only candidates are placed
+            ray = wp.vec3((float(j) - k[2]) / k[0], y, 1.0)
+            along = wp.dot(up, ray)
+            if along < 0.0:
+                # where this pixel's ray meets the ground, and the ground area the pixel covers there:
+                # dA = d^2 / (fx fy |n . r|^3) for the unnormalised ray r = (x, y, 1)
+                t = -d / along
+                if t < max_range:
+                    footprint = -scale / (along * along * along)
+                    forward = wp.dot(forward_axis, ray) * t
+                    lateral = wp.dot(lateral_axis, ray) * t
+            p = points[i, j]
+            if not wp.isnan(p[2]):
+                forward = wp.dot(forward_axis, p)
+                lateral = wp.dot(lateral_axis, p)
+            # placed on the ground, beyond the user's own feet, and with ground around it
+            if forward >= self_zone and ((first < j and j < last) or i < column_last[g, j]):
+                m = wp.uint8(1)
+        mask_out[i, j] = m
+        forward_out[i, j] = forward
+        lateral_out[i, j] = lateral
+        footprint_out[i, j] = footprint
 
 
 @wp.func
@@ -158,29 +161,37 @@ def _cell(forward: float, lateral: float, cell_size: float, rows: int, cols: int
     return wp.vec2i(r, c)
 
 
+@wp.func
+def _column_sum(mask: wp.array2d[wp.uint8], i: int, j: int) -> int:
+    """Set pixels of column j in rows i-1..i+1 (0 outside the image)."""
+    total = int(0)
+    if j >= 0 and j < mask.shape[1]:
+        for ii in range(wp.max(i - 1, 0), wp.min(i + 2, mask.shape[0])):
+            total += int(mask[ii, j])
+    return total
+
+
 @wp.kernel
 def _despeckle_count_kernel(raw: wp.array2d[wp.uint8], forward: wp.array2d[float], lateral: wp.array2d[float],
-                            min_neighbours: int, cell_size: float, mask_out: wp.array2d[wp.uint8],
+                            min_neighbours: int, cell_size: float, span: int, mask_out: wp.array2d[wp.uint8],
                             grid_out: wp.array2d[wp.int32]):
-    i, j = wp.tid()
-    mask_out[i, j] = wp.uint8(0)
-    if raw[i, j] == wp.uint8(0):
-        return
-    # depth noise leaves isolated non-ground pixels in the floor: a candidate needs candidate neighbours
-    neighbours = int(0)
-    for di in range(-1, 2):
-        for dj in range(-1, 2):
-            ii = i + di
-            jj = j + dj
-            if (di != 0 or dj != 0) and ii >= 0 and ii < raw.shape[0] and jj >= 0 and jj < raw.shape[1]:
-                if raw[ii, jj] != wp.uint8(0):
-                    neighbours += 1
-    if neighbours < min_neighbours:
-        return
-    mask_out[i, j] = wp.uint8(1)
-    cell = _cell(forward[i, j], lateral[i, j], cell_size, grid_out.shape[0], grid_out.shape[1])
-    if cell[0] >= 0:
-        wp.atomic_add(grid_out, cell[0], cell[1], 1)
+    i, s = wp.tid()
+    j0 = s * span
+    # depth noise leaves isolated non-ground pixels in the floor: a candidate needs candidate
+    # neighbours; the 3x3 count slides along the row as three column sums
+    left = _column_sum(raw, i, j0 - 1)
+    centre = _column_sum(raw, i, j0)
+    for j in range(j0, wp.min(j0 + span, raw.shape[1])):
+        right = _column_sum(raw, i, j + 1)
+        m = wp.uint8(0)
+        if raw[i, j] != wp.uint8(0) and left + centre + right - 1 >= min_neighbours:
+            m = wp.uint8(1)
+            cell = _cell(forward[i, j], lateral[i, j], cell_size, grid_out.shape[0], grid_out.shape[1])
+            if cell[0] >= 0:
+                wp.atomic_add(grid_out, cell[0], cell[1], 1)
+        mask_out[i, j] = m
+        left = centre
+        centre = right
 
 
 @wp.kernel
@@ -208,9 +219,6 @@ class CandidateBuffers:
         self.max_regions = max_regions
         self.ground = wp.zeros(1, dtype=wp.int32, device=device)
         self.axes = wp.zeros(3, dtype=wp.vec3, device=device)
-        self.row_lo = wp.zeros(h, dtype=wp.int32, device=device)
-        self.row_hi = wp.zeros(h, dtype=wp.int32, device=device)
-        self.col_hi = wp.zeros(w, dtype=wp.int32, device=device)
         self.raw_mask = wp.zeros(shape, dtype=wp.uint8, device=device)
         self.mask = wp.zeros(shape, dtype=wp.uint8, device=device)
         self.forward = wp.zeros(shape, dtype=wp.float32, device=device)
@@ -249,37 +257,72 @@ def _init_region_props_kernel(pixel_count: wp.array[wp.int32], bbox: wp.array2d[
     border[r] = 0
 
 
+@wp.func
+def _add_region_run(r: int, i: int, first: int, last: int, forward_min: float, lateral_min: float,
+                    lateral_max: float, area_sum: float, width: int, height: int, pixel_count: wp.array[wp.int32],
+                    bbox: wp.array2d[wp.int32], centroid_sum: wp.array[wp.vec2], area: wp.array[float],
+                    min_forward: wp.array[float], lateral_range: wp.array2d[float], border: wp.array[wp.int32]):
+    """Fold a run of region r's pixels, columns first..last of row i, into the region's properties."""
+    if r < 0 or r >= pixel_count.shape[0]:
+        return
+    n = last - first + 1
+    wp.atomic_add(pixel_count, r, n)
+    wp.atomic_min(bbox, r, 0, first)
+    wp.atomic_min(bbox, r, 1, i)
+    wp.atomic_max(bbox, r, 2, last)
+    wp.atomic_max(bbox, r, 3, i)
+    wp.atomic_add(centroid_sum, r, wp.vec2(0.5 * float(first + last) * float(n), float(i) * float(n)))
+    wp.atomic_add(area, r, area_sum)
+    wp.atomic_min(min_forward, r, forward_min)
+    wp.atomic_min(lateral_range, r, 0, lateral_min)
+    wp.atomic_max(lateral_range, r, 1, lateral_max)
+    bits = border_bits(i, first, height, width) | border_bits(i, last, height, width)
+    if bits != 0:
+        wp.atomic_or(border, r, bits)
+
+
 @wp.kernel
 def _region_labels_props_kernel(mask: wp.array2d[wp.uint8], forward: wp.array2d[float], lateral: wp.array2d[float],
                                 footprint: wp.array2d[float], cell_size: float, grid_labels: wp.array2d[wp.int32],
-                                labels_out: wp.array2d[wp.int32], pixel_count: wp.array[wp.int32],
+                                span: int, labels_out: wp.array2d[wp.int32], pixel_count: wp.array[wp.int32],
                                 bbox: wp.array2d[wp.int32], centroid_sum: wp.array[wp.vec2], area: wp.array[float],
                                 min_forward: wp.array[float], lateral_range: wp.array2d[float],
                                 border: wp.array[wp.int32]):
-    i, j = wp.tid()
-    labels_out[i, j] = -1
-    if mask[i, j] == wp.uint8(0):
-        return
-    cell = _cell(forward[i, j], lateral[i, j], cell_size, grid_labels.shape[0], grid_labels.shape[1])
-    if cell[0] < 0:
-        return
-    r = grid_labels[cell[0], cell[1]]
-    labels_out[i, j] = r
-    if r < 0 or r >= pixel_count.shape[0]:
-        return
-    wp.atomic_add(pixel_count, r, 1)
-    wp.atomic_min(bbox, r, 0, j)
-    wp.atomic_min(bbox, r, 1, i)
-    wp.atomic_max(bbox, r, 2, j)
-    wp.atomic_max(bbox, r, 3, i)
-    wp.atomic_add(centroid_sum, r, wp.vec2(float(j), float(i)))
-    wp.atomic_add(area, r, footprint[i, j])
-    wp.atomic_min(min_forward, r, forward[i, j])
-    wp.atomic_min(lateral_range, r, 0, lateral[i, j])
-    wp.atomic_max(lateral_range, r, 1, lateral[i, j])
-    bits = border_bits(i, j, mask.shape[0], mask.shape[1])
-    if bits != 0:
-        wp.atomic_or(border, r, bits)
+    i, s = wp.tid()
+    h = mask.shape[0]
+    w = mask.shape[1]
+    j0 = s * span
+    j1 = wp.min(j0 + span, w)
+    # runs of one region along the row are reduced in registers: one set of atomics per run
+    run = int(-1)
+    run_first = j0
+    forward_min = float(INF)
+    lateral_min = float(INF)
+    lateral_max = float(-INF)
+    area_sum = float(0.0)
+    for j in range(j0, j1):
+        r = int(-1)
+        if mask[i, j] != wp.uint8(0):
+            cell = _cell(forward[i, j], lateral[i, j], cell_size, grid_labels.shape[0], grid_labels.shape[1])
+            if cell[0] >= 0:
+                r = grid_labels[cell[0], cell[1]]
+        labels_out[i, j] = r
+        if r != run:
+            _add_region_run(run, i, run_first, j - 1, forward_min, lateral_min, lateral_max, area_sum, w, h,
+                            pixel_count, bbox, centroid_sum, area, min_forward, lateral_range, border)
+            run = r
+            run_first = j
+            forward_min = INF
+            lateral_min = INF
+            lateral_max = -INF
+            area_sum = 0.0
+        if r >= 0:
+            forward_min = wp.min(forward_min, forward[i, j])
+            lateral_min = wp.min(lateral_min, lateral[i, j])
+            lateral_max = wp.max(lateral_max, lateral[i, j])
+            area_sum += footprint[i, j]
+    _add_region_run(run, i, run_first, j1 - 1, forward_min, lateral_min, lateral_max, area_sum, w, h,
+                    pixel_count, bbox, centroid_sum, area, min_forward, lateral_range, border)
 
 
 def candidate_regions(
@@ -288,6 +331,9 @@ def candidate_regions(
     ground: wp.array,
     plane_normals: wp.array,
     plane_offsets: wp.array,
+    row_first: wp.array,
+    row_last: wp.array,
+    column_last: wp.array,
     k: wp.vec4,
     buffers: CandidateBuffers,
     *,
@@ -304,6 +350,9 @@ def candidate_regions(
         points: Points [m], shape (H, W), vec3; NaN marks invalid (dropouts still become candidates).
         ground: Ground plane index, shape (1,), int32; -1 gives no candidates.
         plane_normals, plane_offsets: The planes (n . p + d = 0) [m], shape (P,).
+        row_first, row_last: First and last inlier column of each plane in every row, shape (P, H),
+            int32, as ``plane_coverage`` gives them.
+        column_last: Last inlier row of each plane in every column, shape (P, W), int32.
         k: Pinhole intrinsics (fx, fy, cx, cy) [px].
         buffers: ``CandidateBuffers`` for this image size and device.
         self_zone: Pixels whose ground point is nearer than this to the point below the camera [m]
@@ -329,21 +378,23 @@ def candidate_regions(
     device = plane_labels.device
     check_array("points", points, shape=("H", "W"), dtype=wp.vec3, device=device, bindings=dims)
     check_array("ground", ground, shape=(1,), dtype=wp.int32, device=device)
+    check_array("plane_normals", plane_normals, shape=("P",), dtype=wp.vec3, device=device, bindings=dims)
+    check_array("plane_offsets", plane_offsets, shape=("P",), dtype=wp.float32, device=device, bindings=dims)
+    check_array("row_first", row_first, shape=("P", "H"), dtype=wp.int32, device=device, bindings=dims)
+    check_array("row_last", row_last, shape=("P", "H"), dtype=wp.int32, device=device, bindings=dims)
+    check_array("column_last", column_last, shape=("P", "W"), dtype=wp.int32, device=device, bindings=dims)
     b = buffers
-    shape = plane_labels.shape
-    b.row_lo.fill_(1 << 30)
-    b.row_hi.fill_(-1)
-    b.col_hi.fill_(-1)
+    h, w = plane_labels.shape
+    span = row_span(device, w)
+    dim = span_dim(h, w, span)
     b.grid.zero_()
-    wp.launch(_ground_extents_kernel, dim=shape, inputs=[plane_labels, ground],
-              outputs=[b.row_lo, b.row_hi, b.col_hi], device=device)
     wp.launch(_ground_axes_kernel, dim=1, inputs=[ground, plane_normals], outputs=[b.axes], device=device)
-    wp.launch(_candidate_mask_kernel, dim=shape,
-              inputs=[plane_labels, points, ground, plane_offsets, b.axes, k, b.row_lo, b.row_hi, b.col_hi,
-                      float(self_zone), float(max_range)],
+    wp.launch(_candidate_mask_kernel, dim=dim,
+              inputs=[plane_labels, points, ground, plane_offsets, b.axes, k, row_first, row_last, column_last,
+                      float(self_zone), float(max_range), span],
               outputs=[b.raw_mask, b.forward, b.lateral, b.footprint], device=device)
-    wp.launch(_despeckle_count_kernel, dim=shape,
-              inputs=[b.raw_mask, b.forward, b.lateral, int(min_neighbours), float(cell_size)],
+    wp.launch(_despeckle_count_kernel, dim=dim,
+              inputs=[b.raw_mask, b.forward, b.lateral, int(min_neighbours), float(cell_size), span],
               outputs=[b.mask, b.grid], device=device)
     wp.launch(_grid_occupied_kernel, dim=b.grid.shape, inputs=[b.grid, int(min_cell_pixels)],
               outputs=[b.grid_occupied], device=device)
@@ -351,8 +402,8 @@ def candidate_regions(
     wp.launch(_init_region_props_kernel, dim=b.max_regions, inputs=[],
               outputs=[b.pixel_count, b.bbox, b.centroid_sum, b.area, b.min_forward, b.lateral_range, b.border],
               device=device)
-    wp.launch(_region_labels_props_kernel, dim=shape,
-              inputs=[b.mask, b.forward, b.lateral, b.footprint, float(cell_size), b.grid_labels],
+    wp.launch(_region_labels_props_kernel, dim=dim,
+              inputs=[b.mask, b.forward, b.lateral, b.footprint, float(cell_size), b.grid_labels, span],
               outputs=[b.labels, b.pixel_count, b.bbox, b.centroid_sum, b.area, b.min_forward, b.lateral_range,
                        b.border], device=device)
     return b

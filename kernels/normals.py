@@ -3,6 +3,7 @@
 import warp as wp
 
 from ._checks import check_array, output_array
+from ._launch import row_span, span_dim
 from .errors import KernelError
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
@@ -38,22 +39,20 @@ def _difference(points: wp.array2d[wp.vec3], i: int, j: int, di: int, dj: int) -
 
 
 @wp.kernel
-def _normals_from_points_kernel(points: wp.array2d[wp.vec3], stride: int, normals_out: wp.array2d[wp.vec3]):
-    i, j = wp.tid()
-    p = points[i, j]
-    normals_out[i, j] = wp.vec3(NAN, NAN, NAN)
-    if not _is_valid(p):
-        return
-    du = _difference(points, i, j, 0, stride)
-    dv = _difference(points, i, j, stride, 0)
-    n = wp.cross(du, dv)
-    length = wp.length(n)
-    if wp.isnan(length) or length < 1.0e-12:
-        return
-    n = n / length
-    if wp.dot(n, p) > 0.0:  # face the camera
-        n = -n
-    normals_out[i, j] = n
+def _normals_from_points_kernel(points: wp.array2d[wp.vec3], stride: int, span: int, normals_out: wp.array2d[wp.vec3]):
+    i, s = wp.tid()
+    j0 = s * span
+    for j in range(j0, wp.min(j0 + span, points.shape[1])):
+        p = points[i, j]
+        n = wp.vec3(NAN, NAN, NAN)
+        if _is_valid(p):
+            c = wp.cross(_difference(points, i, j, 0, stride), _difference(points, i, j, stride, 0))
+            length = wp.length(c)
+            if length >= 1.0e-12:  # false for NaN too
+                n = c / length
+                if wp.dot(n, p) > 0.0:  # face the camera
+                    n = -n
+        normals_out[i, j] = n
 
 
 def normals_from_points(points: wp.array, *, stride: int = 1, out: wp.array | None = None) -> wp.array:
@@ -76,8 +75,9 @@ def normals_from_points(points: wp.array, *, stride: int = 1, out: wp.array | No
     if stride < 1:
         raise KernelError(f"stride: expected >= 1, got {stride}")
     out = output_array("out", out, points.shape, wp.vec3, points.device)
-    wp.launch(_normals_from_points_kernel, dim=points.shape, inputs=[points, int(stride)], outputs=[out],
-              device=points.device)
+    span = row_span(points.device, points.shape[1])
+    wp.launch(_normals_from_points_kernel, dim=span_dim(*points.shape, span), inputs=[points, int(stride), span],
+              outputs=[out], device=points.device)
     return out
 
 

@@ -5,6 +5,7 @@ import math
 import warp as wp
 
 from ._checks import check_array, output_array
+from ._launch import row_span, span_dim
 from .errors import KernelError
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
@@ -30,10 +31,13 @@ def best_plane(p: wp.vec3, n: wp.vec3, plane_normals: wp.array[wp.vec3], plane_o
 def _label_planes_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3],
                          plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float],
                          plane_count: wp.array[wp.int32], max_distance: float, distance_per_sq_range: float,
-                         min_cos: float, labels_out: wp.array2d[wp.int32]):
-    i, j = wp.tid()
-    labels_out[i, j] = best_plane(points[i, j], normals[i, j], plane_normals, plane_offsets, plane_count[0],
-                                  max_distance, distance_per_sq_range, min_cos)
+                         min_cos: float, span: int, labels_out: wp.array2d[wp.int32]):
+    i, s = wp.tid()
+    count = plane_count[0]
+    j0 = s * span
+    for j in range(j0, wp.min(j0 + span, points.shape[1])):
+        labels_out[i, j] = best_plane(points[i, j], normals[i, j], plane_normals, plane_offsets, count,
+                                      max_distance, distance_per_sq_range, min_cos)
 
 
 def label_planes(
@@ -82,8 +86,9 @@ def label_planes(
     if max_distance < 0.0 or distance_per_sq_range < 0.0 or not 0.0 <= max_angle <= math.pi / 2:
         raise KernelError(f"expected max_distance >= 0 and 0 <= max_angle <= pi/2, got {max_distance}, {max_angle}")
     out = output_array("out", out, points.shape, wp.int32, device)
-    wp.launch(_label_planes_kernel, dim=points.shape,
+    span = row_span(device, points.shape[1])
+    wp.launch(_label_planes_kernel, dim=span_dim(*points.shape, span),
               inputs=[points, normals, plane_normals, plane_offsets, plane_count, float(max_distance),
-                      float(distance_per_sq_range), math.cos(max_angle)],
+                      float(distance_per_sq_range), math.cos(max_angle), span],
               outputs=[out], device=device)
     return out

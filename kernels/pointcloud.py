@@ -5,6 +5,7 @@ from enum import IntEnum
 import warp as wp
 
 from ._checks import check_array, output_array
+from ._launch import row_span, span_dim
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
 
@@ -42,29 +43,34 @@ def _points_from_depth_kernel(
     k: wp.vec4,
     model: int,
     max_range: float,
+    span: int,
     points_out: wp.array2d[wp.vec3],
 ):
-    i, j = wp.tid()  # row v, column u
-    z = float(depth[i, j]) * depth_scale
-    if depth[i, j] == wp.uint16(0) or z > max_range:
-        points_out[i, j] = wp.vec3(NAN, NAN, NAN)
-        return
-    x = (float(j) - k[2]) / k[0]
-    y = (float(i) - k[3]) / k[1]
-    if model == 1:
-        # fixed-point inversion of the forward model: x_u = (x_d - tangential(x_u)) / radial(x_u)
-        xd = x
-        yd = y
-        for _ in range(_UNDISTORT_ITERATIONS):
+    i, s = wp.tid()  # row v, span of columns u
+    inv_fx = 1.0 / k[0]
+    y_row = (float(i) - k[3]) / k[1]
+    j0 = s * span
+    for j in range(j0, wp.min(j0 + span, depth.shape[1])):
+        z = float(depth[i, j]) * depth_scale
+        if depth[i, j] == wp.uint16(0) or z > max_range:
+            points_out[i, j] = wp.vec3(NAN, NAN, NAN)
+            continue
+        x = (float(j) - k[2]) * inv_fx
+        y = y_row
+        if model == 1:
+            # fixed-point inversion of the forward model: x_u = (x_d - tangential(x_u)) / radial(x_u)
+            xd = x
+            yd = y
+            for _ in range(_UNDISTORT_ITERATIONS):
+                t = _distortion_terms(x, y, coeffs)
+                x = (xd - t[1]) / t[0]
+                y = (yd - t[2]) / t[0]
+        elif model == 2:
             t = _distortion_terms(x, y, coeffs)
-            x = (xd - t[1]) / t[0]
-            y = (yd - t[2]) / t[0]
-    elif model == 2:
-        t = _distortion_terms(x, y, coeffs)
-        xu = x * t[0] + t[1]
-        y = y * t[0] + t[2]
-        x = xu
-    points_out[i, j] = wp.vec3(x * z, y * z, z)
+            xu = x * t[0] + t[1]
+            y = y * t[0] + t[2]
+            x = xu
+        points_out[i, j] = wp.vec3(x * z, y * z, z)
 
 
 def points_from_depth(
@@ -95,7 +101,8 @@ def points_from_depth(
     check_array("depth", depth, shape=("H", "W"), dtype=wp.uint16)
     check_array("coeffs", coeffs, shape=(5,), dtype=wp.float32, device=depth.device)
     out = output_array("out", out, depth.shape, wp.vec3, depth.device)
-    wp.launch(_points_from_depth_kernel, dim=depth.shape,
-              inputs=[depth, coeffs, float(depth_scale), k, int(model), float(max_range)],
+    span = row_span(depth.device, depth.shape[1])
+    wp.launch(_points_from_depth_kernel, dim=span_dim(*depth.shape, span),
+              inputs=[depth, coeffs, float(depth_scale), k, int(model), float(max_range), span],
               outputs=[out], device=depth.device)
     return out

@@ -21,12 +21,14 @@ import math
 import warp as wp
 
 from ._checks import check_array, output_array
+from ._launch import row_span, span_dim
 from .errors import KernelError
 from .planes import best_plane, label_planes
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
 
-NAN = wp.constant(float("nan"))
+NO_COLUMN = 1 << 30
+"""``row_first`` of a row without inliers: past any image column."""
 
 
 @wp.func
@@ -66,17 +68,18 @@ def _octahedral_normal(x: float, y: float) -> wp.vec3:
 
 @wp.kernel
 def _normal_histogram_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3], fit_range: float,
-                             stride: int, bins: int, hist_out: wp.array2d[wp.int32]):
-    si, sj = wp.tid()
+                             stride: int, span: int, bins: int, hist_out: wp.array2d[wp.int32]):
+    si, s = wp.tid()
     i = si * stride
-    j = sj * stride
-    n = normals[i, j]
-    if wp.isnan(n[0]) or points[i, j][2] > fit_range:
-        return
-    xy = _octahedral_xy(n)
-    bu = wp.clamp(int((xy[0] * 0.5 + 0.5) * float(bins)), 0, bins - 1)
-    bv = wp.clamp(int((xy[1] * 0.5 + 0.5) * float(bins)), 0, bins - 1)
-    wp.atomic_add(hist_out, bv, bu, 1)
+    j0 = s * span * stride
+    for j in range(j0, wp.min(j0 + span * stride, points.shape[1]), stride):
+        n = normals[i, j]
+        if wp.isnan(n[0]) or points[i, j][2] > fit_range:
+            continue
+        xy = _octahedral_xy(n)
+        bu = wp.clamp(int((xy[0] * 0.5 + 0.5) * float(bins)), 0, bins - 1)
+        bv = wp.clamp(int((xy[1] * 0.5 + 0.5) * float(bins)), 0, bins - 1)
+        wp.atomic_add(hist_out, bv, bu, 1)
 
 
 @wp.kernel
@@ -118,24 +121,25 @@ def _normal_peaks_kernel(smooth: wp.array2d[wp.int32], min_count: int, peak_norm
 
 @wp.kernel
 def _peak_normal_sums_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3], fit_range: float,
-                             stride: int, peak_normals: wp.array[wp.vec3], peak_count: wp.array[wp.int32],
+                             stride: int, span: int, peak_normals: wp.array[wp.vec3], peak_count: wp.array[wp.int32],
                              min_cos: float, sums_out: wp.array[wp.vec3]):
-    si, sj = wp.tid()
+    si, s = wp.tid()
     i = si * stride
-    j = sj * stride
-    n = normals[i, j]
-    if wp.isnan(n[0]) or points[i, j][2] > fit_range:
-        return
     count = wp.min(peak_count[0], peak_normals.shape[0])
-    best = int(-1)
-    best_cos = min_cos
-    for k in range(count):
-        c = wp.dot(n, peak_normals[k])
-        if c >= best_cos:
-            best = k
-            best_cos = c
-    if best >= 0:
-        wp.atomic_add(sums_out, best, n)
+    j0 = s * span * stride
+    for j in range(j0, wp.min(j0 + span * stride, points.shape[1]), stride):
+        n = normals[i, j]
+        if wp.isnan(n[0]) or points[i, j][2] > fit_range:
+            continue
+        best = int(-1)
+        best_cos = min_cos
+        for k in range(count):
+            c = wp.dot(n, peak_normals[k])
+            if c >= best_cos:
+                best = k
+                best_cos = c
+        if best >= 0:
+            wp.atomic_add(sums_out, best, n)
 
 
 @wp.kernel
@@ -148,22 +152,24 @@ def _normalize_peaks_kernel(sums: wp.array[wp.vec3], peak_count: wp.array[wp.int
 
 @wp.kernel
 def _offset_histogram_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3], fit_range: float,
-                             stride: int, peak_normals: wp.array[wp.vec3], peak_count: wp.array[wp.int32],
+                             stride: int, span: int, peak_normals: wp.array[wp.vec3], peak_count: wp.array[wp.int32],
                              min_cos: float, bin_size: float, hist_out: wp.array2d[wp.int32]):
-    si, sj = wp.tid()
+    si, s = wp.tid()
     i = si * stride
-    j = sj * stride
-    n = normals[i, j]
-    p = points[i, j]
-    if wp.isnan(n[0]) or wp.isnan(p[0]) or p[2] > fit_range:
-        return
     count = wp.min(peak_count[0], peak_normals.shape[0])
-    for k in range(count):
-        m = peak_normals[k]
-        if wp.dot(n, m) >= min_cos:
-            b = int(-wp.dot(m, p) / bin_size)  # normals face the camera, so d = -m . p > 0
-            if b >= 0 and b < hist_out.shape[1]:
-                wp.atomic_add(hist_out, k, b, 1)
+    inv_bin = 1.0 / bin_size
+    j0 = s * span * stride
+    for j in range(j0, wp.min(j0 + span * stride, points.shape[1]), stride):
+        n = normals[i, j]
+        p = points[i, j]
+        if wp.isnan(n[0]) or wp.isnan(p[0]) or p[2] > fit_range:
+            continue
+        for k in range(count):
+            m = peak_normals[k]
+            if wp.dot(n, m) >= min_cos:
+                b = int(-wp.dot(m, p) * inv_bin)  # normals face the camera, so d = -m . p > 0
+                if b >= 0 and b < hist_out.shape[1]:
+                    wp.atomic_add(hist_out, k, b, 1)
 
 
 @wp.kernel
@@ -244,30 +250,31 @@ def _sort_planes_kernel(plane_normals: wp.array[wp.vec3], plane_offsets: wp.arra
 
 @wp.kernel
 def _plane_moments_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3], fit_range: float,
-                          stride: int, plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float],
+                          stride: int, span: int, plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float],
                           plane_count: wp.array[wp.int32], max_distance: float, distance_per_sq_range: float,
                           min_cos: float, count_out: wp.array[wp.int32], weight_out: wp.array[float],
                           sum_out: wp.array[wp.vec3], outer_out: wp.array[wp.mat33]):
-    si, sj = wp.tid()
+    si, s = wp.tid()
     i = si * stride
-    j = sj * stride
-    p = points[i, j]
-    if wp.isnan(p[2]) or p[2] > fit_range:
-        return
-    # each sample finds its plane here, so refits need no full-resolution labelling
-    k = best_plane(p, normals[i, j], plane_normals, plane_offsets, plane_count[0], max_distance,
-                   distance_per_sq_range, min_cos)
-    if k < 0:
-        return
-    # D4xx depth noise grows with z^2, so its variance with z^4: weight points by 1 / z^4
-    z2 = wp.max(p[2] * p[2], 0.01)
-    w = 1.0 / (z2 * z2)
-    # centre on the plane's foot point so float32 sums keep their precision
-    q = p + plane_normals[k] * plane_offsets[k]
-    wp.atomic_add(count_out, k, 1)
-    wp.atomic_add(weight_out, k, w)
-    wp.atomic_add(sum_out, k, q * w)
-    wp.atomic_add(outer_out, k, wp.outer(q, q) * w)
+    j0 = s * span * stride
+    for j in range(j0, wp.min(j0 + span * stride, points.shape[1]), stride):
+        p = points[i, j]
+        if wp.isnan(p[2]) or p[2] > fit_range:
+            continue
+        # each sample finds its plane here, so refits need no full-resolution labelling
+        k = best_plane(p, normals[i, j], plane_normals, plane_offsets, plane_count[0], max_distance,
+                       distance_per_sq_range, min_cos)
+        if k < 0:
+            continue
+        # D4xx depth noise grows with z^2, so its variance with z^4: weight points by 1 / z^4
+        z2 = wp.max(p[2] * p[2], 0.01)
+        w = 1.0 / (z2 * z2)
+        # centre on the plane's foot point so float32 sums keep their precision
+        q = p + plane_normals[k] * plane_offsets[k]
+        wp.atomic_add(count_out, k, 1)
+        wp.atomic_add(weight_out, k, w)
+        wp.atomic_add(sum_out, k, q * w)
+        wp.atomic_add(outer_out, k, wp.outer(q, q) * w)
 
 
 @wp.kernel
@@ -334,6 +341,9 @@ class PlaneBuffers:
         self.labels = wp.zeros(shape, dtype=wp.int32, device=device)
         self.pixel_counts = wp.zeros(cap, dtype=wp.int32, device=device)
         self.areas = wp.zeros(cap, dtype=wp.float32, device=device)
+        self.row_first = wp.zeros((cap, shape[0]), dtype=wp.int32, device=device)
+        self.row_last = wp.zeros((cap, shape[0]), dtype=wp.int32, device=device)
+        self.column_last = wp.zeros((cap, shape[1]), dtype=wp.int32, device=device)
 
 
 def detect_planes(
@@ -398,20 +408,22 @@ def detect_planes(
     for arr in (b.normal_hist, b.peak_count, b.peak_sums, b.offset_hist, b.count):
         arr.zero_()
     fit_range = float(fit_range)
-    sampled = ((points.shape[0] + sample_stride - 1) // sample_stride, (points.shape[1] + sample_stride - 1) // sample_stride)
+    sampled_width = (points.shape[1] + sample_stride - 1) // sample_stride
+    span = row_span(device, sampled_width)
+    sampled = span_dim((points.shape[0] + sample_stride - 1) // sample_stride, sampled_width, span)
     min_samples = max(1, min_plane_pixels // (sample_stride * sample_stride))
-    wp.launch(_normal_histogram_kernel, dim=sampled, inputs=[points, normals, fit_range, sample_stride, bins],
+    wp.launch(_normal_histogram_kernel, dim=sampled, inputs=[points, normals, fit_range, sample_stride, span, bins],
               outputs=[b.normal_hist], device=device)
     wp.launch(_smooth3_kernel, dim=b.normal_hist.shape, inputs=[b.normal_hist], outputs=[b.normal_smooth], device=device)
     wp.launch(_normal_peaks_kernel, dim=b.normal_hist.shape, inputs=[b.normal_smooth, min_samples],
               outputs=[b.peak_normals, b.peak_support, b.peak_count], device=device)
     wp.launch(_peak_normal_sums_kernel, dim=sampled,
-              inputs=[points, normals, fit_range, sample_stride, b.peak_normals, b.peak_count, min_cos],
+              inputs=[points, normals, fit_range, sample_stride, span, b.peak_normals, b.peak_count, min_cos],
               outputs=[b.peak_sums], device=device)
     wp.launch(_normalize_peaks_kernel, dim=b.peak_normals.shape[0], inputs=[b.peak_sums, b.peak_count],
               outputs=[b.peak_normals], device=device)
     wp.launch(_offset_histogram_kernel, dim=sampled,
-              inputs=[points, normals, fit_range, sample_stride, b.peak_normals, b.peak_count, min_cos,
+              inputs=[points, normals, fit_range, sample_stride, span, b.peak_normals, b.peak_count, min_cos,
                       float(offset_bin_size)],
               outputs=[b.offset_hist], device=device)
     wp.launch(_offset_peaks_kernel, dim=b.offset_hist.shape,
@@ -425,7 +437,7 @@ def detect_planes(
         for arr in (b.moment_count, b.moment_weight, b.moment_sum, b.moment_outer):
             arr.zero_()
         wp.launch(_plane_moments_kernel, dim=sampled,
-                  inputs=[points, normals, fit_range, sample_stride, b.normals, b.offsets, b.count,
+                  inputs=[points, normals, fit_range, sample_stride, span, b.normals, b.offsets, b.count,
                           float(inlier_distance), float(inlier_distance_per_sq_range), inlier_cos],
                   outputs=[b.moment_count, b.moment_weight, b.moment_sum, b.moment_outer], device=device)
         wp.launch(_refit_planes_kernel, dim=b.normals.shape[0],
@@ -445,26 +457,55 @@ def _label(points, normals, b: PlaneBuffers, inlier_angle, inlier_distance, inli
                  distance_per_sq_range=inlier_distance_per_sq_range, plane_count=b.count, out=b.labels)
 
 
+@wp.func
+def _add_run(plane: int, row: int, first: int, last: int, area: float, counts_out: wp.array[wp.int32],
+             areas_out: wp.array[float], row_first_out: wp.array2d[wp.int32], row_last_out: wp.array2d[wp.int32]):
+    """Fold a run of one plane's pixels, columns first..last of a row, into the plane's statistics."""
+    wp.atomic_add(counts_out, plane, last - first + 1)
+    wp.atomic_add(areas_out, plane, area)
+    wp.atomic_min(row_first_out, plane, row, first)
+    wp.atomic_max(row_last_out, plane, row, last)
+
+
 @wp.kernel
 def _plane_coverage_kernel(labels: wp.array2d[wp.int32], plane_normals: wp.array[wp.vec3],
-                           plane_offsets: wp.array[float], k: wp.vec4, counts_out: wp.array[wp.int32],
-                           areas_out: wp.array[float]):
-    i, j = wp.tid()
-    p = labels[i, j]
-    if p < 0:
-        return
-    wp.atomic_add(counts_out, p, 1)
-    ray = wp.vec3((float(j) - k[2]) / k[0], (float(i) - k[3]) / k[1], 1.0)
-    c = wp.abs(wp.dot(plane_normals[p], ray))
-    d = plane_offsets[p]
-    if c > 1.0e-6:
-        # the pixel's footprint on its plane: d^2 / (fx fy |n . r|^3) for the ray r = (x, y, 1)
-        wp.atomic_add(areas_out, p, d * d / (k[0] * k[1] * c * c * c))
+                           plane_offsets: wp.array[float], k: wp.vec4, span: int, counts_out: wp.array[wp.int32],
+                           areas_out: wp.array[float], row_first_out: wp.array2d[wp.int32],
+                           row_last_out: wp.array2d[wp.int32], column_last_out: wp.array2d[wp.int32]):
+    i, s = wp.tid()
+    y = (float(i) - k[3]) / k[1]
+    scale = 1.0 / (k[0] * k[1])
+    j0 = s * span
+    j1 = wp.min(j0 + span, labels.shape[1])
+    # runs of equal labels along the row are summed in registers: one set of atomics per run
+    run = int(-1)
+    run_first = j0
+    run_area = float(0.0)
+    for j in range(j0, j1):
+        p = labels[i, j]
+        if p != run:
+            if run >= 0:
+                _add_run(run, i, run_first, j - 1, run_area, counts_out, areas_out, row_first_out, row_last_out)
+            run = p
+            run_first = j
+            run_area = 0.0
+        if p >= 0:
+            wp.atomic_max(column_last_out, p, j, i)
+            c = wp.abs(wp.dot(plane_normals[p], wp.vec3((float(j) - k[2]) / k[0], y, 1.0)))
+            if c > 1.0e-6:
+                # the pixel's footprint on its plane: d^2 / (fx fy |n . r|^3) for the ray r = (x, y, 1)
+                d = plane_offsets[p]
+                run_area += d * d * scale / (c * c * c)
+    if run >= 0:
+        _add_run(run, i, run_first, j1 - 1, run_area, counts_out, areas_out, row_first_out, row_last_out)
 
 
 def plane_coverage(labels: wp.array, plane_normals: wp.array, plane_offsets: wp.array, k: wp.vec4, *,
-                   counts_out: wp.array | None = None, areas_out: wp.array | None = None) -> tuple[wp.array, wp.array]:
-    """Inlier pixel count and inlier area of each plane, the area measured on the plane.
+                   counts_out: wp.array | None = None, areas_out: wp.array | None = None,
+                   row_first_out: wp.array | None = None, row_last_out: wp.array | None = None,
+                   column_last_out: wp.array | None = None) -> tuple[wp.array, wp.array, wp.array, wp.array, wp.array]:
+    """Inlier pixel count and inlier area of each plane, the area measured on the plane, and where
+    its inliers lie in the image.
 
     Args:
         labels: Plane per pixel (-1 none), shape (H, W), int32.
@@ -472,20 +513,33 @@ def plane_coverage(labels: wp.array, plane_normals: wp.array, plane_offsets: wp.
         k: Pinhole intrinsics (fx, fy, cx, cy) [px].
         counts_out: Buffer, shape (P,), int32; zeroed here.
         areas_out: Buffer, shape (P,), float32; zeroed here.
+        row_first_out, row_last_out: Buffers, shape (P, H), int32; reset here.
+        column_last_out: Buffer, shape (P, W), int32; reset here.
 
     Returns:
-        (counts [px], areas [m^2]), each shape (P,), on ``labels.device``. Allocates only where no
-        buffer is given.
+        (counts [px], areas [m^2], row_first, row_last, column_last) on ``labels.device``:
+        row_first/row_last are each plane's first and last inlier column in every row (2^30 and -1
+        for rows without inliers), column_last its last inlier row in every column (-1 without).
+        Allocates only where no buffer is given.
     """
     check_array("labels", labels, shape=("H", "W"), dtype=wp.int32)
     device = labels.device
+    h, w = labels.shape
     dims: dict[str, int] = {}
     check_array("plane_normals", plane_normals, shape=("P",), dtype=wp.vec3, device=device, bindings=dims)
     check_array("plane_offsets", plane_offsets, shape=("P",), dtype=wp.float32, device=device, bindings=dims)
-    counts_out = output_array("counts_out", counts_out, plane_normals.shape, wp.int32, device)
-    areas_out = output_array("areas_out", areas_out, plane_normals.shape, wp.float32, device)
+    planes = plane_normals.shape[0]
+    counts_out = output_array("counts_out", counts_out, (planes,), wp.int32, device)
+    areas_out = output_array("areas_out", areas_out, (planes,), wp.float32, device)
+    row_first_out = output_array("row_first_out", row_first_out, (planes, h), wp.int32, device)
+    row_last_out = output_array("row_last_out", row_last_out, (planes, h), wp.int32, device)
+    column_last_out = output_array("column_last_out", column_last_out, (planes, w), wp.int32, device)
     counts_out.zero_()
     areas_out.zero_()
-    wp.launch(_plane_coverage_kernel, dim=labels.shape, inputs=[labels, plane_normals, plane_offsets, k],
-              outputs=[counts_out, areas_out], device=device)
-    return counts_out, areas_out
+    row_first_out.fill_(NO_COLUMN)
+    row_last_out.fill_(-1)
+    column_last_out.fill_(-1)
+    span = row_span(device, w)
+    wp.launch(_plane_coverage_kernel, dim=span_dim(h, w, span), inputs=[labels, plane_normals, plane_offsets, k, span],
+              outputs=[counts_out, areas_out, row_first_out, row_last_out, column_last_out], device=device)
+    return counts_out, areas_out, row_first_out, row_last_out, column_last_out

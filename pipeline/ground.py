@@ -202,7 +202,8 @@ class GroundStage:
                       offset_bin_size=c.offset_bin_m, merge_distance=c.merge_distance_m,
                       fit_range=c.fit_range_m, refit_iterations=c.refit_iterations, sample_stride=c.sample_stride)
         b = self.planes
-        plane_coverage(b.labels, b.normals, b.offsets, k, counts_out=b.pixel_counts, areas_out=b.areas)
+        plane_coverage(b.labels, b.normals, b.offsets, k, counts_out=b.pixel_counts, areas_out=b.areas,
+                       row_first_out=b.row_first, row_last_out=b.row_last, column_last_out=b.column_last)
         ground = self.candidates.ground
         if up is None:
             ground.fill_(-1)
@@ -210,7 +211,8 @@ class GroundStage:
             select_ground(b.normals, b.offsets, b.pixel_counts, b.count, wp.vec3(*up.astype(np.float32)),
                           max_angle=math.radians(c.max_ground_angle_deg),
                           tie_angle=math.radians(c.ground_tie_angle_deg), out=ground)
-        candidate_regions(b.labels, points, ground, b.normals, b.offsets, k, self.candidates,
+        candidate_regions(b.labels, points, ground, b.normals, b.offsets, b.row_first, b.row_last, b.column_last, k,
+                          self.candidates,
                           self_zone=c.self_zone_m, max_range=max_range, cell_size=c.cell_size_m,
                           min_cell_pixels=c.min_cell_pixels)
 

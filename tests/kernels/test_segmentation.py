@@ -99,9 +99,17 @@ def test_plane_coverage_matches_numpy_and_geometry(device):
     labels[:10] = -1
     normals = np.array([[0, 0, -1.0], [0.0, -0.6, -0.8]], np.float32)
     offsets = np.array([1.5, 0.9], np.float32)
-    counts, areas = plane_coverage(wp.array(labels, device=device), wp.array(normals, dtype=wp.vec3, device=device),
-                                   wp.array(offsets, device=device), wp.vec4(*K))
+    labels[50:60, 230:240] = 0  # a patch of plane 0 inside plane 1
+    counts, areas, row_first, row_last, column_last = plane_coverage(
+        wp.array(labels, device=device), wp.array(normals, dtype=wp.vec3, device=device),
+        wp.array(offsets, device=device), wp.vec4(*K))
     np.testing.assert_array_equal(counts.numpy(), [(labels == 0).sum(), (labels == 1).sum()])
+    for p in range(2):
+        inlier = labels == p
+        cols = np.where(inlier, np.arange(SHAPE[1])[None, :], -1)
+        np.testing.assert_array_equal(row_last.numpy()[p], cols.max(1))
+        np.testing.assert_array_equal(row_first.numpy()[p], np.where(inlier.any(1), np.where(inlier, cols, 1 << 30).min(1), 1 << 30))
+        np.testing.assert_array_equal(column_last.numpy()[p], np.where(inlier, np.arange(SHAPE[0])[:, None], -1).max(0))
     got = areas.numpy()
     # float32 atomic sums over ~50k pixels: 1e-3
     np.testing.assert_allclose(got, _ref_plane_coverage_areas(labels, normals.astype(np.float64), offsets.astype(np.float64), K),
@@ -136,13 +144,21 @@ def test_select_ground_matches_numpy(device, tilt_deg, tie_deg):
     assert got == _ref_select_ground(normals, support, up, 30.0, tie_deg)
 
 
+def _cover(planes):
+    plane_coverage(planes.labels, planes.normals, planes.offsets, wp.vec4(*K), counts_out=planes.pixel_counts,
+                   areas_out=planes.areas, row_first_out=planes.row_first, row_last_out=planes.row_last,
+                   column_last_out=planes.column_last)
+
+
 def _candidates(device, boxes, dropout=(0.0, 0.0, 0.0), self_zone=0.2, min_cell_pixels=3, **scene):
     points, normals, rot = _scene(device, boxes, dropout=dropout, **scene)
     planes = _detect(points, normals, PlaneBuffers(SHAPE, device))
     up = rot.T @ np.array([0.0, 0.0, 1.0])
     ground = select_ground(planes.normals, planes.offsets, planes.support, planes.count,
                            wp.vec3(*up.astype(np.float32)), max_angle=math.radians(30), tie_angle=math.radians(5))
-    b = candidate_regions(planes.labels, points, ground, planes.normals, planes.offsets, wp.vec4(*K),
+    _cover(planes)
+    b = candidate_regions(planes.labels, points, ground, planes.normals, planes.offsets, planes.row_first,
+                          planes.row_last, planes.column_last, wp.vec4(*K),
                           CandidateBuffers(SHAPE, device, grid_shape=(120, 160)), self_zone=self_zone,
                           max_range=4.0, cell_size=0.025, min_cell_pixels=min_cell_pixels)
     return planes, b, int(ground.numpy()[0])
@@ -199,7 +215,8 @@ def test_edge_far_border_and_no_ground(device):
     assert any(b.border.numpy()[r] & int(BORDER_TOP) for r in far)
     b.ground.fill_(-1)
     candidate_regions(planes.labels, wp.zeros(SHAPE, dtype=wp.vec3, device=device), b.ground, planes.normals,
-                      planes.offsets, wp.vec4(*K), b, self_zone=0.2, max_range=4.0, cell_size=0.025, min_cell_pixels=3)
+                      planes.offsets, planes.row_first, planes.row_last, planes.column_last, wp.vec4(*K), b,
+                      self_zone=0.2, max_range=4.0, cell_size=0.025, min_cell_pixels=3)
     assert b.mask.numpy().sum() == 0 and int(b.count.numpy()[0]) == 0
 
 
