@@ -42,6 +42,7 @@ def make_cases(width: int, height: int, device: str) -> list[Case]:
     coeffs = wp.zeros(5, dtype=wp.float32, device=device)
     points = K.points_from_depth(depth, frame.depth_scale, k, coeffs)
     normals = K.normals_from_points(points, stride=2)
+    sampled_normals = K.normals_from_points(points, stride=2, sample_stride=2)
     z = K.depth_from_points(points)
     gx, gy = K.depth_gradients(z)
     orientation, normal_angle = K.gradient_angles(gx, gy)
@@ -64,7 +65,7 @@ def make_cases(width: int, height: int, device: str) -> list[Case]:
     candidate_buffers = K.CandidateBuffers(shape, device)
 
     def detect():
-        return K.detect_planes(points, normals, plane_buffers, normal_angle=0.21, inlier_angle=0.79,
+        return K.detect_planes(points, sampled_normals, plane_buffers, normal_angle=0.21, inlier_angle=0.79,
                                inlier_distance=0.02, inlier_distance_per_sq_range=0.01,
                                min_plane_pixels=shape[0] * shape[1] // 100, offset_bin_size=0.02,
                                merge_distance=0.04, fit_range=2.0, refit_iterations=2, sample_stride=2)

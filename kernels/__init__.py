@@ -10,7 +10,7 @@ from .color import ColorNormalization, L0Buffers, downsample, l0_smooth, normali
 from .errors import DeviceError, KernelError, ShapeError
 from .gradients import GradientKernel, depth_from_points, depth_gradients, gradient_angles
 from .gravity import band_compensation, elevated_labels, gait_from_plane, gait_from_points
-from .normals import normals_from_points, smooth_normals
+from .normals import normals_from_points, sampled_shape, smooth_normals
 from .planes import label_planes
 from .pointcloud import Distortion, points_from_depth
 from .reduce import (bin_indices, color_bin_indices, label_histograms, label_range_histograms, label_stats,
@@ -61,6 +61,7 @@ __all__ = [
     "render_floor_boxes",
     "select_ground",
     "similarity_histograms",
+    "sampled_shape",
     "smooth_normals",
     "split_vec3",
 ]

@@ -117,6 +117,7 @@ def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.v
     lateral_axis = axes[2]
     d = plane_offsets[g]
     scale = d * d / (k[0] * k[1])
+    inv_fx = 1.0 / k[0]
     y = (float(i) - k[3]) / k[1]
     first = row_first[g, i]
     last = row_last[g, i]
@@ -126,7 +127,7 @@ def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.v
         lateral = NAN
         footprint = float(0.0)
         if labels[i, j] != g:  # ground pixels need no position: only candidates are placed
-            ray = wp.vec3((float(j) - k[2]) / k[0], y, 1.0)
+            ray = wp.vec3((float(j) - k[2]) * inv_fx, y, 1.0)
             along = wp.dot(up, ray)
             if along < 0.0:
                 # where this pixel's ray meets the ground, and the ground area the pixel covers there:
@@ -150,12 +151,12 @@ def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.v
 
 
 @wp.func
-def _cell(forward: float, lateral: float, cell_size: float, rows: int, cols: int) -> wp.vec2i:
+def _cell(forward: float, lateral: float, inv_cell_size: float, rows: int, cols: int) -> wp.vec2i:
     """Top-view cell (row = forward, col = lateral from the right edge), or (-1, -1) outside the grid."""
     if wp.isnan(forward) or wp.isnan(lateral):
         return wp.vec2i(-1, -1)
-    r = int(wp.floor(forward / cell_size))
-    c = int(wp.floor(lateral / cell_size)) + cols / 2
+    r = int(wp.floor(forward * inv_cell_size))
+    c = int(wp.floor(lateral * inv_cell_size)) + cols / 2
     if r < 0 or r >= rows or c < 0 or c >= cols:
         return wp.vec2i(-1, -1)
     return wp.vec2i(r, c)
@@ -166,38 +167,45 @@ def _column_sum(mask: wp.array2d[wp.uint8], i: int, j: int) -> int:
     """Set pixels of column j in rows i-1..i+1 (0 outside the image)."""
     total = int(0)
     if j >= 0 and j < mask.shape[1]:
-        for ii in range(wp.max(i - 1, 0), wp.min(i + 2, mask.shape[0])):
-            total += int(mask[ii, j])
+        total = int(mask[i, j])
+        if i > 0:
+            total += int(mask[i - 1, j])
+        if i + 1 < mask.shape[0]:
+            total += int(mask[i + 1, j])
     return total
 
 
 @wp.kernel
 def _despeckle_count_kernel(raw: wp.array2d[wp.uint8], forward: wp.array2d[float], lateral: wp.array2d[float],
-                            min_neighbours: int, cell_size: float, span: int, mask_out: wp.array2d[wp.uint8],
+                            min_neighbours: int, inv_cell_size: float, span: int, cells_out: wp.array2d[wp.int32],
                             grid_out: wp.array2d[wp.int32]):
     i, s = wp.tid()
     j0 = s * span
+    cols = grid_out.shape[1]
     # depth noise leaves isolated non-ground pixels in the floor: a candidate needs candidate
     # neighbours; the 3x3 count slides along the row as three column sums
     left = _column_sum(raw, i, j0 - 1)
     centre = _column_sum(raw, i, j0)
     for j in range(j0, wp.min(j0 + span, raw.shape[1])):
         right = _column_sum(raw, i, j + 1)
-        m = wp.uint8(0)
+        flat = int(-1)
         if raw[i, j] != wp.uint8(0) and left + centre + right - 1 >= min_neighbours:
-            m = wp.uint8(1)
-            cell = _cell(forward[i, j], lateral[i, j], cell_size, grid_out.shape[0], grid_out.shape[1])
+            cell = _cell(forward[i, j], lateral[i, j], inv_cell_size, grid_out.shape[0], cols)
             if cell[0] >= 0:
                 wp.atomic_add(grid_out, cell[0], cell[1], 1)
-        mask_out[i, j] = m
+                flat = cell[0] * cols + cell[1]
+        cells_out[i, j] = flat
         left = centre
         centre = right
 
 
 @wp.kernel
-def _grid_occupied_kernel(grid: wp.array2d[wp.int32], min_pixels: int, occupied_out: wp.array2d[wp.uint8]):
-    r, c = wp.tid()
-    occupied_out[r, c] = wp.uint8(1) if grid[r, c] >= min_pixels else wp.uint8(0)
+def _grid_occupied_kernel(grid: wp.array2d[wp.int32], min_pixels: int, span: int,
+                          occupied_out: wp.array2d[wp.uint8]):
+    r, s = wp.tid()
+    c0 = s * span
+    for c in range(c0, wp.min(c0 + span, grid.shape[1])):
+        occupied_out[r, c] = wp.uint8(1) if grid[r, c] >= min_pixels else wp.uint8(0)
 
 
 class CandidateBuffers:
@@ -220,7 +228,7 @@ class CandidateBuffers:
         self.ground = wp.zeros(1, dtype=wp.int32, device=device)
         self.axes = wp.zeros(3, dtype=wp.vec3, device=device)
         self.raw_mask = wp.zeros(shape, dtype=wp.uint8, device=device)
-        self.mask = wp.zeros(shape, dtype=wp.uint8, device=device)
+        self.cells = wp.zeros(shape, dtype=wp.int32, device=device)
         self.forward = wp.zeros(shape, dtype=wp.float32, device=device)
         self.lateral = wp.zeros(shape, dtype=wp.float32, device=device)
         self.footprint = wp.zeros(shape, dtype=wp.float32, device=device)
@@ -282,15 +290,14 @@ def _add_region_run(r: int, i: int, first: int, last: int, forward_min: float, l
 
 
 @wp.kernel
-def _region_labels_props_kernel(mask: wp.array2d[wp.uint8], forward: wp.array2d[float], lateral: wp.array2d[float],
-                                footprint: wp.array2d[float], cell_size: float, grid_labels: wp.array2d[wp.int32],
-                                span: int, labels_out: wp.array2d[wp.int32], pixel_count: wp.array[wp.int32],
+def _region_labels_props_kernel(cells: wp.array2d[wp.int32], forward: wp.array2d[float], lateral: wp.array2d[float],
+                                footprint: wp.array2d[float], grid_labels: wp.array[wp.int32], span: int, labels_out: wp.array2d[wp.int32], pixel_count: wp.array[wp.int32],
                                 bbox: wp.array2d[wp.int32], centroid_sum: wp.array[wp.vec2], area: wp.array[float],
                                 min_forward: wp.array[float], lateral_range: wp.array2d[float],
                                 border: wp.array[wp.int32]):
     i, s = wp.tid()
-    h = mask.shape[0]
-    w = mask.shape[1]
+    h = cells.shape[0]
+    w = cells.shape[1]
     j0 = s * span
     j1 = wp.min(j0 + span, w)
     # runs of one region along the row are reduced in registers: one set of atomics per run
@@ -302,10 +309,9 @@ def _region_labels_props_kernel(mask: wp.array2d[wp.uint8], forward: wp.array2d[
     area_sum = float(0.0)
     for j in range(j0, j1):
         r = int(-1)
-        if mask[i, j] != wp.uint8(0):
-            cell = _cell(forward[i, j], lateral[i, j], cell_size, grid_labels.shape[0], grid_labels.shape[1])
-            if cell[0] >= 0:
-                r = grid_labels[cell[0], cell[1]]
+        c = cells[i, j]
+        if c >= 0:
+            r = grid_labels[c]
         labels_out[i, j] = r
         if r != run:
             _add_region_run(run, i, run_first, j - 1, forward_min, lateral_min, lateral_max, area_sum, w, h,
@@ -364,8 +370,8 @@ def candidate_regions(
         min_neighbours: A candidate pixel needs this many of its 8 neighbours to be candidates too.
 
     Returns:
-        ``buffers`` filled on the device: ``raw_mask`` and ``mask`` (candidate pixels before and after
-        despeckling), ``labels``/``count`` (regions of the top-view grid in raster order, -1 for
+        ``buffers`` filled on the device: ``raw_mask`` (candidate pixels before despeckling),
+        ``cells`` (flat top-view cell of each despeckled candidate pixel, -1 elsewhere), ``labels``/``count`` (regions of the top-view grid in raster order, -1 for
         pixels in sparse cells), ``forward``/``lateral`` (gait-frame position of each non-ground
         pixel's point, or of its ray's ground point, [m]; NaN on the ground), ``footprint`` (ground
         area per non-ground pixel [m^2]), and for the
@@ -394,16 +400,17 @@ def candidate_regions(
                       float(self_zone), float(max_range), span],
               outputs=[b.raw_mask, b.forward, b.lateral, b.footprint], device=device)
     wp.launch(_despeckle_count_kernel, dim=dim,
-              inputs=[b.raw_mask, b.forward, b.lateral, int(min_neighbours), float(cell_size), span],
-              outputs=[b.mask, b.grid], device=device)
-    wp.launch(_grid_occupied_kernel, dim=b.grid.shape, inputs=[b.grid, int(min_cell_pixels)],
+              inputs=[b.raw_mask, b.forward, b.lateral, int(min_neighbours), 1.0 / float(cell_size), span],
+              outputs=[b.cells, b.grid], device=device)
+    grid_span = row_span(device, b.grid.shape[1])
+    wp.launch(_grid_occupied_kernel, dim=span_dim(*b.grid.shape, grid_span), inputs=[b.grid, int(min_cell_pixels), grid_span],
               outputs=[b.grid_occupied], device=device)
     label_regions(b.grid_occupied, connectivity=8, out=b.grid_labels, count_out=b.count, scratch=b.scratch)
     wp.launch(_init_region_props_kernel, dim=b.max_regions, inputs=[],
               outputs=[b.pixel_count, b.bbox, b.centroid_sum, b.area, b.min_forward, b.lateral_range, b.border],
               device=device)
     wp.launch(_region_labels_props_kernel, dim=dim,
-              inputs=[b.mask, b.forward, b.lateral, b.footprint, float(cell_size), b.grid_labels, span],
+              inputs=[b.cells, b.forward, b.lateral, b.footprint, b.grid_labels.flatten(), span],
               outputs=[b.labels, b.pixel_count, b.bbox, b.centroid_sum, b.area, b.min_forward, b.lateral_range,
                        b.border], device=device)
     return b

@@ -39,10 +39,13 @@ def _difference(points: wp.array2d[wp.vec3], i: int, j: int, di: int, dj: int) -
 
 
 @wp.kernel
-def _normals_from_points_kernel(points: wp.array2d[wp.vec3], stride: int, span: int, normals_out: wp.array2d[wp.vec3]):
-    i, s = wp.tid()
-    j0 = s * span
-    for j in range(j0, wp.min(j0 + span, points.shape[1])):
+def _normals_from_points_kernel(points: wp.array2d[wp.vec3], stride: int, sample_stride: int, span: int,
+                                normals_out: wp.array2d[wp.vec3]):
+    si, s = wp.tid()
+    i = si * sample_stride
+    sj0 = s * span
+    for sj in range(sj0, wp.min(sj0 + span, normals_out.shape[1])):
+        j = sj * sample_stride
         p = points[i, j]
         n = wp.vec3(NAN, NAN, NAN)
         if _is_valid(p):
@@ -52,10 +55,16 @@ def _normals_from_points_kernel(points: wp.array2d[wp.vec3], stride: int, span: 
                 n = c / length
                 if wp.dot(n, p) > 0.0:  # face the camera
                     n = -n
-        normals_out[i, j] = n
+        normals_out[si, sj] = n
 
 
-def normals_from_points(points: wp.array, *, stride: int = 1, out: wp.array | None = None) -> wp.array:
+def sampled_shape(shape: tuple[int, int], sample_stride: int) -> tuple[int, int]:
+    """Shape of the grid of every ``sample_stride``-th pixel along each axis of an image of ``shape``."""
+    return (shape[0] + sample_stride - 1) // sample_stride, (shape[1] + sample_stride - 1) // sample_stride
+
+
+def normals_from_points(points: wp.array, *, stride: int = 1, sample_stride: int = 1,
+                        out: wp.array | None = None) -> wp.array:
     """Unit surface normals from central differences of an organized cloud.
 
     The normal at a pixel is the normalised cross product of the differences to the neighbours
@@ -65,19 +74,24 @@ def normals_from_points(points: wp.array, *, stride: int = 1, out: wp.array | No
     Args:
         points: Points [m] in the optical frame, shape (H, W), vec3; NaN marks invalid.
         stride: Neighbour distance [px] (>= 1); larger strides average over RealSense's ~1 cm noise.
-        out: Buffer, shape (H, W), vec3.
+        sample_stride: Give the normals of every n-th pixel along each axis only (>= 1). A normal
+            spans 2 * ``stride`` + 1 pixels, so sampling it every ``stride`` pixels or finer keeps
+            what it resolves at a fraction of the work.
+        out: Buffer, shape ``sampled_shape((H, W), sample_stride)``, vec3.
 
     Returns:
-        Unit normals in the optical frame with n . p < 0, shape (H, W), on ``points.device``; NaN where
-        the point is invalid or both neighbours of an axis are. Allocates only when ``out`` is None.
+        Unit normals in the optical frame with n . p < 0, shape ``sampled_shape((H, W), sample_stride)``
+        (entry (a, b) belongs to pixel (a * sample_stride, b * sample_stride)), on ``points.device``;
+        NaN where the point is invalid or both neighbours of an axis are. Allocates only when ``out`` is None.
     """
     check_array("points", points, shape=("H", "W"), dtype=wp.vec3)
-    if stride < 1:
-        raise KernelError(f"stride: expected >= 1, got {stride}")
-    out = output_array("out", out, points.shape, wp.vec3, points.device)
-    span = row_span(points.device, points.shape[1])
-    wp.launch(_normals_from_points_kernel, dim=span_dim(*points.shape, span), inputs=[points, int(stride), span],
-              outputs=[out], device=points.device)
+    if stride < 1 or sample_stride < 1:
+        raise KernelError(f"stride, sample_stride: expected >= 1, got {stride}, {sample_stride}")
+    shape = sampled_shape(points.shape, sample_stride)
+    out = output_array("out", out, shape, wp.vec3, points.device)
+    span = row_span(points.device, shape[1])
+    wp.launch(_normals_from_points_kernel, dim=span_dim(*shape, span),
+              inputs=[points, int(stride), int(sample_stride), span], outputs=[out], device=points.device)
     return out
 
 

@@ -7,6 +7,7 @@ import warp as wp
 from ._checks import check_array, output_array
 from ._launch import row_span, span_dim
 from .errors import KernelError
+from .normals import sampled_shape
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
 
@@ -17,13 +18,16 @@ def best_plane(p: wp.vec3, n: wp.vec3, plane_normals: wp.array[wp.vec3], plane_o
     """Index of the nearest plane that the point p with normal n fits, or -1 (see ``label_planes``)."""
     best = int(-1)
     best_distance = max_distance + distance_per_sq_range * p[2] * p[2]
-    if not wp.isnan(p[2]) and not wp.isnan(n[2]):
-        for k in range(wp.min(plane_count, plane_normals.shape[0])):
-            distance = wp.abs(wp.dot(plane_normals[k], p) + plane_offsets[k])
-            # normals are oriented towards the camera; a plane's normal may point either way
-            if distance <= best_distance and wp.abs(wp.dot(plane_normals[k], n)) >= min_cos:
-                best = k
-                best_distance = distance
+    # selects rather than branches: which plane wins changes from pixel to pixel in depth noise,
+    # and NaN in p or n fails every comparison, so invalid pixels stay -1
+    for k in range(wp.min(plane_count, plane_normals.shape[0])):
+        m = plane_normals[k]
+        distance = wp.abs(wp.dot(m, p) + plane_offsets[k])
+        # normals are oriented towards the camera; a plane's normal may point either way
+        facing = wp.where(wp.abs(wp.dot(m, n)) >= min_cos, distance, best_distance + 1.0)
+        fits = facing <= best_distance
+        best = wp.where(fits, k, best)
+        best_distance = wp.where(fits, distance, best_distance)
     return best
 
 
@@ -31,13 +35,22 @@ def best_plane(p: wp.vec3, n: wp.vec3, plane_normals: wp.array[wp.vec3], plane_o
 def _label_planes_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3],
                          plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float],
                          plane_count: wp.array[wp.int32], max_distance: float, distance_per_sq_range: float,
-                         min_cos: float, span: int, labels_out: wp.array2d[wp.int32]):
+                         min_cos: float, normal_stride: int, span: int, labels_out: wp.array2d[wp.int32]):
     i, s = wp.tid()
     count = plane_count[0]
+    ni = i / normal_stride
     j0 = s * span
+    # the normal's column advances every normal_stride pixels (counted: an integer division per
+    # pixel would cost more than the test)
+    nj = j0 / normal_stride
+    phase = j0 - nj * normal_stride
     for j in range(j0, wp.min(j0 + span, points.shape[1])):
-        labels_out[i, j] = best_plane(points[i, j], normals[i, j], plane_normals, plane_offsets, count,
+        labels_out[i, j] = best_plane(points[i, j], normals[ni, nj], plane_normals, plane_offsets, count,
                                       max_distance, distance_per_sq_range, min_cos)
+        phase += 1
+        if phase == normal_stride:
+            phase = 0
+            nj += 1
 
 
 def label_planes(
@@ -50,6 +63,7 @@ def label_planes(
     max_angle: float,
     distance_per_sq_range: float = 0.0,
     plane_count: wp.array | None = None,
+    normal_stride: int = 1,
     out: wp.array | None = None,
 ) -> wp.array:
     """Label each pixel with the nearest plane it fits, or -1.
@@ -60,7 +74,9 @@ def label_planes(
 
     Args:
         points: Points [m], shape (H, W), vec3; NaN marks invalid.
-        normals: Unit normals, shape (H, W), vec3; NaN marks invalid.
+        normals: Unit normals of every ``normal_stride``-th pixel along each axis (pixel (i, j) takes
+            the normal at (i // normal_stride, j // normal_stride)), shape
+            ``sampled_shape((H, W), normal_stride)``, vec3; NaN marks invalid.
         plane_normals: Unit plane normals, shape (P,), vec3.
         plane_offsets: Plane offsets d [m], shape (P,), float32.
         max_distance: Inlier distance bound at zero range [m].
@@ -68,6 +84,7 @@ def label_planes(
         distance_per_sq_range: Growth of the distance bound with squared depth [1/m].
         plane_count: Number of valid planes, shape (1,), int32, on the device (for lists filled on the
             device); None means all P.
+        normal_stride: Sampling of ``normals`` [px] (>= 1).
         out: Buffer, shape (H, W), int32.
 
     Returns:
@@ -75,9 +92,11 @@ def label_planes(
         the later plane. Allocates only when ``out`` is None (and ``plane_count`` when None).
     """
     dims: dict[str, int] = {}
-    check_array("points", points, shape=("H", "W"), dtype=wp.vec3, bindings=dims)
+    check_array("points", points, shape=("H", "W"), dtype=wp.vec3)
     device = points.device
-    check_array("normals", normals, shape=("H", "W"), dtype=wp.vec3, device=device, bindings=dims)
+    if normal_stride < 1:
+        raise KernelError(f"normal_stride: expected >= 1, got {normal_stride}")
+    check_array("normals", normals, shape=sampled_shape(points.shape, normal_stride), dtype=wp.vec3, device=device)
     check_array("plane_normals", plane_normals, shape=("P",), dtype=wp.vec3, device=device, bindings=dims)
     check_array("plane_offsets", plane_offsets, shape=("P",), dtype=wp.float32, device=device, bindings=dims)
     if plane_count is None:
@@ -89,6 +108,6 @@ def label_planes(
     span = row_span(device, points.shape[1])
     wp.launch(_label_planes_kernel, dim=span_dim(*points.shape, span),
               inputs=[points, normals, plane_normals, plane_offsets, plane_count, float(max_distance),
-                      float(distance_per_sq_range), math.cos(max_angle), span],
+                      float(distance_per_sq_range), math.cos(max_angle), int(normal_stride), span],
               outputs=[out], device=device)
     return out

@@ -10,6 +10,7 @@ the same kernels run serially and give the same labels.
 import warp as wp
 
 from ._checks import check_array, output_array
+from ._launch import row_span, span_dim
 from .errors import KernelError
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
@@ -46,32 +47,36 @@ def _union(parent: wp.array[wp.int32], a: int, b: int):
 
 
 @wp.kernel
-def _init_parent_kernel(mask: wp.array2d[wp.uint8], parent_out: wp.array[wp.int32]):
-    i, j = wp.tid()
-    idx = i * mask.shape[1] + j  # parent pointers index pixels linearly
-    if mask[i, j] != wp.uint8(0):
-        parent_out[idx] = idx
-    else:
-        parent_out[idx] = -1
+def _init_parent_kernel(mask: wp.array2d[wp.uint8], span: int, parent_out: wp.array[wp.int32]):
+    i, s = wp.tid()
+    j0 = s * span
+    for j in range(j0, wp.min(j0 + span, mask.shape[1])):
+        idx = i * mask.shape[1] + j  # parent pointers index pixels linearly
+        if mask[i, j] != wp.uint8(0):
+            parent_out[idx] = idx
+        else:
+            parent_out[idx] = -1
 
 
 @wp.kernel
-def _merge_kernel(mask: wp.array2d[wp.uint8], connectivity: int, parent: wp.array[wp.int32]):
-    i, j = wp.tid()
+def _merge_kernel(mask: wp.array2d[wp.uint8], connectivity: int, span: int, parent: wp.array[wp.int32]):
+    i, s = wp.tid()
     w = mask.shape[1]
-    if mask[i, j] == wp.uint8(0):
-        return
-    idx = i * w + j
-    if j > 0 and mask[i, j - 1] != wp.uint8(0):
-        _union(parent, idx, idx - 1)
-    if i > 0:
-        if mask[i - 1, j] != wp.uint8(0):
-            _union(parent, idx, idx - w)
-        if connectivity == 8:
-            if j > 0 and mask[i - 1, j - 1] != wp.uint8(0):
-                _union(parent, idx, idx - w - 1)
-            if j + 1 < w and mask[i - 1, j + 1] != wp.uint8(0):
-                _union(parent, idx, idx - w + 1)
+    j0 = s * span
+    for j in range(j0, wp.min(j0 + span, w)):
+        if mask[i, j] == wp.uint8(0):
+            continue
+        idx = i * w + j
+        if j > 0 and mask[i, j - 1] != wp.uint8(0):
+            _union(parent, idx, idx - 1)
+        if i > 0:
+            if mask[i - 1, j] != wp.uint8(0):
+                _union(parent, idx, idx - w)
+            if connectivity == 8:
+                if j > 0 and mask[i - 1, j - 1] != wp.uint8(0):
+                    _union(parent, idx, idx - w - 1)
+                if j + 1 < w and mask[i - 1, j + 1] != wp.uint8(0):
+                    _union(parent, idx, idx - w + 1)
 
 
 @wp.kernel
@@ -90,20 +95,22 @@ def _flatten_kernel(parent: wp.array[wp.int32], is_root_out: wp.array[wp.int32])
 
 @wp.kernel
 def _compact_labels_kernel(parent: wp.array[wp.int32], root_rank: wp.array[wp.int32],
-                           labels_out: wp.array2d[wp.int32], count_out: wp.array[wp.int32]):
-    i, j = wp.tid()
+                           span: int, labels_out: wp.array2d[wp.int32], count_out: wp.array[wp.int32]):
+    i, s = wp.tid()
     w = labels_out.shape[1]
-    idx = i * w + j
-    root = parent[idx]
-    if root < 0:
-        labels_out[i, j] = -1
-    else:
-        labels_out[i, j] = root_rank[root]  # exclusive scan: roots numbered 0, 1, ... in raster order
-    if idx == parent.shape[0] - 1:
-        last = int(0)
-        if root == idx:
-            last = 1
-        count_out[0] = root_rank[idx] + last
+    j0 = s * span
+    for j in range(j0, wp.min(j0 + span, w)):
+        idx = i * w + j
+        root = parent[idx]
+        if root < 0:
+            labels_out[i, j] = -1
+        else:
+            labels_out[i, j] = root_rank[root]  # exclusive scan: roots numbered 0, 1, ... in raster order
+        if idx == parent.shape[0] - 1:
+            last = int(0)
+            if root == idx:
+                last = 1
+            count_out[0] = root_rank[idx] + last
 
 
 def label_regions(
@@ -139,11 +146,13 @@ def label_regions(
     for k, buffer in enumerate(scratch):
         check_array(f"scratch[{k}]", buffer, shape=(pixel_count,), dtype=wp.int32, device=device)
     parent, is_root, rank = scratch
-    wp.launch(_init_parent_kernel, dim=mask.shape, inputs=[mask], outputs=[parent], device=device)
-    wp.launch(_merge_kernel, dim=mask.shape, inputs=[mask, int(connectivity)], outputs=[parent], device=device)
+    span = row_span(device, mask.shape[1])
+    dim = span_dim(*mask.shape, span)
+    wp.launch(_init_parent_kernel, dim=dim, inputs=[mask, span], outputs=[parent], device=device)
+    wp.launch(_merge_kernel, dim=dim, inputs=[mask, int(connectivity), span], outputs=[parent], device=device)
     wp.launch(_flatten_kernel, dim=pixel_count, inputs=[parent], outputs=[is_root], device=device)
     wp.utils.array_scan(is_root, rank, inclusive=False)
-    wp.launch(_compact_labels_kernel, dim=mask.shape, inputs=[parent, rank], outputs=[out, count_out], device=device)
+    wp.launch(_compact_labels_kernel, dim=dim, inputs=[parent, rank, span], outputs=[out, count_out], device=device)
     return out, count_out
 
 

@@ -23,6 +23,7 @@ import warp as wp
 from ._checks import check_array, output_array
 from ._launch import row_span, span_dim
 from .errors import KernelError
+from .normals import sampled_shape
 from .planes import best_plane, label_planes
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
@@ -71,9 +72,10 @@ def _normal_histogram_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp
                              stride: int, span: int, bins: int, hist_out: wp.array2d[wp.int32]):
     si, s = wp.tid()
     i = si * stride
-    j0 = s * span * stride
-    for j in range(j0, wp.min(j0 + span * stride, points.shape[1]), stride):
-        n = normals[i, j]
+    sj0 = s * span
+    for sj in range(sj0, wp.min(sj0 + span, normals.shape[1])):
+        j = sj * stride
+        n = normals[si, sj]
         if wp.isnan(n[0]) or points[i, j][2] > fit_range:
             continue
         xy = _octahedral_xy(n)
@@ -126,9 +128,10 @@ def _peak_normal_sums_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp
     si, s = wp.tid()
     i = si * stride
     count = wp.min(peak_count[0], peak_normals.shape[0])
-    j0 = s * span * stride
-    for j in range(j0, wp.min(j0 + span * stride, points.shape[1]), stride):
-        n = normals[i, j]
+    sj0 = s * span
+    for sj in range(sj0, wp.min(sj0 + span, normals.shape[1])):
+        j = sj * stride
+        n = normals[si, sj]
         if wp.isnan(n[0]) or points[i, j][2] > fit_range:
             continue
         best = int(-1)
@@ -158,9 +161,10 @@ def _offset_histogram_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp
     i = si * stride
     count = wp.min(peak_count[0], peak_normals.shape[0])
     inv_bin = 1.0 / bin_size
-    j0 = s * span * stride
-    for j in range(j0, wp.min(j0 + span * stride, points.shape[1]), stride):
-        n = normals[i, j]
+    sj0 = s * span
+    for sj in range(sj0, wp.min(sj0 + span, normals.shape[1])):
+        j = sj * stride
+        n = normals[si, sj]
         p = points[i, j]
         if wp.isnan(n[0]) or wp.isnan(p[0]) or p[2] > fit_range:
             continue
@@ -256,13 +260,14 @@ def _plane_moments_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.ve
                           sum_out: wp.array[wp.vec3], outer_out: wp.array[wp.mat33]):
     si, s = wp.tid()
     i = si * stride
-    j0 = s * span * stride
-    for j in range(j0, wp.min(j0 + span * stride, points.shape[1]), stride):
+    sj0 = s * span
+    for sj in range(sj0, wp.min(sj0 + span, normals.shape[1])):
+        j = sj * stride
         p = points[i, j]
         if wp.isnan(p[2]) or p[2] > fit_range:
             continue
         # each sample finds its plane here, so refits need no full-resolution labelling
-        k = best_plane(p, normals[i, j], plane_normals, plane_offsets, plane_count[0], max_distance,
+        k = best_plane(p, normals[si, sj], plane_normals, plane_offsets, plane_count[0], max_distance,
                        distance_per_sq_range, min_cos)
         if k < 0:
             continue
@@ -366,7 +371,8 @@ def detect_planes(
 
     Args:
         points: Points [m] in the optical frame, shape (H, W), vec3; NaN marks invalid.
-        normals: Unit normals facing the camera, shape (H, W), vec3; NaN marks invalid.
+        normals: Unit normals facing the camera on the sample grid (``normals_from_points`` with the
+            same ``sample_stride``), shape ``sampled_shape((H, W), sample_stride)``, vec3; NaN marks invalid.
         buffers: Preallocated ``PlaneBuffers`` for this image size and device.
         normal_angle: Angle between a pixel's normal and a dominant normal for clustering, and
             between two candidates that are the same plane [rad].
@@ -392,10 +398,11 @@ def detect_planes(
         within ``fit_range`` [px]) of the first ``count[0]`` planes sorted by support, and ``labels``
         (plane per pixel, -1 none).
     """
-    dims: dict[str, int] = {}
-    check_array("points", points, shape=("H", "W"), dtype=wp.vec3, bindings=dims)
+    check_array("points", points, shape=("H", "W"), dtype=wp.vec3)
     device = points.device
-    check_array("normals", normals, shape=("H", "W"), dtype=wp.vec3, device=device, bindings=dims)
+    if sample_stride < 1:
+        raise KernelError(f"sample_stride: expected >= 1, got {sample_stride}")
+    check_array("normals", normals, shape=sampled_shape(points.shape, sample_stride), dtype=wp.vec3, device=device)
     if buffers.shape != points.shape or buffers.device != device:
         raise KernelError(f"buffers: expected shape {points.shape} on {device}, got {buffers.shape} on {buffers.device}")
     if not (0.0 < normal_angle < math.pi / 2 and 0.0 < inlier_angle <= math.pi / 2) or min_plane_pixels < 1 \
@@ -408,9 +415,8 @@ def detect_planes(
     for arr in (b.normal_hist, b.peak_count, b.peak_sums, b.offset_hist, b.count):
         arr.zero_()
     fit_range = float(fit_range)
-    sampled_width = (points.shape[1] + sample_stride - 1) // sample_stride
-    span = row_span(device, sampled_width)
-    sampled = span_dim((points.shape[0] + sample_stride - 1) // sample_stride, sampled_width, span)
+    span = row_span(device, normals.shape[1])
+    sampled = span_dim(*normals.shape, span)
     min_samples = max(1, min_plane_pixels // (sample_stride * sample_stride))
     wp.launch(_normal_histogram_kernel, dim=sampled, inputs=[points, normals, fit_range, sample_stride, span, bins],
               outputs=[b.normal_hist], device=device)
@@ -448,13 +454,10 @@ def detect_planes(
         wp.launch(_sort_planes_kernel, dim=1,
                   inputs=[b.normals, b.offsets, b.support, b.count, b.max_planes, min_cos, float(merge_distance)],
                   outputs=[], device=device)
-    _label(points, normals, b, inlier_angle, inlier_distance, inlier_distance_per_sq_range)
-    return b
-
-
-def _label(points, normals, b: PlaneBuffers, inlier_angle, inlier_distance, inlier_distance_per_sq_range):
     label_planes(points, normals, b.normals, b.offsets, max_distance=inlier_distance, max_angle=inlier_angle,
-                 distance_per_sq_range=inlier_distance_per_sq_range, plane_count=b.count, out=b.labels)
+                 distance_per_sq_range=inlier_distance_per_sq_range, plane_count=b.count, normal_stride=sample_stride,
+                 out=b.labels)
+    return b
 
 
 @wp.func
@@ -474,6 +477,7 @@ def _plane_coverage_kernel(labels: wp.array2d[wp.int32], plane_normals: wp.array
                            row_last_out: wp.array2d[wp.int32], column_last_out: wp.array2d[wp.int32]):
     i, s = wp.tid()
     y = (float(i) - k[3]) / k[1]
+    inv_fx = 1.0 / k[0]
     scale = 1.0 / (k[0] * k[1])
     j0 = s * span
     j1 = wp.min(j0 + span, labels.shape[1])
@@ -491,7 +495,7 @@ def _plane_coverage_kernel(labels: wp.array2d[wp.int32], plane_normals: wp.array
             run_area = 0.0
         if p >= 0:
             wp.atomic_max(column_last_out, p, j, i)
-            c = wp.abs(wp.dot(plane_normals[p], wp.vec3((float(j) - k[2]) / k[0], y, 1.0)))
+            c = wp.abs(wp.dot(plane_normals[p], wp.vec3((float(j) - k[2]) * inv_fx, y, 1.0)))
             if c > 1.0e-6:
                 # the pixel's footprint on its plane: d^2 / (fx fy |n . r|^3) for the ray r = (x, y, 1)
                 d = plane_offsets[p]

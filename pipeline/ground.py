@@ -45,8 +45,10 @@ class GroundConfig:
     refit_iterations: int = 2
     """Weighted least-squares refits of every plane on its inliers."""
     sample_stride: int = 2
-    """Plane finding and fitting read every n-th pixel along each axis (labelling reads all): a
-    quarter of the work at 424x240, with thousands of samples per plane left."""
+    """Normals, plane finding and fitting take every n-th pixel along each axis: a quarter of the
+    work at 2, with thousands of samples per plane left. Labelling and candidates read every
+    pixel, each with the normal of its sample (a normal spans 2 ``normal_stride_px`` + 1 pixels, so
+    the sample grid keeps what it resolves)."""
     max_planes: int = 8
     """Planes kept per frame, by support."""
     max_ground_angle_deg: float = 30.0
@@ -62,6 +64,10 @@ class GroundConfig:
     self_zone_m: float = 0.20
     """Pixels whose ground point is nearer than this to the point below the camera are the user's
     own feet, never candidates, so an obstacle the foot touches stays separate from the foot [m]."""
+    min_neighbours: int = 4
+    """A candidate pixel needs this many of its 8 neighbours to be candidates too: depth noise
+    leaves isolated non-ground pixels, and one noisy normal of the sample grid (``sample_stride``
+    2) fails the inlier test for a 2x2 block, whose pixels have 3 neighbours each."""
     cell_size_m: float = 0.025
     """Top-view grid cell in which candidate pixels are grouped into objects [m]."""
     min_cell_pixels: int = 3
@@ -95,6 +101,7 @@ class GroundConfig:
             ("ground_tie_angle_deg", self.ground_tie_angle_deg >= 0.0),
             ("mount_pitch_deg", self.mount_pitch_deg is None or -90.0 <= self.mount_pitch_deg <= 90.0),
             ("self_zone_m", self.self_zone_m >= 0.0),
+            ("min_neighbours", 0 <= self.min_neighbours <= 8),
             ("cell_size_m", 0.0 < self.cell_size_m <= 0.5),
             ("min_cell_pixels", self.min_cell_pixels >= 1),
             ("grid_length_m", 0.0 < self.grid_length_m <= 20.0),
@@ -214,7 +221,7 @@ class GroundStage:
         candidate_regions(b.labels, points, ground, b.normals, b.offsets, b.row_first, b.row_last, b.column_last, k,
                           self.candidates,
                           self_zone=c.self_zone_m, max_range=max_range, cell_size=c.cell_size_m,
-                          min_cell_pixels=c.min_cell_pixels)
+                          min_cell_pixels=c.min_cell_pixels, min_neighbours=c.min_neighbours)
 
     def read(self, up: np.ndarray | None, mirror: HostMirror) -> GroundResult:
         """Copy the stage's small outputs back (through ``mirror``) and build the host result."""

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import warp as wp
 
-from exocross.kernels import Distortion, normals_from_points, points_from_depth
+from exocross.kernels import Distortion, normals_from_points, points_from_depth, sampled_shape
 
 from .errors import ConfigError
 from .frame import Frame, Intrinsics
@@ -121,7 +121,8 @@ class Perception:
         shape = (intrinsics.height, intrinsics.width)
         self._depth = wp.empty(shape, dtype=wp.uint16, device=self.device)
         self._points = wp.empty(shape, dtype=wp.vec3, device=self.device)
-        self._normals = wp.empty(shape, dtype=wp.vec3, device=self.device)
+        self._normals = wp.empty(sampled_shape(shape, self.config.ground.sample_stride), dtype=wp.vec3,
+                                 device=self.device)
         self._coeffs = wp.array(np.asarray(intrinsics.coeffs, np.float32), device=self.device)
         self._k = wp.vec4(intrinsics.fx, intrinsics.fy, intrinsics.ppx, intrinsics.ppy)
         self._distortion = _DISTORTION[intrinsics.model] if intrinsics.has_distortion else Distortion.NONE
@@ -131,6 +132,25 @@ class Perception:
         self._band_step = (math.radians(measure.band_step_deg) if measure.band_step_deg is not None
                            else vertical_fov / measure.band_count)
         self._intrinsics = intrinsics
+
+    def upload(self, frame: Frame) -> None:
+        """Copy the frame's depth to the device (allocating buffers for a new frame size)."""
+        if frame.intrinsics != self._intrinsics:
+            self._allocate(frame.intrinsics)
+        wp.copy(self._depth, wp.array(np.ascontiguousarray(frame.depth), dtype=wp.uint16, device="cpu"))
+
+    def launch_geometry(self, frame: Frame) -> None:
+        """Queue the point cloud and its normals (on the ground stage's sample grid) of the uploaded depth."""
+        points_from_depth(self._depth, frame.depth_scale, self._k, self._coeffs, model=self._distortion,
+                          max_range=self.config.max_range_m, out=self._points)
+        normals_from_points(self._points, stride=self._normal_stride, sample_stride=self.config.ground.sample_stride,
+                            out=self._normals)
+
+    def launch_ground(self, frame: Frame) -> np.ndarray | None:
+        """Queue stage 1 (planes, ground, candidates) on the geometry; return the up vector used."""
+        up = self.ground_stage.up_vector(frame.accel)
+        self.ground_stage.launch(self._points, self._normals, self._k, up, self.config.max_range_m)
+        return up
 
     def process(self, frame: Frame) -> PerceptionResult:
         """Run every implemented stage on one frame and return its result (SPEC section 3)."""
@@ -144,16 +164,11 @@ class Perception:
             timing[name] = (now - stage_start) * 1000.0
             stage_start = now
 
-        if frame.intrinsics != self._intrinsics:
-            self._allocate(frame.intrinsics)
-        wp.copy(self._depth, wp.array(np.ascontiguousarray(frame.depth), dtype=wp.uint16, device="cpu"))
+        self.upload(frame)
         lap("upload")
-        points_from_depth(self._depth, frame.depth_scale, self._k, self._coeffs, model=self._distortion,
-                          max_range=self.config.max_range_m, out=self._points)
-        normals_from_points(self._points, stride=self._normal_stride, out=self._normals)
+        self.launch_geometry(frame)
         lap("geometry")
-        up = self.ground_stage.up_vector(frame.accel)
-        self.ground_stage.launch(self._points, self._normals, self._k, up, self.config.max_range_m)
+        up = self.launch_ground(frame)
         lap("ground")
         planes = self.ground_stage.planes
         candidates = self.ground_stage.candidates

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from exocross.kernels import KernelError, normals_from_points, smooth_normals
+from exocross.kernels import KernelError, normals_from_points, sampled_shape, smooth_normals
 
 K = (80.0, 80.0, 39.5, 29.5)
 
@@ -75,6 +75,21 @@ def test_matches_numpy(device, stride):
                               out=_poisoned(p.shape[:2], device)).numpy()
     want = _ref_normals_from_points(p, stride)
     np.testing.assert_array_equal(np.isnan(out[..., 0]), np.isnan(want[..., 0]))
+    np.testing.assert_allclose(out, want, atol=2e-4, equal_nan=True)
+
+
+@pytest.mark.parametrize("sample_stride", [2, 3])
+def test_sampled_grid_matches_full(device, sample_stride):
+    """Give on the sample grid exactly the normals of the sampled pixels (odd sizes included)."""
+    rng = np.random.default_rng(3)
+    p = _plane_points((61, 83), np.array([0.1, -0.8, -0.6]), 0.8)
+    p[..., 2] += rng.normal(0, 0.003, p.shape[:2]).astype(np.float32)
+    p[rng.random(p.shape[:2]) < 0.1] = np.nan
+    points = wp.array(p, dtype=wp.vec3, device=device)
+    out = normals_from_points(points, stride=3, sample_stride=sample_stride,
+                              out=_poisoned(sampled_shape(p.shape[:2], sample_stride), device)).numpy()
+    want = _ref_normals_from_points(p, 3)[::sample_stride, ::sample_stride]
+    assert out.shape == want.shape
     np.testing.assert_allclose(out, want, atol=2e-4, equal_nan=True)
 
 

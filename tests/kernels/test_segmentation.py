@@ -31,6 +31,8 @@ def _scene(device, boxes, pitch_deg=50.0, roll_deg=0.0, height=0.8, dropout=(0.0
 
 
 def _detect(points, normals, buffers, sample_stride=1):
+    if sample_stride > 1:  # the plane finder reads normals on its sample grid
+        normals = normals_from_points(points, stride=2, sample_stride=sample_stride)
     return detect_planes(points, normals, buffers, normal_angle=math.radians(12), inlier_angle=math.radians(45),
                          inlier_distance=0.01, inlier_distance_per_sq_range=0.0, min_plane_pixels=500,
                          offset_bin_size=0.02, merge_distance=0.04, fit_range=3.0, refit_iterations=2,
@@ -182,7 +184,7 @@ def test_candidate_mask_matches_numpy(device):
     planes, b, g = _candidates(device, [((0.6, -0.1, 0.0), (0.8, 0.1, 0.1))], dropout=(0.45, 0.2, 0.05))
     want = _ref_candidate_mask(planes.labels.numpy(), g, b.forward.numpy(), 0.2)
     np.testing.assert_array_equal(b.raw_mask.numpy().astype(bool), want)
-    mask = b.mask.numpy().astype(bool)
+    mask = b.cells.numpy() >= 0
     assert (mask <= want).all()  # the opening only removes pixels
 
 
@@ -217,7 +219,7 @@ def test_edge_far_border_and_no_ground(device):
     candidate_regions(planes.labels, wp.zeros(SHAPE, dtype=wp.vec3, device=device), b.ground, planes.normals,
                       planes.offsets, planes.row_first, planes.row_last, planes.column_last, wp.vec4(*K), b,
                       self_zone=0.2, max_range=4.0, cell_size=0.025, min_cell_pixels=3)
-    assert b.mask.numpy().sum() == 0 and int(b.count.numpy()[0]) == 0
+    assert (b.cells.numpy() < 0).all() and int(b.count.numpy()[0]) == 0
 
 
 def test_exception():
