@@ -72,7 +72,8 @@ def make_cases(width: int, height: int, device: str) -> list[Case]:
 
     detect()
     ground = K.select_ground(plane_buffers.normals, plane_buffers.offsets, plane_buffers.support,
-                             plane_buffers.count, wp.vec3(*up), max_angle=0.52, tie_angle=0.09)
+                             plane_buffers.count, wp.array([up], dtype=wp.vec3, device=device), max_angle=0.52,
+                             tie_angle=0.09)
 
     def candidates():
         b = plane_buffers

@@ -27,29 +27,33 @@ NAN = wp.constant(float("nan"))
 
 @wp.kernel
 def _select_ground_kernel(plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float],
-                          plane_support: wp.array[wp.int32], plane_count: wp.array[wp.int32], up: wp.vec3,
-                          min_cos: float, tie_angle: float, ground_out: wp.array[wp.int32]):
+                          plane_support: wp.array[wp.int32], plane_count: wp.array[wp.int32],
+                          up_vector: wp.array[wp.vec3], min_cos: float, tie_angle: float,
+                          ground_out: wp.array[wp.int32]):
     # one thread over a short list
     best = int(-1)
-    best_cos = min_cos
-    for k in range(plane_count[0]):
-        c = wp.dot(plane_normals[k], up)
-        if c >= best_cos:
-            best = k
-            best_cos = c
-    # planes as level as the best (within the tie angle) compete on support: the floor, not a box top
-    if best >= 0:
-        level = wp.acos(wp.min(best_cos, 1.0))
+    length = wp.length(up_vector[0])
+    if length > 0.0:  # a zero vector: no up known, no ground
+        up = up_vector[0] / length
+        best_cos = min_cos
         for k in range(plane_count[0]):
             c = wp.dot(plane_normals[k], up)
-            if c >= min_cos and wp.acos(wp.min(c, 1.0)) <= level + tie_angle:
-                if plane_support[k] > plane_support[best]:
-                    best = k
+            if c >= best_cos:
+                best = k
+                best_cos = c
+        # planes as level as the best (within the tie angle) compete on support: the floor, not a box top
+        if best >= 0:
+            level = wp.acos(wp.min(best_cos, 1.0))
+            for k in range(plane_count[0]):
+                c = wp.dot(plane_normals[k], up)
+                if c >= min_cos and wp.acos(wp.min(c, 1.0)) <= level + tie_angle:
+                    if plane_support[k] > plane_support[best]:
+                        best = k
     ground_out[0] = best
 
 
 def select_ground(plane_normals: wp.array, plane_offsets: wp.array, plane_support: wp.array,
-                  plane_count: wp.array, up: wp.vec3, *, max_angle: float, tie_angle: float,
+                  plane_count: wp.array, up: wp.array, *, max_angle: float, tie_angle: float,
                   out: wp.array | None = None) -> wp.array:
     """Index of the ground plane: the plane whose normal is closest to ``up`` within ``max_angle``;
     planes within ``tie_angle`` of that closest angle compete on support (inlier count).
@@ -59,13 +63,15 @@ def select_ground(plane_normals: wp.array, plane_offsets: wp.array, plane_suppor
         plane_offsets: Offsets d [m] (n . p + d = 0), shape (P,), float32.
         plane_support: Inlier counts [px], shape (P,), int32.
         plane_count: Valid planes, shape (1,), int32.
-        up: Unit up vector (against gravity) in the optical frame.
+        up: Up vector (against gravity) in the optical frame, any length, shape (1,), vec3, on the
+            device, so a frame's accelerometer reading changes no launch argument; zero: unknown.
         max_angle: Acceptance bound [rad].
         tie_angle: Tolerance [rad] within which a larger plane wins.
         out: Buffer, shape (1,), int32.
 
     Returns:
-        Ground plane index, or -1 for no ground, shape (1,), int32, on ``plane_normals.device``.
+        Ground plane index, or -1 for no ground (none within ``max_angle``, or ``up`` zero), shape
+        (1,), int32, on ``plane_normals.device``.
     """
     device = plane_normals.device
     dims: dict[str, int] = {}
@@ -73,10 +79,11 @@ def select_ground(plane_normals: wp.array, plane_offsets: wp.array, plane_suppor
     check_array("plane_offsets", plane_offsets, shape=("P",), dtype=wp.float32, device=device, bindings=dims)
     check_array("plane_support", plane_support, shape=("P",), dtype=wp.int32, device=device, bindings=dims)
     check_array("plane_count", plane_count, shape=(1,), dtype=wp.int32, device=device)
+    check_array("up", up, shape=(1,), dtype=wp.vec3, device=device)
     out = output_array("out", out, (1,), wp.int32, device)
     wp.launch(_select_ground_kernel, dim=1,
-              inputs=[plane_normals, plane_offsets, plane_support, plane_count, wp.normalize(up),
-                      math.cos(max_angle), float(tie_angle)],
+              inputs=[plane_normals, plane_offsets, plane_support, plane_count, up, math.cos(max_angle),
+                      float(tie_angle)],
               outputs=[out], device=device)
     return out
 

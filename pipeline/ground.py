@@ -14,6 +14,7 @@ from exocross.kernels import (BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_T
 
 from .errors import check_ranges
 from .geometry import world_from_camera
+from .replay import LaunchGraph
 from .transfer import HostMirror
 
 
@@ -174,12 +175,17 @@ class GroundStage:
     Args:
         config: Stage settings.
         device: Warp device.
+        graph: Replay the stage's launches as a captured graph after the first frame of a size.
     """
 
-    def __init__(self, config: GroundConfig, *, device: wp.DeviceLike = None):
+    def __init__(self, config: GroundConfig, *, device: wp.DeviceLike = None, graph: bool = True):
         self.config = config
         self.device = wp.get_device(device)
         self._shape: tuple[int, int] | None = None
+        self._graph = LaunchGraph(self.device, enabled=graph)
+        # the frame's up vector reaches the kernels through a device array, so the graph stays valid
+        self._up = wp.zeros(1, dtype=wp.vec3, device=self.device)
+        self._up_host = wp.zeros(1, dtype=wp.vec3, device="cpu", pinned=self.device.is_cuda)
 
     def _allocate(self, shape: tuple[int, int]) -> None:
         c = self.config
@@ -199,9 +205,15 @@ class GroundStage:
 
     def launch(self, points: wp.array, normals: wp.array, k: wp.vec4, up: np.ndarray | None, max_range: float) -> None:
         """Queue the stage's kernels for one frame (no host synchronisation)."""
-        c = self.config
         if points.shape != self._shape:
             self._allocate(points.shape)
+        self._up_host.numpy()[0] = (0.0, 0.0, 0.0) if up is None else up
+        wp.copy(self._up, self._up_host)
+        key = (points.ptr, normals.ptr, points.shape, tuple(k), max_range)
+        self._graph.run(key, lambda: self._launch(points, normals, k, max_range))
+
+    def _launch(self, points: wp.array, normals: wp.array, k: wp.vec4, max_range: float) -> None:
+        c = self.config
         detect_planes(points, normals, self.planes, normal_angle=math.radians(c.cluster_angle_deg),
                       inlier_angle=math.radians(c.inlier_angle_deg), inlier_distance=c.inlier_distance_m,
                       inlier_distance_per_sq_range=c.inlier_distance_per_m2,
@@ -212,15 +224,11 @@ class GroundStage:
         plane_coverage(b.labels, b.normals, b.offsets, k, counts_out=b.pixel_counts, areas_out=b.areas,
                        row_first_out=b.row_first, row_last_out=b.row_last, column_last_out=b.column_last)
         ground = self.candidates.ground
-        if up is None:
-            ground.fill_(-1)
-        else:
-            select_ground(b.normals, b.offsets, b.pixel_counts, b.count, wp.vec3(*up.astype(np.float32)),
-                          max_angle=math.radians(c.max_ground_angle_deg),
-                          tie_angle=math.radians(c.ground_tie_angle_deg), out=ground)
+        select_ground(b.normals, b.offsets, b.pixel_counts, b.count, self._up,
+                      max_angle=math.radians(c.max_ground_angle_deg), tie_angle=math.radians(c.ground_tie_angle_deg),
+                      out=ground)
         candidate_regions(b.labels, points, ground, b.normals, b.offsets, b.row_first, b.row_last, b.column_last, k,
-                          self.candidates,
-                          self_zone=c.self_zone_m, max_range=max_range, cell_size=c.cell_size_m,
+                          self.candidates, self_zone=c.self_zone_m, max_range=max_range, cell_size=c.cell_size_m,
                           min_cell_pixels=c.min_cell_pixels, min_neighbours=c.min_neighbours)
 
     def read(self, up: np.ndarray | None, mirror: HostMirror) -> GroundResult:

@@ -17,6 +17,7 @@ from .frame import Frame, Intrinsics
 from .ground import GroundConfig, GroundResult, GroundStage
 from .measure import MeasureConfig, MeasureStage
 from .path import PathConfig, decide, is_crossable, merge_obstacles
+from .replay import LaunchGraph
 from .results import PerceptionResult
 from .similarity import SimilarityConfig, SimilarityStage
 from .transfer import HostMirror
@@ -37,6 +38,10 @@ class PerceptionConfig:
     """Neighbour distance of the normal estimate [px]; None scales it with the focal length,
     max(2, round(fx / 85)) (3 at 424x240, 5 at 640x480, 7 at 1024x768 for a D435), so D4xx depth
     noise (about 4 mm at 1 m) tilts normals equally at every resolution."""
+    graphs: bool = True
+    """Replay the geometry and ground stages' launches as captured graphs (CUDA graphs, or Warp's
+    recorded operation stream on the CPU) from the second frame of a size on: each of their ~45
+    launches costs tens of microseconds of Python otherwise. False launches every kernel each frame."""
     ground: GroundConfig = field(default_factory=GroundConfig)
     """Planes, ground selection and obstacle candidates."""
     similarity: SimilarityConfig = field(default_factory=SimilarityConfig)
@@ -109,7 +114,8 @@ class Perception:
     def __init__(self, config: PerceptionConfig | None = None, device: wp.DeviceLike = "cpu"):
         self.config = config or PerceptionConfig()
         self.device = wp.get_device(device)
-        self.ground_stage = GroundStage(self.config.ground, device=self.device)
+        self.ground_stage = GroundStage(self.config.ground, device=self.device, graph=self.config.graphs)
+        self._geometry_graph = LaunchGraph(self.device, enabled=self.config.graphs)
         self.similarity_stage = SimilarityStage(self.config.similarity, device=self.device)
         self.measure_stage = MeasureStage(self.config.measure, device=self.device,
                                           slots=self.config.similarity.max_candidates)
@@ -141,10 +147,13 @@ class Perception:
 
     def launch_geometry(self, frame: Frame) -> None:
         """Queue the point cloud and its normals (on the ground stage's sample grid) of the uploaded depth."""
-        points_from_depth(self._depth, frame.depth_scale, self._k, self._coeffs, model=self._distortion,
-                          max_range=self.config.max_range_m, out=self._points)
-        normals_from_points(self._points, stride=self._normal_stride, sample_stride=self.config.ground.sample_stride,
-                            out=self._normals)
+        def launch():
+            points_from_depth(self._depth, frame.depth_scale, self._k, self._coeffs, model=self._distortion,
+                              max_range=self.config.max_range_m, out=self._points)
+            normals_from_points(self._points, stride=self._normal_stride,
+                                sample_stride=self.config.ground.sample_stride, out=self._normals)
+
+        self._geometry_graph.run((self._points.ptr, self._intrinsics, frame.depth_scale), launch)
 
     def launch_ground(self, frame: Frame) -> np.ndarray | None:
         """Queue stage 1 (planes, ground, candidates) on the geometry; return the up vector used."""

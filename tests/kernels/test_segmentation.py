@@ -141,9 +141,19 @@ def test_select_ground_matches_numpy(device, tilt_deg, tie_deg):
     support = np.array([500, 900, 3000, 100], np.int32)
     got = select_ground(wp.array(normals.astype(np.float32), dtype=wp.vec3, device=device),
                         wp.zeros(4, dtype=wp.float32, device=device), wp.array(support, device=device),
-                        wp.array([4], dtype=wp.int32, device=device), wp.vec3(*up.astype(np.float32)),
+                        wp.array([4], dtype=wp.int32, device=device),
+                        wp.array([2.5 * up], dtype=wp.vec3, device=device),  # any length
                         max_angle=math.radians(30.0), tie_angle=math.radians(tie_deg)).numpy()[0]
     assert got == _ref_select_ground(normals, support, up, 30.0, tie_deg)
+
+
+def test_select_ground_without_up(device):
+    """Give no ground for a zero up vector, however level a plane is."""
+    got = select_ground(wp.array([[0.0, -1.0, 0.0]], dtype=wp.vec3, device=device),
+                        wp.zeros(1, dtype=wp.float32, device=device), wp.array([100], dtype=wp.int32, device=device),
+                        wp.array([1], dtype=wp.int32, device=device), wp.zeros(1, dtype=wp.vec3, device=device),
+                        max_angle=math.radians(30.0), tie_angle=math.radians(5.0)).numpy()[0]
+    assert got == -1
 
 
 def _cover(planes):
@@ -157,7 +167,7 @@ def _candidates(device, boxes, dropout=(0.0, 0.0, 0.0), self_zone=0.2, min_cell_
     planes = _detect(points, normals, PlaneBuffers(SHAPE, device))
     up = rot.T @ np.array([0.0, 0.0, 1.0])
     ground = select_ground(planes.normals, planes.offsets, planes.support, planes.count,
-                           wp.vec3(*up.astype(np.float32)), max_angle=math.radians(30), tie_angle=math.radians(5))
+                           wp.array([up], dtype=wp.vec3, device=device), max_angle=math.radians(30), tie_angle=math.radians(5))
     _cover(planes)
     b = candidate_regions(planes.labels, points, ground, planes.normals, planes.offsets, planes.row_first,
                           planes.row_last, planes.column_last, wp.vec4(*K),

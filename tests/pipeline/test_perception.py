@@ -1,5 +1,7 @@
 """Perception: the SPEC section 3 result of the stages implemented so far."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -33,6 +35,29 @@ def test_geometry_stays_on_device(device):
     error_deg = np.degrees(np.arccos(np.clip(normals[valid] @ up, -1, 1)))
     # 1 mm depth quantisation tilts the far rows' normals by a few degrees
     assert np.median(error_deg) < 0.5 and error_deg.max() < 5.0
+
+
+def _scene_frames():
+    """Frames of one size from three camera poses, one of them without accelerometer."""
+    frames = []
+    for k, (pitch, roll) in enumerate([(55.0, 0.0), (45.0, 4.0), (65.0, -3.0)]):
+        config = DemoSceneConfig(width=160, height=120, fx=96.0, fy=96.0, pitch_deg=pitch, roll_deg=roll, seed=k)
+        frames.append(FrameSourceDemo(config, device="cpu").render(0))
+    frames.insert(2, dataclasses.replace(frames[1], accel=None))
+    return frames
+
+
+def test_graph_replay_matches_direct_launches(device):
+    """Give, frame after frame, the results of launching every kernel when the stages replay graphs,
+    though the up vector changes and one frame has none."""
+    replayed = Perception(PerceptionConfig(graphs=True), device=device)
+    direct = Perception(PerceptionConfig(graphs=False), device=device)
+    frames = _scene_frames()
+    for frame in frames + frames:
+        got, want = replayed.process(frame).to_json(), direct.process(frame).to_json()
+        assert got["ground"] == want["ground"]
+        assert got["obstacles"] == want["obstacles"] and got["path"] == want["path"]
+    assert replayed.ground_stage._graph._graph is not None  # it did replay
 
 
 def test_exception():

@@ -1,0 +1,45 @@
+"""Replay of a stage's launches as one captured graph, so their Python cost is paid once per frame size."""
+
+from collections.abc import Callable, Hashable
+
+import warp as wp
+
+
+class LaunchGraph:
+    """Runs ``launch`` directly on the first call for a key, captures it into a graph on the second
+    and replays that graph from then on: a CUDA graph on CUDA, Warp's recorded operation stream on
+    the CPU. Each Warp launch costs tens of microseconds of Python; a stage of 40 launches replays
+    in one call.
+
+    ``launch`` must only queue device work on preallocated arrays: no allocation, no read back, and
+    whatever changes from frame to frame must be in device arrays, since the graph keeps the launch
+    arguments of its capture. Anything else (buffers, image size, intrinsics) belongs in the key: a
+    new key captures again.
+
+    Args:
+        device: Warp device the launches run on.
+        enabled: False runs ``launch`` directly every time (for debugging and comparison).
+    """
+
+    def __init__(self, device: wp.DeviceLike, enabled: bool = True):
+        self.device = wp.get_device(device)
+        self.enabled = enabled
+        self._key: Hashable = None
+        self._graph = None
+
+    def run(self, key: Hashable, launch: Callable[[], None]) -> None:
+        """Queue ``launch``'s work for this frame."""
+        if not self.enabled:
+            launch()
+            return
+        if key != self._key:
+            # the first call loads the kernels' modules, which a capture must not do
+            self._key = key
+            self._graph = None
+            launch()
+            return
+        if self._graph is None:
+            with wp.ScopedCapture(device=self.device) as capture:
+                launch()
+            self._graph = capture.graph
+        wp.capture_launch(self._graph)
