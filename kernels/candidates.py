@@ -23,6 +23,10 @@ wp.set_module_options({"enable_backward": False})  # forward only: nothing here 
 
 INF = wp.constant(float("inf"))
 NAN = wp.constant(float("nan"))
+NOT_CANDIDATE = wp.constant(-2)
+"""``raw_cells`` of a pixel that is not a candidate."""
+OFF_GRID = wp.constant(-1)
+"""``raw_cells``/``cells`` of a candidate pixel outside the top-view grid (or, in ``cells``, despeckled away)."""
 
 
 @wp.kernel
@@ -101,12 +105,24 @@ def _ground_axes_kernel(ground: wp.array[wp.int32], plane_normals: wp.array[wp.v
     axes_out[2] = rot[1]
 
 
+@wp.func
+def _cell(forward: float, lateral: float, inv_cell_size: float, rows: int, cols: int) -> int:
+    """Flat top-view cell (row = forward, col = lateral from the right edge) of a ground position,
+    or OFF_GRID."""
+    r = int(wp.floor(forward * inv_cell_size))
+    c = int(wp.floor(lateral * inv_cell_size)) + cols / 2
+    if r < 0 or r >= rows or c < 0 or c >= cols:
+        return OFF_GRID
+    return r * cols + c
+
+
 @wp.kernel
 def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.vec3], ground: wp.array[wp.int32],
                            plane_offsets: wp.array[float], axes: wp.array[wp.vec3], k: wp.vec4,
                            row_first: wp.array2d[wp.int32], row_last: wp.array2d[wp.int32],
-                           column_last: wp.array2d[wp.int32], self_zone: float, max_range: float, span: int,
-                           mask_out: wp.array2d[wp.uint8], forward_out: wp.array2d[float],
+                           column_last: wp.array2d[wp.int32], self_zone: float, max_range: float,
+                           inv_cell_size: float, grid_rows: int, grid_cols: int, span: int,
+                           raw_cells_out: wp.array2d[wp.int32], forward_out: wp.array2d[float],
                            lateral_out: wp.array2d[float], footprint_out: wp.array2d[float]):
     i, s = wp.tid()
     g = ground[0]
@@ -114,10 +130,7 @@ def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.v
     j1 = wp.min(j0 + span, labels.shape[1])
     if g < 0:
         for j in range(j0, j1):
-            mask_out[i, j] = wp.uint8(0)
-            forward_out[i, j] = NAN
-            lateral_out[i, j] = NAN
-            footprint_out[i, j] = 0.0
+            raw_cells_out[i, j] = NOT_CANDIDATE
         return
     up = axes[0]
     forward_axis = axes[1]
@@ -129,79 +142,66 @@ def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.v
     first = row_first[g, i]
     last = row_last[g, i]
     for j in range(j0, j1):
-        m = wp.uint8(0)
+        if labels[i, j] == g:  # ground pixels need no position: only candidates are placed
+            raw_cells_out[i, j] = NOT_CANDIDATE
+            continue
         forward = NAN
         lateral = NAN
         footprint = float(0.0)
-        if labels[i, j] != g:  # ground pixels need no position: only candidates are placed
-            ray = wp.vec3((float(j) - k[2]) * inv_fx, y, 1.0)
-            along = wp.dot(up, ray)
-            if along < 0.0:
-                # where this pixel's ray meets the ground, and the ground area the pixel covers there:
-                # dA = d^2 / (fx fy |n . r|^3) for the unnormalised ray r = (x, y, 1)
-                t = -d / along
-                if t < max_range:
-                    footprint = -scale / (along * along * along)
-                    forward = wp.dot(forward_axis, ray) * t
-                    lateral = wp.dot(lateral_axis, ray) * t
-            p = points[i, j]
-            if not wp.isnan(p[2]):
-                forward = wp.dot(forward_axis, p)
-                lateral = wp.dot(lateral_axis, p)
-            # placed on the ground, beyond the user's own feet, and with ground around it
-            if forward >= self_zone and ((first < j and j < last) or i < column_last[g, j]):
-                m = wp.uint8(1)
-        mask_out[i, j] = m
+        ray = wp.vec3((float(j) - k[2]) * inv_fx, y, 1.0)
+        along = wp.dot(up, ray)
+        if along < 0.0:
+            # where this pixel's ray meets the ground, and the ground area the pixel covers there:
+            # dA = d^2 / (fx fy |n . r|^3) for the unnormalised ray r = (x, y, 1)
+            t = -d / along
+            if t < max_range:
+                footprint = -scale / (along * along * along)
+                forward = wp.dot(forward_axis, ray) * t
+                lateral = wp.dot(lateral_axis, ray) * t
+        p = points[i, j]
+        if not wp.isnan(p[2]):
+            forward = wp.dot(forward_axis, p)
+            lateral = wp.dot(lateral_axis, p)
         forward_out[i, j] = forward
         lateral_out[i, j] = lateral
         footprint_out[i, j] = footprint
+        # placed on the ground (NaN fails), beyond the user's own feet, and with ground around it
+        cell = NOT_CANDIDATE
+        if forward >= self_zone and ((first < j and j < last) or i < column_last[g, j]):
+            cell = _cell(forward, lateral, inv_cell_size, grid_rows, grid_cols)
+        raw_cells_out[i, j] = cell
 
 
 @wp.func
-def _cell(forward: float, lateral: float, inv_cell_size: float, rows: int, cols: int) -> wp.vec2i:
-    """Top-view cell (row = forward, col = lateral from the right edge), or (-1, -1) outside the grid."""
-    if wp.isnan(forward) or wp.isnan(lateral):
-        return wp.vec2i(-1, -1)
-    r = int(wp.floor(forward * inv_cell_size))
-    c = int(wp.floor(lateral * inv_cell_size)) + cols / 2
-    if r < 0 or r >= rows or c < 0 or c >= cols:
-        return wp.vec2i(-1, -1)
-    return wp.vec2i(r, c)
-
-
-@wp.func
-def _column_sum(mask: wp.array2d[wp.uint8], i: int, j: int) -> int:
-    """Set pixels of column j in rows i-1..i+1 (0 outside the image)."""
+def _column_count(raw_cells: wp.array2d[wp.int32], i: int, j: int) -> int:
+    """Candidate pixels of column j in rows i-1..i+1 (0 outside the image)."""
     total = int(0)
-    if j >= 0 and j < mask.shape[1]:
-        total = int(mask[i, j])
+    if j >= 0 and j < raw_cells.shape[1]:
+        total = wp.where(raw_cells[i, j] != NOT_CANDIDATE, 1, 0)
         if i > 0:
-            total += int(mask[i - 1, j])
-        if i + 1 < mask.shape[0]:
-            total += int(mask[i + 1, j])
+            total += wp.where(raw_cells[i - 1, j] != NOT_CANDIDATE, 1, 0)
+        if i + 1 < raw_cells.shape[0]:
+            total += wp.where(raw_cells[i + 1, j] != NOT_CANDIDATE, 1, 0)
     return total
 
 
 @wp.kernel
-def _despeckle_count_kernel(raw: wp.array2d[wp.uint8], forward: wp.array2d[float], lateral: wp.array2d[float],
-                            min_neighbours: int, inv_cell_size: float, span: int, cells_out: wp.array2d[wp.int32],
-                            grid_out: wp.array2d[wp.int32]):
+def _despeckle_count_kernel(raw_cells: wp.array2d[wp.int32], min_neighbours: int, span: int,
+                            cells_out: wp.array2d[wp.int32], grid_out: wp.array[wp.int32]):
     i, s = wp.tid()
     j0 = s * span
-    cols = grid_out.shape[1]
     # depth noise leaves isolated non-ground pixels in the floor: a candidate needs candidate
-    # neighbours; the 3x3 count slides along the row as three column sums
-    left = _column_sum(raw, i, j0 - 1)
-    centre = _column_sum(raw, i, j0)
-    for j in range(j0, wp.min(j0 + span, raw.shape[1])):
-        right = _column_sum(raw, i, j + 1)
-        flat = int(-1)
-        if raw[i, j] != wp.uint8(0) and left + centre + right - 1 >= min_neighbours:
-            cell = _cell(forward[i, j], lateral[i, j], inv_cell_size, grid_out.shape[0], cols)
-            if cell[0] >= 0:
-                wp.atomic_add(grid_out, cell[0], cell[1], 1)
-                flat = cell[0] * cols + cell[1]
-        cells_out[i, j] = flat
+    # neighbours; the 3x3 count slides along the row as three column counts
+    left = _column_count(raw_cells, i, j0 - 1)
+    centre = _column_count(raw_cells, i, j0)
+    for j in range(j0, wp.min(j0 + span, raw_cells.shape[1])):
+        right = _column_count(raw_cells, i, j + 1)
+        cell = raw_cells[i, j]
+        if cell >= 0 and left + centre + right - 1 >= min_neighbours:
+            wp.atomic_add(grid_out, cell, 1)
+        else:
+            cell = OFF_GRID
+        cells_out[i, j] = cell
         left = centre
         centre = right
 
@@ -234,7 +234,7 @@ class CandidateBuffers:
         self.max_regions = max_regions
         self.ground = wp.zeros(1, dtype=wp.int32, device=device)
         self.axes = wp.zeros(3, dtype=wp.vec3, device=device)
-        self.raw_mask = wp.zeros(shape, dtype=wp.uint8, device=device)
+        self.raw_cells = wp.zeros(shape, dtype=wp.int32, device=device)
         self.cells = wp.zeros(shape, dtype=wp.int32, device=device)
         self.forward = wp.zeros(shape, dtype=wp.float32, device=device)
         self.lateral = wp.zeros(shape, dtype=wp.float32, device=device)
@@ -377,11 +377,12 @@ def candidate_regions(
         min_neighbours: A candidate pixel needs this many of its 8 neighbours to be candidates too.
 
     Returns:
-        ``buffers`` filled on the device: ``raw_mask`` (candidate pixels before despeckling),
-        ``cells`` (flat top-view cell of each despeckled candidate pixel, -1 elsewhere), ``labels``/``count`` (regions of the top-view grid in raster order, -1 for
+        ``buffers`` filled on the device: ``raw_cells`` (flat top-view cell of each candidate pixel
+        before despeckling, ``OFF_GRID`` outside the grid, ``NOT_CANDIDATE`` for other pixels),
+        ``cells`` (the same after despeckling, ``OFF_GRID`` for every other pixel), ``labels``/``count`` (regions of the top-view grid in raster order, -1 for
         pixels in sparse cells), ``forward``/``lateral`` (gait-frame position of each non-ground
-        pixel's point, or of its ray's ground point, [m]; NaN on the ground), ``footprint`` (ground
-        area per non-ground pixel [m^2]), and for the
+        pixel's point, or of its ray's ground point, [m]; NaN where neither exists; not written on
+        ground pixels), ``footprint`` (ground area per non-ground pixel [m^2]), and for the
         first ``max_regions`` regions ``pixel_count``, ``bbox`` (u0, v0, u1, v1) [px],
         ``centroid_sum`` [px], ``area`` [m^2], ``min_forward`` [m], ``lateral_range`` (min, max
         lateral position [m]) and ``border`` bits.
@@ -404,11 +405,10 @@ def candidate_regions(
     wp.launch(_ground_axes_kernel, dim=1, inputs=[ground, plane_normals], outputs=[b.axes], device=device)
     wp.launch(_candidate_mask_kernel, dim=dim,
               inputs=[plane_labels, points, ground, plane_offsets, b.axes, k, row_first, row_last, column_last,
-                      float(self_zone), float(max_range), span],
-              outputs=[b.raw_mask, b.forward, b.lateral, b.footprint], device=device)
-    wp.launch(_despeckle_count_kernel, dim=dim,
-              inputs=[b.raw_mask, b.forward, b.lateral, int(min_neighbours), 1.0 / float(cell_size), span],
-              outputs=[b.cells, b.grid], device=device)
+                      float(self_zone), float(max_range), 1.0 / float(cell_size), *b.grid.shape, span],
+              outputs=[b.raw_cells, b.forward, b.lateral, b.footprint], device=device)
+    wp.launch(_despeckle_count_kernel, dim=dim, inputs=[b.raw_cells, int(min_neighbours), span],
+              outputs=[b.cells, b.grid.flatten()], device=device)
     grid_span = row_span(device, b.grid.shape[1])
     wp.launch(_grid_occupied_kernel, dim=span_dim(*b.grid.shape, grid_span), inputs=[b.grid, int(min_cell_pixels), grid_span],
               outputs=[b.grid_occupied], device=device)

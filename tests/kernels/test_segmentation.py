@@ -193,7 +193,7 @@ def test_candidate_mask_matches_numpy(device):
     """Select non-ground pixels enclosed in their row or above ground in their column, as NumPy does."""
     planes, b, g = _candidates(device, [((0.6, -0.1, 0.0), (0.8, 0.1, 0.1))], dropout=(0.45, 0.2, 0.05))
     want = _ref_candidate_mask(planes.labels.numpy(), g, b.forward.numpy(), 0.2)
-    np.testing.assert_array_equal(b.raw_mask.numpy().astype(bool), want)
+    np.testing.assert_array_equal(b.raw_cells.numpy() != -2, want)  # NOT_CANDIDATE
     mask = b.cells.numpy() >= 0
     assert (mask <= want).all()  # the opening only removes pixels
 
