@@ -24,7 +24,7 @@ from ._checks import check_array, output_array
 from ._launch import row_span, span_dim
 from .errors import KernelError
 from .normals import sampled_shape
-from .planes import best_plane, label_planes
+from .planes import MAX_PLANES, best_plane, label_planes
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
 
@@ -319,11 +319,13 @@ class PlaneBuffers:
         normal_bins: Octahedral histogram side (bins per axis).
         offset_bins: Offset histogram length per dominant normal.
         max_normals: Capacity of the dominant-normal list.
-        max_planes: Capacity of the plane list.
+        max_planes: Planes kept per frame (1..``MAX_PLANES``).
     """
 
     def __init__(self, shape: tuple[int, int], device, *, normal_bins: int = 40, offset_bins: int = 256,
                  max_normals: int = 8, max_planes: int = 8):
+        if not 1 <= max_planes <= MAX_PLANES:
+            raise KernelError(f"max_planes: expected 1..{MAX_PLANES}, got {max_planes}")
         self.shape = shape
         self.device = wp.get_device(device)
         self.max_planes = max_planes

@@ -51,7 +51,7 @@ class GroundConfig:
     pixel, each with the normal of its sample (a normal spans 2 ``normal_stride_px`` + 1 pixels, so
     the sample grid keeps what it resolves)."""
     max_planes: int = 8
-    """Planes kept per frame, by support."""
+    """Planes kept per frame, by support (at most 8: the per-pixel plane test is unrolled to 8)."""
     max_ground_angle_deg: float = 30.0
     """The ground's normal must be within this of the up vector (the paper's 30 deg) [deg]."""
     ground_tie_angle_deg: float = 5.0
@@ -97,7 +97,7 @@ class GroundConfig:
             ("fit_range_m", self.fit_range_m > 0.0),
             ("refit_iterations", self.refit_iterations >= 0),
             ("sample_stride", 1 <= self.sample_stride <= 8),
-            ("max_planes", 1 <= self.max_planes <= 64),
+            ("max_planes", 1 <= self.max_planes <= 8),
             ("max_ground_angle_deg", 0.0 < self.max_ground_angle_deg < 90.0),
             ("ground_tie_angle_deg", self.ground_tie_angle_deg >= 0.0),
             ("mount_pitch_deg", self.mount_pitch_deg is None or -90.0 <= self.mount_pitch_deg <= 90.0),
