@@ -65,7 +65,7 @@ def make_cases(width: int, height: int, device: str) -> list[Case]:
     candidate_buffers = K.CandidateBuffers(shape, device)
 
     def detect():
-        return K.detect_planes(points, sampled_normals, plane_buffers, normal_angle=0.21, inlier_angle=0.79,
+        return K.detect_planes(points, sampled_normals, plane_buffers, k=k, normal_angle=0.21, inlier_angle=0.79,
                                inlier_distance=0.02, inlier_distance_per_sq_range=0.01,
                                min_plane_pixels=shape[0] * shape[1] // 100, offset_bin_size=0.02,
                                merge_distance=0.04, fit_range=2.0, refit_iterations=2, sample_stride=2)
@@ -77,11 +77,8 @@ def make_cases(width: int, height: int, device: str) -> list[Case]:
 
     def candidates():
         b = plane_buffers
-        K.plane_coverage(b.labels, b.normals, b.offsets, k, counts_out=b.pixel_counts, areas_out=b.areas,
-                         row_first_out=b.row_first, row_last_out=b.row_last, column_last_out=b.column_last)
-        return K.candidate_regions(b.labels, points, ground, b.normals, b.offsets, b.row_first, b.row_last,
-                                   b.column_last, k, candidate_buffers, self_zone=0.2, max_range=3.0, cell_size=0.025,
-                                   min_cell_pixels=3)
+        return K.candidate_regions(b.labels, points, ground, b.normals, b.offsets, b.coverage, k, candidate_buffers,
+                                   self_zone=0.2, max_range=3.0, cell_size=0.025, min_cell_pixels=3)
 
     buffers = {name: wp.empty_like(arr) for name, arr in
                [("points", points), ("normals", normals), ("smooth", normals), ("gx", gx), ("gy", gy),

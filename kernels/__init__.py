@@ -11,13 +11,13 @@ from .errors import DeviceError, KernelError, ShapeError
 from .gradients import GradientKernel, depth_from_points, depth_gradients, gradient_angles
 from .gravity import band_compensation, elevated_labels, gait_from_plane, gait_from_points
 from .normals import normals_from_points, sampled_shape, smooth_normals
-from .planes import label_planes
+from .planes import MAX_PLANES, PlaneCoverage, label_planes
 from .pointcloud import Distortion, points_from_depth
 from .reduce import (bin_indices, color_bin_indices, label_histograms, label_range_histograms, label_stats,
                      split_vec3)
 from .regions import BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_TOP, hole_regions, label_regions
 from .render import render_floor_boxes
-from .segmentation import PlaneBuffers, detect_planes, plane_coverage
+from .segmentation import PlaneBuffers, detect_planes
 from .similarity import SimilarityBuffers, similarity_histograms
 
 __all__ = [
@@ -27,10 +27,12 @@ __all__ = [
     "BORDER_TOP",
     "CandidateBuffers",
     "ColorNormalization",
+    "MAX_PLANES",
     "DeviceError",
     "Distortion",
     "GradientKernel",
     "PlaneBuffers",
+    "PlaneCoverage",
     "KernelError",
     "L0Buffers",
     "ShapeError",
@@ -56,7 +58,6 @@ __all__ = [
     "label_stats",
     "normalize_color",
     "normals_from_points",
-    "plane_coverage",
     "points_from_depth",
     "render_floor_boxes",
     "select_ground",

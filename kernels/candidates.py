@@ -16,7 +16,9 @@ import warp as wp
 
 from ._checks import check_array, output_array
 from ._launch import row_span, span_dim
+from .errors import KernelError
 from .gravity import gait_rotation
+from .planes import PlaneCoverage
 from .regions import border_bits, label_regions
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
@@ -149,19 +151,19 @@ def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.v
         lateral = NAN
         footprint = float(0.0)
         ray = wp.vec3((float(j) - k[2]) * inv_fx, y, 1.0)
-        along = wp.dot(up, ray)
-        if along < 0.0:
-            # where this pixel's ray meets the ground, and the ground area the pixel covers there:
-            # dA = d^2 / (fx fy |n . r|^3) for the unnormalised ray r = (x, y, 1)
-            t = -d / along
-            if t < max_range:
-                footprint = -scale / (along * along * along)
-                forward = wp.dot(forward_axis, ray) * t
-                lateral = wp.dot(lateral_axis, ray) * t
+        # where this pixel's ray meets the ground (t = -d / along), and the ground area the pixel
+        # covers there: dA = d^2 / (fx fy |n . r|^3) for the unnormalised ray r = (x, y, 1)
+        inv_along = 1.0 / wp.dot(up, ray)
+        meets_ground = inv_along < 0.0 and -d * inv_along < max_range
+        if meets_ground:
+            footprint = -scale * inv_along * inv_along * inv_along
         p = points[i, j]
         if not wp.isnan(p[2]):
             forward = wp.dot(forward_axis, p)
             lateral = wp.dot(lateral_axis, p)
+        elif meets_ground:  # a dropout: placed where its ray meets the ground
+            forward = wp.dot(forward_axis, ray) * (-d * inv_along)
+            lateral = wp.dot(lateral_axis, ray) * (-d * inv_along)
         forward_out[i, j] = forward
         lateral_out[i, j] = lateral
         footprint_out[i, j] = footprint
@@ -344,9 +346,7 @@ def candidate_regions(
     ground: wp.array,
     plane_normals: wp.array,
     plane_offsets: wp.array,
-    row_first: wp.array,
-    row_last: wp.array,
-    column_last: wp.array,
+    coverage: PlaneCoverage,
     k: wp.vec4,
     buffers: CandidateBuffers,
     *,
@@ -363,9 +363,8 @@ def candidate_regions(
         points: Points [m], shape (H, W), vec3; NaN marks invalid (dropouts still become candidates).
         ground: Ground plane index, shape (1,), int32; -1 gives no candidates.
         plane_normals, plane_offsets: The planes (n . p + d = 0) [m], shape (P,).
-        row_first, row_last: First and last inlier column of each plane in every row, shape (P, H),
-            int32, as ``plane_coverage`` gives them.
-        column_last: Last inlier row of each plane in every column, shape (P, W), int32.
+        coverage: The planes' ``PlaneCoverage`` (``label_planes``): where the ground lies in each row
+            and column.
         k: Pinhole intrinsics (fx, fy, cx, cy) [px].
         buffers: ``CandidateBuffers`` for this image size and device.
         self_zone: Pixels whose ground point is nearer than this to the point below the camera [m]
@@ -394,9 +393,8 @@ def candidate_regions(
     check_array("ground", ground, shape=(1,), dtype=wp.int32, device=device)
     check_array("plane_normals", plane_normals, shape=("P",), dtype=wp.vec3, device=device, bindings=dims)
     check_array("plane_offsets", plane_offsets, shape=("P",), dtype=wp.float32, device=device, bindings=dims)
-    check_array("row_first", row_first, shape=("P", "H"), dtype=wp.int32, device=device, bindings=dims)
-    check_array("row_last", row_last, shape=("P", "H"), dtype=wp.int32, device=device, bindings=dims)
-    check_array("column_last", column_last, shape=("P", "W"), dtype=wp.int32, device=device, bindings=dims)
+    if coverage.shape != plane_labels.shape or coverage.counts.shape != plane_normals.shape or coverage.device != device:
+        raise KernelError(f"coverage: expected shape {plane_labels.shape} and {plane_normals.shape[0]} planes on {device}")
     b = buffers
     h, w = plane_labels.shape
     span = row_span(device, w)
@@ -404,7 +402,8 @@ def candidate_regions(
     b.grid.zero_()
     wp.launch(_ground_axes_kernel, dim=1, inputs=[ground, plane_normals], outputs=[b.axes], device=device)
     wp.launch(_candidate_mask_kernel, dim=dim,
-              inputs=[plane_labels, points, ground, plane_offsets, b.axes, k, row_first, row_last, column_last,
+              inputs=[plane_labels, points, ground, plane_offsets, b.axes, k, coverage.row_first, coverage.row_last,
+                      coverage.column_last,
                       float(self_zone), float(max_range), 1.0 / float(cell_size), *b.grid.shape, span],
               outputs=[b.raw_cells, b.forward, b.lateral, b.footprint], device=device)
     wp.launch(_despeckle_count_kernel, dim=dim, inputs=[b.raw_cells, int(min_neighbours), span],

@@ -39,26 +39,104 @@ def best_plane(p: wp.vec3, n: wp.vec3, plane_normals: wp.array[wp.vec3], plane_o
     return best
 
 
+NO_COLUMN = 1 << 30
+"""``row_first`` of a row without inliers: past any image column."""
+
+
+class PlaneCoverage:
+    """Per-plane statistics of a plane label image, filled by ``label_planes`` as it labels.
+
+    Args:
+        shape: Image size (H, W) [px].
+        planes: Capacity P of the plane list.
+        device: Warp device.
+
+    Attributes:
+        counts: Inlier pixels of each plane [px], shape (P,), int32.
+        areas: Inlier area of each plane, measured on the plane [m^2], shape (P,), float32.
+        row_first, row_last: First and last inlier column of each plane in every row [px], shape
+            (P, H), int32; ``NO_COLUMN`` and -1 in rows without inliers.
+        column_last: Last inlier row of each plane in every column [px], shape (P, W), int32; -1 in
+            columns without inliers.
+    """
+
+    def __init__(self, shape: tuple[int, int], planes: int, device):
+        self.shape = shape
+        self.device = wp.get_device(device)
+        self.counts = wp.zeros(planes, dtype=wp.int32, device=device)
+        self.areas = wp.zeros(planes, dtype=wp.float32, device=device)
+        self.row_first = wp.zeros((planes, shape[0]), dtype=wp.int32, device=device)
+        self.row_last = wp.zeros((planes, shape[0]), dtype=wp.int32, device=device)
+        self.column_last = wp.zeros((planes, shape[1]), dtype=wp.int32, device=device)
+
+    def reset(self) -> None:
+        """Empty every statistic (queued on the device)."""
+        self.counts.zero_()
+        self.areas.zero_()
+        self.row_first.fill_(NO_COLUMN)
+        self.row_last.fill_(-1)
+        self.column_last.fill_(-1)
+
+
+@wp.func
+def _add_run(plane: int, row: int, first: int, last: int, area: float, counts: wp.array[wp.int32],
+             areas: wp.array[float], row_first: wp.array2d[wp.int32], row_last: wp.array2d[wp.int32]):
+    """Fold a run of one plane's pixels, columns first..last of a row, into the plane's statistics."""
+    if plane >= 0:
+        wp.atomic_add(counts, plane, last - first + 1)
+        wp.atomic_add(areas, plane, area)
+        wp.atomic_min(row_first, plane, row, first)
+        wp.atomic_max(row_last, plane, row, last)
+
+
 @wp.kernel
 def _label_planes_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3],
                          plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float],
                          plane_count: wp.array[wp.int32], max_distance: float, distance_per_sq_range: float,
-                         min_cos: float, normal_stride: int, span: int, labels_out: wp.array2d[wp.int32]):
+                         min_cos: float, normal_stride: int, k: wp.vec4, cover: int, span: int,
+                         labels_out: wp.array2d[wp.int32], counts: wp.array[wp.int32], areas: wp.array[float],
+                         row_first: wp.array2d[wp.int32], row_last: wp.array2d[wp.int32],
+                         column_last: wp.array2d[wp.int32]):
     i, s = wp.tid()
     count = plane_count[0]
     ni = i / normal_stride
     j0 = s * span
+    j1 = wp.min(j0 + span, points.shape[1])
     # the normal's column advances every normal_stride pixels (counted: an integer division per
     # pixel would cost more than the test)
     nj = j0 / normal_stride
     phase = j0 - nj * normal_stride
-    for j in range(j0, wp.min(j0 + span, points.shape[1])):
-        labels_out[i, j] = best_plane(points[i, j], normals[ni, nj], plane_normals, plane_offsets, count,
-                                      max_distance, distance_per_sq_range, min_cos)
+    y = (float(i) - k[3]) / k[1]
+    inv_fx = 1.0 / k[0]
+    scale = 1.0 / (k[0] * k[1])
+    # coverage: runs of one plane along the row are summed in registers, one set of atomics per run
+    run = int(-1)
+    run_first = j0
+    run_area = float(0.0)
+    for j in range(j0, j1):
+        label = best_plane(points[i, j], normals[ni, nj], plane_normals, plane_offsets, count, max_distance,
+                           distance_per_sq_range, min_cos)
+        labels_out[i, j] = label
         phase += 1
         if phase == normal_stride:
             phase = 0
             nj += 1
+        if cover == 0:
+            continue
+        if label != run:
+            _add_run(run, i, run_first, j - 1, run_area, counts, areas, row_first, row_last)
+            run = label
+            run_first = j
+            run_area = 0.0
+        if label >= 0:
+            wp.atomic_max(column_last, label, j, i)
+            c = wp.abs(wp.dot(plane_normals[label], wp.vec3((float(j) - k[2]) * inv_fx, y, 1.0)))
+            if c > 1.0e-6:
+                # the pixel's footprint on its plane: d^2 / (fx fy |n . r|^3) for the ray r = (x, y, 1)
+                d = plane_offsets[label]
+                run_area += d * d * scale / (c * c * c)
+    if cover != 0:
+        _add_run(run, i, run_first, j1 - 1, run_area, counts, areas, row_first, row_last)
 
 
 def label_planes(
@@ -72,9 +150,12 @@ def label_planes(
     distance_per_sq_range: float = 0.0,
     plane_count: wp.array | None = None,
     normal_stride: int = 1,
+    k: wp.vec4 | None = None,
+    coverage: PlaneCoverage | None = None,
     out: wp.array | None = None,
 ) -> wp.array:
-    """Label each pixel with the nearest plane it fits, or -1.
+    """Label each pixel with the nearest plane it fits, or -1; optionally gather each plane's coverage
+    in the same pass.
 
     A point p with normal n fits plane k (unit normal m_k, offset d_k: m_k . x + d_k = 0) when
     |m_k . p + d_k| <= ``max_distance`` + ``distance_per_sq_range`` * p_z^2 and the angle between n and
@@ -93,6 +174,8 @@ def label_planes(
         plane_count: Number of valid planes, shape (1,), int32, on the device (for lists filled on the
             device); None means all P.
         normal_stride: Sampling of ``normals`` [px] (>= 1).
+        k: Pinhole intrinsics (fx, fy, cx, cy) [px]; needed with ``coverage`` (pixel areas).
+        coverage: ``PlaneCoverage`` for this image size and P planes, reset and filled here.
         out: Buffer, shape (H, W), int32.
 
     Returns:
@@ -115,9 +198,22 @@ def label_planes(
     if max_distance < 0.0 or distance_per_sq_range < 0.0 or not 0.0 <= max_angle <= math.pi / 2:
         raise KernelError(f"expected max_distance >= 0 and 0 <= max_angle <= pi/2, got {max_distance}, {max_angle}")
     out = output_array("out", out, points.shape, wp.int32, device)
+    if coverage is None:
+        cover = 0
+        stats = PlaneCoverage((1, 1), 1, device)  # unused placeholders
+        k = wp.vec4(1.0, 1.0, 0.0, 0.0)
+    else:
+        if k is None:
+            raise KernelError("k: the intrinsics are needed for the coverage's areas")
+        if coverage.shape != points.shape or coverage.counts.shape != plane_normals.shape or coverage.device != device:
+            raise KernelError(f"coverage: expected shape {points.shape} and {plane_normals.shape[0]} planes on {device}")
+        cover = 1
+        stats = coverage
+        stats.reset()
     span = row_span(device, points.shape[1])
     wp.launch(_label_planes_kernel, dim=span_dim(*points.shape, span),
               inputs=[points, normals, plane_normals, plane_offsets, plane_count, float(max_distance),
-                      float(distance_per_sq_range), math.cos(max_angle), int(normal_stride), span],
-              outputs=[out], device=device)
+                      float(distance_per_sq_range), math.cos(max_angle), int(normal_stride), k, cover, span],
+              outputs=[out, stats.counts, stats.areas, stats.row_first, stats.row_last, stats.column_last],
+              device=device)
     return out

@@ -24,12 +24,10 @@ from ._checks import check_array, output_array
 from ._launch import row_span, span_dim
 from .errors import KernelError
 from .normals import sampled_shape
-from .planes import MAX_PLANES, best_plane, label_planes
+from .planes import MAX_PLANES, PlaneCoverage, best_plane, label_planes
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
 
-NO_COLUMN = 1 << 30
-"""``row_first`` of a row without inliers: past any image column."""
 
 
 @wp.func
@@ -346,11 +344,7 @@ class PlaneBuffers:
         self.moment_sum = wp.zeros(cap, dtype=wp.vec3, device=device)
         self.moment_outer = wp.zeros(cap, dtype=wp.mat33, device=device)
         self.labels = wp.zeros(shape, dtype=wp.int32, device=device)
-        self.pixel_counts = wp.zeros(cap, dtype=wp.int32, device=device)
-        self.areas = wp.zeros(cap, dtype=wp.float32, device=device)
-        self.row_first = wp.zeros((cap, shape[0]), dtype=wp.int32, device=device)
-        self.row_last = wp.zeros((cap, shape[0]), dtype=wp.int32, device=device)
-        self.column_last = wp.zeros((cap, shape[1]), dtype=wp.int32, device=device)
+        self.coverage = PlaneCoverage(shape, cap, device)
 
 
 def detect_planes(
@@ -358,6 +352,7 @@ def detect_planes(
     normals: wp.array,
     buffers: PlaneBuffers,
     *,
+    k: wp.vec4,
     normal_angle: float,
     inlier_angle: float,
     inlier_distance: float,
@@ -369,12 +364,14 @@ def detect_planes(
     refit_iterations: int = 1,
     sample_stride: int = 1,
 ) -> PlaneBuffers:
-    """Find up to ``buffers.max_planes`` planes and label every pixel with its plane.
+    """Find up to ``buffers.max_planes`` planes, label every pixel with its plane and measure each
+    plane's coverage.
 
     Args:
         points: Points [m] in the optical frame, shape (H, W), vec3; NaN marks invalid.
         normals: Unit normals facing the camera on the sample grid (``normals_from_points`` with the
             same ``sample_stride``), shape ``sampled_shape((H, W), sample_stride)``, vec3; NaN marks invalid.
+        k: Pinhole intrinsics (fx, fy, cx, cy) [px], for the planes' areas.
         buffers: Preallocated ``PlaneBuffers`` for this image size and device.
         normal_angle: Angle between a pixel's normal and a dominant normal for clustering, and
             between two candidates that are the same plane [rad].
@@ -397,8 +394,8 @@ def detect_planes(
     Returns:
         ``buffers``, filled in on the device: ``normals``/``offsets`` (n . p + d = 0, n towards the
         camera, so d is the camera's distance to the plane [m]) and ``support`` (estimated inliers
-        within ``fit_range`` [px]) of the first ``count[0]`` planes sorted by support, and ``labels``
-        (plane per pixel, -1 none).
+        within ``fit_range`` [px]) of the first ``count[0]`` planes sorted by support, ``labels``
+        (plane per pixel, -1 none) and ``coverage`` (``PlaneCoverage`` of ``labels``).
     """
     check_array("points", points, shape=("H", "W"), dtype=wp.vec3)
     device = points.device
@@ -458,94 +455,5 @@ def detect_planes(
                   outputs=[], device=device)
     label_planes(points, normals, b.normals, b.offsets, max_distance=inlier_distance, max_angle=inlier_angle,
                  distance_per_sq_range=inlier_distance_per_sq_range, plane_count=b.count, normal_stride=sample_stride,
-                 out=b.labels)
+                 k=k, coverage=b.coverage, out=b.labels)
     return b
-
-
-@wp.func
-def _add_run(plane: int, row: int, first: int, last: int, area: float, counts_out: wp.array[wp.int32],
-             areas_out: wp.array[float], row_first_out: wp.array2d[wp.int32], row_last_out: wp.array2d[wp.int32]):
-    """Fold a run of one plane's pixels, columns first..last of a row, into the plane's statistics."""
-    wp.atomic_add(counts_out, plane, last - first + 1)
-    wp.atomic_add(areas_out, plane, area)
-    wp.atomic_min(row_first_out, plane, row, first)
-    wp.atomic_max(row_last_out, plane, row, last)
-
-
-@wp.kernel
-def _plane_coverage_kernel(labels: wp.array2d[wp.int32], plane_normals: wp.array[wp.vec3],
-                           plane_offsets: wp.array[float], k: wp.vec4, span: int, counts_out: wp.array[wp.int32],
-                           areas_out: wp.array[float], row_first_out: wp.array2d[wp.int32],
-                           row_last_out: wp.array2d[wp.int32], column_last_out: wp.array2d[wp.int32]):
-    i, s = wp.tid()
-    y = (float(i) - k[3]) / k[1]
-    inv_fx = 1.0 / k[0]
-    scale = 1.0 / (k[0] * k[1])
-    j0 = s * span
-    j1 = wp.min(j0 + span, labels.shape[1])
-    # runs of equal labels along the row are summed in registers: one set of atomics per run
-    run = int(-1)
-    run_first = j0
-    run_area = float(0.0)
-    for j in range(j0, j1):
-        p = labels[i, j]
-        if p != run:
-            if run >= 0:
-                _add_run(run, i, run_first, j - 1, run_area, counts_out, areas_out, row_first_out, row_last_out)
-            run = p
-            run_first = j
-            run_area = 0.0
-        if p >= 0:
-            wp.atomic_max(column_last_out, p, j, i)
-            c = wp.abs(wp.dot(plane_normals[p], wp.vec3((float(j) - k[2]) * inv_fx, y, 1.0)))
-            if c > 1.0e-6:
-                # the pixel's footprint on its plane: d^2 / (fx fy |n . r|^3) for the ray r = (x, y, 1)
-                d = plane_offsets[p]
-                run_area += d * d * scale / (c * c * c)
-    if run >= 0:
-        _add_run(run, i, run_first, j1 - 1, run_area, counts_out, areas_out, row_first_out, row_last_out)
-
-
-def plane_coverage(labels: wp.array, plane_normals: wp.array, plane_offsets: wp.array, k: wp.vec4, *,
-                   counts_out: wp.array | None = None, areas_out: wp.array | None = None,
-                   row_first_out: wp.array | None = None, row_last_out: wp.array | None = None,
-                   column_last_out: wp.array | None = None) -> tuple[wp.array, wp.array, wp.array, wp.array, wp.array]:
-    """Inlier pixel count and inlier area of each plane, the area measured on the plane, and where
-    its inliers lie in the image.
-
-    Args:
-        labels: Plane per pixel (-1 none), shape (H, W), int32.
-        plane_normals, plane_offsets: Planes n . p + d = 0 [m], shape (P,).
-        k: Pinhole intrinsics (fx, fy, cx, cy) [px].
-        counts_out: Buffer, shape (P,), int32; zeroed here.
-        areas_out: Buffer, shape (P,), float32; zeroed here.
-        row_first_out, row_last_out: Buffers, shape (P, H), int32; reset here.
-        column_last_out: Buffer, shape (P, W), int32; reset here.
-
-    Returns:
-        (counts [px], areas [m^2], row_first, row_last, column_last) on ``labels.device``:
-        row_first/row_last are each plane's first and last inlier column in every row (2^30 and -1
-        for rows without inliers), column_last its last inlier row in every column (-1 without).
-        Allocates only where no buffer is given.
-    """
-    check_array("labels", labels, shape=("H", "W"), dtype=wp.int32)
-    device = labels.device
-    h, w = labels.shape
-    dims: dict[str, int] = {}
-    check_array("plane_normals", plane_normals, shape=("P",), dtype=wp.vec3, device=device, bindings=dims)
-    check_array("plane_offsets", plane_offsets, shape=("P",), dtype=wp.float32, device=device, bindings=dims)
-    planes = plane_normals.shape[0]
-    counts_out = output_array("counts_out", counts_out, (planes,), wp.int32, device)
-    areas_out = output_array("areas_out", areas_out, (planes,), wp.float32, device)
-    row_first_out = output_array("row_first_out", row_first_out, (planes, h), wp.int32, device)
-    row_last_out = output_array("row_last_out", row_last_out, (planes, h), wp.int32, device)
-    column_last_out = output_array("column_last_out", column_last_out, (planes, w), wp.int32, device)
-    counts_out.zero_()
-    areas_out.zero_()
-    row_first_out.fill_(NO_COLUMN)
-    row_last_out.fill_(-1)
-    column_last_out.fill_(-1)
-    span = row_span(device, w)
-    wp.launch(_plane_coverage_kernel, dim=span_dim(h, w, span), inputs=[labels, plane_normals, plane_offsets, k, span],
-              outputs=[counts_out, areas_out, row_first_out, row_last_out, column_last_out], device=device)
-    return counts_out, areas_out, row_first_out, row_last_out, column_last_out

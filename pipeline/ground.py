@@ -10,7 +10,7 @@ import numpy as np
 import warp as wp
 
 from exocross.kernels import (BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_TOP, CandidateBuffers, PlaneBuffers,
-                              candidate_regions, detect_planes, plane_coverage, select_ground)
+                              candidate_regions, detect_planes, select_ground)
 
 from .errors import check_ranges
 from .geometry import world_from_camera
@@ -214,21 +214,19 @@ class GroundStage:
 
     def _launch(self, points: wp.array, normals: wp.array, k: wp.vec4, max_range: float) -> None:
         c = self.config
-        detect_planes(points, normals, self.planes, normal_angle=math.radians(c.cluster_angle_deg),
+        detect_planes(points, normals, self.planes, k=k, normal_angle=math.radians(c.cluster_angle_deg),
                       inlier_angle=math.radians(c.inlier_angle_deg), inlier_distance=c.inlier_distance_m,
                       inlier_distance_per_sq_range=c.inlier_distance_per_m2,
                       min_plane_pixels=max(1, int(c.min_plane_fraction * points.shape[0] * points.shape[1])),
                       offset_bin_size=c.offset_bin_m, merge_distance=c.merge_distance_m,
                       fit_range=c.fit_range_m, refit_iterations=c.refit_iterations, sample_stride=c.sample_stride)
         b = self.planes
-        plane_coverage(b.labels, b.normals, b.offsets, k, counts_out=b.pixel_counts, areas_out=b.areas,
-                       row_first_out=b.row_first, row_last_out=b.row_last, column_last_out=b.column_last)
         ground = self.candidates.ground
-        select_ground(b.normals, b.offsets, b.pixel_counts, b.count, self._up,
+        select_ground(b.normals, b.offsets, b.coverage.counts, b.count, self._up,
                       max_angle=math.radians(c.max_ground_angle_deg), tie_angle=math.radians(c.ground_tie_angle_deg),
                       out=ground)
-        candidate_regions(b.labels, points, ground, b.normals, b.offsets, b.row_first, b.row_last, b.column_last, k,
-                          self.candidates, self_zone=c.self_zone_m, max_range=max_range, cell_size=c.cell_size_m,
+        candidate_regions(b.labels, points, ground, b.normals, b.offsets, b.coverage, k, self.candidates,
+                          self_zone=c.self_zone_m, max_range=max_range, cell_size=c.cell_size_m,
                           min_cell_pixels=c.min_cell_pixels, min_neighbours=c.min_neighbours)
 
     def read(self, up: np.ndarray | None, mirror: HostMirror) -> GroundResult:
@@ -238,7 +236,7 @@ class GroundStage:
         cb = self.candidates
         (count, normals, offsets, support, areas, ground, region_count, pixel_count, bbox, centroid, area,
          min_forward, lateral, border) = mirror.fetch(
-            [b.count, b.normals, b.offsets, b.pixel_counts, b.areas, cb.ground, cb.count, cb.pixel_count, cb.bbox,
+            [b.count, b.normals, b.offsets, b.coverage.counts, b.coverage.areas, cb.ground, cb.count, cb.pixel_count, cb.bbox,
              cb.centroid_sum, cb.area, cb.min_forward, cb.lateral_range, cb.border])
         count = int(count[0])
         planes = [Plane(normal=normals[i].astype(np.float64), offset=float(offsets[i]), pixel_count=int(support[i]),

@@ -1,4 +1,4 @@
-"""detect_planes, plane_coverage, select_ground and candidate_regions against analytic scenes and NumPy."""
+"""detect_planes, select_ground and candidate_regions against analytic scenes and NumPy."""
 
 import math
 
@@ -7,7 +7,7 @@ import pytest
 import warp as wp
 
 from exocross.kernels import (BORDER_TOP, CandidateBuffers, KernelError, PlaneBuffers, candidate_regions,
-                              detect_planes, plane_coverage, points_from_depth, normals_from_points,
+                              detect_planes, points_from_depth, normals_from_points,
                               render_floor_boxes, select_ground)
 from exocross.pipeline.geometry import world_from_camera
 
@@ -33,7 +33,7 @@ def _scene(device, boxes, pitch_deg=50.0, roll_deg=0.0, height=0.8, dropout=(0.0
 def _detect(points, normals, buffers, sample_stride=1):
     if sample_stride > 1:  # the plane finder reads normals on its sample grid
         normals = normals_from_points(points, stride=2, sample_stride=sample_stride)
-    return detect_planes(points, normals, buffers, normal_angle=math.radians(12), inlier_angle=math.radians(45),
+    return detect_planes(points, normals, buffers, k=wp.vec4(*K), normal_angle=math.radians(12), inlier_angle=math.radians(45),
                          inlier_distance=0.01, inlier_distance_per_sq_range=0.0, min_plane_pixels=500,
                          offset_bin_size=0.02, merge_distance=0.04, fit_range=3.0, refit_iterations=2,
                          sample_stride=sample_stride)
@@ -83,45 +83,6 @@ def test_edge_no_valid_points(device):
     assert int(b.count.numpy()[0]) == 0 and (b.labels.numpy() == -1).all()
 
 
-def _ref_plane_coverage_areas(labels, normals, offsets, k):
-    fx, fy, cx, cy = k
-    v, u = np.indices(labels.shape)
-    rays = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones(labels.shape)], -1)
-    out = np.zeros(len(offsets))
-    for p in range(len(offsets)):
-        c = np.abs(rays[labels == p] @ normals[p])
-        out[p] = np.sum(offsets[p] ** 2 / (fx * fy * c**3))
-    return out
-
-
-def test_plane_coverage_matches_numpy_and_geometry(device):
-    """Count inliers, and give a fronto-parallel plane filling the image its true area (W d / fx) (H d / fy)."""
-    labels = np.zeros(SHAPE, np.int32)
-    labels[:, 200:] = 1
-    labels[:10] = -1
-    normals = np.array([[0, 0, -1.0], [0.0, -0.6, -0.8]], np.float32)
-    offsets = np.array([1.5, 0.9], np.float32)
-    labels[50:60, 230:240] = 0  # a patch of plane 0 inside plane 1
-    counts, areas, row_first, row_last, column_last = plane_coverage(
-        wp.array(labels, device=device), wp.array(normals, dtype=wp.vec3, device=device),
-        wp.array(offsets, device=device), wp.vec4(*K))
-    np.testing.assert_array_equal(counts.numpy(), [(labels == 0).sum(), (labels == 1).sum()])
-    for p in range(2):
-        inlier = labels == p
-        cols = np.where(inlier, np.arange(SHAPE[1])[None, :], -1)
-        np.testing.assert_array_equal(row_last.numpy()[p], cols.max(1))
-        np.testing.assert_array_equal(row_first.numpy()[p], np.where(inlier.any(1), np.where(inlier, cols, 1 << 30).min(1), 1 << 30))
-        np.testing.assert_array_equal(column_last.numpy()[p], np.where(inlier, np.arange(SHAPE[0])[:, None], -1).max(0))
-    got = areas.numpy()
-    # float32 atomic sums over ~50k pixels: 1e-3
-    np.testing.assert_allclose(got, _ref_plane_coverage_areas(labels, normals.astype(np.float64), offsets.astype(np.float64), K),
-                               rtol=1e-3)
-    full = plane_coverage(wp.zeros(SHAPE, dtype=wp.int32, device=device),
-                          wp.array(normals[:1], dtype=wp.vec3, device=device), wp.array(offsets[:1], device=device),
-                          wp.vec4(*K))[1].numpy()[0]
-    np.testing.assert_allclose(full, (SHAPE[1] * 1.5 / K[0]) * (SHAPE[0] * 1.5 / K[1]), rtol=1e-3)
-
-
 def _ref_select_ground(normals, support, up, max_angle, tie_angle):
     angles = np.degrees(np.arccos(np.clip(normals @ up, -1, 1)))
     ok = angles <= max_angle
@@ -156,21 +117,13 @@ def test_select_ground_without_up(device):
     assert got == -1
 
 
-def _cover(planes):
-    plane_coverage(planes.labels, planes.normals, planes.offsets, wp.vec4(*K), counts_out=planes.pixel_counts,
-                   areas_out=planes.areas, row_first_out=planes.row_first, row_last_out=planes.row_last,
-                   column_last_out=planes.column_last)
-
-
 def _candidates(device, boxes, dropout=(0.0, 0.0, 0.0), self_zone=0.2, min_cell_pixels=3, **scene):
     points, normals, rot = _scene(device, boxes, dropout=dropout, **scene)
     planes = _detect(points, normals, PlaneBuffers(SHAPE, device))
     up = rot.T @ np.array([0.0, 0.0, 1.0])
     ground = select_ground(planes.normals, planes.offsets, planes.support, planes.count,
                            wp.array([up], dtype=wp.vec3, device=device), max_angle=math.radians(30), tie_angle=math.radians(5))
-    _cover(planes)
-    b = candidate_regions(planes.labels, points, ground, planes.normals, planes.offsets, planes.row_first,
-                          planes.row_last, planes.column_last, wp.vec4(*K),
+    b = candidate_regions(planes.labels, points, ground, planes.normals, planes.offsets, planes.coverage, wp.vec4(*K),
                           CandidateBuffers(SHAPE, device, grid_shape=(120, 160)), self_zone=self_zone,
                           max_range=4.0, cell_size=0.025, min_cell_pixels=min_cell_pixels)
     return planes, b, int(ground.numpy()[0])
@@ -227,7 +180,7 @@ def test_edge_far_border_and_no_ground(device):
     assert any(b.border.numpy()[r] & int(BORDER_TOP) for r in far)
     b.ground.fill_(-1)
     candidate_regions(planes.labels, wp.zeros(SHAPE, dtype=wp.vec3, device=device), b.ground, planes.normals,
-                      planes.offsets, planes.row_first, planes.row_last, planes.column_last, wp.vec4(*K), b,
+                      planes.offsets, planes.coverage, wp.vec4(*K), b,
                       self_zone=0.2, max_range=4.0, cell_size=0.025, min_cell_pixels=3)
     assert (b.cells.numpy() < 0).all() and int(b.count.numpy()[0]) == 0
 
