@@ -1,11 +1,13 @@
 """Evaluation table of the ground stage (issue 4): synthetic accuracy, real recordings, speed.
 
-    python bench/ground_report.py [--device cpu|cuda:0] [--realdata DIR] [--repeats 20]
+    python bench/ground_report.py [--device cpu|cuda:0] [--realdata DIR] [--repeats 20] [--speed-only]
 
 Synthetic scenes: the demo renderer with D4xx-like noise, camera 0.7-1.0 m high, pitch 35-75 deg,
 roll -5..5 deg; errors of the ground normal and camera height, and whether every box fully in view
 and the dropout became a candidate. Real recordings: ground, angle to the recorded gravity, height,
-and a NumPy RANSAC plane fit on the same points for agreement and time (ratio measured in this run).
+the stage's time, and a NumPy RANSAC plane fit on the same points for agreement and time (ratio
+measured in this run). Speed: the stage (upload, point cloud and normals, planes, ground and
+candidates) per polylidar frame, with graph replay and, as the baseline in the same run, without.
 """
 
 import argparse
@@ -20,8 +22,10 @@ import warp as wp
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from ransac import ransac_plane  # noqa: E402
+from stage import PARTS, run_stage, stage_frames, time_stage  # noqa: E402
 
-from exocross.pipeline import DemoSceneConfig, FrameSourceDemo, FrameSourceRecording, Perception  # noqa: E402
+from exocross.pipeline import (DemoSceneConfig, FrameSourceDemo, FrameSourceRecording, Perception,  # noqa: E402
+                               PerceptionConfig)
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -87,12 +91,13 @@ def real(perception, realdata: Path, repeats: int) -> list[dict]:
         if not path.is_dir():
             continue
         for frame in FrameSourceRecording(path):
-            perception.process(frame)
-            result, ours_ms = _timed(lambda: perception.process(frame), repeats)
-            g = result.to_json()["ground"]
+            g = perception.process(frame).to_json()["ground"]
+            run_stage(perception, frame)  # the frame's graphs are captured on this second call
+            _, ours_ms = _timed(lambda: run_stage(perception, frame), repeats)
             row = {"recording": name.split("_")[0], "frame": frame.index, "detected": g["detected"],
                    "height_m": g.get("camera_height_m"), "angle_deg": g.get("angle_to_gravity_deg"),
-                   "planes": g["plane_count"], "candidates": len(result.obstacles or []), "ours_ms": ours_ms}
+                   "planes": g["plane_count"], "candidates": len(perception.last_ground.candidates),
+                   "stage_ms": ours_ms}
             pts = perception._points.numpy().reshape(-1, 3)
             pts = pts[np.isfinite(pts[:, 2]) & (pts[:, 2] < perception.config.ground.fit_range_m)]
             if len(pts) > 100:
@@ -127,9 +132,13 @@ def main() -> None:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--realdata", type=Path, default=ROOT.parent / "shared" / "realdata")
     parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--speed-only", action="store_true", help="only the speed table")
     args = parser.parse_args()
     wp.config.log_level = wp.LOG_WARNING
     wp.init()
+    if args.speed_only:
+        speed(args.device, args.realdata, args.repeats)
+        return
     perception = Perception(device=args.device)
     rows = synthetic(perception)
     print(f"Synthetic scenes ({len(rows)}), device {args.device}")
@@ -145,9 +154,31 @@ def main() -> None:
         print(f"\nReal recordings ({args.realdata}), median of {args.repeats} runs per frame")
         print(_table(rows))
         timed = [r for r in rows if "ransac_ms" in r]
-        ratio = np.median([r["ransac_ms"] / r["ours_ms"] for r in timed])
-        print(f"whole perception frame vs NumPy RANSAC plane fit (200 iterations) on the same points: "
-              f"RANSAC / ours = {ratio:.2f} (median over frames)")
+        ratio = np.median([r["ransac_ms"] / r["stage_ms"] for r in timed])
+        print(f"ground stage (geometry, planes, ground, candidates) vs NumPy RANSAC plane fit (200 iterations, "
+              f"one plane) on the same points: RANSAC / ours = {ratio:.2f} (median over frames)")
+    speed(args.device, args.realdata, args.repeats)
+
+
+def speed(device: str, realdata: Path, repeats: int) -> None:
+    """Median and spread of the stage per frame, with graph replay and without (the baseline)."""
+    source, frames = stage_frames(realdata)
+    print(f"\nGround stage speed, {source}, {frames[0].depth.shape[1]}x{frames[0].depth.shape[0]}, device "
+          f"{device}, {repeats} passes of {len(frames)} frames")
+    rows = []
+    totals = {}
+    for graphs in (True, False):
+        times = time_stage(Perception(PerceptionConfig(graphs=graphs), device=device), frames, repeats)
+        totals[graphs] = float(np.median(times["total"]))
+        row = {"launch": "graph replay" if graphs else "every launch (baseline)"}
+        for name in (*PARTS, "total"):
+            row[f"{name}_ms"] = float(np.median(times[name]))
+        row["total_p10_ms"] = float(np.percentile(times["total"], 10))
+        row["total_p90_ms"] = float(np.percentile(times["total"], 90))
+        rows.append(row)
+    print(_table(rows))
+    print(f"median per frame {totals[True]:.2f} ms (goal on the 2-core CI CPU: <= 5 ms); baseline / graph replay = "
+          f"{totals[False] / totals[True]:.2f}")
 
 
 if __name__ == "__main__":

@@ -126,6 +126,9 @@ class Perception:
     def _allocate(self, intrinsics: Intrinsics) -> None:
         shape = (intrinsics.height, intrinsics.width)
         self._depth = wp.empty(shape, dtype=wp.uint16, device=self.device)
+        # the frame's depth is written straight into the CPU buffer, or into a pinned staging copy
+        self._depth_host = (self._depth if self.device.is_cpu else
+                            wp.empty(shape, dtype=wp.uint16, device="cpu", pinned=True))
         self._points = wp.empty(shape, dtype=wp.vec3, device=self.device)
         self._normals = wp.empty(sampled_shape(shape, self.config.ground.sample_stride), dtype=wp.vec3,
                                  device=self.device)
@@ -143,7 +146,9 @@ class Perception:
         """Copy the frame's depth to the device (allocating buffers for a new frame size)."""
         if frame.intrinsics != self._intrinsics:
             self._allocate(frame.intrinsics)
-        wp.copy(self._depth, wp.array(np.ascontiguousarray(frame.depth), dtype=wp.uint16, device="cpu"))
+        self._depth_host.numpy()[...] = frame.depth
+        if self._depth_host is not self._depth:
+            wp.copy(self._depth, self._depth_host)  # asynchronous from pinned memory
 
     def launch_geometry(self, frame: Frame) -> None:
         """Queue the point cloud and its normals (on the ground stage's sample grid) of the uploaded depth."""
