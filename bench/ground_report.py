@@ -161,24 +161,27 @@ def main() -> None:
 
 
 def speed(device: str, realdata: Path, repeats: int) -> None:
-    """Median and spread of the stage per frame, with graph replay and without (the baseline)."""
+    """Median and spread of the stage per frame, with graph replay and without (the baseline), in turns."""
     source, frames = stage_frames(realdata)
     print(f"\nGround stage speed, {source}, {frames[0].depth.shape[1]}x{frames[0].depth.shape[0]}, device "
           f"{device}, {repeats} passes of {len(frames)} frames")
+    perceptions = {"graph replay": Perception(PerceptionConfig(graphs=True), device=device),
+                   "every launch (baseline)": Perception(PerceptionConfig(graphs=False), device=device)}
+    measured = time_stage(perceptions, frames, repeats)
     rows = []
     totals = {}
-    for graphs in (True, False):
-        times = time_stage(Perception(PerceptionConfig(graphs=graphs), device=device), frames, repeats)
-        totals[graphs] = float(np.median(times["total"]))
-        row = {"launch": "graph replay" if graphs else "every launch (baseline)"}
-        for name in (*PARTS, "total"):
-            row[f"{name}_ms"] = float(np.median(times[name]))
+    for name, times in measured.items():
+        totals[name] = float(np.median(times["total"]))
+        row = {"launch": name}
+        for part in (*PARTS, "total"):
+            row[f"{part}_ms"] = float(np.median(times[part]))
         row["total_p10_ms"] = float(np.percentile(times["total"], 10))
         row["total_p90_ms"] = float(np.percentile(times["total"], 90))
         rows.append(row)
     print(_table(rows))
-    print(f"median per frame {totals[True]:.2f} ms (goal on the 2-core CI CPU: <= 5 ms); baseline / graph replay = "
-          f"{totals[False] / totals[True]:.2f}")
+    graph, baseline = totals["graph replay"], totals["every launch (baseline)"]
+    print(f"median per frame {graph:.2f} ms (goal on the 2-core CI CPU: <= 5 ms); baseline / graph replay = "
+          f"{baseline / graph:.2f} (the two take turns frame by frame)")
 
 
 if __name__ == "__main__":

@@ -31,26 +31,30 @@ def run_stage(perception: Perception, frame) -> None:
     wp.synchronize_device(perception.device)
 
 
-def time_stage(perception: Perception, frames: list, repeats: int) -> dict[str, np.ndarray]:
-    """Milliseconds per frame of each part and their total, over ``repeats`` passes of ``frames``
-    after two warm-up passes (the second captures the stage's graphs)."""
+def time_stage(perceptions: dict[str, Perception], frames: list, repeats: int) -> dict[str, dict[str, np.ndarray]]:
+    """Milliseconds per frame of each part and their total, for each named perception, over
+    ``repeats`` passes of ``frames`` after two warm-up passes (the second captures the stage's
+    graphs). The perceptions take turns frame by frame, so a ratio between them is measured under
+    the same load."""
     for _ in range(2):
         for frame in frames:
-            run_stage(perception, frame)
-    times = {name: [] for name in (*PARTS, "total")}
-    device = perception.device
+            for perception in perceptions.values():
+                run_stage(perception, frame)
+    times = {name: {part: [] for part in (*PARTS, "total")} for name in perceptions}
     for _ in range(repeats):
         for frame in frames:
-            t0 = time.perf_counter()
-            perception.upload(frame)
-            wp.synchronize_device(device)
-            t1 = time.perf_counter()
-            perception.launch_geometry(frame)
-            wp.synchronize_device(device)
-            t2 = time.perf_counter()
-            perception.launch_ground(frame)
-            wp.synchronize_device(device)
-            t3 = time.perf_counter()
-            for name, ms in zip((*PARTS, "total"), (t1 - t0, t2 - t1, t3 - t2, t3 - t0)):
-                times[name].append(ms * 1000.0)
-    return {name: np.array(v) for name, v in times.items()}
+            for name, perception in perceptions.items():
+                device = perception.device
+                t0 = time.perf_counter()
+                perception.upload(frame)
+                wp.synchronize_device(device)
+                t1 = time.perf_counter()
+                perception.launch_geometry(frame)
+                wp.synchronize_device(device)
+                t2 = time.perf_counter()
+                perception.launch_ground(frame)
+                wp.synchronize_device(device)
+                t3 = time.perf_counter()
+                for part, seconds in zip((*PARTS, "total"), (t1 - t0, t2 - t1, t3 - t2, t3 - t0)):
+                    times[name][part].append(seconds * 1000.0)
+    return {name: {part: np.array(v) for part, v in parts.items()} for name, parts in times.items()}
