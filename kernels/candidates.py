@@ -5,10 +5,9 @@ ground lies both left and right of it in its row (an enclosed hole, or a bay ope
 or ground lies below it in its column (it stands on the ground, possibly running off the far
 border). Candidate pixels are grouped into objects in a top view of the ground: each pixel drops
 onto a grid cell below its point (or, where depth is missing, where its ray meets the ground),
-cells holding enough pixels form connected regions, and each pixel with enough candidate
-neighbours (isolated pixels are depth noise) takes its cell's region. So a bin in front of a wall
-of boxes is its own region where there is floor between them, and a depth dropout covers the
-ground patch it hides.
+cells holding enough pixels form connected regions, and each pixel takes its cell's region. So a
+bin in front of a wall of boxes is its own region where there is floor between them, and a depth
+dropout covers the ground patch it hides.
 """
 
 import math
@@ -29,7 +28,7 @@ NAN = wp.constant(float("nan"))
 NOT_CANDIDATE = wp.constant(-2)
 """``raw_cells`` of a pixel that is not a candidate."""
 OFF_GRID = wp.constant(-1)
-"""``raw_cells`` of a candidate pixel outside the top-view grid."""
+"""``raw_cells``/``cells`` of a candidate pixel outside the top-view grid (or, in ``cells``, despeckled away)."""
 
 
 @wp.kernel
@@ -108,6 +107,17 @@ def _ground_axes_kernel(ground: wp.array[wp.int32], plane_normals: wp.array[wp.v
     axes_out[2] = rot[1]
 
 
+@wp.func
+def _cell(forward: float, lateral: float, inv_cell_size: float, rows: int, cols: int) -> int:
+    """Flat top-view cell (row = forward, col = lateral from the right edge) of a ground position,
+    or OFF_GRID."""
+    r = int(wp.floor(forward * inv_cell_size))
+    c = int(wp.floor(lateral * inv_cell_size)) + cols / 2
+    if r < 0 or r >= rows or c < 0 or c >= cols:
+        return OFF_GRID
+    return r * cols + c
+
+
 @wp.kernel
 def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.vec3], ground: wp.array[wp.int32],
                            plane_offsets: wp.array[float], axes: wp.array[wp.vec3], k: wp.vec4,
@@ -115,8 +125,7 @@ def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.v
                            column_last: wp.array2d[wp.int32], self_zone: float, max_range: float,
                            inv_cell_size: float, grid_rows: int, grid_cols: int, span: int,
                            raw_cells_out: wp.array2d[wp.int32], forward_out: wp.array2d[float],
-                           lateral_out: wp.array2d[float], footprint_out: wp.array2d[float],
-                           grid_out: wp.array[wp.int32]):
+                           lateral_out: wp.array2d[float], footprint_out: wp.array2d[float]):
     i, s = wp.tid()
     g = ground[0]
     j0 = s * span
@@ -130,29 +139,22 @@ def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.v
     lateral_axis = axes[2]
     d = plane_offsets[g]
     scale = d * d / (k[0] * k[1])
-    # the ray r = (x0 + j / fx, y, 1) of pixel (i, j), and so its products with the axes, are linear in j
     inv_fx = 1.0 / k[0]
     y = (float(i) - k[3]) / k[1]
-    ray0 = wp.vec3(-k[2] * inv_fx, y, 1.0)
-    up0 = wp.dot(up, ray0)
-    forward0 = wp.dot(forward_axis, ray0)
-    lateral0 = wp.dot(lateral_axis, ray0)
     first = row_first[g, i]
     last = row_last[g, i]
-    half_cols = float(grid_cols / 2)
     for j in range(j0, j1):
         if labels[i, j] == g:  # ground pixels need no position: only candidates are placed
             raw_cells_out[i, j] = NOT_CANDIDATE
             continue
-        x = float(j) * inv_fx
-        # where this pixel's ray meets the ground (t = -d / (up . r)), and the ground area the pixel
-        # covers there: dA = d^2 / (fx fy |up . r|^3) for the unnormalised ray r
-        inv_along = 1.0 / (up0 + up[0] * x)
-        t = -d * inv_along
-        meets_ground = inv_along < 0.0 and t < max_range
         forward = NAN
         lateral = NAN
         footprint = float(0.0)
+        ray = wp.vec3((float(j) - k[2]) * inv_fx, y, 1.0)
+        # where this pixel's ray meets the ground (t = -d / along), and the ground area the pixel
+        # covers there: dA = d^2 / (fx fy |n . r|^3) for the unnormalised ray r = (x, y, 1)
+        inv_along = 1.0 / wp.dot(up, ray)
+        meets_ground = inv_along < 0.0 and -d * inv_along < max_range
         if meets_ground:
             footprint = -scale * inv_along * inv_along * inv_along
         p = points[i, j]
@@ -160,21 +162,15 @@ def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.v
             forward = wp.dot(forward_axis, p)
             lateral = wp.dot(lateral_axis, p)
         elif meets_ground:  # a dropout: placed where its ray meets the ground
-            forward = (forward0 + forward_axis[0] * x) * t
-            lateral = (lateral0 + lateral_axis[0] * x) * t
+            forward = wp.dot(forward_axis, ray) * (-d * inv_along)
+            lateral = wp.dot(lateral_axis, ray) * (-d * inv_along)
         forward_out[i, j] = forward
         lateral_out[i, j] = lateral
         footprint_out[i, j] = footprint
         # placed on the ground (NaN fails), beyond the user's own feet, and with ground around it
         cell = NOT_CANDIDATE
         if forward >= self_zone and ((first < j and j < last) or i < column_last[g, j]):
-            # top-view cell: row = forward, column = lateral from the right edge of the grid
-            row = forward * inv_cell_size
-            col = lateral * inv_cell_size + half_cols
-            cell = OFF_GRID
-            if row < float(grid_rows) and col >= 0.0 and col < float(grid_cols):
-                cell = int(row) * grid_cols + int(col)
-                wp.atomic_add(grid_out, cell, 1)
+            cell = _cell(forward, lateral, inv_cell_size, grid_rows, grid_cols)
         raw_cells_out[i, j] = cell
 
 
@@ -189,6 +185,27 @@ def _column_count(raw_cells: wp.array2d[wp.int32], i: int, j: int) -> int:
         if i + 1 < raw_cells.shape[0]:
             total += wp.where(raw_cells[i + 1, j] != NOT_CANDIDATE, 1, 0)
     return total
+
+
+@wp.kernel
+def _despeckle_count_kernel(raw_cells: wp.array2d[wp.int32], min_neighbours: int, span: int,
+                            cells_out: wp.array2d[wp.int32], grid_out: wp.array[wp.int32]):
+    i, s = wp.tid()
+    j0 = s * span
+    # depth noise leaves isolated non-ground pixels in the floor: a candidate needs candidate
+    # neighbours; the 3x3 count slides along the row as three column counts
+    left = _column_count(raw_cells, i, j0 - 1)
+    centre = _column_count(raw_cells, i, j0)
+    for j in range(j0, wp.min(j0 + span, raw_cells.shape[1])):
+        right = _column_count(raw_cells, i, j + 1)
+        cell = raw_cells[i, j]
+        if cell >= 0 and left + centre + right - 1 >= min_neighbours:
+            wp.atomic_add(grid_out, cell, 1)
+        else:
+            cell = OFF_GRID
+        cells_out[i, j] = cell
+        left = centre
+        centre = right
 
 
 @wp.kernel
@@ -220,6 +237,7 @@ class CandidateBuffers:
         self.ground = wp.zeros(1, dtype=wp.int32, device=device)
         self.axes = wp.zeros(3, dtype=wp.vec3, device=device)
         self.raw_cells = wp.zeros(shape, dtype=wp.int32, device=device)
+        self.cells = wp.zeros(shape, dtype=wp.int32, device=device)
         self.forward = wp.zeros(shape, dtype=wp.float32, device=device)
         self.lateral = wp.zeros(shape, dtype=wp.float32, device=device)
         self.footprint = wp.zeros(shape, dtype=wp.float32, device=device)
@@ -281,22 +299,16 @@ def _add_region_run(r: int, i: int, first: int, last: int, forward_min: float, l
 
 
 @wp.kernel
-def _region_labels_props_kernel(raw_cells: wp.array2d[wp.int32], forward: wp.array2d[float],
-                                lateral: wp.array2d[float], footprint: wp.array2d[float],
-                                grid_labels: wp.array[wp.int32], min_neighbours: int, span: int,
-                                labels_out: wp.array2d[wp.int32], pixel_count: wp.array[wp.int32],
+def _region_labels_props_kernel(cells: wp.array2d[wp.int32], forward: wp.array2d[float], lateral: wp.array2d[float],
+                                footprint: wp.array2d[float], grid_labels: wp.array[wp.int32], span: int, labels_out: wp.array2d[wp.int32], pixel_count: wp.array[wp.int32],
                                 bbox: wp.array2d[wp.int32], centroid_sum: wp.array[wp.vec2], area: wp.array[float],
                                 min_forward: wp.array[float], lateral_range: wp.array2d[float],
                                 border: wp.array[wp.int32]):
     i, s = wp.tid()
-    h = raw_cells.shape[0]
-    w = raw_cells.shape[1]
+    h = cells.shape[0]
+    w = cells.shape[1]
     j0 = s * span
     j1 = wp.min(j0 + span, w)
-    # depth noise leaves isolated non-ground pixels in the floor: a candidate pixel needs candidate
-    # neighbours; the 3x3 count slides along the row as three column counts
-    left = _column_count(raw_cells, i, j0 - 1)
-    centre = _column_count(raw_cells, i, j0)
     # runs of one region along the row are reduced in registers: one set of atomics per run
     run = int(-1)
     run_first = j0
@@ -305,13 +317,10 @@ def _region_labels_props_kernel(raw_cells: wp.array2d[wp.int32], forward: wp.arr
     lateral_max = float(-INF)
     area_sum = float(0.0)
     for j in range(j0, j1):
-        right = _column_count(raw_cells, i, j + 1)
         r = int(-1)
-        c = raw_cells[i, j]
-        if c >= 0 and left + centre + right - 1 >= min_neighbours:
+        c = cells[i, j]
+        if c >= 0:
             r = grid_labels[c]
-        left = centre
-        centre = right
         labels_out[i, j] = r
         if r != run:
             _add_region_run(run, i, run_first, j - 1, forward_min, lateral_min, lateral_max, area_sum, w, h,
@@ -364,14 +373,13 @@ def candidate_regions(
         cell_size: Side of a top-view grid cell [m].
         min_cell_pixels: Cells with fewer candidate pixels are empty: stray points between two
             objects do not join them.
-        min_neighbours: A candidate pixel joins its cell's region only with this many of its 8
-            neighbours candidates too (it still counts towards its cell).
+        min_neighbours: A candidate pixel needs this many of its 8 neighbours to be candidates too.
 
     Returns:
-        ``buffers`` filled on the device: ``raw_cells`` (flat top-view cell of each candidate pixel,
-        ``OFF_GRID`` outside the grid, ``NOT_CANDIDATE`` for other pixels), ``grid`` (candidate
-        pixels per cell), ``labels``/``count`` (regions of the top-view grid in raster order; -1 for
-        pixels in sparse cells or with too few candidate neighbours), ``forward``/``lateral`` (gait-frame position of each non-ground
+        ``buffers`` filled on the device: ``raw_cells`` (flat top-view cell of each candidate pixel
+        before despeckling, ``OFF_GRID`` outside the grid, ``NOT_CANDIDATE`` for other pixels),
+        ``cells`` (the same after despeckling, ``OFF_GRID`` for every other pixel), ``labels``/``count`` (regions of the top-view grid in raster order, -1 for
+        pixels in sparse cells), ``forward``/``lateral`` (gait-frame position of each non-ground
         pixel's point, or of its ray's ground point, [m]; NaN where neither exists; not written on
         ground pixels), ``footprint`` (ground area per non-ground pixel [m^2]), and for the
         first ``max_regions`` regions ``pixel_count``, ``bbox`` (u0, v0, u1, v1) [px],
@@ -395,9 +403,11 @@ def candidate_regions(
     wp.launch(_ground_axes_kernel, dim=1, inputs=[ground, plane_normals], outputs=[b.axes], device=device)
     wp.launch(_candidate_mask_kernel, dim=dim,
               inputs=[plane_labels, points, ground, plane_offsets, b.axes, k, coverage.row_first, coverage.row_last,
-                      coverage.column_last, float(self_zone), float(max_range), 1.0 / float(cell_size), *b.grid.shape,
-                      span],
-              outputs=[b.raw_cells, b.forward, b.lateral, b.footprint, b.grid.flatten()], device=device)
+                      coverage.column_last,
+                      float(self_zone), float(max_range), 1.0 / float(cell_size), *b.grid.shape, span],
+              outputs=[b.raw_cells, b.forward, b.lateral, b.footprint], device=device)
+    wp.launch(_despeckle_count_kernel, dim=dim, inputs=[b.raw_cells, int(min_neighbours), span],
+              outputs=[b.cells, b.grid.flatten()], device=device)
     grid_span = row_span(device, b.grid.shape[1])
     wp.launch(_grid_occupied_kernel, dim=span_dim(*b.grid.shape, grid_span), inputs=[b.grid, int(min_cell_pixels), grid_span],
               outputs=[b.grid_occupied], device=device)
@@ -406,8 +416,7 @@ def candidate_regions(
               outputs=[b.pixel_count, b.bbox, b.centroid_sum, b.area, b.min_forward, b.lateral_range, b.border],
               device=device)
     wp.launch(_region_labels_props_kernel, dim=dim,
-              inputs=[b.raw_cells, b.forward, b.lateral, b.footprint, b.grid_labels.flatten(), int(min_neighbours),
-                      span],
+              inputs=[b.cells, b.forward, b.lateral, b.footprint, b.grid_labels.flatten(), span],
               outputs=[b.labels, b.pixel_count, b.bbox, b.centroid_sum, b.area, b.min_forward, b.lateral_range,
                        b.border], device=device)
     return b

@@ -147,13 +147,13 @@ def test_candidate_mask_matches_numpy(device):
     planes, b, g = _candidates(device, [((0.6, -0.1, 0.0), (0.8, 0.1, 0.1))], dropout=(0.45, 0.2, 0.05))
     want = _ref_candidate_mask(planes.labels.numpy(), g, b.forward.numpy(), 0.2)
     np.testing.assert_array_equal(b.raw_cells.numpy() != -2, want)  # NOT_CANDIDATE
-    mask = b.labels.numpy() >= 0
-    assert (mask <= want).all()  # despeckling and sparse cells only remove pixels
+    mask = b.cells.numpy() >= 0
+    assert (mask <= want).all()  # the opening only removes pixels
 
 
 def test_candidate_regions_drop_isolated_pixels(device):
-    """Give no region to non-ground pixels without enough candidate neighbours (depth noise), and keep
-    the box whole."""
+    """Drop non-ground pixels without enough candidate neighbours (depth noise) before they count
+    towards a cell, so they make no region of their own, and keep the box whole."""
     points, normals, rot = _scene(device, [((0.6, -0.1, 0.0), (0.8, 0.1, 0.1))])
     planes = _detect(points, normals, PlaneBuffers(SHAPE, device))
     labels = planes.labels.numpy()
@@ -173,9 +173,9 @@ def test_candidate_regions_drop_isolated_pixels(device):
                           max_range=4.0, cell_size=0.025, min_cell_pixels=1, min_neighbours=4)
     regions = b.labels.numpy()
     assert (b.raw_cells.numpy()[speckle] >= 0).sum() >= 30  # most are candidates (the rest in the self zone) ...
-    assert (regions[speckle] == -1).all()  # ... but join no region
-    box = [r for r in range(int(b.count.numpy()[0])) if (regions == r).sum() > 100]
-    assert len(box) == 1
+    assert (b.cells.numpy()[speckle] == -1).all() and (regions[speckle] == -1).all()  # ... but despeckled
+    sizes = [(regions == r).sum() for r in range(int(b.count.numpy()[0]))]
+    assert sum(n > 100 for n in sizes) == 1 and min(sizes) > 0  # the box, and no empty speckle regions
 
 
 def test_candidate_regions_box_and_dropout(device):
@@ -209,7 +209,7 @@ def test_edge_far_border_and_no_ground(device):
     candidate_regions(planes.labels, wp.zeros(SHAPE, dtype=wp.vec3, device=device), b.ground, planes.normals,
                       planes.offsets, planes.coverage, wp.vec4(*K), b,
                       self_zone=0.2, max_range=4.0, cell_size=0.025, min_cell_pixels=3)
-    assert (b.raw_cells.numpy() == -2).all() and (b.labels.numpy() == -1).all() and int(b.count.numpy()[0]) == 0
+    assert (b.cells.numpy() < 0).all() and int(b.count.numpy()[0]) == 0
 
 
 def test_exception():

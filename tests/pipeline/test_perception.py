@@ -60,6 +60,21 @@ def test_graph_replay_matches_direct_launches(device):
     assert replayed.ground_stage._graph._graph is not None  # it did replay
 
 
+def test_every_candidate_is_measured(device):
+    """Give every candidate of noisy 424x240 demo frames its similarity: depth speckle must not fill
+    the grid, and so the noise metric's candidate slots, with regions that keep no pixel."""
+    perception = Perception(device=device)
+    for k, (pitch, roll) in enumerate([(40.0, 3.0), (55.0, 0.0), (70.0, -4.0)]):
+        config = DemoSceneConfig(width=424, height=240, fx=255.0, fy=255.0, pitch_deg=pitch, roll_deg=roll,
+                                 seed=11 + k)
+        result = perception.process(FrameSourceDemo(config, device="cpu").render(0)).to_json()
+        assert result["ground"]["detected"]
+        for o in result["obstacles"]:
+            assert "merged_from" in o or "similarity" in o, o
+        cb = perception.ground_stage.candidates
+        assert (cb.pixel_count.numpy()[:int(cb.count.numpy()[0])] > 0).all()
+
+
 def test_exception():
     """Reject an out-of-range config."""
     with pytest.raises(ConfigError, match="max_range_m"):
