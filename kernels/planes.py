@@ -20,22 +20,23 @@ which on the CPU tests a plane in about two thirds of the time a counted loop ta
 @wp.func
 def best_plane(p: wp.vec3, n: wp.vec3, plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float],
                plane_count: int, max_distance: float, distance_per_sq_range: float, min_cos: float) -> int:
-    """Index of the nearest of the first ``min(plane_count, MAX_PLANES)`` planes that the point p with
-    normal n fits, or -1 (see ``label_planes``)."""
+    """Index of the nearest of the first ``min(plane_count, MAX_PLANES)`` planes within the distance
+    bound of the point p, if the normal n agrees with it, else -1 (see ``label_planes``)."""
     count = wp.min(plane_count, plane_normals.shape[0])
     best = int(-1)
     best_distance = max_distance + distance_per_sq_range * p[2] * p[2]
     # selects rather than branches: which plane wins changes from pixel to pixel in depth noise,
-    # and NaN in p or n fails every comparison, so invalid pixels stay -1
+    # and NaN in p fails every comparison, so invalid pixels stay -1
     for k in range(MAX_PLANES):
         if k < count:
-            m = plane_normals[k]
-            distance = wp.abs(wp.dot(m, p) + plane_offsets[k])
-            # normals are oriented towards the camera; a plane's normal may point either way
-            facing = wp.where(wp.abs(wp.dot(m, n)) >= min_cos, distance, best_distance + 1.0)
-            fits = facing <= best_distance
+            distance = wp.abs(wp.dot(plane_normals[k], p) + plane_offsets[k])
+            fits = distance <= best_distance
             best = wp.where(fits, k, best)
             best_distance = wp.where(fits, distance, best_distance)
+    # the normal decides only for the nearest plane (a plane's normal may point either way, normals
+    # face the camera); NaN fails
+    if best >= 0 and not wp.abs(wp.dot(plane_normals[best], n)) >= min_cos:
+        best = -1
     return best
 
 
@@ -154,12 +155,13 @@ def label_planes(
     coverage: PlaneCoverage | None = None,
     out: wp.array | None = None,
 ) -> wp.array:
-    """Label each pixel with the nearest plane it fits, or -1; optionally gather each plane's coverage
-    in the same pass.
+    """Label each pixel with the plane it fits, or -1; optionally gather each plane's coverage in the
+    same pass.
 
-    A point p with normal n fits plane k (unit normal m_k, offset d_k: m_k . x + d_k = 0) when
-    |m_k . p + d_k| <= ``max_distance`` + ``distance_per_sq_range`` * p_z^2 and the angle between n and
-    +-m_k is <= ``max_angle``.
+    A point p with normal n fits plane k (unit normal m_k, offset d_k: m_k . x + d_k = 0) when k is
+    the nearest plane, |m_k . p + d_k| <= ``max_distance`` + ``distance_per_sq_range`` * p_z^2, and the
+    angle between n and +-m_k is <= ``max_angle``. Where two planes meet, a point takes the nearer one
+    or none, never the farther: so the normal is tested once per pixel, not once per plane.
 
     Args:
         points: Points [m], shape (H, W), vec3; NaN marks invalid.
@@ -179,8 +181,8 @@ def label_planes(
         out: Buffer, shape (H, W), int32.
 
     Returns:
-        Plane index per pixel (-1: none or invalid), shape (H, W), int32, on ``points.device``; ties go to
-        the later plane. Allocates only when ``out`` is None (and ``plane_count`` when None).
+        Plane index per pixel (-1: none or invalid), shape (H, W), int32, on ``points.device``; distance
+        ties go to the later plane. Allocates only when ``out`` is None (and ``plane_count`` when None).
     """
     dims: dict[str, int] = {}
     check_array("points", points, shape=("H", "W"), dtype=wp.vec3)

@@ -9,12 +9,12 @@ from exocross.kernels import KernelError, PlaneCoverage, label_planes
 
 def _ref_label_planes(p, n, plane_n, plane_d, max_distance, max_angle):
     dist = np.abs(p @ plane_n.T + plane_d)  # (H, W, P)
-    cos = np.abs(n @ plane_n.T)
-    ok = (dist <= max_distance) & (cos >= np.cos(max_angle)) & ~np.isnan(dist) & ~np.isnan(cos)
-    dist = np.where(ok, dist, np.inf)
-    # ties go to the later plane: search reversed
-    best = dist.shape[-1] - 1 - np.argmin(dist[..., ::-1], axis=-1)
-    return np.where(ok.any(-1), best, -1)
+    dist = np.where(np.isnan(dist), np.inf, dist)
+    # the nearest plane, ties to the later one: search reversed
+    nearest = dist.shape[-1] - 1 - np.argmin(dist[..., ::-1], axis=-1)
+    near = np.take_along_axis(dist, nearest[..., None], -1)[..., 0] <= max_distance
+    cos = np.abs(np.sum(n * plane_n[nearest], axis=-1))
+    return np.where(near & (cos >= np.cos(max_angle)), nearest, -1)
 
 
 def test_matches_numpy(device):
@@ -101,6 +101,21 @@ def test_coverage_matches_numpy_and_geometry(device, normal_stride):
                  wp.array(plane_n[:1], dtype=wp.vec3, device=device), wp.array(plane_d[:1], device=device),
                  max_distance=0.01, max_angle=0.3, k=wp.vec4(*K), coverage=full)
     np.testing.assert_allclose(full.areas.numpy()[0], (shape[1] * 1.5 / K[0]) * (shape[0] * 1.5 / K[1]), rtol=1e-3)
+
+
+def test_edge_intersection_takes_the_nearer_plane_or_none(device):
+    """Near the line where floor and wall meet, label a point with the nearer plane when its normal
+    agrees with it, and with none (not the farther plane) when its normal is the farther plane's."""
+    floor, wall = np.array([0.0, -1.0, 0.0]), np.array([0.0, 0.0, -1.0])
+    plane_n = np.array([floor, wall], np.float32)
+    plane_d = np.array([0.8, 2.0], np.float32)  # y = 0.8 and z = 2
+    p = np.array([[[0.0, 0.795, 1.99], [0.0, 0.795, 1.99], [0.0, 0.79, 1.999]]], np.float32)  # 5 mm / 10 mm off
+    n = np.array([[floor, wall, wall]], np.float32)
+    got = label_planes(wp.array(p, dtype=wp.vec3, device=device), wp.array(n, dtype=wp.vec3, device=device),
+                       wp.array(plane_n, dtype=wp.vec3, device=device), wp.array(plane_d, device=device),
+                       max_distance=0.02, max_angle=np.radians(30)).numpy()[0]
+    # the first two are 5 mm from the floor and 10 mm from the wall; the third 1 mm from the wall
+    np.testing.assert_array_equal(got, [0, -1, 1])
 
 
 def test_exception():
