@@ -139,8 +139,13 @@ def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.v
     lateral_axis = axes[2]
     d = plane_offsets[g]
     scale = d * d / (k[0] * k[1])
+    # the ray r = (x0 + j / fx, y, 1) of pixel (i, j), and so its products with the axes, are linear in j
     inv_fx = 1.0 / k[0]
     y = (float(i) - k[3]) / k[1]
+    ray0 = wp.vec3(-k[2] * inv_fx, y, 1.0)
+    up0 = wp.dot(up, ray0)
+    forward0 = wp.dot(forward_axis, ray0)
+    lateral0 = wp.dot(lateral_axis, ray0)
     first = row_first[g, i]
     last = row_last[g, i]
     for j in range(j0, j1):
@@ -150,11 +155,12 @@ def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.v
         forward = NAN
         lateral = NAN
         footprint = float(0.0)
-        ray = wp.vec3((float(j) - k[2]) * inv_fx, y, 1.0)
-        # where this pixel's ray meets the ground (t = -d / along), and the ground area the pixel
-        # covers there: dA = d^2 / (fx fy |n . r|^3) for the unnormalised ray r = (x, y, 1)
-        inv_along = 1.0 / wp.dot(up, ray)
-        meets_ground = inv_along < 0.0 and -d * inv_along < max_range
+        x = float(j) * inv_fx
+        # where this pixel's ray meets the ground (t = -d / (up . r)), and the ground area the pixel
+        # covers there: dA = d^2 / (fx fy |up . r|^3) for the unnormalised ray r
+        inv_along = 1.0 / (up0 + up[0] * x)
+        t = -d * inv_along
+        meets_ground = inv_along < 0.0 and t < max_range
         if meets_ground:
             footprint = -scale * inv_along * inv_along * inv_along
         p = points[i, j]
@@ -162,8 +168,8 @@ def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.v
             forward = wp.dot(forward_axis, p)
             lateral = wp.dot(lateral_axis, p)
         elif meets_ground:  # a dropout: placed where its ray meets the ground
-            forward = wp.dot(forward_axis, ray) * (-d * inv_along)
-            lateral = wp.dot(lateral_axis, ray) * (-d * inv_along)
+            forward = (forward0 + forward_axis[0] * x) * t
+            lateral = (lateral0 + lateral_axis[0] * x) * t
         forward_out[i, j] = forward
         lateral_out[i, j] = lateral
         footprint_out[i, j] = footprint
