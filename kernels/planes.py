@@ -80,14 +80,26 @@ class PlaneCoverage:
 
 
 @wp.func
-def _add_run(plane: int, row: int, first: int, last: int, area: float, counts: wp.array[wp.int32],
-             areas: wp.array[float], row_first: wp.array2d[wp.int32], row_last: wp.array2d[wp.int32]):
+def _add_run(plane: int, row: int, first: int, last: int, plane_normals: wp.array[wp.vec3],
+             plane_offsets: wp.array[float], k: wp.vec4, counts: wp.array[wp.int32], areas: wp.array[float],
+             row_first: wp.array2d[wp.int32], row_last: wp.array2d[wp.int32]):
     """Fold a run of one plane's pixels, columns first..last of a row, into the plane's statistics."""
-    if plane >= 0:
-        wp.atomic_add(counts, plane, last - first + 1)
-        wp.atomic_add(areas, plane, area)
-        wp.atomic_min(row_first, plane, row, first)
-        wp.atomic_max(row_last, plane, row, last)
+    if plane < 0:
+        return
+    wp.atomic_add(counts, plane, last - first + 1)
+    wp.atomic_min(row_first, plane, row, first)
+    wp.atomic_max(row_last, plane, row, last)
+    # a pixel covers d^2 / (fx fy |n . r|^3) of its plane, r = ((u - cx) / fx, (v - cy) / fy, 1); along
+    # the row c = |n . r| is linear in u, so the run's area is the integral over its columns' extent,
+    # with 1 / c0^2 - 1 / c1^2 = (c1 - c0)(c1 + c0) / (c0 c1)^2 to stay exact for nearly constant c
+    n = plane_normals[plane]
+    d = plane_offsets[plane]
+    y = (float(row) - k[3]) / k[1]
+    c0 = wp.abs(wp.dot(n, wp.vec3((float(first) - 0.5 - k[2]) / k[0], y, 1.0)))
+    c1 = wp.abs(wp.dot(n, wp.vec3((float(last) + 0.5 - k[2]) / k[0], y, 1.0)))
+    if c0 > 1.0e-6 and c1 > 1.0e-6:
+        length = float(last - first + 1)
+        wp.atomic_add(areas, plane, d * d / k[1] * length * (c0 + c1) / (2.0 * k[0] * c0 * c0 * c1 * c1))
 
 
 @wp.kernel
@@ -107,13 +119,9 @@ def _label_planes_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec
     # pixel would cost more than the test)
     nj = j0 / normal_stride
     phase = j0 - nj * normal_stride
-    y = (float(i) - k[3]) / k[1]
-    inv_fx = 1.0 / k[0]
-    scale = 1.0 / (k[0] * k[1])
-    # coverage: runs of one plane along the row are summed in registers, one set of atomics per run
+    # coverage: runs of one plane along the row, one set of atomics per run
     run = int(-1)
     run_first = j0
-    run_area = float(0.0)
     for j in range(j0, j1):
         label = best_plane(points[i, j], normals[ni, nj], plane_normals, plane_offsets, count, max_distance,
                            distance_per_sq_range, min_cos)
@@ -125,19 +133,13 @@ def _label_planes_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec
         if cover == 0:
             continue
         if label != run:
-            _add_run(run, i, run_first, j - 1, run_area, counts, areas, row_first, row_last)
+            _add_run(run, i, run_first, j - 1, plane_normals, plane_offsets, k, counts, areas, row_first, row_last)
             run = label
             run_first = j
-            run_area = 0.0
         if label >= 0:
             wp.atomic_max(column_last, label, j, i)
-            c = wp.abs(wp.dot(plane_normals[label], wp.vec3((float(j) - k[2]) * inv_fx, y, 1.0)))
-            if c > 1.0e-6:
-                # the pixel's footprint on its plane: d^2 / (fx fy |n . r|^3) for the ray r = (x, y, 1)
-                d = plane_offsets[label]
-                run_area += d * d * scale / (c * c * c)
     if cover != 0:
-        _add_run(run, i, run_first, j1 - 1, run_area, counts, areas, row_first, row_last)
+        _add_run(run, i, run_first, j1 - 1, plane_normals, plane_offsets, k, counts, areas, row_first, row_last)
 
 
 def label_planes(
