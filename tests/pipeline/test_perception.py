@@ -38,13 +38,30 @@ def test_geometry_stays_on_device(device):
 
 
 def _scene_frames():
-    """Frames of one size from three camera poses, one of them without accelerometer."""
+    """Frames of one size from camera poses 35 deg apart (an up vector kept from the first would
+    reject the last one's floor), and one without accelerometer."""
     frames = []
-    for k, (pitch, roll) in enumerate([(55.0, 0.0), (45.0, 4.0), (65.0, -3.0)]):
+    for k, (pitch, roll) in enumerate([(40.0, 0.0), (42.0, 4.0), (75.0, -3.0)]):
         config = DemoSceneConfig(width=160, height=120, fx=96.0, fy=96.0, pitch_deg=pitch, roll_deg=roll, seed=k)
         frames.append(FrameSourceDemo(config, device="cpu").render(0))
     frames.insert(2, dataclasses.replace(frames[1], accel=None))
     return frames
+
+
+def _assert_close(got, want, path="result"):
+    """Equal structure and values; floats to 0.01 (CUDA's float atomics add in any order)."""
+    if isinstance(want, dict):
+        assert isinstance(got, dict) and set(got) == set(want), path
+        for key in want:
+            _assert_close(got[key], want[key], f"{path}.{key}")
+    elif isinstance(want, list):
+        assert isinstance(got, list) and len(got) == len(want), path
+        for n, (a, b) in enumerate(zip(got, want)):
+            _assert_close(a, b, f"{path}[{n}]")
+    elif isinstance(want, float):
+        assert got == pytest.approx(want, abs=0.01), path
+    else:
+        assert got == want, path
 
 
 def test_graph_replay_matches_direct_launches(device):
@@ -55,8 +72,8 @@ def test_graph_replay_matches_direct_launches(device):
     frames = _scene_frames()
     for frame in frames + frames:
         got, want = replayed.process(frame).to_json(), direct.process(frame).to_json()
-        assert got["ground"] == want["ground"]
-        assert got["obstacles"] == want["obstacles"] and got["path"] == want["path"]
+        _assert_close({k: got[k] for k in ("ground", "obstacles", "path")},
+                      {k: want[k] for k in ("ground", "obstacles", "path")})
     assert replayed.ground_stage._graph._graph is not None  # it did replay
 
 
