@@ -49,7 +49,8 @@ def _scene_frames():
 
 
 def _assert_close(got, want, path="result"):
-    """Equal structure and values; floats to 0.01 (CUDA's float atomics add in any order)."""
+    """Equal structure and values; floats to 0.01, angles to 0.1 deg (CUDA's float atomics add in any
+    order, and an angle near 0 is the arc cosine of a value near 1)."""
     if isinstance(want, dict):
         assert isinstance(got, dict) and set(got) == set(want), path
         for key in want:
@@ -59,7 +60,7 @@ def _assert_close(got, want, path="result"):
         for n, (a, b) in enumerate(zip(got, want)):
             _assert_close(a, b, f"{path}[{n}]")
     elif isinstance(want, float):
-        assert got == pytest.approx(want, abs=0.01), path
+        assert got == pytest.approx(want, abs=0.1 if path.endswith("_deg") else 0.01), path
     else:
         assert got == want, path
 
