@@ -306,7 +306,8 @@ def _add_region_run(r: int, i: int, first: int, last: int, forward_min: float, l
 
 @wp.kernel
 def _region_labels_props_kernel(cells: wp.array2d[wp.int32], forward: wp.array2d[float], lateral: wp.array2d[float],
-                                footprint: wp.array2d[float], grid_labels: wp.array[wp.int32], span: int, labels_out: wp.array2d[wp.int32], pixel_count: wp.array[wp.int32],
+                                footprint: wp.array2d[float], grid_labels: wp.array[wp.int32], span: int,
+                                labels_out: wp.array2d[wp.int32], pixel_count: wp.array[wp.int32],
                                 bbox: wp.array2d[wp.int32], centroid_sum: wp.array[wp.vec2], area: wp.array[float],
                                 min_forward: wp.array[float], lateral_range: wp.array2d[float],
                                 border: wp.array[wp.int32]):
@@ -384,10 +385,10 @@ def candidate_regions(
     Returns:
         ``buffers`` filled on the device: ``raw_cells`` (flat top-view cell of each candidate pixel
         before despeckling, ``OFF_GRID`` outside the grid, ``NOT_CANDIDATE`` for other pixels),
-        ``cells`` (the same after despeckling, ``OFF_GRID`` for every other pixel), ``labels``/``count`` (regions of the top-view grid in raster order, -1 for
-        pixels in sparse cells), ``forward``/``lateral`` (gait-frame position of each non-ground
-        pixel's point, or of its ray's ground point, [m]; NaN where neither exists; not written on
-        ground pixels), ``footprint`` (ground area per non-ground pixel [m^2]), and for the
+        ``cells`` (the same after despeckling, ``OFF_GRID`` for every other pixel),
+        ``labels``/``count`` (regions of the top-view grid in raster order, -1 for pixels in sparse
+        cells), ``forward``/``lateral`` (gait-frame position of each non-ground pixel's point, or of
+        its ray's ground point, [m]; NaN where neither exists; not written on ground pixels), ``footprint`` (ground area per non-ground pixel [m^2]), and for the
         first ``max_regions`` regions ``pixel_count``, ``bbox`` (u0, v0, u1, v1) [px],
         ``centroid_sum`` [px], ``area`` [m^2], ``min_forward`` [m], ``lateral_range`` (min, max
         lateral position [m]) and ``border`` bits.
@@ -399,8 +400,10 @@ def candidate_regions(
     check_array("ground", ground, shape=(1,), dtype=wp.int32, device=device)
     check_array("plane_normals", plane_normals, shape=("P",), dtype=wp.vec3, device=device, bindings=dims)
     check_array("plane_offsets", plane_offsets, shape=("P",), dtype=wp.float32, device=device, bindings=dims)
-    if coverage.shape != plane_labels.shape or coverage.counts.shape != plane_normals.shape or coverage.device != device:
-        raise KernelError(f"coverage: expected shape {plane_labels.shape} and {plane_normals.shape[0]} planes on {device}")
+    if (coverage.shape != plane_labels.shape or coverage.counts.shape != plane_normals.shape
+            or coverage.device != device):
+        raise KernelError(f"coverage: expected shape {plane_labels.shape} and {plane_normals.shape[0]} planes "
+                          f"on {device}")
     b = buffers
     h, w = plane_labels.shape
     span = row_span(device, w)
@@ -415,7 +418,8 @@ def candidate_regions(
     wp.launch(_despeckle_count_kernel, dim=dim, inputs=[b.raw_cells, int(min_neighbours), span],
               outputs=[b.cells, b.grid.flatten()], device=device)
     grid_span = row_span(device, b.grid.shape[1])
-    wp.launch(_grid_occupied_kernel, dim=span_dim(*b.grid.shape, grid_span), inputs=[b.grid, int(min_cell_pixels), grid_span],
+    wp.launch(_grid_occupied_kernel, dim=span_dim(*b.grid.shape, grid_span),
+              inputs=[b.grid, int(min_cell_pixels), grid_span],
               outputs=[b.grid_occupied], device=device)
     label_regions(b.grid_occupied, connectivity=8, out=b.grid_labels, count_out=b.count, scratch=b.scratch)
     wp.launch(_init_region_props_kernel, dim=b.max_regions, inputs=[],

@@ -210,7 +210,8 @@ def label_planes(
         if k is None:
             raise KernelError("k: the intrinsics are needed for the coverage's areas")
         if coverage.shape != points.shape or coverage.counts.shape != plane_normals.shape or coverage.device != device:
-            raise KernelError(f"coverage: expected shape {points.shape} and {plane_normals.shape[0]} planes on {device}")
+            raise KernelError(f"coverage: expected shape {points.shape} and {plane_normals.shape[0]} planes "
+                              f"on {device}")
         cover = 1
         stats = coverage
         stats.reset()

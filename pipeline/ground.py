@@ -236,8 +236,8 @@ class GroundStage:
         cb = self.candidates
         (count, normals, offsets, support, areas, ground, region_count, pixel_count, bbox, centroid, area,
          min_forward, lateral, border) = mirror.fetch(
-            [b.count, b.normals, b.offsets, b.coverage.counts, b.coverage.areas, cb.ground, cb.count, cb.pixel_count, cb.bbox,
-             cb.centroid_sum, cb.area, cb.min_forward, cb.lateral_range, cb.border])
+            [b.count, b.normals, b.offsets, b.coverage.counts, b.coverage.areas, cb.ground, cb.count, cb.pixel_count,
+             cb.bbox, cb.centroid_sum, cb.area, cb.min_forward, cb.lateral_range, cb.border])
         count = int(count[0])
         planes = [Plane(normal=normals[i].astype(np.float64), offset=float(offsets[i]), pixel_count=int(support[i]),
                         area=float(areas[i]), index=i) for i in range(count)]
