@@ -65,6 +65,12 @@ def _octahedral_normal(x: float, y: float) -> wp.vec3:
     return wp.vec3(m[0], m[1], -m[2])
 
 
+@wp.func
+def _fits_sample(p: wp.vec3, n: wp.vec3, fit_range: float) -> bool:
+    """Whether a sample finds and fits planes: it has a normal (so also a point) nearer than fit_range."""
+    return not wp.isnan(n[0]) and p[2] <= fit_range
+
+
 @wp.kernel
 def _normal_histogram_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3], fit_range: float,
                              stride: int, span: int, bins: int, hist_out: wp.array2d[wp.int32]):
@@ -74,7 +80,7 @@ def _normal_histogram_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp
     for sj in range(sj0, wp.min(sj0 + span, normals.shape[1])):
         j = sj * stride
         n = normals[si, sj]
-        if wp.isnan(n[0]) or points[i, j][2] > fit_range:
+        if not _fits_sample(points[i, j], n, fit_range):
             continue
         xy = _octahedral_xy(n)
         bu = wp.clamp(int((xy[0] * 0.5 + 0.5) * float(bins)), 0, bins - 1)
@@ -130,7 +136,7 @@ def _peak_normal_sums_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp
     for sj in range(sj0, wp.min(sj0 + span, normals.shape[1])):
         j = sj * stride
         n = normals[si, sj]
-        if wp.isnan(n[0]) or points[i, j][2] > fit_range:
+        if not _fits_sample(points[i, j], n, fit_range):
             continue
         best = int(-1)
         best_cos = min_cos
@@ -164,7 +170,7 @@ def _offset_histogram_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp
         j = sj * stride
         n = normals[si, sj]
         p = points[i, j]
-        if wp.isnan(n[0]) or wp.isnan(p[0]) or p[2] > fit_range:
+        if not _fits_sample(p, n, fit_range):
             continue
         for k in range(count):
             m = peak_normals[k]
@@ -262,10 +268,11 @@ def _plane_moments_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.ve
     for sj in range(sj0, wp.min(sj0 + span, normals.shape[1])):
         j = sj * stride
         p = points[i, j]
-        if wp.isnan(p[2]) or p[2] > fit_range:
+        n = normals[si, sj]
+        if not _fits_sample(p, n, fit_range):
             continue
         # each sample finds its plane here, so refits need no full-resolution labelling
-        k = best_plane(p, normals[si, sj], plane_normals, plane_offsets, plane_count[0], max_distance,
+        k = best_plane(p, n, plane_normals, plane_offsets, plane_count[0], max_distance,
                        distance_per_sq_range, min_cos)
         if k < 0:
             continue
