@@ -15,6 +15,7 @@ import math
 import warp as wp
 
 from ._checks import check_array, output_array
+from ._floats import is_nan
 from ._launch import row_span, span_dim
 from .errors import KernelError
 from .gravity import gait_rotation
@@ -164,7 +165,7 @@ def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.v
         if meets_ground:
             footprint = -scale * inv_along * inv_along * inv_along
         p = points[i, j]
-        if not wp.isnan(p[2]):
+        if not is_nan(p[2]):
             forward = wp.dot(forward_axis, p)
             lateral = wp.dot(lateral_axis, p)
         elif meets_ground:  # a dropout: placed where its ray meets the ground

@@ -18,6 +18,7 @@ from enum import IntEnum
 import warp as wp
 
 from ._checks import check_array, output_array
+from ._floats import is_nan
 from .errors import KernelError
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
@@ -115,7 +116,7 @@ def _gradient_angles_kernel(gx: wp.array2d[float], gy: wp.array2d[float], min_ma
     i, j = wp.tid()
     x = gx[i, j]
     y = gy[i, j]
-    if wp.isnan(x) or wp.isnan(y) or x * x + y * y < min_magnitude * min_magnitude:
+    if is_nan(x) or is_nan(y) or x * x + y * y < min_magnitude * min_magnitude:
         orientation_out[i, j] = NAN
         normal_angle_out[i, j] = NAN
         return

@@ -21,6 +21,7 @@ difference between optical-axis depth and range, which is the error the exact me
 import warp as wp
 
 from ._checks import check_array, output_array
+from ._floats import is_nan
 from .errors import KernelError
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
@@ -42,7 +43,7 @@ def _gait_from_points_kernel(points: wp.array2d[wp.vec3], up: wp.vec3, camera_he
                              gait_out: wp.array2d[wp.vec3]):
     i, j = wp.tid()
     p = points[i, j]
-    if wp.isnan(p[2]):
+    if is_nan(p[2]):
         gait_out[i, j] = wp.vec3(NAN, NAN, NAN)
         return
     gait_out[i, j] = gait_rotation(up) * p + wp.vec3(0.0, 0.0, camera_height)
@@ -77,7 +78,7 @@ def _band_compensation_kernel(depth: wp.array2d[float], band_count: int, pitch: 
                               height_out: wp.array2d[float]):
     i, j = wp.tid()
     d = depth[i, j]
-    if wp.isnan(d):
+    if is_nan(d):
         distance_out[i, j] = NAN
         height_out[i, j] = NAN
         return
@@ -129,7 +130,7 @@ def _gait_from_plane_kernel(points: wp.array2d[wp.vec3], plane_normals: wp.array
     i, j = wp.tid()
     p = points[i, j]
     g = ground[0]
-    if g < 0 or wp.isnan(p[2]):
+    if g < 0 or is_nan(p[2]):
         gait_out[i, j] = wp.vec3(NAN, NAN, NAN)
         return
     gait_out[i, j] = gait_rotation(plane_normals[g]) * p + wp.vec3(0.0, 0.0, plane_offsets[g])
@@ -163,7 +164,7 @@ def _elevated_labels_kernel(labels: wp.array2d[wp.int32], gait: wp.array2d[wp.ve
                             labels_out: wp.array2d[wp.int32]):
     i, j = wp.tid()
     z = gait[i, j][2]
-    labels_out[i, j] = labels[i, j] if (not wp.isnan(z) and wp.abs(z) >= min_height) else -1
+    labels_out[i, j] = labels[i, j] if (not is_nan(z) and wp.abs(z) >= min_height) else -1
 
 
 def elevated_labels(labels: wp.array, gait: wp.array, *, min_height: float, out: wp.array | None = None) -> wp.array:

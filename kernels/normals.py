@@ -3,6 +3,7 @@
 import warp as wp
 
 from ._checks import check_array, output_array
+from ._floats import is_nan
 from ._launch import row_span, span_dim
 from .errors import KernelError
 
@@ -13,7 +14,7 @@ NAN = wp.constant(float("nan"))
 
 @wp.func
 def _is_valid(p: wp.vec3) -> bool:
-    return not wp.isnan(p[2])
+    return not is_nan(p[2])
 
 
 @wp.func
@@ -107,7 +108,7 @@ def _smooth_normals_kernel(
     i, j = wp.tid()
     n0 = normals[i, j]
     normals_out[i, j] = wp.vec3(NAN, NAN, NAN)
-    if wp.isnan(n0[0]):
+    if is_nan(n0[0]):
         return
     p0 = points[i, j]
     acc = wp.vec3(0.0, 0.0, 0.0)
@@ -117,7 +118,7 @@ def _smooth_normals_kernel(
             jj = j + dj
             if ii >= 0 and ii < points.shape[0] and jj >= 0 and jj < points.shape[1]:
                 n = normals[ii, jj]
-                if not wp.isnan(n[0]):
+                if not is_nan(n[0]):
                     d = points[ii, jj] - p0
                     angle = wp.acos(wp.clamp(wp.dot(n, n0), -1.0, 1.0))
                     weight = wp.exp(-wp.dot(d, d) * inv_two_sigma_position_sq - angle * angle * inv_two_sigma_angle_sq)

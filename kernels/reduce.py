@@ -3,6 +3,7 @@
 import warp as wp
 
 from ._checks import check_array, output_array
+from ._floats import is_nan
 from .errors import KernelError
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
@@ -16,7 +17,7 @@ def _bin_indices_kernel(values: wp.array2d[float], lo: float, hi: float, bin_cou
     i, j = wp.tid()
     v = values[i, j]
     b = int(-1)
-    if not wp.isnan(v) and v >= lo and v <= hi:
+    if not is_nan(v) and v >= lo and v <= hi:
         # hi itself belongs to the last bin, so a closed range like [-pi/2, pi/2] loses nothing
         b = wp.min(int((v - lo) / (hi - lo) * float(bin_count)), bin_count - 1)
     bins_out[i, j] = b
@@ -51,7 +52,7 @@ def _color_bin_indices_kernel(color: wp.array3d[float], bins_per_channel: int, b
     index = int(0)
     for c in range(3):
         v = color[i, j, c]
-        if wp.isnan(v):
+        if is_nan(v):
             bins_out[i, j] = -1
             return
         b = wp.clamp(int(v * float(bins_per_channel)), 0, bins_per_channel - 1)
@@ -130,7 +131,7 @@ def _accumulate_stats_kernel(labels: wp.array2d[wp.int32], values: wp.array2d[fl
     i, j = wp.tid()
     label = labels[i, j]
     v = values[i, j]
-    if label < 0 or label >= count_out.shape[0] or wp.isnan(v):
+    if label < 0 or label >= count_out.shape[0] or is_nan(v):
         return
     wp.atomic_add(count_out, label, 1)
     wp.atomic_min(min_out, label, v)
@@ -187,7 +188,7 @@ def _label_range_histograms_kernel(labels: wp.array2d[wp.int32], values: wp.arra
     i, j = wp.tid()
     label = labels[i, j]
     v = values[i, j]
-    if label < 0 or label >= histograms_out.shape[0] or wp.isnan(v):
+    if label < 0 or label >= histograms_out.shape[0] or is_nan(v):
         return
     span = hi[label] - lo[label]
     bins = histograms_out.shape[1]

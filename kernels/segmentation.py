@@ -21,6 +21,7 @@ import math
 import warp as wp
 
 from ._checks import check_array, output_array
+from ._floats import is_nan
 from ._launch import row_span, span_dim
 from .errors import KernelError
 from .normals import sampled_shape
@@ -68,7 +69,7 @@ def _octahedral_normal(x: float, y: float) -> wp.vec3:
 @wp.func
 def _fits_sample(p: wp.vec3, n: wp.vec3, fit_range: float) -> bool:
     """Whether a sample finds and fits planes: it has a normal (so also a point) nearer than fit_range."""
-    return not wp.isnan(n[0]) and p[2] <= fit_range
+    return not is_nan(n[0]) and p[2] <= fit_range
 
 
 @wp.kernel

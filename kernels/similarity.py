@@ -10,6 +10,7 @@ hole, so a lighting gradient across the floor changes both histograms alike.
 import warp as wp
 
 from ._checks import check_array
+from ._floats import is_nan
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
 
@@ -63,7 +64,7 @@ def _similarity_histograms_kernel(
         _add_bins(region_color_out, region_orientation_out, region_normal_out, r, cb, ob, nb)
         g = ground[0]
         p = points[i, j]
-        if g >= 0 and not wp.isnan(p[2]):
+        if g >= 0 and not is_nan(p[2]):
             # bin 0: valid depth near the ground plane; bin 1: standing off it (above or below)
             height = wp.dot(plane_normals[g], p) + plane_offsets[g]
             wp.atomic_add(region_elevation_out, r, wp.where(wp.abs(height) > min_elevation, 1, 0), 1)
