@@ -19,7 +19,7 @@ from ._floats import is_nan
 from ._launch import row_span, span_dim
 from .errors import KernelError
 from .gravity import gait_rotation
-from .planes import PlaneCoverage
+from .planes import PlaneCoverage, run_area
 from .regions import border_bits, label_regions
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
@@ -126,7 +126,7 @@ def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.v
                            column_last: wp.array2d[wp.int32], self_zone: float, max_range: float,
                            inv_cell_size: float, grid_rows: int, grid_cols: int, span: int,
                            raw_cells_out: wp.array2d[wp.int32], forward_out: wp.array2d[float],
-                           lateral_out: wp.array2d[float], footprint_out: wp.array2d[float]):
+                           lateral_out: wp.array2d[float]):
     i, s = wp.tid()
     g = ground[0]
     j0 = s * span
@@ -139,7 +139,6 @@ def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.v
     forward_axis = axes[1]
     lateral_axis = axes[2]
     d = plane_offsets[g]
-    scale = d * d / (k[0] * k[1])
     # the ray r = (x0 + j / fx, y, 1) of pixel (i, j), and so its products with the axes, are linear in j
     inv_fx = 1.0 / k[0]
     y = (float(i) - k[3]) / k[1]
@@ -150,33 +149,27 @@ def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.v
     first = row_first[g, i]
     last = row_last[g, i]
     for j in range(j0, j1):
-        if labels[i, j] == g:  # ground pixels need no position: only candidates are placed
+        # with ground around it (only candidates are placed: ground and open pixels need no position)
+        if labels[i, j] == g or not ((first < j and j < last) or i < column_last[g, j]):
             raw_cells_out[i, j] = NOT_CANDIDATE
             continue
         forward = NAN
         lateral = NAN
-        footprint = float(0.0)
-        x = float(j) * inv_fx
-        # where this pixel's ray meets the ground (t = -d / (up . r)), and the ground area the pixel
-        # covers there: dA = d^2 / (fx fy |up . r|^3) for the unnormalised ray r
-        inv_along = 1.0 / (up0 + up[0] * x)
-        t = -d * inv_along
-        meets_ground = inv_along < 0.0 and t < max_range
-        if meets_ground:
-            footprint = -scale * inv_along * inv_along * inv_along
         p = points[i, j]
         if not is_nan(p[2]):
             forward = wp.dot(forward_axis, p)
             lateral = wp.dot(lateral_axis, p)
-        elif meets_ground:  # a dropout: placed where its ray meets the ground
-            forward = (forward0 + forward_axis[0] * x) * t
-            lateral = (lateral0 + lateral_axis[0] * x) * t
+        else:  # a dropout: placed where its ray meets the ground, t = -d / (up . r), if within range
+            x = float(j) * inv_fx
+            t = -d / (up0 + up[0] * x)
+            if t > 0.0 and t < max_range:
+                forward = (forward0 + forward_axis[0] * x) * t
+                lateral = (lateral0 + lateral_axis[0] * x) * t
         forward_out[i, j] = forward
         lateral_out[i, j] = lateral
-        footprint_out[i, j] = footprint
-        # placed on the ground (NaN fails), beyond the user's own feet, and with ground around it
+        # placed on the ground (NaN fails) beyond the user's own feet
         cell = NOT_CANDIDATE
-        if forward >= self_zone and ((first < j and j < last) or i < column_last[g, j]):
+        if forward >= self_zone:
             cell = _cell(forward, lateral, inv_cell_size, grid_rows, grid_cols)
         raw_cells_out[i, j] = cell
 
@@ -247,7 +240,6 @@ class CandidateBuffers:
         self.cells = wp.zeros(shape, dtype=wp.int32, device=device)
         self.forward = wp.zeros(shape, dtype=wp.float32, device=device)
         self.lateral = wp.zeros(shape, dtype=wp.float32, device=device)
-        self.footprint = wp.zeros(shape, dtype=wp.float32, device=device)
         self.grid = wp.zeros(grid_shape, dtype=wp.int32, device=device)
         self.grid_occupied = wp.zeros(grid_shape, dtype=wp.uint8, device=device)
         self.grid_labels = wp.zeros(grid_shape, dtype=wp.int32, device=device)
@@ -305,10 +297,31 @@ def _add_region_run(r: int, i: int, first: int, last: int, forward_min: float, l
         wp.atomic_or(border, r, bits)
 
 
+@wp.func
+def _ground_run_area(up0: float, up_step: float, first: int, last: int, d: float, max_range: float,
+                     k: wp.vec4) -> float:
+    """Ground area [m^2] that columns first..last of a row cover where their rays meet the ground
+    plane at distance d within max_range; up . r = up0 + up_step * u along the row."""
+    # a ray meets the ground at t = -d / (up . r), within range where up . r < -d / max_range
+    along_max = -d / max_range
+    lo = float(first) - 0.5
+    hi = float(last) + 0.5
+    if up_step > 0.0:
+        hi = wp.min(hi, (along_max - up0) / up_step)
+    elif up_step < 0.0:
+        lo = wp.max(lo, (along_max - up0) / up_step)
+    elif up0 >= along_max:
+        return 0.0
+    if hi <= lo:
+        return 0.0
+    return run_area(-(up0 + up_step * lo), -(up0 + up_step * hi), hi - lo, d, k)
+
+
 @wp.kernel
 def _region_labels_props_kernel(cells: wp.array2d[wp.int32], forward: wp.array2d[float], lateral: wp.array2d[float],
-                                footprint: wp.array2d[float], grid_labels: wp.array[wp.int32], span: int,
-                                labels_out: wp.array2d[wp.int32], pixel_count: wp.array[wp.int32],
+                                ground: wp.array[wp.int32], plane_offsets: wp.array[float],
+                                axes: wp.array[wp.vec3], k: wp.vec4, max_range: float,
+                                grid_labels: wp.array[wp.int32], span: int, labels_out: wp.array2d[wp.int32], pixel_count: wp.array[wp.int32],
                                 bbox: wp.array2d[wp.int32], centroid_sum: wp.array[wp.vec2], area: wp.array[float],
                                 min_forward: wp.array[float], lateral_range: wp.array2d[float],
                                 border: wp.array[wp.int32]):
@@ -317,13 +330,22 @@ def _region_labels_props_kernel(cells: wp.array2d[wp.int32], forward: wp.array2d
     w = cells.shape[1]
     j0 = s * span
     j1 = wp.min(j0 + span, w)
-    # runs of one region along the row are reduced in registers: one set of atomics per run
+    g = ground[0]
+    d = float(1.0)
+    up0 = float(0.0)
+    up_step = float(0.0)
+    if g >= 0:  # else every cell is OFF_GRID
+        d = plane_offsets[g]
+        up = axes[0]
+        up0 = wp.dot(up, wp.vec3(-k[2] / k[0], (float(i) - k[3]) / k[1], 1.0))
+        up_step = up[0] / k[0]
+    # runs of one region along the row are reduced in registers: one set of atomics per run, and
+    # the run's ground area in closed form
     run = int(-1)
     run_first = j0
     forward_min = float(INF)
     lateral_min = float(INF)
     lateral_max = float(-INF)
-    area_sum = float(0.0)
     for j in range(j0, j1):
         r = int(-1)
         c = cells[i, j]
@@ -331,21 +353,23 @@ def _region_labels_props_kernel(cells: wp.array2d[wp.int32], forward: wp.array2d
             r = grid_labels[c]
         labels_out[i, j] = r
         if r != run:
-            _add_region_run(run, i, run_first, j - 1, forward_min, lateral_min, lateral_max, area_sum, w, h,
-                            pixel_count, bbox, centroid_sum, area, min_forward, lateral_range, border)
+            if run >= 0:
+                _add_region_run(run, i, run_first, j - 1, forward_min, lateral_min, lateral_max,
+                                _ground_run_area(up0, up_step, run_first, j - 1, d, max_range, k), w, h,
+                                pixel_count, bbox, centroid_sum, area, min_forward, lateral_range, border)
             run = r
             run_first = j
             forward_min = INF
             lateral_min = INF
             lateral_max = -INF
-            area_sum = 0.0
         if r >= 0:
             forward_min = wp.min(forward_min, forward[i, j])
             lateral_min = wp.min(lateral_min, lateral[i, j])
             lateral_max = wp.max(lateral_max, lateral[i, j])
-            area_sum += footprint[i, j]
-    _add_region_run(run, i, run_first, j1 - 1, forward_min, lateral_min, lateral_max, area_sum, w, h,
-                    pixel_count, bbox, centroid_sum, area, min_forward, lateral_range, border)
+    if run >= 0:
+        _add_region_run(run, i, run_first, j1 - 1, forward_min, lateral_min, lateral_max,
+                        _ground_run_area(up0, up_step, run_first, j1 - 1, d, max_range, k), w, h,
+                        pixel_count, bbox, centroid_sum, area, min_forward, lateral_range, border)
 
 
 def candidate_regions(
@@ -388,11 +412,12 @@ def candidate_regions(
         before despeckling, ``OFF_GRID`` outside the grid, ``NOT_CANDIDATE`` for other pixels),
         ``cells`` (the same after despeckling, ``OFF_GRID`` for every other pixel),
         ``labels``/``count`` (regions of the top-view grid in raster order, -1 for pixels in sparse
-        cells), ``forward``/``lateral`` (gait-frame position of each non-ground pixel's point, or of
-        its ray's ground point, [m]; NaN where neither exists; not written on ground pixels), ``footprint`` (ground area per non-ground pixel [m^2]), and for the
-        first ``max_regions`` regions ``pixel_count``, ``bbox`` (u0, v0, u1, v1) [px],
-        ``centroid_sum`` [px], ``area`` [m^2], ``min_forward`` [m], ``lateral_range`` (min, max
-        lateral position [m]) and ``border`` bits.
+        cells), ``forward``/``lateral`` (gait-frame position of each candidate pixel's point, or of
+        its ray's ground point, [m]; NaN where neither exists; written on candidate pixels only),
+        and for the first ``max_regions`` regions ``pixel_count``, ``bbox`` (u0, v0, u1, v1) [px],
+        ``centroid_sum`` [px], ``area`` (the ground their rays cover, where they meet it within
+        ``max_range`` [m^2]), ``min_forward`` [m], ``lateral_range`` (min, max lateral position
+        [m]) and ``border`` bits.
     """
     dims: dict[str, int] = {}
     check_array("plane_labels", plane_labels, shape=("H", "W"), dtype=wp.int32, bindings=dims)
@@ -415,7 +440,7 @@ def candidate_regions(
               inputs=[plane_labels, points, ground, plane_offsets, b.axes, k, coverage.row_first, coverage.row_last,
                       coverage.column_last,
                       float(self_zone), float(max_range), 1.0 / float(cell_size), *b.grid.shape, span],
-              outputs=[b.raw_cells, b.forward, b.lateral, b.footprint], device=device)
+              outputs=[b.raw_cells, b.forward, b.lateral], device=device)
     wp.launch(_despeckle_count_kernel, dim=dim, inputs=[b.raw_cells, int(min_neighbours), span],
               outputs=[b.cells, b.grid.flatten()], device=device)
     grid_span = row_span(device, b.grid.shape[1])
@@ -427,7 +452,8 @@ def candidate_regions(
               outputs=[b.pixel_count, b.bbox, b.centroid_sum, b.area, b.min_forward, b.lateral_range, b.border],
               device=device)
     wp.launch(_region_labels_props_kernel, dim=dim,
-              inputs=[b.cells, b.forward, b.lateral, b.footprint, b.grid_labels.flatten(), span],
+              inputs=[b.cells, b.forward, b.lateral, ground, plane_offsets, b.axes, k, float(max_range),
+                      b.grid_labels.flatten(), span],
               outputs=[b.labels, b.pixel_count, b.bbox, b.centroid_sum, b.area, b.min_forward, b.lateral_range,
                        b.border], device=device)
     return b

@@ -80,6 +80,21 @@ class PlaneCoverage:
 
 
 @wp.func
+def run_area(c0: float, c1: float, length: float, d: float, k: wp.vec4) -> float:
+    """Area [m^2] a run of ``length`` pixels of a row covers on a plane at distance d, where c = |n . r|
+    of the plane normal n and the unnormalised rays r = ((u - cx) / fx, (v - cy) / fy, 1) is c0 and c1
+    at the run's two outer pixel edges (0 when either is ~0: the plane seen edge-on).
+
+    A pixel covers d^2 / (fx fy c^3); c is linear in u along the row, so the run's area is that
+    integral in closed form, with 1 / c0^2 - 1 / c1^2 = (c1 - c0)(c1 + c0) / (c0 c1)^2 to stay exact
+    for nearly constant c.
+    """
+    if c0 <= 1.0e-6 or c1 <= 1.0e-6:
+        return 0.0
+    return d * d / k[1] * length * (c0 + c1) / (2.0 * k[0] * c0 * c0 * c1 * c1)
+
+
+@wp.func
 def _add_run(plane: int, row: int, first: int, last: int, plane_normals: wp.array[wp.vec3],
              plane_offsets: wp.array[float], k: wp.vec4, counts: wp.array[wp.int32], areas: wp.array[float],
              row_first: wp.array2d[wp.int32], row_last: wp.array2d[wp.int32]):
@@ -89,17 +104,11 @@ def _add_run(plane: int, row: int, first: int, last: int, plane_normals: wp.arra
     wp.atomic_add(counts, plane, last - first + 1)
     wp.atomic_min(row_first, plane, row, first)
     wp.atomic_max(row_last, plane, row, last)
-    # a pixel covers d^2 / (fx fy |n . r|^3) of its plane, r = ((u - cx) / fx, (v - cy) / fy, 1); along
-    # the row c = |n . r| is linear in u, so the run's area is the integral over its columns' extent,
-    # with 1 / c0^2 - 1 / c1^2 = (c1 - c0)(c1 + c0) / (c0 c1)^2 to stay exact for nearly constant c
     n = plane_normals[plane]
-    d = plane_offsets[plane]
     y = (float(row) - k[3]) / k[1]
     c0 = wp.abs(wp.dot(n, wp.vec3((float(first) - 0.5 - k[2]) / k[0], y, 1.0)))
     c1 = wp.abs(wp.dot(n, wp.vec3((float(last) + 0.5 - k[2]) / k[0], y, 1.0)))
-    if c0 > 1.0e-6 and c1 > 1.0e-6:
-        length = float(last - first + 1)
-        wp.atomic_add(areas, plane, d * d / k[1] * length * (c0 + c1) / (2.0 * k[0] * c0 * c0 * c1 * c1))
+    wp.atomic_add(areas, plane, run_area(c0, c1, float(last - first + 1), plane_offsets[plane], k))
 
 
 @wp.kernel

@@ -178,6 +178,15 @@ def test_candidate_regions_drop_isolated_pixels(device):
     assert sum(n > 100 for n in sizes) == 1 and min(sizes) > 0  # the box, and no empty speckle regions
 
 
+def _ref_footprint(axes, d, max_range):
+    """Ground area [m^2] each pixel's ray covers where it meets the ground plane within max_range."""
+    v, u = np.indices(SHAPE)
+    rays = np.stack([(u - K[2]) / K[0], (v - K[3]) / K[1], np.ones(SHAPE)], axis=-1)
+    along = rays @ axes[0].astype(np.float64)
+    meets = (along < 0) & (-d / np.where(along < 0, along, -1.0) < max_range)
+    return np.where(meets, d * d / (K[0] * K[1] * np.abs(along) ** 3), 0.0)
+
+
 def test_candidate_regions_box_and_dropout(device):
     """Make one region per box and one for the dropout, with NumPy-equal pixel counts and boxes."""
     boxes = [((0.6, -0.15, 0.0), (0.8, 0.15, 0.1)), ((1.0, 0.1, 0.0), (1.15, 0.3, 0.2))]
@@ -195,7 +204,8 @@ def test_candidate_regions_box_and_dropout(device):
         assert b.pixel_count.numpy()[r] == sel.sum()
         np.testing.assert_array_equal(b.bbox.numpy()[r], [u.min(), v.min(), u.max(), v.max()])
         np.testing.assert_allclose(b.centroid_sum.numpy()[r], [u.sum(), v.sum()], rtol=1e-5)
-        np.testing.assert_allclose(b.area.numpy()[r], b.footprint.numpy()[sel].sum(), rtol=1e-4)
+        footprint = _ref_footprint(b.axes.numpy(), float(planes.offsets.numpy()[g]), 4.0)
+        np.testing.assert_allclose(b.area.numpy()[r], footprint[sel].sum(), rtol=1e-4)
         np.testing.assert_allclose(b.min_forward.numpy()[r], np.nanmin(forward[sel]), rtol=1e-6)
 
 
