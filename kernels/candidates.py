@@ -112,11 +112,12 @@ def _ground_axes_kernel(ground: wp.array[wp.int32], plane_normals: wp.array[wp.v
 def _cell(forward: float, lateral: float, inv_cell_size: float, rows: int, cols: int) -> int:
     """Flat top-view cell (row = forward, col = lateral from the right edge) of a ground position,
     or OFF_GRID."""
-    r = int(wp.floor(forward * inv_cell_size))
-    c = int(wp.floor(lateral * inv_cell_size)) + cols / 2
-    if r < 0 or r >= rows or c < 0 or c >= cols:
+    # bounds tested in float, so truncation is floor on what remains (and NaN is off the grid)
+    r = forward * inv_cell_size
+    c = lateral * inv_cell_size + float(cols / 2)
+    if not (r >= 0.0 and r < float(rows) and c >= 0.0 and c < float(cols)):
         return OFF_GRID
-    return r * cols + c
+    return int(r) * cols + int(c)
 
 
 @wp.kernel

@@ -35,6 +35,13 @@ def _distortion_terms(x: float, y: float, c: wp.array[float]) -> wp.vec3:
     return wp.vec3(radial, dx, dy)
 
 
+@wp.func
+def _valid_depth(raw: wp.uint16, depth_scale: float, max_range: float) -> float:
+    """Depth [m] of a raw reading; NaN for no return (0) or beyond max_range."""
+    z = float(raw) * depth_scale
+    return wp.where(raw == wp.uint16(0) or z > max_range, NAN, z)
+
+
 @wp.kernel
 def _points_from_depth_kernel(
     depth: wp.array2d[wp.uint16],
@@ -50,11 +57,15 @@ def _points_from_depth_kernel(
     inv_fx = 1.0 / k[0]
     y_row = (float(i) - k[3]) / k[1]
     j0 = s * span
-    for j in range(j0, wp.min(j0 + span, depth.shape[1])):
-        z = float(depth[i, j]) * depth_scale
-        if depth[i, j] == wp.uint16(0) or z > max_range:
-            points_out[i, j] = wp.vec3(NAN, NAN, NAN)
-            continue
+    j1 = wp.min(j0 + span, depth.shape[1])
+    if model == 0:
+        # branch-free: a NaN depth makes every component NaN
+        for j in range(j0, j1):
+            z = _valid_depth(depth[i, j], depth_scale, max_range)
+            points_out[i, j] = wp.vec3((float(j) - k[2]) * inv_fx * z, y_row * z, z)
+        return
+    for j in range(j0, j1):
+        z = _valid_depth(depth[i, j], depth_scale, max_range)
         x = (float(j) - k[2]) * inv_fx
         y = y_row
         if model == 1:
@@ -65,7 +76,7 @@ def _points_from_depth_kernel(
                 t = _distortion_terms(x, y, coeffs)
                 x = (xd - t[1]) / t[0]
                 y = (yd - t[2]) / t[0]
-        elif model == 2:
+        else:
             t = _distortion_terms(x, y, coeffs)
             xu = x * t[0] + t[1]
             y = y * t[0] + t[2]
