@@ -80,17 +80,16 @@ def _merge_kernel(mask: wp.array2d[wp.uint8], connectivity: int, span: int, pare
 
 
 @wp.kernel
-def _flatten_kernel(parent: wp.array[wp.int32], is_root_out: wp.array[wp.int32]):
-    idx = wp.tid()
-    if parent[idx] < 0:
-        is_root_out[idx] = 0
-        return
-    root = _find(parent, idx)
-    parent[idx] = root
-    if root == idx:
-        is_root_out[idx] = 1
-    else:
-        is_root_out[idx] = 0
+def _flatten_kernel(width: int, span: int, parent: wp.array[wp.int32], is_root_out: wp.array[wp.int32]):
+    i, s = wp.tid()
+    j0 = s * span
+    for j in range(j0, wp.min(j0 + span, width)):
+        idx = i * width + j
+        root = int(-1)
+        if parent[idx] >= 0:
+            root = _find(parent, idx)
+            parent[idx] = root
+        is_root_out[idx] = wp.where(root == idx, 1, 0)
 
 
 @wp.kernel
@@ -150,7 +149,7 @@ def label_regions(
     dim = span_dim(*mask.shape, span)
     wp.launch(_init_parent_kernel, dim=dim, inputs=[mask, span], outputs=[parent], device=device)
     wp.launch(_merge_kernel, dim=dim, inputs=[mask, int(connectivity), span], outputs=[parent], device=device)
-    wp.launch(_flatten_kernel, dim=pixel_count, inputs=[parent], outputs=[is_root], device=device)
+    wp.launch(_flatten_kernel, dim=dim, inputs=[mask.shape[1], span], outputs=[parent, is_root], device=device)
     wp.utils.array_scan(is_root, rank, inclusive=False)
     wp.launch(_compact_labels_kernel, dim=dim, inputs=[parent, rank, span], outputs=[out, count_out], device=device)
     return out, count_out
