@@ -1,4 +1,12 @@
-"""Launch geometry shared by the wrappers: how many pixels of a row one thread takes."""
+"""Launch geometry shared by the kernels: how many pixels of a row one thread takes, and where its
+span starts.
+
+A span's loop is written ``j = first - 1; while j + 1 < stop: j += 1`` rather than ``for j in
+range(first, stop)``: Warp compiles ``range`` to an iterator that checks the sign of its step on
+every iteration and keeps Python's wrap of negative indices in every array access, which makes a
+simple pass about 2x slower on the CPU. The ``while`` counter from a first column that is never
+negative (``span_first``) compiles to a plain counted loop.
+"""
 
 import warp as wp
 
@@ -12,6 +20,13 @@ def row_span(device: wp.Device, width: int) -> int:
     thread per pixel keeps the GPU full.
     """
     return max(1, width) if device.is_cpu else 1
+
+
+@wp.func
+def span_first(s: int, span: int) -> int:
+    """First column of span s (``s * span``), never negative, so the compiler drops the wrap of
+    negative indices from the span loop's array accesses."""
+    return wp.max(s * span, 0)
 
 
 def span_dim(height: int, width: int, span: int) -> tuple[int, int]:

@@ -16,7 +16,7 @@ import warp as wp
 
 from ._checks import check_array, output_array
 from ._floats import is_nan
-from ._launch import row_span, span_dim
+from ._launch import row_span, span_dim, span_first
 from .errors import KernelError
 from .gravity import gait_rotation
 from .planes import PlaneCoverage, run_area
@@ -130,10 +130,12 @@ def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.v
                            lateral_out: wp.array2d[float]):
     i, s = wp.tid()
     g = ground[0]
-    j0 = s * span
+    j0 = span_first(s, span)
     j1 = wp.min(j0 + span, labels.shape[1])
     if g < 0:
-        for j in range(j0, j1):
+        j = j0 - 1
+        while j + 1 < j1:
+            j += 1
             raw_cells_out[i, j] = NOT_CANDIDATE
         return
     up = axes[0]
@@ -149,7 +151,9 @@ def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.v
     lateral0 = wp.dot(lateral_axis, ray0)
     first = row_first[g, i]
     last = row_last[g, i]
-    for j in range(j0, j1):
+    j = j0 - 1
+    while j + 1 < j1:
+        j += 1
         # with ground around it (only candidates are placed: ground and open pixels need no position)
         if labels[i, j] == g or not ((first < j and j < last) or i < column_last[g, j]):
             raw_cells_out[i, j] = NOT_CANDIDATE
@@ -192,12 +196,14 @@ def _column_count(raw_cells: wp.array2d[wp.int32], i: int, j: int) -> int:
 def _despeckle_count_kernel(raw_cells: wp.array2d[wp.int32], min_neighbours: int, span: int,
                             cells_out: wp.array2d[wp.int32], grid_out: wp.array[wp.int32]):
     i, s = wp.tid()
-    j0 = s * span
+    j0 = span_first(s, span)
     # depth noise leaves isolated non-ground pixels in the floor: a candidate needs candidate
     # neighbours; the 3x3 count slides along the row as three column counts
     left = _column_count(raw_cells, i, j0 - 1)
     centre = _column_count(raw_cells, i, j0)
-    for j in range(j0, wp.min(j0 + span, raw_cells.shape[1])):
+    j = j0 - 1
+    while j + 1 < wp.min(j0 + span, raw_cells.shape[1]):
+        j += 1
         right = _column_count(raw_cells, i, j + 1)
         cell = raw_cells[i, j]
         if cell >= 0 and left + centre + right - 1 >= min_neighbours:
@@ -213,8 +219,10 @@ def _despeckle_count_kernel(raw_cells: wp.array2d[wp.int32], min_neighbours: int
 def _grid_occupied_kernel(grid: wp.array2d[wp.int32], min_pixels: int, span: int,
                           occupied_out: wp.array2d[wp.uint8]):
     r, s = wp.tid()
-    c0 = s * span
-    for c in range(c0, wp.min(c0 + span, grid.shape[1])):
+    c0 = span_first(s, span)
+    c = c0 - 1
+    while c + 1 < wp.min(c0 + span, grid.shape[1]):
+        c += 1
         occupied_out[r, c] = wp.uint8(1) if grid[r, c] >= min_pixels else wp.uint8(0)
 
 
@@ -329,7 +337,7 @@ def _region_labels_props_kernel(cells: wp.array2d[wp.int32], forward: wp.array2d
     i, s = wp.tid()
     h = cells.shape[0]
     w = cells.shape[1]
-    j0 = s * span
+    j0 = span_first(s, span)
     j1 = wp.min(j0 + span, w)
     g = ground[0]
     d = float(1.0)
@@ -347,7 +355,9 @@ def _region_labels_props_kernel(cells: wp.array2d[wp.int32], forward: wp.array2d
     forward_min = float(INF)
     lateral_min = float(INF)
     lateral_max = float(-INF)
-    for j in range(j0, j1):
+    j = j0 - 1
+    while j + 1 < j1:
+        j += 1
         r = int(-1)
         c = cells[i, j]
         if c >= 0:

@@ -4,7 +4,7 @@ import warp as wp
 
 from ._checks import check_array, output_array
 from ._floats import is_nan
-from ._launch import row_span, span_dim
+from ._launch import row_span, span_dim, span_first
 from .errors import KernelError
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
@@ -44,8 +44,10 @@ def _normals_from_points_kernel(points: wp.array2d[wp.vec3], stride: int, sample
                                 normals_out: wp.array2d[wp.vec3]):
     si, s = wp.tid()
     i = si * sample_stride
-    sj0 = s * span
-    for sj in range(sj0, wp.min(sj0 + span, normals_out.shape[1])):
+    sj0 = span_first(s, span)
+    sj = sj0 - 1
+    while sj + 1 < wp.min(sj0 + span, normals_out.shape[1]):
+        sj += 1
         j = sj * sample_stride
         p = points[i, j]
         n = wp.vec3(NAN, NAN, NAN)

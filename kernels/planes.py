@@ -5,7 +5,7 @@ import math
 import warp as wp
 
 from ._checks import check_array, output_array
-from ._launch import row_span, span_dim
+from ._launch import row_span, span_dim, span_first
 from .errors import KernelError
 from .normals import sampled_shape
 
@@ -122,7 +122,7 @@ def _label_planes_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec
     i, s = wp.tid()
     count = plane_count[0]
     ni = i / normal_stride
-    j0 = s * span
+    j0 = span_first(s, span)
     j1 = wp.min(j0 + span, points.shape[1])
     # the normal's column advances every normal_stride pixels (counted: an integer division per
     # pixel would cost more than the test)
@@ -131,7 +131,9 @@ def _label_planes_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec
     # coverage: runs of one plane along the row, one set of atomics per run
     run = int(-1)
     run_first = j0
-    for j in range(j0, j1):
+    j = j0 - 1
+    while j + 1 < j1:
+        j += 1
         label = best_plane(points[i, j], normals[ni, nj], plane_normals, plane_offsets, count, max_distance,
                            distance_per_sq_range, min_cos)
         labels_out[i, j] = label

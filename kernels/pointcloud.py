@@ -5,7 +5,7 @@ from enum import IntEnum
 import warp as wp
 
 from ._checks import check_array, output_array
-from ._launch import row_span, span_dim
+from ._launch import row_span, span_dim, span_first
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
 
@@ -56,15 +56,19 @@ def _points_from_depth_kernel(
     i, s = wp.tid()  # row v, span of columns u
     inv_fx = 1.0 / k[0]
     y_row = (float(i) - k[3]) / k[1]
-    j0 = s * span
+    j0 = span_first(s, span)
     j1 = wp.min(j0 + span, depth.shape[1])
     if model == 0:
         # branch-free: a NaN depth makes every component NaN
-        for j in range(j0, j1):
+        j = j0 - 1
+        while j + 1 < j1:
+            j += 1
             z = _valid_depth(depth[i, j], depth_scale, max_range)
             points_out[i, j] = wp.vec3((float(j) - k[2]) * inv_fx * z, y_row * z, z)
         return
-    for j in range(j0, j1):
+    j = j0 - 1
+    while j + 1 < j1:
+        j += 1
         z = _valid_depth(depth[i, j], depth_scale, max_range)
         x = (float(j) - k[2]) * inv_fx
         y = y_row

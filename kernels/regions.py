@@ -10,7 +10,7 @@ the same kernels run serially and give the same labels.
 import warp as wp
 
 from ._checks import check_array, output_array
-from ._launch import row_span, span_dim
+from ._launch import row_span, span_dim, span_first
 from .errors import KernelError
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
@@ -49,8 +49,10 @@ def _union(parent: wp.array[wp.int32], a: int, b: int):
 @wp.kernel
 def _init_parent_kernel(mask: wp.array2d[wp.uint8], span: int, parent_out: wp.array[wp.int32]):
     i, s = wp.tid()
-    j0 = s * span
-    for j in range(j0, wp.min(j0 + span, mask.shape[1])):
+    j0 = span_first(s, span)
+    j = j0 - 1
+    while j + 1 < wp.min(j0 + span, mask.shape[1]):
+        j += 1
         idx = i * mask.shape[1] + j  # parent pointers index pixels linearly
         if mask[i, j] != wp.uint8(0):
             parent_out[idx] = idx
@@ -62,8 +64,10 @@ def _init_parent_kernel(mask: wp.array2d[wp.uint8], span: int, parent_out: wp.ar
 def _merge_kernel(mask: wp.array2d[wp.uint8], connectivity: int, span: int, parent: wp.array[wp.int32]):
     i, s = wp.tid()
     w = mask.shape[1]
-    j0 = s * span
-    for j in range(j0, wp.min(j0 + span, w)):
+    j0 = span_first(s, span)
+    j = j0 - 1
+    while j + 1 < wp.min(j0 + span, w):
+        j += 1
         if mask[i, j] == wp.uint8(0):
             continue
         idx = i * w + j
@@ -82,8 +86,10 @@ def _merge_kernel(mask: wp.array2d[wp.uint8], connectivity: int, span: int, pare
 @wp.kernel
 def _flatten_kernel(width: int, span: int, parent: wp.array[wp.int32], is_root_out: wp.array[wp.int32]):
     i, s = wp.tid()
-    j0 = s * span
-    for j in range(j0, wp.min(j0 + span, width)):
+    j0 = span_first(s, span)
+    j = j0 - 1
+    while j + 1 < wp.min(j0 + span, width):
+        j += 1
         idx = i * width + j
         root = int(-1)
         if parent[idx] >= 0:
@@ -97,8 +103,10 @@ def _compact_labels_kernel(parent: wp.array[wp.int32], root_rank: wp.array[wp.in
                            span: int, labels_out: wp.array2d[wp.int32], count_out: wp.array[wp.int32]):
     i, s = wp.tid()
     w = labels_out.shape[1]
-    j0 = s * span
-    for j in range(j0, wp.min(j0 + span, w)):
+    j0 = span_first(s, span)
+    j = j0 - 1
+    while j + 1 < wp.min(j0 + span, w):
+        j += 1
         idx = i * w + j
         root = parent[idx]
         if root < 0:

@@ -22,7 +22,7 @@ import warp as wp
 
 from ._checks import check_array, output_array
 from ._floats import is_nan
-from ._launch import row_span, span_dim
+from ._launch import row_span, span_dim, span_first
 from .errors import KernelError
 from .normals import sampled_shape
 from .planes import MAX_PLANES, PlaneCoverage, best_plane, label_planes
@@ -78,8 +78,10 @@ def _normal_histogram_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp
                              sums_out: wp.array2d[wp.vec3]):
     si, s = wp.tid()
     i = si * stride
-    sj0 = s * span
-    for sj in range(sj0, wp.min(sj0 + span, normals.shape[1])):
+    sj0 = span_first(s, span)
+    sj = sj0 - 1
+    while sj + 1 < wp.min(sj0 + span, normals.shape[1]):
+        sj += 1
         j = sj * stride
         n = normals[si, sj]
         if not _fits_sample(points[i, j], n, fit_range):
@@ -134,15 +136,19 @@ def _peak_normal_sums_kernel(bin_sums: wp.array2d[wp.vec3], peak_normals: wp.arr
     # over the histogram's bins, not its samples: each bin joins the nearest peak within the angle
     i, s = wp.tid()
     count = wp.min(peak_count[0], peak_normals.shape[0])
-    j0 = s * span
-    for j in range(j0, wp.min(j0 + span, bin_sums.shape[1])):
+    j0 = span_first(s, span)
+    j = j0 - 1
+    while j + 1 < wp.min(j0 + span, bin_sums.shape[1]):
+        j += 1
         total = bin_sums[i, j]
         length = wp.length(total)
         if length == 0.0:
             continue
         best = int(-1)
         best_cos = min_cos * length
-        for k in range(count):
+        k = int(-1)
+        while k + 1 < count:
+            k += 1
             c = wp.dot(total, peak_normals[k])
             if c >= best_cos:
                 best = k
@@ -167,14 +173,18 @@ def _offset_histogram_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp
     i = si * stride
     count = wp.min(peak_count[0], peak_normals.shape[0])
     inv_bin = 1.0 / bin_size
-    sj0 = s * span
-    for sj in range(sj0, wp.min(sj0 + span, normals.shape[1])):
+    sj0 = span_first(s, span)
+    sj = sj0 - 1
+    while sj + 1 < wp.min(sj0 + span, normals.shape[1]):
+        sj += 1
         j = sj * stride
         n = normals[si, sj]
         p = points[i, j]
         if not _fits_sample(p, n, fit_range):
             continue
-        for k in range(count):
+        k = int(-1)
+        while k + 1 < count:
+            k += 1
             m = peak_normals[k]
             if wp.dot(n, m) >= min_cos:
                 b = int(-wp.dot(m, p) * inv_bin)  # normals face the camera, so d = -m . p > 0
@@ -266,8 +276,10 @@ def _plane_moments_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.ve
                           sum_out: wp.array[wp.vec3], outer_out: wp.array[wp.mat33]):
     si, s = wp.tid()
     i = si * stride
-    sj0 = s * span
-    for sj in range(sj0, wp.min(sj0 + span, normals.shape[1])):
+    sj0 = span_first(s, span)
+    sj = sj0 - 1
+    while sj + 1 < wp.min(sj0 + span, normals.shape[1]):
+        sj += 1
         j = sj * stride
         p = points[i, j]
         n = normals[si, sj]
