@@ -5,7 +5,7 @@ Steps, each a kernel over pixels or over histogram bins:
 1. histogram of the normals on the sphere (octahedral map of the camera-facing hemisphere, so
    normals facing the camera fall in one continuous diamond of the square grid);
 2. dominant normals: local maxima of the 3x3-smoothed histogram, refined to the mean normal of the
-   histogram bins within an angle of each peak (each bin holds the sum of its normals);
+   pixels within an angle of each peak;
 3. per dominant normal, a histogram of plane offsets d = -n . p over its pixels; each local maximum
    is a plane candidate (n, d), so parallel planes (floor, step treads, box tops) separate;
 4. the candidates, sorted by support, are refitted by least squares over their inliers (covariance
@@ -74,8 +74,7 @@ def _fits_sample(p: wp.vec3, n: wp.vec3, fit_range: float) -> bool:
 
 @wp.kernel
 def _normal_histogram_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3], fit_range: float,
-                             stride: int, span: int, bins: int, hist_out: wp.array2d[wp.int32],
-                             sums_out: wp.array2d[wp.vec3]):
+                             stride: int, span: int, bins: int, hist_out: wp.array2d[wp.int32]):
     si, s = wp.tid()
     i = si * stride
     sj0 = span_first(s, span)
@@ -90,7 +89,6 @@ def _normal_histogram_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp
         bu = wp.clamp(int((xy[0] * 0.5 + 0.5) * float(bins)), 0, bins - 1)
         bv = wp.clamp(int((xy[1] * 0.5 + 0.5) * float(bins)), 0, bins - 1)
         wp.atomic_add(hist_out, bv, bu, 1)
-        wp.atomic_add(sums_out, bv, bu, n)
 
 
 @wp.kernel
@@ -131,30 +129,31 @@ def _normal_peaks_kernel(smooth: wp.array2d[wp.int32], min_count: int, peak_norm
 
 
 @wp.kernel
-def _peak_normal_sums_kernel(bin_sums: wp.array2d[wp.vec3], peak_normals: wp.array[wp.vec3],
-                             peak_count: wp.array[wp.int32], min_cos: float, span: int, sums_out: wp.array[wp.vec3]):
-    # over the histogram's bins, not its samples: each bin joins the nearest peak within the angle
-    i, s = wp.tid()
+def _peak_normal_sums_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3], fit_range: float,
+                             stride: int, span: int, peak_normals: wp.array[wp.vec3], peak_count: wp.array[wp.int32],
+                             min_cos: float, sums_out: wp.array[wp.vec3]):
+    si, s = wp.tid()
+    i = si * stride
     count = wp.min(peak_count[0], peak_normals.shape[0])
-    j0 = span_first(s, span)
-    j = j0 - 1
-    while j + 1 < wp.min(j0 + span, bin_sums.shape[1]):
-        j += 1
-        total = bin_sums[i, j]
-        length = wp.length(total)
-        if length == 0.0:
+    sj0 = span_first(s, span)
+    sj = sj0 - 1
+    while sj + 1 < wp.min(sj0 + span, normals.shape[1]):
+        sj += 1
+        j = sj * stride
+        n = normals[si, sj]
+        if not _fits_sample(points[i, j], n, fit_range):
             continue
         best = int(-1)
-        best_cos = min_cos * length
+        best_cos = min_cos
         k = int(-1)
         while k + 1 < count:
             k += 1
-            c = wp.dot(total, peak_normals[k])
+            c = wp.dot(n, peak_normals[k])
             if c >= best_cos:
                 best = k
                 best_cos = c
         if best >= 0:
-            wp.atomic_add(sums_out, best, total)
+            wp.atomic_add(sums_out, best, n)
 
 
 @wp.kernel
@@ -351,7 +350,6 @@ class PlaneBuffers:
         cap = max(max_planes * max_normals, max_planes)
         self.normal_hist = wp.zeros((normal_bins, normal_bins), dtype=wp.int32, device=device)
         self.normal_smooth = wp.zeros_like(self.normal_hist)
-        self.normal_sums = wp.zeros((normal_bins, normal_bins), dtype=wp.vec3, device=device)
         self.peak_normals = wp.zeros(max_normals, dtype=wp.vec3, device=device)
         self.peak_support = wp.zeros(max_normals, dtype=wp.int32, device=device)
         self.peak_count = wp.zeros(1, dtype=wp.int32, device=device)
@@ -433,20 +431,19 @@ def detect_planes(
     b = buffers
     min_cos = math.cos(normal_angle)
     bins = b.normal_hist.shape[0]
-    for arr in (b.normal_hist, b.normal_sums, b.peak_count, b.peak_sums, b.offset_hist, b.count):
+    for arr in (b.normal_hist, b.peak_count, b.peak_sums, b.offset_hist, b.count):
         arr.zero_()
     fit_range = float(fit_range)
     span = row_span(device, normals.shape[1])
     sampled = span_dim(*normals.shape, span)
     min_samples = max(1, min_plane_pixels // (sample_stride * sample_stride))
     wp.launch(_normal_histogram_kernel, dim=sampled, inputs=[points, normals, fit_range, sample_stride, span, bins],
-              outputs=[b.normal_hist, b.normal_sums], device=device)
+              outputs=[b.normal_hist], device=device)
     wp.launch(_smooth3_kernel, dim=b.normal_hist.shape, inputs=[b.normal_hist], outputs=[b.normal_smooth], device=device)
     wp.launch(_normal_peaks_kernel, dim=b.normal_hist.shape, inputs=[b.normal_smooth, min_samples],
               outputs=[b.peak_normals, b.peak_support, b.peak_count], device=device)
-    bin_span = row_span(device, bins)
-    wp.launch(_peak_normal_sums_kernel, dim=span_dim(bins, bins, bin_span),
-              inputs=[b.normal_sums, b.peak_normals, b.peak_count, min_cos, bin_span],
+    wp.launch(_peak_normal_sums_kernel, dim=sampled,
+              inputs=[points, normals, fit_range, sample_stride, span, b.peak_normals, b.peak_count, min_cos],
               outputs=[b.peak_sums], device=device)
     wp.launch(_normalize_peaks_kernel, dim=b.peak_normals.shape[0], inputs=[b.peak_sums, b.peak_count],
               outputs=[b.peak_normals], device=device)
