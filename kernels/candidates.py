@@ -330,10 +330,10 @@ def _ground_run_area(up0: float, up_step: float, first: int, last: int, d: float
 def _region_labels_props_kernel(cells: wp.array2d[wp.int32], forward: wp.array2d[float], lateral: wp.array2d[float],
                                 ground: wp.array[wp.int32], plane_offsets: wp.array[float],
                                 axes: wp.array[wp.vec3], k: wp.vec4, max_range: float,
-                                grid_labels: wp.array[wp.int32], span: int, labels_out: wp.array2d[wp.int32], pixel_count: wp.array[wp.int32],
-                                bbox: wp.array2d[wp.int32], centroid_sum: wp.array[wp.vec2], area: wp.array[float],
-                                min_forward: wp.array[float], lateral_range: wp.array2d[float],
-                                border: wp.array[wp.int32]):
+                                grid_labels: wp.array[wp.int32], span: int, labels_out: wp.array2d[wp.int32],
+                                pixel_count: wp.array[wp.int32], bbox: wp.array2d[wp.int32],
+                                centroid_sum: wp.array[wp.vec2], area: wp.array[float], min_forward: wp.array[float],
+                                lateral_range: wp.array2d[float], border: wp.array[wp.int32]):
     i, s = wp.tid()
     h = cells.shape[0]
     w = cells.shape[1]
