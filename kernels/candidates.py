@@ -19,7 +19,7 @@ from ._floats import is_nan
 from ._launch import row_span, span_dim, span_first
 from .errors import KernelError
 from .gravity import gait_rotation
-from .planes import PlaneCoverage, run_area
+from .planes import PlaneCoverage, pixel_ray, run_area
 from .regions import border_bits, label_regions
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
@@ -144,8 +144,7 @@ def _candidate_mask_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.v
     d = plane_offsets[g]
     # the ray r = (x0 + j / fx, y, 1) of pixel (i, j), and so its products with the axes, are linear in j
     inv_fx = 1.0 / k[0]
-    y = (float(i) - k[3]) / k[1]
-    ray0 = wp.vec3(-k[2] * inv_fx, y, 1.0)
+    ray0 = pixel_ray(k, i, 0.0)
     up0 = wp.dot(up, ray0)
     forward0 = wp.dot(forward_axis, ray0)
     lateral0 = wp.dot(lateral_axis, ray0)
@@ -346,7 +345,7 @@ def _region_labels_props_kernel(cells: wp.array2d[wp.int32], forward: wp.array2d
     if g >= 0:  # else every cell is OFF_GRID
         d = plane_offsets[g]
         up = axes[0]
-        up0 = wp.dot(up, wp.vec3(-k[2] / k[0], (float(i) - k[3]) / k[1], 1.0))
+        up0 = wp.dot(up, pixel_ray(k, i, 0.0))
         up_step = up[0] / k[0]
     # runs of one region along the row are reduced in registers: one set of atomics per run, and
     # the run's ground area in closed form

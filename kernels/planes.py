@@ -80,6 +80,13 @@ class PlaneCoverage:
 
 
 @wp.func
+def pixel_ray(k: wp.vec4, row: int, column: float) -> wp.vec3:
+    """Unnormalised ray r = ((u - cx) / fx, (v - cy) / fy, 1) through column u (fractional for pixel
+    edges) of row v; a point at depth z on it is z * r."""
+    return wp.vec3((column - k[2]) / k[0], (float(row) - k[3]) / k[1], 1.0)
+
+
+@wp.func
 def run_area(c0: float, c1: float, length: float, d: float, k: wp.vec4) -> float:
     """Area [m^2] a run of ``length`` pixels of a row covers on a plane at distance d, where c = |n . r|
     of the plane normal n and the unnormalised rays r = ((u - cx) / fx, (v - cy) / fy, 1) is c0 and c1
@@ -105,9 +112,8 @@ def _add_run(plane: int, row: int, first: int, last: int, plane_normals: wp.arra
     wp.atomic_min(row_first, plane, row, first)
     wp.atomic_max(row_last, plane, row, last)
     n = plane_normals[plane]
-    y = (float(row) - k[3]) / k[1]
-    c0 = wp.abs(wp.dot(n, wp.vec3((float(first) - 0.5 - k[2]) / k[0], y, 1.0)))
-    c1 = wp.abs(wp.dot(n, wp.vec3((float(last) + 0.5 - k[2]) / k[0], y, 1.0)))
+    c0 = wp.abs(wp.dot(n, pixel_ray(k, row, float(first) - 0.5)))
+    c1 = wp.abs(wp.dot(n, pixel_ray(k, row, float(last) + 0.5)))
     wp.atomic_add(areas, plane, run_area(c0, c1, float(last - first + 1), plane_offsets[plane], k))
 
 
