@@ -1,7 +1,9 @@
 """Gait control: step-length model, crossing planner, joint control, exoskeleton interface.
 
-Pure Python and NumPy: nothing here imports Warp, the camera, or ``exocross.pipeline``. The gait
-issues fill this package; until then it exports nothing.
+Pure Python and NumPy: nothing here imports Warp, the camera, or ``exocross.pipeline``. Perception
+reaches the controller only as data: the step query (``StepQuery``) that tracking answers.
 """
 
-__all__: list[str] = []
+from .query import ObstacleAhead, StepQuery
+
+__all__ = ["ObstacleAhead", "StepQuery"]
