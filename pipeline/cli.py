@@ -36,15 +36,33 @@ def _cmd_run(args) -> int:
     with wp.ScopedDevice(device):
         perception = Perception(config, device=device)
         source = open_source(args.source, device=device)
+        tracker = make_tracker(args.tracking, config)
         out = ResultWriter(args.out if args.out else sys.stdout)
         with source, out, tqdm(total=source.frame_count, unit="frame", desc="exocross run",
                                disable=args.quiet, file=sys.stderr) as progress:
             for frame in source:
-                out.write(perception.process(frame))
+                out.write(tracker.update(perception.process(frame), frame))
                 progress.update(1)
     if args.out:
         print(f"exocross: {out.count} frames -> {args.out}", file=sys.stderr)
     return 0
+
+
+TRACKING_MODES = {"visual": "none", "positional": "recorded", "odometry": "odometry"}
+"""``--tracking`` choices and the tracker's pose mode behind each."""
+
+
+def make_tracker(mode: str, config):
+    """The tracker of ``exocross run --tracking MODE`` for a ``PerceptionConfig``."""
+    from .poses import OdometryPoses, RecordedPoses
+    from .tracking import Tracker, ViewGeometry
+
+    pose_mode = TRACKING_MODES[mode]
+    pose_source = {"none": None, "recorded": RecordedPoses, "odometry": OdometryPoses}[pose_mode]
+    view = ViewGeometry(self_zone_m=config.ground.self_zone_m, max_distance_m=config.ground.max_candidate_distance_m,
+                        corridor_width_m=config.similarity.corridor_width_m)
+    return Tracker(config.tracking, pose_mode=pose_mode, pose_source=pose_source() if pose_source else None,
+                   path=config.path, view=view)
 
 
 def _cmd_record(args) -> int:
@@ -111,6 +129,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", help="results JSON-lines file (default: standard output)")
     run.add_argument("--device", default="cpu", help="Warp device: cpu, cuda or cuda:N (default: cpu)")
     run.add_argument("--config", help="JSON file of PerceptionConfig settings (see docs/config.md)")
+    run.add_argument("--tracking", choices=sorted(TRACKING_MODES), default="visual",
+                     help="visual: obstacles tracked in view; positional: kept out of view with the source's poses; "
+                          "odometry: with poses estimated from the frames (default: visual)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(handler=_cmd_run)
 

@@ -20,6 +20,7 @@ from .path import PathConfig, decide, is_crossable, merge_obstacles
 from .replay import LaunchGraph
 from .results import PerceptionResult
 from .similarity import SimilarityConfig, SimilarityStage
+from .tracking import TrackingConfig
 from .transfer import HostMirror
 
 _DISTORTION = {"none": Distortion.NONE, "brown_conrady": Distortion.BROWN_CONRADY,
@@ -50,6 +51,8 @@ class PerceptionConfig:
     """Obstacle distances, extents and heights."""
     path: PathConfig = field(default_factory=PathConfig)
     """The exoskeleton's limits for merging, crossability and the path decision."""
+    tracking: TrackingConfig = field(default_factory=TrackingConfig)
+    """Obstacle tracking over frames (``exocross run --tracking``)."""
 
     def __post_init__(self):
         if not 0.1 < self.max_range_m <= 20.0:
@@ -62,7 +65,7 @@ class PerceptionConfig:
         """Build from a JSON object such as ``{"max_range_m": 3.0, "ground": {"self_zone_m": 0.25}}``;
         unknown keys raise ``ConfigError``."""
         nested = {"ground": GroundConfig, "similarity": SimilarityConfig, "measure": MeasureConfig,
-                  "path": PathConfig}
+                  "path": PathConfig, "tracking": TrackingConfig}
         kwargs = {}
         for key, value in data.items():
             if key in nested:
@@ -203,8 +206,12 @@ class Perception:
             reach = float(reduced["reach"][ground.ground.index])
         self.last_ground = ground
         lap("readback")
-        obstacles = [{k: v for k, v in c.items() if not k.startswith("_")} for c in ground.candidates]
+        obstacles = [{**{k: v for k, v in c.items() if not k.startswith("_")},
+                      "footprint_lateral_m": [round(c["_lateral"][0], 4), round(c["_lateral"][1], 4)]}
+                     for c in ground.candidates]
         path = self._plan(ground.ground is not None, obstacles, reach)
+        if reach is not None:
+            path["ground_reach_m"] = round(max(reach, 0.0), 4)
         timing["total"] = (time.perf_counter() - start) * 1000.0
         return PerceptionResult(index=frame.index, t=frame.t, ground=ground.ground_json(), obstacles=obstacles,
                                 path=path, timing_ms=timing)

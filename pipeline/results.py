@@ -23,13 +23,17 @@ class PerceptionResult:
     """SPEC ``obstacles`` list."""
     path: dict | None = None
     """SPEC ``path`` object."""
+    camera_pose: dict | None = None
+    """SPEC ``camera_pose`` (world_T_camera used by positional tracking, with its ``source``)."""
+    tracking: dict | None = None
+    """*(ext)* the tracker's state this frame: pose source and confidence, live tracks, events."""
     timing_ms: dict[str, float] = field(default_factory=dict)
     """Wall time per stage and ``total`` [ms]."""
 
     def to_json(self) -> dict:
         """The SPEC section 3 object."""
         out: dict = {"index": self.index, "t": self.t}
-        for key in ("ground", "obstacles", "path"):
+        for key in ("ground", "obstacles", "path", "camera_pose", "tracking"):
             value = getattr(self, key)
             if value is not None:
                 out[key] = value

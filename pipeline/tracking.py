@@ -1,0 +1,680 @@
+"""Stage 3 of the paper: obstacles tracked over frames, in view and out of it, until crossed.
+
+Every frame's candidates (``PerceptionResult.obstacles``) are associated with the live tracks,
+which keep stable SPEC ids and filter each obstacle's extent and height with a small Kalman
+filter. Two ways to know how the user moved between frames:
+
+- **visual** (no pose): tracks live in the current gait frame; each filter carries the obstacle's
+  velocity relative to the camera, so a short dropout is bridged by prediction. An obstacle that
+  leaves the view is kept only that long.
+- **positional** (a pose per frame: recorded, RGB-D odometry, leg odometry or both fused): tracks
+  live on the ground map (``exocross.pipeline.poses``), static; they are re-expressed in the current
+  gait frame as the user walks, kept out of view (``visible: false``), marked ``crossed`` once
+  behind the trailing foot, and forgotten on a turn or when the pose is lost.
+
+A track's state is its footprint on the ground, [near, far, right, left] edges along its own axes
+(the map's, turned by the heading it was born with), its height, and in visual mode the relative
+forward speed. Edges a frame cannot see (the obstacle runs off the image's near, left or right
+border; a dropout has no measured extent) are not updated from it.
+
+Class rule: a track keeps the class of its first observation until ``class_switch_frames``
+consecutive observations say otherwise, so one noisy frame cannot turn an artefact into an
+obstacle or back.
+"""
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from exocross.control import ObstacleAhead, StepQuery
+
+from .errors import ConfigError, check_ranges
+from .frame import Frame, Intrinsics
+from .path import PathConfig, decide, is_crossable, merge_obstacles
+from .poses import MapFrame, PlanarPose, PoseSample, gait_axes, wrap_angle
+from .results import PerceptionResult
+
+POSE_MODES = ("none", "recorded", "odometry", "legs", "fused")
+"""Ego-motion of the tracker: none (visual tracking), a pose source, leg odometry, or odometry
+falling back to the legs."""
+
+_NEAR, _FAR, _RIGHT, _LEFT, _HEIGHT, _SPEED = range(6)
+_EDGES = slice(_NEAR, _LEFT + 1)
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrackingConfig:
+    """Association, filtering and memory of the obstacle tracker."""
+
+    gate_m: float = 0.15
+    """A detection joins a track when their seen edges differ by less than this on average, plus
+    three sigma of the track's uncertainty [m]."""
+    max_missed_frames: int = 5
+    """A track expected in view but not detected for more than this many frames is lost."""
+    max_missed_s: float = 0.5
+    """... or for longer than this [s], whichever comes first; out of view, visual tracks coast
+    this long, then are lost."""
+    class_switch_frames: int = 3
+    """Consecutive observations of the other class that flip a track between obstacle and artefact."""
+    edge_sigma_m: float = 0.006
+    """Measurement noise of an edge at the camera [m] (about 1 cm worst case measured at 0.25-0.8 m)."""
+    range_sigma_per_m2: float = 0.004
+    """Growth of the edge noise with the squared distance from the camera [1/m] (D4xx depth error)."""
+    height_sigma_m: float = 0.004
+    """Measurement noise of the height [m]."""
+    drift_m2_per_s: float = 1.0e-5
+    """Random walk of a tracked edge per second [m^2/s]: pose drift in positional mode."""
+    speed_m2_per_s3: float = 0.25
+    """Random walk of the relative speed in visual mode [m^2/s^3]: gait speeds up and slows down
+    within each step."""
+    initial_speed_sigma_m_s: float = 0.8
+    """Prior uncertainty of a new visual track's relative speed [m/s]."""
+    turn_deg: float = 30.0
+    """Positional memory is dropped when the heading has turned by more than this since it was
+    started [deg]."""
+    trailing_foot_m: float = -0.30
+    """Where the trailing foot's heel is along gait x when the controller does not say [m]: an
+    obstacle whose far edge lies behind it is crossed."""
+    forget_behind_m: float = 1.0
+    """Crossed tracks are dropped this far behind the trailing foot [m]."""
+    max_pose_gap_s: float = 0.5
+    """A missing or rejected pose is bridged this long (constant velocity, corrected by the
+    obstacles in view); longer, and the pose is lost and positional memory dropped [s]."""
+    jump_m: float = 0.15
+    """In fused mode a visual pose step that differs from the legs' (or the constant-velocity
+    prediction) by more than this is a jump, and the legs are used instead [m]."""
+    min_pose_confidence: float = 0.3
+    """Odometry poses below this confidence are not used; the step query calls such answers
+    untrustworthy."""
+    stale_s: float = 0.25
+    """A step query whose newest frame is older than this is stale [s]."""
+    view_margin_m: float = 0.05
+    """A track counts as expected in view when its far edge lies this far inside the camera's
+    ground footprint (and outside the self zone) [m]."""
+
+    def __post_init__(self):
+        check_ranges("tracking", self, [
+            ("gate_m", self.gate_m > 0.0), ("max_missed_frames", self.max_missed_frames >= 0),
+            ("max_missed_s", self.max_missed_s >= 0.0), ("class_switch_frames", self.class_switch_frames >= 1),
+            ("edge_sigma_m", self.edge_sigma_m > 0.0), ("range_sigma_per_m2", self.range_sigma_per_m2 >= 0.0),
+            ("height_sigma_m", self.height_sigma_m > 0.0), ("drift_m2_per_s", self.drift_m2_per_s >= 0.0),
+            ("speed_m2_per_s3", self.speed_m2_per_s3 >= 0.0),
+            ("initial_speed_sigma_m_s", self.initial_speed_sigma_m_s >= 0.0),
+            ("turn_deg", 0.0 < self.turn_deg <= 180.0), ("forget_behind_m", self.forget_behind_m >= 0.0),
+            ("max_pose_gap_s", self.max_pose_gap_s >= 0.0), ("jump_m", self.jump_m > 0.0),
+            ("min_pose_confidence", 0.0 <= self.min_pose_confidence <= 1.0), ("stale_s", self.stale_s > 0.0),
+            ("view_margin_m", self.view_margin_m >= 0.0)])
+
+
+@dataclass(frozen=True, kw_only=True)
+class ViewGeometry:
+    """What bounds the camera's view of obstacles on the ground: image size and the candidate
+    stage's self zone and range."""
+
+    self_zone_m: float = 0.20
+    """Ground nearer than this to the point below the camera is never a candidate [m]."""
+    max_distance_m: float = 2.5
+    """Candidates farther ahead than this are dropped [m]."""
+    corridor_width_m: float = 0.6
+    """Width of the walking corridor for ``in_path`` [m]."""
+
+
+@dataclass
+class _Detection:
+    """One frame's candidate in the track axes of the track it is compared with."""
+
+    obstacle: dict
+    edges: np.ndarray        # (4,) near, far, right, left along the track axes [m]
+    seen: np.ndarray         # (5,) bool: which of near, far, right, left, height the frame saw
+    range_m: float           # distance from the camera, for its noise [m]
+
+
+@dataclass
+class Track:
+    """One tracked obstacle: its filter state on the map and what the frames said of it."""
+
+    id: int
+    heading: float
+    """Map heading of the track's axes [rad]."""
+    state: np.ndarray
+    """[near, far, right, left, height, speed] along the track axes [m, m/s]."""
+    covariance: np.ndarray
+    """(6, 6)."""
+    is_obstacle: bool
+    born_t: float
+    last_seen_t: float
+    frames_seen: int = 1
+    missed_frames: int = 0
+    missed_since_t: float | None = None
+    class_streak: int = 0
+    measured: bool = False
+    crossable: bool = False
+    crossed: bool = False
+    visible: bool = True
+    last_update_t: float = 0.0
+    """Time the filter was last predicted to [s]."""
+    last_obstacle: dict = field(default_factory=dict)
+    """The newest frame's result entry (similarity, pixels) of this track."""
+
+
+class Tracker:
+    """Keeps obstacles over frames (see the module docstring) and answers the controller's step query.
+
+    Args:
+        config: Tracker settings.
+        pose_mode: One of ``POSE_MODES``.
+        pose_source: ``RecordedPoses`` / ``OdometryPoses`` for "recorded", "odometry" and "fused".
+        path: The exoskeleton's limits, for merging and crossability of tracked obstacles.
+        view: Bounds of the candidate stage.
+    """
+
+    def __init__(self, config: TrackingConfig | None = None, *, pose_mode: str = "none", pose_source=None,
+                 path: PathConfig | None = None, view: ViewGeometry | None = None):
+        if pose_mode not in POSE_MODES:
+            raise ConfigError(f"tracking: pose mode must be one of {POSE_MODES}, got {pose_mode!r}")
+        if pose_mode in ("recorded", "odometry", "fused") and pose_source is None:
+            raise ConfigError(f"tracking: pose mode {pose_mode!r} needs a pose source")
+        self.config = config or TrackingConfig()
+        self.pose_mode = pose_mode
+        self.pose_source = pose_source
+        self.path = path or PathConfig()
+        self.view = view or ViewGeometry()
+        self.tracks: list[Track] = []
+        self._next_id = 0
+        self._merged_ids: dict[frozenset, int] = {}
+        self._map: MapFrame | None = None
+        self._planar: PlanarPose | None = None
+        self._planar_t: float | None = None
+        self._velocity = PlanarPose(0.0, 0.0, 0.0)   # motion per second in the gait frame
+        self._memory_heading: float | None = None
+        self._last_up = None
+        self._last_height = None
+        self._last_frame_t: float | None = None
+        self._ground_detected = False
+        self._free_length = 0.0
+        self._pose_confidence = 0.0
+        self._pose_label = "none"
+        self._pose_lost_since: float | None = None
+        self._last_visual: PlanarPose | None = None
+        self._leg_motion: PlanarPose | None = None
+        self._leg_heading_offset: float | None = None
+        self.events: list[str] = []
+        """What happened to the memory in the newest frame ("turn ...", "pose lost ...", "lost id N")."""
+
+    # ----------------------------------------------------------------- ego-motion
+    def add_step(self, event) -> None:
+        """A step the exoskeleton executed (``exocross.control.StepEvent``: ``step_length_m`` [m],
+        ``heading_rad`` IMU yaw or None): leg odometry for the "legs" and "fused" modes."""
+        if self.pose_mode not in ("legs", "fused"):
+            return
+        heading = self._planar.heading if self._planar is not None else 0.0
+        if event.heading_rad is not None:
+            if self._leg_heading_offset is None:
+                self._leg_heading_offset = heading - event.heading_rad
+            heading = wrap_angle(event.heading_rad + self._leg_heading_offset)
+        base = self._planar or PlanarPose(0.0, 0.0, heading)
+        stepped = PlanarPose(base.x + event.step_length_m * math.cos(heading),
+                             base.y + event.step_length_m * math.sin(heading), heading)
+        step = stepped.relative_to(base)
+        self._leg_motion = step if self._leg_motion is None else self._leg_motion.compose(step)
+        if self.pose_mode == "legs" and self._planar is not None:
+            self._planar = base.compose(step)
+
+    def _frame_pose(self, frame: Frame, result: PerceptionResult, up: np.ndarray | None,
+                    height: float | None) -> tuple[PlanarPose | None, dict | None]:
+        """This frame's gait pose on the map, and the SPEC ``camera_pose`` it came from."""
+        t = frame.t
+        if self.pose_mode == "none":
+            return PlanarPose(0.0, 0.0, 0.0), None
+        if up is None or height is None:
+            return self._bridge(t, "no ground plane and no accelerometer to place the camera")
+        if self.pose_mode == "legs":
+            if self._map is None:
+                self._map = MapFrame(origin=np.zeros(3), x_axis=np.array([1.0, 0.0, 0.0]),
+                                     y_axis=np.array([0.0, 1.0, 0.0]), up=np.array([0.0, 0.0, 1.0]))
+                self._planar = self._planar or PlanarPose(0.0, 0.0, 0.0)
+            self._leg_motion = None
+            self._pose_confidence, self._pose_label, self._pose_lost_since = 1.0, "legs", None
+            return self._planar, self._pose_json(self._planar, up, height, "legs")
+        sample: PoseSample = self.pose_source.sample(frame)
+        result.timing_ms[sample.source] = sample.elapsed_ms
+        usable = sample.pose is not None and sample.confidence >= self.config.min_pose_confidence
+        if usable and self._map is None:
+            self._map = MapFrame.at(sample.pose, up, height)
+            self._memory_heading = None
+        if not usable:
+            reason = sample.reason or f"pose confidence {sample.confidence:.2f} below the minimum"
+            self._last_visual = None
+            return self._bridge(t, reason, legs=self.pose_mode == "fused")
+        planar = self._map.planar(sample.pose, up, height)
+        label = sample.source
+        if self.pose_mode == "fused":
+            planar, label = self._fuse(planar, t)
+        self._accept(planar, t)
+        self._pose_confidence, self._pose_label, self._pose_lost_since = sample.confidence, label, None
+        if label == sample.source:
+            return planar, {**sample.pose.to_json(), "source": label, "confidence": round(sample.confidence, 3)}
+        return planar, self._pose_json(planar, up, height, label)
+
+    def _fuse(self, visual: PlanarPose, t: float) -> tuple[PlanarPose, str]:
+        """Fused mode: the visual pose's motion since the last frame, unless it disagrees with the
+        legs (or, without steps, the constant-velocity prediction) by more than ``jump_m``."""
+        previous_visual, self._last_visual = self._last_visual, visual
+        legs, self._leg_motion = self._leg_motion, None
+        if self._planar is None or previous_visual is None:
+            return (visual if self._planar is None else self._planar.compose(legs or self._predicted_motion(t)),
+                    "fused")
+        motion = visual.relative_to(previous_visual)
+        reference = legs or self._predicted_motion(t)
+        if math.hypot(motion.x - reference.x, motion.y - reference.y) > self.config.jump_m:
+            self.events.append(f"visual pose jumped {math.hypot(motion.x, motion.y):.2f} m: legs used")
+            return self._planar.compose(reference), "legs"
+        return self._planar.compose(motion), "fused"
+
+    def _predicted_motion(self, t: float) -> PlanarPose:
+        dt = t - self._planar_t if self._planar_t is not None else 0.0
+        return PlanarPose(self._velocity.x * dt, self._velocity.y * dt, self._velocity.heading * dt)
+
+    def _accept(self, planar: PlanarPose, t: float) -> None:
+        if self._planar is not None and self._planar_t is not None and t > self._planar_t:
+            motion, dt = planar.relative_to(self._planar), t - self._planar_t
+            self._velocity = PlanarPose(motion.x / dt, motion.y / dt, motion.heading / dt)
+        self._planar, self._planar_t = planar, t
+
+    def _bridge(self, t: float, reason: str, legs: bool = False) -> tuple[PlanarPose | None, dict | None]:
+        """No usable pose this frame: predict it (the legs' steps, else constant velocity) for up to
+        ``max_pose_gap_s``; past that the pose is lost and the memory with it."""
+        if self._pose_lost_since is None:
+            self._pose_lost_since = t
+        if self._planar is None or t - self._pose_lost_since > self.config.max_pose_gap_s:
+            if self.tracks or self._map is not None:
+                self._clear(f"pose lost: {reason}")
+            self._map, self._planar, self._planar_t = None, None, None
+            self._pose_confidence, self._pose_label = 0.0, "lost"
+            return None, None
+        motion = (self._leg_motion if legs and self._leg_motion is not None else self._predicted_motion(t))
+        self._leg_motion = None
+        self._planar, self._planar_t = self._planar.compose(motion), t
+        self._pose_confidence, self._pose_label = 0.5, "legs" if legs else "extrapolated"
+        self.events.append(f"pose bridged: {reason}")
+        return self._planar, None
+
+    def _pose_json(self, planar: PlanarPose, up: np.ndarray, height: float, source: str) -> dict:
+        pose = self._map.camera_pose(planar, up, height)
+        return {**pose.to_json(), "source": source, "confidence": round(self._pose_confidence, 3)}
+
+    # ----------------------------------------------------------------- per frame
+    def update(self, result: PerceptionResult, frame: Frame) -> PerceptionResult:
+        """Track this frame's obstacles; rewrite ``result`` in place with tracked ids, filtered extents,
+        ``visible`` / ``crossed``, tracks kept out of view, the merged obstacles and the path
+        decision recomputed over the tracks, ``camera_pose`` and a ``tracking`` section (SPEC section 3)."""
+        start = time.perf_counter()
+        self.events = []
+        ground = result.ground or {}
+        up, height = self._frame_ground(frame, ground)
+        planar, camera_pose = self._frame_pose(frame, result, up, height)
+        pose_known = planar is not None
+        if pose_known and self.pose_mode != "none":
+            self._check_turn(planar)
+        detections = [o for o in (result.obstacles or []) if "merged_from" not in o]
+        if not pose_known:
+            # no pose: nothing can be placed or kept; report the frame's obstacles as seen, untracked
+            planar = PlanarPose(0.0, 0.0, 0.0)
+        self._predict(frame.t)
+        view = _ground_view(frame.intrinsics, up, height, self.view) if up is not None else None
+        matched = self._associate(detections, planar, frame.t)
+        self._update_unmatched(matched, planar, view, frame.t)
+        if not pose_known:
+            self._clear(None)
+        self._last_frame_t = frame.t
+        self._ground_detected = bool(ground.get("detected"))
+        obstacles = self._report(planar, frame.t)
+        reach = (result.path or {}).get("ground_reach_m")
+        result.obstacles = obstacles
+        result.path = decide(self._ground_detected, obstacles, reach, self.path)
+        if reach is not None:
+            result.path["ground_reach_m"] = reach
+        self._free_length = result.path["free_length_m"]
+        if camera_pose is not None:
+            result.camera_pose = camera_pose
+        result.tracking = {"pose_source": self._pose_label, "pose_confidence": round(self._pose_confidence, 3),
+                           "tracks": len(self.tracks), "events": list(self.events)}
+        result.timing_ms["tracking"] = (time.perf_counter() - start) * 1000.0
+        result.timing_ms["total"] = result.timing_ms.get("total", 0.0) + result.timing_ms["tracking"]
+        return result
+
+    def _frame_ground(self, frame: Frame, ground: dict) -> tuple[np.ndarray | None, float | None]:
+        """The frame's up vector (ground normal, else the accelerometer, else the map's up through the
+        pose) in the optical frame and the camera height [m]."""
+        if ground.get("detected"):
+            up, height = np.asarray(ground["normal_camera"], np.float64), float(ground["camera_height_m"])
+        elif frame.accel is not None:
+            up, height = frame.accel / np.linalg.norm(frame.accel), self._last_height
+        elif frame.pose is not None and self._map is not None:
+            up, height = self._map.up_in_camera(frame.pose), self._last_height
+        else:
+            up, height = None, self._last_height
+        if up is not None:
+            self._last_up = up
+        if height is not None:
+            self._last_height = height
+        return up, height
+
+    def _check_turn(self, planar: PlanarPose) -> None:
+        if self._memory_heading is None or not self.tracks:
+            self._memory_heading = planar.heading
+            return
+        turned = abs(wrap_angle(planar.heading - self._memory_heading))
+        if turned > math.radians(self.config.turn_deg):
+            self._clear(f"turn of {math.degrees(turned):.0f} deg")
+            self._memory_heading = planar.heading
+
+    def _clear(self, reason: str | None) -> None:
+        if reason is not None and self.tracks:
+            self.events.append(f"memory cleared: {reason}")
+        self.tracks = []
+        self._merged_ids = {}
+
+    def _predict(self, t: float) -> None:
+        c = self.config
+        for track in self.tracks:
+            dt = max(0.0, t - track.last_update_t)
+            track.last_update_t = t
+            if dt == 0.0:
+                continue
+            f = np.eye(6)
+            f[_NEAR, _SPEED] = f[_FAR, _SPEED] = dt
+            q = np.zeros(6)
+            q[:5] = c.drift_m2_per_s * dt
+            if self.pose_mode == "none":
+                q[_SPEED] = c.speed_m2_per_s3 * dt
+            track.state = f @ track.state
+            track.covariance = f @ track.covariance @ f.T + np.diag(q)
+
+    def _detection(self, obstacle: dict, planar: PlanarPose, heading: float) -> _Detection | None:
+        """A result entry as edges along axes of map heading ``heading``, or None when it has no
+        finite position."""
+        border = set(obstacle.get("border", []))
+        measured = "distance_min_m" in obstacle
+        if measured:
+            edges = np.array([obstacle["distance_min_m"], obstacle["distance_max_m"],
+                              obstacle["lateral_min_m"], obstacle["lateral_max_m"]], np.float64)
+            seen = np.array(["near" not in border, "far" not in border, "right" not in border, "left" not in border,
+                             "far" not in border])
+        elif "nearest_m" in obstacle and "footprint_lateral_m" in obstacle:
+            lo, hi = obstacle["footprint_lateral_m"]
+            edges = np.array([obstacle["nearest_m"], obstacle["nearest_m"], lo, hi], np.float64)
+            seen = np.array(["near" not in border, False, "right" not in border, "left" not in border, False])
+        else:
+            return None
+        if not np.all(np.isfinite(edges)) or (measured and not math.isfinite(obstacle.get("height_m", math.nan))):
+            return None
+        corners = np.array([[edges[0], edges[2]], [edges[0], edges[3]], [edges[1], edges[2]], [edges[1], edges[3]]])
+        c, s = math.cos(heading), math.sin(heading)
+        local = planar.to_map(corners) @ np.array([[c, -s], [s, c]])   # gait -> map -> track axes
+        in_track_axes = np.array([local[:, 0].min(), local[:, 0].max(), local[:, 1].min(), local[:, 1].max()])
+        range_m = math.hypot(obstacle.get("distance_min_m", obstacle.get("nearest_m", 0.0)), self._last_height or 0.0)
+        return _Detection(obstacle=obstacle, edges=in_track_axes, seen=seen, range_m=range_m)
+
+    def _associate(self, detections: list[dict], planar: PlanarPose, t: float) -> set[int]:
+        """Greedy gated nearest neighbour on the seen edges; updates matched tracks, starts new ones.
+        Returns the ids of the tracks this frame saw."""
+        candidates = []
+        for k, obstacle in enumerate(detections):
+            for track in self.tracks:
+                det = self._detection(obstacle, planar, track.heading)
+                if det is None:
+                    continue
+                seen = det.seen[:4]
+                if not seen.any():
+                    seen = np.ones(4, bool)
+                diff = np.abs(det.edges - track.state[_EDGES])[seen]
+                sigma = math.sqrt(float(np.mean(np.diag(track.covariance)[_EDGES][seen])))
+                cost = float(diff.mean())
+                if cost < self.config.gate_m + 3.0 * sigma:
+                    candidates.append((cost, k, track, det))
+        candidates.sort(key=lambda item: item[0])
+        used_dets, used_tracks = set(), set()
+        for cost, k, track, det in candidates:
+            if k in used_dets or track.id in used_tracks:
+                continue
+            used_dets.add(k)
+            used_tracks.add(track.id)
+            self._correct(track, det, t)
+        for k, obstacle in enumerate(detections):
+            if k in used_dets:
+                continue
+            det = self._detection(obstacle, planar, planar.heading)
+            if det is not None:
+                used_tracks.add(self._start(det, planar.heading, t).id)
+        return used_tracks
+
+    def _measurement_noise(self, det: _Detection) -> np.ndarray:
+        c = self.config
+        edge = c.edge_sigma_m + c.range_sigma_per_m2 * det.range_m ** 2
+        return np.array([edge, edge, edge, edge, c.height_sigma_m]) ** 2
+
+    def _start(self, det: _Detection, heading: float, t: float) -> Track:
+        c = self.config
+        state = np.zeros(6)
+        state[_EDGES] = det.edges
+        noise = self._measurement_noise(det)
+        variance = np.zeros(6)
+        variance[:5] = noise
+        # an edge the frame did not see starts at the one it did, with a metre's doubt
+        variance[:4][~det.seen[:4]] = 0.5 ** 2
+        measured = "height_m" in det.obstacle
+        state[_HEIGHT] = det.obstacle.get("height_m", 0.0)
+        if not measured:
+            variance[_HEIGHT] = 1.0
+        if self.pose_mode == "none":
+            variance[_SPEED] = c.initial_speed_sigma_m_s ** 2
+        track = Track(id=self._next_id, heading=heading, state=state, covariance=np.diag(variance),
+                      is_obstacle=bool(det.obstacle.get("is_obstacle", True)), born_t=t, last_seen_t=t,
+                      measured=measured, crossable=bool(det.obstacle.get("crossable", False)),
+                      last_update_t=t, last_obstacle=det.obstacle)
+        self._next_id += 1
+        self.tracks.append(track)
+        return track
+
+    def _correct(self, track: Track, det: _Detection, t: float) -> None:
+        seen = det.seen.copy()
+        if "height_m" not in det.obstacle:
+            seen[_HEIGHT] = False
+        z = np.append(det.edges, det.obstacle.get("height_m", 0.0))
+        rows = np.flatnonzero(seen)
+        if rows.size:
+            h = np.eye(6)[rows]
+            r = np.diag(self._measurement_noise(det)[rows])
+            p = track.covariance
+            s = h @ p @ h.T + r
+            gain = p @ h.T @ np.linalg.inv(s)
+            track.state = track.state + gain @ (z[rows] - h @ track.state)
+            track.covariance = (np.eye(6) - gain @ h) @ p
+        # far must not pass near: a frame that saw only one edge cannot flip the footprint
+        if track.state[_FAR] < track.state[_NEAR]:
+            track.state[_FAR] = track.state[_NEAR]
+        if track.state[_LEFT] < track.state[_RIGHT]:
+            track.state[_LEFT] = track.state[_RIGHT]
+        says_obstacle = bool(det.obstacle.get("is_obstacle", True))
+        if says_obstacle == track.is_obstacle:
+            track.class_streak = 0
+        else:
+            track.class_streak += 1
+            if track.class_streak >= self.config.class_switch_frames:
+                track.is_obstacle, track.class_streak = says_obstacle, 0
+        if "height_m" in det.obstacle:
+            track.measured = True
+            track.crossable = bool(det.obstacle.get("crossable", False))
+        track.frames_seen += 1
+        track.last_seen_t = t
+        track.missed_frames, track.missed_since_t = 0, None
+        track.visible = True
+        track.last_obstacle = det.obstacle
+
+    def _update_unmatched(self, matched: set[int], planar: PlanarPose, view, t: float) -> None:
+        c = self.config
+        kept = []
+        for track in self.tracks:
+            edges = self._edges_now(track, planar)
+            trailing = c.trailing_foot_m
+            if edges[1] < trailing:
+                track.crossed = True
+            if track.id in matched:
+                kept.append(track)
+                continue
+            track.visible = False
+            far_mid = np.array([edges[1], 0.5 * (edges[2] + edges[3])])
+            expected = view is not None and _in_view(far_mid, view, self.view, c.view_margin_m)
+            if self.pose_mode != "none" and not expected:
+                if track.crossed and edges[1] < trailing - c.forget_behind_m:
+                    self.events.append(f"forgot id {track.id}: crossed and {c.forget_behind_m:.1f} m behind")
+                    continue
+                kept.append(track)   # out of view: positional memory keeps it
+                continue
+            track.missed_frames += 1
+            if track.missed_since_t is None:
+                track.missed_since_t = track.last_seen_t
+            if track.missed_frames > c.max_missed_frames or t - track.missed_since_t > c.max_missed_s:
+                self.events.append(f"lost id {track.id}")
+                continue
+            kept.append(track)
+        self.tracks = kept
+
+    def _edges_now(self, track: Track, planar: PlanarPose) -> np.ndarray:
+        """The track's footprint [near, far, right, left] in the gait frame ``planar`` [m]."""
+        e = track.state[_EDGES]
+        corners = np.array([[e[0], e[2]], [e[0], e[3]], [e[1], e[2]], [e[1], e[3]]])
+        c, s = math.cos(track.heading), math.sin(track.heading)
+        on_map = corners @ np.array([[c, s], [-s, c]])
+        local = planar.from_map(on_map)
+        return np.array([local[:, 0].min(), local[:, 0].max(), local[:, 1].min(), local[:, 1].max()])
+
+    # ----------------------------------------------------------------- output
+    def _report(self, planar: PlanarPose, t: float) -> list[dict]:
+        out = []
+        half = self.view.corridor_width_m / 2.0
+        for track in sorted(self.tracks, key=lambda tr: tr.id):
+            edges = self._edges_now(track, planar)
+            entry = {k: v for k, v in track.last_obstacle.items()
+                     if k not in ("merged_into", "distance_min_m", "distance_max_m", "lateral_min_m", "lateral_max_m",
+                                  "width_m", "height_m", "crossable")}
+            if not track.visible:
+                for k in ("mask_centroid_px", "bbox_px", "pixel_count", "similarity", "similarity_samples", "border",
+                          "nearest_m", "footprint_lateral_m", "ground_area_m2"):
+                    entry.pop(k, None)
+            entry.update({"id": track.id, "is_obstacle": track.is_obstacle, "visible": track.visible,
+                          "crossed": track.crossed,
+                          "in_path": bool(edges[2] <= half and edges[3] >= -half)})
+            if track.measured:
+                entry.update({"distance_min_m": round(float(edges[0]), 4), "distance_max_m": round(float(edges[1]), 4),
+                              "lateral_min_m": round(float(edges[2]), 4), "lateral_max_m": round(float(edges[3]), 4),
+                              "width_m": round(float(edges[3] - edges[2]), 4),
+                              "height_m": round(float(track.state[_HEIGHT]), 4)})
+                entry["crossable"] = is_crossable({**entry, "border": []}, self.path) and track.crossable
+            sigma = np.sqrt(np.diag(track.covariance))
+            entry["track"] = {"age_frames": track.frames_seen, "age_s": round(t - track.born_t, 4),
+                              "last_seen_t": track.last_seen_t, "missed_frames": track.missed_frames,
+                              "distance_sigma_m": round(float(sigma[_NEAR]), 4),
+                              "height_sigma_m": round(float(sigma[_HEIGHT]), 4)}
+            if self.pose_mode == "none":
+                entry["track"]["speed_m_s"] = round(float(track.state[_SPEED]), 4)
+            out.append(entry)
+        corridor = [o for o in out if o["is_obstacle"] and o["in_path"] and "height_m" in o and not o["crossed"]]
+        for merged in merge_obstacles(corridor, self.path, next_id=0):
+            key = frozenset(merged["merged_from"])
+            if key not in self._merged_ids:
+                self._merged_ids[key] = self._next_id
+                self._next_id += 1
+            merged["id"] = self._merged_ids[key]
+            merged["crossed"] = False
+            merged["crossable"] = is_crossable(merged, self.path)
+            for o in out:
+                if o["id"] in merged["merged_from"]:
+                    o["merged_into"] = merged["id"]
+            out.append(merged)
+        return out
+
+    # ----------------------------------------------------------------- step query
+    def query(self, t: float, trailing_foot_m: float | None = None) -> StepQuery:
+        """What lies ahead of the exoskeleton at time ``t`` [s, the source's clock], in the gait frame
+        of the newest pose (with leg steps since the last frame applied); ``trailing_foot_m`` is the
+        trailing heel along gait x from the controller's kinematics [m] (default: the config's)."""
+        trailing = self.config.trailing_foot_m if trailing_foot_m is None else trailing_foot_m
+        reasons = []
+        age = math.inf if self._last_frame_t is None else max(0.0, t - self._last_frame_t)
+        if self._last_frame_t is None:
+            reasons.append("no frame yet")
+        elif age > self.config.stale_s:
+            reasons.append("stale")
+        if self._last_frame_t is not None and not self._ground_detected:
+            reasons.append("no ground")
+        if self.pose_mode != "none":
+            if self._planar is None:
+                reasons.append("pose lost")
+            elif self._pose_confidence < self.config.min_pose_confidence or self._pose_label == "extrapolated":
+                reasons.append("low pose confidence")
+        planar = self._planar if self.pose_mode != "none" and self._planar is not None else PlanarPose(0.0, 0.0, 0.0)
+        if self.pose_mode == "legs" and self._leg_motion is not None:
+            planar = planar.compose(self._leg_motion)
+        ahead = []
+        for track in self.tracks:
+            edges = self._edges_now(track, planar)
+            if self.pose_mode == "none":
+                drift = track.state[_SPEED] * max(0.0, t - track.last_update_t)
+                edges = edges + np.array([drift, drift, 0.0, 0.0])
+            sigma = np.sqrt(np.diag(track.covariance))
+            half = self.view.corridor_width_m / 2.0
+            ahead.append(ObstacleAhead(
+                id=track.id, is_obstacle=track.is_obstacle, distance_min_m=float(edges[0]),
+                distance_max_m=float(edges[1]), lateral_min_m=float(edges[2]), lateral_max_m=float(edges[3]),
+                height_m=float(track.state[_HEIGHT]) if track.measured else 0.0,
+                distance_sigma_m=float(sigma[_NEAR]), height_sigma_m=float(sigma[_HEIGHT]), measured=track.measured,
+                in_path=bool(edges[2] <= half and edges[3] >= -half), crossable=track.crossable and track.measured,
+                visible=track.visible, crossed=track.crossed or bool(edges[1] < trailing),
+                last_seen_s=track.last_seen_t))
+        ahead.sort(key=lambda o: o.distance_min_m)
+        return StepQuery(t=t, obstacles=tuple(ahead), ground_detected=self._ground_detected,
+                         free_length_m=float(self._free_length), newest_observation_age_s=age,
+                         pose_source=self._pose_label, pose_confidence=float(self._pose_confidence),
+                         trustworthy=not reasons, reasons=tuple(reasons))
+
+
+def _ground_view(intrinsics: Intrinsics, up: np.ndarray, height: float | None, view: ViewGeometry) -> np.ndarray | None:
+    """The camera's footprint on the ground in the gait frame: a polygon (N, 2) [m] through the
+    image border's rays, cut at the candidate range; None without a camera height."""
+    if height is None or height <= 0.0:
+        return None
+    w, h = intrinsics.width, intrinsics.height
+    border = ([(u, 0.0) for u in np.linspace(0, w - 1, 5)] + [(w - 1.0, v) for v in np.linspace(0, h - 1, 5)[1:]]
+              + [(u, h - 1.0) for u in np.linspace(w - 1, 0, 5)[1:]] + [(0.0, v) for v in np.linspace(h - 1, 0, 5)[1:-1]])
+    axes = gait_axes(up)
+    points = []
+    for u, v in border:
+        ray = np.array([(u - intrinsics.ppx) / intrinsics.fx, (v - intrinsics.ppy) / intrinsics.fy, 1.0])
+        down = -(ray @ axes[2])
+        along = np.array([ray @ axes[0], ray @ axes[1]])
+        if down <= 1e-6:
+            # the ray misses the floor: the view reaches the candidate range along its direction
+            norm = np.linalg.norm(along)
+            points.append(along / max(norm, 1e-9) * view.max_distance_m)
+            continue
+        points.append(along * (height / down))
+    return np.array(points)
+
+
+def _in_view(point: np.ndarray, polygon: np.ndarray, view: ViewGeometry, margin: float) -> bool:
+    """Whether a ground point lies inside the view polygon by ``margin``, beyond the self zone and
+    within the candidate range."""
+    if point[0] > view.max_distance_m - margin or np.hypot(*point) < view.self_zone_m + margin:
+        return False
+    edges = np.roll(polygon, -1, axis=0) - polygon
+    rel = point - polygon
+    cross = edges[:, 0] * rel[:, 1] - edges[:, 1] * rel[:, 0]
+    lengths = np.linalg.norm(edges, axis=1)
+    valid = lengths > 1e-9
+    signed = cross[valid] / lengths[valid]
+    # the polygon's orientation depends on the image's handedness in the gait frame
+    return bool(np.all(signed >= margin) or np.all(signed <= -margin))
