@@ -1,8 +1,13 @@
 """The built-in synthetic scene behind ``exocross run demo``: no files, no camera.
 
 A hip-mounted camera walks forward over a floor with two boxes in the path and one patch where
-the sensor returns no depth. Frames are ray-cast by a Warp kernel on the chosen device.
+the sensor returns no depth. Frames are ray-cast by a Warp kernel on the chosen device. The walk
+(``DemoSceneConfig.walk()``, the ``demo`` source) bobs, sways and varies its speed with each step
+as a hip does, may turn, and reports a pose (optionally noisy, or dropped) and an accelerometer
+reading (gravity plus the camera's own acceleration) per frame.
 """
+
+import math
 
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -80,6 +85,30 @@ class DemoSceneConfig:
     """Frames to render."""
     seed: int = 7
     """Noise seed."""
+    step_length_m: float = 0.30
+    """Gait step length [m]: the bobbing and sway repeat once per step (speed / step length)."""
+    bob_m: float = 0.0
+    """Vertical oscillation of the hip per step, amplitude [m] (about 1-2 cm in slow gait)."""
+    pitch_sway_deg: float = 0.0
+    """Pitch oscillation of the camera per step, amplitude [deg]."""
+    lateral_sway_m: float = 0.0
+    """Side-to-side hip motion, amplitude [m], once per stride (two steps)."""
+    speed_variation: float = 0.0
+    """Forward speed swings by this fraction of ``speed`` within each step."""
+    turn_deg: float = 0.0
+    """Heading change of the walk, left positive [deg]."""
+    turn_start_s: float = 0.0
+    """When the turn starts [s]."""
+    turn_duration_s: float = 1.0
+    """How long the turn takes (a smooth ramp) [s]."""
+    pose_noise_m: float = 0.0
+    """Sigma of the noise on each reported pose's position [m] (the rendering uses the true pose)."""
+    pose_noise_deg: float = 0.0
+    """Sigma of the noise on each reported pose's orientation, per axis [deg]."""
+    pose_dropout: tuple[int, int] = (0, 0)
+    """Frames [first, last) reported without a pose."""
+    dropped_frames: tuple[int, ...] = ()
+    """Frame indices the source never delivers (a frame dropout)."""
 
     def __post_init__(self):
         if self.width <= 0 or self.height <= 0 or self.fx <= 0 or self.fy <= 0:
@@ -89,6 +118,37 @@ class DemoSceneConfig:
                               f"{self.camera_height} m, {self.pitch_deg} deg")
         if self.frame_count < 1 or self.fps <= 0.0 or self.noise_coeff < 0.0 or self.depth_scale <= 0.0:
             raise ConfigError("demo: expected frame_count >= 1, fps > 0, noise_coeff >= 0, depth_scale > 0")
+        if self.step_length_m <= 0.0 or self.turn_duration_s <= 0.0 or min(self.pose_noise_m, self.pose_noise_deg) < 0.0:
+            raise ConfigError("demo: expected step_length_m > 0, turn_duration_s > 0, pose noise >= 0")
+
+    @classmethod
+    def walk(cls, **overrides) -> "DemoSceneConfig":
+        """The ``demo`` source: 5 s of slow exoskeleton gait (0.4 m/s, 0.3 m steps) over both boxes,
+        with 1.5 cm of bob, 2 deg of pitch sway, 1 cm of lateral sway and 20 % speed swing."""
+        walk = dict(speed=0.4, frame_count=75, bob_m=0.015, pitch_sway_deg=2.0, lateral_sway_m=0.01,
+                    speed_variation=0.2)
+        return cls(**{**walk, **overrides})
+
+    def _heading(self, t: float) -> float:
+        u = min(max((t - self.turn_start_s) / self.turn_duration_s, 0.0), 1.0)
+        return math.radians(self.turn_deg) * 0.5 * (1.0 - math.cos(math.pi * u))
+
+    def _phase(self, t: float) -> float:
+        return 2.0 * math.pi * self.speed / self.step_length_m * t
+
+    def _position(self, t: float) -> np.ndarray:
+        # forward speed along the heading integrated numerically (the heading ramps, the speed swings)
+        tau = np.linspace(0.0, t, max(2, int(abs(t) * 2000) + 2))
+        phase = 2.0 * math.pi * self.speed / self.step_length_m * tau
+        speed = self.speed * (1.0 + self.speed_variation * np.sin(phase))
+        heading = np.array([self._heading(x) for x in tau])
+        dt = np.diff(tau)
+        x = float(np.sum(0.5 * dt * _pairs(speed * np.cos(heading))))
+        y = float(np.sum(0.5 * dt * _pairs(speed * np.sin(heading))))
+        sway = self.lateral_sway_m * math.sin(0.5 * self._phase(t))
+        psi = self._heading(t)
+        return np.array([x - sway * math.sin(psi), y + sway * math.cos(psi),
+                         self.camera_height + self.bob_m * math.sin(self._phase(t))])
 
     @property
     def intrinsics(self) -> Intrinsics:
@@ -96,13 +156,23 @@ class DemoSceneConfig:
         return Intrinsics(width=self.width, height=self.height, fx=self.fx, fy=self.fy,
                           ppx=(self.width - 1) / 2.0, ppy=(self.height - 1) / 2.0)
 
-    def world_from_camera(self) -> np.ndarray:
-        """Camera orientation, world <- optical frame, shape (3, 3)."""
-        return world_from_camera(np.radians(self.pitch_deg), np.radians(self.roll_deg))
+    def world_from_camera(self, t: float = 0.0) -> np.ndarray:
+        """Camera orientation at time ``t`` [s], world <- optical frame, shape (3, 3)."""
+        pitch = np.radians(self.pitch_deg + self.pitch_sway_deg * math.sin(self._phase(t)))
+        c, s = math.cos(self._heading(t)), math.sin(self._heading(t))
+        yaw = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        return yaw @ world_from_camera(pitch, np.radians(self.roll_deg))
 
     def camera_position(self, frame_index: int) -> np.ndarray:
         """Camera centre at a frame [m], world frame."""
-        return np.array([self.speed * frame_index / self.fps, 0.0, self.camera_height])
+        return self._position(frame_index / self.fps)
+
+    def camera_acceleration(self, frame_index: int) -> np.ndarray:
+        """Camera acceleration at a frame [m/s^2], world frame (central differences over 2 ms)."""
+        if not (self.bob_m or self.lateral_sway_m or self.speed_variation or self.turn_deg):
+            return np.zeros(3)   # a steady walk: exactly zero, not the differences' rounding
+        t, h = frame_index / self.fps, 1e-3
+        return (self._position(t + h) - 2.0 * self._position(t) + self._position(t - h)) / (h * h)
 
 
 class FrameSourceDemo:
@@ -116,7 +186,8 @@ class FrameSourceDemo:
     def __init__(self, config: DemoSceneConfig | None = None, *, device: wp.DeviceLike = None):
         self.config = config or DemoSceneConfig()
         self.device = wp.get_device(device)
-        self.frame_count = self.config.frame_count
+        self.frame_count = self.config.frame_count - len({i for i in self.config.dropped_frames
+                                                           if 0 <= i < self.config.frame_count})
         self.intrinsics = self.config.intrinsics
         c = self.config
         boxes = c.boxes
@@ -128,7 +199,6 @@ class FrameSourceDemo:
                                    dtype=wp.vec3, device=self.device)
         self._depth = wp.empty((c.height, c.width), dtype=wp.uint16, device=self.device)
         self._color = wp.empty((c.height, c.width, 3), dtype=wp.uint8, device=self.device)
-        self._rotation = self.config.world_from_camera()
 
     def __enter__(self):
         return self
@@ -140,21 +210,51 @@ class FrameSourceDemo:
         """Render frame ``index`` of the walk."""
         c = self.config
         position = c.camera_position(index)
+        rotation = c.world_from_camera(index / c.fps)
         intr = self.intrinsics
         render_floor_boxes(
             self._box_min, self._box_max, self._box_color,
             wp.vec4(intr.fx, intr.fy, intr.ppx, intr.ppy),
-            wp.mat33(*self._rotation.astype(np.float32).ravel()), wp.vec3(*position.astype(np.float32)),
+            wp.mat33(*rotation.astype(np.float32).ravel()), wp.vec3(*position.astype(np.float32)),
             shape=(c.height, c.width), floor_color=wp.vec3(*c.floor_color), dropout=wp.vec3(*c.dropout),
             dropout_fill=c.dropout_fill, dropout_noise=c.dropout_noise,
             noise_coeff=c.noise_coeff, depth_scale=c.depth_scale, max_range=c.max_range,
             seed=c.seed * 100003 + index, depth_out=self._depth, color_out=self._color,
         )
-        pose = Pose(position=position, orientation_wxyz=quaternion_wxyz_from_matrix(self._rotation))
+        accel = accel_from_rotation(rotation) + rotation.T @ c.camera_acceleration(index)
         return Frame(index=index, t=index / c.fps, depth=self._depth.numpy().copy(), depth_scale=c.depth_scale,
-                     intrinsics=intr, color=self._color.numpy().copy(), accel=accel_from_rotation(self._rotation),
-                     pose=pose, extras={"accel_source": "demo_ground_truth"})
+                     intrinsics=intr, color=self._color.numpy().copy(), accel=accel,
+                     pose=self._reported_pose(index, position, rotation), extras={"accel_source": "demo_ground_truth"})
+
+    def _reported_pose(self, index: int, position: np.ndarray, rotation: np.ndarray) -> Pose | None:
+        """The pose as a tracking device would report it: with the configured noise, or none."""
+        c = self.config
+        if c.pose_dropout[0] <= index < c.pose_dropout[1]:
+            return None
+        if c.pose_noise_m > 0.0 or c.pose_noise_deg > 0.0:
+            rng = np.random.default_rng([c.seed, index, 17])
+            position = position + rng.normal(0.0, c.pose_noise_m, 3)
+            angles = np.radians(rng.normal(0.0, c.pose_noise_deg, 3))
+            rotation = rotation @ _small_rotation(angles)
+        return Pose(position=position, orientation_wxyz=quaternion_wxyz_from_matrix(rotation))
 
     def __iter__(self) -> Iterator[Frame]:
-        for index in range(self.frame_count):
-            yield self.render(index)
+        dropped = set(self.config.dropped_frames)
+        for index in range(self.config.frame_count):
+            if index not in dropped:
+                yield self.render(index)
+
+
+def _pairs(values: np.ndarray) -> np.ndarray:
+    """Sums of neighbouring samples, for the trapezoidal rule (NumPy < 2 has no trapezoid)."""
+    return values[1:] + values[:-1]
+
+
+def _small_rotation(angles: np.ndarray) -> np.ndarray:
+    """Rotation matrix of a rotation vector [rad], shape (3,) -> (3, 3) (Rodrigues)."""
+    theta = float(np.linalg.norm(angles))
+    if theta < 1e-12:
+        return np.eye(3)
+    k = angles / theta
+    skew = np.array([[0.0, -k[2], k[1]], [k[2], 0.0, -k[0]], [-k[1], k[0], 0.0]])
+    return np.eye(3) + math.sin(theta) * skew + (1.0 - math.cos(theta)) * skew @ skew

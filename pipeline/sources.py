@@ -11,7 +11,7 @@ def open_source(spec: str | Path, *, device: wp.DeviceLike = None):
     """Open a frame source.
 
     Args:
-        spec: ``"demo"`` (built-in synthetic scene), ``"realsense"`` (live camera), a path to a
+        spec: ``"demo"`` or ``"demo:walk"`` (built-in synthetic walk), ``"realsense"`` (live camera), a path to a
             RealSense ``.bag``, or a recording directory (SPEC section 2).
         device: Warp device for sources that compute (the demo renderer).
 
@@ -20,10 +20,10 @@ def open_source(spec: str | Path, *, device: wp.DeviceLike = None):
         frames when known up front, else None.
     """
     text = str(spec)
-    if text == "demo":
-        from .demo import FrameSourceDemo
+    if text in ("demo", "demo:walk"):
+        from .demo import DemoSceneConfig, FrameSourceDemo
 
-        return FrameSourceDemo(device=device)
+        return FrameSourceDemo(DemoSceneConfig.walk(), device=device)
     if text == "realsense":
         from .realsense import FrameSourceRealSense
 
