@@ -1,0 +1,128 @@
+"""The crossing step: how long it must be and a hip-knee swing whose foot path clears the obstacle.
+
+Geometry in the stance foot's frame: x forward from the stance ankle, z up from the ground, the
+stance sole flat. The obstacle is a box from ``near`` to ``far`` along x, ``height`` tall. The hip
+follows the stance leg; every point of the swing foot's sole (passive ankle at right angles to the
+shank) keeps ``clearance_margin_m`` from the box (so at least that much above its top), and the heel
+lands ``far_edge_margin_m`` beyond the far edge.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .config import ExoConfig
+from .errors import OutOfReachError
+from .joint_pid import leg_slice
+from .kinematics import ankle_ahead_of_hip, gait_step_length, leg_points, mu_for_step_length
+from .trajectory import JointTrajectory, step_end_pose
+
+# Candidate lift poses of the swing leg (fractions of the joint range) and when it is reached.
+_LIFT_HIP_FRACTIONS = np.linspace(0.25, 0.85, 13)
+_LIFT_KNEE_FRACTIONS = np.linspace(0.5, 1.0, 11)
+_RAISE_TIME = 0.2
+_LIFT_TIMES = (0.4, 0.5)
+_REACH_TIME = 0.8
+_SAMPLE_COUNT = 80
+_SOLE_POINTS = np.linspace(0.0, 1.0, 7)
+
+
+@dataclass(frozen=True)
+class CrossingPlan:
+    """A feasible crossing step."""
+
+    step_length_m: float
+    """Ankle to ankle at heel strike [m]."""
+    mu: float
+    """Eq. (3)'s hip scaling for that step."""
+    trajectory: JointTrajectory
+    """Joint references for both legs, poses shape (K, 4)."""
+    clearance_m: float
+    """Least distance of the sole from the box over the whole swing [m]."""
+
+
+def crossing_step_length(near_m: float, depth_m: float, config: ExoConfig, error_m: float) -> float:
+    """Step length [m] that lands the heel ``far_edge_margin_m`` (plus the perception error) beyond the far
+    edge of an obstacle ``depth_m`` long whose near edge lies ``near_m`` ahead of the stance ankle."""
+    return near_m + depth_m + config.crossing.far_edge_margin_m + error_m + config.leg.ankle_to_heel_m
+
+
+def _foot_heights(trajectory: JointTrajectory, swing_side: str, config: ExoConfig):
+    """Sole points of the swing foot over the step, x and z each shape (T, candidates, P) [m]."""
+    leg = config.leg
+    stance_side = "right" if swing_side == "left" else "left"
+    q, _ = trajectory.sample(np.linspace(0.0, trajectory.duration_s, _SAMPLE_COUNT))
+    stance, swing = q[..., leg_slice(stance_side)], q[..., leg_slice(swing_side)]
+    stance_ankle = leg_points(stance[..., 0], stance[..., 1], leg).ankle
+    hip_x = -ankle_ahead_of_hip(stance[..., 0], stance[..., 1], leg)
+    hip_z = leg.ankle_height_m - stance_ankle[..., 1]
+    points = leg_points(swing[..., 0], swing[..., 1], leg)
+    sole = points.heel[..., None, :] + _SOLE_POINTS[:, None] * (points.toe - points.heel)[..., None, :]
+    return hip_x[..., None] + sole[..., 0], hip_z[..., None] + sole[..., 1], q
+
+
+def plan_crossing(start: np.ndarray, swing_side: str, near_m: float, depth_m: float, height_m: float,
+                  config: ExoConfig, *, error_m: float = 0.0) -> tuple[CrossingPlan | None, str]:
+    """Choose the crossing step and the gentlest swing (least lift) that clears the obstacle.
+
+    Args:
+        start: Joint angles at the start of the step [rad], shape (4,).
+        swing_side: The crossing leg.
+        near_m: The obstacle's near edge ahead of the stance ankle [m]: the stance toe's gap plus
+            ``leg.ankle_to_toe_m`` for the leading leg, negative for the trailing leg once the
+            leading one is over.
+        depth_m: The obstacle's extent along the walking direction [m].
+        height_m: Its top above the ground [m].
+        config: Geometry, limits, margins, crossing duration.
+        error_m: Perception error added to the far-edge and height margins [m].
+
+    Returns:
+        (plan, "") when crossable, else (None, the reason).
+    """
+    crossing, limits = config.crossing, config.limits
+    top = height_m + crossing.clearance_margin_m + error_m
+    if top > crossing.max_clearance_m:
+        return None, f"too high: needs {top:.3f} m of clearance, at most {crossing.max_clearance_m:.3f} m"
+    shortest_step = float(gait_step_length(config.gait.mu_min, config.leg, config.gait))
+    step = max(crossing_step_length(near_m, depth_m, config, error_m), shortest_step)
+    try:
+        mu = mu_for_step_length(step, config.leg, config.gait, limits)
+    except OutOfReachError as error:
+        return None, f"too long: {error}"
+    start = np.asarray(start, dtype=float)
+    end = step_end_pose(start, swing_side, mu, config.gait)
+    hip_index, knee_index = leg_slice(swing_side).start, leg_slice(swing_side).start + 1
+    lift_hip, lift_knee = np.meshgrid(_LIFT_HIP_FRACTIONS * limits.hip_flexion_max_rad,
+                                      _LIFT_KNEE_FRACTIONS * limits.knee_flexion_max_rad, indexing="ij")
+    lift_hip, lift_knee = lift_hip.ravel(), lift_knee.ravel()
+    best: CrossingPlan | None = None
+    best_cost = np.inf
+    duration = crossing.crossing_duration_s
+    for lift_time in _LIFT_TIMES:
+        times = np.array([0.0, _RAISE_TIME, lift_time, _REACH_TIME, 1.0])
+        poses = np.broadcast_to(start + times[:, None] * (end - start), (lift_hip.size, 5, 4)).copy()
+        poses = np.moveaxis(poses, 1, 0)  # (K, candidates, 4)
+        # Raise: the knee folds first so the foot rises behind the obstacle before it moves forward.
+        poses[1, :, hip_index] = start[hip_index] + 0.3 * (lift_hip - start[hip_index])
+        poses[1, :, knee_index] = 0.8 * lift_knee
+        poses[2, :, hip_index], poses[2, :, knee_index] = lift_hip, lift_knee
+        # Reach: the thigh on its way to heel strike while the knee still holds the foot up.
+        poses[3, :, hip_index] = 0.5 * (lift_hip + end[hip_index])
+        poses[3, :, knee_index] = 0.35 * lift_knee
+        trajectory = JointTrajectory(times * duration, poses)
+        x, z, q = _foot_heights(trajectory, swing_side, config)
+        beside = np.maximum(np.maximum(near_m - x, x - (near_m + depth_m)), 0.0)
+        clearance = np.hypot(beside, np.maximum(z - height_m, 0.0)).min(axis=(0, 2))
+        within_limits = ((q[..., hip_index] <= limits.hip_flexion_max_rad).all(axis=0)
+                         & (q[..., knee_index] <= limits.knee_flexion_max_rad).all(axis=0)
+                         & (q[..., knee_index] >= 0.0).all(axis=0))
+        feasible = within_limits & (clearance >= crossing.clearance_margin_m + error_m)
+        cost = np.where(feasible, lift_hip + 0.5 * lift_knee, np.inf)
+        pick = int(np.argmin(cost))
+        if cost[pick] < best_cost:
+            best_cost = cost[pick]
+            best = CrossingPlan(step_length_m=step, mu=mu, clearance_m=float(clearance[pick]),
+                                trajectory=JointTrajectory(times * duration, poses[:, pick]))
+    if best is None:
+        return None, f"no swing within the joint limits clears {top:.3f} m over {depth_m:.3f} m"
+    return best, ""

@@ -1,0 +1,87 @@
+"""Joint tracking for hip and knee of both legs: PID plus gravity compensation, saturated, anti-windup."""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .config import JointControlConfig, JointLimits, LegConfig
+from .dynamics import gravity_torques
+
+JOINT_NAMES = ("left_hip", "left_knee", "right_hip", "right_knee")
+"""Order of every joint array in ``control/``: shape (4,) = (left hip, left knee, right hip, right knee)."""
+JOINT_COUNT = len(JOINT_NAMES)
+
+
+def leg_slice(side: str) -> slice:
+    """The (hip, knee) entries of ``side`` ("left" or "right") in a joint array of shape (4,)."""
+    return slice(0, 2) if side == "left" else slice(2, 4)
+
+
+class JointPID:
+    """tau = clip(g_model(q) + s (Kp e + Ki integral(e) + Kd de/dt), -tau_max, tau_max), e = q_ref - q.
+
+    ``g_model`` is the leg model's gravity torque at the measured pose (``dynamics.gravity_torques``
+    with ``LegConfig``, both legs hanging from the hip: the swing-phase load). ``s`` scales the
+    feedback per joint (1 for the affected leg, ``abled_assist_gain`` or 0 for the abled leg). Anti-
+    windup: the error is integrated only while the output is unsaturated or the error drives it back
+    from the limit, and the integral term is clamped to ``integral_limit_nm``.
+    """
+
+    @dataclass
+    class State:
+        """What the controller remembers between calls."""
+
+        integral: np.ndarray = field(default_factory=lambda: np.zeros(JOINT_COUNT))
+        """Integrated joint error [rad·s], shape (4,)."""
+
+        def reset(self, mask: np.ndarray | None = None) -> None:
+            """Zero the integral, for the joints where ``mask`` (shape (4,), bool) is True or for all."""
+            if mask is None:
+                self.integral[:] = 0.0
+                return
+            mask = np.asarray(mask, dtype=bool)
+            if mask.shape != (JOINT_COUNT,):
+                raise ValueError(f"JointPID.State.reset: expected a mask of shape (4,), got {mask.shape}")
+            self.integral[mask] = 0.0
+
+    def __init__(self, config: JointControlConfig, limits: JointLimits, leg: LegConfig):
+        self.config = config
+        self.leg = leg
+        self.kp = np.tile(config.kp_nm_per_rad, 2)
+        self.ki = np.tile(config.ki_nm_per_rad_s, 2)
+        self.kd = np.tile(config.kd_nm_s_per_rad, 2)
+        self.torque_limit = np.tile([limits.hip_torque_max_nm, limits.knee_torque_max_nm], 2)
+        self.state = JointPID.State()
+
+    def gravity(self, q: np.ndarray) -> np.ndarray:
+        """The model's gravity torques for both legs [N·m], shape (4,)."""
+        return np.concatenate([gravity_torques(q[leg_slice(side)], self.leg) for side in ("left", "right")])
+
+    def torques(self, q_ref: np.ndarray, qd_ref: np.ndarray, q: np.ndarray, qd: np.ndarray, *,
+                dt_s: float | None = None, feedback_scale: np.ndarray | None = None) -> np.ndarray:
+        """One control period: the joint torques to send.
+
+        Args:
+            q_ref: Wanted joint angles [rad], shape (4,) in ``JOINT_NAMES`` order.
+            qd_ref: Wanted joint rates [rad/s], shape (4,).
+            q: Measured joint angles [rad], shape (4,).
+            qd: Measured joint rates [rad/s], shape (4,).
+            dt_s: Time since the last call [s]; ``config.control_period_s`` when None.
+            feedback_scale: Per-joint factor on the PID terms, shape (4,); ones when None.
+
+        Returns:
+            Saturated torques [N·m], shape (4,), newly allocated.
+        """
+        dt_s = self.config.control_period_s if dt_s is None else dt_s
+        scale = np.ones(JOINT_COUNT) if feedback_scale is None else np.asarray(feedback_scale, dtype=float)
+        error = np.asarray(q_ref, dtype=float) - q
+        integral_torque = np.clip(self.ki * self.state.integral, -self.config.integral_limit_nm,
+                                  self.config.integral_limit_nm)
+        wanted = self.gravity(q) + scale * (self.kp * error + integral_torque + self.kd * (np.asarray(qd_ref) - qd))
+        saturated = np.abs(wanted) >= self.torque_limit
+        winding_up = saturated & (np.sign(error) == np.sign(wanted))
+        self.state.integral += np.where(winding_up, 0.0, error * dt_s)
+        # Keep the stored integral where its torque is clamped, so it unwinds at once when the error turns.
+        limit = np.divide(self.config.integral_limit_nm, self.ki, out=np.full(JOINT_COUNT, np.inf), where=self.ki > 0)
+        self.state.integral = np.clip(self.state.integral, -limit, limit)
+        return np.clip(wanted, -self.torque_limit, self.torque_limit)

@@ -1,0 +1,99 @@
+"""The approach planner: each step's length so that the crossing step starts with the leading toe
+between the safety buffer and the crossing distance d3 before the obstacle.
+
+The rule. Steps alternate; a step of length s moves the leading toe s ahead of the stance toe, so the
+toe-to-obstacle gap g shrinks by s. The affected leg crosses first, from behind, so the crossing starts
+on an affected-leg turn with the abled toe leading and the measured gap in the window
+[buffer + e, d3' - e] (``crossing_window``; e the perception error, d3' = d3 or less when the obstacle
+is long). The step before it is therefore the abled leg's, the least precise one: the plan aims that
+step at g* = max(low, high - ``abled_step_error_m``), near the far end of the window, so that an
+overshoot still ends inside it and a shortfall only costs one more pair of steps. The remaining
+distance g - g* is split into the fewest steps (right parity: odd when the abled leg steps now, even
+when the affected leg does) no longer than the nominal step; in "monitor" mode the abled steps are
+predicted at their nominal length and the affected steps take the rest. An affected step never ends
+inside ``low + affected_step_error_m``. The plan is redone before every step from a fresh query.
+"""
+
+import math
+from dataclasses import dataclass
+
+from .config import ExoConfig
+from .crossing import crossing_step_length
+from .kinematics import gait_step_length, mu_for_step_length, step_length_range
+
+
+@dataclass(frozen=True, kw_only=True)
+class ApproachStep:
+    """What the planner wants from the next step."""
+
+    action: str
+    """"step" (take ``step_length_m``), "cross" (start the crossing), "turn" or "stop"."""
+    reason: str
+    """Why, in words, with the numbers."""
+    step_length_m: float | None = None
+    """Planned (assist target or predicted) step length [m] for "step"."""
+    mu: float | None = None
+    """Eq. (3)'s hip scaling for that step."""
+    predicted_gap_m: float | None = None
+    """Toe-to-obstacle gap expected after the step [m]."""
+
+
+def crossing_window(depth_m: float, config: ExoConfig, error_m: float) -> tuple[float, float]:
+    """Measured gaps [m] from which the crossing may start: (low, high); empty when high < low.
+
+    ``high`` is d3 or, for a long obstacle, the largest gap from which the crossing step still lands
+    beyond it within the longest step, each less ``error_m``.
+    """
+    leg = config.leg
+    _, longest = step_length_range(leg, config.gait, config.limits)
+    # The longest step that still lands beyond fixes the farthest the stance toe may be.
+    reach_gap = longest - crossing_step_length(leg.ankle_to_toe_m, depth_m, config, error_m)
+    return config.planner.safety_buffer_m + error_m, min(config.planner.crossing_distance_m, reach_gap) - error_m
+
+
+def plan_approach_step(gap_m: float, next_side: str, window_m: tuple[float, float], config: ExoConfig) -> ApproachStep:
+    """The next step of the approach (the module docstring gives the rule).
+
+    Args:
+        gap_m: Measured gap from the leading toe to the obstacle's near edge [m].
+        next_side: The leg about to step, "left" or "right".
+        window_m: ``crossing_window`` for this obstacle and error.
+        config: Gait, planner and crossing settings.
+    """
+    planner, crossing = config.planner, config.crossing
+    low, high = window_m
+    if high < low:
+        return ApproachStep(action="turn", reason=f"no crossing window: the gap would have to be in "
+                                                  f"[{low:.3f}, {high:.3f}] m")
+    affected_next = next_side == crossing.affected_side
+    if gap_m < low:
+        return ApproachStep(action="stop", reason=f"toe {gap_m:.3f} m before the obstacle, inside the safety "
+                                                  f"buffer plus perception error {low:.3f} m")
+    if affected_next and gap_m <= high:
+        return ApproachStep(action="cross", reason=f"toe {gap_m:.3f} m before the obstacle, within "
+                                                   f"[{low:.3f}, {high:.3f}] m")
+    shortest, longest = step_length_range(config.leg, config.gait, config.limits)
+    nominal = min(float(gait_step_length(1.0, config.leg, config.gait)), longest)
+    target = max(low, high - planner.abled_step_error_m)
+    remaining = gap_m - target
+    monitor = crossing.abled_mode == "monitor"
+    if affected_next:
+        pairs = max(1, math.ceil(remaining / (2 * nominal) - 1e-9))
+        length = remaining / pairs - nominal if monitor else remaining / (2 * pairs)
+        if monitor and length > nominal:  # one more pair keeps the affected steps nominal at most
+            pairs += 1
+            length = remaining / pairs - nominal
+        # The affected foot is placed precisely but must stay clear of the buffer itself.
+        length = min(max(length, shortest), gap_m - low - planner.affected_step_error_m, nominal)
+        if length < shortest:
+            return ApproachStep(action="stop", reason=f"no room for a step: toe {gap_m:.3f} m before the "
+                                                      f"obstacle, shortest step {shortest:.3f} m")
+    else:
+        steps = max(1, 2 * math.ceil((remaining / nominal - 1.0) / 2.0 - 1e-9) + 1)
+        length = nominal if monitor else min(max(remaining / steps, shortest), nominal)
+        if gap_m - length < low:
+            return ApproachStep(action="stop", reason=f"the abled step ({length:.3f} m) would end "
+                                                      f"{gap_m - length:.3f} m before the obstacle, inside {low:.3f} m")
+    mu = mu_for_step_length(length, config.leg, config.gait, config.limits)
+    return ApproachStep(action="step", step_length_m=length, mu=mu, predicted_gap_m=gap_m - length,
+                        reason=f"{next_side} step {length:.3f} m, toe then {gap_m - length:.3f} m before the obstacle")

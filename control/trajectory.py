@@ -1,0 +1,80 @@
+"""Joint trajectories for hip and knee of both legs: cubic splines through a step's key poses.
+
+A clamped cubic spline (zero rate at both ends, continuous acceleration at the key poses) gives the
+reference angle and rate that ``JointPID`` tracks; scipy's ``CubicSpline`` solves its small
+tridiagonal system. Poses broadcast: a trajectory may carry many candidate swings at once, which the
+crossing search uses to test them in one pass.
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import CubicSpline
+
+from .config import GaitConfig
+from .joint_pid import leg_slice
+from .kinematics import terminal_pose
+
+
+@dataclass(frozen=True)
+class JointTrajectory:
+    """Reference joint angles through key poses.
+
+    Attributes:
+        times_s: Key-pose times from the start of the step [s], shape (K,), increasing, first 0.
+        poses: Joint angles at those times [rad], shape (K, ..., 4) in ``JOINT_NAMES`` order.
+    """
+
+    times_s: np.ndarray
+    poses: np.ndarray
+
+    def __post_init__(self):
+        if self.times_s.ndim != 1 or self.poses.shape[0] != self.times_s.shape[0] or self.poses.shape[-1] != 4:
+            raise ValueError(f"JointTrajectory: expected times (K,) and poses (K, ..., 4), "
+                             f"got {self.times_s.shape} and {self.poses.shape}")
+        object.__setattr__(self, "_spline", CubicSpline(self.times_s, self.poses, bc_type="clamped"))
+
+    @property
+    def duration_s(self) -> float:
+        """Time of the last key pose [s]."""
+        return float(self.times_s[-1])
+
+    def sample(self, t_s) -> tuple[np.ndarray, np.ndarray]:
+        """Angles [rad] and rates [rad/s] at ``t_s`` (a float or shape (T,)), held at the ends.
+
+        Returns:
+            Two arrays of shape t_s.shape + poses.shape[1:], newly allocated.
+        """
+        t = np.clip(t_s, 0.0, self.duration_s)
+        inside = (np.asarray(t_s) >= 0.0) & (np.asarray(t_s) <= self.duration_s)
+        rates = self._spline(t, 1)
+        rates = rates * np.reshape(inside, np.shape(inside) + (1,) * (rates.ndim - np.ndim(inside)))
+        return self._spline(t), rates
+
+
+def step_end_pose(start: np.ndarray, swing_side: str, mu: float, gait: GaitConfig) -> np.ndarray:
+    """Joint angles at heel strike of a step of ``swing_side`` scaled by ``mu`` [rad], shape (4,)."""
+    lead_hip, lead_knee, trail_hip, trail_knee = terminal_pose(mu, gait)
+    end = np.array(start, dtype=float)
+    stance_side = "right" if swing_side == "left" else "left"
+    end[leg_slice(swing_side)] = (lead_hip, lead_knee)
+    end[leg_slice(stance_side)] = (trail_hip, trail_knee)
+    return end
+
+
+def step_trajectory(start: np.ndarray, swing_side: str, mu: float, gait: GaitConfig, *,
+                    duration_s: float | None = None) -> JointTrajectory:
+    """A normal step: from the measured pose through mid-swing (knee flexed for toe clearance) to heel strike.
+
+    Args:
+        start: Measured joint angles at the start [rad], shape (4,).
+        swing_side: The leg that steps, "left" or "right".
+        mu: Eq. (3)'s hip scaling for this step.
+        gait: Terminal angles, mid-swing knee flexion, step duration.
+        duration_s: Step duration [s]; ``gait.step_duration_s`` when None.
+    """
+    end = step_end_pose(start, swing_side, mu, gait)
+    middle = 0.5 * (np.asarray(start, dtype=float) + end)
+    middle[leg_slice(swing_side).start + 1] = gait.swing_knee_flexion_rad
+    duration = gait.step_duration_s if duration_s is None else duration_s
+    return JointTrajectory(np.array([0.0, 0.5 * duration, duration]), np.stack([start, middle, end]))
