@@ -167,6 +167,22 @@ class DemoSceneConfig:
         """Camera centre at a frame [m], world frame."""
         return self._position(frame_index / self.fps)
 
+    def box_footprints(self, frame_index: int) -> np.ndarray:
+        """Ground truth of every box in the gait frame at a frame: [near, far, right, left] along gait
+        x and y (SPEC ``distance_min_m``, ``distance_max_m``, ``lateral_min_m``, ``lateral_max_m``) [m],
+        shape (boxes, 4)."""
+        position = self.camera_position(frame_index)
+        forward = self.world_from_camera(frame_index / self.fps)[:, 2]
+        heading = math.atan2(forward[1], forward[0])
+        c, s = math.cos(heading), math.sin(heading)
+        out = np.empty((len(self.boxes), 4))
+        for k, b in enumerate(self.boxes):
+            corners = np.array([[b.x + dx * b.length / 2, b.y + dy * b.width / 2] for dx in (-1, 1) for dy in (-1, 1)])
+            rel = corners - position[:2]
+            x, y = rel @ np.array([c, s]), rel @ np.array([-s, c])
+            out[k] = (x.min(), x.max(), y.min(), y.max())
+        return out
+
     def camera_acceleration(self, frame_index: int) -> np.ndarray:
         """Camera acceleration at a frame [m/s^2], world frame (central differences over 2 ms)."""
         if not (self.bob_m or self.lateral_sway_m or self.speed_variation or self.turn_deg):

@@ -41,6 +41,12 @@ POSE_MODES = ("none", "recorded", "odometry", "legs", "fused")
 falling back to the legs."""
 
 _NEAR, _FAR, _RIGHT, _LEFT, _HEIGHT, _SPEED = range(6)
+_MEASURED_KEYS = ("merged_into", "distance_min_m", "distance_max_m", "lateral_min_m", "lateral_max_m", "width_m",
+                  "height_m", "crossable")
+"""A frame's own measurement, replaced in the output by the track's filtered one."""
+_PIXEL_KEYS = ("mask_centroid_px", "bbox_px", "pixel_count", "similarity", "similarity_samples", "border", "nearest_m",
+               "footprint_lateral_m", "ground_area_m2")
+"""What only a frame that sees the obstacle can say."""
 _EDGES = slice(_NEAR, _LEFT + 1)
 
 
@@ -157,6 +163,8 @@ class Track:
     """Time the filter was last predicted to [s]."""
     last_obstacle: dict = field(default_factory=dict)
     """The newest frame's result entry (similarity, pixels) of this track."""
+    seen_map_xy: tuple[float, float] | None = None
+    """Centre of the newest frame's footprint on the map [m]; None when not seen this frame."""
 
 
 class Tracker:
@@ -323,6 +331,10 @@ class Tracker:
             # no pose: nothing can be placed or kept; report the frame's obstacles as seen, untracked
             planar = PlanarPose(0.0, 0.0, 0.0)
         self._predict(frame.t)
+        if self._pose_label in ("extrapolated", "legs") and self.pose_mode != "legs":
+            # a bridged pose: the obstacles in view say where the camera went
+            planar = self._landmark_correction(detections, planar)
+            self._planar = planar
         view = _ground_view(frame.intrinsics, up, height, self.view) if up is not None else None
         matched = self._associate(detections, planar, frame.t)
         self._update_unmatched(matched, planar, view, frame.t)
@@ -330,13 +342,17 @@ class Tracker:
             self._clear(None)
         self._last_frame_t = frame.t
         self._ground_detected = bool(ground.get("detected"))
-        obstacles = self._report(planar, frame.t)
+        obstacles, ahead = self._report(planar, frame.t)
         reach = (result.path or {}).get("ground_reach_m")
         result.obstacles = obstacles
-        result.path = decide(self._ground_detected, obstacles, reach, self.path)
+        result.path = decide(self._ground_detected, ahead, reach, self.path)
         if reach is not None:
             result.path["ground_reach_m"] = reach
         self._free_length = result.path["free_length_m"]
+        if camera_pose is None and pose_known and self._map is not None and up is not None and height is not None:
+            # a bridged pose: the one this frame was placed with, marked as such
+            source = {"extrapolated": self.pose_mode}.get(self._pose_label, self._pose_label)
+            camera_pose = {**self._pose_json(planar, up, height, source), "bridged": True}
         if camera_pose is not None:
             result.camera_pose = camera_pose
         result.tracking = {"pose_source": self._pose_label, "pose_confidence": round(self._pose_confidence, 3),
@@ -411,6 +427,8 @@ class Tracker:
             return None
         if not np.all(np.isfinite(edges)) or (measured and not math.isfinite(obstacle.get("height_m", math.nan))):
             return None
+        # the self zone cuts what lies nearer away from every candidate: a near edge there is the cut
+        seen[_NEAR] &= bool(edges[0] > self.view.self_zone_m + self.config.view_margin_m)
         corners = np.array([[edges[0], edges[2]], [edges[0], edges[3]], [edges[1], edges[2]], [edges[1], edges[3]]])
         c, s = math.cos(heading), math.sin(heading)
         local = planar.to_map(corners) @ np.array([[c, -s], [s, c]])   # gait -> map -> track axes
@@ -418,9 +436,8 @@ class Tracker:
         range_m = math.hypot(obstacle.get("distance_min_m", obstacle.get("nearest_m", 0.0)), self._last_height or 0.0)
         return _Detection(obstacle=obstacle, edges=in_track_axes, seen=seen, range_m=range_m)
 
-    def _associate(self, detections: list[dict], planar: PlanarPose, t: float) -> set[int]:
-        """Greedy gated nearest neighbour on the seen edges; updates matched tracks, starts new ones.
-        Returns the ids of the tracks this frame saw."""
+    def _pairs(self, detections: list[dict], planar: PlanarPose) -> list[tuple[int, Track, _Detection]]:
+        """Greedy gated nearest neighbour on the seen edges: (detection index, track, detection) pairs."""
         candidates = []
         for k, obstacle in enumerate(detections):
             for track in self.tracks:
@@ -436,10 +453,38 @@ class Tracker:
                 if cost < self.config.gate_m + 3.0 * sigma:
                     candidates.append((cost, k, track, det))
         candidates.sort(key=lambda item: item[0])
+        pairs, used_dets, used_tracks = [], set(), set()
+        for _, k, track, det in candidates:
+            if k not in used_dets and track.id not in used_tracks:
+                used_dets.add(k)
+                used_tracks.add(track.id)
+                pairs.append((k, track, det))
+        return pairs
+
+    def _landmark_correction(self, detections: list[dict], planar: PlanarPose) -> PlanarPose:
+        """A predicted pose moved so the obstacles in view land where their tracks are: the mean offset
+        of their seen edges on the map, weighted by the tracks' certainty (heading is kept)."""
+        normal, rhs = np.zeros((2, 2)), np.zeros(2)
+        for _, track, det in self._pairs(detections, planar):
+            c, s = math.cos(track.heading), math.sin(track.heading)
+            residual = det.edges - track.state[_EDGES]
+            variance = np.diag(track.covariance)[_EDGES] + self._measurement_noise(det)[:4]
+            for e, axis in ((_NEAR, (c, s)), (_FAR, (c, s)), (_RIGHT, (-s, c)), (_LEFT, (-s, c))):
+                if det.seen[e]:
+                    a = np.array(axis)
+                    normal += np.outer(a, a) / variance[e]
+                    rhs += a * residual[e] / variance[e]
+        if not rhs.any():
+            return planar
+        # least squares over the edges; an axis no edge saw stays as predicted (the tiny prior)
+        shift = np.linalg.solve(normal + 1e-9 * np.eye(2) * max(1.0, np.trace(normal)), rhs)
+        return PlanarPose(planar.x - float(shift[0]), planar.y - float(shift[1]), planar.heading)
+
+    def _associate(self, detections: list[dict], planar: PlanarPose, t: float) -> set[int]:
+        """Update the tracks the detections match, start new tracks for the others; returns the ids of
+        the tracks this frame saw."""
         used_dets, used_tracks = set(), set()
-        for cost, k, track, det in candidates:
-            if k in used_dets or track.id in used_tracks:
-                continue
+        for k, track, det in self._pairs(detections, planar):
             used_dets.add(k)
             used_tracks.add(track.id)
             self._correct(track, det, t)
@@ -474,7 +519,7 @@ class Tracker:
         track = Track(id=self._next_id, heading=heading, state=state, covariance=np.diag(variance),
                       is_obstacle=bool(det.obstacle.get("is_obstacle", True)), born_t=t, last_seen_t=t,
                       measured=measured, crossable=bool(det.obstacle.get("crossable", False)),
-                      last_update_t=t, last_obstacle=det.obstacle)
+                      last_update_t=t, last_obstacle=det.obstacle, seen_map_xy=_map_centre(det.edges, heading))
         self._next_id += 1
         self.tracks.append(track)
         return track
@@ -513,6 +558,7 @@ class Tracker:
         track.missed_frames, track.missed_since_t = 0, None
         track.visible = True
         track.last_obstacle = det.obstacle
+        track.seen_map_xy = _map_centre(det.edges, track.heading)
 
     def _update_unmatched(self, matched: set[int], planar: PlanarPose, view, t: float) -> None:
         c = self.config
@@ -525,7 +571,7 @@ class Tracker:
             if track.id in matched:
                 kept.append(track)
                 continue
-            track.visible = False
+            track.visible, track.seen_map_xy = False, None
             far_mid = np.array([edges[1], 0.5 * (edges[2] + edges[3])])
             expected = view is not None and _in_view(far_mid, view, self.view, c.view_margin_m)
             if self.pose_mode != "none" and not expected:
@@ -553,17 +599,17 @@ class Tracker:
         return np.array([local[:, 0].min(), local[:, 0].max(), local[:, 1].min(), local[:, 1].max()])
 
     # ----------------------------------------------------------------- output
-    def _report(self, planar: PlanarPose, t: float) -> list[dict]:
-        out = []
+    def _report(self, planar: PlanarPose, t: float) -> tuple[list[dict], list[dict]]:
+        """The SPEC obstacle entries of every track and the merged ones, and those of them still
+        ahead: not crossed, near edge in front of the point below the camera (the feet have not
+        reached it), which merging and the path decision consider."""
+        out, ahead = [], []
         half = self.view.corridor_width_m / 2.0
         for track in sorted(self.tracks, key=lambda tr: tr.id):
             edges = self._edges_now(track, planar)
-            entry = {k: v for k, v in track.last_obstacle.items()
-                     if k not in ("merged_into", "distance_min_m", "distance_max_m", "lateral_min_m", "lateral_max_m",
-                                  "width_m", "height_m", "crossable")}
+            entry = {k: v for k, v in track.last_obstacle.items() if k not in _MEASURED_KEYS}
             if not track.visible:
-                for k in ("mask_centroid_px", "bbox_px", "pixel_count", "similarity", "similarity_samples", "border",
-                          "nearest_m", "footprint_lateral_m", "ground_area_m2"):
+                for k in _PIXEL_KEYS:
                     entry.pop(k, None)
             entry.update({"id": track.id, "is_obstacle": track.is_obstacle, "visible": track.visible,
                           "crossed": track.crossed,
@@ -581,8 +627,16 @@ class Tracker:
                               "height_sigma_m": round(float(sigma[_HEIGHT]), 4)}
             if self.pose_mode == "none":
                 entry["track"]["speed_m_s"] = round(float(track.state[_SPEED]), 4)
+            else:
+                entry["track"]["map_xy_m"] = [round(v, 4) for v in _map_centre(track.state[_EDGES], track.heading)]
+                if track.seen_map_xy is not None:
+                    entry["track"]["seen_map_xy_m"] = [round(v, 4) for v in track.seen_map_xy]
+            if track.visible and "distance_min_m" in track.last_obstacle:
+                entry["measured"] = {k: track.last_obstacle[k] for k in _MEASURED_KEYS[1:-1]}
             out.append(entry)
-        corridor = [o for o in out if o["is_obstacle"] and o["in_path"] and "height_m" in o and not o["crossed"]]
+            if not track.crossed and edges[0] > 0.0:
+                ahead.append(entry)
+        corridor = [o for o in ahead if o["is_obstacle"] and o["in_path"] and "height_m" in o]
         for merged in merge_obstacles(corridor, self.path, next_id=0):
             key = frozenset(merged["merged_from"])
             if key not in self._merged_ids:
@@ -595,7 +649,8 @@ class Tracker:
                 if o["id"] in merged["merged_from"]:
                     o["merged_into"] = merged["id"]
             out.append(merged)
-        return out
+            ahead.append(merged)
+        return out, ahead
 
     # ----------------------------------------------------------------- step query
     def query(self, t: float, trailing_foot_m: float | None = None) -> StepQuery:
@@ -640,6 +695,13 @@ class Tracker:
                          free_length_m=float(self._free_length), newest_observation_age_s=age,
                          pose_source=self._pose_label, pose_confidence=float(self._pose_confidence),
                          trustworthy=not reasons, reasons=tuple(reasons))
+
+
+def _map_centre(edges: np.ndarray, heading: float) -> tuple[float, float]:
+    """Centre of a footprint [near, far, right, left] along axes of map heading ``heading`` [rad], on the map [m]."""
+    a, b = 0.5 * (edges[0] + edges[1]), 0.5 * (edges[2] + edges[3])
+    c, s = math.cos(heading), math.sin(heading)
+    return float(c * a - s * b), float(s * a + c * b)
 
 
 def _ground_view(intrinsics: Intrinsics, up: np.ndarray, height: float | None, view: ViewGeometry) -> np.ndarray | None:

@@ -1,0 +1,315 @@
+"""Obstacle tracking over synthetic walks with known truth: ids, filtered distances in and out of
+view, crossing, turns, dropouts, the class rule, the step query, and real recordings."""
+
+import copy
+import functools
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+
+from exocross.pipeline import DemoBox, DemoSceneConfig, FrameSourceDemo, Perception, open_source
+from exocross.pipeline.cli import make_tracker
+from exocross.pipeline.perception import PerceptionConfig
+from exocross.pipeline.poses import PoseSample, RecordedPoses
+from exocross.pipeline.results import PerceptionResult
+from exocross.pipeline.tracking import Tracker, TrackingConfig
+
+SMALL = dict(width=424, height=240, fx=255.0, fy=255.0)
+TRAILING = TrackingConfig().trailing_foot_m
+
+
+def _scene(**overrides) -> DemoSceneConfig:
+    return DemoSceneConfig.walk(**{**SMALL, "frame_count": 60, "seed": 3, **overrides})
+
+
+@functools.lru_cache(maxsize=None)
+def _perceived(scene: DemoSceneConfig):
+    """Frames of a walk and perception's untracked result for each (computed once per scene)."""
+    perception = Perception(PerceptionConfig())
+    return [(frame, perception.process(frame)) for frame in FrameSourceDemo(scene, device="cpu")]
+
+
+def _track(scene: DemoSceneConfig, tracker: Tracker, steps: bool = False):
+    """Run ``tracker`` over the walk; with ``steps``, feed it a step event (the true advance along
+    the heading since the previous frame) before every frame, as an exoskeleton would."""
+    out = []
+    previous = None
+    for frame, result in _perceived(scene):
+        if steps and previous is not None:
+            advance = np.linalg.norm(scene.camera_position(frame.index)[:2] - scene.camera_position(previous)[:2])
+            tracker.add_step(SimpleNamespace(t=frame.t, leg="left", step_length_m=float(advance), heading_rad=None))
+        tracked = tracker.update(copy.deepcopy(result), frame).to_json()
+        out.append((frame, tracked, tracker.query(frame.t)))
+        previous = frame.index
+    return out
+
+
+def _positional(**config) -> Tracker:
+    return make_tracker("positional", PerceptionConfig.from_dict({"tracking": config} if config else {}))
+
+
+def _box_of(scene, frame, obstacle) -> int | None:
+    """Which box an obstacle entry is (nearest footprint centre within 15 cm), or None."""
+    truth = scene.box_footprints(frame.index)
+    centre = np.array([(obstacle["distance_min_m"] + obstacle["distance_max_m"]) / 2,
+                       (obstacle["lateral_min_m"] + obstacle["lateral_max_m"]) / 2])
+    d = np.hypot(truth[:, :2].mean(axis=1) - centre[0], truth[:, 2:].mean(axis=1) - centre[1])
+    return int(np.argmin(d)) if d.min() < 0.15 else None
+
+
+def _assert_tracks_truth(scene, run, tolerance=0.02):
+    """One id per box; distance_min within ``tolerance`` of the truth while the box is ahead of the
+    trailing foot, in view and out of it; ``crossed`` within one frame of passing behind it."""
+    ids = {k: set() for k in range(len(scene.boxes))}
+    errors = {k: [] for k in range(len(scene.boxes))}
+    out_of_view = 0
+    crossed_at, passed_at = {}, {}
+    for frame, result, _ in run:
+        truth = scene.box_footprints(frame.index)
+        for k in range(len(scene.boxes)):
+            if truth[k, 1] < TRAILING:
+                passed_at.setdefault(k, frame.index)
+        for o in result["obstacles"]:
+            if "merged_from" in o or not o["is_obstacle"] or "distance_min_m" not in o:
+                continue
+            k = _box_of(scene, frame, o)
+            assert k is not None, f"frame {frame.index}: obstacle {o['id']} matches no box"
+            ids[k].add(o["id"])
+            if truth[k, 1] >= TRAILING:
+                errors[k].append(o["distance_min_m"] - truth[k, 0])
+                out_of_view += not o["visible"]
+            if o["crossed"]:
+                crossed_at.setdefault(k, frame.index)
+    for k in ids:
+        assert len(ids[k]) == 1, f"box {k} had ids {ids[k]}"
+        assert errors[k] and np.max(np.abs(errors[k])) <= tolerance, f"box {k}: worst {np.max(np.abs(errors[k])):.3f} m"
+    assert out_of_view > 0
+    for k, frame_index in passed_at.items():
+        assert abs(crossed_at[k] - frame_index) <= 1, (k, crossed_at, passed_at)
+    return errors
+
+
+def test_positional_walk_with_noise_and_dropouts():
+    """Noisy recorded poses (3 mm, 0.2 deg), a pose dropout and two dropped frames: each box keeps
+    one id and its tracked distance stays within 2 cm of the truth up to and past the feet."""
+    scene = _scene(pose_noise_m=0.003, pose_noise_deg=0.2, pose_dropout=(20, 23), dropped_frames=(30, 31))
+    run = _track(scene, _positional())
+    errors = _assert_tracks_truth(scene, run)
+    assert set(errors) == {0, 1}
+    # the depth dropout on the floor is one artefact track (at the disc's near edge on the map,
+    # which starts below the camera), never an obstacle
+    x, y, r = scene.dropout
+    on_disc = {(o["id"], o["is_obstacle"]) for _, res, _ in run for o in res["obstacles"] if "track" in o
+               and np.hypot(o["track"]["map_xy_m"][0] - (x - r), o["track"]["map_xy_m"][1] - y) < 0.1}
+    assert len(on_disc) == 1 and not next(iter(on_disc))[1]
+    bridged = [r["index"] for _, r, _ in run if any("pose bridged" in e for e in r["tracking"]["events"])]
+    assert bridged == [20, 21, 22]
+    for _, r, q in run:
+        assert r["camera_pose"]["source"] == "recorded"
+        assert q.trustworthy == (r["index"] not in bridged), (r["index"], q.reasons)
+
+
+def test_filter_reduces_noise_against_raw_measurement():
+    """The filtered near edge is closer to the truth than the frame's own measurement on average."""
+    scene = _scene(pose_noise_m=0.003)
+    raw, filtered = [], []
+    for frame, result, _ in _track(scene, _positional()):
+        truth = scene.box_footprints(frame.index)
+        for o in result["obstacles"]:
+            if o["is_obstacle"] and "measured" in o and "border" in o and "near" not in o["border"]:
+                k = _box_of(scene, frame, o)
+                raw.append(abs(o["measured"]["distance_min_m"] - truth[k, 0]))
+                filtered.append(abs(o["distance_min_m"] - truth[k, 0]))
+    assert len(raw) > 20 and np.mean(filtered) < np.mean(raw)
+
+
+def test_leg_odometry_keeps_obstacles_out_of_view():
+    """Without any pose, executed steps alone carry the boxes past the camera's view."""
+    scene = _scene()
+    view = make_tracker("positional", PerceptionConfig()).view
+    tracker = Tracker(pose_mode="legs", view=view)
+    _assert_tracks_truth(scene, _track(scene, tracker, steps=True))
+
+
+def test_visual_tracking_ids_and_dropout_bridge():
+    """Visual tracking: one id per box while in view, across two dropped frames, distances within
+    2 cm; out of view a track coasts for max_missed_s, then is reported lost."""
+    scene = _scene(dropped_frames=(12, 13))
+    tracker = make_tracker("visual", PerceptionConfig())
+    ids = {0: set(), 1: set()}
+    lost = []
+    for frame, result, query in _track(scene, tracker):
+        truth = scene.box_footprints(frame.index)
+        lost += [e for e in result["tracking"]["events"] if e.startswith("lost")]
+        assert "camera_pose" not in result
+        for o in result["obstacles"]:
+            if o["is_obstacle"] and o["visible"] and "distance_min_m" in o and "merged_from" not in o:
+                k = _box_of(scene, frame, o)
+                ids[k].add(o["id"])
+                if "near" not in o["border"]:
+                    assert abs(o["distance_min_m"] - truth[k, 0]) < 0.02
+    assert all(len(v) == 1 for v in ids.values()), ids
+    assert lost, "a box that left the view was never reported lost"
+
+
+def test_turn_clears_memory():
+    """A 60 deg turn drops the positional memory once the heading has changed by more than 30 deg."""
+    scene = _scene(frame_count=45, turn_deg=60.0, turn_start_s=1.0, turn_duration_s=1.5)
+    run = _track(scene, _positional())
+    cleared = [r["index"] for _, r, _ in run if any("turn" in e for e in r["tracking"]["events"])]
+    assert cleared, "no turn detected"
+    k = cleared[0]
+    heading = lambda i: math.degrees(scene._heading(i / scene.fps))  # noqa: E731
+    assert 30.0 < heading(k) < 30.0 + 60.0 / (1.5 * scene.fps) * 2.5
+    before = {o["id"] for _, r, _ in run[:k] for o in r["obstacles"]}
+    after = {o["id"] for _, r, _ in run[k:] for o in r["obstacles"]}
+    assert before and not before & after
+
+
+def _result(obstacles, t, ground=True):
+    ground_json = ({"detected": True, "normal_camera": [0.0, -0.5736, -0.8192], "camera_height_m": 0.85}
+                   if ground else {"detected": False, "reason": "no plane found"})
+    return PerceptionResult(index=int(t * 10), t=t, ground=ground_json, obstacles=obstacles,
+                            path={"decision": "walk", "free_length_m": 1.0}, timing_ms={"total": 1.0})
+
+
+def _frame(t):
+    return SimpleNamespace(t=t, index=int(t * 10), accel=None, pose=None,
+                           intrinsics=DemoSceneConfig(**SMALL).intrinsics)
+
+
+def _box(is_obstacle=True, near=1.0):
+    return {"id": 0, "is_obstacle": is_obstacle, "in_path": True, "visible": True, "border": [],
+            "distance_min_m": near, "distance_max_m": near + 0.2, "lateral_min_m": -0.1, "lateral_max_m": 0.1,
+            "width_m": 0.2, "height_m": 0.1, "crossable": True}
+
+
+def test_class_changes_only_on_repeated_evidence():
+    """One frame saying "artefact" does not flip an obstacle; class_switch_frames in a row do."""
+    tracker = Tracker(TrackingConfig(class_switch_frames=3))
+    says = [True, True, False, True, False, False, True, False, False, False]
+    classes = []
+    for k, flag in enumerate(says):
+        result = tracker.update(_result([_box(flag)], 0.1 * k), _frame(0.1 * k))
+        (o,) = result.obstacles
+        classes.append(o["is_obstacle"])
+    assert classes == [True] * 9 + [False]
+    assert len({t.id for t in tracker.tracks}) == 1
+
+
+def test_step_query_refuses_stale_missing_and_groundless_answers():
+    """The query is trustworthy only with a fresh frame, a ground plane and (positional) a pose."""
+    tracker = Tracker()
+    assert tracker.query(0.0).reasons == ("no frame yet",)
+    tracker.update(_result([_box()], 0.0), _frame(0.0))
+    fresh = tracker.query(0.1)
+    assert fresh.trustworthy and fresh.nearest_in_path().distance_min_m == pytest.approx(1.0, abs=1e-6)
+    assert tracker.query(1.0).reasons == ("stale",)
+    tracker.update(_result([], 1.0, ground=False), _frame(1.0))
+    assert "no ground" in tracker.query(1.05).reasons
+
+    class NoPose:
+        def sample(self, frame):
+            return PoseSample(None, "recorded", 0.0, "tracking camera lost")
+
+    positional = Tracker(pose_mode="recorded", pose_source=NoPose())
+    positional.update(_result([_box()], 0.0), _frame(0.0))
+    query = positional.query(0.05)
+    assert not query.trustworthy and "pose lost" in query.reasons
+
+
+def test_fused_mode_rejects_a_visual_jump():
+    """Fused mode: a 30 cm jump of the visual pose between frames is replaced by the legs' step."""
+    scene = _scene(frame_count=30)
+
+    class Jumpy(RecordedPoses):
+        def sample(self, frame):
+            sample = super().sample(frame)
+            if frame.index >= 15:
+                pose = sample.pose
+                sample = PoseSample(type(pose)(position=pose.position + [0.3, 0.0, 0.0],
+                                               orientation_wxyz=pose.orientation_wxyz), "odometry", 0.9)
+            return sample
+
+    view = make_tracker("positional", PerceptionConfig()).view
+    run = _track(scene, Tracker(pose_mode="fused", pose_source=Jumpy(), view=view), steps=True)
+    jumps = [r["index"] for _, r, _ in run if any("jumped" in e for e in r["tracking"]["events"])]
+    assert jumps == [15]
+    assert run[15][1]["camera_pose"]["source"] == "legs"
+    for frame, result, _ in run:
+        truth = scene.box_footprints(frame.index)
+        for o in result["obstacles"]:
+            if o["is_obstacle"] and "distance_min_m" in o and "merged_from" not in o and truth[0, 1] > TRAILING:
+                k = _box_of(scene, frame, o)
+                assert k is not None and abs(o["distance_min_m"] - truth[k, 0]) < 0.03
+
+
+def test_bad_detections_are_ignored():
+    """A candidate with NaN extents starts no track and breaks nothing."""
+    tracker = Tracker()
+    bad = _box()
+    bad["distance_min_m"] = float("nan")
+    result = tracker.update(_result([bad, _box(near=1.5)], 0.0), _frame(0.0))
+    assert [o["distance_min_m"] for o in result.obstacles] == [1.5]
+
+
+def test_config_validation():
+    with pytest.raises(Exception, match="tracking.turn_deg"):
+        PerceptionConfig.from_dict({"tracking": {"turn_deg": 0.0}})
+    with pytest.raises(Exception, match="pose mode"):
+        Tracker(pose_mode="gps")
+
+
+def test_demo_positional_cli(tmp_path):
+    """``exocross run demo --tracking positional``: ids hold and boxes are kept out of view."""
+    from exocross.pipeline.cli import main
+
+    out = tmp_path / "r.jsonl"
+    assert main(["run", "demo", "--tracking", "positional", "--out", str(out), "--quiet"]) == 0
+    import json
+
+    results = [json.loads(line) for line in out.read_text().splitlines()]
+    assert len(results) == open_source("demo").frame_count
+    boxes = [{o["id"] for o in r["obstacles"] if o["is_obstacle"] and "merged_from" not in o} for r in results]
+    assert boxes[0] == boxes[20] and len(boxes[0]) == 2
+    assert any(not o["visible"] for r in results for o in r["obstacles"] if o["is_obstacle"])
+    assert all(r["camera_pose"]["source"] == "recorded" for r in results)
+
+
+@pytest.mark.realdata
+def test_tum_positional_world_positions_agree(realdata):
+    """Mocap poses on TUM fr1/rpy: every track seen in several frames stays put on the map."""
+    source = open_source(realdata / "recordings" / "tum_fr1_rpy_desk")
+    perception = Perception()
+    tracker = make_tracker("positional", PerceptionConfig())
+    seen = {}
+    with source:
+        for frame in source:
+            result = tracker.update(perception.process(frame), frame).to_json()
+            for o in result["obstacles"]:
+                if o["is_obstacle"] and "seen_map_xy_m" in o.get("track", {}):
+                    seen.setdefault(o["id"], []).append(o["track"]["seen_map_xy_m"])
+    long_tracks = {k: np.array(v) for k, v in seen.items() if len(v) >= 5}
+    assert long_tracks
+    spreads = [float(np.linalg.norm(v.std(axis=0))) for v in long_tracks.values()]
+    assert np.median(spreads) < 0.03, spreads
+
+
+@pytest.mark.realdata
+def test_polylidar_bin_world_position_agrees(realdata):
+    """T265 poses on the basement recording: the bin's map position agrees across frames."""
+    source = open_source(realdata / "recordings" / "polylidar_d435_basement")
+    perception = Perception()
+    tracker = make_tracker("positional", PerceptionConfig())
+    seen = {}
+    with source:
+        for frame in source:
+            result = tracker.update(perception.process(frame), frame).to_json()
+            for o in result["obstacles"]:
+                if o["is_obstacle"] and "seen_map_xy_m" in o.get("track", {}):
+                    seen.setdefault(o["id"], []).append(o["track"]["seen_map_xy_m"])
+    longest = max(seen.values(), key=len)
+    assert len(longest) >= 3
+    assert float(np.linalg.norm(np.std(longest, axis=0))) < 0.05
