@@ -287,11 +287,11 @@ class CrossingConfig:
 class JointControlConfig:
     """PID plus gravity compensation for each joint; gains are (hip, knee)."""
 
-    kp_nm_per_rad: tuple[float, float] = (400.0, 300.0)
+    kp_nm_per_rad: tuple[float, float] = (2000.0, 1200.0)
     """Proportional gains (hip, knee) [N·m/rad]."""
-    ki_nm_per_rad_s: tuple[float, float] = (800.0, 600.0)
+    ki_nm_per_rad_s: tuple[float, float] = (2000.0, 1200.0)
     """Integral gains (hip, knee) [N·m/(rad·s)]."""
-    kd_nm_s_per_rad: tuple[float, float] = (30.0, 20.0)
+    kd_nm_s_per_rad: tuple[float, float] = (120.0, 50.0)
     """Derivative gains on the rate error (hip, knee) [N·m·s/rad]."""
     integral_limit_nm: float = 20.0
     """The integral term's torque never exceeds this [N·m] (anti-windup clamp)."""

@@ -2,8 +2,8 @@
 
 Geometry in the stance foot's frame: x forward from the stance ankle, z up from the ground, the
 stance sole flat. The obstacle is a box from ``near`` to ``far`` along x, ``height`` tall. The hip
-follows the stance leg; every point of the swing foot's sole (passive ankle at right angles to the
-shank) keeps ``clearance_margin_m`` from the box (so at least that much above its top), and the heel
+follows the stance leg; every point of the swing foot's sole (at right angles to the shank for the
+affected leg's passive ankle, level for the abled leg's own ankle) keeps ``clearance_margin_m`` from the box (so at least that much above its top), and the heel
 lands ``far_edge_margin_m`` beyond the far edge.
 """
 
@@ -56,7 +56,7 @@ def _foot_heights(trajectory: JointTrajectory, swing_side: str, config: ExoConfi
     stance_ankle = leg_points(stance[..., 0], stance[..., 1], leg).ankle
     hip_x = -ankle_ahead_of_hip(stance[..., 0], stance[..., 1], leg)
     hip_z = leg.ankle_height_m - stance_ankle[..., 1]
-    points = leg_points(swing[..., 0], swing[..., 1], leg)
+    points = leg_points(swing[..., 0], swing[..., 1], leg, sole_level=swing_side != config.crossing.affected_side)
     sole = points.heel[..., None, :] + _SOLE_POINTS[:, None] * (points.toe - points.heel)[..., None, :]
     return hip_x[..., None] + sole[..., 0], hip_z[..., None] + sole[..., 1], q
 

@@ -58,26 +58,39 @@ def gravity_torques(q: np.ndarray, leg: LegConfig, gravity_m_s2: float = GRAVITY
     return torques
 
 
+def _mass_matrix_and_knee_derivative(knee: float, leg: LegConfig) -> tuple[np.ndarray, np.ndarray]:
+    """M and dM/d(knee) [kg·m²/rad], each shape (2, 2); M depends on the knee angle alone.
+
+    With b_k = d(com)/d(phi_k), M = sum m A' (b_k . b_l) A + I r r' (A = d(phi)/dq, r the body's
+    rotation row of A); the only pose-dependent product is b_0 . b_1 = a0 (a1 cos(knee) + f1 sin(knee))
+    for terms a0·u(phi_0) and a1·u(phi_1) + f1·f(phi_1).
+    """
+    inertia, derivative = np.zeros((2, 2)), np.zeros((2, 2))
+    for mass, body_inertia, segment, terms in _bodies(leg):
+        along, forward = np.zeros(2), np.zeros(2)
+        for k, a, f in terms:
+            along[k] += a
+            forward[k] += f
+        cross = along[0] * (along[1] * np.cos(knee) + forward[1] * np.sin(knee))
+        cross_rate = along[0] * (-along[1] * np.sin(knee) + forward[1] * np.cos(knee))
+        gram = np.array([[along[0] ** 2 + forward[0] ** 2, cross], [cross, along[1] ** 2 + forward[1] ** 2]])
+        rotation = _ANGLES_FROM_Q[segment]
+        inertia += mass * _ANGLES_FROM_Q.T @ gram @ _ANGLES_FROM_Q + body_inertia * np.outer(rotation, rotation)
+        derivative += mass * cross_rate * _ANGLES_FROM_Q.T @ np.array([[0.0, 1.0], [1.0, 0.0]]) @ _ANGLES_FROM_Q
+    return inertia, derivative
+
+
 def mass_matrix(q: np.ndarray, leg: LegConfig) -> np.ndarray:
     """Joint-space inertia M(q) [kg·m²], shape (2, 2)."""
-    phi = _ANGLES_FROM_Q @ np.asarray(q, dtype=float)
-    inertia = np.zeros((2, 2))
-    for mass, body_inertia, segment, terms in _bodies(leg):
-        jacobian = _com_jacobian(terms, phi)
-        rotation = _ANGLES_FROM_Q[segment]
-        inertia += mass * jacobian.T @ jacobian + body_inertia * np.outer(rotation, rotation)
-    return inertia
+    return _mass_matrix_and_knee_derivative(float(q[1]), leg)[0]
 
 
 def bias_torques(q: np.ndarray, qd: np.ndarray, leg: LegConfig, gravity_m_s2: float = GRAVITY_M_S2) -> np.ndarray:
     """Coriolis, centrifugal and gravity torques c(q, qd) with M qdd + c = tau [N·m], shape (2,).
 
-    The velocity terms come from Lagrange's equations, (dM/dt) qd - 1/2 d(qd' M qd)/dq, with dM/dq by
-    central differences: this serves the simulated exoskeleton, not the controller.
+    Lagrange: (dM/dt) qd - 1/2 d(qd' M qd)/dq, where only dM/d(knee) is non-zero.
     """
     q, qd = np.asarray(q, dtype=float), np.asarray(qd, dtype=float)
-    step = 1e-6
-    dm_dq = [(mass_matrix(q + step * e, leg) - mass_matrix(q - step * e, leg)) / (2 * step) for e in np.eye(2)]
-    m_dot = dm_dq[0] * qd[0] + dm_dq[1] * qd[1]
-    velocity_terms = m_dot @ qd - 0.5 * np.array([qd @ d @ qd for d in dm_dq])
+    _, dm_dknee = _mass_matrix_and_knee_derivative(float(q[1]), leg)
+    velocity_terms = dm_dknee @ qd * qd[1] - 0.5 * np.array([0.0, qd @ dm_dknee @ qd])
     return velocity_terms + gravity_torques(q, leg, gravity_m_s2)

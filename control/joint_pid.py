@@ -18,11 +18,12 @@ def leg_slice(side: str) -> slice:
 
 
 class JointPID:
-    """tau = clip(g_model(q) + s (Kp e + Ki integral(e) + Kd de/dt), -tau_max, tau_max), e = q_ref - q.
+    """tau = clip(g_model(q) + s (Kp e + Ki integral(e)) + Kd de/dt, -tau_max, tau_max), e = q_ref - q.
 
     ``g_model`` is the leg model's gravity torque at the measured pose (``dynamics.gravity_torques``
     with ``LegConfig``, both legs hanging from the hip: the swing-phase load). ``s`` scales the
-    feedback per joint (1 for the affected leg, ``abled_assist_gain`` or 0 for the abled leg). Anti-
+    stiffness per joint (1 for the affected leg, ``abled_assist_gain`` or 0 for the abled leg); the
+    damping stays, so a softly assisted leg is still well damped. Anti-
     windup: the error is integrated only while the output is unsaturated or the error drives it back
     from the limit, and the integral term is clamped to ``integral_limit_nm``.
     """
@@ -67,7 +68,7 @@ class JointPID:
             q: Measured joint angles [rad], shape (4,).
             qd: Measured joint rates [rad/s], shape (4,).
             dt_s: Time since the last call [s]; ``config.control_period_s`` when None.
-            feedback_scale: Per-joint factor on the PID terms, shape (4,); ones when None.
+            feedback_scale: Per-joint factor on the P and I terms, shape (4,); ones when None.
 
         Returns:
             Saturated torques [N·m], shape (4,), newly allocated.
@@ -77,7 +78,7 @@ class JointPID:
         error = np.asarray(q_ref, dtype=float) - q
         integral_torque = np.clip(self.ki * self.state.integral, -self.config.integral_limit_nm,
                                   self.config.integral_limit_nm)
-        wanted = self.gravity(q) + scale * (self.kp * error + integral_torque + self.kd * (np.asarray(qd_ref) - qd))
+        wanted = self.gravity(q) + scale * (self.kp * error + integral_torque) + self.kd * (np.asarray(qd_ref) - qd)
         saturated = np.abs(wanted) >= self.torque_limit
         winding_up = saturated & (np.sign(error) == np.sign(wanted))
         self.state.integral += np.where(winding_up, 0.0, error * dt_s)

@@ -1,8 +1,9 @@
 """Sagittal leg kinematics and the step-length model, paper eq. (3), with its inverse.
 
 Per leg: the hip angle is flexion from straight down, the knee angle flexion; x forward, z up, origin
-at the hip axes. The ankle is passive: the sole lies flat on the ground in stance and, in the air, a
-spring holds it at right angles to the shank.
+at the hip axes. In stance the sole lies flat on the ground. In the air the affected leg's passive
+ankle (a spring orthosis) holds the foot at right angles to the shank, while the abled leg's own ankle
+keeps the sole level.
 """
 
 import math
@@ -95,27 +96,30 @@ class LegPoints:
     knee: np.ndarray
     ankle: np.ndarray
     heel: np.ndarray
-    """Back of the sole, the foot held at right angles to the shank."""
+    """Back of the sole."""
     toe: np.ndarray
-    """Front of the sole, the foot held at right angles to the shank."""
+    """Front of the sole."""
 
 
-def leg_points(hip, knee, leg: LegConfig) -> LegPoints:
+def leg_points(hip, knee, leg: LegConfig, *, sole_level: bool = False) -> LegPoints:
     """Forward kinematics of one leg in the air.
 
     Args:
         hip: Hip flexion [rad], any shape (...).
         knee: Knee flexion [rad], the same shape.
         leg: Segment lengths.
+        sole_level: Keep the sole level (a working ankle, the abled leg's) instead of at right angles to
+            the shank (the affected leg's passive ankle).
     """
     hip, knee = np.asarray(hip, dtype=float), np.asarray(knee, dtype=float)
     shank_angle = hip - knee
+    foot_angle = np.zeros_like(shank_angle) if sole_level else shank_angle
     thigh_dir = np.stack([np.sin(hip), -np.cos(hip)], axis=-1)
     shank_dir = np.stack([np.sin(shank_angle), -np.cos(shank_angle)], axis=-1)
-    sole_dir = np.stack([np.cos(shank_angle), np.sin(shank_angle)], axis=-1)
+    sole_dir = np.stack([np.cos(foot_angle), np.sin(foot_angle)], axis=-1)
     knee_point = leg.thigh_length_m * thigh_dir
     ankle = knee_point + leg.shank_length_m * shank_dir
-    sole_centre = ankle + leg.ankle_height_m * shank_dir
+    sole_centre = ankle + leg.ankle_height_m * np.stack([np.sin(foot_angle), -np.cos(foot_angle)], axis=-1)
     return LegPoints(knee=knee_point, ankle=ankle, heel=sole_centre - leg.ankle_to_heel_m * sole_dir,
                      toe=sole_centre + leg.ankle_to_toe_m * sole_dir)
 

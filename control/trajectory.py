@@ -1,15 +1,17 @@
-"""Joint trajectories for hip and knee of both legs: cubic splines through a step's key poses.
+"""Joint trajectories for hip and knee of both legs: monotone cubic splines through a step's key poses.
 
-A clamped cubic spline (zero rate at both ends, continuous acceleration at the key poses) gives the
-reference angle and rate that ``JointPID`` tracks; scipy's ``CubicSpline`` solves its small
-tridiagonal system. Poses broadcast: a trajectory may carry many candidate swings at once, which the
-crossing search uses to test them in one pass.
+Between key poses each joint follows a cubic Hermite segment; the rates at the key poses follow
+Fritsch and Carlson (1980): zero where the joint turns, a weighted harmonic mean of the neighbouring
+slopes elsewhere, zero at both ends. Such a spline never overshoots: the reference stays within the
+range of its key poses, so key poses inside the joint limits keep the whole step inside them (an
+ordinary C2 spline overshoots a sharp knee lift by several degrees). Poses broadcast: a trajectory
+may carry many candidate swings at once, which the crossing search tests in one pass.
 """
 
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.interpolate import CubicSpline
+from scipy.interpolate import CubicHermiteSpline
 
 from .config import GaitConfig
 from .joint_pid import leg_slice
@@ -32,7 +34,8 @@ class JointTrajectory:
         if self.times_s.ndim != 1 or self.poses.shape[0] != self.times_s.shape[0] or self.poses.shape[-1] != 4:
             raise ValueError(f"JointTrajectory: expected times (K,) and poses (K, ..., 4), "
                              f"got {self.times_s.shape} and {self.poses.shape}")
-        object.__setattr__(self, "_spline", CubicSpline(self.times_s, self.poses, bc_type="clamped"))
+        object.__setattr__(self, "_spline", CubicHermiteSpline(self.times_s, self.poses,
+                                                                _monotone_rates(self.times_s, self.poses)))
 
     @property
     def duration_s(self) -> float:
@@ -50,6 +53,20 @@ class JointTrajectory:
         rates = self._spline(t, 1)
         rates = rates * np.reshape(inside, np.shape(inside) + (1,) * (rates.ndim - np.ndim(inside)))
         return self._spline(t), rates
+
+
+def _monotone_rates(times_s: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """Fritsch-Carlson rates at the key poses [rad/s], shape of ``poses``, zero at both ends."""
+    spans = np.diff(times_s).reshape((-1,) + (1,) * (poses.ndim - 1))
+    slopes = np.diff(poses, axis=0) / spans
+    rates = np.zeros_like(poses)
+    before, after = slopes[:-1], slopes[1:]
+    weight_before, weight_after = 2 * spans[1:] + spans[:-1], spans[1:] + 2 * spans[:-1]
+    same_sign = before * after > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        harmonic = (weight_before + weight_after) / (weight_before / before + weight_after / after)
+    rates[1:-1] = np.where(same_sign, harmonic, 0.0)
+    return rates
 
 
 def step_end_pose(start: np.ndarray, swing_side: str, mu: float, gait: GaitConfig) -> np.ndarray:

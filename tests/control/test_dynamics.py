@@ -64,4 +64,4 @@ def test_mass_matrix_and_bias_match_mujoco(leg):
         else:
             mujoco.mj_fullM(model, data, full)
         np.testing.assert_allclose(mass_matrix(q, leg), full, rtol=1e-9, atol=1e-9)
-        np.testing.assert_allclose(bias_torques(q, qd, leg), data.qfrc_bias, rtol=1e-6, atol=1e-6)
+        np.testing.assert_allclose(bias_torques(q, qd, leg), data.qfrc_bias, rtol=1e-9, atol=1e-9)

@@ -1,0 +1,179 @@
+"""The gait state machine: WALK -> APPROACH -> CROSS_AFFECTED -> CROSS_ABLED -> WALK, plus TURN and STOP.
+
+It runs once before every step on ``StepFacts`` (what the controller found out: faults, the step
+query's health, the obstacle, the planner's verdict) and fires the first row of ``TRANSITIONS`` that
+applies, repeating until none does (WALK can become APPROACH and then CROSS_AFFECTED before one
+step). Every transition is logged with its reason. The fault and perception rows come first and hold
+for every phase, so no crossing state is entered on a missing, stale or untrustworthy query; the
+crossing rows check the query's health once more themselves.
+"""
+
+import logging
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+from .planner import ApproachStep
+
+_log = logging.getLogger("exocross.control")
+
+
+class GaitPhase(IntEnum):
+    """What the exoskeleton is doing."""
+
+    NONE = 0
+    WALK = 1
+    """Nominal steps, no obstacle within the approach distance."""
+    APPROACH = 2
+    """Steps planned to reach the crossing window before a crossable obstacle."""
+    CROSS_AFFECTED = 3
+    """The affected leg steps over."""
+    CROSS_ABLED = 4
+    """The abled leg steps over (the user drives; the exoskeleton assists or monitors)."""
+    TURN = 5
+    """No forward step: the obstacle is not crossable or there is no free ground beyond it."""
+    STOP = 6
+    """No step: faults, missing or untrustworthy perception, or no safe step left."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class StepFacts:
+    """What is known before a step; the state machine's only input."""
+
+    t: float
+    """Time [s, the exoskeleton's clock]."""
+    joint_fault: str | None = None
+    """A joint fault (SDK report, rate or angle out of range), None when healthy."""
+    imu_fault: str | None = None
+    """An IMU fault, None when healthy."""
+    query_missing: bool = False
+    """No step query was given."""
+    stale: bool = False
+    """The query's newest frame is older than ``planner.max_perception_age_s``."""
+    ground: bool = True
+    """The newest frame found the ground."""
+    trustworthy: bool = True
+    """``StepQuery.trustworthy``."""
+    untrustworthy_reasons: tuple[str, ...] = ()
+    """``StepQuery.reasons``."""
+    obstacle_ahead: bool = False
+    """An obstacle in the path, not yet crossed, within ``planner.approach_distance_m``."""
+    obstacle_measured: bool = True
+    """That obstacle's extent and height were measured."""
+    crossable: bool = True
+    """Perception and the crossing plan (eq. 2's length rule, clearance, joint limits) both allow it."""
+    crossable_reason: str = ""
+    """Why not, when not crossable."""
+    landing_free: bool = True
+    """The ground beyond the obstacle is free for the landing foot."""
+    approach: ApproachStep | None = None
+    """The planner's verdict for this step (APPROACH), None without an obstacle."""
+    straddling: bool = False
+    """The affected leg is over the obstacle and the abled leg not yet."""
+    latched: bool = False
+    """An earlier stop needs a person (``GaitController.reset``): a joint fault or a crossing step that
+    fell short."""
+    landed_beyond: bool = False
+    """The crossing step just finished landed its heel beyond the obstacle."""
+
+    @property
+    def perception_ok(self) -> bool:
+        """A fresh, trustworthy query with ground."""
+        return not self.query_missing and not self.stale and self.ground and self.trustworthy
+
+
+@dataclass(frozen=True)
+class Transition:
+    """One row of the table: from any of ``sources`` to ``target`` when ``guard`` holds."""
+
+    sources: frozenset
+    target: GaitPhase
+    reason: str
+    guard: Callable[[StepFacts], bool]
+    detail: Callable[[StepFacts], str] = lambda facts: ""
+
+
+@dataclass(frozen=True)
+class TransitionRecord:
+    """A logged transition."""
+
+    t: float
+    source: GaitPhase
+    target: GaitPhase
+    reason: str
+
+
+_P = GaitPhase
+_MOVING = frozenset({_P.WALK, _P.APPROACH, _P.CROSS_AFFECTED, _P.CROSS_ABLED, _P.TURN})
+_CROSSING = frozenset({_P.CROSS_AFFECTED, _P.CROSS_ABLED})
+
+
+def _approach(action: str) -> Callable[[StepFacts], bool]:
+    return lambda f: f.approach is not None and f.approach.action == action
+
+
+TRANSITIONS: tuple[Transition, ...] = (
+    Transition(_MOVING, _P.STOP, "joint fault", lambda f: f.joint_fault is not None, lambda f: f.joint_fault),
+    Transition(_MOVING, _P.STOP, "IMU fault", lambda f: f.imu_fault is not None, lambda f: f.imu_fault),
+    Transition(_MOVING, _P.STOP, "no step query", lambda f: f.query_missing),
+    Transition(_MOVING, _P.STOP, "stale perception", lambda f: f.stale),
+    Transition(_MOVING, _P.STOP, "no ground", lambda f: not f.ground),
+    Transition(_MOVING, _P.STOP, "untrustworthy perception", lambda f: not f.trustworthy,
+               lambda f: ", ".join(f.untrustworthy_reasons)),
+    Transition(frozenset({_P.STOP}), _P.CROSS_ABLED, "recovered while straddling",
+               lambda f: f.straddling and not f.latched and f.perception_ok and f.joint_fault is None
+               and f.imu_fault is None),
+    Transition(frozenset({_P.STOP}), _P.WALK, "recovered",
+               lambda f: not f.straddling and not f.latched and f.perception_ok and f.joint_fault is None
+               and f.imu_fault is None),
+    Transition(frozenset({_P.CROSS_AFFECTED}), _P.STOP, "affected leg did not land beyond the obstacle",
+               lambda f: not f.landed_beyond),
+    Transition(frozenset({_P.CROSS_AFFECTED}), _P.CROSS_ABLED, "affected leg over",
+               lambda f: f.landed_beyond and f.perception_ok),
+    Transition(frozenset({_P.CROSS_ABLED}), _P.STOP, "abled leg did not land beyond the obstacle",
+               lambda f: not f.landed_beyond),
+    Transition(frozenset({_P.CROSS_ABLED}), _P.WALK, "crossing complete", lambda f: f.landed_beyond),
+    Transition(frozenset({_P.WALK, _P.APPROACH}), _P.STOP, "obstacle not measured",
+               lambda f: f.obstacle_ahead and not f.obstacle_measured),
+    Transition(frozenset({_P.WALK, _P.APPROACH}), _P.TURN, "not crossable",
+               lambda f: f.obstacle_ahead and not f.crossable, lambda f: f.crossable_reason),
+    Transition(frozenset({_P.WALK, _P.APPROACH}), _P.TURN, "not enough free ground beyond the obstacle",
+               lambda f: f.obstacle_ahead and not f.landing_free),
+    Transition(frozenset({_P.TURN}), _P.WALK, "path clear", lambda f: not f.obstacle_ahead),
+    Transition(frozenset({_P.WALK}), _P.APPROACH, "obstacle ahead", lambda f: f.obstacle_ahead),
+    Transition(frozenset({_P.APPROACH}), _P.WALK, "obstacle gone", lambda f: not f.obstacle_ahead),
+    Transition(frozenset({_P.APPROACH}), _P.STOP, "no safe approach step", _approach("stop"),
+               lambda f: f.approach.reason),
+    Transition(frozenset({_P.APPROACH}), _P.TURN, "crossing window unreachable", _approach("turn"),
+               lambda f: f.approach.reason),
+    Transition(frozenset({_P.APPROACH}), _P.CROSS_AFFECTED, "in the crossing window",
+               lambda f: f.perception_ok and _approach("cross")(f), lambda f: f.approach.reason),
+)
+"""The whole state machine, in priority order (the first row that applies fires)."""
+
+
+@dataclass
+class GaitStateMachine:
+    """The current phase and the log of every transition."""
+
+    phase: GaitPhase = GaitPhase.WALK
+    """Where the machine is."""
+    log: list[TransitionRecord] = field(default_factory=list)
+    """Every transition so far, oldest first."""
+
+    def update(self, facts: StepFacts) -> GaitPhase:
+        """Fire transitions on ``facts`` until none applies and return the phase. Each phase is entered at
+        most once per call, and a crossing phase ends the chain: its step has to happen before its
+        own rows (about where that step landed) can be judged."""
+        visited = {self.phase}
+        while self.phase not in _CROSSING or len(visited) == 1:
+            row = next((r for r in TRANSITIONS if self.phase in r.sources and r.guard(facts)), None)
+            if row is None or row.target in visited:
+                return self.phase
+            detail = row.detail(facts)
+            reason = f"{row.reason}: {detail}" if detail else row.reason
+            self.log.append(TransitionRecord(facts.t, self.phase, row.target, reason))
+            _log.info("t=%.3f %s -> %s (%s)", facts.t, self.phase.name, row.target.name, reason)
+            self.phase = row.target
+            visited.add(row.target)
+        return self.phase
