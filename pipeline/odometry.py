@@ -53,9 +53,12 @@ class OdometryConfig:
     constant-velocity prediction with a sigma of half this times the frame interval squared, so
     translation stays sensible where the features are far and PnP trades it for rotation."""
     ransac_reprojection_px: float = 3.0
-    """PnP RANSAC inlier threshold [px]."""
+    """Inlier threshold on the reprojection error [px], in RANSAC and the refinement."""
     ransac_iterations: int = 200
-    """PnP RANSAC iterations."""
+    """RANSAC hypotheses (three-point rigid fits) per frame."""
+    ransac_rigidity_m: float = 0.03
+    """A RANSAC sample is dropped when a distance between its three points changes by more than
+    this from map to frame [m]; its points must also lie twice this apart."""
     refine_iterations: int = 8
     """Gauss-Newton iterations of the pose refinement."""
     huber_sigmas: float = 2.0
@@ -64,9 +67,9 @@ class OdometryConfig:
     """Fewer inliers than this and the frame is lost."""
     confident_inliers: int = 80
     """Inliers at which the inlier count no longer lowers confidence."""
-    confident_translation_sigma_m: float = 0.005
+    confident_translation_sigma_m: float = 0.002
     """Predicted 1-sigma translation uncertainty [m] at which confidence starts to drop."""
-    confident_rotation_sigma_deg: float = 0.3
+    confident_rotation_sigma_deg: float = 0.15
     """Predicted 1-sigma rotation uncertainty [deg] at which confidence starts to drop."""
     gravity_check_deg: float = 20.0
     """Confidence is lowered when the estimated up direction and the accelerometer's disagree by
@@ -88,6 +91,7 @@ class OdometryConfig:
             ("acceleration_sigma_m_s2", self.acceleration_sigma_m_s2 > 0.0),
             ("ransac_reprojection_px", self.ransac_reprojection_px > 0.0),
             ("ransac_iterations", isinstance(self.ransac_iterations, int) and self.ransac_iterations >= 10),
+            ("ransac_rigidity_m", self.ransac_rigidity_m > 0.0),
             ("refine_iterations", isinstance(self.refine_iterations, int) and self.refine_iterations >= 1),
             ("huber_sigmas", self.huber_sigmas > 0.0),
             ("min_inliers", isinstance(self.min_inliers, int) and self.min_inliers >= 6),
@@ -183,8 +187,11 @@ class FrameOdometry:
         self._last_t: float | None = None
         self._up_world: np.ndarray | None = None
         """Unit up vector in the world frame from the first frame's accelerometer, None without one."""
-        self._velocity = np.eye(4)
-        """Last frame-to-frame motion previous_T_current, shape (4, 4): the constant-velocity prediction."""
+        self._rng = np.random.default_rng(0)
+        """RANSAC samples; seeded so a run replays exactly."""
+        self._velocity: np.ndarray | None = None
+        """Last frame-to-frame motion previous_T_current, shape (4, 4), for the constant-velocity
+        prediction; None until two consecutive frames were tracked."""
 
     def track(self, frame: Frame) -> OdometryEstimate:
         """Estimate world_T_camera of ``frame``; never raises on bad content, answers lost instead."""
@@ -201,13 +208,16 @@ class FrameOdometry:
             return _lost(f"only {len(features.pixels)} features: too little texture")
         if not self._keyframes:
             return self._start(features, frame)
-        predicted = self._last_world_T_camera @ self._velocity
-        dt = max(frame.t - self._last_t, 1e-3)
-        translation_sigma = 0.5 * cfg.acceleration_sigma_m_s2 * dt ** 2
+        if self._velocity is None:
+            predicted, translation_sigma = self._last_world_T_camera, None
+        else:
+            predicted = self._last_world_T_camera @ self._velocity
+            translation_sigma = 0.5 * cfg.acceleration_sigma_m_s2 * max(frame.t - self._last_t, 1e-3) ** 2
         solution = self._solve(features, k, self._local_keyframes(predicted), predicted, translation_sigma)
         if solution is None:
             solution = self._solve(features, k, list(range(len(self._keyframes))), predicted, translation_sigma)
             if solution is None:
+                self._velocity = None
                 return _lost("too few consistent feature matches to the map (relocalisation failed too)")
         world_T_camera = np.linalg.inv(solution.camera_T_world)
         inliers = int(np.count_nonzero(solution.inliers))
@@ -270,7 +280,7 @@ class FrameOdometry:
         return list(np.argsort(score)[: self.config.local_keyframe_count])
 
     def _solve(self, features: _Features, k: np.ndarray, keyframe_ids: list[int], predicted: np.ndarray,
-               translation_sigma: float) -> _Solution | None:
+               translation_sigma: float | None) -> _Solution | None:
         """Pose from matches to the given keyframes, or None when too few matches agree."""
         cfg = self.config
         current, keyframe_of_match, keyframe_points = [], [], []
@@ -284,25 +294,69 @@ class FrameOdometry:
             return None
         current, keyframe_of_match, keyframe_points = map(np.array, (current, keyframe_of_match, keyframe_points))
         world = np.array([self._keyframes[i].points_world[j] for i, j in zip(keyframe_of_match, keyframe_points)])
-        ok, rvec, tvec, ransac_inliers = cv2.solvePnPRansac(
-            world, features.pixels[current], k, None, iterationsCount=cfg.ransac_iterations,
-            reprojectionError=cfg.ransac_reprojection_px, confidence=0.999, flags=cv2.SOLVEPNP_EPNP)
-        if not ok or ransac_inliers is None or len(ransac_inliers) < cfg.min_inliers:
+        camera_T_world = self._ransac(world, features, current, k, np.linalg.inv(predicted))
+        if camera_T_world is None:
             return None
-        camera_T_world = np.eye(4)
-        camera_T_world[:3, :3] = cv2.Rodrigues(rvec)[0]
-        camera_T_world[:3, 3] = tvec.ravel()
-        prior = (np.linalg.inv(predicted), translation_sigma)
+        prior = None if translation_sigma is None else (np.linalg.inv(predicted), translation_sigma)
         camera_T_world, inliers, information = self._refine(camera_T_world, world, features, current, k, prior)
         if np.count_nonzero(inliers) < cfg.min_inliers:
             return None
         return _Solution(camera_T_world, information, current, keyframe_of_match, keyframe_points, inliers)
 
+    def _inliers(self, camera_T_world: np.ndarray, world: np.ndarray, features: _Features, current: np.ndarray,
+                 k: np.ndarray) -> np.ndarray:
+        """Inlier masks of the matches under one or several poses camera_T_world, shape (..., 4, 4):
+        reprojected within ``ransac_reprojection_px`` and, where the frame has depth, within
+        ``3 * huber_sigmas`` depth sigmas. Shape (..., K), bool."""
+        cfg = self.config
+        p = np.einsum("...ij,kj->...ki", camera_T_world[..., :3, :3], world) + camera_T_world[..., None, :3, 3]
+        z = p[..., 2]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = k[0, 0] * p[..., 0] / z + k[0, 2]
+            v = k[1, 1] * p[..., 1] / z + k[1, 2]
+            pixel_error = np.hypot(u - features.pixels[current, 0], v - features.pixels[current, 1])
+            depth = features.points_camera[current, 2]
+            depth_error = np.abs(z - depth) / (cfg.depth_noise_per_m2 * z ** 2)
+        return (z > cfg.min_depth_m * 0.5) & (pixel_error < cfg.ransac_reprojection_px) & \
+            (np.isnan(depth) | (depth_error < 3.0 * cfg.huber_sigmas))
+
+    def _ransac(self, world: np.ndarray, features: _Features, current: np.ndarray, k: np.ndarray,
+                predicted_camera_T_world: np.ndarray) -> np.ndarray | None:
+        """camera_T_world of the best rigid fit (Kabsch) of three map points onto the frame's own 3-D
+        points, scored by ``_inliers``; the prediction competes as one more hypothesis. None when no
+        hypothesis reaches ``min_inliers``. With depth on both sides there is none of PnP's
+        ambiguity on planar scenes such as a floor."""
+        cfg = self.config
+        hypotheses = [predicted_camera_T_world[None]]
+        camera = features.points_camera[current]
+        with_depth = np.flatnonzero(np.isfinite(camera[:, 2]))
+        if len(with_depth) >= 3:
+            samples = with_depth[self._rng.integers(0, len(with_depth), size=(cfg.ransac_iterations, 3))]
+            a, b = world[samples], camera[samples]
+            # Rigid motion keeps the three pairwise distances: drop samples that break them.
+            pair_change = np.abs(np.linalg.norm(a - np.roll(a, 1, axis=1), axis=2) - np.linalg.norm(b - np.roll(b, 1, axis=1), axis=2))
+            spread = np.linalg.norm(a - np.roll(a, 1, axis=1), axis=2).min(axis=1)
+            keep = (pair_change.max(axis=1) < cfg.ransac_rigidity_m) & (spread > 2.0 * cfg.ransac_rigidity_m)
+            a, b = a[keep], b[keep]
+            a_mean, b_mean = a.mean(axis=1, keepdims=True), b.mean(axis=1, keepdims=True)
+            u, _, vt = np.linalg.svd(np.einsum("hki,hkj->hij", a - a_mean, b - b_mean))
+            reflection = np.sign(np.linalg.det(np.einsum("hji,hkj->hik", vt, u)))
+            vt[:, 2] *= reflection[:, None]
+            rotation = np.einsum("hji,hkj->hik", vt, u)
+            fits = np.tile(np.eye(4), (len(a), 1, 1))
+            fits[:, :3, :3] = rotation
+            fits[:, :3, 3] = b_mean[:, 0] - np.einsum("hij,hj->hi", rotation, a_mean[:, 0])
+            hypotheses.append(fits)
+        hypotheses = np.concatenate(hypotheses)
+        counts = self._inliers(hypotheses, world, features, current, k).sum(axis=1)
+        best = int(np.argmax(counts))
+        return hypotheses[best] if counts[best] >= cfg.min_inliers else None
+
     def _refine(self, camera_T_world, world, features, current, k, prior=None):
         """Gauss-Newton on reprojection [px] and depth [m] residuals, each over its own sigma, Huber
-        weighted, plus the motion prior (predicted camera_T_world, translation sigma [m]) when given:
-        (camera_T_world, inlier mask over the matches, 6x6 information matrix of
-        (rotation [rad], translation [m]) in the camera frame, without the prior)."""
+        weighted, over the inliers of each iterate, plus the motion prior (predicted camera_T_world,
+        translation sigma [m]) when given: (camera_T_world, inlier mask over the matches, 6x6
+        information matrix of (rotation [rad], translation [m]) in the camera frame, without the prior)."""
         cfg = self.config
         fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
         pixels = features.pixels[current]
@@ -311,29 +365,30 @@ class FrameOdometry:
         has_depth = np.isfinite(depth)
         information = np.zeros((6, 6))
         inlier = np.zeros(len(current), dtype=bool)
+        res = weight = np.empty(0)
         for _ in range(cfg.refine_iterations):
-            p = world @ camera_T_world[:3, :3].T + camera_T_world[:3, 3]
-            z = np.maximum(p[:, 2], 1e-3)
-            r_u = (fx * p[:, 0] / z + cx - pixels[:, 0]) / sigma_px
-            r_v = (fy * p[:, 1] / z + cy - pixels[:, 1]) / sigma_px
-            sigma_z = cfg.depth_noise_per_m2 * z ** 2
-            r_z = np.where(has_depth, (z - np.nan_to_num(depth)) / sigma_z, 0.0)
-            inlier = (np.hypot(r_u, r_v) * sigma_px < cfg.ransac_reprojection_px) & (p[:, 2] > 1e-3)
-            inlier &= ~has_depth | (np.abs(r_z) < 3.0 * cfg.huber_sigmas)
+            inlier = self._inliers(camera_T_world, world, features, current, k)
             if np.count_nonzero(inlier) < 3:
                 break
+            p = world[inlier] @ camera_T_world[:3, :3].T + camera_T_world[:3, 3]
+            z = p[:, 2]
+            sigma = sigma_px[inlier]
+            r_u = (fx * p[:, 0] / z + cx - pixels[inlier, 0]) / sigma
+            r_v = (fy * p[:, 1] / z + cy - pixels[inlier, 1]) / sigma
+            use_z = has_depth[inlier]
+            sigma_z = cfg.depth_noise_per_m2 * z[use_z] ** 2
+            r_z = (z[use_z] - depth[inlier][use_z]) / sigma_z
             # d p / d (omega, v) for a left perturbation camera_T_world <- exp(omega, v) camera_T_world.
             dp = np.zeros((len(p), 3, 6))
             dp[:, 0, 1], dp[:, 0, 2] = p[:, 2], -p[:, 1]
             dp[:, 1, 0], dp[:, 1, 2] = -p[:, 2], p[:, 0]
             dp[:, 2, 0], dp[:, 2, 1] = p[:, 1], -p[:, 0]
             dp[:, :, 3:] = np.eye(3)
-            j_u = (fx / z)[:, None] * (dp[:, 0] - (p[:, 0] / z)[:, None] * dp[:, 2]) / sigma_px[:, None]
-            j_v = (fy / z)[:, None] * (dp[:, 1] - (p[:, 1] / z)[:, None] * dp[:, 2]) / sigma_px[:, None]
-            j_z = dp[:, 2] / sigma_z[:, None]
-            use_z = inlier & has_depth
-            jac = np.concatenate([j_u[inlier], j_v[inlier], j_z[use_z]])
-            res = np.concatenate([r_u[inlier], r_v[inlier], r_z[use_z]])
+            j_u = (fx / z)[:, None] * (dp[:, 0] - (p[:, 0] / z)[:, None] * dp[:, 2]) / sigma[:, None]
+            j_v = (fy / z)[:, None] * (dp[:, 1] - (p[:, 1] / z)[:, None] * dp[:, 2]) / sigma[:, None]
+            j_z = dp[use_z, 2] / sigma_z[:, None]
+            jac = np.concatenate([j_u, j_v, j_z])
+            res = np.concatenate([r_u, r_v, r_z])
             weight = np.minimum(1.0, cfg.huber_sigmas / np.maximum(np.abs(res), 1e-12))
             information = jac.T @ (jac * weight[:, None])
             gradient = jac.T @ (weight * res)
@@ -349,6 +404,11 @@ class FrameOdometry:
             camera_T_world = _exp_se3(step) @ camera_T_world
             if np.linalg.norm(step) < 1e-7:
                 break
+        if len(res) > 6:
+            # Residuals larger than the noise model says (blur, soft corners, depth bias) widen the
+            # covariance by their a-posteriori variance factor; smaller ones never narrow it.
+            variance_factor = float(np.sum(weight * res ** 2) / (len(res) - 6))
+            information = information / max(1.0, variance_factor)
         return camera_T_world, inlier, information
 
     def _confidence(self, world_T_camera, inliers, information, accel) -> tuple[float, str | None]:
