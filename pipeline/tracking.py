@@ -77,6 +77,10 @@ class TrackingConfig:
     within each step."""
     initial_speed_sigma_m_s: float = 0.8
     """Prior uncertainty of a new visual track's relative speed [m/s]."""
+    map_level_deg: float = 10.0
+    """The map lies on the first posed frame's ground plane when that is within this of the
+    accelerometer's up, else level with the accelerometer's up [deg] (the accelerometer includes
+    the walk's own accelerations, the ground plane does not)."""
     turn_deg: float = 30.0
     """Positional memory is dropped when the heading has turned by more than this since it was
     started [deg]."""
@@ -108,7 +112,7 @@ class TrackingConfig:
             ("height_sigma_m", self.height_sigma_m > 0.0), ("drift_m2_per_s", self.drift_m2_per_s >= 0.0),
             ("speed_m2_per_s3", self.speed_m2_per_s3 >= 0.0),
             ("initial_speed_sigma_m_s", self.initial_speed_sigma_m_s >= 0.0),
-            ("turn_deg", 0.0 < self.turn_deg <= 180.0), ("forget_behind_m", self.forget_behind_m >= 0.0),
+            ("map_level_deg", 0.0 <= self.map_level_deg <= 90.0), ("turn_deg", 0.0 < self.turn_deg <= 180.0), ("forget_behind_m", self.forget_behind_m >= 0.0),
             ("max_pose_gap_s", self.max_pose_gap_s >= 0.0), ("jump_m", self.jump_m > 0.0),
             ("min_pose_confidence", 0.0 <= self.min_pose_confidence <= 1.0), ("stale_s", self.stale_s > 0.0),
             ("view_margin_m", self.view_margin_m >= 0.0)])
@@ -250,7 +254,7 @@ class Tracker:
         result.timing_ms[sample.source] = sample.elapsed_ms
         usable = sample.pose is not None and sample.confidence >= self.config.min_pose_confidence
         if usable and self._map is None:
-            self._map = MapFrame.at(sample.pose, up, height)
+            self._map = MapFrame.at(sample.pose, self._map_up(frame, result, up), height)
             self._memory_heading = None
         if not usable:
             reason = sample.reason or f"pose confidence {sample.confidence:.2f} below the minimum"
@@ -265,6 +269,15 @@ class Tracker:
         if label == sample.source:
             return planar, {**sample.pose.to_json(), "source": label, "confidence": round(sample.confidence, 3)}
         return planar, self._pose_json(planar, up, height, label)
+
+    def _map_up(self, frame: Frame, result: PerceptionResult, up: np.ndarray) -> np.ndarray:
+        """The map's up in the optical frame of its first frame: the ground normal, unless it is
+        farther than ``map_level_deg`` from the accelerometer's up (a ramp or a table taken for
+        the ground), then the accelerometer's."""
+        tilt = (result.ground or {}).get("angle_to_gravity_deg")
+        if frame.accel is not None and (tilt is None or tilt > self.config.map_level_deg):
+            return frame.accel / np.linalg.norm(frame.accel)
+        return up
 
     def _fuse(self, visual: PlanarPose, t: float) -> tuple[PlanarPose, str]:
         """Fused mode: the visual pose's motion since the last frame, unless it disagrees with the

@@ -278,28 +278,45 @@ def test_demo_positional_cli(tmp_path):
     assert all(r["camera_pose"]["source"] == "recorded" for r in results)
 
 
-@pytest.mark.realdata
-def test_tum_positional_world_positions_agree(realdata):
-    """Mocap poses on TUM fr1/rpy: every track seen in several frames stays put on the map."""
-    source = open_source(realdata / "recordings" / "tum_fr1_rpy_desk")
+def _map_positions(recording, **tracking):
+    """Positional tracking with the recording's poses: per track id, the map position of every
+    frame's own footprint centre, for the frames that saw the whole footprint (no image border)."""
+    source = open_source(recording)
     perception = Perception()
-    tracker = make_tracker("positional", PerceptionConfig())
+    tracker = make_tracker("positional", PerceptionConfig.from_dict({"tracking": tracking}))
     seen = {}
     with source:
         for frame in source:
             result = tracker.update(perception.process(frame), frame).to_json()
+            assert result["camera_pose"]["source"] == "recorded"
             for o in result["obstacles"]:
-                if o["is_obstacle"] and "seen_map_xy_m" in o.get("track", {}):
+                if o["is_obstacle"] and "measured" in o and not o["border"]:
                     seen.setdefault(o["id"], []).append(o["track"]["seen_map_xy_m"])
-    long_tracks = {k: np.array(v) for k, v in seen.items() if len(v) >= 5}
-    assert long_tracks
-    spreads = [float(np.linalg.norm(v.std(axis=0))) for v in long_tracks.values()]
-    assert np.median(spreads) < 0.03, spreads
+    return {k: np.array(v) for k, v in seen.items()}
+
+
+def _robust_spread(positions: np.ndarray) -> float:
+    """Median distance of a track's positions from their median [m]: one wrong association in
+    a dozen frames does not dominate it."""
+    return float(np.median(np.linalg.norm(positions - np.median(positions, axis=0), axis=1)))
 
 
 @pytest.mark.realdata
-def test_polylidar_bin_world_position_agrees(realdata):
-    """T265 poses on the basement recording: the bin's map position agrees across frames."""
+def test_tum_positional_world_positions_agree(realdata):
+    """Mocap poses on TUM fr1/rpy (handheld, turning fast: the turn rule is off, as it is meant for
+    walking): desk objects seen whole in 5 or more frames stay put on the map, 2.9 cm median
+    measured here (Kinect v1 depth at 320x240, segmentation of desk clutter)."""
+    seen = _map_positions(realdata / "recordings" / "tum_fr1_rpy_desk", turn_deg=180.0)
+    spreads = [_robust_spread(v) for v in seen.values() if len(v) >= 5]
+    assert len(spreads) >= 10
+    assert np.median(spreads) < 0.04, spreads
+
+
+@pytest.mark.realdata
+def test_polylidar_obstacles_world_positions_agree(realdata):
+    """T265 poses on the basement recording (5 frames seconds apart, pitch 3-33 deg): obstacles seen
+    in several frames agree on the map within 10 cm; the T265-to-D435 mount is not recorded and
+    taken as parallel, good to 2-3 deg, which is several cm at 2 m."""
     source = open_source(realdata / "recordings" / "polylidar_d435_basement")
     perception = Perception()
     tracker = make_tracker("positional", PerceptionConfig())
@@ -308,8 +325,8 @@ def test_polylidar_bin_world_position_agrees(realdata):
         for frame in source:
             result = tracker.update(perception.process(frame), frame).to_json()
             for o in result["obstacles"]:
-                if o["is_obstacle"] and "seen_map_xy_m" in o.get("track", {}):
+                if o["is_obstacle"] and "measured" in o:
                     seen.setdefault(o["id"], []).append(o["track"]["seen_map_xy_m"])
-    longest = max(seen.values(), key=len)
-    assert len(longest) >= 3
-    assert float(np.linalg.norm(np.std(longest, axis=0))) < 0.05
+    repeated = [np.array(v) for v in seen.values() if len(v) >= 3]
+    assert repeated
+    assert max(_robust_spread(v) for v in repeated) < 0.10
