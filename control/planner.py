@@ -8,10 +8,14 @@ on an affected-leg turn with the abled toe leading and the measured gap in the w
 is long). The step before it is therefore the abled leg's, the least precise one: the plan aims that
 step at g* = max(low, high - ``abled_step_error_m``), near the far end of the window, so that an
 overshoot still ends inside it and a shortfall only costs one more pair of steps. The remaining
-distance g - g* is split into the fewest steps (right parity: odd when the abled leg steps now, even
-when the affected leg does) no longer than the nominal step; in "monitor" mode the abled steps are
-predicted at their nominal length and the affected steps take the rest. An affected step never ends
-inside ``low + affected_step_error_m``. The plan is redone before every step from a fresh query.
+distance g - g* is covered in the fewest pairs of steps no longer than the nominal step: on its turn
+the affected leg takes what the pairs leave beyond nominal abled steps (so the abled leg's last step
+before the crossing is a full one, and the affected foot starts the crossing a step behind, where
+the swing needs least lift); on its turn the abled leg is assisted towards g* when a step can reach
+it, else towards a step that leaves one affected step and one nominal abled step ("monitor" mode
+predicts its nominal step instead). An affected
+step never ends inside ``low + affected_step_error_m``. The plan is redone before every step from a
+fresh query.
 """
 
 import math
@@ -78,19 +82,20 @@ def plan_approach_step(gap_m: float, next_side: str, window_m: tuple[float, floa
     remaining = gap_m - target
     monitor = crossing.abled_mode == "monitor"
     if affected_next:
+        # Leave the abled leg a nominal last step: a crossing from a short stance (feet together) needs
+        # far more lift than one with the affected leg a full step behind.
         pairs = max(1, math.ceil(remaining / (2 * nominal) - 1e-9))
-        length = remaining / pairs - nominal if monitor else remaining / (2 * pairs)
-        if monitor and length > nominal:  # one more pair keeps the affected steps nominal at most
-            pairs += 1
-            length = remaining / pairs - nominal
+        length = remaining / pairs - nominal
         # The affected foot is placed precisely but must stay clear of the buffer itself.
         length = min(max(length, shortest), gap_m - low - planner.affected_step_error_m, nominal)
         if length < shortest:
             return ApproachStep(action="stop", reason=f"no room for a step: toe {gap_m:.3f} m before the "
                                                       f"obstacle, shortest step {shortest:.3f} m")
     else:
-        steps = max(1, 2 * math.ceil((remaining / nominal - 1.0) / 2.0 - 1e-9) + 1)
-        length = nominal if monitor else min(max(remaining / steps, shortest), nominal)
+        # The last abled step takes what is left; an earlier one leaves the affected leg at least its
+        # shortest step and the abled leg a nominal one after it.
+        wanted = remaining if remaining <= nominal else remaining - nominal - shortest
+        length = nominal if monitor else min(max(wanted, shortest), nominal)
         if gap_m - length < low:
             return ApproachStep(action="stop", reason=f"the abled step ({length:.3f} m) would end "
                                                       f"{gap_m - length:.3f} m before the obstacle, inside {low:.3f} m")

@@ -81,6 +81,15 @@ class StepFacts:
         """A fresh, trustworthy query with ground."""
         return not self.query_missing and not self.stale and self.ground and self.trustworthy
 
+    @property
+    def stop_cleared(self) -> bool:
+        """Nothing that caused a stop applies any more: no fault, no latch, good perception, and no
+        obstacle that would stop the next step (unmeasured, or the toe already inside the buffer)."""
+        blocked = self.obstacle_ahead and (not self.obstacle_measured
+                                           or (self.approach is not None and self.approach.action == "stop"))
+        return (self.joint_fault is None and self.imu_fault is None and not self.latched and self.perception_ok
+                and not blocked)
+
 
 @dataclass(frozen=True)
 class Transition:
@@ -121,11 +130,9 @@ TRANSITIONS: tuple[Transition, ...] = (
     Transition(_MOVING, _P.STOP, "untrustworthy perception", lambda f: not f.trustworthy,
                lambda f: ", ".join(f.untrustworthy_reasons)),
     Transition(frozenset({_P.STOP}), _P.CROSS_ABLED, "recovered while straddling",
-               lambda f: f.straddling and not f.latched and f.perception_ok and f.joint_fault is None
-               and f.imu_fault is None),
-    Transition(frozenset({_P.STOP}), _P.WALK, "recovered",
-               lambda f: not f.straddling and not f.latched and f.perception_ok and f.joint_fault is None
-               and f.imu_fault is None),
+               lambda f: f.straddling and f.joint_fault is None and f.imu_fault is None and not f.latched
+               and f.perception_ok),
+    Transition(frozenset({_P.STOP}), _P.WALK, "recovered", lambda f: not f.straddling and f.stop_cleared),
     Transition(frozenset({_P.CROSS_AFFECTED}), _P.STOP, "affected leg did not land beyond the obstacle",
                lambda f: not f.landed_beyond),
     Transition(frozenset({_P.CROSS_AFFECTED}), _P.CROSS_ABLED, "affected leg over",
@@ -168,7 +175,8 @@ class GaitStateMachine:
         visited = {self.phase}
         while self.phase not in _CROSSING or len(visited) == 1:
             row = next((r for r in TRANSITIONS if self.phase in r.sources and r.guard(facts)), None)
-            if row is None or row.target in visited:
+            # Back to a phase of this chain means the facts conflict; only a stop may still be taken.
+            if row is None or (row.target in visited and row.target != GaitPhase.STOP):
                 return self.phase
             detail = row.detail(facts)
             reason = f"{row.reason}: {detail}" if detail else row.reason

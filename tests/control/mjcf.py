@@ -8,6 +8,7 @@ def _leg_bodies(leg: LegConfig, side: str) -> str:
     # Hip flexion swings the thigh forward (+x): a rotation about -y; knee flexion swings the shank back.
     return f"""
     <body name="{side}_thigh">
+      <site name="{side}_hip"/>
       <joint name="{side}_hip" type="hinge" axis="0 -1 0" damping="0" armature="0"/>
       <inertial pos="0 0 {-leg.thigh_com_m}" mass="{leg.thigh_mass_kg}" diaginertia="{leg.thigh_inertia_kgm2} {leg.thigh_inertia_kgm2} {leg.thigh_inertia_kgm2}"/>
       <body name="{side}_shank" pos="0 0 {-leg.thigh_length_m}">
@@ -15,6 +16,9 @@ def _leg_bodies(leg: LegConfig, side: str) -> str:
         <inertial pos="0 0 {-leg.shank_com_m}" mass="{leg.shank_mass_kg}" diaginertia="{leg.shank_inertia_kgm2} {leg.shank_inertia_kgm2} {leg.shank_inertia_kgm2}"/>
         <body name="{side}_foot" pos="0 0 {-leg.shank_length_m}">
           <inertial pos="{leg.foot_com_forward_m} 0 {-leg.foot_com_down_m}" mass="{leg.foot_mass_kg}" diaginertia="{leg.foot_inertia_kgm2} {leg.foot_inertia_kgm2} {leg.foot_inertia_kgm2}"/>
+          <site name="{side}_ankle" pos="0 0 0"/>
+          <site name="{side}_heel" pos="{-leg.ankle_to_heel_m} 0 {-leg.ankle_height_m}"/>
+          <site name="{side}_toe" pos="{leg.ankle_to_toe_m} 0 {-leg.ankle_height_m}"/>
         </body>
       </body>
     </body>"""

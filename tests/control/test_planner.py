@@ -1,0 +1,146 @@
+"""The approach planner over many randomised approaches, each step replanned from a fresh noisy measurement."""
+
+import math
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from exocross.control import CrossingConfig, ExoConfig, GaitConfig, GaitController, GaitPhase, ImuReading, JointReading
+from exocross.control import crossing_window, plan_approach_step
+from exocross.control.kinematics import mu_for_step_length, step_length_range, toe_ahead_of_hip
+from exocross.control.trajectory import step_end_pose
+
+from .world import Box, obstacle, query
+
+_STOP_REASONS = ("inside the safety buffer", "would end", "no room for a step")
+
+
+def _random_case(rng, mode: str):
+    scale = rng.uniform(0.7, 1.3)  # the user's nominal step, about 0.33 to 0.63 m
+    gait = GaitConfig(hip_swing_rad=math.radians(20) * scale, hip_stance_rad=math.radians(10) * scale)
+    config = ExoConfig(gait=gait, crossing=CrossingConfig(abled_mode=mode,
+                                                          affected_side=str(rng.choice(["left", "right"]))))
+    return config, rng.uniform(0.5, 3.0), rng.uniform(0.0, 0.06), rng.uniform(0.05, 0.25)
+
+
+def _approach(rng, config: ExoConfig, gap_m: float, abled_deviation_m: float, depth_m: float):
+    """Walk at the obstacle with the planner; returns (outcome, true gap, [true gaps after affected steps])."""
+    planner = config.planner
+    error = planner.perception_error_m
+    window = crossing_window(depth_m, config, error)
+    side = str(rng.choice(["left", "right"]))
+    after_affected = []
+    for _ in range(40):
+        measured = gap_m + rng.uniform(-error, error)
+        plan = plan_approach_step(measured, side, window, config)
+        if plan.action != "step":
+            return plan, gap_m, after_affected
+        if side == config.crossing.affected_side:
+            gap_m -= plan.step_length_m + rng.uniform(-planner.affected_step_error_m, planner.affected_step_error_m)
+            after_affected.append(gap_m)
+        else:
+            gap_m -= plan.step_length_m + rng.uniform(-abled_deviation_m, abled_deviation_m)
+        side = "right" if side == "left" else "left"
+    raise AssertionError("no decision within 40 steps")
+
+
+@pytest.mark.parametrize("mode, least_cross_rate", [("assist", 0.98), ("monitor", 0.75)])
+def test_toe_in_window_when_crossing_starts(mode, least_cross_rate):
+    """Start every crossing with the true toe gap in [buffer, d3], or stop with a reason (2000 approaches)."""
+    rng = np.random.default_rng(2345)
+    crossed, stops_without_deviation, gaps = 0, 0, []
+    cases = 2000
+    for _ in range(cases):
+        config, start_gap, deviation, depth = _random_case(rng, mode)
+        plan, gap, after_affected = _approach(rng, config, start_gap, deviation, depth)
+        planner = config.planner
+        # The exoskeleton's own steps never end inside the buffer.
+        assert all(g >= planner.safety_buffer_m for g in after_affected), (after_affected, plan)
+        if plan.action == "cross":
+            crossed += 1
+            gaps.append(gap)
+            _, high = crossing_window(depth, config, planner.perception_error_m)
+            assert planner.safety_buffer_m <= gap <= high + planner.perception_error_m <= planner.crossing_distance_m
+        else:
+            assert plan.action == "stop" and any(r in plan.reason for r in _STOP_REASONS), plan
+            stops_without_deviation += deviation < 0.01
+    assert crossed >= least_cross_rate * cases
+    if mode == "assist":
+        assert stops_without_deviation == 0
+    assert min(gaps) >= 0.02 and max(gaps) <= 0.15
+
+
+def test_turn_when_no_window():
+    """Turn when the obstacle is so long that no gap lets the crossing step land beyond it."""
+    config = ExoConfig()
+    window = crossing_window(0.40, config, 0.01)
+    assert window[1] < window[0]
+    plan = plan_approach_step(1.0, config.crossing.affected_side, window, config)
+    assert plan.action == "turn" and "no crossing window" in plan.reason
+
+
+def test_edge_cross_only_on_the_affected_leg_turn():
+    """Cross from inside the window on the affected leg's turn; step (not cross) on the abled leg's."""
+    config = ExoConfig()
+    window = crossing_window(0.1, config, 0.01)
+    inside = 0.5 * (window[0] + window[1])
+    assert plan_approach_step(inside, config.crossing.affected_side, window, config).action == "cross"
+    abled = plan_approach_step(inside + 0.3, config.crossing.abled_side, window, config)
+    assert abled.action == "step" and window[0] <= abled.predicted_gap_m <= window[1]
+
+
+def test_edge_inside_buffer_stops():
+    """Stop when the toe is already inside the buffer plus the perception error."""
+    config = ExoConfig()
+    window = crossing_window(0.1, config, 0.01)
+    plan = plan_approach_step(window[0] - 0.001, config.crossing.affected_side, window, config)
+    assert plan.action == "stop" and "safety buffer" in plan.reason
+
+
+def _joints_after(config: ExoConfig, lead_side: str, step_m: float) -> JointReading:
+    shortest, longest = step_length_range(config.leg, config.gait, config.limits)
+    mu = mu_for_step_length(min(max(step_m, shortest), longest), config.leg, config.gait, config.limits)
+    return JointReading(t=0.0, angles_rad=step_end_pose(np.zeros(4), lead_side, mu, config.gait), rates_rad_s=np.zeros(4))
+
+
+def test_controller_approaches_from_kinematics():
+    """Reach CROSS_AFFECTED with the true toe gap in [buffer, d3] through the whole controller (60 approaches).
+
+    The toe comes from the joint angles (forward kinematics), the obstacle from a noisy query; the abled
+    leg misses its planned step by up to 4 cm.
+    """
+    rng = np.random.default_rng(99)
+    imu = ImuReading(t=0.0, yaw_rad=0.0, pitch_rad=0.0, roll_rad=0.0)
+    outcomes = []
+    for _ in range(60):
+        config = ExoConfig()
+        controller = GaitController(config)
+        box_near = rng.uniform(0.5, 3.0)
+        box = Box(box_near, box_near + rng.uniform(0.05, 0.2), rng.uniform(0.03, 0.12))
+        joints = _joints_after(config, config.crossing.abled_side, 0.48)
+        lead_ankle = 0.0
+        for _ in range(30):
+            lead = np.asarray(joints.angles_rad)
+            ahead = {s: float(toe_ahead_of_hip(*lead[[0, 1] if s == "left" else [2, 3]], config.leg))
+                     for s in ("left", "right")}
+            hip = lead_ankle + config.leg.ankle_to_toe_m - max(ahead.values())
+            noise = rng.uniform(-config.planner.perception_error_m, config.planner.perception_error_m)
+            command = controller.before_step(query((obstacle(box, hip, noise_m=noise),)), joints, imu)
+            if command.phase != GaitPhase.APPROACH:
+                break
+            deviation = 0.04 if command.side == config.crossing.abled_side else config.planner.affected_step_error_m
+            executed = command.step_length_m + rng.uniform(-deviation, deviation)
+            joints = _joints_after(config, command.side, executed)
+            lead_ankle += float(np.clip(executed, *step_length_range(config.leg, config.gait, config.limits)))
+        true_gap = box.near_m - (lead_ankle + config.leg.ankle_to_toe_m)
+        outcomes.append(command.phase)
+        if command.phase == GaitPhase.CROSS_AFFECTED:
+            assert config.planner.safety_buffer_m <= true_gap <= config.planner.crossing_distance_m
+        else:
+            # Refusals name their reason: an abled step that ended inside the buffer, or a swing that
+            # cannot clear the obstacle from the stance the abled leg left.
+            reason = controller.machine.log[-1].reason
+            assert (command.phase == GaitPhase.STOP and reason.startswith("no safe approach")) or \
+                (command.phase == GaitPhase.TURN and reason.startswith("not crossable")), reason
+    assert outcomes.count(GaitPhase.CROSS_AFFECTED) >= 54
