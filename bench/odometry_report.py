@@ -1,0 +1,192 @@
+"""Evaluation table of the RGB-D odometry (``--tracking odometry``): accuracy on real data, speed.
+
+    python bench/odometry_report.py [--realdata DIR] [--json FILE]
+
+TUM fr1/rpy (100 real Kinect frames at 10 Hz, 320x240, mocap ground truth): ATE RMSE of the camera
+positions after aligning the first frame (truth[0] @ estimate[0]^-1 @ estimate[k]), per-frame
+relative translation and rotation errors, and the time per frame, for ``FrameOdometry`` and, as the
+baseline measured in the same run, cv2.Odometry depth-only ICP (``OdometryAlgoType_COMMON``) chained
+frame to frame. A check that needs no ground truth comes with it: the median depth disagreement
+|dz| when each frame's depth is warped into the frame 10 later with the poses under test (with the
+mocap poses too, which shows how far the reference itself can be trusted). Speed: ms per frame on
+the demo walk at 424x240 and 640x480 (synthetic; the demo floor has only a faint weave).
+"""
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import time
+from datetime import datetime, timezone
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from exocross.pipeline import DemoSceneConfig, FrameSourceDemo, FrameSourceRecording
+from exocross.pipeline.geometry import matrix_from_quaternion_wxyz
+from exocross.pipeline.odometry import FrameOdometry
+
+ROOT = Path(__file__).resolve().parents[1]
+REALDATA = Path(os.environ.get("EXOCROSS_REALDATA", ROOT.parent / "shared" / "realdata"))
+DEPTH_CHECK_GAP = 10
+"""Frames between the two depth images of the ground-truth-free check."""
+
+
+def _matrix(pose) -> np.ndarray:
+    out = np.eye(4)
+    out[:3, :3] = matrix_from_quaternion_wxyz(pose.orientation_wxyz)
+    out[:3, 3] = pose.position
+    return out
+
+
+def track_odometry(frames) -> tuple[list[np.ndarray], np.ndarray, int]:
+    """world_T_camera per frame (the last pose held through lost frames), ms per frame, lost count."""
+    odometry = FrameOdometry()
+    poses, times, lost, last = [], [], 0, np.eye(4)
+    for frame in frames:
+        t0 = time.perf_counter()
+        estimate = odometry.track(frame)
+        times.append((time.perf_counter() - t0) * 1000.0)
+        lost += estimate.lost
+        last = _matrix(estimate.pose) if estimate.pose is not None else last
+        poses.append(last)
+    return poses, np.array(times), lost
+
+
+def track_cv_icp(frames) -> tuple[list[np.ndarray], np.ndarray, int]:
+    """The baseline: cv2.Odometry depth ICP (COMMON) frame to frame, chained; a failed step keeps the pose."""
+    intr = frames[0].intrinsics
+    settings = cv2.OdometrySettings()
+    settings.setCameraMatrix(np.array([[intr.fx, 0, intr.ppx], [0, intr.fy, intr.ppy], [0, 0, 1]], np.float32))
+    odometry = cv2.Odometry(cv2.OdometryType_DEPTH, settings, cv2.OdometryAlgoType_COMMON)
+    poses, times, failed, previous = [np.eye(4)], [], 0, None
+    for frame in frames:
+        t0 = time.perf_counter()
+        current = cv2.OdometryFrame(frame.depth.astype(np.float32) * np.float32(frame.depth_scale))
+        odometry.prepareFrame(current)
+        if previous is not None:
+            ok, current_T_previous = odometry.compute(previous, current)
+            failed += not ok
+            poses.append(poses[-1] @ (np.linalg.inv(current_T_previous) if ok else np.eye(4)))
+        times.append((time.perf_counter() - t0) * 1000.0)
+        previous = current
+    return poses, np.array(times[1:]), failed
+
+
+def ate_rmse(truth, estimate) -> float:
+    align = truth[0] @ np.linalg.inv(estimate[0])
+    return float(np.sqrt(np.mean([np.sum(((align @ e)[:3, 3] - t[:3, 3]) ** 2) for t, e in zip(truth, estimate)])))
+
+
+def relative_errors(truth, estimate) -> tuple[np.ndarray, np.ndarray]:
+    """Per-frame relative errors: translation [m], rotation [deg]."""
+    translation, rotation = [], []
+    for k in range(1, len(truth)):
+        error = np.linalg.inv(np.linalg.inv(truth[k - 1]) @ truth[k]) @ (np.linalg.inv(estimate[k - 1]) @ estimate[k])
+        translation.append(np.linalg.norm(error[:3, 3]))
+        rotation.append(np.degrees(np.arccos(np.clip((np.trace(error[:3, :3]) - 1.0) / 2.0, -1.0, 1.0))))
+    return np.array(translation), np.array(rotation)
+
+
+def depth_disagreement(frames, poses, gap: int = DEPTH_CHECK_GAP) -> float:
+    """Median |dz| [m] of frame k's depth (0.3-3 m) warped into frame k + gap against that frame's
+    depth, over all k; disagreements above 10 cm (occlusions) are left out."""
+    intr = frames[0].intrinsics
+    medians = []
+    for a in range(len(frames) - gap):
+        b = a + gap
+        depth = frames[a].depth * frames[a].depth_scale
+        v, u = np.nonzero((depth > 0.3) & (depth < 3.0))
+        z = depth[v, u]
+        points = np.stack([(u - intr.ppx) * z / intr.fx, (v - intr.ppy) * z / intr.fy, z], axis=1)
+        b_T_a = np.linalg.inv(poses[b]) @ poses[a]
+        q = points @ b_T_a[:3, :3].T + b_T_a[:3, 3]
+        q = q[q[:, 2] > 0.1]
+        ub = np.round(q[:, 0] / q[:, 2] * intr.fx + intr.ppx).astype(int)
+        vb = np.round(q[:, 1] / q[:, 2] * intr.fy + intr.ppy).astype(int)
+        inside = (ub >= 0) & (ub < intr.width) & (vb >= 0) & (vb < intr.height)
+        seen = frames[b].depth[vb[inside], ub[inside]] * frames[b].depth_scale
+        dz = np.abs(seen - q[inside, 2])[seen > 0]
+        dz = dz[dz < 0.1]
+        if len(dz) > 500:
+            medians.append(np.median(dz))
+    return float(np.median(medians))
+
+
+def tum_rows(realdata: Path) -> list[dict]:
+    frames = list(FrameSourceRecording(realdata / "recordings" / "tum_fr1_rpy_desk"))
+    truth = [_matrix(f.pose) for f in frames]
+    rows = []
+    for method, track in (("FrameOdometry", track_odometry), ("cv2.Odometry depth COMMON f2f", track_cv_icp)):
+        poses, times, failures = track(frames)
+        translation, rotation = relative_errors(truth, poses)
+        rows.append({
+            "method": method, "frames": len(frames), "failures": int(failures), "ate_rmse_m": ate_rmse(truth, poses),
+            "rel_t_mm": [float(np.median(translation) * 1e3), float(np.percentile(translation, 90) * 1e3),
+                         float(translation.max() * 1e3)],
+            "rel_r_deg": [float(np.median(rotation)), float(np.percentile(rotation, 90)), float(rotation.max())],
+            "ms": [float(np.median(times)), float(np.percentile(times, 90))],
+            "depth_dz_mm": depth_disagreement(frames, poses) * 1e3,
+        })
+    rows.append({"method": "mocap (reference)", "depth_dz_mm": depth_disagreement(frames, truth) * 1e3})
+    return rows
+
+
+def demo_speed() -> list[dict]:
+    rows = []
+    for width, height, focal in ((424, 240, 255.0), (640, 480, 385.0)):
+        config = DemoSceneConfig(width=width, height=height, fx=focal, fy=focal, frame_count=20)
+        frames = list(FrameSourceDemo(config, device="cpu"))
+        poses, times, lost = track_odometry(frames)
+        truth = [_matrix(f.pose) for f in frames]
+        rows.append({"resolution": f"{width}x{height}", "frames": len(frames), "lost": int(lost),
+                     "ms": [float(np.median(times[1:])), float(np.percentile(times[1:], 90))],
+                     "ate_rmse_m": ate_rmse(truth, poses)})
+    return rows
+
+
+def _metadata() -> dict:
+    try:
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+    except OSError:
+        commit = "unknown"
+    return {"date": datetime.now(timezone.utc).isoformat(timespec="seconds"), "commit": commit,
+            "machine": f"{platform.processor() or platform.machine()}, {os.cpu_count()} CPUs",
+            "python": platform.python_version(), "opencv": cv2.__version__}
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--realdata", type=Path, default=REALDATA)
+    parser.add_argument("--json", type=Path, help="also write the rows as JSON to this file")
+    args = parser.parse_args()
+    cv2.setNumThreads(os.cpu_count() or 1)
+    report = {"meta": _metadata(), "tum": [], "demo": demo_speed()}
+    print(f"# odometry report  {report['meta']}")
+    if (args.realdata / "recordings" / "tum_fr1_rpy_desk").is_dir():
+        report["tum"] = tum_rows(args.realdata)
+        print("\nTUM fr1/rpy, 100 frames 320x240 at 10 Hz (errors against the mocap)")
+        print(f"{'method':32s} {'ATE cm':>7s} {'rel t mm med/p90/max':>22s} {'rel r deg med/p90/max':>22s} "
+              f"{'ms med/p90':>12s} {'fail':>5s} {'depth |dz| mm':>14s}")
+        for row in report["tum"]:
+            if "ate_rmse_m" in row:
+                t, r, ms = row["rel_t_mm"], row["rel_r_deg"], row["ms"]
+                print(f"{row['method']:32s} {row['ate_rmse_m'] * 100:7.2f} {t[0]:7.1f}/{t[1]:6.1f}/{t[2]:6.1f} "
+                      f"{r[0]:7.2f}/{r[1]:6.2f}/{r[2]:6.2f} {ms[0]:5.1f}/{ms[1]:5.1f} {row['failures']:5d} "
+                      f"{row['depth_dz_mm']:14.1f}")
+            else:
+                print(f"{row['method']:32s} {'':>7s} {'':>22s} {'':>22s} {'':>12s} {'':>5s} {row['depth_dz_mm']:14.1f}")
+    else:
+        print(f"\n(no TUM recording under {args.realdata}; real-data rows skipped)")
+    print("\nDemo walk (synthetic), FrameOdometry")
+    print(f"{'resolution':>10s} {'ms med/p90':>12s} {'lost':>5s} {'ATE cm':>7s}")
+    for row in report["demo"]:
+        print(f"{row['resolution']:>10s} {row['ms'][0]:5.1f}/{row['ms'][1]:5.1f} {row['lost']:5d} {row['ate_rmse_m'] * 100:7.2f}")
+    if args.json:
+        args.json.write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
+
+
+if __name__ == "__main__":
+    main()
