@@ -132,6 +132,20 @@ class ViewGeometry:
 
 
 @dataclass
+class _Observation:
+    """One frame's candidate on the map."""
+
+    obstacle: dict
+    corners: np.ndarray      # (4, 2) footprint corners on the map [m]
+    seen: np.ndarray         # (5,) bool: which of near, far, right, left, height the frame saw
+    range_m: float           # distance from the camera, for its noise [m]
+
+    def along(self, edges: np.ndarray) -> "_Detection":
+        """This observation with its edges along some track's axes."""
+        return _Detection(obstacle=self.obstacle, edges=edges, seen=self.seen, range_m=self.range_m)
+
+
+@dataclass
 class _Detection:
     """One frame's candidate in the track axes of the track it is compared with."""
 
@@ -422,9 +436,9 @@ class Tracker:
             track.state = f @ track.state
             track.covariance = f @ track.covariance @ f.T + np.diag(q)
 
-    def _detection(self, obstacle: dict, planar: PlanarPose, heading: float) -> _Detection | None:
-        """A result entry as edges along axes of map heading ``heading``, or None when it has no
-        finite position."""
+    def _observe(self, obstacle: dict, planar: PlanarPose) -> _Observation | None:
+        """A result entry's footprint on the map and which of its edges the frame saw, or None when
+        it has no finite position."""
         border = set(obstacle.get("border", []))
         measured = "distance_min_m" in obstacle
         if measured:
@@ -443,35 +457,32 @@ class Tracker:
         # the self zone cuts what lies nearer away from every candidate: a near edge there is the cut
         seen[_NEAR] &= bool(edges[0] > self.view.self_zone_m + self.config.view_margin_m)
         corners = np.array([[edges[0], edges[2]], [edges[0], edges[3]], [edges[1], edges[2]], [edges[1], edges[3]]])
-        c, s = math.cos(heading), math.sin(heading)
-        local = planar.to_map(corners) @ np.array([[c, -s], [s, c]])   # gait -> map -> track axes
-        in_track_axes = np.array([local[:, 0].min(), local[:, 0].max(), local[:, 1].min(), local[:, 1].max()])
-        range_m = math.hypot(obstacle.get("distance_min_m", obstacle.get("nearest_m", 0.0)), self._last_height or 0.0)
-        return _Detection(obstacle=obstacle, edges=in_track_axes, seen=seen, range_m=range_m)
+        range_m = math.hypot(edges[0], self._last_height or 0.0)
+        return _Observation(obstacle=obstacle, corners=planar.to_map(corners), seen=seen, range_m=range_m)
 
     def _pairs(self, detections: list[dict], planar: PlanarPose) -> list[tuple[int, Track, _Detection]]:
         """Greedy gated nearest neighbour on the seen edges: (detection index, track, detection) pairs."""
-        candidates = []
-        for k, obstacle in enumerate(detections):
-            for track in self.tracks:
-                det = self._detection(obstacle, planar, track.heading)
-                if det is None:
-                    continue
-                seen = det.seen[:4]
-                if not seen.any():
-                    seen = np.ones(4, bool)
-                diff = np.abs(det.edges - track.state[_EDGES])[seen]
-                sigma = math.sqrt(float(np.mean(np.diag(track.covariance)[_EDGES][seen])))
-                cost = float(diff.mean())
-                if cost < self.config.gate_m + 3.0 * sigma:
-                    candidates.append((cost, k, track, det))
-        candidates.sort(key=lambda item: item[0])
+        observed = [(k, ob) for k, ob in enumerate(self._observe(o, planar) for o in detections) if ob is not None]
+        if not observed or not self.tracks:
+            return []
+        headings = np.array([track.heading for track in self.tracks])
+        edges = _edges_along(np.stack([ob.corners for _, ob in observed]), headings)   # (tracks, dets, 4)
+        seen = np.stack([ob.seen[:4] for _, ob in observed]).astype(np.float64)          # (dets, 4)
+        seen[seen.sum(axis=1) == 0] = 1.0
+        states = np.stack([track.state[_EDGES] for track in self.tracks])
+        variances = np.stack([np.diag(track.covariance)[_EDGES] for track in self.tracks])
+        count = seen.sum(axis=1)
+        cost = (np.abs(edges - states[:, None, :]) * seen).sum(axis=2) / count
+        sigma = np.sqrt((variances[:, None, :] * seen).sum(axis=2) / count)
+        gated = np.argwhere(cost < self.config.gate_m + 3.0 * sigma)
+        order = np.argsort(cost[gated[:, 0], gated[:, 1]], kind="stable")
         pairs, used_dets, used_tracks = [], set(), set()
-        for _, k, track, det in candidates:
-            if k not in used_dets and track.id not in used_tracks:
+        for i, j in gated[order]:
+            k, ob = observed[j]
+            if k not in used_dets and i not in used_tracks:
                 used_dets.add(k)
-                used_tracks.add(track.id)
-                pairs.append((k, track, det))
+                used_tracks.add(i)
+                pairs.append((k, self.tracks[i], ob.along(edges[i, j])))
         return pairs
 
     def _landmark_correction(self, detections: list[dict], planar: PlanarPose) -> PlanarPose:
@@ -504,8 +515,9 @@ class Tracker:
         for k, obstacle in enumerate(detections):
             if k in used_dets:
                 continue
-            det = self._detection(obstacle, planar, planar.heading)
-            if det is not None:
+            observed = self._observe(obstacle, planar)
+            if observed is not None:
+                det = observed.along(_edges_along(observed.corners[None], np.array([planar.heading]))[0, 0])
                 used_tracks.add(self._start(det, planar.heading, t).id)
         return used_tracks
 
@@ -708,6 +720,15 @@ class Tracker:
                          free_length_m=float(self._free_length), newest_observation_age_s=age,
                          pose_source=self._pose_label, pose_confidence=float(self._pose_confidence),
                          trustworthy=not reasons, reasons=tuple(reasons))
+
+
+def _edges_along(corners: np.ndarray, headings: np.ndarray) -> np.ndarray:
+    """Footprints [near, far, right, left] of map corners (D, 4, 2) along axes of each map heading
+    (T,) [rad]: shape (T, D, 4) [m]."""
+    c, s = np.cos(headings)[:, None, None], np.sin(headings)[:, None, None]
+    x = corners[None, :, :, 0] * c + corners[None, :, :, 1] * s
+    y = -corners[None, :, :, 0] * s + corners[None, :, :, 1] * c
+    return np.stack([x.min(axis=2), x.max(axis=2), y.min(axis=2), y.max(axis=2)], axis=2)
 
 
 def _map_centre(edges: np.ndarray, heading: float) -> tuple[float, float]:
