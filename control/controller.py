@@ -64,6 +64,8 @@ class GaitController:
         """Executed length of the affected leg's crossing step once it landed beyond [m]: straddling."""
         latched: str | None = None
         """A stop that only ``GaitController.reset`` ends (joint fault, a crossing step that fell short)."""
+        last_finite_angles: np.ndarray | None = None
+        """The newest finite joint reading [rad], shape (4,): what a stop holds when a reading is not."""
         events: list[StepEvent] = field(default_factory=list)
         """Heel strikes since the current step began."""
 
@@ -229,6 +231,13 @@ class GaitController:
                  joints: JointReading, reason: str) -> StepCommand:
         config = self.config
         q = np.asarray(joints.angles_rad, dtype=float)
+        hold_scale = np.ones(JOINT_COUNT)
+        if q.shape == (JOINT_COUNT,) and np.isfinite(q).all():
+            self.state.last_finite_angles = q.copy()
+        elif self.state.last_finite_angles is not None:
+            q = self.state.last_finite_angles
+        else:  # nothing sane to hold: no feedback, the vendor's own fault stop has to act
+            q, hold_scale = np.zeros(JOINT_COUNT), np.zeros(JOINT_COUNT)
         next_side, _ = self._trailing_and_leading(q)
         abled = config.crossing.abled_side
         scale = np.ones(JOINT_COUNT)
@@ -236,7 +245,7 @@ class GaitController:
         hold = JointTrajectory(np.array([0.0, config.gait.step_duration_s]), np.stack([q, q]))
         if phase in (GaitPhase.TURN, GaitPhase.STOP):
             return StepCommand(phase=phase, side=None, mu=None, step_length_m=None, trajectory=hold,
-                               feedback_scale=np.ones(JOINT_COUNT), reason=reason)
+                               feedback_scale=hold_scale, reason=reason)
         if phase == GaitPhase.CROSS_AFFECTED:
             if self.state.crossing is None or reason:
                 depth = obstacle.distance_max_m - obstacle.distance_min_m

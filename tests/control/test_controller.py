@@ -1,0 +1,222 @@
+"""The gait controller end to end: the simulated exoskeleton, a tracker's step queries, the refusals."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from exocross.control import (ExoConfig, ExoInterface, ExoInterfaceSim, GaitController, GaitPhase, ImuReading,
+                              JointPID, JointReading, execute_step, leg_points)
+from exocross.control.kinematics import ankle_ahead_of_hip
+
+from .world import Box, hip_x, obstacle, query, standing_pose
+
+P = GaitPhase
+
+
+def _walk(config: ExoConfig, box: Box, *, steps: int = 14, stop_after_crossing: bool = True):
+    """Walk the simulated exoskeleton at ``box``; returns (controller, commands, sole points per crossing step)."""
+    exo = ExoInterfaceSim(config.leg, standing_pose(config, config.crossing.affected_side))
+    controller = GaitController(config)
+    pid = JointPID(config.joint_control, config.limits, config.leg)
+    lead_ankle, events, commands, soles = 0.0, (), [], {}
+    for _ in range(steps):
+        joints = exo.read_joints()
+        command = controller.before_step(query((obstacle(box, hip_x(lead_ankle, joints.angles_rad, config)),)),
+                                         joints, exo.read_imu(), events)
+        commands.append(command)
+        if command.side is None or (stop_after_crossing and command.phase == P.WALK and len(commands) > 1
+                                    and commands[-2].phase == P.CROSS_ABLED):
+            break
+        recorded = []
+
+        def advance(duration_s):
+            exo.advance(duration_s)
+            recorded.append(exo.read_joints().angles_rad)
+
+        events = execute_step(exo, pid, command, advance)
+        if command.phase in (P.CROSS_AFFECTED, P.CROSS_ABLED):
+            soles[command.phase] = _sole_path(np.array(recorded), command.side, lead_ankle, config)
+        lead_ankle += sum(e.step_length_m for e in events)
+    return controller, commands, soles
+
+
+def _sole_path(angles: np.ndarray, swing: str, stance_ankle_x: float, config: ExoConfig) -> np.ndarray:
+    """World (x, z) of the swing sole's heel and toe over a recorded step, shape (T, 2, 2) [m]."""
+    leg = config.leg
+    stance = "right" if swing == "left" else "left"
+    s, w = (slice(0, 2), slice(2, 4)) if stance == "left" else (slice(2, 4), slice(0, 2))
+    stance_points = leg_points(angles[:, s][:, 0], angles[:, s][:, 1], leg)
+    hip = np.stack([stance_ankle_x - ankle_ahead_of_hip(angles[:, s][:, 0], angles[:, s][:, 1], leg),
+                    leg.ankle_height_m - stance_points.ankle[:, 1]], axis=-1)
+    swing_points = leg_points(angles[:, w][:, 0], angles[:, w][:, 1], leg,
+                              sole_level=swing != config.crossing.affected_side)
+    return np.stack([hip + swing_points.heel, hip + swing_points.toe], axis=1)
+
+
+def _distance_to_box(points: np.ndarray, box: Box) -> float:
+    beside = np.maximum(np.maximum(box.near_m - points[..., 0], points[..., 0] - box.far_m), 0.0)
+    return float(np.hypot(beside, np.maximum(points[..., 1] - box.height_m, 0.0)).min())
+
+
+def test_smoke_sim_is_an_exo_interface():
+    """Implement the vendor protocol with the simulated exoskeleton."""
+    config = ExoConfig()
+    assert isinstance(ExoInterfaceSim(config.leg, np.zeros(4)), ExoInterface)
+
+
+def test_crosses_an_obstacle_end_to_end():
+    """Walk, approach, step over with the affected leg and then the abled leg, walk on; both soles clear the box."""
+    config = ExoConfig()
+    box = Box(1.6, 1.75, 0.10)
+    controller, commands, soles = _walk(config, box)
+    phases = [c.phase for c in commands]
+    assert phases[0] == P.APPROACH and P.CROSS_AFFECTED in phases
+    crossing = phases.index(P.CROSS_AFFECTED)
+    assert phases[crossing:crossing + 3] == [P.CROSS_AFFECTED, P.CROSS_ABLED, P.WALK]
+    assert commands[crossing].side == config.crossing.affected_side
+    assert commands[crossing + 1].side == config.crossing.abled_side
+    assert [(r.source, r.target) for r in controller.machine.log] == [
+        (P.WALK, P.APPROACH), (P.APPROACH, P.CROSS_AFFECTED), (P.CROSS_AFFECTED, P.CROSS_ABLED),
+        (P.CROSS_ABLED, P.WALK)]
+    # Executed foot paths (measured angles, not the plan): the margin less a tracking allowance.
+    for phase in (P.CROSS_AFFECTED, P.CROSS_ABLED):
+        assert _distance_to_box(soles[phase], box) > config.crossing.clearance_margin_m - 0.02, phase
+    heel_landing = soles[P.CROSS_AFFECTED][-1, 0, 0]
+    assert heel_landing > box.far_m + config.crossing.far_edge_margin_m - 0.01
+
+
+def test_turn_when_too_high():
+    """Turn, without a step, before an obstacle too high for the swing."""
+    config = ExoConfig()
+    controller, commands, _ = _walk(config, Box(1.0, 1.1, 0.25), steps=3)
+    assert commands[0].phase == P.TURN and commands[0].side is None
+    assert controller.machine.log[-1].reason.startswith("not crossable: too high")
+
+
+def test_turn_when_perception_says_not_crossable():
+    """Turn when perception marks the obstacle not crossable, though it is low."""
+    config = ExoConfig()
+    controller, commands, _ = _walk(config, Box(1.0, 1.1, 0.05, crossable=False), steps=2)
+    assert commands[0].phase == P.TURN
+    assert "perception says not crossable" in controller.machine.log[-1].reason
+
+
+def test_turn_when_landing_is_not_free():
+    """Turn when a second obstacle lies where the crossing feet would land."""
+    config = ExoConfig()
+    controller = GaitController(config)
+    joints = JointReading(t=0.0, angles_rad=standing_pose(config, "left"), rates_rad_s=np.zeros(4))
+    first, second = Box(1.0, 1.1, 0.05), Box(1.25, 1.4, 0.05)
+    command = controller.before_step(query((obstacle(first, 0.0, id=1), obstacle(second, 0.0, id=2))), joints,
+                                     ImuReading(t=0.0, yaw_rad=0.0, pitch_rad=0.0, roll_rad=0.0))
+    assert command.phase == P.TURN and controller.machine.log[-1].reason == "not enough free ground beyond the obstacle"
+
+
+_HEALTHY_IMU = ImuReading(t=0.0, yaw_rad=0.0, pitch_rad=0.0, roll_rad=0.0)
+
+
+def _refusal(config: ExoConfig, **change):
+    """The controller's first command with the toe inside the crossing window, after one change."""
+    controller = GaitController(config)
+    pose = standing_pose(config, config.crossing.abled_side)  # the affected leg is next
+    joints = JointReading(t=0.0, angles_rad=pose, rates_rad_s=np.zeros(4))
+    toe = config.leg.ankle_to_toe_m + ankle_ahead_of_hip(pose[2], pose[3], config.leg)
+    box = Box(toe + 0.08, toe + 0.18, 0.05)
+    imu = change.pop("imu", _HEALTHY_IMU)
+    joints = change.pop("joints", joints)
+    the_query = change.pop("query") if "query" in change else query((obstacle(box, 0.0),), **change)
+    return controller, controller.before_step(the_query, joints, imu)
+
+
+def test_crossing_window_reached_without_refusal():
+    """Enter CROSS_AFFECTED on healthy facts (the baseline for the refusals below)."""
+    controller, command = _refusal(ExoConfig())
+    assert command.phase == P.CROSS_AFFECTED and command.side == "left"
+
+
+@pytest.mark.parametrize("change, reason", [
+    (dict(query=None), "no step query"),
+    (dict(age_s=1.0), "stale perception"),
+    (dict(reasons=("pose lost",)), "untrustworthy perception: pose lost"),
+    (dict(ground=False, reasons=("no ground",)), "no ground"),
+    (dict(imu=ImuReading(t=0.0, yaw_rad=0.0, pitch_rad=0.0, roll_rad=0.0, fault="accelerometer saturated")),
+     "IMU fault: accelerometer saturated"),
+    (dict(imu=ImuReading(t=0.0, yaw_rad=float("nan"), pitch_rad=0.0, roll_rad=0.0)), "IMU fault: non-finite"),
+])
+def test_refusals(change, reason):
+    """Stop instead of crossing on missing, stale, untrustworthy or groundless perception, or an IMU fault."""
+    controller, command = _refusal(ExoConfig(), **change)
+    assert command.phase == P.STOP and command.side is None
+    assert controller.machine.log[-1].reason.startswith(reason)
+
+
+@pytest.mark.parametrize("joints, reason", [
+    (dict(fault="knee encoder"), "joint fault: knee encoder"),
+    (dict(rates_rad_s=np.array([0.0, 9.0, 0.0, 0.0])), "joint fault: joint rate 9.00 rad/s"),
+    (dict(angles_rad=np.radians([130.0, 10.0, 0.0, 10.0])), "joint fault: joint angles"),
+    (dict(angles_rad=np.array([0.0, np.nan, 0.0, 0.0])), "joint fault: expected finite"),
+])
+def test_joint_fault_latches(joints, reason):
+    """Stop on a joint fault and stay stopped when it clears, until reset."""
+    config = ExoConfig()
+    healthy = JointReading(t=0.0, angles_rad=standing_pose(config, "right"), rates_rad_s=np.zeros(4))
+    controller, command = _refusal(config, joints=replace(healthy, **joints))
+    assert command.phase == P.STOP and controller.machine.log[-1].reason.startswith(reason)
+    clear = query((), age_s=0.05)
+    assert controller.before_step(clear, healthy, _HEALTHY_IMU).phase == P.STOP
+    controller.reset()
+    assert controller.before_step(clear, healthy, _HEALTHY_IMU).phase == P.WALK
+    assert controller.machine.log[-1].reason == "recovered"
+
+
+def test_stale_stop_resumes_when_fresh():
+    """Resume walking from a stale-perception stop as soon as a fresh query comes."""
+    config = ExoConfig()
+    controller, command = _refusal(config, age_s=1.0)
+    assert command.phase == P.STOP
+    joints = JointReading(t=1.0, angles_rad=standing_pose(config, "right"), rates_rad_s=np.zeros(4))
+    assert controller.before_step(query(()), joints, _HEALTHY_IMU).phase == P.WALK
+
+
+def test_stale_perception_mid_crossing_stops_straddling():
+    """Stop with the affected leg over when perception goes stale, then finish with the abled leg once fresh."""
+    config = ExoConfig()
+    box = Box(1.6, 1.75, 0.10)
+    exo = ExoInterfaceSim(config.leg, standing_pose(config, config.crossing.affected_side))
+    controller = GaitController(config)
+    pid = JointPID(config.joint_control, config.limits, config.leg)
+    lead_ankle, events = 0.0, ()
+    for _ in range(12):
+        joints = exo.read_joints()
+        camera = hip_x(lead_ankle, joints.angles_rad, config)
+        crossed_affected = controller.machine.phase == P.CROSS_AFFECTED
+        command = controller.before_step(query((obstacle(box, camera),), age_s=1.0 if crossed_affected else 0.05),
+                                         joints, exo.read_imu(), events)
+        if crossed_affected:
+            assert command.phase == P.STOP and controller.state.affected_step_m is not None
+            fresh = controller.before_step(query((obstacle(box, camera),)), exo.read_joints(), exo.read_imu())
+            assert fresh.phase == P.CROSS_ABLED and fresh.side == config.crossing.abled_side
+            assert controller.machine.log[-1].reason == "recovered while straddling"
+            return
+        events = execute_step(exo, pid, command, exo.advance)
+        lead_ankle += sum(e.step_length_m for e in events)
+    raise AssertionError("never crossed")
+
+
+def test_step_events_report_the_executed_length():
+    """Report one StepEvent per step with the executed ankle-to-ankle length and the IMU heading."""
+    config = ExoConfig()
+    exo = ExoInterfaceSim(config.leg, standing_pose(config, "left"))
+    exo.yaw_rad = 0.25
+    controller = GaitController(config)
+    pid = JointPID(config.joint_control, config.limits, config.leg)
+    command = controller.before_step(query(()), exo.read_joints(), exo.read_imu())
+    assert command.phase == P.WALK and command.side == "right"
+    events = execute_step(exo, pid, command, exo.advance)
+    assert len(events) == 1 and events[0].leg == "right" and events[0].heading_rad == 0.25
+    assert events[0].step_length_m == pytest.approx(command.step_length_m, abs=0.005)
+    exo.imu_fault = "lost"
+    events = execute_step(exo, pid, controller.before_step(query(()), exo.read_joints(), _HEALTHY_IMU),
+                          exo.advance)
+    assert events[0].leg == "left" and events[0].heading_rad is None

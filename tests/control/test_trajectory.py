@@ -1,0 +1,59 @@
+"""Spline trajectories: through the key poses, at rest at both ends, never beyond the key poses' range."""
+
+import numpy as np
+
+from exocross.control import ExoConfig, JointTrajectory, plan_crossing, step_trajectory
+
+from .world import standing_pose
+
+
+def test_passes_key_poses_and_rests_at_ends():
+    """Pass every key pose and start and end with zero rate."""
+    rng = np.random.default_rng(2345)
+    times = np.array([0.0, 0.3, 0.5, 1.1])
+    poses = rng.uniform(-1.0, 1.5, (4, 4))
+    trajectory = JointTrajectory(times, poses)
+    q, qd = trajectory.sample(times)
+    np.testing.assert_allclose(q, poses, atol=1e-12)
+    np.testing.assert_allclose(qd[[0, -1]], 0.0, atol=1e-12)
+    q_after, qd_after = trajectory.sample(np.array([-0.5, 2.0]))
+    np.testing.assert_allclose(q_after, poses[[0, -1]], atol=1e-12)
+    np.testing.assert_allclose(qd_after, 0.0)
+
+
+def test_never_overshoots():
+    """Stay within each segment's key-pose values (a C2 spline would overshoot the sharp ones)."""
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        times = np.cumsum(rng.uniform(0.05, 0.5, 5)) - 0.05
+        times[0] = 0.0
+        poses = rng.uniform(-1.0, 1.5, (5, 4))
+        trajectory = JointTrajectory(times, poses)
+        t = np.linspace(0.0, times[-1], 2000)
+        q, _ = trajectory.sample(t)
+        segment = np.clip(np.searchsorted(times, t, side="right") - 1, 0, len(times) - 2)
+        low = np.minimum(poses[segment], poses[segment + 1]) - 1e-12
+        high = np.maximum(poses[segment], poses[segment + 1]) + 1e-12
+        assert ((q >= low) & (q <= high)).all()
+
+
+def test_rates_match_finite_differences():
+    """Give rates that are the derivative of the angles."""
+    config = ExoConfig()
+    trajectory = step_trajectory(standing_pose(config, "left"), "right", 1.2, config.gait)
+    t = np.linspace(0.01, 0.99, 50)
+    q_plus, _ = trajectory.sample(t + 1e-6)
+    q_minus, _ = trajectory.sample(t - 1e-6)
+    np.testing.assert_allclose(trajectory.sample(t)[1], (q_plus - q_minus) / 2e-6, atol=1e-5)
+
+
+def test_crossing_swing_within_joint_limits():
+    """Keep the planned crossing swing inside the joint limits at every instant."""
+    config = ExoConfig()
+    plan, why = plan_crossing(standing_pose(config, "right"), "left", config.leg.ankle_to_toe_m + 0.1, 0.2, 0.14,
+                              config, error_m=0.01)
+    assert plan is not None, why
+    q, _ = plan.trajectory.sample(np.linspace(0.0, plan.trajectory.duration_s, 3000))
+    limits = config.limits
+    assert (q[:, [0, 2]] <= limits.hip_flexion_max_rad).all() and (q[:, [0, 2]] >= -limits.hip_extension_max_rad).all()
+    assert (q[:, [1, 3]] <= limits.knee_flexion_max_rad).all() and (q[:, [1, 3]] >= 0.0).all()
