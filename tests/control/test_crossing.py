@@ -1,0 +1,50 @@
+"""The crossing step: its length, the swing search's verdicts, the planned foot path."""
+
+import numpy as np
+import pytest
+
+from exocross.control import ExoConfig, crossing_step_length, leg_points, plan_crossing
+from exocross.control.joint_pid import leg_slice
+
+from .world import standing_pose
+
+
+def test_step_length_hand_computed():
+    """Land the heel the far-edge margin plus the error beyond the far edge."""
+    config = ExoConfig()
+    # near 0.30, depth 0.10 -> far 0.40; + margin 0.05 + error 0.01 + heel 0.06 behind the ankle.
+    assert crossing_step_length(0.30, 0.10, config, 0.01) == pytest.approx(0.40 + 0.05 + 0.01 + 0.06)
+
+
+def test_planned_sole_clears_the_box():
+    """Keep every sole point of the planned swing the clearance margin from the box, heel landing beyond it."""
+    config = ExoConfig()
+    start = standing_pose(config, "right")
+    near, depth, height, error = config.leg.ankle_to_toe_m + 0.08, 0.15, 0.12, 0.01
+    plan, why = plan_crossing(start, "left", near, depth, height, config, error_m=error)
+    assert plan is not None, why
+    q, _ = plan.trajectory.sample(np.linspace(0.0, plan.trajectory.duration_s, 400))
+    stance, swing = q[:, leg_slice("right")], q[:, leg_slice("left")]
+    stance_ankle = leg_points(stance[:, 0], stance[:, 1], config.leg).ankle
+    hip = np.stack([-stance_ankle[:, 0], config.leg.ankle_height_m - stance_ankle[:, 1]], axis=-1)
+    points = leg_points(swing[:, 0], swing[:, 1], config.leg)
+    sole = hip[:, None, :] + points.heel[:, None, :] + np.linspace(0, 1, 21)[:, None] * (points.toe - points.heel)[:, None, :]
+    beside = np.maximum(np.maximum(near - sole[..., 0], sole[..., 0] - (near + depth)), 0.0)
+    distance = np.hypot(beside, np.maximum(sole[..., 1] - height, 0.0))
+    assert distance.min() >= config.crossing.clearance_margin_m + error - 0.003  # the search samples 80 instants
+    assert plan.clearance_m >= config.crossing.clearance_margin_m + error
+    # At heel strike the sole lies flat: its heel is ankle_to_heel behind the landing ankle.
+    assert plan.step_length_m - config.leg.ankle_to_heel_m >= near + depth + config.crossing.far_edge_margin_m
+
+
+@pytest.mark.parametrize("depth, height, reason", [
+    (0.10, 0.26, "too high"),
+    (0.35, 0.05, "too long"),
+    (0.20, 0.22, "no swing within the joint limits"),
+])
+def test_refuses_with_reason(depth, height, reason):
+    """Refuse an obstacle too high, too long, or beyond what a swing within the joint limits can clear."""
+    config = ExoConfig()
+    plan, why = plan_crossing(standing_pose(config, "right"), "left", config.leg.ankle_to_toe_m + 0.1, depth, height,
+                              config, error_m=0.01)
+    assert plan is None and why.startswith(reason)
