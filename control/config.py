@@ -201,7 +201,8 @@ class GaitConfig:
     """Knee flexion at mid-swing of a normal step, for toe clearance [rad] (Winter 2009: about 60 deg)."""
 
     def __post_init__(self):
-        _check("gait", self, [("hip_swing_rad", self.hip_swing_rad > 0.0), ("hip_stance_rad", self.hip_stance_rad > 0.0),
+        _check("gait", self, [("hip_swing_rad", self.hip_swing_rad > 0.0),
+                              ("hip_stance_rad", self.hip_stance_rad > 0.0),
                               ("knee_swing_rad", -math.pi / 2 < self.knee_swing_rad <= 0.0),
                               ("knee_stance_rad", 0.0 <= self.knee_stance_rad < math.pi / 2),
                               ("mu_min", 0.0 <= self.mu_min < 1.0), ("max_step_length_m", self.max_step_length_m > 0.0),

@@ -93,7 +93,7 @@ class GaitController:
         if self.machine.phase == GaitPhase.CROSS_AFFECTED and self._stepped(self.config.crossing.affected_side):
             self.state.affected_step_m = next(e.step_length_m for e in reversed(self.state.events)
                                               if e.leg == self.config.crossing.affected_side)
-        facts, obstacle, gap = self._facts(query, joints, imu)
+        facts, candidate = self._facts(query, joints, imu)
         log_length = len(self.machine.log)
         phase = self.machine.update(facts)
         new = self.machine.log[log_length:]
@@ -101,18 +101,22 @@ class GaitController:
         if any(r.reason.startswith(("joint fault", "affected leg did not", "abled leg did not")) for r in new):
             self.state.latched = new[-1].reason
         self.state.events.clear()
-        return self._command(phase, facts, obstacle, gap, joints, reason)
+        if phase == GaitPhase.CROSS_AFFECTED:  # entered only now, on the crossing planned from this pose
+            self.state.crossing = candidate
+        return self._command(phase, facts, joints, reason)
 
     # -- facts -------------------------------------------------------------------------------------
 
-    def _facts(self, query: StepQuery | None, joints: JointReading, imu: ImuReading):
+    def _facts(self, query: StepQuery | None, joints: JointReading,
+               imu: ImuReading) -> tuple[StepFacts, _Crossing | None]:
+        """The facts, and the crossing planned from the measured pose when the toe is in the window."""
         config = self.config
         leg, planner, crossing = config.leg, config.planner, config.crossing
         facts = dict(t=joints.t, joint_fault=self._joint_fault(joints), imu_fault=self._imu_fault(imu),
                      straddling=self.state.affected_step_m is not None, latched=self.state.latched is not None,
                      landed_beyond=self._landed_beyond())
         if query is None:
-            return StepFacts(**facts, query_missing=True), None, None
+            return StepFacts(**facts, query_missing=True), None
         facts.update(stale=query.newest_observation_age_s > planner.max_perception_age_s,
                      ground=query.ground_detected, trustworthy=query.trustworthy,
                      untrustworthy_reasons=tuple(query.reasons))
@@ -120,40 +124,47 @@ class GaitController:
         lead = joints.angles_rad[leg_slice(lead_side)]
         toe = float(toe_ahead_of_hip(lead[0], lead[1], leg)) - planner.camera_ahead_of_hip_m
         # An obstacle whose far edge the leading toe has passed is behind, whatever the tracker says yet.
-        ahead = [o for o in query.obstacles if o.is_obstacle and o.in_path and not o.crossed and o.distance_max_m > toe]
+        ahead = [o for o in query.obstacles
+                 if o.is_obstacle and o.in_path and not o.crossed and o.distance_max_m > toe]
         obstacle = min(ahead, key=lambda o: o.distance_min_m, default=None)
         gap = None if obstacle is None else obstacle.distance_min_m - toe
         if obstacle is None or gap > planner.approach_distance_m:
-            return StepFacts(**facts, obstacle_ahead=False), None, None
+            return StepFacts(**facts, obstacle_ahead=False), None
         facts.update(obstacle_ahead=True, obstacle_measured=obstacle.measured)
         if not obstacle.measured:
-            return StepFacts(**facts), obstacle, gap
+            return StepFacts(**facts), None
         error = self._error(obstacle)
         window = crossing_window(obstacle.distance_max_m - obstacle.distance_min_m, config, error)
         crossable, why = self._crossable(obstacle, window, error)
         approach = plan_approach_step(gap, next_side, window, config) if crossable else None
+        candidate = None
         if approach is not None and approach.action == "cross":
             # Plan the real swing from the measured pose: its verdict is final.
-            plan, why = plan_crossing(joints.angles_rad, crossing.affected_side, leg.ankle_to_toe_m + gap,
-                                      obstacle.distance_max_m - obstacle.distance_min_m, obstacle.height_m,
+            depth = obstacle.distance_max_m - obstacle.distance_min_m
+            near = leg.ankle_to_toe_m + gap
+            plan, why = plan_crossing(joints.angles_rad, crossing.affected_side, near, depth, obstacle.height_m,
                                       config, error_m=error)
             crossable = plan is not None
-        return StepFacts(**facts, crossable=crossable, crossable_reason=why,
-                         landing_free=self._landing_free(query, obstacle, error), approach=approach), obstacle, gap
+            if plan is not None:
+                candidate = _Crossing(near_m=near, depth_m=depth, height_m=obstacle.height_m, error_m=error, plan=plan)
+        return StepFacts(**facts, crossable=crossable, crossable_reason=why, approach=approach,
+                         landing_free=self._landing_free(query, obstacle, error)), candidate
 
     def _joint_fault(self, joints: JointReading) -> str | None:
         limits = self.config.limits
         if joints.fault:
             return joints.fault
         q, qd = np.asarray(joints.angles_rad), np.asarray(joints.rates_rad_s)
-        if q.shape != (JOINT_COUNT,) or qd.shape != (JOINT_COUNT,) or not (np.isfinite(q).all() and np.isfinite(qd).all()):
+        if q.shape != (JOINT_COUNT,) or qd.shape != (JOINT_COUNT,) or not np.isfinite(np.concatenate([q, qd])).all():
             return f"expected finite joint angles and rates of shape (4,), got {q!r}, {qd!r}"
         if np.abs(qd).max() > limits.joint_rate_max_rad_s:
             return f"joint rate {np.abs(qd).max():.2f} rad/s above {limits.joint_rate_max_rad_s:.2f} rad/s"
         hips, knees = q[[0, 2]], q[[1, 3]]
-        if (hips > limits.hip_flexion_max_rad + _ANGLE_TOLERANCE_RAD).any() or \
-                (hips < -limits.hip_extension_max_rad - _ANGLE_TOLERANCE_RAD).any() or \
-                (knees > limits.knee_flexion_max_rad + _ANGLE_TOLERANCE_RAD).any() or (knees < -_ANGLE_TOLERANCE_RAD).any():
+        beyond = ((hips > limits.hip_flexion_max_rad + _ANGLE_TOLERANCE_RAD).any()
+                  or (hips < -limits.hip_extension_max_rad - _ANGLE_TOLERANCE_RAD).any()
+                  or (knees > limits.knee_flexion_max_rad + _ANGLE_TOLERANCE_RAD).any()
+                  or (knees < -_ANGLE_TOLERANCE_RAD).any())
+        if beyond:
             return f"joint angles {np.degrees(q).round(1).tolist()} deg beyond the joint limits"
         return None
 
@@ -227,8 +238,7 @@ class GaitController:
 
     # -- commands ----------------------------------------------------------------------------------
 
-    def _command(self, phase: GaitPhase, facts: StepFacts, obstacle: ObstacleAhead | None, gap: float | None,
-                 joints: JointReading, reason: str) -> StepCommand:
+    def _command(self, phase: GaitPhase, facts: StepFacts, joints: JointReading, reason: str) -> StepCommand:
         config = self.config
         q = np.asarray(joints.angles_rad, dtype=float)
         hold_scale = np.ones(JOINT_COUNT)
@@ -247,13 +257,6 @@ class GaitController:
             return StepCommand(phase=phase, side=None, mu=None, step_length_m=None, trajectory=hold,
                                feedback_scale=hold_scale, reason=reason)
         if phase == GaitPhase.CROSS_AFFECTED:
-            if self.state.crossing is None or reason:
-                depth = obstacle.distance_max_m - obstacle.distance_min_m
-                error = self._error(obstacle)
-                plan, _ = plan_crossing(q, config.crossing.affected_side, config.leg.ankle_to_toe_m + gap, depth,
-                                        obstacle.height_m, config, error_m=error)
-                self.state.crossing = _Crossing(near_m=config.leg.ankle_to_toe_m + gap, depth_m=depth,
-                                                height_m=obstacle.height_m, error_m=error, plan=plan)
             plan = self.state.crossing.plan
             return StepCommand(phase=phase, side=config.crossing.affected_side, mu=plan.mu,
                                step_length_m=plan.step_length_m, trajectory=plan.trajectory, feedback_scale=scale,

@@ -3,8 +3,9 @@
 Geometry in the stance foot's frame: x forward from the stance ankle, z up from the ground, the
 stance sole flat. The obstacle is a box from ``near`` to ``far`` along x, ``height`` tall. The hip
 follows the stance leg; every point of the swing foot's sole (at right angles to the shank for the
-affected leg's passive ankle, level for the abled leg's own ankle) keeps ``clearance_margin_m`` from the box (so at least that much above its top), and the heel
-lands ``far_edge_margin_m`` beyond the far edge.
+affected leg's passive ankle, level for the abled leg's own ankle) keeps ``clearance_margin_m`` from
+the box (so at least that much above its top), and the heel lands ``far_edge_margin_m`` beyond the
+far edge.
 """
 
 from dataclasses import dataclass

@@ -3,8 +3,8 @@
 The pelvis is fixed and both legs hang from it; each leg is the two-link model of ``dynamics``
 (thigh; shank with the foot), integrated with semi-implicit Euler under the commanded torques. There
 is no ground: a step counts as done (one ``StepEvent``) when the leg that was behind has come ahead of
-the other and every joint has stayed below 0.03 rad/s for 0.1 s, its length the ankle-to-ankle distance from the joint angles
-(eq. 3 on the measured pose). Faults and the IMU's heading are set by the test. The MuJoCo
+the other and every joint has stayed below 0.03 rad/s for 0.1 s; its length is the ankle-to-ankle
+distance from the joint angles (eq. 3 on the measured pose). Faults and the IMU's heading are set by the test. The MuJoCo
 simulator of a later issue implements the same protocol with a ground and a body.
 """
 
@@ -71,8 +71,8 @@ class ExoInterfaceSim:
             torques = self.torques_nm if self.targets is None else self._position_loop()
             for side in ("left", "right"):
                 joints = leg_slice(side)
-                acceleration = np.linalg.solve(mass_matrix(self.q[joints], self.leg),
-                                               torques[joints] - bias_torques(self.q[joints], self.qd[joints], self.leg))
+                bias = bias_torques(self.q[joints], self.qd[joints], self.leg)
+                acceleration = np.linalg.solve(mass_matrix(self.q[joints], self.leg), torques[joints] - bias)
                 self.qd[joints] += acceleration * self.time_step_s
             self.q += self.qd * self.time_step_s
             self.t += self.time_step_s

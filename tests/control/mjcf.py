@@ -4,18 +4,23 @@ rigid-body reference for the controller's own leg model."""
 from exocross.control.config import LegConfig
 
 
+def _inertial(pos: str, mass_kg: float, inertia_kgm2: float) -> str:
+    # Only the sagittal (y) inertia matters to a hinge about y; the others only need to be valid.
+    return f'<inertial pos="{pos}" mass="{mass_kg}" diaginertia="{inertia_kgm2} {inertia_kgm2} {inertia_kgm2}"/>'
+
+
 def _leg_bodies(leg: LegConfig, side: str) -> str:
     # Hip flexion swings the thigh forward (+x): a rotation about -y; knee flexion swings the shank back.
     return f"""
     <body name="{side}_thigh">
       <site name="{side}_hip"/>
       <joint name="{side}_hip" type="hinge" axis="0 -1 0" damping="0" armature="0"/>
-      <inertial pos="0 0 {-leg.thigh_com_m}" mass="{leg.thigh_mass_kg}" diaginertia="{leg.thigh_inertia_kgm2} {leg.thigh_inertia_kgm2} {leg.thigh_inertia_kgm2}"/>
+      {_inertial(f"0 0 {-leg.thigh_com_m}", leg.thigh_mass_kg, leg.thigh_inertia_kgm2)}
       <body name="{side}_shank" pos="0 0 {-leg.thigh_length_m}">
         <joint name="{side}_knee" type="hinge" axis="0 1 0" damping="0" armature="0"/>
-        <inertial pos="0 0 {-leg.shank_com_m}" mass="{leg.shank_mass_kg}" diaginertia="{leg.shank_inertia_kgm2} {leg.shank_inertia_kgm2} {leg.shank_inertia_kgm2}"/>
+        {_inertial(f"0 0 {-leg.shank_com_m}", leg.shank_mass_kg, leg.shank_inertia_kgm2)}
         <body name="{side}_foot" pos="0 0 {-leg.shank_length_m}">
-          <inertial pos="{leg.foot_com_forward_m} 0 {-leg.foot_com_down_m}" mass="{leg.foot_mass_kg}" diaginertia="{leg.foot_inertia_kgm2} {leg.foot_inertia_kgm2} {leg.foot_inertia_kgm2}"/>
+          {_inertial(f"{leg.foot_com_forward_m} 0 {-leg.foot_com_down_m}", leg.foot_mass_kg, leg.foot_inertia_kgm2)}
           <site name="{side}_ankle" pos="0 0 0"/>
           <site name="{side}_heel" pos="{-leg.ankle_to_heel_m} 0 {-leg.ankle_height_m}"/>
           <site name="{side}_toe" pos="{leg.ankle_to_toe_m} 0 {-leg.ankle_height_m}"/>

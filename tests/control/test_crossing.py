@@ -28,7 +28,8 @@ def test_planned_sole_clears_the_box():
     stance_ankle = leg_points(stance[:, 0], stance[:, 1], config.leg).ankle
     hip = np.stack([-stance_ankle[:, 0], config.leg.ankle_height_m - stance_ankle[:, 1]], axis=-1)
     points = leg_points(swing[:, 0], swing[:, 1], config.leg)
-    sole = hip[:, None, :] + points.heel[:, None, :] + np.linspace(0, 1, 21)[:, None] * (points.toe - points.heel)[:, None, :]
+    along = np.linspace(0.0, 1.0, 21)[:, None]
+    sole = hip[:, None, :] + points.heel[:, None, :] + along * (points.toe - points.heel)[:, None, :]
     beside = np.maximum(np.maximum(near - sole[..., 0], sole[..., 0] - (near + depth)), 0.0)
     distance = np.hypot(beside, np.maximum(sole[..., 1] - height, 0.0))
     assert distance.min() >= config.crossing.clearance_margin_m + error - 0.003  # the search samples 80 instants

@@ -1,8 +1,6 @@
 """The approach planner over many randomised approaches, each step replanned from a fresh noisy measurement."""
 
 import math
-from dataclasses import replace
-
 import numpy as np
 import pytest
 
@@ -129,7 +127,8 @@ def test_controller_approaches_from_kinematics():
             command = controller.before_step(query((obstacle(box, hip, noise_m=noise),)), joints, imu)
             if command.phase != GaitPhase.APPROACH:
                 break
-            deviation = 0.04 if command.side == config.crossing.abled_side else config.planner.affected_step_error_m
+            abled = command.side == config.crossing.abled_side
+            deviation = 0.04 if abled else config.planner.affected_step_error_m
             executed = command.step_length_m + rng.uniform(-deviation, deviation)
             joints = _joints_after(config, command.side, executed)
             lead_ankle += float(np.clip(executed, *step_length_range(config.leg, config.gait, config.limits)))

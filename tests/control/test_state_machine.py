@@ -1,8 +1,6 @@
 """Every row of the state machine's table, the refusals, and the rule that no crossing state is ever
 entered on missing, stale or untrustworthy perception."""
 
-import itertools
-
 import numpy as np
 import pytest
 
