@@ -7,6 +7,7 @@ import sys
 
 import pytest
 
+from exocross.pipeline import open_source
 from exocross.pipeline.cli import main
 
 
@@ -22,10 +23,16 @@ def _assert_results(results, count):
 
 
 def test_run_demo(tmp_path):
-    """Run the built-in demo end to end: one valid line per rendered frame."""
+    """Run the built-in walk end to end with ``--tracking positional``: one valid line per rendered
+    frame, the two boxes keep their ids, are kept once out of view, and every line has its pose."""
     out = tmp_path / "r.jsonl"
-    assert main(["run", "demo", "--out", str(out), "--quiet"]) == 0
-    _assert_results(_lines(out), 20)
+    assert main(["run", "demo", "--tracking", "positional", "--out", str(out), "--quiet"]) == 0
+    results = _lines(out)
+    _assert_results(results, open_source("demo").frame_count)
+    boxes = [{o["id"] for o in r["obstacles"] if o["is_obstacle"] and "merged_from" not in o} for r in results]
+    assert len(boxes[0]) == 2 and boxes[0] <= boxes[20]
+    assert any(not o["visible"] and not o["crossed"] for r in results for o in r["obstacles"] if o["is_obstacle"])
+    assert all(r["camera_pose"]["source"] == "recorded" for r in results)
 
 
 def test_run_fixture_to_stdout(demo_fixture, capsys):

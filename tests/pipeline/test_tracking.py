@@ -262,22 +262,6 @@ def test_config_validation():
         Tracker(pose_mode="gps")
 
 
-def test_demo_positional_cli(tmp_path):
-    """``exocross run demo --tracking positional``: ids hold and boxes are kept out of view."""
-    from exocross.pipeline.cli import main
-
-    out = tmp_path / "r.jsonl"
-    assert main(["run", "demo", "--tracking", "positional", "--out", str(out), "--quiet"]) == 0
-    import json
-
-    results = [json.loads(line) for line in out.read_text().splitlines()]
-    assert len(results) == open_source("demo").frame_count
-    boxes = [{o["id"] for o in r["obstacles"] if o["is_obstacle"] and "merged_from" not in o} for r in results]
-    assert boxes[0] == boxes[20] and len(boxes[0]) == 2
-    assert any(not o["visible"] for r in results for o in r["obstacles"] if o["is_obstacle"])
-    assert all(r["camera_pose"]["source"] == "recorded" for r in results)
-
-
 def _map_positions(recording, **tracking):
     """Positional tracking with the recording's poses: per track id, the map position of every
     frame's own footprint centre, for the frames that saw the whole footprint (no image border)."""
