@@ -8,6 +8,7 @@ from exocross.pipeline import GroundConfig, PerceptionConfig
 from exocross.pipeline.measure import MeasureConfig
 from exocross.pipeline.path import PathConfig
 from exocross.pipeline.similarity import SimilarityConfig
+from exocross.pipeline.tracking import TrackingConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 SECTIONS = [
@@ -18,8 +19,10 @@ SECTIONS = [
      "similarity."),
     ("`measure` (`MeasureConfig`): distances, extents, heights", MeasureConfig, "pipeline/measure.py", "measure."),
     ("`path` (`PathConfig`): merging, crossability, decision", PathConfig, "pipeline/path.py", "path."),
+    ("`tracking` (`TrackingConfig`): obstacles over frames, positional memory, step query", TrackingConfig,
+     "pipeline/tracking.py", "tracking."),
 ]
-NESTED = {"ground", "similarity", "measure", "path"}
+NESTED = {"ground", "similarity", "measure", "path", "tracking"}
 
 
 def field_docs(path: Path, cls_name: str) -> dict[str, str]:
