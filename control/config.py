@@ -253,15 +253,15 @@ class CrossingConfig:
     affected_side: str = "left"
     """The leg the exoskeleton drives and that crosses first: "left" or "right"."""
     abled_mode: str = "assist"
-    """"assist": the exoskeleton tracks the abled leg's crossing swing with reduced gains; "monitor":
-    no torque on the abled leg (beyond its own gravity), only the check that it landed beyond."""
+    """"assist": the exoskeleton tracks the abled leg's planned steps with reduced stiffness; "monitor":
+    gravity compensation and damping only on the abled leg, plus the check that it landed beyond."""
     abled_assist_gain: float = 0.3
-    """Fraction of the joint gains used on the abled leg in "assist" mode."""
+    """Fraction of the joint stiffness (P and I gains) used on the abled leg in "assist" mode."""
     clearance_margin_m: float = 0.05
-    """The foot passes at least this far above the obstacle's top [m]."""
+    """Every point of the swing sole keeps at least this distance from the obstacle, so passes at least
+    this far above its top [m]."""
     far_edge_margin_m: float = 0.05
-    """The heel lands at least this far beyond the obstacle's far edge [m]; the same margin is kept
-    from the near edge while the foot rises."""
+    """The heel lands at least this far beyond the obstacle's far edge [m]."""
     max_clearance_m: float = 0.30
     """Highest obstacle top plus margin the swing may be asked to clear [m]."""
     crossing_duration_s: float = 1.6
@@ -286,7 +286,8 @@ class CrossingConfig:
 
 @dataclass(frozen=True, kw_only=True)
 class JointControlConfig:
-    """PID plus gravity compensation for each joint; gains are (hip, knee)."""
+    """PID plus gravity compensation for each joint; gains are (hip, knee), tuned on the simulated test
+    stand (``ExoInterfaceSim``, the default leg): retune them on the exoskeleton."""
 
     kp_nm_per_rad: tuple[float, float] = (2000.0, 1200.0)
     """Proportional gains (hip, knee) [N·m/rad]."""
