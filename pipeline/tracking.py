@@ -215,7 +215,6 @@ class Tracker:
         self._planar_t: float | None = None
         self._velocity = PlanarPose(0.0, 0.0, 0.0)   # motion per second in the gait frame
         self._memory_heading: float | None = None
-        self._last_up = None
         self._last_height = None
         self._last_frame_t: float | None = None
         self._ground_detected = False
@@ -399,8 +398,6 @@ class Tracker:
             up, height = self._map.up_in_camera(frame.pose), self._last_height
         else:
             up, height = None, self._last_height
-        if up is not None:
-            self._last_up = up
         if height is not None:
             self._last_height = height
         return up, height
@@ -697,8 +694,8 @@ class Tracker:
             elif self._pose_confidence < self.config.min_pose_confidence or self._pose_label == "extrapolated":
                 reasons.append("low pose confidence")
         planar = self._planar if self.pose_mode != "none" and self._planar is not None else PlanarPose(0.0, 0.0, 0.0)
-        if self.pose_mode == "legs" and self._leg_motion is not None:
-            planar = planar.compose(self._leg_motion)
+        if self.pose_mode == "fused" and self._leg_motion is not None:
+            planar = planar.compose(self._leg_motion)   # the steps since the newest frame
         ahead = []
         for track in self.tracks:
             edges = self._edges_now(track, planar)

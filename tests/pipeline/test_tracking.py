@@ -130,7 +130,17 @@ def test_leg_odometry_keeps_obstacles_out_of_view():
     scene = _scene()
     view = make_tracker("positional", PerceptionConfig()).view
     tracker = Tracker(pose_mode="legs", view=view)
-    _assert_tracks_truth(scene, _track(scene, tracker, steps=True))
+    run = _track(scene, tracker, steps=True)
+    _assert_tracks_truth(scene, run)
+    assert all(r["camera_pose"]["source"] == "legs" for _, r, _ in run)
+    # a step between frames moves what the next query reports by the step's length
+    frame = run[-1][0]
+    before = tracker.query(frame.t)
+    assert before.obstacles
+    tracker.add_step(SimpleNamespace(t=frame.t + 0.01, leg="right", step_length_m=0.1, heading_rad=None))
+    after = tracker.query(frame.t + 0.02)
+    moved = {o.id: o.distance_min_m for o in after.obstacles}
+    assert all(abs(moved[o.id] - (o.distance_min_m - 0.1)) < 1e-6 for o in before.obstacles)
 
 
 def test_visual_tracking_ids_and_dropout_bridge():
