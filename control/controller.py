@@ -98,7 +98,7 @@ class GaitController:
         phase = self.machine.update(facts)
         new = self.machine.log[log_length:]
         reason = new[-1].reason if new else ""
-        if any(r.reason.startswith(("joint fault", "affected leg did not", "abled leg did not")) for r in new):
+        if any(r.latches for r in new):
             self.state.latched = new[-1].reason
         self.state.events.clear()
         if phase == GaitPhase.CROSS_AFFECTED:  # entered only now, on the crossing planned from this pose

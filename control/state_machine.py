@@ -100,6 +100,8 @@ class Transition:
     reason: str
     guard: Callable[[StepFacts], bool]
     detail: Callable[[StepFacts], str] = lambda facts: ""
+    latches: bool = False
+    """The stop it enters needs a person: only ``GaitController.reset`` ends it."""
 
 
 @dataclass(frozen=True)
@@ -110,6 +112,7 @@ class TransitionRecord:
     source: GaitPhase
     target: GaitPhase
     reason: str
+    latches: bool = False
 
 
 _P = GaitPhase
@@ -122,7 +125,8 @@ def _approach(action: str) -> Callable[[StepFacts], bool]:
 
 
 TRANSITIONS: tuple[Transition, ...] = (
-    Transition(_MOVING, _P.STOP, "joint fault", lambda f: f.joint_fault is not None, lambda f: f.joint_fault),
+    Transition(_MOVING, _P.STOP, "joint fault", lambda f: f.joint_fault is not None, lambda f: f.joint_fault,
+               latches=True),
     Transition(_MOVING, _P.STOP, "IMU fault", lambda f: f.imu_fault is not None, lambda f: f.imu_fault),
     Transition(_MOVING, _P.STOP, "no step query", lambda f: f.query_missing),
     Transition(_MOVING, _P.STOP, "stale perception", lambda f: f.stale),
@@ -134,11 +138,11 @@ TRANSITIONS: tuple[Transition, ...] = (
                and f.perception_ok),
     Transition(frozenset({_P.STOP}), _P.WALK, "recovered", lambda f: not f.straddling and f.stop_cleared),
     Transition(frozenset({_P.CROSS_AFFECTED}), _P.STOP, "affected leg did not land beyond the obstacle",
-               lambda f: not f.landed_beyond),
+               lambda f: not f.landed_beyond, latches=True),
     Transition(frozenset({_P.CROSS_AFFECTED}), _P.CROSS_ABLED, "affected leg over",
                lambda f: f.landed_beyond and f.perception_ok),
     Transition(frozenset({_P.CROSS_ABLED}), _P.STOP, "abled leg did not land beyond the obstacle",
-               lambda f: not f.landed_beyond),
+               lambda f: not f.landed_beyond, latches=True),
     Transition(frozenset({_P.CROSS_ABLED}), _P.WALK, "crossing complete", lambda f: f.landed_beyond),
     Transition(frozenset({_P.WALK, _P.APPROACH}), _P.STOP, "obstacle not measured",
                lambda f: f.obstacle_ahead and not f.obstacle_measured),
@@ -180,7 +184,7 @@ class GaitStateMachine:
                 return self.phase
             detail = row.detail(facts)
             reason = f"{row.reason}: {detail}" if detail else row.reason
-            self.log.append(TransitionRecord(facts.t, self.phase, row.target, reason))
+            self.log.append(TransitionRecord(facts.t, self.phase, row.target, reason, row.latches))
             _log.info("t=%.3f %s -> %s (%s)", facts.t, self.phase.name, row.target.name, reason)
             self.phase = row.target
             visited.add(row.target)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from exocross.control import (ExoConfig, ExoInterface, ExoInterfaceSim, GaitController, GaitPhase, ImuReading,
-                              JointPID, JointReading, execute_step, leg_points)
+                              JointPID, JointReading, StepEvent, execute_step, leg_points)
 from exocross.control.kinematics import ankle_ahead_of_hip
 
 from .world import Box, hip_x, obstacle, query, standing_pose
@@ -220,3 +220,18 @@ def test_step_events_report_the_executed_length():
     events = execute_step(exo, pid, controller.before_step(query(()), exo.read_joints(), _HEALTHY_IMU),
                           exo.advance)
     assert events[0].leg == "left" and events[0].heading_rad is None
+
+
+@pytest.mark.parametrize("events", [(), "short"], ids=["no heel strike", "short step"])
+def test_short_crossing_step_latches(events):
+    """Stop, latched, when the affected leg's crossing step reports no heel strike or lands short of the far edge."""
+    config = ExoConfig()
+    controller, command = _refusal(config)
+    assert command.phase == P.CROSS_AFFECTED
+    if events == "short":
+        events = (StepEvent(t=1.0, leg=command.side, step_length_m=command.step_length_m - 0.05, heading_rad=0.0),)
+    joints = JointReading(t=1.0, angles_rad=standing_pose(config, "left"), rates_rad_s=np.zeros(4))
+    after = controller.before_step(query(()), joints, _HEALTHY_IMU, events)
+    assert after.phase == P.STOP
+    assert controller.machine.log[-1].reason == "affected leg did not land beyond the obstacle"
+    assert controller.before_step(query(()), joints, _HEALTHY_IMU).phase == P.STOP  # latched

@@ -49,7 +49,7 @@ def test_transition(row, source):
     machine.update(StepFacts(t=1.5, **_FIRING[row.reason]))
     first = machine.log[0]
     assert (first.source, first.target) == (source, row.target)
-    assert first.reason.startswith(row.reason) and first.t == 1.5
+    assert first.reason.startswith(row.reason) and first.t == 1.5 and first.latches == row.latches
 
 
 @pytest.mark.parametrize("source", [P.WALK, P.APPROACH, P.TURN])
