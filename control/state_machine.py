@@ -117,7 +117,7 @@ class TransitionRecord:
 
 _P = GaitPhase
 _MOVING = frozenset({_P.WALK, _P.APPROACH, _P.CROSS_AFFECTED, _P.CROSS_ABLED, _P.TURN})
-_CROSSING = frozenset({_P.CROSS_AFFECTED, _P.CROSS_ABLED})
+_ENDS_CHAIN = frozenset({_P.CROSS_AFFECTED, _P.CROSS_ABLED, _P.STOP})
 
 
 def _approach(action: str) -> Callable[[StepFacts], bool]:
@@ -174,10 +174,11 @@ class GaitStateMachine:
 
     def update(self, facts: StepFacts) -> GaitPhase:
         """Fire transitions on ``facts`` until none applies and return the phase. Each phase is entered at
-        most once per call, and a crossing phase ends the chain: its step has to happen before its
-        own rows (about where that step landed) can be judged."""
+        most once per call. Entering a crossing phase ends the chain (its step has to happen before its
+        own rows, about where that step landed, can be judged), and so does entering STOP (leaving it
+        takes a new look, and a latched stop must not be left on the facts that caused it)."""
         visited = {self.phase}
-        while self.phase not in _CROSSING or len(visited) == 1:
+        while self.phase not in _ENDS_CHAIN or len(visited) == 1:
             row = next((r for r in TRANSITIONS if self.phase in r.sources and r.guard(facts)), None)
             # Back to a phase of this chain means the facts conflict; only a stop may still be taken.
             if row is None or (row.target in visited and row.target != GaitPhase.STOP):

@@ -95,6 +95,13 @@ def test_straddling_stop_waits(refusal):
     assert machine.update(StepFacts(t=1.0, straddling=True)) == P.CROSS_ABLED
 
 
+def test_stop_ends_the_chain():
+    """Enter STOP and stay there within one update, though the facts would otherwise let it resume."""
+    machine = GaitStateMachine(phase=P.CROSS_AFFECTED)
+    assert machine.update(StepFacts(t=0.0, landed_beyond=False)) == P.STOP
+    assert [(r.source, r.target, r.latches) for r in machine.log] == [(P.CROSS_AFFECTED, P.STOP, True)]
+
+
 def test_latched_stop_needs_a_person():
     """Stay stopped on a latched stop although every fact is healthy."""
     machine = GaitStateMachine(phase=P.STOP)
