@@ -364,11 +364,11 @@ class Tracker:
         view = _ground_view(frame.intrinsics, up, height, self.view) if up is not None else None
         matched = self._associate(detections, planar, frame.t)
         self._update_unmatched(matched, planar, view, frame.t)
-        if not pose_known:
-            self._clear(None)
         self._last_frame_t = frame.t
         self._ground_detected = bool(ground.get("detected"))
         obstacles, ahead = self._report(planar, frame.t)
+        if not pose_known:
+            self._clear(None)   # reported as seen; nothing is kept without a pose
         reach = (result.path or {}).get("ground_reach_m")
         result.obstacles = obstacles
         result.path = decide(self._ground_detected, ahead, reach, self.path)

@@ -178,6 +178,23 @@ def test_turn_clears_memory():
     assert before and not before & after
 
 
+def test_long_pose_loss_drops_the_memory():
+    """A pose dropout longer than max_pose_gap_s (0.5 s) loses the pose and the memory with it;
+    the next pose starts a new map with new ids."""
+    scene = _scene(frame_count=30, pose_dropout=(5, 15))
+    run = _track(scene, _positional())
+    cleared = [r["index"] for _, r, _ in run if any("pose lost" in e for e in r["tracking"]["events"])]
+    gap = TrackingConfig().max_pose_gap_s
+    assert cleared == [5 + math.floor(gap * scene.fps) + 1]
+    lost = [r["index"] for _, r, _ in run if r["tracking"]["pose_source"] == "lost"]
+    assert lost == list(range(cleared[0], 15))
+    assert all("camera_pose" not in r for _, r, _ in run if r["index"] in lost)
+    assert all("pose lost" in q.reasons for _, r, q in run if r["index"] in lost)
+    before = {o["id"] for _, r, _ in run[:5] for o in r["obstacles"]}
+    after = {o["id"] for _, r, _ in run[15:] for o in r["obstacles"]}
+    assert before and after and not before & after
+
+
 def _result(obstacles, t, ground=True):
     ground_json = ({"detected": True, "normal_camera": [0.0, -0.5736, -0.8192], "camera_height_m": 0.85}
                    if ground else {"detected": False, "reason": "no plane found"})
@@ -225,7 +242,10 @@ def test_step_query_refuses_stale_missing_and_groundless_answers():
             return PoseSample(None, "recorded", 0.0, "tracking camera lost")
 
     positional = Tracker(pose_mode="recorded", pose_source=NoPose())
-    positional.update(_result([_box()], 0.0), _frame(0.0))
+    result = positional.update(_result([_box()], 0.0), _frame(0.0))
+    # the frame's obstacle is still reported, but nothing is kept without a pose
+    assert [o["distance_min_m"] for o in result.obstacles] == [1.0] and not positional.tracks
+    assert result.tracking["pose_source"] == "lost" and result.camera_pose is None
     query = positional.query(0.05)
     assert not query.trustworthy and "pose lost" in query.reasons
 
