@@ -40,9 +40,16 @@ def _cmd_run(args) -> int:
         out = ResultWriter(args.out if args.out else sys.stdout)
         with source, out, tqdm(total=source.frame_count, unit="frame", desc="exocross run",
                                disable=args.quiet, file=sys.stderr) as progress:
+            warned = False
             for frame in source:
-                out.write(tracker.update(perception.process(frame), frame))
+                result = tracker.update(perception.process(frame), frame)
+                out.write(result)
                 progress.update(1)
+                if result.tracking["pose_source"] == "lost" and not warned:
+                    reason = next((e for e in result.tracking["events"] if "pose" in e), "no pose")
+                    progress.write(f"exocross: warning: frame {frame.index}: --tracking {args.tracking} has no pose "
+                                   f"({reason}); obstacles are reported untracked until one comes", file=sys.stderr)
+                    warned = True
     if args.out:
         print(f"exocross: {out.count} frames -> {args.out}", file=sys.stderr)
     return 0
