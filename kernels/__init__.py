@@ -17,6 +17,7 @@ from .reduce import (bin_indices, color_bin_indices, label_histograms, label_ran
                      split_vec3)
 from .regions import BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_TOP, hole_regions, label_regions
 from .render import render_floor_boxes
+from .render_scene import SceneGeomType, render_scene
 from .segmentation import PlaneBuffers, detect_planes
 from .similarity import SimilarityBuffers, similarity_histograms
 
@@ -33,6 +34,7 @@ __all__ = [
     "GradientKernel",
     "PlaneBuffers",
     "PlaneCoverage",
+    "SceneGeomType",
     "KernelError",
     "L0Buffers",
     "ShapeError",
@@ -60,6 +62,7 @@ __all__ = [
     "normals_from_points",
     "points_from_depth",
     "render_floor_boxes",
+    "render_scene",
     "select_ground",
     "similarity_histograms",
     "sampled_shape",
