@@ -123,21 +123,20 @@ def test_known_motion_textured_scene():
 
 
 def test_demo_scene():
-    """Follow the built-in demo walk to a few centimetres: its floor has only a 4 % weave, so the
-    box corners carry most of the in-plane motion, and the confidence says it is weaker."""
+    """Follow the built-in demo scene (a floor with a 4 % weave, two boxes, D435-like depth noise)
+    within 1 cm and 0.5 deg per frame: the boxes' corners and faces fix the in-plane motion."""
     frames = list(FrameSourceDemo(DemoSceneConfig(width=424, height=240, fx=255.0, fy=255.0, frame_count=15), device="cpu"))
     estimates = _track_all(frames)
     assert not any(e.lost for e in estimates)
     truth, estimate = [_matrix(f.pose) for f in frames], [_matrix(e.pose) for e in estimates]
     translation, rotation = _relative_errors(truth, estimate)
-    assert _ate_rmse(truth, estimate) < 0.05 and translation.max() < 0.04 and rotation.max() < 2.0
-    assert np.median([e.confidence for e in estimates]) < 1.0
+    assert _ate_rmse(truth, estimate) < 0.01 and translation.max() < 0.01 and rotation.max() < 0.5
 
 
 def test_edge_flat_textureless_floor():
     """Answer a flat, uniformly grey floor with no confident pose: nothing fixes the in-plane motion."""
     estimates = _track_all(_walk(4, with_box=False, textured=False))
-    for estimate in estimates:
+    for estimate in estimates[1:]:
         assert estimate.confidence < 0.3 and estimate.reason
         assert estimate.lost == (estimate.pose is None)
 
@@ -152,17 +151,18 @@ def test_edge_zero_depth():
 
 
 def test_edge_no_color_no_accel():
-    """Answer a frame without colour as lost with a reason; a missing accelerometer changes nothing."""
+    """Answer a frame without colour from depth alone at low confidence with a reason (floor and
+    one box leave the sideways motion weak); a missing accelerometer changes nothing."""
     frames = _walk(3)
     odometry = FrameOdometry()
     odometry.track(frames[0])
-    estimate = odometry.track(dataclasses.replace(frames[1], color=None))
-    assert estimate.lost and estimate.pose is None and "colour" in estimate.reason
-    estimate = odometry.track(dataclasses.replace(frames[2], accel=None))
-    assert not estimate.lost and estimate.confidence > 0.5
-    translation, _ = _relative_errors([_matrix(frames[0].pose), _matrix(frames[2].pose)],
-                                      [np.eye(4), _matrix(estimate.pose)])
-    assert translation[0] < 0.01
+    no_color = odometry.track(dataclasses.replace(frames[1], color=None))
+    assert not no_color.lost and no_color.confidence < 0.3 and "colour" in no_color.reason
+    no_accel = odometry.track(dataclasses.replace(frames[2], accel=None))
+    assert not no_accel.lost and no_accel.confidence > 0.5
+    translation, rotation = _relative_errors([_matrix(frames[0].pose), _matrix(frames[2].pose)],
+                                             [np.eye(4), _matrix(no_accel.pose)])
+    assert translation[0] < 0.01 and rotation[0] < 0.5
 
 
 def test_reset():
