@@ -149,7 +149,8 @@ def demo_speed() -> list[dict]:
 
 def _metadata() -> dict:
     try:
-        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+        commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True,
+                                text=True).stdout.strip()
     except OSError:
         commit = "unknown"
     return {"date": datetime.now(timezone.utc).isoformat(timespec="seconds"), "commit": commit,
@@ -183,7 +184,8 @@ def main() -> None:
     print("\nDemo walk (synthetic), FrameOdometry")
     print(f"{'resolution':>10s} {'ms med/p90':>12s} {'lost':>5s} {'ATE cm':>7s}")
     for row in report["demo"]:
-        print(f"{row['resolution']:>10s} {row['ms'][0]:5.1f}/{row['ms'][1]:5.1f} {row['lost']:5d} {row['ate_rmse_m'] * 100:7.2f}")
+        ms = row["ms"]
+        print(f"{row['resolution']:>10s} {ms[0]:5.1f}/{ms[1]:5.1f} {row['lost']:5d} {row['ate_rmse_m'] * 100:7.2f}")
     if args.json:
         args.json.write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
 

@@ -41,14 +41,14 @@ class OdometryConfig:
     """Keyframes matched every frame: those nearest the predicted pose in viewing direction."""
     relocalisation_keyframe_count: int = 20
     """Further keyframes (next nearest) tried when the local ones give no pose."""
-    keyframe_limit: int = 500
-    """Keyframes kept; beyond it the oldest is dropped (about 60 kB each at 320x240)."""
+    keyframe_limit: int = 200
+    """Keyframes kept; beyond it the oldest is dropped (about 100 kB each: descriptors, points, grid)."""
     keyframe_min_inliers: int = 150
     """A frame becomes a keyframe when its inliers to the best-matching keyframe fall below this."""
     keyframe_rotation_deg: float = 10.0
     """... or when the camera has turned more than this from every keyframe [deg]."""
     keyframe_translation_m: float = 0.1
-    """... or when it is farther than this from the best keyframe [m]."""
+    """... or when it is farther than this from every keyframe [m]."""
     min_depth_m: float = 0.3
     """Depth below this is treated as no return [m]."""
     max_depth_m: float = 4.0
@@ -142,7 +142,8 @@ class OdometryConfig:
             ("refine_iterations", isinstance(self.refine_iterations, int) and self.refine_iterations >= 1),
             ("huber_sigmas", self.huber_sigmas > 0.0),
             ("min_inliers", isinstance(self.min_inliers, int) and self.min_inliers >= 6),
-            ("confident_inliers", isinstance(self.confident_inliers, int) and self.confident_inliers >= self.min_inliers),
+            ("confident_inliers", isinstance(self.confident_inliers, int)
+             and self.confident_inliers >= self.min_inliers),
             ("confident_translation_sigma_m", self.confident_translation_sigma_m > 0.0),
             ("confident_rotation_sigma_deg", self.confident_rotation_sigma_deg > 0.0),
             ("gravity_check_deg", 0.0 < self.gravity_check_deg <= 180.0),
@@ -281,8 +282,8 @@ class FrameOdometry:
         solution, depth_only = None, False
         if len(features.pixels) >= cfg.min_inliers:
             why_no_features = "too few consistent feature matches to the map"
-            for candidates in (nearest[:cfg.local_keyframe_count],
-                               nearest[cfg.local_keyframe_count:cfg.local_keyframe_count + cfg.relocalisation_keyframe_count]):
+            local, further = cfg.local_keyframe_count, cfg.local_keyframe_count + cfg.relocalisation_keyframe_count
+            for candidates in (nearest[:local], nearest[local:further]):
                 solution = self._solve_features(features, grid, k, candidates, predicted, translation_sigma, up_camera)
                 if solution is not None or not candidates:
                     break
@@ -320,7 +321,8 @@ class FrameOdometry:
         self._last_world_T_camera = np.eye(4)
         self._last_t = frame.t
         with_depth = int(np.count_nonzero(np.isfinite(features.points_camera[:, 2])))
-        reason = None if with_depth >= self.config.min_inliers else f"map started from depth alone ({with_depth} features)"
+        reason = None if with_depth >= self.config.min_inliers else \
+            f"map started from depth alone ({with_depth} features)"
         return OdometryEstimate(pose=_pose(np.eye(4)), confidence=1.0, lost=False, reason=reason,
                                 inliers=with_depth, keyframe=True)
 
@@ -360,8 +362,10 @@ class FrameOdometry:
         v, u = np.mgrid[stride // 2:h:stride, stride // 2:w:stride]
         z = depth_m[v, u].astype(np.float64)
         z[z <= 0.0] = np.nan
-        pinhole = _undistorted(np.column_stack([u.ravel(), v.ravel()]).astype(np.float64), k, intrinsics).reshape(*u.shape, 2)
-        points = np.stack([(pinhole[..., 0] - k[0, 2]) * z / k[0, 0], (pinhole[..., 1] - k[1, 2]) * z / k[1, 1], z], axis=-1)
+        nodes = np.column_stack([u.ravel(), v.ravel()]).astype(np.float64)
+        pinhole = _undistorted(nodes, k, intrinsics).reshape(*u.shape, 2)
+        points = np.stack([(pinhole[..., 0] - k[0, 2]) * z / k[0, 0],
+                           (pinhole[..., 1] - k[1, 2]) * z / k[1, 1], z], axis=-1)
         across = np.zeros_like(points)
         down = np.zeros_like(points)
         across[:, 1:-1] = points[:, 2:] - points[:, :-2]
@@ -377,7 +381,7 @@ class FrameOdometry:
         length = np.linalg.norm(summed, axis=-1, keepdims=True)
         normals = np.where(valid[..., None] & (length > 0.0), summed / np.maximum(length, 1e-12), np.nan)
         normals = np.where((np.sum(normals * points, axis=-1) > 0.0)[..., None], -normals, normals)
-        return _DepthGrid(points, normals, stride)
+        return _DepthGrid(points.astype(np.float32), normals.astype(np.float32), stride)
 
     def _nearest_keyframes(self, predicted: np.ndarray) -> list[int]:
         """Keyframe indices, nearest the predicted pose first (viewing direction and position)."""
@@ -387,7 +391,8 @@ class FrameOdometry:
         # A keyframe a metre away shares about as little of the view as one turned 30 degrees.
         return list(np.argsort(angles + distances * np.radians(30.0)))
 
-    def _solve_features(self, features, grid, k, keyframe_ids, predicted, translation_sigma, up_camera) -> _Solution | None:
+    def _solve_features(self, features, grid, k, keyframe_ids, predicted, translation_sigma,
+                        up_camera) -> _Solution | None:
         """Pose from feature matches to the given keyframes (plus ICP against the one with the most
         RANSAC inliers), or None when too few matches agree."""
         cfg = self.config
@@ -409,8 +414,9 @@ class FrameOdometry:
             return None
         keyframe_of_match = np.array(keyframe_of_match)
         per_keyframe = np.bincount(keyframe_of_match[self._inliers(camera_T_world, features, matches, k)])
-        solution = self._refine(camera_T_world, (features, matches), grid, self._keyframes[int(np.argmax(per_keyframe))],
-                                k, predicted, translation_sigma, up_camera)
+        icp_keyframe = self._keyframes[int(np.argmax(per_keyframe))]
+        solution = self._refine(camera_T_world, (features, matches), grid, icp_keyframe, k, predicted,
+                                translation_sigma, up_camera)
         inliers = self._inliers(solution.camera_T_world, features, matches, k)
         if np.count_nonzero(inliers) < cfg.min_inliers:
             return None
@@ -477,7 +483,8 @@ class FrameOdometry:
         """Gauss-Newton from ``camera_T_world`` on whitened, Huber-weighted residuals: the features'
         reprojection [px] and depth [m] (``feature_matches`` = (features, matches) or None), the
         depth grid's point-to-plane distances to ``keyframe``'s [m], the translation away from the
-        prediction (sigma ``translation_sigma`` [m]) and the accelerometer's up. Steps are left perturbations camera_T_world <- exp(omega, v) camera_T_world."""
+        prediction (sigma ``translation_sigma`` [m]) and the accelerometer's up. Steps are left
+        perturbations camera_T_world <- exp(omega, v) camera_T_world."""
         cfg = self.config
         information, icp_pairs = np.zeros((6, 6)), 0
         for _ in range(cfg.refine_iterations):
@@ -669,7 +676,8 @@ def _exp_se3(twist: np.ndarray) -> np.ndarray:
 
 
 def _pose(world_T_camera: np.ndarray) -> Pose:
-    return Pose(position=world_T_camera[:3, 3].copy(), orientation_wxyz=quaternion_wxyz_from_matrix(world_T_camera[:3, :3]))
+    return Pose(position=world_T_camera[:3, 3].copy(),
+                orientation_wxyz=quaternion_wxyz_from_matrix(world_T_camera[:3, :3]))
 
 
 def _lost(reason: str) -> OdometryEstimate:

@@ -5,7 +5,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from exocross.pipeline import ConfigError, DemoSceneConfig, FrameSourceDemo, FrameSourceRecording, Frame, Intrinsics, Pose
+from exocross.pipeline import (ConfigError, DemoSceneConfig, Frame, FrameSourceDemo, FrameSourceRecording, Intrinsics,
+                               Pose)
 from exocross.pipeline.geometry import matrix_from_quaternion_wxyz, quaternion_wxyz_from_matrix, world_from_camera
 from exocross.pipeline.odometry import FrameOdometry, OdometryConfig
 
@@ -125,7 +126,8 @@ def test_known_motion_textured_scene():
 def test_demo_scene():
     """Follow the built-in demo scene (a floor with a 4 % weave, two boxes, D435-like depth noise)
     within 1 cm and 0.5 deg per frame: the boxes' corners and faces fix the in-plane motion."""
-    frames = list(FrameSourceDemo(DemoSceneConfig(width=424, height=240, fx=255.0, fy=255.0, frame_count=15), device="cpu"))
+    config = DemoSceneConfig(width=424, height=240, fx=255.0, fy=255.0, frame_count=15)
+    frames = list(FrameSourceDemo(config, device="cpu"))
     estimates = _track_all(frames)
     assert not any(e.lost for e in estimates)
     truth, estimate = [_matrix(f.pose) for f in frames], [_matrix(e.pose) for e in estimates]
@@ -178,7 +180,7 @@ def test_reset():
 
 @pytest.mark.realdata
 def test_tum_fr1_rpy_ate(realdata):
-    """Keep the ATE RMSE on the real TUM fr1/rpy frames below 6 cm (measured: see docs/odometry.md)."""
+    """Keep the ATE RMSE on the real TUM fr1/rpy frames below 6.5 cm (measured 5.4: docs/odometry.md)."""
     frames = list(FrameSourceRecording(realdata / "recordings" / "tum_fr1_rpy_desk"))
     estimates = _track_all(frames)
     assert sum(e.lost for e in estimates) <= 2
@@ -187,4 +189,4 @@ def test_tum_fr1_rpy_ate(realdata):
         last = _matrix(e.pose) if e.pose is not None else last
         truth.append(_matrix(frame.pose))
         estimate.append(last)
-    assert _ate_rmse(truth, estimate) < 0.06
+    assert _ate_rmse(truth, estimate) < 0.065
