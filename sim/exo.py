@@ -1,0 +1,190 @@
+"""The MuJoCo exoskeleton behind control's ``ExoInterface``: joints, trunk IMU, torques or joint
+targets, heel strikes; plus what only a simulator knows (the camera's pose and accelerometer, the
+feet's clearance over the obstacles) and ``advance`` to step the physics."""
+
+import math
+
+import mujoco
+import numpy as np
+
+from exocross.control import ExoConfig, ImuReading, JointReading, StepEvent
+from exocross.control.joint_pid import JOINT_NAMES
+from exocross.pipeline.frame import Pose
+from exocross.pipeline.geometry import quaternion_wxyz_from_matrix
+
+from .clearance import FootClearance, foot_clearance, worst_clearance
+from .errors import SimConfigError
+from .model import (CAMERA_ACCELEROMETER, CAMERA_SITE, PELVIS_BODY, SIDES, CourseBox, SimModelConfig, build_model,
+                    foot_geom_ids, standing_hip_height)
+
+
+class ExoInterfaceMujoco:
+    """``ExoInterface`` on the MuJoCo model of ``build_model``.
+
+    A heel strike (one ``StepEvent``) is a foot touching the floor or an obstacle after at least
+    ``min_swing_s`` without any contact; its length is the stepping ankle's lead over the other ankle
+    along the trunk's heading at that instant.
+
+    Args:
+        exo: The exoskeleton's settings (the body is built from them).
+        course: Obstacle boxes of the world.
+        config: The simulated body's own settings; defaults to ``SimModelConfig()``.
+        angles_rad: Initial joint angles [rad], shape (4,) in ``JOINT_NAMES`` order; default straight legs.
+        pelvis_xz_m: Initial hip-axes position (x forward, z up) [m] in the world, also the guide's
+            reference; default (0, the standing hip height).
+        position_gains: (stiffness [N·m/rad], damping [N·m·s/rad]) of the emulated vendor position loop
+            behind ``send_joint_targets`` (it adds MuJoCo's gravity and Coriolis torques).
+        min_swing_s: A foot must have been in the air this long before its landing counts [s].
+    """
+
+    def __init__(self, exo: ExoConfig, course: tuple[CourseBox, ...] | list[CourseBox] = (), *,
+                 config: SimModelConfig | None = None, angles_rad: np.ndarray | None = None,
+                 pelvis_xz_m: tuple[float, float] | None = None,
+                 position_gains: tuple[float, float] = (600.0, 40.0), min_swing_s: float = 0.15):
+        if min_swing_s <= 0.0 or min(position_gains) < 0.0:
+            raise SimConfigError(f"exo: expected min_swing_s > 0 and gains >= 0, got {min_swing_s}, {position_gains}")
+        self.exo = exo
+        self.course = tuple(course)
+        self.config = config or SimModelConfig()
+        self.model = build_model(exo, self.course, config=self.config)
+        self.data = mujoco.MjData(self.model)
+        self.position_gains = position_gains
+        self.min_swing_s = min_swing_s
+        self._qpos = np.array([self.model.joint(name).qposadr[0] for name in JOINT_NAMES])
+        self._dofs = np.array([self.model.joint(name).dofadr[0] for name in JOINT_NAMES])
+        self._motors = np.array([self.model.actuator(f"{name}_motor").id for name in JOINT_NAMES])
+        self._guides = np.array([self.model.actuator(f"pelvis_{axis}_guide").id for axis in ("x", "z")])
+        self._pelvis_qpos = np.array([self.model.joint(f"pelvis_{axis}").qposadr[0] for axis in ("x", "z")])
+        self._hip_height = standing_hip_height(exo.leg)
+        self._feet = foot_geom_ids(self.model)
+        self._world_geoms = np.flatnonzero(self.model.geom_bodyid == 0)
+        self._pelvis = self.model.body(PELVIS_BODY).id
+        self._camera = self.model.site(CAMERA_SITE).id
+        self.reset(np.zeros(len(JOINT_NAMES)) if angles_rad is None else angles_rad,
+                   (0.0, self._hip_height) if pelvis_xz_m is None else pelvis_xz_m)
+
+    def reset(self, angles_rad: np.ndarray, pelvis_xz_m: tuple[float, float]) -> None:
+        """Place the body at rest: joint angles [rad], shape (4,), and hip axes at (x, z) [m]; ankles
+        at right angles, commands zero, no pending events, the clearance record restarted."""
+        mujoco.mj_resetData(self.model, self.data)
+        self.data.qpos[self._qpos] = np.asarray(angles_rad, dtype=float)
+        self.data.qpos[self._pelvis_qpos] = self._pelvis_joint_values(pelvis_xz_m)
+        self.data.ctrl[self._guides] = self._pelvis_joint_values(pelvis_xz_m)
+        self.targets: tuple[np.ndarray, np.ndarray] | None = None
+        self.torques_nm = np.zeros(len(JOINT_NAMES))
+        mujoco.mj_forward(self.model, self.data)
+        self.events: list[StepEvent] = []
+        # a landing counts only after a swing seen from here: a body placed a hair above the floor
+        # must not report a step when it settles
+        self._airborne_s = {side: 0.0 for side in SIDES}
+        self._clearance = foot_clearance(self.model, self.data, len(self.course))
+
+    @property
+    def t(self) -> float:
+        """Simulation time [s]."""
+        return float(self.data.time)
+
+    # ExoInterface
+
+    def read_joints(self) -> JointReading:
+        return JointReading(t=self.t, angles_rad=self.data.qpos[self._qpos].copy(),
+                            rates_rad_s=self.data.qvel[self._dofs].copy())
+
+    def read_imu(self) -> ImuReading:
+        # z-y-x Euler angles of the pelvis: yaw about up, pitch about left (forward lean positive)
+        r = self.data.xmat[self._pelvis].reshape(3, 3)
+        return ImuReading(t=self.t, yaw_rad=math.atan2(r[1, 0], r[0, 0]), pitch_rad=math.asin(-max(-1.0, min(1.0, r[2, 0]))),
+                          roll_rad=math.atan2(r[2, 1], r[2, 2]))
+
+    def send_torques(self, torques_nm: np.ndarray) -> None:
+        """Command joint torques [N·m], shape (4,); MuJoCo clamps them to the motors' torque limits."""
+        self.torques_nm = np.array(torques_nm, dtype=float)
+        self.targets = None
+
+    def send_joint_targets(self, angles_rad: np.ndarray, rates_rad_s: np.ndarray) -> None:
+        self.targets = (np.array(angles_rad, dtype=float), np.array(rates_rad_s, dtype=float))
+
+    def poll_step_events(self) -> tuple[StepEvent, ...]:
+        events, self.events = tuple(self.events), []
+        return events
+
+    # the simulator's side
+
+    def advance(self, duration_s: float) -> None:
+        """Step the physics for ``duration_s`` [s] (at least one step) under the last command."""
+        for _ in range(max(1, round(duration_s / self.config.timestep_s))):
+            torques = self.torques_nm if self.targets is None else self._position_loop()
+            self.data.ctrl[self._motors] = torques
+            mujoco.mj_step(self.model, self.data)
+            self._detect_heel_strikes()
+            self._clearance = worst_clearance(self._clearance, foot_clearance(self.model, self.data, len(self.course)))
+
+    def set_pelvis_reference(self, x_m: float, z_m: float) -> None:
+        """Move the guide's reference: hip axes at x forward, z up [m] in the world."""
+        self.data.ctrl[self._guides] = self._pelvis_joint_values((x_m, z_m))
+
+    def pelvis_position(self) -> np.ndarray:
+        """Midpoint of the hip axes in the world [m], shape (3,)."""
+        return self.data.xpos[self._pelvis].copy()
+
+    def camera_accel(self) -> np.ndarray:
+        """The camera's accelerometer [m/s^2] in the depth optical frame, shape (3,): specific force as a
+        RealSense IMU reports it (SPEC section 1; points up at rest), from MuJoCo's accelerometer
+        sensor at the camera site as of the last physics step."""
+        return self.data.sensor(CAMERA_ACCELEROMETER).data.copy()
+
+    def camera_rotation(self) -> np.ndarray:
+        """Rotation world <- optical frame (x right, y down, z forward), shape (3, 3)."""
+        return self.data.site_xmat[self._camera].reshape(3, 3).copy()
+
+    def camera_position(self) -> np.ndarray:
+        """Camera centre in the world [m], shape (3,)."""
+        return self.data.site_xpos[self._camera].copy()
+
+    def camera_pose(self) -> Pose:
+        """world_T_camera of the depth camera, quaternion (w, x, y, z)."""
+        return Pose(position=self.camera_position(), orientation_wxyz=quaternion_wxyz_from_matrix(self.camera_rotation()))
+
+    def clearance(self) -> FootClearance:
+        """The feet's smallest clearance over each obstacle, and any foot-obstacle contact, since the last
+        ``reset_clearance`` (or ``reset``)."""
+        return self._clearance
+
+    def reset_clearance(self) -> None:
+        """Restart the clearance record from the current instant (e.g. at the start of each step)."""
+        self._clearance = foot_clearance(self.model, self.data, len(self.course))
+
+    def ankle_positions(self) -> dict[str, np.ndarray]:
+        """Each ankle axis's centre in the world [m], shape (3,), by side."""
+        return {side: self.data.site(f"{side}_ankle").xpos.copy() for side in SIDES}
+
+    def _pelvis_joint_values(self, pelvis_xz_m: tuple[float, float]) -> np.ndarray:
+        # the slides measure from the body's build position (x = 0, standing hip height)
+        return np.array([pelvis_xz_m[0], pelvis_xz_m[1] - self._hip_height])
+
+    def _position_loop(self) -> np.ndarray:
+        stiffness, damping = self.position_gains
+        angles, rates = self.targets
+        bias = self.data.qfrc_bias[self._dofs]
+        return bias + stiffness * (angles - self.data.qpos[self._qpos]) + damping * (rates - self.data.qvel[self._dofs])
+
+    def _feet_touching(self) -> dict[str, bool]:
+        pairs = self.data.contact.geom[: self.data.ncon]
+        world_a, world_b = np.isin(pairs[:, 0], self._world_geoms), np.isin(pairs[:, 1], self._world_geoms)
+        return {side: bool(np.any((pairs[:, 0] == foot) & world_b | (pairs[:, 1] == foot) & world_a))
+                for side, foot in zip(SIDES, self._feet)}
+
+    def _detect_heel_strikes(self) -> None:
+        touching = self._feet_touching()
+        for side in SIDES:
+            if not touching[side]:
+                self._airborne_s[side] += self.config.timestep_s
+                continue
+            if self._airborne_s[side] >= self.min_swing_s:
+                heading = self.read_imu().yaw_rad
+                forward = np.array([math.cos(heading), math.sin(heading), 0.0])
+                ankles = self.ankle_positions()
+                other = "right" if side == "left" else "left"
+                self.events.append(StepEvent(t=self.t, leg=side, heading_rad=heading,
+                                             step_length_m=float(forward @ (ankles[side] - ankles[other]))))
+            self._airborne_s[side] = 0.0
