@@ -173,7 +173,10 @@ class Track:
     missed_frames: int = 0
     missed_since_t: float | None = None
     class_streak: int = 0
+    extent_measured: bool = False
+    """A frame measured the footprint from points standing off the ground."""
     measured: bool = False
+    """... and its height (an obstacle without valid depth on its top has none)."""
     crossable: bool = False
     crossed: bool = False
     visible: bool = True
@@ -442,14 +445,14 @@ class Tracker:
             edges = np.array([obstacle["distance_min_m"], obstacle["distance_max_m"],
                               obstacle["lateral_min_m"], obstacle["lateral_max_m"]], np.float64)
             seen = np.array(["near" not in border, "far" not in border, "right" not in border, "left" not in border,
-                             "far" not in border])
+                             "far" not in border and "height_m" in obstacle])
         elif "nearest_m" in obstacle and "footprint_lateral_m" in obstacle:
             lo, hi = obstacle["footprint_lateral_m"]
             edges = np.array([obstacle["nearest_m"], obstacle["nearest_m"], lo, hi], np.float64)
             seen = np.array(["near" not in border, False, "right" not in border, "left" not in border, False])
         else:
             return None
-        if not np.all(np.isfinite(edges)) or (measured and not math.isfinite(obstacle.get("height_m", math.nan))):
+        if not np.all(np.isfinite(edges)) or not math.isfinite(obstacle.get("height_m", 0.0)):
             return None
         # the self zone cuts what lies nearer away from every candidate: a near edge there is the cut
         seen[_NEAR] &= bool(edges[0] > self.view.self_zone_m + self.config.view_margin_m)
@@ -540,16 +543,15 @@ class Tracker:
             variance[_SPEED] = c.initial_speed_sigma_m_s ** 2
         track = Track(id=self._next_id, heading=heading, state=state, covariance=np.diag(variance),
                       is_obstacle=bool(det.obstacle.get("is_obstacle", True)), born_t=t, last_seen_t=t,
-                      measured=measured, crossable=bool(det.obstacle.get("crossable", False)),
+                      measured=measured, extent_measured="distance_min_m" in det.obstacle,
+                      crossable=bool(det.obstacle.get("crossable", False)),
                       last_update_t=t, last_obstacle=det.obstacle, seen_map_xy=_map_centre(det.edges, heading))
         self._next_id += 1
         self.tracks.append(track)
         return track
 
     def _correct(self, track: Track, det: _Detection, t: float) -> None:
-        seen = det.seen.copy()
-        if "height_m" not in det.obstacle:
-            seen[_HEIGHT] = False
+        seen = det.seen
         z = np.append(det.edges, det.obstacle.get("height_m", 0.0))
         rows = np.flatnonzero(seen)
         if rows.size:
@@ -572,6 +574,7 @@ class Tracker:
             track.class_streak += 1
             if track.class_streak >= self.config.class_switch_frames:
                 track.is_obstacle, track.class_streak = says_obstacle, 0
+        track.extent_measured |= "distance_min_m" in det.obstacle
         if "height_m" in det.obstacle:
             track.measured = True
             track.crossable = bool(det.obstacle.get("crossable", False))
@@ -636,11 +639,14 @@ class Tracker:
             entry.update({"id": track.id, "is_obstacle": track.is_obstacle, "visible": track.visible,
                           "crossed": track.crossed,
                           "in_path": bool(edges[2] <= half and edges[3] >= -half)})
-            if track.measured:
+            if track.extent_measured:
                 entry.update({"distance_min_m": round(float(edges[0]), 4), "distance_max_m": round(float(edges[1]), 4),
                               "lateral_min_m": round(float(edges[2]), 4), "lateral_max_m": round(float(edges[3]), 4),
-                              "width_m": round(float(edges[3] - edges[2]), 4),
-                              "height_m": round(float(track.state[_HEIGHT]), 4)})
+                              "width_m": round(float(edges[3] - edges[2]), 4)})
+                # an obstacle of unknown height is never crossable
+                entry["crossable"] = False
+            if track.measured:
+                entry["height_m"] = round(float(track.state[_HEIGHT]), 4)
                 entry["crossable"] = is_crossable({**entry, "border": []}, self.path) and track.crossable
             sigma = np.sqrt(np.diag(track.covariance))
             entry["track"] = {"age_frames": track.frames_seen, "age_s": round(t - track.born_t, 4),
@@ -654,7 +660,7 @@ class Tracker:
                 if track.seen_map_xy is not None:
                     entry["track"]["seen_map_xy_m"] = [round(v, 4) for v in track.seen_map_xy]
             if track.visible and "distance_min_m" in track.last_obstacle:
-                entry["measured"] = {k: track.last_obstacle[k] for k in _MEASURED_KEYS[1:-1]}
+                entry["measured"] = {k: track.last_obstacle[k] for k in _MEASURED_KEYS[1:-1] if k in track.last_obstacle}
             out.append(entry)
             if not track.crossed and edges[0] > 0.0:
                 ahead.append(entry)

@@ -285,6 +285,21 @@ def test_bad_detections_are_ignored():
     assert [o["distance_min_m"] for o in result.obstacles] == [1.5]
 
 
+def test_unknown_height_is_never_crossable():
+    """An obstacle measured without a height (no valid depth on its top) keeps its distances, has no
+    height, is not crossable, and the decision does not cross it."""
+    tracker = Tracker()
+    box = _box()
+    del box["height_m"]
+    for k in range(3):
+        result = tracker.update(_result([dict(box)], 0.1 * k), _frame(0.1 * k))
+    (o,) = result.obstacles
+    assert o["distance_min_m"] == pytest.approx(1.0, abs=1e-3) and "height_m" not in o
+    assert o["crossable"] is False and result.path["decision"] == "turn"
+    (ahead,) = tracker.query(0.25).obstacles
+    assert not ahead.measured and not ahead.crossable
+
+
 def test_config_validation():
     with pytest.raises(Exception, match="tracking.turn_deg"):
         PerceptionConfig.from_dict({"tracking": {"turn_deg": 0.0}})
