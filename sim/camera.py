@@ -157,12 +157,13 @@ class CameraMujoco:
                      pose=Pose(position=position, orientation_wxyz=quaternion_wxyz_from_matrix(rotation)),
                      extras={"accel_source": "mujoco_accelerometer", "pose_source": "simulation_ground_truth"})
 
-    def mujoco_depth(self, data: mujoco.MjData, *, max_range_m: float | None = None) -> np.ndarray:
+    def mujoco_depth(self, data: mujoco.MjData, *, max_range_m: float | None = None) -> tuple[np.ndarray, np.ndarray]:
         """MuJoCo's own depth image of the same view (``mj_multiRay`` per pixel, no OpenGL), for checks.
 
         Returns:
-            Optical-axis depth [m], shape (H, W), float64; NaN where no geom lies within
-            ``max_range_m`` (default: the camera's). Noise, rounding and the range limits are not applied.
+            (depth, geom): optical-axis depth [m], shape (H, W), float64, NaN where no geom lies within
+            ``max_range_m`` (default: the camera's), and the geom id each pixel sees, shape (H, W), -1
+            for none. Noise, rounding and the minimum range are not applied.
         """
         rotation, position = self.pose(data)
         rays = (camera_rays(self.intrinsics) @ rotation.T).reshape(-1, 3)
@@ -173,5 +174,6 @@ class CameraMujoco:
         # rays scaled to unit optical depth: MuJoCo's distance along them (pnt + dist * vec) is z itself
         mujoco.mj_multiRay(self.model, data, position, rays.ravel(), None, 1, self.camera_body, geom_hit, distance,
                            None, count, 10.0 * cutoff)
-        depth = np.where((geom_hit >= 0) & (distance >= 0.0) & (distance < cutoff), distance, np.nan)
-        return depth.reshape(self.intrinsics.height, self.intrinsics.width)
+        seen = (geom_hit >= 0) & (distance >= 0.0) & (distance < cutoff)
+        shape = (self.intrinsics.height, self.intrinsics.width)
+        return np.where(seen, distance, np.nan).reshape(shape), np.where(seen, geom_hit, -1).reshape(shape)

@@ -92,9 +92,9 @@ class SimModelConfig:
     """Camera centre above the floor with the legs straight and the soles flat [m]."""
     camera_pitch_deg: float = 55.0
     """Optical axis below the horizon [deg]."""
-    camera_ahead_of_hip_m: float | None = None
-    """Camera ahead of the hip axes [m]; None takes ``ExoConfig.planner.camera_ahead_of_hip_m`` so the
-    controller's gait frame matches the body."""
+    camera_ahead_of_hip_m: float = 0.15
+    """Camera ahead of the hip axes [m], on the front of the hip belt, clear of the thighs. The
+    controller's ``PlannerConfig.camera_ahead_of_hip_m`` must say the same for its gait frame to match."""
     friction: float = 1.0
     """Sliding friction coefficient of every contact."""
     contact_time_constant_s: float = 0.005
@@ -133,8 +133,7 @@ def standing_hip_height(leg: LegConfig) -> float:
 def camera_mount(exo: ExoConfig, config: SimModelConfig) -> tuple[np.ndarray, np.ndarray]:
     """The camera on the pelvis: position [m], shape (3,), and rotation pelvis <- optical frame,
     shape (3, 3). The pelvis frame is parallel to the world's (the guide does not rotate it)."""
-    ahead = exo.planner.camera_ahead_of_hip_m if config.camera_ahead_of_hip_m is None else config.camera_ahead_of_hip_m
-    position = np.array([ahead, 0.0, config.camera_height_m - standing_hip_height(exo.leg)])
+    position = np.array([config.camera_ahead_of_hip_m, 0.0, config.camera_height_m - standing_hip_height(exo.leg)])
     return position, world_from_camera(np.radians(config.camera_pitch_deg))
 
 

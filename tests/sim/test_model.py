@@ -8,7 +8,7 @@ import pytest
 
 mujoco = pytest.importorskip("mujoco")
 
-from exocross.control import ExoConfig, JointLimits, LegConfig, PlannerConfig, leg_points  # noqa: E402
+from exocross.control import ExoConfig, JointLimits, LegConfig, leg_points  # noqa: E402
 from exocross.pipeline.geometry import world_from_camera  # noqa: E402
 from exocross.sim.errors import SimConfigError  # noqa: E402
 from exocross.sim.model import (CourseBox, SimModelConfig, build_mjcf, build_model,  # noqa: E402
@@ -35,9 +35,9 @@ def test_smoke():
 
 @pytest.mark.parametrize("exo, config, course", [
     (ExoConfig(), SimModelConfig(), COURSE),
-    (ExoConfig(leg=LegConfig.from_anthropometry(60.0, 1.55), limits=JointLimits(hip_torque_max_nm=50.0),
-               planner=PlannerConfig(camera_ahead_of_hip_m=0.1)),
-     SimModelConfig(ankle_stiffness_nm_per_rad=None, camera_pitch_deg=35.0, camera_height_m=0.75), COURSE[:1]),
+    (ExoConfig(leg=LegConfig.from_anthropometry(60.0, 1.55), limits=JointLimits(hip_torque_max_nm=50.0)),
+     SimModelConfig(ankle_stiffness_nm_per_rad=None, camera_pitch_deg=35.0, camera_height_m=0.75,
+                    camera_ahead_of_hip_m=0.1), COURSE[:1]),
     (ExoConfig(leg=LegConfig.from_anthropometry(95.0, 1.92)), SimModelConfig(timestep_s=0.002), ()),
 ])
 def test_shape(exo, config, course):
@@ -60,7 +60,7 @@ def test_shape(exo, config, course):
     # standing straight: soles on the floor, camera at its height, ahead of the hips, pitched down
     assert abs(data.site("left_heel").xpos[2]) < 1e-9 and abs(data.site("right_toe").xpos[2]) < 1e-9
     np.testing.assert_allclose(data.site("camera").xpos,
-                               [exo.planner.camera_ahead_of_hip_m, 0.0, config.camera_height_m], atol=1e-9)
+                               [config.camera_ahead_of_hip_m, 0.0, config.camera_height_m], atol=1e-9)
     np.testing.assert_allclose(data.site("camera").xmat.reshape(3, 3),
                                world_from_camera(math.radians(config.camera_pitch_deg)), atol=1e-9)
     assert abs(data.site("left_hip").xpos[2] - standing_hip_height(leg)) < 1e-9
