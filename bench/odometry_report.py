@@ -42,13 +42,14 @@ def _matrix(pose) -> np.ndarray:
 
 
 def track_odometry(frames) -> tuple[list[np.ndarray], np.ndarray, int]:
-    """world_T_camera per frame (the last pose held through lost frames), ms per frame, lost count."""
+    """world_T_camera per frame (the last pose held through lost frames), ms per frame (wall clock,
+    and CPU time of this process, which other jobs on the machine disturb less), lost count."""
     odometry = FrameOdometry()
     poses, times, lost, last = [], [], 0, np.eye(4)
     for frame in frames:
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.process_time()
         estimate = odometry.track(frame)
-        times.append((time.perf_counter() - t0) * 1000.0)
+        times.append(((time.perf_counter() - t0) * 1000.0, (time.process_time() - cpu0) * 1000.0))
         lost += estimate.lost
         last = _matrix(estimate.pose) if estimate.pose is not None else last
         poses.append(last)
@@ -56,21 +57,22 @@ def track_odometry(frames) -> tuple[list[np.ndarray], np.ndarray, int]:
 
 
 def track_cv_icp(frames) -> tuple[list[np.ndarray], np.ndarray, int]:
-    """The baseline: cv2.Odometry depth ICP (COMMON) frame to frame, chained; a failed step keeps the pose."""
+    """The baseline: cv2.Odometry depth ICP (COMMON) frame to frame, chained; a failed step keeps the
+    pose. Times as ``track_odometry``."""
     intr = frames[0].intrinsics
     settings = cv2.OdometrySettings()
     settings.setCameraMatrix(np.array([[intr.fx, 0, intr.ppx], [0, intr.fy, intr.ppy], [0, 0, 1]], np.float32))
     odometry = cv2.Odometry(cv2.OdometryType_DEPTH, settings, cv2.OdometryAlgoType_COMMON)
     poses, times, failed, previous = [np.eye(4)], [], 0, None
     for frame in frames:
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.process_time()
         current = cv2.OdometryFrame(frame.depth.astype(np.float32) * np.float32(frame.depth_scale))
         odometry.prepareFrame(current)
         if previous is not None:
             ok, current_T_previous = odometry.compute(previous, current)
             failed += not ok
             poses.append(poses[-1] @ (np.linalg.inv(current_T_previous) if ok else np.eye(4)))
-        times.append((time.perf_counter() - t0) * 1000.0)
+        times.append(((time.perf_counter() - t0) * 1000.0, (time.process_time() - cpu0) * 1000.0))
         previous = current
     return poses, np.array(times[1:]), failed
 
@@ -127,7 +129,8 @@ def tum_rows(realdata: Path) -> list[dict]:
             "rel_t_mm": [float(np.median(translation) * 1e3), float(np.percentile(translation, 90) * 1e3),
                          float(translation.max() * 1e3)],
             "rel_r_deg": [float(np.median(rotation)), float(np.percentile(rotation, 90)), float(rotation.max())],
-            "ms": [float(np.median(times)), float(np.percentile(times, 90))],
+            "ms": [float(np.median(times[:, 0])), float(np.percentile(times[:, 0], 90))],
+            "cpu_ms": float(np.median(times[:, 1])),
             "depth_dz_mm": depth_disagreement(frames, poses) * 1e3,
         })
     rows.append({"method": "mocap (reference)", "depth_dz_mm": depth_disagreement(frames, truth) * 1e3})
@@ -142,7 +145,8 @@ def demo_speed() -> list[dict]:
         poses, times, lost = track_odometry(frames)
         truth = [_matrix(f.pose) for f in frames]
         rows.append({"resolution": f"{width}x{height}", "frames": len(frames), "lost": int(lost),
-                     "ms": [float(np.median(times[1:])), float(np.percentile(times[1:], 90))],
+                     "ms": [float(np.median(times[1:, 0])), float(np.percentile(times[1:, 0], 90))],
+                     "cpu_ms": float(np.median(times[1:, 1])),
                      "ate_rmse_m": ate_rmse(truth, poses)})
     return rows
 
@@ -164,28 +168,30 @@ def main() -> None:
     parser.add_argument("--json", type=Path, help="also write the rows as JSON to this file")
     args = parser.parse_args()
     cv2.setNumThreads(os.cpu_count() or 1)
-    report = {"meta": _metadata(), "tum": [], "demo": demo_speed()}
+    report = {"meta": {**_metadata(), "load_average": os.getloadavg()}, "tum": [], "demo": demo_speed()}
     print(f"# odometry report  {report['meta']}")
     if (args.realdata / "recordings" / "tum_fr1_rpy_desk").is_dir():
         report["tum"] = tum_rows(args.realdata)
         print("\nTUM fr1/rpy, 100 frames 320x240 at 10 Hz (errors against the mocap)")
         print(f"{'method':32s} {'ATE cm':>7s} {'rel t mm med/p90/max':>22s} {'rel r deg med/p90/max':>22s} "
-              f"{'ms med/p90':>12s} {'fail':>5s} {'depth |dz| mm':>14s}")
+              f"{'ms med/p90':>12s} {'cpu ms':>6s} {'fail':>5s} {'depth |dz| mm':>14s}")
         for row in report["tum"]:
             if "ate_rmse_m" in row:
                 t, r, ms = row["rel_t_mm"], row["rel_r_deg"], row["ms"]
                 print(f"{row['method']:32s} {row['ate_rmse_m'] * 100:7.2f} {t[0]:7.1f}/{t[1]:6.1f}/{t[2]:6.1f} "
-                      f"{r[0]:7.2f}/{r[1]:6.2f}/{r[2]:6.2f} {ms[0]:5.1f}/{ms[1]:5.1f} {row['failures']:5d} "
-                      f"{row['depth_dz_mm']:14.1f}")
+                      f"{r[0]:7.2f}/{r[1]:6.2f}/{r[2]:6.2f} {ms[0]:5.1f}/{ms[1]:5.1f} {row['cpu_ms']:6.1f} "
+                      f"{row['failures']:5d} {row['depth_dz_mm']:14.1f}")
             else:
-                print(f"{row['method']:32s} {'':>7s} {'':>22s} {'':>22s} {'':>12s} {'':>5s} {row['depth_dz_mm']:14.1f}")
+                print(f"{row['method']:32s} {'':>7s} {'':>22s} {'':>22s} {'':>12s} {'':>6s} {'':>5s} "
+                      f"{row['depth_dz_mm']:14.1f}")
     else:
         print(f"\n(no TUM recording under {args.realdata}; real-data rows skipped)")
     print("\nDemo walk (synthetic), FrameOdometry")
-    print(f"{'resolution':>10s} {'ms med/p90':>12s} {'lost':>5s} {'ATE cm':>7s}")
+    print(f"{'resolution':>10s} {'ms med/p90':>12s} {'cpu ms':>6s} {'lost':>5s} {'ATE cm':>7s}")
     for row in report["demo"]:
         ms = row["ms"]
-        print(f"{row['resolution']:>10s} {ms[0]:5.1f}/{ms[1]:5.1f} {row['lost']:5d} {row['ate_rmse_m'] * 100:7.2f}")
+        print(f"{row['resolution']:>10s} {ms[0]:5.1f}/{ms[1]:5.1f} {row['cpu_ms']:6.1f} {row['lost']:5d} "
+              f"{row['ate_rmse_m'] * 100:7.2f}")
     if args.json:
         args.json.write_text(json.dumps(report, indent=1) + "\n", encoding="utf-8")
 
