@@ -16,6 +16,8 @@ from ._checks import check_array, output_array
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
 
 _MISS = 1.0e30
+_LIGHT = wp.constant(wp.vec3(0.3, 0.2, 1.0) / wp.length(wp.vec3(0.3, 0.2, 1.0)))  # towards the light, unit
+_COLOR_NOISE_SPAN = wp.constant(2.0 * 12.0**0.5)  # a uniform draw over this span has sigma 2 levels
 
 
 class SceneGeomType(IntEnum):
@@ -183,7 +185,9 @@ def _render_scene_kernel(
     rng = wp.rand_init(seed, i * depth_out.shape[1] + j)
     raw = int(0)
     if t_hit < max_range and t_hit >= min_range:
-        z = t_hit + wp.randn(rng) * noise_coeff * t_hit * t_hit
+        z = t_hit
+        if noise_coeff > 0.0:
+            z = z + wp.randn(rng) * noise_coeff * t_hit * t_hit
         returns = bool(True)
         if hit_geom < 0:
             for d in range(dropout_discs.shape[0]):
@@ -199,12 +203,12 @@ def _render_scene_kernel(
         albedo = albedo * (1.0 + 0.04 * wp.sin(40.0 * point[0]) * wp.sin(40.0 * point[1]))
     depth_out[i, j] = wp.uint16(raw)
 
-    light = wp.normalize(wp.vec3(0.3, 0.2, 1.0))
-    shade = 0.6 + 0.4 * wp.max(wp.dot(normal, light), 0.0)
+    shade = 0.6 + 0.4 * wp.max(wp.dot(normal, _LIGHT), 0.0)
     if t_hit >= _MISS:
         shade = 0.2
     for c in range(3):
-        value = albedo[c] * shade + wp.randn(rng) * 2.0
+        # sensor noise of 2 levels sigma, uniform: three Gaussian draws would double the pixel's cost
+        value = albedo[c] * shade + (wp.randf(rng) - 0.5) * _COLOR_NOISE_SPAN
         color_out[i, j, c] = wp.uint8(wp.clamp(int(wp.round(value)), 0, 255))
 
 
