@@ -63,7 +63,8 @@ class SimCameraConfig:
                                  f"got {self.noise_coeff}, {self.depth_scale}, {self.min_range_m}, {self.max_range_m}")
         for disc in self.dropout_discs:
             if len(disc) != 4 or disc[2] < 0.0 or not 0.0 <= disc[3] <= 1.0:
-                raise SimConfigError(f"camera.dropout_discs: expected (x, y, radius >= 0, 0 <= fill <= 1), got {disc!r}")
+                raise SimConfigError(f"camera.dropout_discs: expected (x, y, radius >= 0, 0 <= fill <= 1), "
+                                     f"got {disc!r}")
 
     @property
     def intrinsics(self) -> Intrinsics:

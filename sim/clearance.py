@@ -42,7 +42,8 @@ def foot_clearance(model: mujoco.MjModel, data: mujoco.MjData, obstacle_count: i
     clearance = np.full(obstacle_count, _FAR_M)
     for k, obstacle in enumerate(obstacles):
         for foot in feet:
-            clearance[k] = min(clearance[k], mujoco.mj_geomDistance(model, data, int(foot), int(obstacle), _FAR_M, None))
+            distance = mujoco.mj_geomDistance(model, data, int(foot), int(obstacle), _FAR_M, None)
+            clearance[k] = min(clearance[k], distance)
     contact = False
     if data.ncon:
         pairs = data.contact.geom[: data.ncon]
@@ -53,4 +54,5 @@ def foot_clearance(model: mujoco.MjModel, data: mujoco.MjData, obstacle_count: i
 
 def worst_clearance(a: FootClearance, b: FootClearance) -> FootClearance:
     """The smaller clearance per obstacle and either contact: the record of two stretches of time."""
-    return FootClearance(min_clearance_m=np.minimum(a.min_clearance_m, b.min_clearance_m), contact=a.contact or b.contact)
+    return FootClearance(min_clearance_m=np.minimum(a.min_clearance_m, b.min_clearance_m),
+                         contact=a.contact or b.contact)

@@ -93,7 +93,8 @@ class ExoInterfaceMujoco:
     def read_imu(self) -> ImuReading:
         # z-y-x Euler angles of the pelvis: yaw about up, pitch about left (forward lean positive)
         r = self.data.xmat[self._pelvis].reshape(3, 3)
-        return ImuReading(t=self.t, yaw_rad=math.atan2(r[1, 0], r[0, 0]), pitch_rad=math.asin(-max(-1.0, min(1.0, r[2, 0]))),
+        return ImuReading(t=self.t, yaw_rad=math.atan2(r[1, 0], r[0, 0]),
+                          pitch_rad=math.asin(-max(-1.0, min(1.0, r[2, 0]))),
                           roll_rad=math.atan2(r[2, 1], r[2, 2]))
 
     def send_torques(self, torques_nm: np.ndarray) -> None:
@@ -143,7 +144,8 @@ class ExoInterfaceMujoco:
 
     def camera_pose(self) -> Pose:
         """world_T_camera of the depth camera, quaternion (w, x, y, z)."""
-        return Pose(position=self.camera_position(), orientation_wxyz=quaternion_wxyz_from_matrix(self.camera_rotation()))
+        return Pose(position=self.camera_position(),
+                    orientation_wxyz=quaternion_wxyz_from_matrix(self.camera_rotation()))
 
     def clearance(self) -> FootClearance:
         """The feet's smallest clearance over each obstacle, and any foot-obstacle contact, since the last

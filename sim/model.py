@@ -217,6 +217,7 @@ def build_mjcf(exo: ExoConfig, course: tuple[CourseBox, ...] | list[CourseBox] =
         for side in SIDES for joint, torque in (("hip", limits.hip_torque_max_nm), ("knee", limits.knee_torque_max_nm)))
     guide = f'kp="{config.guide_stiffness_n_per_m:.15g}" kv="{config.guide_damping_n_s_per_m:.15g}"'
     solref = f"{config.contact_time_constant_s:.15g} 1"
+    legs = "".join(_leg_xml(exo, config, side) for side in SIDES)
     return f"""<mujoco model="exocross_exoskeleton">
   <compiler angle="radian" autolimits="true"/>
   <option timestep="{config.timestep_s:.15g}" gravity="0 0 {-GRAVITY:.15g}" integrator="implicitfast"/>
@@ -232,7 +233,7 @@ def build_mjcf(exo: ExoConfig, course: tuple[CourseBox, ...] | list[CourseBox] =
       <geom name="pelvis" type="box" pos="0 0 0.08" size="0.08 {config.hip_half_width_m + 0.04:.15g} 0.1"
             rgba="0.4 0.4 0.45 1" contype="0" conaffinity="0"/>
       <site name="{CAMERA_SITE}" pos="{_vec(camera_position)}"
-            quat="{_vec(quaternion_wxyz_from_matrix(camera_rotation))}"/>{"".join(_leg_xml(exo, config, s) for s in SIDES)}
+            quat="{_vec(quaternion_wxyz_from_matrix(camera_rotation))}"/>{legs}
     </body>
   </worldbody>
   <actuator>

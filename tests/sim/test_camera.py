@@ -74,7 +74,8 @@ def test_edge_noise_is_seeded(device):
 
 def test_exception():
     """Reject a model with a geom the ray caster does not draw, and a bad dropout disc."""
-    mjcf = build_mjcf(EXO).replace('<worldbody>', '<worldbody><geom name="ball" type="sphere" size="0.1" pos="1 0 0.1"/>')
+    ball = '<geom name="ball" type="sphere" size="0.1" pos="1 0 0.1"/>'
+    mjcf = build_mjcf(EXO).replace("<worldbody>", "<worldbody>" + ball)
     with pytest.raises(SimConfigError, match="ball"):
         CameraMujoco(mujoco.MjModel.from_xml_string(mjcf), device="cpu")
     with pytest.raises(SimConfigError, match="dropout_discs"):

@@ -53,7 +53,8 @@ def test_shape(exo, config, course):
                                                                              limits.hip_torque_max_nm])
     np.testing.assert_allclose(model.actuator("right_knee_motor").ctrlrange, [-limits.knee_torque_max_nm,
                                                                                limits.knee_torque_max_nm])
-    np.testing.assert_allclose(model.joint("left_hip").range, [-limits.hip_extension_max_rad, limits.hip_flexion_max_rad])
+    np.testing.assert_allclose(model.joint("left_hip").range,
+                               [-limits.hip_extension_max_rad, limits.hip_flexion_max_rad])
     assert (model.njnt == 8) == (config.ankle_stiffness_nm_per_rad is not None)
     for i, box in enumerate(course):
         np.testing.assert_allclose(data.geom(f"obstacle_{i}").xpos, [box.x, box.y, box.height / 2])
