@@ -23,8 +23,10 @@ NOISE_FREE = SimCameraConfig(noise_coeff=0.0, min_range_m=0.0)
 def test_smoke(device):
     """Render a Frame of the configured size with the camera's true pose and the given accelerometer."""
     sim = ExoInterfaceMujoco(EXO, COURSE)
+    sim.advance(0.05)
     camera = CameraMujoco(sim.model, SimCameraConfig(width=160, height=90, fx=80.0, fy=80.0), device=device)
-    frame = camera.render(sim.data, index=3, t=0.5, accel=sim.camera_accel() + np.array([0.0, -9.8, 0.0]))
+    frame = camera.render(sim.data, index=3, t=0.5, accel=sim.camera_accel())
+    np.testing.assert_allclose(frame.accel, sim.camera_accel())
     assert isinstance(frame, Frame) and frame.shape == (90, 160) and frame.color.shape == (90, 160, 3)
     np.testing.assert_allclose(frame.pose.position, sim.camera_position())
     np.testing.assert_allclose(matrix_from_quaternion_wxyz(frame.pose.orientation_wxyz), sim.camera_rotation(),
