@@ -63,7 +63,9 @@ class TrackingConfig:
     """... or for longer than this [s], whichever comes first; out of view, visual tracks coast
     this long, then are lost."""
     class_switch_frames: int = 3
-    """Consecutive observations of the other class that flip a track between obstacle and artefact."""
+    """Consecutive observations of the other class that flip a track between obstacle and artefact,
+    or between crossable and not; also the frames after a memory clear during which the step query
+    is not trustworthy (the memory is being rebuilt)."""
     edge_sigma_m: float = 0.006
     """Measurement noise of an edge at the camera [m] (about 1 cm worst case measured at 0.25-0.8 m)."""
     range_sigma_per_m2: float = 0.004
@@ -173,6 +175,7 @@ class Track:
     missed_frames: int = 0
     missed_since_t: float | None = None
     class_streak: int = 0
+    crossable_streak: int = 0
     extent_measured: bool = False
     """A frame measured the footprint from points standing off the ground."""
     measured: bool = False
@@ -228,23 +231,28 @@ class Tracker:
         self._last_visual: PlanarPose | None = None
         self._leg_motion: PlanarPose | None = None
         self._leg_heading_offset: float | None = None
+        self._rebuilding_frames = 0
         self.events: list[str] = []
         """What happened to the memory in the newest frame ("turn ...", "pose lost ...", "lost id N")."""
 
     # ----------------------------------------------------------------- ego-motion
     def add_step(self, event) -> None:
-        """A step the exoskeleton executed (``exocross.control.StepEvent``: ``step_length_m`` [m],
-        ``heading_rad`` IMU yaw or None): leg odometry for the "legs" and "fused" modes."""
+        """A step the exoskeleton executed (``exocross.control.StepEvent``): leg odometry for the
+        "legs" and "fused" modes. The hip carries the camera, so the hip's travel
+        (``hip_advance_m``) moves the gait frame; eq. (3)'s ankle-to-ankle ``step_length_m`` equals
+        it only while consecutive steps are alike, and is used only when the interface cannot
+        tell the hip's travel. ``heading_rad`` is the IMU's yaw, or None to keep the heading."""
         if self.pose_mode not in ("legs", "fused"):
             return
+        hip_advance = getattr(event, "hip_advance_m", None)
+        advance = event.step_length_m if hip_advance is None else hip_advance
         heading = self._planar.heading if self._planar is not None else 0.0
         if event.heading_rad is not None:
             if self._leg_heading_offset is None:
                 self._leg_heading_offset = heading - event.heading_rad
             heading = wrap_angle(event.heading_rad + self._leg_heading_offset)
         base = self._planar or PlanarPose(0.0, 0.0, heading)
-        stepped = PlanarPose(base.x + event.step_length_m * math.cos(heading),
-                             base.y + event.step_length_m * math.sin(heading), heading)
+        stepped = PlanarPose(base.x + advance * math.cos(heading), base.y + advance * math.sin(heading), heading)
         step = stepped.relative_to(base)
         self._leg_motion = step if self._leg_motion is None else self._leg_motion.compose(step)
         if self.pose_mode == "legs" and self._planar is not None:
@@ -349,6 +357,7 @@ class Tracker:
         decision recomputed over the tracks, ``camera_pose`` and a ``tracking`` section (SPEC section 3)."""
         start = time.perf_counter()
         self.events = []
+        self._rebuilding_frames = max(0, self._rebuilding_frames - 1)
         ground = result.ground or {}
         up, height = self._frame_ground(frame, ground)
         planar, camera_pose = self._frame_pose(frame, result, up, height)
@@ -417,6 +426,7 @@ class Tracker:
     def _clear(self, reason: str | None) -> None:
         if reason is not None and self.tracks:
             self.events.append(f"memory cleared: {reason}")
+            self._rebuilding_frames = self.config.class_switch_frames
         self.tracks = []
         self._merged_ids = {}
 
@@ -576,8 +586,15 @@ class Tracker:
                 track.is_obstacle, track.class_streak = says_obstacle, 0
         track.extent_measured |= "distance_min_m" in det.obstacle
         if "height_m" in det.obstacle:
+            says_crossable = bool(det.obstacle.get("crossable", False))
+            if not track.measured:
+                track.crossable = says_crossable
             track.measured = True
-            track.crossable = bool(det.obstacle.get("crossable", False))
+            # crossability follows the class rule: one noisy measurement cannot turn the user away
+            # from an obstacle, nor make one crossable
+            track.crossable_streak = 0 if says_crossable == track.crossable else track.crossable_streak + 1
+            if track.crossable_streak >= self.config.class_switch_frames:
+                track.crossable, track.crossable_streak = says_crossable, 0
         track.frames_seen += 1
         track.last_seen_t = t
         track.missed_frames, track.missed_since_t = 0, None
@@ -699,6 +716,8 @@ class Tracker:
                 reasons.append("pose lost")
             elif self._pose_confidence < self.config.min_pose_confidence or self._pose_label == "extrapolated":
                 reasons.append("low pose confidence")
+            if self._rebuilding_frames:
+                reasons.append("memory rebuilding")
         planar = self._planar if self.pose_mode != "none" and self._planar is not None else PlanarPose(0.0, 0.0, 0.0)
         if self.pose_mode == "fused" and self._leg_motion is not None:
             planar = planar.compose(self._leg_motion)   # the steps since the newest frame

@@ -39,7 +39,9 @@ def _track(scene: DemoSceneConfig, tracker: Tracker, steps: bool = False):
     for frame, result in _perceived(scene):
         if steps and previous is not None:
             advance = np.linalg.norm(scene.camera_position(frame.index)[:2] - scene.camera_position(previous)[:2])
-            tracker.add_step(SimpleNamespace(t=frame.t, leg="left", step_length_m=float(advance), heading_rad=None))
+            # eq. (3)'s ankle-to-ankle length is not the hip's travel: the tracker must use the latter
+            tracker.add_step(SimpleNamespace(t=frame.t, leg="left", step_length_m=1.5 * float(advance),
+                                             hip_advance_m=float(advance), heading_rad=None))
         tracked = tracker.update(copy.deepcopy(result), frame).to_json()
         out.append((frame, tracked, tracker.query(frame.t)))
         previous = frame.index
@@ -137,7 +139,9 @@ def test_leg_odometry_keeps_obstacles_out_of_view():
     frame = run[-1][0]
     before = tracker.query(frame.t)
     assert before.obstacles
-    tracker.add_step(SimpleNamespace(t=frame.t + 0.01, leg="right", step_length_m=0.1, heading_rad=None))
+    # an interface that cannot tell the hip's travel: eq. (3)'s length stands in for it
+    tracker.add_step(SimpleNamespace(t=frame.t + 0.01, leg="right", step_length_m=0.1, hip_advance_m=None,
+                                     heading_rad=None))
     after = tracker.query(frame.t + 0.02)
     moved = {o.id: o.distance_min_m for o in after.obstacles}
     assert all(abs(moved[o.id] - (o.distance_min_m - 0.1)) < 1e-6 for o in before.obstacles)
@@ -176,6 +180,9 @@ def test_turn_clears_memory():
     before = {o["id"] for _, r, _ in run[:k] for o in r["obstacles"]}
     after = {o["id"] for _, r, _ in run[k:] for o in r["obstacles"]}
     assert before and not before & after
+    # the fresh memory is not trusted until class_switch_frames frames have rebuilt it
+    rebuilding = [r["index"] for _, r, q in run if "memory rebuilding" in q.reasons]
+    assert rebuilding[:3] == [k, k + 1, k + 2] and run[k + 3][2].trustworthy
 
 
 def test_long_pose_loss_drops_the_memory():
@@ -224,6 +231,18 @@ def test_class_changes_only_on_repeated_evidence():
         classes.append(o["is_obstacle"])
     assert classes == [True] * 9 + [False]
     assert len({t.id for t in tracker.tracks}) == 1
+
+
+def test_crossability_changes_only_on_repeated_evidence():
+    """One frame measuring the obstacle as not crossable does not turn the track away; three do."""
+    tracker = Tracker(TrackingConfig(class_switch_frames=3))
+    says = [True, False, True, True, False, False, False, True]
+    crossable = []
+    for k, flag in enumerate(says):
+        box = {**_box(), "crossable": flag}
+        (o,) = tracker.update(_result([box], 0.1 * k), _frame(0.1 * k)).obstacles
+        crossable.append(o["crossable"])
+    assert crossable == [True, True, True, True, True, True, False, False]
 
 
 def test_step_query_refuses_stale_missing_and_groundless_answers():
