@@ -114,6 +114,7 @@ def _local_normal(kind: int, point: wp.vec3, size: wp.vec3) -> wp.vec3:
 
 @wp.func
 def _bounding_radius(kind: int, size: wp.vec3) -> float:
+    """Radius of the sphere about the geom's centre that holds all of it."""
     if kind == _CAPSULE:
         return size[0] + size[1]
     return wp.length(size)
