@@ -123,3 +123,17 @@ def test_exception():
     """Reject a non-positive swing time."""
     with pytest.raises(SimConfigError, match="min_swing_s"):
         ExoInterfaceMujoco(EXO, min_swing_s=0.0)
+
+
+def test_edge_contact_during_swing():
+    """Record a foot-obstacle contact met during a swing, and keep the record until it is reset."""
+    box = CourseBox(x=0.35, y=0.09, length=0.1, width=0.2, height=0.3)  # 10 cm ahead of the left toe
+    sim = ExoInterfaceMujoco(EXO, (box,), pelvis_xz_m=(0.0, HIP_HEIGHT + 0.02))
+    assert sim.clearance().min_clearance_m[0] > 0.05 and not sim.clearance().contact
+    sim.send_joint_targets(np.array([0.8, 0.0, 0.0, 0.0]), np.zeros(4))  # kick the straight left leg forward
+    sim.advance(0.4)
+    assert sim.clearance().contact and sim.clearance().min_clearance_m[0] <= 0.0
+    sim.send_joint_targets(np.zeros(4), np.zeros(4))
+    sim.advance(0.5)
+    sim.reset_clearance()
+    assert not sim.clearance().contact and sim.clearance().min_clearance_m[0] > 0.05
