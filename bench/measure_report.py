@@ -1,21 +1,34 @@
-"""Accuracy of obstacle distance, height and width (issue 6): exact vs the paper's band method.
+"""Accuracy of obstacle distance, height and width (issues 6 and 14): exact vs the paper's band method.
 
-    python bench/measure_report.py [--scenes 150] [--device cpu]
+    python bench/measure_report.py [--scenes 150] [--hard 15] [--device cpu] [--realdata DIR]
 
-Generated scenes: camera 0.7-1.0 m high, pitch 35-75 deg, roll -5..5 deg, one box 3-20 cm high whose
-near face is 0.25-1.0 m ahead, D4xx-like depth noise growing with range. Errors are reported for
-boxes fully in view, per range of the near face; the goal for the exact method is max |error| <= 1 cm
-for distance_min and height and <= 2 cm for width at 0.25-0.8 m.
+1. Clean generated scenes: camera 0.7-1.0 m high, pitch 35-75 deg, roll -5..5 deg, one box 3-20 cm
+   high whose near face is 0.25-1.0 m ahead, D4xx-like depth noise growing with range. Errors are
+   reported for boxes fully in view, per range of the near face; the goal for the exact method is
+   max |error| <= 1 cm for distance_min and height and <= 2 cm for width at 0.25-0.8 m.
+2. Hard cases (bench/hard_cases.py), exact method, near faces 0.3-0.7 m: near-edge error (positive:
+   reported farther than it is; goal |error| <= 1 cm and never more than 1 cm farther), width,
+   far edge of what the controller steps over, camera height, per kind.
+3. Real frames (polylidar basement): every measured obstacle's near edge against the nearest points
+   standing 1.5 cm off the ground inside its mask (goal: within 3 cm).
 """
 
 import argparse
 import itertools
+import sys
+from pathlib import Path
 
 import numpy as np
 import warp as wp
 
-from exocross.pipeline import DemoBox, DemoSceneConfig, FrameSourceDemo, Perception, PerceptionConfig
-from exocross.pipeline.measure import MeasureConfig
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from hard_cases import KINDS, evaluate, make_hard_cases  # noqa: E402
+
+from exocross.pipeline import (DemoBox, DemoSceneConfig, FrameSourceDemo, FrameSourceRecording, Perception,  # noqa: E402
+                               PerceptionConfig)
+from exocross.pipeline.measure import MeasureConfig  # noqa: E402
+
+REALDATA = Path(__file__).resolve().parents[2] / "shared" / "realdata"
 
 
 def make_scenes(count: int, seed: int = 9, width: int = 424, height: int = 240):
@@ -79,10 +92,58 @@ def summary(rows, lo, hi) -> str:
             f"{np.median(w):.2f} max {w.max():.2f} cm")
 
 
+def hard_summary(rows) -> list[str]:
+    """Median / worst per kind, in cm."""
+    lines = []
+    for kind in KINDS:
+        sel = [r for r in rows if r["kind"] == kind]
+        found = [r for r in sel if r["found"]]
+        line = f"{kind:15s} {len(found):2d}/{len(sel):2d} found"
+        if found:
+            near = np.array([r["near_err"] for r in found]) * 100
+            far = np.array([r["far_err"] for r in found if r["far_err"] is not None]) * 100
+            width = np.abs([r["width_err"] for r in found]) * 100
+            line += (f" | near err median {np.median(near):+.2f} worst farther {near.max():+.2f} worst nearer "
+                     f"{near.min():+.2f} cm, {np.mean(near > 1.0):.0%} > 1 cm farther | width |err| median "
+                     f"{np.median(width):.2f} max {width.max():.2f}"
+                     + (f" | far err median {np.median(far):+.2f} cm" if far.size else "") +
+                     f" | height unknown {np.mean([r['height_unknown'] for r in found]):.0%}, crossable "
+                     f"{np.mean([r['crossable'] for r in found]):.0%}")
+        cam = [abs(r["camera_height_err"]) * 100 for r in sel if r["camera_height_err"] is not None]
+        if cam:
+            line += f" | camera height |err| max {max(cam):.2f} cm"
+            line += f", ambiguous {np.mean([r['ambiguous'] for r in sel if 'ambiguous' in r]):.0%}"
+        lines.append(line)
+    return lines
+
+
+def realdata_table(root: Path, device: str) -> list[str]:
+    """Each measured obstacle of the polylidar frames: reported near edge vs the nearest points standing
+    1.5 cm off (above or below) the ground inside its mask (the 1st and the 3rd nearest, in NumPy)."""
+    perception = Perception(device=device)
+    lines = ["index  id  pixels  measurement  reported  nearest  3rd nearest  reported - 3rd [cm]"]
+    for frame in FrameSourceRecording(root / "recordings" / "polylidar_d435_basement"):
+        result = perception.process(frame).to_json()
+        labels = perception.ground_stage.candidates.labels.numpy()
+        gait = perception.measure_stage.gait.numpy()
+        for cand, o in zip(perception.last_ground.candidates, result["obstacles"]):
+            if "distance_min_m" not in o:
+                continue
+            off = (labels == cand["_region"]) & (np.abs(np.nan_to_num(gait[..., 2])) >= 0.015)
+            x = np.sort(gait[off][:, 0])
+            truth = (f"{x[0]:7.3f}  {x[min(2, len(x) - 1)]:11.3f}  {(o['distance_min_m'] - x[min(2, len(x) - 1)]) * 100:+8.1f}"
+                     if len(x) else "      -            -         -")
+            lines.append(f"{frame.index:5d} {o['id']:3d} {o['pixel_count']:7d}  {o.get('measurement', '-'):11s} "
+                         f"{o['distance_min_m']:8.3f}  {truth}")
+    return lines
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--scenes", type=int, default=150)
+    parser.add_argument("--hard", type=int, default=15, help="hard cases per kind")
     parser.add_argument("--device", default="cpu")
+    parser.add_argument("--realdata", type=Path, default=REALDATA)
     args = parser.parse_args()
     wp.config.log_level = wp.LOG_WARNING
     wp.init()
@@ -92,6 +153,16 @@ def main() -> None:
         print(f"\n{method} method, {len(scenes)} boxes fully in view")
         for lo, hi in ((0.25, 0.8), (0.8, 1.0), (0.25, 1.0)):
             print("  " + summary(rows, lo, hi))
+    if args.hard:
+        perception = Perception(device=args.device)
+        rows = [evaluate(perception, case) for case in make_hard_cases(args.hard)]
+        print(f"\nhard cases, exact method, {args.hard} per kind (near err > 0: reported farther than it is)")
+        for line in hard_summary(rows):
+            print("  " + line)
+    if (args.realdata / "recordings" / "polylidar_d435_basement").is_dir():
+        print("\npolylidar basement: near edge vs the nearest points 1.5 cm off the ground in the mask [m]")
+        for line in realdata_table(args.realdata, args.device):
+            print("  " + line)
 
 
 if __name__ == "__main__":

@@ -20,6 +20,7 @@ from .render import render_floor_boxes
 from .render_scene import SceneGeomType, render_scene
 from .segmentation import PlaneBuffers, detect_planes
 from .similarity import SimilarityBuffers, similarity_histograms
+from .support import supported_labels
 
 __all__ = [
     "BORDER_BOTTOM",
@@ -68,4 +69,5 @@ __all__ = [
     "sampled_shape",
     "smooth_normals",
     "split_vec3",
+    "supported_labels",
 ]

@@ -32,13 +32,22 @@ OFF_GRID = wp.constant(-1)
 """``raw_cells``/``cells`` of a candidate pixel outside the top-view grid (or, in ``cells``, despeckled away)."""
 
 
+@wp.func
+def _lower(offset: float, support: int, best_offset: float, best_support: int) -> bool:
+    """Whether a plane lies below the best so far (farther from the camera), equal offsets going to
+    the larger one."""
+    return offset > best_offset or (offset == best_offset and support > best_support)
+
+
 @wp.kernel
 def _select_ground_kernel(plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float],
                           plane_support: wp.array[wp.int32], plane_count: wp.array[wp.int32],
-                          up_vector: wp.array[wp.vec3], min_cos: float, tie_angle: float,
-                          ground_out: wp.array[wp.int32]):
+                          up_vector: wp.array[wp.vec3], expected_height: wp.array[float], min_cos: float,
+                          tie_angle: float, height_tolerance: float, ground_out: wp.array[wp.int32],
+                          ambiguous_out: wp.array[wp.int32]):
     # one thread over a short list
     best = int(-1)
+    ambiguous = int(0)
     length = wp.length(up_vector[0])
     if length > 0.0:  # a zero vector: no up known, no ground
         up = up_vector[0] / length
@@ -48,37 +57,67 @@ def _select_ground_kernel(plane_normals: wp.array[wp.vec3], plane_offsets: wp.ar
             if c >= best_cos:
                 best = k
                 best_cos = c
-        # planes as level as the best (within the tie angle) compete on support: the floor, not a box top
         if best >= 0:
+            # planes as level as the most level one (within the tie angle): the floor the feet stand
+            # on is the lowest of them that agrees with the expected camera height, else the lowest
             level = wp.acos(wp.min(best_cos, 1.0))
+            expected = expected_height[0]
+            lowest = int(-1)
+            lowest_consistent = int(-1)
+            largest = int(-1)
             for k in range(plane_count[0]):
                 c = wp.dot(plane_normals[k], up)
                 if c >= min_cos and wp.acos(wp.min(c, 1.0)) <= level + tie_angle:
-                    if plane_support[k] > plane_support[best]:
-                        best = k
+                    d = plane_offsets[k]
+                    n = plane_support[k]
+                    if lowest < 0 or _lower(d, n, plane_offsets[lowest], plane_support[lowest]):
+                        lowest = k
+                    if largest < 0 or n > plane_support[largest]:
+                        largest = k
+                    if expected > 0.0 and wp.abs(d - expected) <= height_tolerance:
+                        if lowest_consistent < 0 or _lower(d, n, plane_offsets[lowest_consistent],
+                                                           plane_support[lowest_consistent]):
+                            lowest_consistent = k
+            best = lowest
+            if lowest_consistent >= 0:
+                best = lowest_consistent
+            # ambiguous: a larger level plane lost, or nothing agreed with a known camera height
+            if plane_support[largest] > plane_support[best] or (expected > 0.0 and lowest_consistent < 0):
+                ambiguous = 1
     ground_out[0] = best
+    ambiguous_out[0] = ambiguous
 
 
 def select_ground(plane_normals: wp.array, plane_offsets: wp.array, plane_support: wp.array,
-                  plane_count: wp.array, up: wp.array, *, max_angle: float, tie_angle: float,
-                  out: wp.array | None = None) -> wp.array:
-    """Index of the ground plane: the plane whose normal is closest to ``up`` within ``max_angle``;
-    planes within ``tie_angle`` of that closest angle compete on support (inlier count).
+                  plane_count: wp.array, up: wp.array, expected_height: wp.array | None = None, *, max_angle: float,
+                  tie_angle: float, height_tolerance: float = 0.1, out: wp.array | None = None,
+                  ambiguous_out: wp.array | None = None) -> wp.array:
+    """Index of the ground plane: of the planes within ``tie_angle`` of the most level one (itself
+    within ``max_angle`` of ``up``), the lowest (largest offset, the floor below a box top or a
+    table) among those within ``height_tolerance`` of ``expected_height``, or the lowest of all when
+    none is or no height is expected. Equal offsets go to the larger plane.
 
     Args:
         plane_normals: Unit normals facing the camera, shape (P,), vec3.
-        plane_offsets: Offsets d [m] (n . p + d = 0), shape (P,), float32.
+        plane_offsets: Offsets d [m] (n . p + d = 0): the camera's height above each plane, shape (P,),
+            float32.
         plane_support: Inlier counts [px], shape (P,), int32.
         plane_count: Valid planes, shape (1,), int32.
         up: Up vector (against gravity) in the optical frame, any length, shape (1,), vec3, on the
             device, so a frame's accelerometer reading changes no launch argument; zero: unknown.
+        expected_height: Camera height above the floor expected from the mount or the previous
+            frames [m], shape (1,), float32, on the device; 0 or less (or None): unknown.
         max_angle: Acceptance bound [rad].
-        tie_angle: Tolerance [rad] within which a larger plane wins.
+        tie_angle: Tolerance [rad] within which level planes compete.
+        height_tolerance: Planes this close to ``expected_height`` agree with it [m].
         out: Buffer, shape (1,), int32.
+        ambiguous_out: Buffer, shape (1,), int32.
 
     Returns:
         Ground plane index, or -1 for no ground (none within ``max_angle``, or ``up`` zero), shape
-        (1,), int32, on ``plane_normals.device``.
+        (1,), int32, on ``plane_normals.device``; ``ambiguous_out`` (allocated when None, then not
+        returned) is 1 where a level plane with more support lost or none agreed with the expected
+        height, else 0. Allocates only when ``out`` is None.
     """
     device = plane_normals.device
     dims: dict[str, int] = {}
@@ -87,11 +126,15 @@ def select_ground(plane_normals: wp.array, plane_offsets: wp.array, plane_suppor
     check_array("plane_support", plane_support, shape=("P",), dtype=wp.int32, device=device, bindings=dims)
     check_array("plane_count", plane_count, shape=(1,), dtype=wp.int32, device=device)
     check_array("up", up, shape=(1,), dtype=wp.vec3, device=device)
+    if expected_height is None:
+        expected_height = wp.zeros(1, dtype=wp.float32, device=device)
+    check_array("expected_height", expected_height, shape=(1,), dtype=wp.float32, device=device)
     out = output_array("out", out, (1,), wp.int32, device)
+    ambiguous_out = output_array("ambiguous_out", ambiguous_out, (1,), wp.int32, device)
     wp.launch(_select_ground_kernel, dim=1,
-              inputs=[plane_normals, plane_offsets, plane_support, plane_count, up, math.cos(max_angle),
-                      float(tie_angle)],
-              outputs=[out], device=device)
+              inputs=[plane_normals, plane_offsets, plane_support, plane_count, up, expected_height,
+                      math.cos(max_angle), float(tie_angle), float(height_tolerance)],
+              outputs=[out, ambiguous_out], device=device)
     return out
 
 
@@ -243,6 +286,7 @@ class CandidateBuffers:
         self.device = wp.get_device(device)
         self.max_regions = max_regions
         self.ground = wp.zeros(1, dtype=wp.int32, device=device)
+        self.ground_ambiguous = wp.zeros(1, dtype=wp.int32, device=device)
         self.axes = wp.zeros(3, dtype=wp.vec3, device=device)
         self.raw_cells = wp.zeros(shape, dtype=wp.int32, device=device)
         self.cells = wp.zeros(shape, dtype=wp.int32, device=device)

@@ -55,8 +55,18 @@ class GroundConfig:
     max_ground_angle_deg: float = 30.0
     """The ground's normal must be within this of the up vector (the paper's 30 deg) [deg]."""
     ground_tie_angle_deg: float = 5.0
-    """Level planes within this of the most level one compete on size, so a box top or a tread in
-    view does not replace the floor [deg]."""
+    """Level planes within this of the most level one compete: the lowest of them is the floor, so
+    a box top or a tread in view, however large, does not replace it [deg]."""
+    mount_height_m: float | None = None
+    """Camera height above the floor the user stands on [m], expected until a frame has found the
+    ground; None: unknown. With it a plane below the floor (the landing of stairs down) does not
+    replace the floor."""
+    ground_height_tolerance_m: float = 0.10
+    """Level planes within this of the expected camera height (the previous frame's ground, else
+    ``mount_height_m``) are the floor's candidates, the lowest of them winning [m]."""
+    ground_memory_s: float = 1.0
+    """The previous frame's ground sets the expected height for later frames up to this long after
+    it [s]."""
     mount_pitch_deg: float | None = None
     """Camera pitch below the horizon for frames without an accelerometer [deg]; None: such frames
     report no ground."""
@@ -101,6 +111,9 @@ class GroundConfig:
             ("max_ground_angle_deg", 0.0 < self.max_ground_angle_deg < 90.0),
             ("ground_tie_angle_deg", self.ground_tie_angle_deg >= 0.0),
             ("mount_pitch_deg", self.mount_pitch_deg is None or -90.0 <= self.mount_pitch_deg <= 90.0),
+            ("mount_height_m", self.mount_height_m is None or 0.0 < self.mount_height_m <= 5.0),
+            ("ground_height_tolerance_m", self.ground_height_tolerance_m > 0.0),
+            ("ground_memory_s", self.ground_memory_s >= 0.0),
             ("self_zone_m", self.self_zone_m >= 0.0),
             ("min_neighbours", 0 <= self.min_neighbours <= 8),
             ("cell_size_m", 0.0 < self.cell_size_m <= 0.5),
@@ -158,15 +171,17 @@ class GroundResult:
     up: np.ndarray | None
     reason: str = ""
     candidates: list[dict] = field(default_factory=list)
+    ambiguous: bool = False
+    """Another level plane could have been the floor (see ``select_ground``)."""
 
     def ground_json(self) -> dict:
-        """SPEC ``ground`` object (``reason`` and ``plane_count`` are extensions)."""
+        """SPEC ``ground`` object (``reason``, ``plane_count`` and ``ambiguous`` are extensions)."""
         if self.ground is None:
             return {"detected": False, "reason": self.reason, "plane_count": len(self.planes)}
         angle = math.degrees(math.acos(min(1.0, float(self.ground.normal @ self.up))))
         return {"detected": True, "normal_camera": [round(float(x), 6) for x in self.ground.normal],
                 "angle_to_gravity_deg": round(angle, 3), "camera_height_m": round(self.ground.offset, 4),
-                "area_m2": round(self.ground.area, 4), "plane_count": len(self.planes)}
+                "area_m2": round(self.ground.area, 4), "plane_count": len(self.planes), "ambiguous": self.ambiguous}
 
 
 class GroundStage:
@@ -182,10 +197,15 @@ class GroundStage:
         self.config = config
         self.device = wp.get_device(device)
         self._shape: tuple[int, int] | None = None
+        self._t: float | None = None
         self._graph = LaunchGraph(self.device, enabled=graph)
         # the frame's up vector reaches the kernels through a device array, so the graph stays valid
         self._up = wp.zeros(1, dtype=wp.vec3, device=self.device)
         self._up_host = wp.zeros(1, dtype=wp.vec3, device="cpu", pinned=self.device.is_cuda)
+        # so does the camera height expected from the mount or the previous frame's ground
+        self._expected = wp.zeros(1, dtype=wp.float32, device=self.device)
+        self._expected_host = wp.zeros(1, dtype=wp.float32, device="cpu", pinned=self.device.is_cuda)
+        self._last_ground: tuple[float, float] | None = None  # (t [s], camera height [m])
 
     def _allocate(self, shape: tuple[int, int]) -> None:
         c = self.config
@@ -203,12 +223,26 @@ class GroundStage:
             return rot.T @ np.array([0.0, 0.0, 1.0])
         return None
 
-    def launch(self, points: wp.array, normals: wp.array, k: wp.vec4, up: np.ndarray | None, max_range: float) -> None:
-        """Queue the stage's kernels for one frame (no host synchronisation)."""
+    def expected_height(self, t: float | None) -> float | None:
+        """Camera height above the floor expected at time ``t`` [m]: the previous frame's ground when it
+        was found less than ``ground_memory_s`` before (a frame at the same time or earlier is not a
+        continuation), else ``mount_height_m``."""
+        if t is not None and self._last_ground is not None:
+            last_t, height = self._last_ground
+            if 0.0 < t - last_t <= self.config.ground_memory_s:
+                return height
+        return self.config.mount_height_m
+
+    def launch(self, points: wp.array, normals: wp.array, k: wp.vec4, up: np.ndarray | None, max_range: float,
+               t: float | None = None) -> None:
+        """Queue the stage's kernels for one frame taken at ``t`` [s] (no host synchronisation)."""
         if points.shape != self._shape:
             self._allocate(points.shape)
         self._up_host.numpy()[0] = (0.0, 0.0, 0.0) if up is None else up
         wp.copy(self._up, self._up_host)
+        self._expected_host.numpy()[0] = self.expected_height(t) or 0.0
+        wp.copy(self._expected, self._expected_host)
+        self._t = t
         key = (points.ptr, normals.ptr, points.shape, tuple(k), max_range)
         self._graph.run(key, lambda: self._launch(points, normals, k, max_range))
 
@@ -222,9 +256,10 @@ class GroundStage:
                       fit_range=c.fit_range_m, refit_iterations=c.refit_iterations, sample_stride=c.sample_stride)
         b = self.planes
         ground = self.candidates.ground
-        select_ground(b.normals, b.offsets, b.coverage.counts, b.count, self._up,
+        select_ground(b.normals, b.offsets, b.coverage.counts, b.count, self._up, self._expected,
                       max_angle=math.radians(c.max_ground_angle_deg), tie_angle=math.radians(c.ground_tie_angle_deg),
-                      out=ground)
+                      height_tolerance=c.ground_height_tolerance_m, out=ground,
+                      ambiguous_out=self.candidates.ground_ambiguous)
         candidate_regions(b.labels, points, ground, b.normals, b.offsets, b.coverage, k, self.candidates,
                           self_zone=c.self_zone_m, max_range=max_range, cell_size=c.cell_size_m,
                           min_cell_pixels=c.min_cell_pixels, min_neighbours=c.min_neighbours)
@@ -234,10 +269,11 @@ class GroundStage:
         c = self.config
         b = self.planes
         cb = self.candidates
-        (count, normals, offsets, support, areas, ground, region_count, pixel_count, bbox, centroid, area,
+        (count, normals, offsets, support, areas, ground, ambiguous, region_count, pixel_count, bbox, centroid, area,
          min_forward, lateral, border) = mirror.fetch(
-            [b.count, b.normals, b.offsets, b.coverage.counts, b.coverage.areas, cb.ground, cb.count, cb.pixel_count,
-             cb.bbox, cb.centroid_sum, cb.area, cb.min_forward, cb.lateral_range, cb.border])
+            [b.count, b.normals, b.offsets, b.coverage.counts, b.coverage.areas, cb.ground, cb.ground_ambiguous,
+             cb.count, cb.pixel_count, cb.bbox, cb.centroid_sum, cb.area, cb.min_forward, cb.lateral_range,
+             cb.border])
         count = int(count[0])
         planes = [Plane(normal=normals[i].astype(np.float64), offset=float(offsets[i]), pixel_count=int(support[i]),
                         area=float(areas[i]), index=i) for i in range(count)]
@@ -249,6 +285,8 @@ class GroundStage:
             reason = (f"no plane within {c.max_ground_angle_deg:g} deg of the up vector" if planes
                       else "no plane found")
             return GroundResult(planes=planes, ground=None, up=up, reason=reason)
+        if self._t is not None:
+            self._last_ground = (self._t, planes[g].offset)
         region_count = int(region_count[0])
         n = min(region_count, cb.max_regions)
         candidates = []
@@ -267,7 +305,8 @@ class GroundStage:
                 "_region": r,
                 "_lateral": (float(lateral[r, 0]), float(lateral[r, 1])),
             })
-        return GroundResult(planes=planes, ground=planes[g], up=up, candidates=candidates)
+        return GroundResult(planes=planes, ground=planes[g], up=up, candidates=candidates,
+                            ambiguous=bool(ambiguous[0]))
 
 
 def _border_names(bits: int) -> list[str]:

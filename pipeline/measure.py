@@ -6,12 +6,20 @@ plane (x forward along the walking direction from the point below the camera, y 
 (``exocross.kernels.band_compensation``): d_oe = D cos(alpha_b), height = H - D sin(alpha_b).
 
 Only the candidate's points standing ``min_height_m`` or more off the ground are measured: the
-obstacle itself, not floor pixels next to its base that missed the ground label. Both methods are
-robust to boundary noise by reading trimmed extremes from per-candidate histograms:
-distance_min / distance_max are the ``near_quantile`` / 1 - ``near_quantile`` points along x,
-lateral_min / lateral_max the ``side_quantile`` / 1 - ``side_quantile`` points along y (width is
-their difference), and the height is the median of the top surface: the points within
-``top_band_m`` below the 98th-percentile height.
+obstacle itself, not floor pixels next to its base that missed the ground label; and of those only
+the points of a coherent surface, with ``support_neighbours`` neighbours close to them in space
+(``exocross.kernels.supported_labels``): a depth spike next to a box does not widen it. Extremes are
+trimmed by a count of points, not by a share of the region, so a small obstacle in front of a large
+one in the same region keeps its near edge: distance_min / distance_max are the points with
+``near_trim_points`` points nearer / farther along x, lateral_min / lateral_max those with
+``side_trim_points`` beyond them along y (width is their difference), read from per-candidate
+histograms; the height is the median of the top surface, the points within ``top_band_m`` below the
+98th-percentile height.
+
+An obstacle with fewer than ``min_points`` such points (black, shiny or transparent: little valid
+depth) is placed by its footprint instead: where the rays of its pixels meet the ground, the first
+of them being where the ground ends in front of it. It gets distances and lateral extent, no
+``height_m`` and ``height_unknown: true``, and is never crossable.
 """
 
 import math
@@ -20,13 +28,15 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from exocross.kernels import (band_compensation, elevated_labels, gait_from_plane, label_range_histograms, label_stats,
-                              split_vec3)
+from exocross.kernels import (band_compensation, gait_from_plane, label_range_histograms, label_stats, split_vec3,
+                              supported_labels)
 
 from .errors import check_ranges
 from .transfer import HostMirror
 
 QUANTITIES = ("x", "y", "z", "band_d", "band_h")
+FOOTPRINT = "footprint"
+"""The candidate pixels' ground positions along the walking direction, all of them."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -40,25 +50,36 @@ class MeasureConfig:
     band_step_deg: float | None = None
     """Angle between bands theta_i [deg]; None: vertical field of view / band_count, so the bands
     tile the view."""
-    near_quantile: float = 0.02
-    """Trimmed extreme along the walking direction (0.02: ignore the nearest and farthest 2 %)."""
-    side_quantile: float = 0.01
-    """Trimmed extreme across it."""
+    near_trim_points: int = 3
+    """Points ignored at each end along the walking direction, whatever the obstacle's size [px]."""
+    side_trim_points: int = 3
+    """Points ignored at each end across it [px]."""
     top_band_m: float = 0.02
     """The top surface: points within this below the 98th-percentile height [m]."""
     bins: int = 256
     """Histogram bins per candidate and quantity (resolution: the candidate's extent / bins)."""
     min_points: int = 20
-    """Candidates with fewer valid points (e.g. depth dropouts) get no measurement [px]."""
+    """Candidates with fewer supported points standing off the ground are placed by their footprint
+    if they are obstacles, without a height, and not measured otherwise [px]."""
     min_height_m: float = 0.015
     """Points lower than this above (or below) the ground are not part of the obstacle [m]."""
+    support_neighbours: int = 3
+    """A point is measured when this many of its 8 neighbours stand off the ground in the same
+    candidate, close to it (3: a box's corner pixel has 3 neighbours on the box)."""
+    support_distance_m: float = 0.02
+    """Neighbours nearer than this in space support a point, at zero depth [m]."""
+    support_distance_per_m2: float = 0.01
+    """Growth of that bound with the squared depth [1/m] (D4xx noise is about 0.004 z^2)."""
 
     def __post_init__(self):
         checks = [("method", self.method in ("exact", "band")), ("band_count", self.band_count >= 1),
                   ("band_step_deg", self.band_step_deg is None or 0.0 <= self.band_step_deg < 30.0),
-                  ("near_quantile", 0.0 <= self.near_quantile < 0.5), ("side_quantile", 0.0 <= self.side_quantile < 0.5),
+                  ("near_trim_points", self.near_trim_points >= 0), ("side_trim_points", self.side_trim_points >= 0),
                   ("top_band_m", self.top_band_m >= 0.0), ("bins", self.bins >= 8), ("min_points", self.min_points >= 1),
-                  ("min_height_m", self.min_height_m >= 0.0)]
+                  ("min_height_m", self.min_height_m >= 0.0),
+                  ("support_neighbours", 0 <= self.support_neighbours <= 8),
+                  ("support_distance_m", self.support_distance_m > 0.0),
+                  ("support_distance_per_m2", self.support_distance_per_m2 >= 0.0)]
         check_ranges("measure", self, checks)
 
 
@@ -96,8 +117,8 @@ class MeasureStage:
         self.labels = wp.empty(shape, dtype=wp.int32, device=d)
         self.values = {q: wp.empty(shape, dtype=wp.float32, device=d) for q in QUANTITIES}
         self.stats = {q: (wp.empty(s, dtype=wp.int32, device=d), *(wp.empty(s, dtype=wp.float32, device=d)
-                                                                   for _ in range(4))) for q in QUANTITIES}
-        self.hist = {q: wp.zeros((s, b), dtype=wp.int32, device=d) for q in QUANTITIES}
+                                                                   for _ in range(4))) for q in (*QUANTITIES, FOOTPRINT)}
+        self.hist = {q: wp.zeros((s, b), dtype=wp.int32, device=d) for q in (*QUANTITIES, FOOTPRINT)}
         self._reach: tuple[wp.array, ...] | None = None
         self._shape = shape
 
@@ -106,16 +127,21 @@ class MeasureStage:
         """The reduced quantities: the band method's two only when it measures."""
         return QUANTITIES if self.config.method == "band" else QUANTITIES[:3]
 
-    def launch(self, points, depth, region_labels, planes, ground, pitch: float, band_step: float) -> None:
-        """Queue the reductions (``depth``: metric depth image; ``planes``: ``PlaneBuffers``; ``pitch``:
-        IMU inclination of the optical axis below the horizon [rad]; ``band_step`` [rad])."""
+    def launch(self, points, depth, region_labels, footprint_forward, planes, ground, pitch: float,
+               band_step: float) -> None:
+        """Queue the reductions (``depth``: metric depth image; ``footprint_forward``: the candidate
+        pixels' ground positions along the walking direction, ``CandidateBuffers.forward``;
+        ``planes``: ``PlaneBuffers``; ``pitch``: IMU inclination of the optical axis below the
+        horizon [rad]; ``band_step`` [rad])."""
         c = self.config
         if points.shape != self._shape:
             self._allocate(points.shape)
         v = self.values
         gait_from_plane(points, planes.normals, planes.offsets, ground, out=self.gait)
         split_vec3(self.gait, out=(v["x"], v["y"], v["z"]))
-        elevated_labels(region_labels, self.gait, min_height=c.min_height_m, out=self.labels)
+        supported_labels(region_labels, self.gait, points, min_height=c.min_height_m,
+                         min_neighbours=c.support_neighbours, distance=c.support_distance_m,
+                         distance_per_sq_range=c.support_distance_per_m2, out=self.labels)
         if c.method == "band":
             # with camera height 0 the band height is -D sin(alpha); the camera height is added on the host
             band_compensation(depth, band_count=c.band_count, pitch=pitch, band_step=band_step, camera_height=0.0,
@@ -123,6 +149,11 @@ class MeasureStage:
         for q in self._quantities:
             count, vmin, vmax, vsum, vmean = label_stats(self.labels, v[q], label_count=self.slots, out=self.stats[q])
             label_range_histograms(self.labels, v[q], vmin, vmax, bin_count=c.bins, out=self.hist[q])
+        # every pixel of each candidate where it meets the ground: the footprint of an obstacle without depth
+        count, vmin, vmax, vsum, vmean = label_stats(region_labels, footprint_forward, label_count=self.slots,
+                                                     out=self.stats[FOOTPRINT])
+        label_range_histograms(region_labels, footprint_forward, vmin, vmax, bin_count=c.bins,
+                               out=self.hist[FOOTPRINT])
         # how far each plane reaches ahead: the ground's is the free length of a clear path
         plane_count = planes.normals.shape[0]
         if self._reach is None or self._reach[0].shape[0] != plane_count:
@@ -133,7 +164,7 @@ class MeasureStage:
     def read(self, mirror: HostMirror) -> dict:
         """Copy the reductions back through ``mirror``: {quantity: (count, min, max, histograms)}, and
         ``reach``: the farthest point ahead of each plane [m]."""
-        quantities = self._quantities
+        quantities = (*self._quantities, FOOTPRINT)
         arrays = [a for q in quantities for a in (*self.stats[q][:3], self.hist[q])] + [self._reach[2]]
         host = mirror.fetch(arrays)
         out = {q: tuple(host[4 * k:4 * k + 4]) for k, q in enumerate(quantities)}
@@ -141,28 +172,45 @@ class MeasureStage:
         return out
 
     def annotate(self, candidates: list[dict], reduced: dict, camera_height: float) -> None:
-        """Add distances, lateral extent, width and height (SPEC section 3) to measured candidates."""
+        """Add distances, lateral extent, width and height (SPEC section 3) to measured candidates,
+        and the footprint's distances and extent to obstacles too short of depth to measure."""
         c = self.config
         for cand in candidates:
             r = cand["_region"]
-            if r >= self.slots or reduced["x"][0][r] < c.min_points:
+            if r >= self.slots:
                 continue
 
-            def quantile(name, q):
+            def trimmed(name, points_before, from_far=False):
+                """The value with ``points_before`` of the region's points before it (from the far end)."""
                 count, lo, hi, hist = reduced[name]
-                return quantile_from_histogram(hist[r], float(lo[r]), float(hi[r]), q)
+                n = int(count[r])
+                q = min(points_before / n, 0.5) if n else 0.0
+                return quantile_from_histogram(hist[r], float(lo[r]), float(hi[r]), 1.0 - q if from_far else q)
 
-            y_lo, y_hi = quantile("y", c.side_quantile), quantile("y", 1 - c.side_quantile)
+            if reduced["x"][0][r] < c.min_points:
+                if cand.get("is_obstacle") and reduced[FOOTPRINT][0][r] > 0:
+                    self._annotate_footprint(cand, trimmed(FOOTPRINT, c.near_trim_points),
+                                             trimmed(FOOTPRINT, c.near_trim_points, from_far=True))
+                continue
+            y_lo, y_hi = trimmed("y", c.side_trim_points), trimmed("y", c.side_trim_points, from_far=True)
+            along = "x" if c.method == "exact" else "band_d"
+            d_lo, d_hi = trimmed(along, c.near_trim_points), trimmed(along, c.near_trim_points, from_far=True)
             if c.method == "exact":
-                d_lo, d_hi = quantile("x", c.near_quantile), quantile("x", 1 - c.near_quantile)
                 height = self._top_height(reduced["z"], r)
             else:
-                d_lo, d_hi = quantile("band_d", c.near_quantile), quantile("band_d", 1 - c.near_quantile)
                 height = camera_height + self._top_height(reduced["band_h"], r)
             cand.update({"distance_min_m": round(d_lo, 4), "distance_max_m": round(d_hi, 4),
                          "lateral_min_m": round(y_lo, 4), "lateral_max_m": round(y_hi, 4),
                          "width_m": round(y_hi - y_lo, 4), "height_m": round(height, 4),
                          "measurement": c.method})
+
+    @staticmethod
+    def _annotate_footprint(cand: dict, near: float, far: float) -> None:
+        """Place an obstacle without enough depth by the ground its pixels cover, height unknown."""
+        lo, hi = cand["_lateral"]
+        cand.update({"distance_min_m": round(near, 4), "distance_max_m": round(max(far, near), 4),
+                     "lateral_min_m": round(lo, 4), "lateral_max_m": round(hi, 4), "width_m": round(hi - lo, 4),
+                     "height_unknown": True, "measurement": "footprint"})
 
     def _top_height(self, reduced_q, r) -> float:
         """Median of the points within ``top_band_m`` below the 98th-percentile height."""

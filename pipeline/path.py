@@ -76,8 +76,11 @@ def _combine(group: list[dict], obstacle_id: int) -> dict:
            "distance_max_m": max(g["distance_max_m"] for g in group),
            "lateral_min_m": min(g["lateral_min_m"] for g in group),
            "lateral_max_m": max(g["lateral_max_m"] for g in group),
-           "height_m": max(g["height_m"] for g in group),
            "border": sorted({b for g in group for b in g.get("border", [])})}
+    if all("height_m" in g for g in group):
+        out["height_m"] = max(g["height_m"] for g in group)
+    else:  # a member of unknown height makes the whole unknown
+        out["height_unknown"] = True
     out["width_m"] = round(out["lateral_max_m"] - out["lateral_min_m"], 4)
     return out
 

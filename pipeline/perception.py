@@ -166,7 +166,7 @@ class Perception:
     def launch_ground(self, frame: Frame) -> np.ndarray | None:
         """Queue stage 1 (planes, ground, candidates) on the geometry; return the up vector used."""
         up = self.ground_stage.up_vector(frame.accel)
-        self.ground_stage.launch(self._points, self._normals, self._k, up, self.config.max_range_m)
+        self.ground_stage.launch(self._points, self._normals, self._k, up, self.config.max_range_m, t=frame.t)
         return up
 
     def process(self, frame: Frame) -> PerceptionResult:
@@ -194,8 +194,8 @@ class Perception:
         lap("similarity")
         if up is not None:
             pitch = math.asin(max(-1.0, min(1.0, -float(up[2]))))
-            self.measure_stage.launch(self._points, self.similarity_stage.depth, candidates.labels, planes,
-                                      candidates.ground, pitch, self._band_step)
+            self.measure_stage.launch(self._points, self.similarity_stage.depth, candidates.labels,
+                                      candidates.forward, planes, candidates.ground, pitch, self._band_step)
         lap("measure")
         ground = self.ground_stage.read(up, self._mirror)
         self.similarity_stage.annotate(ground.candidates, self.similarity_stage.read(self._mirror))
@@ -219,10 +219,11 @@ class Perception:
     def _plan(self, ground_detected: bool, obstacles: list[dict], reach: float | None) -> dict:
         """Crossability of each measured obstacle, merging (eq. 1-2) and the path decision, in place."""
         config = self.config.path
+        # an obstacle placed without a height (too little depth) is merged and decided on, never crossable
         for o in obstacles:
-            if "height_m" in o:
+            if "distance_min_m" in o:
                 o["crossable"] = is_crossable(o, config)
-        corridor = [o for o in obstacles if o.get("is_obstacle") and o.get("in_path") and "height_m" in o]
+        corridor = [o for o in obstacles if o.get("is_obstacle") and o.get("in_path") and "distance_min_m" in o]
         for merged in merge_obstacles(corridor, config, next_id=len(obstacles)):
             merged["crossable"] = is_crossable(merged, config)
             for o in obstacles:

@@ -83,14 +83,29 @@ def test_edge_no_valid_points(device):
     assert int(b.count.numpy()[0]) == 0 and (b.labels.numpy() == -1).all()
 
 
-def _ref_select_ground(normals, support, up, max_angle, tie_angle):
+def _ref_select_ground(normals, offsets, support, up, max_angle, tie_angle, expected=0.0, tolerance=0.1):
     angles = np.degrees(np.arccos(np.clip(normals @ up, -1, 1)))
     ok = angles <= max_angle
     if not ok.any():
-        return -1
-    best = np.min(angles[ok])
-    near = ok & (angles <= best + tie_angle)
-    return int(np.flatnonzero(near)[np.argmax(support[near])])
+        return -1, 0
+    level = np.flatnonzero(ok & (angles <= np.min(angles[ok]) + tie_angle))
+    consistent = [k for k in level if expected > 0 and abs(offsets[k] - expected) <= tolerance]
+    pool = consistent or list(level)
+    best = max(pool, key=lambda k: (offsets[k], support[k]))  # lowest; equal offsets: the larger
+    ambiguous = support[level].max() > support[best] or (expected > 0 and not consistent)
+    return int(best), int(ambiguous)
+
+
+def _select(device, normals, offsets, support, up, tie_deg=5.0, expected=None):
+    ambiguous = wp.zeros(1, dtype=wp.int32, device=device)
+    got = select_ground(wp.array(normals.astype(np.float32), dtype=wp.vec3, device=device),
+                        wp.array(np.asarray(offsets, np.float32), device=device), wp.array(support, device=device),
+                        wp.array([len(normals)], dtype=wp.int32, device=device),
+                        wp.array([2.5 * up], dtype=wp.vec3, device=device),  # any length
+                        None if expected is None else wp.array([expected], dtype=wp.float32, device=device),
+                        max_angle=math.radians(30.0), tie_angle=math.radians(tie_deg), height_tolerance=0.1,
+                        ambiguous_out=ambiguous).numpy()[0]
+    return int(got), int(ambiguous.numpy()[0])
 
 
 @pytest.mark.parametrize("tilt_deg, tie_deg", [(0.0, 5.0), (3.0, 5.0), (3.0, 1.0), (40.0, 5.0)])
@@ -100,12 +115,27 @@ def test_select_ground_matches_numpy(device, tilt_deg, tie_deg):
     normals = np.array([[0.0, -1.0, 0.0], [0.0, -0.999, -0.0436], [1.0, 0.0, 0.0], [0.0, -0.9, -0.436]])
     normals /= np.linalg.norm(normals, axis=1, keepdims=True)
     support = np.array([500, 900, 3000, 100], np.int32)
-    got = select_ground(wp.array(normals.astype(np.float32), dtype=wp.vec3, device=device),
-                        wp.zeros(4, dtype=wp.float32, device=device), wp.array(support, device=device),
-                        wp.array([4], dtype=wp.int32, device=device),
-                        wp.array([2.5 * up], dtype=wp.vec3, device=device),  # any length
-                        max_angle=math.radians(30.0), tie_angle=math.radians(tie_deg)).numpy()[0]
-    assert got == _ref_select_ground(normals, support, up, 30.0, tie_deg)
+    got = _select(device, normals, np.zeros(4), support, up, tie_deg)
+    assert got == _ref_select_ground(normals, np.zeros(4), support, up, 30.0, tie_deg)
+
+
+@pytest.mark.parametrize("expected", [None, 0.85, 0.62, 0.30])
+def test_select_ground_lowest_level_plane(device, expected):
+    """Take the lowest level plane that agrees with the expected height: the floor at 0.85 m below
+    a larger box top at 0.62 m, a landing at 1.05 m below the floor only without an expectation."""
+    up = np.array([0.0, -1.0, 0.0])
+    normals = np.array([[0.0, -1.0, 0.0], [0.0, -0.9995, -0.03], [0.0, -0.999, 0.04], [1.0, 0.0, 0.0]])
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    offsets = np.array([0.85, 0.62, 1.05, 2.0])
+    support = np.array([4000, 9000, 800, 20000], np.int32)
+    got = _select(device, normals, offsets, support, up, expected=expected)
+    want = _ref_select_ground(normals, offsets, support, up, 30.0, 5.0, expected or 0.0)
+    assert got == want
+    # read by hand: without an expectation the lowest (the landing); at 0.85 the floor; at 0.62 the
+    # box top (nothing lower agrees); at 0.30 nothing agrees: the lowest, flagged
+    assert got[0] == {None: 2, 0.85: 0, 0.62: 1, 0.30: 2}[expected]
+    # ambiguous wherever the larger box top lost, or nothing agreed
+    assert got[1] == {None: 1, 0.85: 1, 0.62: 0, 0.30: 1}[expected]
 
 
 def test_select_ground_without_up(device):

@@ -6,12 +6,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from exocross.pipeline import ConfigError, Perception, PerceptionConfig
+from exocross.pipeline import ConfigError, FrameSourceRecording, Perception, PerceptionConfig
 from exocross.pipeline.demo import FrameSourceDemo
 from exocross.pipeline.measure import MeasureConfig, quantile_from_histogram
 from exocross.pipeline.path import PathConfig, decide, is_crossable, merge_obstacles
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
+from hard_cases import make_hard_cases  # noqa: E402
+from hard_cases import evaluate as evaluate_hard  # noqa: E402
 from measure_report import make_scenes  # noqa: E402
 
 
@@ -108,6 +110,62 @@ def test_demo_path_json():
                 "crossable"} <= set(o)
     assert result["path"]["decision"] == "cross" and 0.6 < result["path"]["free_length_m"] < 0.7
     assert "measure" in result["timing_ms"]
+
+
+@pytest.mark.parametrize("kind", ["small_in_front", "noise_touching", "no_depth", "tall_close"])
+def test_hard_cases(device, kind):
+    """Keep the near edge within 1 cm (never farther) of a small box before a large one, of a box with
+    depth spikes beside it (width within 2 cm), of a box without depth (height unknown, never crossable),
+    and of a tall box whose top outsizes the floor (the camera height read off the floor)."""
+    perception = Perception(device=device)
+    for case in make_hard_cases(2, seed=40, kinds=(kind,)):
+        row = evaluate_hard(perception, case)
+        assert abs(row["camera_height_err"]) < 0.01, row
+        assert row["found"] and -0.01 <= row["near_err"] <= 0.01, row
+        if kind == "noise_touching":
+            assert abs(row["width_err"]) <= 0.02, row
+        assert row["height_unknown"] is (kind == "no_depth"), row
+        if kind == "no_depth":
+            assert not row["crossable"] and row["decision"] != "cross", row
+
+
+def test_merge_unknown_height():
+    """Merge an obstacle of unknown height into a whole of unknown height that is never crossable."""
+    o1 = _obstacle(0, 0.30, 0.35, height=0.05)
+    o2 = _obstacle(1, 0.40, 0.45)
+    del o2["height_m"]
+    (merged,) = merge_obstacles([o1, o2], CONFIG, next_id=2)
+    assert "height_m" not in merged and merged["height_unknown"] and not is_crossable(merged, CONFIG)
+    merged["crossable"] = is_crossable(merged, CONFIG)
+    o1["merged_into"] = o2["merged_into"] = 2
+    assert decide(True, [o1, o2, merged], 2.0, CONFIG) == {"decision": "turn", "free_length_m": 0.30}
+
+
+# the clear bin in front of the boxes, one region with them on index 3 (u, v read off the colour frame)
+BIN_INDEX3_PX = (294, 172)
+
+
+def test_realdata_polylidar_near_edges(realdata):
+    """Report each measured obstacle's near edge within 3 cm of its 3rd nearest point standing 1.5 cm
+    off (above or below) the ground, and the bin-and-boxes region of index 3 at the bin (hand-read
+    about 1.16-1.18 m; a 2 % quantile put it at 1.27 m). Frame 0, nearly level, has no floor plane
+    within 5 deg of its up vector and is left out as in test_ground."""
+    perception = Perception()
+    source = FrameSourceRecording(realdata / "recordings" / "polylidar_d435_basement")
+    for frame in list(source)[1:]:
+        result = perception.process(frame).to_json()
+        labels = perception.ground_stage.candidates.labels.numpy()
+        gait = perception.measure_stage.gait.numpy()
+        for cand, o in zip(perception.last_ground.candidates, result["obstacles"]):
+            if o.get("measurement") != "exact":
+                continue
+            x = np.sort(gait[(labels == cand["_region"]) & (np.abs(np.nan_to_num(gait[..., 2])) >= 0.015)][:, 0])
+            assert abs(o["distance_min_m"] - x[2]) <= 0.03, (frame.index, o["id"], o["distance_min_m"], x[:5])
+        if frame.index == 3:
+            u, v = BIN_INDEX3_PX
+            region = labels[v, u]
+            (o,) = [o for c, o in zip(perception.last_ground.candidates, result["obstacles"]) if c["_region"] == region]
+            assert o["pixel_count"] > 40000 and 1.14 <= o["distance_min_m"] <= 1.19
 
 
 def test_exception_config():
