@@ -8,6 +8,7 @@ from .errors import ConfigError, FrameError, PipelineError, SourceError
 from .frame import Frame, Intrinsics, Pose
 from .ground import GroundConfig, GroundResult, GroundStage, Plane
 from .measure import MeasureConfig, MeasureStage
+from .odometry import FrameOdometry, OdometryConfig, OdometryEstimate
 from .path import PathConfig, decide, is_crossable, merge_obstacles
 from .perception import Perception, PerceptionConfig
 from .realsense import FrameSourceBag, FrameSourceRealSense
@@ -15,6 +16,7 @@ from .recording import FrameSourceRecording, RecordingWriter
 from .results import PerceptionResult, ResultWriter
 from .similarity import SimilarityConfig, SimilarityStage
 from .sources import open_source
+from .tracking import POSE_MODES, Tracker, TrackingConfig, ViewGeometry
 
 __all__ = [
     "ConfigError",
@@ -22,6 +24,7 @@ __all__ = [
     "DemoSceneConfig",
     "Frame",
     "FrameError",
+    "FrameOdometry",
     "FrameSourceBag",
     "FrameSourceDemo",
     "FrameSourceRealSense",
@@ -32,6 +35,9 @@ __all__ = [
     "Intrinsics",
     "MeasureConfig",
     "MeasureStage",
+    "OdometryConfig",
+    "OdometryEstimate",
+    "POSE_MODES",
     "PathConfig",
     "Perception",
     "PerceptionConfig",
@@ -44,6 +50,9 @@ __all__ = [
     "SimilarityConfig",
     "SimilarityStage",
     "SourceError",
+    "Tracker",
+    "TrackingConfig",
+    "ViewGeometry",
     "decide",
     "is_crossable",
     "merge_obstacles",

@@ -18,6 +18,8 @@ from exocross.pipeline.tracking import Tracker, TrackingConfig
 
 SMALL = dict(width=424, height=240, fx=255.0, fy=255.0)
 TRAILING = TrackingConfig().trailing_foot_m
+ODOMETRY_ATE_M = 0.065
+"""TUM fr1/rpy trajectory error the odometry mode must stay under (5.4 cm measured, docs/odometry.md)."""
 
 
 def _scene(**overrides) -> DemoSceneConfig:
@@ -378,3 +380,34 @@ def test_polylidar_obstacles_world_positions_agree(realdata):
     repeated = [np.array(v) for v in seen.values() if len(v) >= 3]
     assert repeated
     assert max(_robust_spread(v) for v in repeated) < 0.10
+
+
+@pytest.mark.realdata
+def test_tum_odometry_mode_poses_every_frame(realdata):
+    """``--tracking odometry`` on TUM fr1/rpy with the mocap poses removed from the frames: every
+    result carries the odometry pose it used, and that trajectory agrees with the mocap (ATE after
+    aligning the first frame; docs/odometry.md has the full evaluation)."""
+    import dataclasses
+
+    from exocross.pipeline.geometry import matrix_from_quaternion_wxyz
+
+    def matrix(pose):
+        m = np.eye(4)
+        m[:3, :3] = matrix_from_quaternion_wxyz(pose["orientation_wxyz"])
+        m[:3, 3] = pose["position"]
+        return m
+
+    source = open_source(realdata / "recordings" / "tum_fr1_rpy_desk")
+    perception = Perception()
+    tracker = make_tracker("odometry", PerceptionConfig())
+    truth, estimate = [], []
+    with source:
+        for frame in source:
+            blind = dataclasses.replace(frame, pose=None)
+            result = tracker.update(perception.process(blind), blind).to_json()
+            assert result["camera_pose"]["source"] == "odometry"
+            truth.append(matrix(frame.pose.to_json()))
+            estimate.append(matrix(result["camera_pose"]))
+    align = truth[0] @ np.linalg.inv(estimate[0])
+    errors = [np.linalg.norm((align @ e)[:3, 3] - g[:3, 3]) for e, g in zip(estimate, truth)]
+    assert len(errors) == 100 and math.sqrt(np.mean(np.square(errors))) < ODOMETRY_ATE_M
