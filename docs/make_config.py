@@ -8,6 +8,7 @@ from exocross.pipeline import GroundConfig, PerceptionConfig
 from exocross.pipeline.measure import MeasureConfig
 from exocross.pipeline.path import PathConfig
 from exocross.pipeline.similarity import SimilarityConfig
+from exocross.pipeline.odometry import OdometryConfig
 from exocross.pipeline.tracking import TrackingConfig
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -21,8 +22,10 @@ SECTIONS = [
     ("`path` (`PathConfig`): merging, crossability, decision", PathConfig, "pipeline/path.py", "path."),
     ("`tracking` (`TrackingConfig`): obstacles over frames, positional memory, step query", TrackingConfig,
      "pipeline/tracking.py", "tracking."),
+    ("`odometry` (`OdometryConfig`): RGB-D odometry of `--tracking odometry`", OdometryConfig, "pipeline/odometry.py",
+     "odometry."),
 ]
-NESTED = {"ground", "similarity", "measure", "path", "tracking"}
+NESTED = {"ground", "similarity", "measure", "path", "tracking", "odometry"}
 
 
 def field_docs(path: Path, cls_name: str) -> dict[str, str]:

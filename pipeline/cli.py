@@ -61,15 +61,19 @@ TRACKING_MODES = {"visual": "none", "positional": "recorded", "odometry": "odome
 
 def make_tracker(mode: str, config):
     """The tracker of ``exocross run --tracking MODE`` for a ``PerceptionConfig``."""
+    from .odometry import FrameOdometry
     from .poses import OdometryPoses, RecordedPoses
     from .tracking import Tracker, ViewGeometry
 
     pose_mode = TRACKING_MODES[mode]
-    pose_source = {"none": None, "recorded": RecordedPoses, "odometry": OdometryPoses}[pose_mode]
+    pose_source = None
+    if pose_mode == "recorded":
+        pose_source = RecordedPoses()
+    elif pose_mode == "odometry":
+        pose_source = OdometryPoses(FrameOdometry(config.odometry))
     view = ViewGeometry(self_zone_m=config.ground.self_zone_m, max_distance_m=config.ground.max_candidate_distance_m,
                         corridor_width_m=config.similarity.corridor_width_m)
-    return Tracker(config.tracking, pose_mode=pose_mode, pose_source=pose_source() if pose_source else None,
-                   path=config.path, view=view)
+    return Tracker(config.tracking, pose_mode=pose_mode, pose_source=pose_source, path=config.path, view=view)
 
 
 def _cmd_record(args) -> int:

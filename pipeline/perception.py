@@ -20,6 +20,7 @@ from .path import PathConfig, decide, is_crossable, merge_obstacles
 from .replay import LaunchGraph
 from .results import PerceptionResult
 from .similarity import SimilarityConfig, SimilarityStage
+from .odometry import OdometryConfig
 from .tracking import TrackingConfig
 from .transfer import HostMirror
 
@@ -53,6 +54,8 @@ class PerceptionConfig:
     """The exoskeleton's limits for merging, crossability and the path decision."""
     tracking: TrackingConfig = field(default_factory=TrackingConfig)
     """Obstacle tracking over frames (``exocross run --tracking``)."""
+    odometry: OdometryConfig = field(default_factory=OdometryConfig)
+    """RGB-D odometry, the pose source of ``--tracking odometry``."""
 
     def __post_init__(self):
         if not 0.1 < self.max_range_m <= 20.0:
@@ -65,7 +68,7 @@ class PerceptionConfig:
         """Build from a JSON object such as ``{"max_range_m": 3.0, "ground": {"self_zone_m": 0.25}}``;
         unknown keys raise ``ConfigError``."""
         nested = {"ground": GroundConfig, "similarity": SimilarityConfig, "measure": MeasureConfig,
-                  "path": PathConfig, "tracking": TrackingConfig}
+                  "path": PathConfig, "tracking": TrackingConfig, "odometry": OdometryConfig}
         kwargs = {}
         for key, value in data.items():
             if key in nested:

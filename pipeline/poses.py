@@ -138,14 +138,13 @@ class RecordedPoses:
 
 
 class OdometryPoses:
-    """Poses estimated from the frames themselves by RGB-D odometry (``exocross.pipeline.odometry``)."""
+    """Poses estimated from the frames themselves by RGB-D odometry: ``odometry`` is a
+    ``exocross.pipeline.FrameOdometry`` (or anything with its ``track(frame)``)."""
 
     source = "odometry"
 
-    def __init__(self, odometry=None):
-        from .odometry import FrameOdometry
-
-        self.odometry = odometry or FrameOdometry()
+    def __init__(self, odometry):
+        self.odometry = odometry
 
     def sample(self, frame: Frame) -> PoseSample:
         """This frame's estimated pose with the odometry's confidence."""
