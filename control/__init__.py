@@ -8,7 +8,7 @@ Pure Python and NumPy (scipy for one spline): nothing here imports Warp, the cam
 
 from .config import (CrossingConfig, ExoConfig, GaitConfig, JointControlConfig, JointLimits, LegConfig,
                      PlannerConfig)
-from .controller import GaitController, StepCommand, execute_step
+from .controller import GaitController, StepCommand, StepResult, execute_step, reading_fault
 from .crossing import CrossingPlan, crossing_step_length, plan_crossing
 from .dynamics import gravity_torques
 from .errors import ConfigError, ControlError, OutOfReachError
@@ -26,7 +26,8 @@ __all__ = [
     "ExoInterfaceSim", "GaitConfig", "GaitController", "GaitPhase", "GaitStateMachine", "ImuReading",
     "JOINT_NAMES", "JointControlConfig", "JointLimits", "JointPID", "JointReading", "JointTrajectory", "LegConfig",
     "ObstacleAhead", "OutOfReachError", "PlannerConfig", "StepCommand", "StepEvent", "StepFacts", "StepQuery",
+    "StepResult",
     "TRANSITIONS", "TransitionRecord", "crossing_step_length", "crossing_window", "execute_step", "gravity_torques",
-    "leg_points", "mu_for_step_length", "plan_approach_step", "plan_crossing", "step_length", "step_length_range",
+    "leg_points", "mu_for_step_length", "plan_approach_step", "plan_crossing", "reading_fault", "step_length", "step_length_range",
     "step_trajectory", "toe_ahead_of_hip",
 ]

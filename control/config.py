@@ -229,7 +229,13 @@ class PlannerConfig:
     approach_distance_m: float = 3.0
     """An obstacle in the path closer than this starts the approach [m]."""
     max_perception_age_s: float = 0.3
-    """A step query whose newest frame is older than this is stale [s]."""
+    """A step query whose newest frame is older than this is stale [s]. The controller's threshold is the
+    authority: it ignores the tracker's own "stale" reason (``tracking.stale_s``) and judges
+    ``newest_observation_age_s`` against this."""
+    turn_release_queries: int = 3
+    """TURN gives way to APPROACH once this many fresh, trustworthy step queries in a row find the
+    obstacle ahead measured, crossable and with free landing ground: one noisy frame must not force a
+    permanent turn, nor may one lucky frame end it."""
     camera_ahead_of_hip_m: float = 0.0
     """Camera ahead of the hip axes along gait x [m]: the gait frame's origin lies below the camera."""
 
@@ -237,13 +243,8 @@ class PlannerConfig:
         _check("planner", self, [(f.name, getattr(self, f.name) >= 0.0) for f in fields(self)
                                  if f.name != "camera_ahead_of_hip_m"] + [
             ("crossing_distance_m", self.crossing_distance_m > self.safety_buffer_m + 2 * self.perception_error_m),
-            ("max_perception_age_s", self.max_perception_age_s > 0.0)])
-
-    @property
-    def window_m(self) -> tuple[float, float]:
-        """The measured toe-to-obstacle gap [m] in which a crossing may start: [buffer, d3] shrunk by the
-        perception error at both ends, so that the true gap lies in [buffer, d3]."""
-        return (self.safety_buffer_m + self.perception_error_m, self.crossing_distance_m - self.perception_error_m)
+            ("max_perception_age_s", self.max_perception_age_s > 0.0),
+            ("turn_release_queries", isinstance(self.turn_release_queries, int) and self.turn_release_queries >= 1)])
 
 
 @dataclass(frozen=True, kw_only=True)

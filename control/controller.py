@@ -1,22 +1,24 @@
 """The gait controller: before every step, facts from the exoskeleton and a fresh step query go through
 the state machine, and the phase's step comes back as a ``StepCommand`` that ``execute_step`` tracks."""
 
+from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from .config import ExoConfig
+from .config import ExoConfig, JointLimits
 from .crossing import CrossingPlan, crossing_step_length, plan_crossing
 from .interface import ExoInterface, ImuReading, JointReading, StepEvent
 from .joint_pid import JOINT_COUNT, JointPID, leg_slice
-from .kinematics import ankle_ahead_of_hip, gait_step_length, toe_ahead_of_hip
+from .kinematics import ankle_ahead_of_hip, gait_step_length, mu_for_step_length, step_length_range, toe_ahead_of_hip
 from .planner import crossing_window, plan_approach_step
 from .query import ObstacleAhead, StepQuery
 from .state_machine import GaitPhase, GaitStateMachine, StepFacts
 from .trajectory import JointTrajectory, step_trajectory
 
 _ANGLE_TOLERANCE_RAD = 0.05  # measured angles this far beyond the joint limits are a fault, not noise
+_CROSSABLE_CACHE_SIZE = 64  # crossability verdicts kept: a few obstacles' worth of noisy sizes
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -46,13 +48,31 @@ class _Crossing:
     near_m: float
     """Its near edge ahead of the abled (stance) ankle at the start [m]."""
     depth_m: float
+    """Its extent along the walking direction [m]."""
     height_m: float
+    """Its top above the ground [m]."""
     error_m: float
+    """Perception error allowed for its distances [m]."""
+    height_error_m: float
+    """Perception error allowed for its height [m]."""
     plan: CrossingPlan
+    """The affected leg's crossing step."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class StepResult:
+    """What ``execute_step`` reports: the heel strikes, and the fault that ended the step early."""
+
+    events: tuple[StepEvent, ...]
+    """Heel strikes during the step, oldest first."""
+    fault: str | None = None
+    """Why the step was abandoned (SDK fault, a reading not finite or of the wrong shape, a joint rate
+    above the limit), None when it ran to its end. Pass it to the next ``before_step`` as ``step_fault``."""
 
 
 class GaitController:
-    """Decides every step; holds only the config, the state machine and the crossing in progress."""
+    """Decides every step; holds the config, the state machine, the crossing in progress and the joint
+    controller ``pid`` that ``execute_step`` is to use with its commands."""
 
     @dataclass
     class State:
@@ -63,102 +83,171 @@ class GaitController:
         affected_step_m: float | None = None
         """Executed length of the affected leg's crossing step once it landed beyond [m]: straddling."""
         latched: str | None = None
-        """A stop that only ``GaitController.reset`` ends (joint fault, a crossing step that fell short)."""
+        """A stop that only ``GaitController.reset`` ends (joint fault, a crossing step that fell short,
+        an obstacle lost while approaching)."""
         last_finite_angles: np.ndarray | None = None
         """The newest finite joint reading [rad], shape (4,): what a stop holds when a reading is not."""
         events: list[StepEvent] = field(default_factory=list)
         """Heel strikes since the current step began."""
-
-        def reset(self) -> None:
-            """Forget the crossing, the latch and the events."""
-            self.crossing, self.affected_step_m, self.latched = None, None, None
-            self.events.clear()
+        last_heel_strike_t: float | None = None
+        """Time of the newest heel strike [s, the exoskeleton's clock]."""
+        last_step_query_t: float | None = None
+        """``StepQuery.t`` of the query the newest step was planned on [s, the source's clock]."""
+        tracked_id: int | None = None
+        """Track id of the obstacle being approached: its vanishing is a stop."""
+        crossable_count: int = 0
+        """In TURN: fresh, trustworthy queries in a row that found the obstacle ahead crossable."""
+        last_counted_query_t: float | None = None
+        """``StepQuery.t`` of the newest query counted in ``crossable_count``."""
 
     def __init__(self, config: ExoConfig):
         self.config = config
         self.machine = GaitStateMachine()
         self.state = GaitController.State()
-        self._crossable_cache: dict = {}
+        self.pid = JointPID(config.joint_control, config.limits, config.leg)
+        self._crossable_cache: OrderedDict = OrderedDict()
 
     def reset(self) -> None:
-        """Acknowledge a latched stop (a person checked the user and the exoskeleton). The machine stays
-        in STOP until a ``before_step`` finds everything healthy."""
-        self.state.reset()
+        """Acknowledge a latched stop (a person checked the user and the exoskeleton): forget the latch,
+        the pending heel strikes and the joint controller's integral. A crossing under way is kept, so a
+        user straddling the obstacle finishes it through "recovered while straddling" rather than
+        walking on through it. The machine stays in STOP until a ``before_step`` finds everything healthy."""
+        self.state.latched = None
+        self.state.events.clear()
+        self.pid.state.reset()
         self.machine.phase = GaitPhase.STOP
 
     def before_step(self, query: StepQuery | None, joints: JointReading, imu: ImuReading,
-                    events: tuple[StepEvent, ...] = ()) -> StepCommand:
-        """Decide the next step from a fresh query, the joints, the IMU and the heel strikes since the last call."""
+                    events: tuple[StepEvent, ...] = (), *, step_fault: str | None = None) -> StepCommand:
+        """Decide the next step from a fresh query, the joints, the IMU and the heel strikes since the last call.
+
+        Args:
+            query: The tracker's step query, asked right before this call (its frame age is taken as of
+                ``joints.t``).
+            joints: The newest joint reading.
+            imu: The newest IMU reading.
+            events: Heel strikes since the last call (``StepResult.events``).
+            step_fault: ``StepResult.fault`` of the step just executed: a fault during the step latches
+                even when the reading now looks healthy.
+        """
         self.state.events.extend(events)
+        if events:
+            self.state.last_heel_strike_t = max(e.t for e in events)
         if self.machine.phase == GaitPhase.CROSS_AFFECTED and self._stepped(self.config.crossing.affected_side):
             self.state.affected_step_m = next(e.step_length_m for e in reversed(self.state.events)
                                               if e.leg == self.config.crossing.affected_side)
-        facts, candidate = self._facts(query, joints, imu)
+        facts, candidate, tracked = self._facts(query, joints, imu, step_fault)
         log_length = len(self.machine.log)
         phase = self.machine.update(facts)
         new = self.machine.log[log_length:]
         reason = new[-1].reason if new else ""
         if any(r.latches for r in new):
             self.state.latched = new[-1].reason
+        elif facts.joint_fault is not None and self.state.latched != f"joint fault: {facts.joint_fault}":
+            # Already stopped: no row can fire (STOP -> STOP would loop), yet the fault must latch and be logged.
+            self.state.latched = f"joint fault: {facts.joint_fault}"
+            self.machine.latch(facts.t, self.state.latched)
         self.state.events.clear()
         if phase == GaitPhase.CROSS_AFFECTED:  # entered only now, on the crossing planned from this pose
             self.state.crossing = candidate
-        return self._command(phase, facts, joints, reason)
+        self._remember_track(phase, tracked)
+        command = self._command(phase, facts, joints, query, reason)
+        if command.side is not None and query is not None:
+            self.state.last_step_query_t = query.t
+        return command
+
+    def _remember_track(self, phase: GaitPhase, tracked: ObstacleAhead | None) -> None:
+        """Keep the id of the obstacle approached; a stop keeps it for the phase it resumes into, any
+        other phase forgets it: a crossing (the obstacle is behind once done), WALK, and TURN (the
+        tracker clears its memory on a turn, so a track vanishing there is expected)."""
+        if phase == GaitPhase.APPROACH:
+            self.state.tracked_id = None if tracked is None else tracked.id
+        elif phase != GaitPhase.STOP:
+            self.state.tracked_id = None
+        if phase != GaitPhase.TURN:
+            self.state.crossable_count, self.state.last_counted_query_t = 0, None
 
     # -- facts -------------------------------------------------------------------------------------
 
-    def _facts(self, query: StepQuery | None, joints: JointReading,
-               imu: ImuReading) -> tuple[StepFacts, _Crossing | None]:
-        """The facts, and the crossing planned from the measured pose when the toe is in the window."""
+    def _facts(self, query: StepQuery | None, joints: JointReading, imu: ImuReading,
+               step_fault: str | None) -> tuple[StepFacts, _Crossing | None, ObstacleAhead | None]:
+        """The facts, the crossing planned from the measured pose when the toe is in the window, and the
+        obstacle ahead."""
         config = self.config
         leg, planner, crossing = config.leg, config.planner, config.crossing
-        facts = dict(t=joints.t, joint_fault=self._joint_fault(joints), imu_fault=self._imu_fault(imu),
+        joint_fault = self._joint_fault(joints) if step_fault is None else f"during the step: {step_fault}"
+        facts = dict(t=joints.t, joint_fault=joint_fault, imu_fault=self._imu_fault(imu),
                      straddling=self.state.affected_step_m is not None, latched=self.state.latched is not None,
                      landed_beyond=self._landed_beyond())
         if query is None:
-            return StepFacts(**facts, query_missing=True), None
-        facts.update(stale=query.newest_observation_age_s > planner.max_perception_age_s,
-                     ground=query.ground_detected, trustworthy=query.trustworthy,
-                     untrustworthy_reasons=tuple(query.reasons))
-        next_side, lead_side = self._trailing_and_leading(joints.angles_rad)
-        lead = joints.angles_rad[leg_slice(lead_side)]
+            return StepFacts(**facts, query_missing=True), None, None
+        age = query.newest_observation_age_s
+        # The controller's age limit is the authority on staleness, not the tracker's "stale" reason.
+        reasons = tuple(r for r in query.reasons if r != "stale")
+        last_strike = self.state.last_heel_strike_t
+        facts.update(stale=not age <= planner.max_perception_age_s,
+                     query_reused=self.state.last_step_query_t is not None and not query.t > self.state.last_step_query_t,
+                     frame_after_step=last_strike is None or joints.t - age > last_strike,
+                     ground=query.ground_detected, trustworthy=not reasons, untrustworthy_reasons=reasons)
+        if joint_fault is not None:  # the pose is not to be trusted: nothing below may read it
+            return StepFacts(**facts), None, None
+        q = np.asarray(joints.angles_rad, dtype=float)
+        next_side, lead_side = self._trailing_and_leading(q)
+        lead, trail = q[leg_slice(lead_side)], q[leg_slice(next_side)]
         toe = float(toe_ahead_of_hip(lead[0], lead[1], leg)) - planner.camera_ahead_of_hip_m
-        # An obstacle whose far edge the leading toe has passed is behind, whatever the tracker says yet.
-        ahead = [o for o in query.obstacles
-                 if o.is_obstacle and o.in_path and not o.crossed and o.distance_max_m > toe]
+        heel = float(ankle_ahead_of_hip(trail[0], trail[1], leg)) - leg.ankle_to_heel_m - planner.camera_ahead_of_hip_m
+        # Behind only once behind the trailing heel, whatever the tracker says yet: an obstacle between
+        # the feet is still under the leg that has to step over it.
+        ahead = [o for o in query.obstacles if o.is_obstacle and o.in_path and not o.crossed and o.distance_max_m > heel]
+        facts.update(obstacle_lost=self.state.tracked_id is not None
+                     and all(o.id != self.state.tracked_id for o in query.obstacles))
         obstacle = min(ahead, key=lambda o: o.distance_min_m, default=None)
         gap = None if obstacle is None else obstacle.distance_min_m - toe
         if obstacle is None or gap > planner.approach_distance_m:
-            return StepFacts(**facts, obstacle_ahead=False), None
+            facts.update(free_ground=self._free_step_m(query, q) is not None)
+            return StepFacts(**facts, obstacle_ahead=False), None, None
         facts.update(obstacle_ahead=True, obstacle_measured=obstacle.measured)
         if not obstacle.measured:
-            return StepFacts(**facts), None
-        error = self._error(obstacle)
-        window = crossing_window(obstacle.distance_max_m - obstacle.distance_min_m, config, error)
-        crossable, why = self._crossable(obstacle, window, error)
+            return StepFacts(**facts), None, obstacle
+        error, height_error = self._error(obstacle), self._height_error(obstacle)
+        depth = obstacle.distance_max_m - obstacle.distance_min_m
+        window = crossing_window(depth, config, error)
+        crossable, why = self._crossable(obstacle, window, error, height_error)
         approach = plan_approach_step(gap, next_side, window, config) if crossable else None
         candidate = None
         if approach is not None and approach.action == "cross":
             # Plan the real swing from the measured pose: its verdict is final.
-            depth = obstacle.distance_max_m - obstacle.distance_min_m
             near = leg.ankle_to_toe_m + gap
-            plan, why = plan_crossing(joints.angles_rad, crossing.affected_side, near, depth, obstacle.height_m,
-                                      config, error_m=error)
+            plan, why = plan_crossing(q, crossing.affected_side, near, depth, obstacle.height_m, config,
+                                      error_m=error, height_error_m=height_error)
             crossable = plan is not None
             if plan is not None:
-                candidate = _Crossing(near_m=near, depth_m=depth, height_m=obstacle.height_m, error_m=error, plan=plan)
-        return StepFacts(**facts, crossable=crossable, crossable_reason=why, approach=approach,
-                         landing_free=self._landing_free(query, obstacle, error)), candidate
+                candidate = _Crossing(near_m=near, depth_m=depth, height_m=obstacle.height_m, error_m=error,
+                                      height_error_m=height_error, plan=plan)
+        landing_free = self._landing_free(query, obstacle, error)
+        facts.update(crossable=crossable, crossable_reason=why, approach=approach, landing_free=landing_free)
+        facts.update(crossable_confirmed=self._crossable_confirmed(query, StepFacts(**facts)))
+        return StepFacts(**facts), candidate, obstacle
+
+    def _crossable_confirmed(self, query: StepQuery, facts: StepFacts) -> bool:
+        """Count, in TURN, the new queries in a row on which the obstacle ahead could be crossed."""
+        state = self.state
+        if self.machine.phase != GaitPhase.TURN:
+            return False
+        if state.last_counted_query_t is not None and not query.t > state.last_counted_query_t:
+            return state.crossable_count >= self.config.planner.turn_release_queries
+        good = (facts.perception_ok and facts.obstacle_measured and facts.crossable and facts.landing_free
+                and facts.joint_fault is None and facts.imu_fault is None)
+        state.crossable_count = state.crossable_count + 1 if good else 0
+        state.last_counted_query_t = query.t
+        return state.crossable_count >= self.config.planner.turn_release_queries
 
     def _joint_fault(self, joints: JointReading) -> str | None:
         limits = self.config.limits
-        if joints.fault:
-            return joints.fault
-        q, qd = np.asarray(joints.angles_rad), np.asarray(joints.rates_rad_s)
-        if q.shape != (JOINT_COUNT,) or qd.shape != (JOINT_COUNT,) or not np.isfinite(np.concatenate([q, qd])).all():
-            return f"expected finite joint angles and rates of shape (4,), got {q!r}, {qd!r}"
-        if np.abs(qd).max() > limits.joint_rate_max_rad_s:
-            return f"joint rate {np.abs(qd).max():.2f} rad/s above {limits.joint_rate_max_rad_s:.2f} rad/s"
+        fault = reading_fault(joints, limits)
+        if fault is not None:
+            return fault
+        q = np.asarray(joints.angles_rad)
         hips, knees = q[[0, 2]], q[[1, 3]]
         beyond = ((hips > limits.hip_flexion_max_rad + _ANGLE_TOLERANCE_RAD).any()
                   or (hips < -limits.hip_extension_max_rad - _ANGLE_TOLERANCE_RAD).any()
@@ -179,26 +268,36 @@ class GaitController:
     def _error(self, obstacle: ObstacleAhead) -> float:
         return max(self.config.planner.perception_error_m, 3.0 * obstacle.distance_sigma_m)
 
+    def _height_error(self, obstacle: ObstacleAhead) -> float:
+        return max(self.config.planner.perception_error_m, 3.0 * obstacle.height_sigma_m)
+
     def _trailing_and_leading(self, q: np.ndarray) -> tuple[str, str]:
         ahead = {side: float(ankle_ahead_of_hip(q[leg_slice(side)][0], q[leg_slice(side)][1], self.config.leg))
                  for side in ("left", "right")}
         return ("right", "left") if ahead["left"] >= ahead["right"] else ("left", "right")
 
-    def _crossable(self, obstacle: ObstacleAhead, window: tuple[float, float], error: float) -> tuple[bool, str]:
+    def _crossable(self, obstacle: ObstacleAhead, window: tuple[float, float], error: float,
+                   height_error: float) -> tuple[bool, str]:
         if not obstacle.crossable:
             return False, "perception says not crossable"
         if window[1] < window[0]:
             return False, f"too long: no crossing window ({window[0]:.3f} > {window[1]:.3f} m)"
         depth = obstacle.distance_max_m - obstacle.distance_min_m
-        key = (round(depth, 3), round(obstacle.height_m, 3), round(error, 3))
-        if key not in self._crossable_cache:
-            # The swing from the far end of the window, after a nominal step, decides in advance.
-            start = step_trajectory(np.zeros(JOINT_COUNT), self.config.crossing.abled_side, 1.0,
-                                    self.config.gait).poses[-1]
-            plan, why = plan_crossing(start, self.config.crossing.affected_side,
-                                      self.config.leg.ankle_to_toe_m + window[1], depth, obstacle.height_m,
-                                      self.config, error_m=error)
-            self._crossable_cache[key] = (plan is not None, why)
+        # Noisy sizes make many keys, hence the bound (newest used kept); the mm rounding lets one
+        # obstacle's jitter share them.
+        key = (round(depth, 3), round(obstacle.height_m, 3), round(error, 3), round(height_error, 3))
+        if key in self._crossable_cache:
+            self._crossable_cache.move_to_end(key)
+            return self._crossable_cache[key]
+        # The swing from the far end of the window, after a nominal step, decides in advance.
+        start = step_trajectory(np.zeros(JOINT_COUNT), self.config.crossing.abled_side, 1.0,
+                                self.config.gait).poses[-1]
+        plan, why = plan_crossing(start, self.config.crossing.affected_side,
+                                  self.config.leg.ankle_to_toe_m + window[1], depth, obstacle.height_m,
+                                  self.config, error_m=error, height_error_m=height_error)
+        self._crossable_cache[key] = (plan is not None, why)
+        if len(self._crossable_cache) > _CROSSABLE_CACHE_SIZE:
+            self._crossable_cache.popitem(last=False)
         return self._crossable_cache[key]
 
     def _landing_free(self, query: StepQuery, obstacle: ObstacleAhead, error: float) -> bool:
@@ -209,6 +308,27 @@ class GaitController:
                        and o.distance_min_m < landing_end and o.distance_max_m > obstacle.distance_max_m
                        for o in query.obstacles)
 
+    def _free_step_m(self, query: StepQuery, q: np.ndarray) -> float | None:
+        """The longest walking step [m] whose toe lands ``safety_buffer_m`` short of the end of the free
+        ground perception reports (inf when no limit applies), None when not even the shortest step fits.
+
+        ``free_length_m`` ends at the nearest obstacle in the newest frame's corridor, or where the ground
+        seen ends. A tracked obstacle at or before that end (one just crossed, say) explains it and is
+        judged by the obstacle rules instead; otherwise the ground really ends there (unknown counts as 0).
+        """
+        config = self.config
+        planner, leg = config.planner, config.leg
+        free = query.free_length_m
+        if any(o.is_obstacle and o.in_path and o.distance_min_m <= free + planner.perception_error_m
+               for o in query.obstacles):
+            return np.inf
+        _, lead_side = self._trailing_and_leading(q)
+        lead = q[leg_slice(lead_side)]
+        lead_ankle = float(ankle_ahead_of_hip(lead[0], lead[1], leg)) - planner.camera_ahead_of_hip_m
+        longest = free - planner.safety_buffer_m - lead_ankle - leg.ankle_to_toe_m
+        shortest, _ = step_length_range(leg, config.gait, config.limits)
+        return longest if longest >= shortest else None
+
     def _stepped(self, side: str) -> bool | None:
         """Whether the crossing step of ``side`` landed beyond; None when no heel strike came."""
         crossing = self.state.crossing
@@ -217,8 +337,8 @@ class GaitController:
             return None
         if side == self.config.crossing.affected_side:
             needed = crossing.plan.step_length_m - self.config.planner.affected_step_error_m
-        else:
-            needed = self._abled_step_needed(crossing.plan.step_length_m)
+        else:  # measured from where the affected foot did land, not from its plan
+            needed = self._abled_step_needed(self.state.affected_step_m)
         return event.step_length_m >= needed
 
     def _landed_beyond(self) -> bool:
@@ -238,7 +358,8 @@ class GaitController:
 
     # -- commands ----------------------------------------------------------------------------------
 
-    def _command(self, phase: GaitPhase, facts: StepFacts, joints: JointReading, reason: str) -> StepCommand:
+    def _command(self, phase: GaitPhase, facts: StepFacts, joints: JointReading, query: StepQuery | None,
+                 reason: str) -> StepCommand:
         config = self.config
         q = np.asarray(joints.angles_rad, dtype=float)
         hold_scale = np.ones(JOINT_COUNT)
@@ -264,7 +385,8 @@ class GaitController:
         if phase == GaitPhase.CROSS_ABLED:
             crossing = self.state.crossing
             plan, why = plan_crossing(q, abled, self._abled_near_m(self.state.affected_step_m), crossing.depth_m,
-                                      crossing.height_m, config, error_m=crossing.error_m)
+                                      crossing.height_m, config, error_m=crossing.error_m,
+                                      height_error_m=crossing.height_error_m)
             trajectory = plan.trajectory if plan is not None else hold
             return StepCommand(phase=phase, side=abled, mu=plan.mu if plan else None,
                                step_length_m=plan.step_length_m if plan else None, trajectory=trajectory,
@@ -275,18 +397,44 @@ class GaitController:
         else:
             mu, why = 1.0, "nominal step"
             length = float(gait_step_length(mu, config.leg, config.gait))
+            # WALK only follows a fresh query with room for the shortest step ("no free ground ahead").
+            free = self._free_step_m(query, q)
+            if free < length:
+                length = free
+                mu = mu_for_step_length(length, config.leg, config.gait, config.limits)
+                why = f"step shortened to {length:.3f} m: the free ground ends {query.free_length_m:.3f} m ahead"
         trajectory = step_trajectory(q, next_side, mu, config.gait)
         return StepCommand(phase=phase, side=next_side, mu=mu, step_length_m=length, trajectory=trajectory,
                            feedback_scale=scale, reason=reason or why)
 
 
+def reading_fault(reading: JointReading, limits: JointLimits) -> str | None:
+    """What makes a joint reading unusable for tracking, None when it is usable: the SDK's fault, angles
+    or rates not finite or not of shape (4,), a rate above ``limits.joint_rate_max_rad_s``."""
+    if reading.fault:
+        return reading.fault
+    q, qd = np.asarray(reading.angles_rad), np.asarray(reading.rates_rad_s)
+    if q.shape != (JOINT_COUNT,) or qd.shape != (JOINT_COUNT,) or not np.isfinite(np.concatenate([q, qd])).all():
+        return f"expected finite joint angles and rates of shape (4,), got {q!r}, {qd!r}"
+    if np.abs(qd).max() > limits.joint_rate_max_rad_s:
+        return f"joint rate {np.abs(qd).max():.2f} rad/s above {limits.joint_rate_max_rad_s:.2f} rad/s"
+    return None
+
+
 def execute_step(exo: ExoInterface, pid: JointPID, command: StepCommand, wait: Callable[[float], None], *,
-                 settle_s: float = 1.0) -> tuple[StepEvent, ...]:
+                 settle_s: float = 1.0) -> StepResult:
     """Track ``command``'s trajectory with ``pid`` through ``exo`` and return the heel strikes.
+
+    Every control period the reading is checked first (``reading_fault``: the SDK's fault, angles and
+    rates finite and of shape (4,), the rate limit). On a fault the step is abandoned: ``pid.safe_torques``
+    (gravity compensation and damping, from the newest finite angles; zero torque when there never
+    were any) is sent, one period passes, and the fault comes back in ``StepResult.fault`` for the next
+    ``before_step`` to latch. The angle limits are checked before every step, not here: a swing
+    planned up to a limit overshoots it by the tracking error, and the actuators' end stops hold.
 
     Args:
         exo: The exoskeleton.
-        pid: The joint controller (its integral carries over between steps).
+        pid: The joint controller (``GaitController.pid``; its integral carries over between steps).
         command: From ``GaitController.before_step``.
         wait: Lets one control period pass: ``time.sleep`` on hardware, ``ExoInterfaceSim.advance``
             in simulation.
@@ -298,6 +446,12 @@ def execute_step(exo: ExoInterface, pid: JointPID, command: StepCommand, wait: C
     end = command.trajectory.duration_s + (settle_s if command.side is not None else 0.0)
     while t < end:
         reading = exo.read_joints()
+        fault = reading_fault(reading, pid.limits)
+        if fault is not None:
+            exo.send_torques(pid.safe_torques(reading.angles_rad, reading.rates_rad_s))
+            wait(period)
+            events.extend(exo.poll_step_events())
+            return StepResult(events=tuple(events), fault=fault)
         q_ref, qd_ref = command.trajectory.sample(t)
         exo.send_torques(pid.torques(q_ref, qd_ref, reading.angles_rad, reading.rates_rad_s,
                                      feedback_scale=command.feedback_scale))
@@ -306,4 +460,4 @@ def execute_step(exo: ExoInterface, pid: JointPID, command: StepCommand, wait: C
         events.extend(exo.poll_step_events())
         if events and t >= command.trajectory.duration_s:
             break
-    return tuple(events)
+    return StepResult(events=tuple(events))

@@ -15,7 +15,7 @@ import numpy as np
 from .config import ExoConfig
 from .errors import OutOfReachError
 from .joint_pid import leg_slice
-from .kinematics import ankle_ahead_of_hip, gait_step_length, leg_points, mu_for_step_length
+from .kinematics import gait_step_length, leg_points, mu_for_step_length
 from .trajectory import JointTrajectory, step_end_pose
 
 # Candidate lift poses of the swing leg (fractions of the joint range) and when it is reached.
@@ -53,17 +53,21 @@ def _foot_heights(trajectory: JointTrajectory, swing_side: str, config: ExoConfi
     leg = config.leg
     stance_side = "right" if swing_side == "left" else "left"
     q, _ = trajectory.sample(np.linspace(0.0, trajectory.duration_s, _SAMPLE_COUNT))
-    stance, swing = q[..., leg_slice(stance_side)], q[..., leg_slice(swing_side)]
-    stance_ankle = leg_points(stance[..., 0], stance[..., 1], leg).ankle
-    hip_x = -ankle_ahead_of_hip(stance[..., 0], stance[..., 1], leg)
-    hip_z = leg.ankle_height_m - stance_ankle[..., 1]
+    # The candidates differ only in the swing leg: the stance leg (so the hip) is worked out once.
+    stance, swing = q[:, 0, leg_slice(stance_side)], q[..., leg_slice(swing_side)]
+    stance_ankle = leg_points(stance[:, 0], stance[:, 1], leg).ankle
+    hip_x = -stance_ankle[:, 0]
+    hip_z = leg.ankle_height_m - stance_ankle[:, 1]
     points = leg_points(swing[..., 0], swing[..., 1], leg, sole_level=swing_side != config.crossing.affected_side)
-    sole = points.heel[..., None, :] + _SOLE_POINTS[:, None] * (points.toe - points.heel)[..., None, :]
-    return hip_x[..., None] + sole[..., 0], hip_z[..., None] + sole[..., 1], q
+    heel_x, heel_z = points.heel[..., 0, None], points.heel[..., 1, None]
+    x = heel_x + _SOLE_POINTS * (points.toe[..., 0, None] - heel_x)
+    z = heel_z + _SOLE_POINTS * (points.toe[..., 1, None] - heel_z)
+    return hip_x[:, None, None] + x, hip_z[:, None, None] + z, q
 
 
 def plan_crossing(start: np.ndarray, swing_side: str, near_m: float, depth_m: float, height_m: float,
-                  config: ExoConfig, *, error_m: float = 0.0) -> tuple[CrossingPlan | None, str]:
+                  config: ExoConfig, *, error_m: float = 0.0,
+                  height_error_m: float = 0.0) -> tuple[CrossingPlan | None, str]:
     """Choose the crossing step and the gentlest swing (least lift) that clears the obstacle.
 
     Args:
@@ -75,13 +79,15 @@ def plan_crossing(start: np.ndarray, swing_side: str, near_m: float, depth_m: fl
         depth_m: The obstacle's extent along the walking direction [m].
         height_m: Its top above the ground [m].
         config: Geometry, limits, margins, crossing duration.
-        error_m: Perception error added to the far-edge and height margins [m].
+        error_m: Perception error of the obstacle's distances, added to the far-edge margin and to the
+            clearance before and beyond the box [m].
+        height_error_m: Perception error of its height, added to the clearance above it [m].
 
     Returns:
         (plan, "") when crossable, else (None, the reason).
     """
     crossing, limits = config.crossing, config.limits
-    top = height_m + crossing.clearance_margin_m + error_m
+    top = height_m + crossing.clearance_margin_m + height_error_m
     if top > crossing.max_clearance_m:
         return None, f"too high: needs {top:.3f} m of clearance, at most {crossing.max_clearance_m:.3f} m"
     shortest_step = float(gait_step_length(config.gait.mu_min, config.leg, config.gait))
@@ -113,16 +119,19 @@ def plan_crossing(start: np.ndarray, swing_side: str, near_m: float, depth_m: fl
         trajectory = JointTrajectory(times * duration, poses)
         x, z, q = _foot_heights(trajectory, swing_side, config)
         beside = np.maximum(np.maximum(near_m - x, x - (near_m + depth_m)), 0.0)
-        clearance = np.hypot(beside, np.maximum(z - height_m, 0.0)).min(axis=(0, 2))
+        # The margin is kept from the box grown by each error along its own axis.
+        clearance_grown = np.hypot(np.maximum(beside - error_m, 0.0),
+                                   np.maximum(z - height_m - height_error_m, 0.0)).min(axis=(0, 2))
         within_limits = ((q[..., hip_index] <= limits.hip_flexion_max_rad).all(axis=0)
                          & (q[..., knee_index] <= limits.knee_flexion_max_rad).all(axis=0)
                          & (q[..., knee_index] >= 0.0).all(axis=0))
-        feasible = within_limits & (clearance >= crossing.clearance_margin_m + error_m)
+        feasible = within_limits & (clearance_grown >= crossing.clearance_margin_m)
         cost = np.where(feasible, lift_hip + 0.5 * lift_knee, np.inf)
         pick = int(np.argmin(cost))
         if cost[pick] < best_cost:
             best_cost = cost[pick]
-            best = CrossingPlan(step_length_m=step, mu=mu, clearance_m=float(clearance[pick]),
+            clearance = np.hypot(beside[:, pick], np.maximum(z[:, pick] - height_m, 0.0)).min()
+            best = CrossingPlan(step_length_m=step, mu=mu, clearance_m=float(clearance),
                                 trajectory=JointTrajectory(times * duration, poses[:, pick]))
     if best is None:
         return None, f"no swing within the joint limits clears {top:.3f} m over {depth_m:.3f} m"

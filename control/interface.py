@@ -11,7 +11,8 @@ it is a ``typing.Protocol``) that talks to the vendor's SDK:
   vendor position loop) commands the joints; an SDK that only has one raises ``NotImplementedError``
   in the other;
 * ``poll_step_events`` returns the heel strikes since the last call, each a ``StepEvent`` with the
-  executed step length: leg odometry in the tracker reads these.
+  executed step length and, where the SDK's joint angles at the heel strikes allow, the hip's
+  forward travel (``hip_advance_m``): leg odometry in the tracker reads these.
 
 Nothing in the planner or the state machine knows which implementation it drives.
 """
@@ -34,6 +35,11 @@ class StepEvent:
     """Executed step length, ankle to ankle along the walking direction [m]."""
     heading_rad: float | None  # IMU yaw, None if unknown
     """IMU yaw at the heel strike [rad], None if unknown."""
+    hip_advance_m: float | None = None
+    """The hip's forward travel since the previous heel strike [m], from the joint angles at the two heel
+    strikes: the stance ankle's distance ahead of the hip before the step minus after it. None when the
+    interface cannot tell. This, not ``step_length_m``, is how far the hips (and the camera) moved: the
+    two differ whenever consecutive steps have different mu."""
 
 
 @dataclass(frozen=True, kw_only=True)

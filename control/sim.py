@@ -4,7 +4,8 @@ The pelvis is fixed and both legs hang from it; each leg is the two-link model o
 (thigh; shank with the foot), integrated with semi-implicit Euler under the commanded torques. There
 is no ground: a step counts as done (one ``StepEvent``) when the leg that was behind has come ahead of
 the other and every joint has stayed below 0.03 rad/s for 0.1 s; its length is the ankle-to-ankle
-distance from the joint angles (eq. 3 on the measured pose). Faults and the IMU's heading are set by the test. The MuJoCo
+distance from the joint angles (eq. 3 on the measured pose), its hip advance the stance ankle's
+distance ahead of the hip at the previous heel strike (or at the start) less that at this one. Faults and the IMU's heading are set by the test. The MuJoCo
 simulator of a later issue implements the same protocol with a ground and a body.
 """
 
@@ -46,6 +47,7 @@ class ExoInterfaceSim:
         self.imu_fault: str | None = None
         self.events: list[StepEvent] = []
         self.leading_side = self._side_ahead()
+        self._strike_ankles = self._ankles()  # at the previous heel strike: the start counts as one
         self._settled_s = 0.0
 
     def read_joints(self) -> JointReading:
@@ -98,7 +100,8 @@ class ExoInterfaceSim:
             return
         ahead = self._side_ahead()
         if ahead != self.leading_side:
-            ankles = self._ankles()
-            self.events.append(StepEvent(t=self.t, leg=ahead, step_length_m=ankles[ahead] - ankles[self.leading_side],
-                                         heading_rad=None if self.imu_fault else self.yaw_rad))
-            self.leading_side = ahead
+            ankles, stance = self._ankles(), self.leading_side
+            self.events.append(StepEvent(t=self.t, leg=ahead, step_length_m=ankles[ahead] - ankles[stance],
+                                         heading_rad=None if self.imu_fault else self.yaw_rad,
+                                         hip_advance_m=self._strike_ankles[stance] - ankles[stance]))
+            self.leading_side, self._strike_ankles = ahead, ankles

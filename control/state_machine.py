@@ -3,9 +3,11 @@
 It runs once before every step on ``StepFacts`` (what the controller found out: faults, the step
 query's health, the obstacle, the planner's verdict) and fires the first row of ``TRANSITIONS`` that
 applies, repeating until none does (WALK can become APPROACH and then CROSS_AFFECTED before one
-step). Every transition is logged with its reason. The fault and perception rows come first and hold
-for every phase, so no crossing state is entered on a missing, stale or untrustworthy query; the
-crossing rows check the query's health once more themselves.
+step). Every transition is logged with its reason. The joint-fault row comes first, then the rows that
+judge where a crossing step landed (a crossing step that fell short latches whatever else is wrong
+at the same time), then the fault and perception rows, which hold for every phase: no crossing state
+is entered on a missing, stale, re-used or untrustworthy query; the crossing rows check the query's
+health once more themselves.
 """
 
 import logging
@@ -50,6 +52,10 @@ class StepFacts:
     """No step query was given."""
     stale: bool = False
     """The query's newest frame is older than ``planner.max_perception_age_s``."""
+    query_reused: bool = False
+    """The query's ``t`` is not newer than that of the query the last step was planned on."""
+    frame_after_step: bool = True
+    """The query's newest frame was taken after the last heel strike (a crossing step needs one)."""
     ground: bool = True
     """The newest frame found the ground."""
     trustworthy: bool = True
@@ -66,27 +72,39 @@ class StepFacts:
     """Why not, when not crossable."""
     landing_free: bool = True
     """The ground beyond the obstacle is free for the landing foot."""
+    free_ground: bool = True
+    """With no obstacle ahead: perception's ``free_length_m`` leaves room for at least the shortest step."""
+    obstacle_lost: bool = False
+    """The track of the obstacle being approached vanished from the query (neither crossed nor behind
+    the trailing heel: then it would still be listed)."""
+    crossable_confirmed: bool = False
+    """In TURN: the obstacle ahead was crossable, measured and with free landing ground on
+    ``planner.turn_release_queries`` fresh, trustworthy queries in a row."""
     approach: ApproachStep | None = None
     """The planner's verdict for this step (APPROACH), None without an obstacle."""
     straddling: bool = False
     """The affected leg is over the obstacle and the abled leg not yet."""
     latched: bool = False
-    """An earlier stop needs a person (``GaitController.reset``): a joint fault or a crossing step that
-    fell short."""
+    """An earlier stop needs a person (``GaitController.reset``): a joint fault, a crossing step that
+    fell short, or an obstacle lost while approaching."""
     landed_beyond: bool = False
     """The crossing step just finished landed its heel beyond the obstacle."""
 
     @property
     def perception_ok(self) -> bool:
-        """A fresh, trustworthy query with ground."""
-        return not self.query_missing and not self.stale and self.ground and self.trustworthy
+        """A fresh, new, trustworthy query with ground."""
+        return (not self.query_missing and not self.stale and not self.query_reused and self.ground
+                and self.trustworthy)
 
     @property
     def stop_cleared(self) -> bool:
-        """Nothing that caused a stop applies any more: no fault, no latch, good perception, and no
-        obstacle that would stop the next step (unmeasured, or the toe already inside the buffer)."""
-        blocked = self.obstacle_ahead and (not self.obstacle_measured
-                                           or (self.approach is not None and self.approach.action == "stop"))
+        """Nothing that caused a stop applies any more: no fault, no latch, good perception, and nothing
+        that would stop the next step again (an unmeasured obstacle, the toe already inside the buffer,
+        a crossing due on a frame older than the last heel strike, no free ground ahead)."""
+        action = None if self.approach is None else self.approach.action
+        blocked = (self.obstacle_ahead and (not self.obstacle_measured or action == "stop"
+                                            or (action == "cross" and not self.frame_after_step))
+                   or (not self.obstacle_ahead and not self.free_ground))
         return (self.joint_fault is None and self.imu_fault is None and not self.latched and self.perception_ok
                 and not blocked)
 
@@ -127,23 +145,31 @@ def _approach(action: str) -> Callable[[StepFacts], bool]:
 TRANSITIONS: tuple[Transition, ...] = (
     Transition(_MOVING, _P.STOP, "joint fault", lambda f: f.joint_fault is not None, lambda f: f.joint_fault,
                latches=True),
+    # A crossing step that fell short is judged before any refusal: a stale query or an IMU glitch at
+    # the same time must not turn it into a stop that resumes on its own with a foot on the obstacle.
+    Transition(frozenset({_P.CROSS_AFFECTED}), _P.STOP, "affected leg did not land beyond the obstacle",
+               lambda f: not f.landed_beyond, latches=True),
+    Transition(frozenset({_P.CROSS_ABLED}), _P.STOP, "abled leg did not land beyond the obstacle",
+               lambda f: not f.landed_beyond, latches=True),
     Transition(_MOVING, _P.STOP, "IMU fault", lambda f: f.imu_fault is not None, lambda f: f.imu_fault),
     Transition(_MOVING, _P.STOP, "no step query", lambda f: f.query_missing),
     Transition(_MOVING, _P.STOP, "stale perception", lambda f: f.stale),
+    Transition(_MOVING, _P.STOP, "step query not newer than the last one used", lambda f: f.query_reused),
     Transition(_MOVING, _P.STOP, "no ground", lambda f: not f.ground),
     Transition(_MOVING, _P.STOP, "untrustworthy perception", lambda f: not f.trustworthy,
                lambda f: ", ".join(f.untrustworthy_reasons)),
+    Transition(frozenset({_P.CROSS_AFFECTED}), _P.STOP, "no frame since the last heel strike",
+               lambda f: not f.frame_after_step),
     Transition(frozenset({_P.STOP}), _P.CROSS_ABLED, "recovered while straddling",
                lambda f: f.straddling and f.joint_fault is None and f.imu_fault is None and not f.latched
-               and f.perception_ok),
+               and f.perception_ok and f.frame_after_step),
     Transition(frozenset({_P.STOP}), _P.WALK, "recovered", lambda f: not f.straddling and f.stop_cleared),
-    Transition(frozenset({_P.CROSS_AFFECTED}), _P.STOP, "affected leg did not land beyond the obstacle",
-               lambda f: not f.landed_beyond, latches=True),
     Transition(frozenset({_P.CROSS_AFFECTED}), _P.CROSS_ABLED, "affected leg over",
                lambda f: f.landed_beyond and f.perception_ok),
-    Transition(frozenset({_P.CROSS_ABLED}), _P.STOP, "abled leg did not land beyond the obstacle",
-               lambda f: not f.landed_beyond, latches=True),
     Transition(frozenset({_P.CROSS_ABLED}), _P.WALK, "crossing complete", lambda f: f.landed_beyond),
+    # WALK as a source: a stop that resumes (STOP -> WALK) must not walk on past a vanished obstacle.
+    Transition(frozenset({_P.WALK, _P.APPROACH}), _P.STOP, "obstacle lost while approaching",
+               lambda f: f.obstacle_lost, latches=True),
     Transition(frozenset({_P.WALK, _P.APPROACH}), _P.STOP, "obstacle not measured",
                lambda f: f.obstacle_ahead and not f.obstacle_measured),
     Transition(frozenset({_P.WALK, _P.APPROACH}), _P.TURN, "not crossable",
@@ -151,14 +177,20 @@ TRANSITIONS: tuple[Transition, ...] = (
     Transition(frozenset({_P.WALK, _P.APPROACH}), _P.TURN, "not enough free ground beyond the obstacle",
                lambda f: f.obstacle_ahead and not f.landing_free),
     Transition(frozenset({_P.TURN}), _P.WALK, "path clear", lambda f: not f.obstacle_ahead),
+    Transition(frozenset({_P.TURN}), _P.APPROACH, "crossable again", lambda f: f.crossable_confirmed),
+    Transition(frozenset({_P.WALK}), _P.STOP, "no free ground ahead", lambda f: not f.obstacle_ahead
+               and not f.free_ground),
     Transition(frozenset({_P.WALK}), _P.APPROACH, "obstacle ahead", lambda f: f.obstacle_ahead),
     Transition(frozenset({_P.APPROACH}), _P.WALK, "obstacle gone", lambda f: not f.obstacle_ahead),
     Transition(frozenset({_P.APPROACH}), _P.STOP, "no safe approach step", _approach("stop"),
                lambda f: f.approach.reason),
     Transition(frozenset({_P.APPROACH}), _P.TURN, "crossing window unreachable", _approach("turn"),
                lambda f: f.approach.reason),
+    Transition(frozenset({_P.APPROACH}), _P.STOP, "no frame since the last heel strike",
+               lambda f: _approach("cross")(f) and not f.frame_after_step),
     Transition(frozenset({_P.APPROACH}), _P.CROSS_AFFECTED, "in the crossing window",
-               lambda f: f.perception_ok and _approach("cross")(f), lambda f: f.approach.reason),
+               lambda f: f.perception_ok and f.frame_after_step and _approach("cross")(f),
+               lambda f: f.approach.reason),
 )
 """The whole state machine, in priority order (the first row that applies fires)."""
 
@@ -190,3 +222,9 @@ class GaitStateMachine:
             self.phase = row.target
             visited.add(row.target)
         return self.phase
+
+    def latch(self, t: float, reason: str) -> None:
+        """Log a latch that arises while already stopped (a joint fault in STOP) as a STOP -> STOP record:
+        no row may have STOP as source and target, since the chain would loop on it."""
+        self.log.append(TransitionRecord(t, self.phase, self.phase, reason, latches=True))
+        _log.warning("t=%.3f %s latched (%s)", t, self.phase.name, reason)

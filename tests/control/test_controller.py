@@ -18,12 +18,12 @@ def _walk(config: ExoConfig, box: Box, *, steps: int = 14, stop_after_crossing: 
     """Walk the simulated exoskeleton at ``box``; returns (controller, commands, sole points per crossing step)."""
     exo = ExoInterfaceSim(config.leg, standing_pose(config, config.crossing.affected_side))
     controller = GaitController(config)
-    pid = JointPID(config.joint_control, config.limits, config.leg)
     lead_ankle, events, commands, soles = 0.0, (), [], {}
     for _ in range(steps):
         joints = exo.read_joints()
-        command = controller.before_step(query((obstacle(box, hip_x(lead_ankle, joints.angles_rad, config)),)),
-                                         joints, exo.read_imu(), events)
+        # The camera's newest frame is taken now, after the heel strike.
+        command = controller.before_step(query((obstacle(box, hip_x(lead_ankle, joints.angles_rad, config)),),
+                                               t=exo.t, age_s=0.0), joints, exo.read_imu(), events)
         commands.append(command)
         if command.side is None or (stop_after_crossing and command.phase == P.WALK and len(commands) > 1
                                     and commands[-2].phase == P.CROSS_ABLED):
@@ -34,7 +34,7 @@ def _walk(config: ExoConfig, box: Box, *, steps: int = 14, stop_after_crossing: 
             exo.advance(duration_s)
             recorded.append(exo.read_joints().angles_rad)
 
-        events = execute_step(exo, pid, command, advance)
+        events = execute_step(exo, controller.pid, command, advance).events
         if command.phase in (P.CROSS_AFFECTED, P.CROSS_ABLED):
             soles[command.phase] = _sole_path(np.array(recorded), command.side, lead_ankle, config)
         lead_ankle += sum(e.step_length_m for e in events)
@@ -185,21 +185,21 @@ def test_stale_perception_mid_crossing_stops_straddling():
     box = Box(1.6, 1.75, 0.10)
     exo = ExoInterfaceSim(config.leg, standing_pose(config, config.crossing.affected_side))
     controller = GaitController(config)
-    pid = JointPID(config.joint_control, config.limits, config.leg)
     lead_ankle, events = 0.0, ()
     for _ in range(12):
         joints = exo.read_joints()
         camera = hip_x(lead_ankle, joints.angles_rad, config)
         crossed_affected = controller.machine.phase == P.CROSS_AFFECTED
-        command = controller.before_step(query((obstacle(box, camera),), age_s=1.0 if crossed_affected else 0.05),
-                                         joints, exo.read_imu(), events)
+        command = controller.before_step(query((obstacle(box, camera),), t=exo.t,
+                                               age_s=1.0 if crossed_affected else 0.0), joints, exo.read_imu(), events)
         if crossed_affected:
             assert command.phase == P.STOP and controller.state.affected_step_m is not None
-            fresh = controller.before_step(query((obstacle(box, camera),)), exo.read_joints(), exo.read_imu())
+            fresh = controller.before_step(query((obstacle(box, camera),), t=exo.t + 0.1, age_s=0.0),
+                                           exo.read_joints(), exo.read_imu())
             assert fresh.phase == P.CROSS_ABLED and fresh.side == config.crossing.abled_side
             assert controller.machine.log[-1].reason == "recovered while straddling"
             return
-        events = execute_step(exo, pid, command, exo.advance)
+        events = execute_step(exo, controller.pid, command, exo.advance).events
         lead_ankle += sum(e.step_length_m for e in events)
     raise AssertionError("never crossed")
 
@@ -210,15 +210,15 @@ def test_step_events_report_the_executed_length():
     exo = ExoInterfaceSim(config.leg, standing_pose(config, "left"))
     exo.yaw_rad = 0.25
     controller = GaitController(config)
-    pid = JointPID(config.joint_control, config.limits, config.leg)
     command = controller.before_step(query(()), exo.read_joints(), exo.read_imu())
     assert command.phase == P.WALK and command.side == "right"
-    events = execute_step(exo, pid, command, exo.advance)
+    events = execute_step(exo, controller.pid, command, exo.advance).events
     assert len(events) == 1 and events[0].leg == "right" and events[0].heading_rad == 0.25
     assert events[0].step_length_m == pytest.approx(command.step_length_m, abs=0.005)
     exo.imu_fault = "lost"
-    events = execute_step(exo, pid, controller.before_step(query(()), exo.read_joints(), _HEALTHY_IMU),
-                          exo.advance)
+    events = execute_step(exo, controller.pid,
+                          controller.before_step(query((), t=exo.t, age_s=0.0), exo.read_joints(), _HEALTHY_IMU),
+                          exo.advance).events
     assert events[0].leg == "left" and events[0].heading_rad is None
 
 

@@ -21,7 +21,7 @@ def test_planned_sole_clears_the_box():
     config = ExoConfig()
     start = standing_pose(config, "right")
     near, depth, height, error = config.leg.ankle_to_toe_m + 0.08, 0.15, 0.12, 0.01
-    plan, why = plan_crossing(start, "left", near, depth, height, config, error_m=error)
+    plan, why = plan_crossing(start, "left", near, depth, height, config, error_m=error, height_error_m=error)
     assert plan is not None, why
     q, _ = plan.trajectory.sample(np.linspace(0.0, plan.trajectory.duration_s, 400))
     stance, swing = q[:, leg_slice("right")], q[:, leg_slice("left")]

@@ -118,13 +118,13 @@ def test_controller_approaches_from_kinematics():
         box = Box(box_near, box_near + rng.uniform(0.05, 0.2), rng.uniform(0.03, 0.12))
         joints = _joints_after(config, config.crossing.abled_side, 0.48)
         lead_ankle = 0.0
-        for _ in range(30):
+        for step in range(30):
             lead = np.asarray(joints.angles_rad)
             ahead = {s: float(toe_ahead_of_hip(*lead[[0, 1] if s == "left" else [2, 3]], config.leg))
                      for s in ("left", "right")}
             hip = lead_ankle + config.leg.ankle_to_toe_m - max(ahead.values())
             noise = rng.uniform(-config.planner.perception_error_m, config.planner.perception_error_m)
-            command = controller.before_step(query((obstacle(box, hip, noise_m=noise),)), joints, imu)
+            command = controller.before_step(query((obstacle(box, hip, noise_m=noise),), t=float(step)), joints, imu)
             if command.phase != GaitPhase.APPROACH:
                 break
             abled = command.side == config.crossing.abled_side

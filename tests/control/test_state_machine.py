@@ -15,8 +15,11 @@ _FIRING = {
     "IMU fault": dict(imu_fault="no data"),
     "no step query": dict(query_missing=True),
     "stale perception": dict(stale=True),
+    "step query not newer than the last one used": dict(query_reused=True),
     "no ground": dict(ground=False),
     "untrustworthy perception": dict(trustworthy=False, untrustworthy_reasons=("pose lost",)),
+    "no frame since the last heel strike": dict(frame_after_step=False, obstacle_ahead=True,
+                                                approach=ApproachStep(action="cross", reason="toe 0.1 m")),
     "recovered while straddling": dict(straddling=True),
     "recovered": dict(),
     "affected leg did not land beyond the obstacle": dict(landed_beyond=False),
@@ -26,7 +29,10 @@ _FIRING = {
     "obstacle not measured": dict(obstacle_ahead=True, obstacle_measured=False),
     "not crossable": dict(obstacle_ahead=True, crossable=False, crossable_reason="too high"),
     "not enough free ground beyond the obstacle": dict(obstacle_ahead=True, landing_free=False),
+    "obstacle lost while approaching": dict(obstacle_lost=True),
     "path clear": dict(obstacle_ahead=False),
+    "crossable again": dict(obstacle_ahead=True, crossable_confirmed=True),
+    "no free ground ahead": dict(free_ground=False),
     "obstacle ahead": dict(obstacle_ahead=True, approach=_STEP),
     "obstacle gone": dict(obstacle_ahead=False),
     "no safe approach step": dict(obstacle_ahead=True, approach=ApproachStep(action="stop", reason="toe inside")),
@@ -44,9 +50,11 @@ def test_every_row_has_firing_facts():
 
 @pytest.mark.parametrize("row, source", _CASES, ids=[f"{s.name}-{r.reason}" for r, s in _CASES])
 def test_transition(row, source):
-    """Fire the row from each of its sources and log it with its reason."""
+    """Fire the row from each of its sources and log it with its reason (a crossing step that landed
+    beyond, where the source is a crossing phase: a step that fell short is judged first)."""
     machine = GaitStateMachine(phase=source)
-    machine.update(StepFacts(t=1.5, **_FIRING[row.reason]))
+    landed = dict(landed_beyond=True) if source in (P.CROSS_AFFECTED, P.CROSS_ABLED) else {}
+    machine.update(StepFacts(t=1.5, **{**landed, **_FIRING[row.reason]}))
     first = machine.log[0]
     assert (first.source, first.target) == (source, row.target)
     assert first.reason.startswith(row.reason) and first.t == 1.5 and first.latches == row.latches
@@ -80,7 +88,7 @@ def test_crossing_phase_takes_its_step():
 @pytest.mark.parametrize("source", [P.WALK, P.APPROACH, P.CROSS_AFFECTED, P.CROSS_ABLED, P.TURN])
 def test_refusals_win_over_crossing(refusal, source):
     """Stop, with the refusal's reason, even where the planner or the landing would otherwise cross on."""
-    facts = StepFacts(t=0.0, landed_beyond=True, **_FIRING["in the crossing window"], **_FIRING[refusal])
+    facts = StepFacts(t=0.0, **{**_FIRING["in the crossing window"], "landed_beyond": True, **_FIRING[refusal]})
     machine = GaitStateMachine(phase=source)
     assert machine.update(facts) == P.STOP
     assert machine.log[0].reason.startswith(refusal)

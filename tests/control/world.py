@@ -32,11 +32,14 @@ def obstacle(box: Box, camera_x_m: float, *, id: int = 1, noise_m: float = 0.0, 
 
 
 def query(obstacles: tuple[ObstacleAhead, ...], *, t: float = 0.0, age_s: float = 0.05, ground: bool = True,
-          reasons: tuple[str, ...] = ()) -> StepQuery:
-    """A step query; trustworthy exactly when ``reasons`` is empty."""
+          reasons: tuple[str, ...] = (), free_length_m: float | None = None) -> StepQuery:
+    """A step query; trustworthy exactly when ``reasons`` is empty. The free length is, as in
+    ``pipeline.path``, the distance to the nearest obstacle in the path or 5 m of ground seen."""
+    if free_length_m is None:
+        free_length_m = max(min((o.distance_min_m for o in obstacles if o.is_obstacle and o.in_path), default=5.0), 0.0)
     return StepQuery(t=t, obstacles=tuple(sorted(obstacles, key=lambda o: o.distance_min_m)), ground_detected=ground,
-                     free_length_m=0.0, newest_observation_age_s=age_s, pose_source="legs", pose_confidence=1.0,
-                     trustworthy=not reasons, reasons=reasons)
+                     free_length_m=free_length_m, newest_observation_age_s=age_s, pose_source="legs",
+                     pose_confidence=1.0, trustworthy=not reasons, reasons=reasons)
 
 
 def hip_x(lead_ankle_x_m: float, angles_rad: np.ndarray, config: ExoConfig) -> float:
