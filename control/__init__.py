@@ -26,8 +26,7 @@ __all__ = [
     "ExoInterfaceSim", "GaitConfig", "GaitController", "GaitPhase", "GaitStateMachine", "ImuReading",
     "JOINT_NAMES", "JointControlConfig", "JointLimits", "JointPID", "JointReading", "JointTrajectory", "LegConfig",
     "ObstacleAhead", "OutOfReachError", "PlannerConfig", "StepCommand", "StepEvent", "StepFacts", "StepQuery",
-    "StepResult",
-    "TRANSITIONS", "TransitionRecord", "crossing_step_length", "crossing_window", "execute_step", "gravity_torques",
-    "leg_points", "mu_for_step_length", "plan_approach_step", "plan_crossing", "reading_fault", "step_length", "step_length_range",
-    "step_trajectory", "toe_ahead_of_hip",
+    "StepResult", "TRANSITIONS", "TransitionRecord", "crossing_step_length", "crossing_window", "execute_step",
+    "gravity_torques", "leg_points", "mu_for_step_length", "plan_approach_step", "plan_crossing", "reading_fault",
+    "step_length", "step_length_range", "step_trajectory", "toe_ahead_of_hip",
 ]

@@ -3,7 +3,7 @@ the state machine, and the phase's step comes back as a ``StepCommand`` that ``e
 
 from collections import OrderedDict
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -112,7 +112,7 @@ class GaitController:
         the pending heel strikes and the joint controller's integral. A crossing under way is kept, so a
         user straddling the obstacle finishes it through "recovered while straddling" rather than
         walking on through it. The machine stays in STOP until a ``before_step`` finds everything healthy."""
-        self.state.latched = None
+        self.state.latched, self.state.tracked_id = None, None  # a lost track, too, was checked
         self.state.events.clear()
         self.pid.state.reset()
         self.machine.phase = GaitPhase.STOP
@@ -137,6 +137,7 @@ class GaitController:
             self.state.affected_step_m = next(e.step_length_m for e in reversed(self.state.events)
                                               if e.leg == self.config.crossing.affected_side)
         facts, candidate, tracked = self._facts(query, joints, imu, step_fault)
+        facts = replace(facts, crossable_confirmed=self._crossable_confirmed(query, facts))
         log_length = len(self.machine.log)
         phase = self.machine.update(facts)
         new = self.machine.log[log_length:]
@@ -184,9 +185,9 @@ class GaitController:
         age = query.newest_observation_age_s
         # The controller's age limit is the authority on staleness, not the tracker's "stale" reason.
         reasons = tuple(r for r in query.reasons if r != "stale")
-        last_strike = self.state.last_heel_strike_t
+        last_strike, last_query = self.state.last_heel_strike_t, self.state.last_step_query_t
         facts.update(stale=not age <= planner.max_perception_age_s,
-                     query_reused=self.state.last_step_query_t is not None and not query.t > self.state.last_step_query_t,
+                     query_reused=last_query is not None and not query.t > last_query,
                      frame_after_step=last_strike is None or joints.t - age > last_strike,
                      ground=query.ground_detected, trustworthy=not reasons, untrustworthy_reasons=reasons)
         if joint_fault is not None:  # the pose is not to be trusted: nothing below may read it
@@ -198,7 +199,8 @@ class GaitController:
         heel = float(ankle_ahead_of_hip(trail[0], trail[1], leg)) - leg.ankle_to_heel_m - planner.camera_ahead_of_hip_m
         # Behind only once behind the trailing heel, whatever the tracker says yet: an obstacle between
         # the feet is still under the leg that has to step over it.
-        ahead = [o for o in query.obstacles if o.is_obstacle and o.in_path and not o.crossed and o.distance_max_m > heel]
+        ahead = [o for o in query.obstacles
+                 if o.is_obstacle and o.in_path and not o.crossed and o.distance_max_m > heel]
         facts.update(obstacle_lost=self.state.tracked_id is not None
                      and all(o.id != self.state.tracked_id for o in query.obstacles))
         obstacle = min(ahead, key=lambda o: o.distance_min_m, default=None)
@@ -224,22 +226,21 @@ class GaitController:
             if plan is not None:
                 candidate = _Crossing(near_m=near, depth_m=depth, height_m=obstacle.height_m, error_m=error,
                                       height_error_m=height_error, plan=plan)
-        landing_free = self._landing_free(query, obstacle, error)
-        facts.update(crossable=crossable, crossable_reason=why, approach=approach, landing_free=landing_free)
-        facts.update(crossable_confirmed=self._crossable_confirmed(query, StepFacts(**facts)))
-        return StepFacts(**facts), candidate, obstacle
+        return StepFacts(**facts, crossable=crossable, crossable_reason=why, approach=approach,
+                         landing_free=self._landing_free(query, obstacle, error)), candidate, obstacle
 
-    def _crossable_confirmed(self, query: StepQuery, facts: StepFacts) -> bool:
-        """Count, in TURN, the new queries in a row on which the obstacle ahead could be crossed."""
+    def _crossable_confirmed(self, query: StepQuery | None, facts: StepFacts) -> bool:
+        """Count, in TURN, the new queries in a row on which the obstacle ahead could be crossed; any other
+        query (missing, bad, nothing measured ahead, not crossable) starts the count again."""
         state = self.state
         if self.machine.phase != GaitPhase.TURN:
             return False
-        if state.last_counted_query_t is not None and not query.t > state.last_counted_query_t:
+        if query is not None and state.last_counted_query_t is not None and not query.t > state.last_counted_query_t:
             return state.crossable_count >= self.config.planner.turn_release_queries
-        good = (facts.perception_ok and facts.obstacle_measured and facts.crossable and facts.landing_free
-                and facts.joint_fault is None and facts.imu_fault is None)
+        good = (facts.perception_ok and facts.obstacle_ahead and facts.obstacle_measured and facts.crossable
+                and facts.landing_free and facts.joint_fault is None and facts.imu_fault is None)
         state.crossable_count = state.crossable_count + 1 if good else 0
-        state.last_counted_query_t = query.t
+        state.last_counted_query_t = None if query is None else query.t
         return state.crossable_count >= self.config.planner.turn_release_queries
 
     def _joint_fault(self, joints: JointReading) -> str | None:

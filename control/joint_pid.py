@@ -124,4 +124,5 @@ class JointPID:
 
 def _finite_joints(q: np.ndarray, qd: np.ndarray) -> bool:
     """Angles and rates both of shape (4,) and finite."""
-    return q.shape == (JOINT_COUNT,) and qd.shape == (JOINT_COUNT,) and bool(np.isfinite(q).all() and np.isfinite(qd).all())
+    shapes = q.shape == (JOINT_COUNT,) and qd.shape == (JOINT_COUNT,)
+    return shapes and bool(np.isfinite(q).all() and np.isfinite(qd).all())

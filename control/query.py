@@ -50,7 +50,8 @@ class ObstacleAhead:
 class StepQuery:
     """The answer to "what is ahead of my toes now?", asked before every step.
 
-    The controller must not start a crossing unless ``trustworthy`` is True.
+    The controller must not start a crossing unless ``trustworthy`` is True (the "stale" reason aside:
+    see ``newest_observation_age_s``).
     """
 
     t: float
@@ -62,9 +63,14 @@ class StepQuery:
     free_length_m: float
     """Clear ground ahead before the nearest obstacle in the corridor [m] (0 when unknown)."""
     newest_observation_age_s: float
-    """Age of the newest perception frame at ``t`` [s]; inf before the first frame."""
+    """Age of the newest perception frame at ``t`` [s]; inf before the first frame. The controller judges
+    staleness from this against ``planner.max_perception_age_s`` itself (the authority), ignoring the
+    "stale" entry of ``reasons``, which follows ``tracking.stale_s``."""
     pose_source: str
-    """Where the ego-motion comes from: "none" (visual tracking), "recorded", "odometry", "legs" or "fused"."""
+    """Where the ego-motion comes from: "none" (visual tracking), "recorded", "odometry", "legs" or "fused";
+    "extrapolated" while no pose source answered and the tracker predicts the pose at constant velocity
+    for up to ``tracking.max_pose_gap_s`` (confidence 0.5; the query is then untrustworthy, "low pose
+    confidence"); "lost" once that gap is exceeded (confidence 0, memory cleared, "pose lost")."""
     pose_confidence: float
     """0..1 trust in the current pose; 1 for recorded poses, 0 when the pose is lost."""
     trustworthy: bool

@@ -5,8 +5,9 @@ The pelvis is fixed and both legs hang from it; each leg is the two-link model o
 is no ground: a step counts as done (one ``StepEvent``) when the leg that was behind has come ahead of
 the other and every joint has stayed below 0.03 rad/s for 0.1 s; its length is the ankle-to-ankle
 distance from the joint angles (eq. 3 on the measured pose), its hip advance the stance ankle's
-distance ahead of the hip at the previous heel strike (or at the start) less that at this one. Faults and the IMU's heading are set by the test. The MuJoCo
-simulator of a later issue implements the same protocol with a ground and a body.
+distance ahead of the hip at the previous heel strike (or at the start) less that at this one.
+Faults and the IMU's heading are set by the test. The MuJoCo simulator of a later issue implements
+the same protocol with a ground and a body.
 """
 
 import numpy as np

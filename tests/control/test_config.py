@@ -1,5 +1,6 @@
 """Config defaults from their sources and validation errors."""
 
+import dataclasses
 import math
 
 import pytest
@@ -38,6 +39,7 @@ def test_joint_limits_from_the_data_sheet():
     (lambda: GaitConfig(mu_min=1.0), r"gait\.mu_min"),
     (lambda: PlannerConfig(crossing_distance_m=0.03), r"planner\.crossing_distance_m"),
     (lambda: PlannerConfig(max_perception_age_s=0.0), r"planner\.max_perception_age_s"),
+    (lambda: PlannerConfig(turn_release_queries=0), r"planner\.turn_release_queries"),
     (lambda: CrossingConfig(affected_side="both"), r"expected 'left' or 'right', got 'both'"),
     (lambda: CrossingConfig(abled_mode="drive"), r"abled_mode"),
     (lambda: CrossingConfig(abled_assist_gain=1.5), r"crossing\.abled_assist_gain"),
@@ -52,7 +54,7 @@ def test_exception(make, match):
 
 def test_frozen():
     """Refuse to change a setting after construction."""
-    with pytest.raises(AttributeError):
+    with pytest.raises(dataclasses.FrozenInstanceError):
         PlannerConfig().safety_buffer_m = 0.0
 
 

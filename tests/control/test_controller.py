@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from exocross.control import (ExoConfig, ExoInterface, ExoInterfaceSim, GaitController, GaitPhase, ImuReading,
-                              JointPID, JointReading, StepEvent, execute_step, leg_points)
+                              JointReading, StepEvent, execute_step, leg_points)
 from exocross.control.kinematics import ankle_ahead_of_hip
 
 from .world import Box, hip_x, obstacle, query, standing_pose

@@ -248,6 +248,7 @@ def test_assisted_leg_integral_torque_does_not_jump_with_the_scale():
 @pytest.mark.parametrize("verdicts, released", [
     ((False, True, True, True), 3),
     ((False, True, True, False, True, True), None),
+    ((False, True, True, "unmeasured", True), None),
 ])
 def test_turn_released_after_consecutive_crossable_queries(verdicts, released):
     """Leave TURN for APPROACH on ``turn_release_queries`` (3) new queries in a row that find the obstacle
@@ -256,7 +257,8 @@ def test_turn_released_after_consecutive_crossable_queries(verdicts, released):
     controller = GaitController(config)
     phases = []
     for k, crossable in enumerate(verdicts):
-        the_query = query((obstacle(Box(2.0, 2.1, 0.05, crossable=crossable), 0.0),), t=float(k))
+        box = Box(2.0, 2.1, 0.05, crossable=crossable is True, measured=crossable != "unmeasured")
+        the_query = query((obstacle(box, 0.0),), t=float(k))
         phases.append(controller.before_step(the_query, _joints(config, "left", float(k)), _IMU).phase)
         if k == 2:  # the same query again counts once only
             assert controller.before_step(the_query, _joints(config, "left", 2.5), _IMU).phase == P.TURN
@@ -278,6 +280,8 @@ def test_obstacle_lost_while_approaching_latches():
     after = controller.before_step(query((), t=1.0), _joints(config, "right", 1.0), _IMU)
     assert after.phase == P.STOP and controller.state.latched == "obstacle lost while approaching"
     assert controller.before_step(query((), t=2.0), _joints(config, "right", 2.0), _IMU).phase == P.STOP
+    controller.reset()  # a person checked the path
+    assert controller.before_step(query((), t=3.0), _joints(config, "right", 3.0), _IMU).phase == P.WALK
 
 
 def test_obstacle_crossed_by_the_tracker_is_not_lost():
