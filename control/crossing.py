@@ -49,20 +49,30 @@ def crossing_step_length(near_m: float, depth_m: float, config: ExoConfig, error
 
 
 def _foot_heights(trajectory: JointTrajectory, swing_side: str, config: ExoConfig):
-    """Sole points of the swing foot over the step, x and z each shape (T, candidates, P) [m]."""
+    """Sole points of the swing foot over the step, x and z each shape (T, candidates, P) [m].
+
+    The forward kinematics of ``kinematics.leg_points``, written out for the sole alone: the search
+    evaluates some 80 x 143 x 7 points per lift time, and the general form's stacking took most of it.
+    """
     leg = config.leg
     stance_side = "right" if swing_side == "left" else "left"
     q, _ = trajectory.sample(np.linspace(0.0, trajectory.duration_s, _SAMPLE_COUNT))
     # The candidates differ only in the swing leg: the stance leg (so the hip) is worked out once.
-    stance, swing = q[:, 0, leg_slice(stance_side)], q[..., leg_slice(swing_side)]
-    stance_ankle = leg_points(stance[:, 0], stance[:, 1], leg).ankle
-    hip_x = -stance_ankle[:, 0]
-    hip_z = leg.ankle_height_m - stance_ankle[:, 1]
-    points = leg_points(swing[..., 0], swing[..., 1], leg, sole_level=swing_side != config.crossing.affected_side)
-    heel_x, heel_z = points.heel[..., 0, None], points.heel[..., 1, None]
-    x = heel_x + _SOLE_POINTS * (points.toe[..., 0, None] - heel_x)
-    z = heel_z + _SOLE_POINTS * (points.toe[..., 1, None] - heel_z)
-    return hip_x[:, None, None] + x, hip_z[:, None, None] + z, q
+    stance_ankle = leg_points(q[:, 0, leg_slice(stance_side)][:, 0], q[:, 0, leg_slice(stance_side)][:, 1], leg).ankle
+    hip_x, hip_z = -stance_ankle[:, 0, None, None], leg.ankle_height_m - stance_ankle[:, 1, None, None]
+    hip, knee = q[..., leg_slice(swing_side).start, None], q[..., leg_slice(swing_side).start + 1, None]
+    shank = hip - knee
+    ankle_x = leg.thigh_length_m * np.sin(hip) + leg.shank_length_m * np.sin(shank)
+    ankle_z = -leg.thigh_length_m * np.cos(hip) - leg.shank_length_m * np.cos(shank)
+    along = _SOLE_POINTS * leg.foot_length_m - leg.ankle_to_heel_m  # sole points from below the ankle
+    if swing_side != config.crossing.affected_side:  # the abled leg's own ankle keeps the sole level
+        x = ankle_x + along
+        z = np.broadcast_to(ankle_z - leg.ankle_height_m, x.shape)
+    else:  # the passive ankle holds the sole at right angles to the shank
+        cos_foot, sin_foot = np.cos(shank), np.sin(shank)
+        x = ankle_x + leg.ankle_height_m * sin_foot + along * cos_foot
+        z = ankle_z - leg.ankle_height_m * cos_foot + along * sin_foot
+    return hip_x + x, hip_z + z, q
 
 
 def plan_crossing(start: np.ndarray, swing_side: str, near_m: float, depth_m: float, height_m: float,

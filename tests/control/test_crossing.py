@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from exocross.control import ExoConfig, crossing_step_length, leg_points, plan_crossing
+from exocross.control import ExoConfig, JointTrajectory, crossing_step_length, leg_points, plan_crossing
+from exocross.control.crossing import _foot_heights
 from exocross.control.joint_pid import leg_slice
 
 from .world import standing_pose
@@ -49,3 +50,24 @@ def test_refuses_with_reason(depth, height, reason):
     plan, why = plan_crossing(standing_pose(config, "right"), "left", config.leg.ankle_to_toe_m + 0.1, depth, height,
                               config, error_m=0.01)
     assert plan is None and why.startswith(reason)
+
+
+@pytest.mark.parametrize("swing", ["left", "right"], ids=["affected", "abled"])
+def test_search_sole_points_match_the_forward_kinematics(swing):
+    """Place the swing search's sole points (its own fast kinematics) where ``leg_points`` puts them,
+    the sole at right angles to the shank for the affected leg and level for the abled leg."""
+    config = ExoConfig()
+    rng = np.random.default_rng(4)
+    poses = rng.uniform([-0.4, 0.0, -0.4, 0.0], [1.5, 1.6, 1.5, 1.6], size=(5, 9, 4))
+    poses[:, :, leg_slice("right" if swing == "left" else "left")] = poses[:, :1, leg_slice(
+        "right" if swing == "left" else "left")]  # one stance path for all candidates, as in the search
+    trajectory = JointTrajectory(np.array([0.0, 0.3, 0.6, 1.0, 1.6]), poses)
+    x, z, q = _foot_heights(trajectory, swing, config)
+    stance = q[..., leg_slice("right" if swing == "left" else "left")]
+    stance_ankle = leg_points(stance[..., 0], stance[..., 1], config.leg).ankle
+    points = leg_points(q[..., leg_slice(swing)][..., 0], q[..., leg_slice(swing)][..., 1], config.leg,
+                        sole_level=swing != config.crossing.affected_side)
+    along = np.linspace(0.0, 1.0, x.shape[-1])
+    sole = points.heel[..., None, :] + along[:, None] * (points.toe - points.heel)[..., None, :]
+    np.testing.assert_allclose(x, -stance_ankle[..., None, 0] + sole[..., 0], atol=1e-12)
+    np.testing.assert_allclose(z, config.leg.ankle_height_m - stance_ankle[..., None, 1] + sole[..., 1], atol=1e-12)
