@@ -147,7 +147,10 @@ def evaluate(perception, case: HardCase) -> dict:
         row["camera_height_err"] = result["ground"]["camera_height_m"] - float(case.config.camera_position(0)[2])
         row["ambiguous"] = result["ground"].get("ambiguous", False)
     if hits:
-        o = min(hits, key=lambda o: o["pixel_count"])
+        # a split candidate's parts share its pixels: the part that spans the target's own extent
+        on_target = [h for h in hits if h["distance_min_m"] - 0.02 <= case.near_m + case.target.length / 2
+                     and h["distance_max_m"] + 0.02 >= case.near_m]
+        o = min(on_target or hits, key=lambda o: o["pixel_count"])
         # eq. 1-2 merge what belongs together; the controller steps over the merged whole
         merged = [m for m in result["obstacles"] if o["id"] in m.get("merged_from", [])]
         whole = merged[0] if merged else o

@@ -13,8 +13,8 @@ from .gravity import band_compensation, elevated_labels, gait_from_plane, gait_f
 from .normals import normals_from_points, sampled_shape, smooth_normals
 from .planes import MAX_PLANES, PlaneCoverage, label_planes
 from .pointcloud import Distortion, points_from_depth
-from .reduce import (bin_indices, color_bin_indices, label_histograms, label_range_histograms, label_stats,
-                     split_vec3)
+from .reduce import (bin_indices, color_bin_indices, label_bin_extents, label_histograms, label_range_histograms,
+                     label_stats, split_vec3)
 from .regions import BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_TOP, hole_regions, label_regions
 from .render import render_floor_boxes
 from .render_scene import SceneGeomType, render_scene
@@ -54,6 +54,7 @@ __all__ = [
     "gradient_angles",
     "hole_regions",
     "l0_smooth",
+    "label_bin_extents",
     "label_histograms",
     "label_planes",
     "label_range_histograms",

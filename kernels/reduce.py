@@ -257,3 +257,73 @@ def split_vec3(vectors: wp.array, *, out: tuple[wp.array, wp.array, wp.array] | 
         check_array(f"out.{name}", arr, shape=vectors.shape, dtype=wp.float32, device=vectors.device)
     wp.launch(_split_vec3_kernel, dim=vectors.shape, inputs=[vectors], outputs=list(out), device=vectors.device)
     return out
+
+
+@wp.kernel
+def _init_bin_extents_kernel(lateral_min_out: wp.array2d[float], lateral_max_out: wp.array2d[float],
+                             height_max_out: wp.array2d[float]):
+    r, b = wp.tid()
+    lateral_min_out[r, b] = INF
+    lateral_max_out[r, b] = -INF
+    height_max_out[r, b] = -INF
+
+
+@wp.kernel
+def _label_bin_extents_kernel(labels: wp.array2d[wp.int32], values: wp.array2d[float], lo: wp.array[float],
+                              hi: wp.array[float], lateral: wp.array2d[float], height: wp.array2d[float],
+                              lateral_min_out: wp.array2d[float], lateral_max_out: wp.array2d[float],
+                              height_max_out: wp.array2d[float]):
+    i, j = wp.tid()
+    label = labels[i, j]
+    v = values[i, j]
+    if label < 0 or label >= lateral_min_out.shape[0] or is_nan(v):
+        return
+    # the bin of label_range_histograms
+    span = hi[label] - lo[label]
+    bins = lateral_min_out.shape[1]
+    b = int(0)
+    if span > 0.0:
+        b = wp.clamp(int((v - lo[label]) / span * float(bins)), 0, bins - 1)
+    wp.atomic_min(lateral_min_out, label, b, lateral[i, j])
+    wp.atomic_max(lateral_max_out, label, b, lateral[i, j])
+    wp.atomic_max(height_max_out, label, b, height[i, j])
+
+
+def label_bin_extents(labels: wp.array, values: wp.array, lo: wp.array, hi: wp.array, lateral: wp.array,
+                      height: wp.array, *, bin_count: int,
+                      out: tuple[wp.array, wp.array, wp.array] | None = None) -> tuple[wp.array, wp.array, wp.array]:
+    """Per region and bin of ``values`` (the bins of ``label_range_histograms``): the extent of two
+    other per-pixel quantities, so a region can be cut along ``values`` on the host.
+
+    Args:
+        labels: Region per pixel, shape (H, W), int32; labels outside 0..L-1 are skipped.
+        values: The binned value, e.g. distance along the walking direction [m], shape (H, W),
+            float32; NaN skipped.
+        lo, hi: Range of each region, shape (L,), float32; values outside go to the end bins.
+        lateral: Value whose min and max are kept, e.g. lateral position [m], shape (H, W), float32.
+        height: Value whose max is kept, e.g. height [m], shape (H, W), float32.
+        bin_count: Bins per region B.
+        out: Buffers (lateral min, lateral max, height max), each shape (L, B), float32; reset here.
+
+    Returns:
+        (lateral min, lateral max, height max), each shape (L, B), float32, on ``labels.device``;
+        +inf / -inf / -inf in empty bins. Allocates only when ``out`` is None.
+    """
+    dims: dict[str, int] = {}
+    device = labels.device
+    check_array("labels", labels, shape=("H", "W"), dtype=wp.int32, bindings=dims)
+    for name, arr in (("values", values), ("lateral", lateral), ("height", height)):
+        check_array(name, arr, shape=("H", "W"), dtype=wp.float32, device=device, bindings=dims)
+    check_array("lo", lo, shape=("L",), dtype=wp.float32, device=device, bindings=dims)
+    check_array("hi", hi, shape=("L",), dtype=wp.float32, device=device, bindings=dims)
+    if bin_count < 1:
+        raise KernelError(f"bin_count: expected >= 1, got {bin_count}")
+    shape = (lo.shape[0], bin_count)
+    if out is None:
+        out = tuple(wp.empty(shape, dtype=wp.float32, device=device) for _ in range(3))
+    for name, arr in zip(("lateral_min_out", "lateral_max_out", "height_max_out"), out):
+        check_array(name, arr, shape=shape, dtype=wp.float32, device=device)
+    wp.launch(_init_bin_extents_kernel, dim=shape, inputs=[], outputs=list(out), device=device)
+    wp.launch(_label_bin_extents_kernel, dim=labels.shape, inputs=[labels, values, lo, hi, lateral, height],
+              outputs=list(out), device=device)
+    return out

@@ -16,6 +16,13 @@ one in the same region keeps its near edge: distance_min / distance_max are the 
 histograms; the height is the median of the top surface, the points within ``top_band_m`` below the
 98th-percentile height.
 
+Objects that touch in the image (a low box in front of a tall one, a low box in the tall one's
+occlusion shadow) share a candidate; with the exact method a gap of ``split_gap_m`` or more along x
+without supported points cuts it into separate obstacles, each with its own extremes and height, so
+that eq. 1-2 (``pipeline/path.py``) merge them explicitly and the controller sees the near edge of
+the first and the far edge of the last. The nearest part keeps the candidate's entry; every other
+part is a new entry with ``split_from`` (the candidate's id).
+
 An obstacle with fewer than ``min_points`` such points (black, shiny or transparent: little valid
 depth) is placed by its footprint instead: where the rays of its pixels meet the ground, the first
 of them being where the ground ends in front of it. It gets distances and lateral extent, no
@@ -28,8 +35,8 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from exocross.kernels import (band_compensation, gait_from_plane, label_range_histograms, label_stats, split_vec3,
-                              supported_labels)
+from exocross.kernels import (band_compensation, gait_from_plane, label_bin_extents, label_range_histograms, label_stats,
+                              split_vec3, supported_labels)
 
 from .errors import check_ranges
 from .transfer import HostMirror
@@ -70,6 +77,13 @@ class MeasureConfig:
     """Neighbours nearer than this in space support a point, at zero depth [m]."""
     support_distance_per_m2: float = 0.01
     """Growth of that bound with the squared depth [1/m] (D4xx noise is about 0.004 z^2)."""
+    split_gap_m: float = 0.03
+    """A gap this long along the walking direction without supported points cuts a candidate into
+    separate obstacles (exact method), at zero distance [m]."""
+    split_gap_per_m2: float = 0.015
+    """Growth of that gap with the squared distance of its start [1/m]: the rows of a level surface
+    lie farther apart along the ground with distance (about 2 cm at 2 m at 424x240), so a surface
+    far away is not cut between its rows."""
 
     def __post_init__(self):
         checks = [("method", self.method in ("exact", "band")), ("band_count", self.band_count >= 1),
@@ -79,7 +93,8 @@ class MeasureConfig:
                   ("min_height_m", self.min_height_m >= 0.0),
                   ("support_neighbours", 0 <= self.support_neighbours <= 8),
                   ("support_distance_m", self.support_distance_m > 0.0),
-                  ("support_distance_per_m2", self.support_distance_per_m2 >= 0.0)]
+                  ("support_distance_per_m2", self.support_distance_per_m2 >= 0.0),
+                  ("split_gap_m", self.split_gap_m > 0.0), ("split_gap_per_m2", self.split_gap_per_m2 >= 0.0)]
         check_ranges("measure", self, checks)
 
 
@@ -119,6 +134,7 @@ class MeasureStage:
         self.stats = {q: (wp.empty(s, dtype=wp.int32, device=d), *(wp.empty(s, dtype=wp.float32, device=d)
                                                                    for _ in range(4))) for q in (*QUANTITIES, FOOTPRINT)}
         self.hist = {q: wp.zeros((s, b), dtype=wp.int32, device=d) for q in (*QUANTITIES, FOOTPRINT)}
+        self.bin_extents = tuple(wp.empty((s, b), dtype=wp.float32, device=d) for _ in range(3))
         self._reach: tuple[wp.array, ...] | None = None
         self._shape = shape
 
@@ -149,6 +165,9 @@ class MeasureStage:
         for q in self._quantities:
             count, vmin, vmax, vsum, vmean = label_stats(self.labels, v[q], label_count=self.slots, out=self.stats[q])
             label_range_histograms(self.labels, v[q], vmin, vmax, bin_count=c.bins, out=self.hist[q])
+        if c.method == "exact":  # lateral extent and height per distance bin: where a candidate splits
+            label_bin_extents(self.labels, v["x"], self.stats["x"][1], self.stats["x"][2], v["y"], v["z"],
+                              bin_count=c.bins, out=self.bin_extents)
         # every pixel of each candidate where it meets the ground: the footprint of an obstacle without depth
         count, vmin, vmax, vsum, vmean = label_stats(region_labels, footprint_forward, label_count=self.slots,
                                                      out=self.stats[FOOTPRINT])
@@ -166,16 +185,20 @@ class MeasureStage:
         ``reach``: the farthest point ahead of each plane [m]."""
         quantities = (*self._quantities, FOOTPRINT)
         arrays = [a for q in quantities for a in (*self.stats[q][:3], self.hist[q])] + [self._reach[2]]
+        if self.config.method == "exact":
+            arrays += list(self.bin_extents)
         host = mirror.fetch(arrays)
         out = {q: tuple(host[4 * k:4 * k + 4]) for k, q in enumerate(quantities)}
-        out["reach"] = host[-1]
+        out["reach"] = host[4 * len(quantities)]
+        out["bin_extents"] = tuple(host[4 * len(quantities) + 1:])
         return out
 
     def annotate(self, candidates: list[dict], reduced: dict, camera_height: float) -> None:
         """Add distances, lateral extent, width and height (SPEC section 3) to measured candidates,
-        and the footprint's distances and extent to obstacles too short of depth to measure."""
+        and the footprint's distances and extent to obstacles too short of depth to measure; append
+        the farther parts of split candidates to ``candidates``."""
         c = self.config
-        for cand in candidates:
+        for cand in list(candidates):
             r = cand["_region"]
             if r >= self.slots:
                 continue
@@ -192,6 +215,10 @@ class MeasureStage:
                     self._annotate_footprint(cand, trimmed(FOOTPRINT, c.near_trim_points),
                                              trimmed(FOOTPRINT, c.near_trim_points, from_far=True))
                 continue
+            parts = self._parts(reduced["x"][3][r], float(reduced["x"][1][r]), float(reduced["x"][2][r]))
+            if c.method == "exact" and len(parts) > 1:
+                self._annotate_parts(cand, candidates, parts, reduced, r)
+                continue
             y_lo, y_hi = trimmed("y", c.side_trim_points), trimmed("y", c.side_trim_points, from_far=True)
             along = "x" if c.method == "exact" else "band_d"
             d_lo, d_hi = trimmed(along, c.near_trim_points), trimmed(along, c.near_trim_points, from_far=True)
@@ -203,6 +230,66 @@ class MeasureStage:
                          "lateral_min_m": round(y_lo, 4), "lateral_max_m": round(y_hi, 4),
                          "width_m": round(y_hi - y_lo, 4), "height_m": round(height, 4),
                          "measurement": c.method})
+
+    def _parts(self, counts: np.ndarray, lo: float, hi: float) -> list[tuple[int, int]]:
+        """Bin ranges (first, last) of a candidate's parts along x: runs of bins with points between gaps
+        of at least ``split_gap_m`` (growing with distance); a part with fewer than ``min_points``
+        points joins its neighbour."""
+        c = self.config
+        width = (hi - lo) / len(counts)
+        occupied = np.flatnonzero(counts)
+        if width <= 0.0 or occupied.size < 2:
+            return [(0, len(counts) - 1)]
+        gap_start = lo + (occupied[:-1] + 1) * width
+        cuts = np.flatnonzero((np.diff(occupied) - 1) * width >= c.split_gap_m + c.split_gap_per_m2 * gap_start ** 2)
+        parts = [(int(a), int(b)) for a, b in zip(np.r_[occupied[0], occupied[cuts + 1]],
+                                                   np.r_[occupied[cuts], occupied[-1]])]
+        merged: list[tuple[int, int]] = []
+        for part in parts:
+            if merged and (counts[merged[-1][0]:merged[-1][1] + 1].sum() < c.min_points
+                           or counts[part[0]:part[1] + 1].sum() < c.min_points):
+                merged[-1] = (merged[-1][0], part[1])
+            else:
+                merged.append(part)
+        return merged
+
+    def _annotate_parts(self, cand: dict, candidates: list[dict], parts: list[tuple[int, int]], reduced: dict,
+                        r: int) -> None:
+        """Measure each part of a split candidate from its distance bins: trimmed near and far edges,
+        lateral extent and the median of its bins' top heights."""
+        c = self.config
+        count, lo, hi, hist = reduced["x"]
+        lo_r, hi_r = float(lo[r]), float(hi[r])
+        lateral_min, lateral_max, height_max = (a[r] for a in reduced["bin_extents"])
+        entries = []
+        for first, last in parts:
+            counts = np.zeros_like(hist[r])
+            counts[first:last + 1] = hist[r][first:last + 1]
+            n = int(counts.sum())
+            q = min(c.near_trim_points / n, 0.5)
+            near = quantile_from_histogram(counts, lo_r, hi_r, q)
+            far = quantile_from_histogram(counts, lo_r, hi_r, 1.0 - q)
+            bins = slice(first, last + 1)
+            occupied = counts[bins] > 0
+            y_lo, y_hi = float(lateral_min[bins][occupied].min()), float(lateral_max[bins][occupied].max())
+            height = float(np.median(height_max[bins][occupied]))
+            entries.append({"distance_min_m": round(near, 4), "distance_max_m": round(far, 4),
+                            "lateral_min_m": round(y_lo, 4), "lateral_max_m": round(y_hi, 4),
+                            "width_m": round(y_hi - y_lo, 4), "height_m": round(height, 4), "measurement": c.method,
+                            "_lateral": (y_lo, y_hi), "_points": n})
+        border = cand["border"]
+        for k, entry in enumerate(entries):
+            if k == 0:
+                part = cand
+            else:
+                part = {**cand, "id": len(candidates), "split_from": cand["id"], "nearest_m": entry["distance_min_m"],
+                        "pixel_count": entry["_points"]}
+                candidates.append(part)
+            # a cut edge is seen: only the first part can touch the near border, only the last the far one
+            part["border"] = [b for b in border if not (b == "far" and k < len(entries) - 1 or b == "near" and k > 0)]
+            # the first part keeps the candidate's footprint (``footprint_lateral_m``), the others get their own
+            part.update({key: value for key, value in entry.items() if key != "_points" and (k > 0 or key != "_lateral")})
+        cand["split_into"] = [p["id"] for p in candidates if p.get("split_from") == cand["id"]]
 
     @staticmethod
     def _annotate_footprint(cand: dict, near: float, far: float) -> None:

@@ -1,9 +1,10 @@
-"""label_range_histograms, split_vec3, gait_from_plane and elevated_labels against NumPy."""
+"""label_range_histograms, label_bin_extents, split_vec3, gait_from_plane and elevated_labels against NumPy."""
 
 import numpy as np
 import warp as wp
 
-from exocross.kernels import elevated_labels, gait_from_plane, gait_from_points, label_range_histograms, split_vec3
+from exocross.kernels import (elevated_labels, gait_from_plane, gait_from_points, label_bin_extents,
+                              label_range_histograms, split_vec3)
 
 
 def test_range_histograms_match_numpy(device):
@@ -60,3 +61,28 @@ def test_elevated_labels(device):
     z = gait[..., 2]
     want = np.where(~np.isnan(z) & (np.abs(np.nan_to_num(z)) >= 0.02), labels, -1)
     np.testing.assert_array_equal(got, want)
+
+
+def test_label_bin_extents_match_numpy(device):
+    """Keep each region's lateral min/max and height max per bin of its own range, like NumPy."""
+    rng = np.random.default_rng(34)
+    labels = rng.integers(-1, 3, (30, 40)).astype(np.int32)
+    x = rng.uniform(0.3, 1.2, (30, 40)).astype(np.float32)
+    x[rng.random(x.shape) < 0.05] = np.nan
+    y = rng.uniform(-0.3, 0.3, (30, 40)).astype(np.float32)
+    z = rng.uniform(0.0, 0.2, (30, 40)).astype(np.float32)
+    lo = np.array([0.3, 0.5, 0.9], np.float32)
+    hi = np.array([1.2, 0.9, 0.9], np.float32)  # region 1 clamps to its end bins, region 2 has an empty range
+    d = device
+    got = [a.numpy() for a in label_bin_extents(wp.array(labels, device=d), wp.array(x, device=d),
+                                                 wp.array(lo, device=d), wp.array(hi, device=d),
+                                                 wp.array(y, device=d), wp.array(z, device=d), bin_count=8)]
+    for r in range(3):
+        sel = (labels == r) & ~np.isnan(x)
+        b = (np.clip(((x[sel] - lo[r]) / (hi[r] - lo[r]) * 8).astype(int), 0, 7) if hi[r] > lo[r]
+             else np.zeros(sel.sum(), int))
+        for k in range(8):
+            in_bin = b == k
+            want = ((y[sel][in_bin].min(), y[sel][in_bin].max(), z[sel][in_bin].max()) if in_bin.any()
+                    else (np.inf, -np.inf, -np.inf))
+            np.testing.assert_array_equal([got[0][r, k], got[1][r, k], got[2][r, k]], want)

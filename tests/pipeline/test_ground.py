@@ -240,3 +240,18 @@ def test_plane_polygons_outline_and_holes():
     outer, holes = polygons[0]
     assert outer[:, 0].min() == 5 and outer[:, 0].max() == 74 and outer[:, 1].min() == 10 and outer[:, 1].max() == 54
     assert len(holes) == 2
+
+
+def test_expected_height_from_previous_frame_or_mount():
+    """Expect the previous frame's camera height for up to ground_memory_s after it, else the mount's."""
+    config = PerceptionConfig(ground=GroundConfig(mount_height_m=0.9, ground_memory_s=1.0))
+    perception = Perception(config)
+    stage = perception.ground_stage
+    assert stage.expected_height(0.0) == 0.9  # nothing seen yet
+    frame = FrameSourceDemo(device="cpu").render(0)
+    ground = perception.process(frame).to_json()["ground"]
+    assert ground["detected"] and ground["ambiguous"] is False
+    height = ground["camera_height_m"]
+    assert stage.expected_height(frame.t + 0.5) == pytest.approx(height, abs=1e-4)
+    assert stage.expected_height(frame.t) == 0.9  # the same instant is no continuation
+    assert stage.expected_height(frame.t + 1.5) == 0.9 and stage.expected_height(None) == 0.9

@@ -129,6 +129,25 @@ def test_hard_cases(device, kind):
             assert not row["crossable"] and row["decision"] != "cross", row
 
 
+def test_shadowed_pair_splits(device):
+    """Cut a tall box and the low box in its shadow, one candidate, into two obstacles: the tall one's
+    near and far edges and the low one's far edge within 1 cm, its height within 1 cm."""
+    perception = Perception(device=device)
+    for case in make_hard_cases(2, seed=41, kinds=("shadowed_pair",)):
+        result = perception.process(case.frame()).to_json()
+        tall, low = case.config.boxes
+        parts = [o for o in result["obstacles"] if "split_from" in o]
+        assert len(parts) == 1, result["obstacles"]
+        (first,) = [o for o in result["obstacles"] if o["id"] == parts[0]["split_from"]]
+        assert first["split_into"] == [parts[0]["id"]]
+        assert abs(first["distance_min_m"] - (tall.x - tall.length / 2)) <= 0.01
+        assert abs(first["distance_max_m"] - (tall.x + tall.length / 2)) <= 0.01
+        assert abs(first["height_m"] - tall.height) <= 0.01
+        assert first["distance_max_m"] < parts[0]["distance_min_m"]
+        assert abs(parts[0]["distance_max_m"] - (low.x + low.length / 2)) <= 0.01
+        assert abs(parts[0]["height_m"] - low.height) <= 0.01
+
+
 def test_merge_unknown_height():
     """Merge an obstacle of unknown height into a whole of unknown height that is never crossable."""
     o1 = _obstacle(0, 0.30, 0.35, height=0.05)
@@ -157,14 +176,15 @@ def test_realdata_polylidar_near_edges(realdata):
         labels = perception.ground_stage.candidates.labels.numpy()
         gait = perception.measure_stage.gait.numpy()
         for cand, o in zip(perception.last_ground.candidates, result["obstacles"]):
-            if o.get("measurement") != "exact":
+            if o.get("measurement") != "exact" or "split_from" in o:
                 continue
             x = np.sort(gait[(labels == cand["_region"]) & (np.abs(np.nan_to_num(gait[..., 2])) >= 0.015)][:, 0])
             assert abs(o["distance_min_m"] - x[2]) <= 0.03, (frame.index, o["id"], o["distance_min_m"], x[:5])
         if frame.index == 3:
             u, v = BIN_INDEX3_PX
             region = labels[v, u]
-            (o,) = [o for c, o in zip(perception.last_ground.candidates, result["obstacles"]) if c["_region"] == region]
+            (o,) = [o for c, o in zip(perception.last_ground.candidates, result["obstacles"])
+                    if c["_region"] == region and "split_from" not in o]
             assert o["pixel_count"] > 40000 and 1.14 <= o["distance_min_m"] <= 1.19
 
 
