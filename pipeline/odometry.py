@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ._odometry_solver import DepthGrid, Edge, Keyframe, NoiseModel, adjust_window, exp_se3, skew
 from .errors import check_ranges
 from .frame import Frame, Pose
 from .geometry import quaternion_wxyz_from_matrix
@@ -105,6 +106,12 @@ class OdometryConfig:
     gravity_sigma_deg: float = 5.0
     """1-sigma of the accelerometer's up direction [deg] (sensor noise plus the motion's own
     acceleration) as a residual of the refinement; it settles pitch and roll where features don't."""
+    window_keyframes: int = 4
+    """Newest keyframes whose poses are re-optimised together whenever a keyframe is added (0: none),
+    on their mutual feature matches, depth grids and accelerometer up; older keyframes they
+    matched hold them in place."""
+    window_iterations: int = 5
+    """Gauss-Newton iterations of that adjustment."""
     keyframe_min_confidence: float = 0.2
     """Frames less confident than this become keyframes only when the map is about to be lost
     (fewer than twice ``min_inliers`` to every keyframe): a badly placed keyframe passes its error
@@ -149,6 +156,8 @@ class OdometryConfig:
             ("gravity_check_deg", 0.0 < self.gravity_check_deg <= 180.0),
             ("gravity_sigma_deg", self.gravity_sigma_deg > 0.0),
             ("keyframe_min_confidence", 0.0 <= self.keyframe_min_confidence <= 1.0),
+            ("window_keyframes", isinstance(self.window_keyframes, int) and self.window_keyframes >= 0),
+            ("window_iterations", isinstance(self.window_iterations, int) and self.window_iterations >= 1),
         ])
 
 
@@ -185,32 +194,6 @@ class _Features:
 
 
 @dataclass
-class _DepthGrid:
-    """A frame's depth on a coarse grid, for the ICP terms."""
-
-    points: np.ndarray
-    """Points [m] in the optical frame, shape (Hg, Wg, 3); NaN where depth is missing."""
-    normals: np.ndarray
-    """Unit surface normals facing the camera, shape (Hg, Wg, 3); NaN where undefined."""
-    stride: int
-    """Pixels between grid nodes; node (i, j) sits at pixel (stride * j + stride // 2, stride * i + stride // 2)."""
-
-
-@dataclass
-class _Keyframe:
-    """A frame kept in the map: its pose, its features that have depth and its depth grid."""
-
-    world_T_camera: np.ndarray
-    """Pose, shape (4, 4) [m]."""
-    descriptors: np.ndarray
-    """ORB descriptors, shape (M, 32), uint8."""
-    points_world: np.ndarray
-    """Their 3-D points [m] in the world frame, shape (M, 3)."""
-    grid: _DepthGrid
-    """Depth grid in this keyframe's optical frame."""
-
-
-@dataclass
 class _Solution:
     """A pose solved against the map, with what supports it."""
 
@@ -225,6 +208,9 @@ class _Solution:
     """Of those, the most that any one keyframe holds."""
     icp_pairs: int
     """Depth grid points associated with the keyframe's."""
+    matches: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+    """Inlier feature matches (this frame's feature index, keyframe index, that keyframe's feature
+    index), shape (I,) each; None for a pose from depth alone."""
 
 
 class FrameOdometry:
@@ -243,7 +229,7 @@ class FrameOdometry:
 
     def reset(self) -> None:
         """Forget the map and the motion; the next tracked frame defines the world frame again."""
-        self._keyframes: list[_Keyframe] = []
+        self._keyframes: list[Keyframe] = []
         self._last_world_T_camera: np.ndarray | None = None
         self._last_t: float | None = None
         self._velocity: np.ndarray | None = None
@@ -301,7 +287,7 @@ class FrameOdometry:
         world_T_camera = np.linalg.inv(solution.camera_T_world)
         keyframe = gravity_agrees and self._wants_keyframe(world_T_camera, solution, confidence, depth_only)
         if keyframe:
-            self._add_keyframe(features, grid, world_T_camera)
+            world_T_camera = self._add_keyframe(features, grid, world_T_camera, k, frame.accel, solution)
         if gravity_agrees:
             self._accumulate_up(world_T_camera, frame.accel)
         # A doubtful pose makes a doubtful velocity: the next frame then assumes standing still.
@@ -312,11 +298,11 @@ class FrameOdometry:
         return OdometryEstimate(pose=_pose(world_T_camera), confidence=float(confidence), lost=False,
                                 reason="; ".join(reasons) or None, inliers=solution.feature_inliers, keyframe=keyframe)
 
-    def _start(self, features: _Features, grid: _DepthGrid, frame: Frame) -> OdometryEstimate:
+    def _start(self, features: _Features, grid: DepthGrid, frame: Frame) -> OdometryEstimate:
         """First frame: it becomes the world frame and the first keyframe."""
         if np.count_nonzero(np.isfinite(grid.points[..., 2])) < self.config.icp_min_points:
             return _lost("too little depth to start the map")
-        self._add_keyframe(features, grid, np.eye(4))
+        self._add_keyframe(features, grid, np.eye(4), _camera_matrix(frame), frame.accel, None)
         self._accumulate_up(np.eye(4), frame.accel)
         self._last_world_T_camera = np.eye(4)
         self._last_t = frame.t
@@ -354,7 +340,7 @@ class FrameOdometry:
         z[(patch.min(axis=1) <= 0.0) | (spread > self.config.depth_edge_share * z)] = np.nan
         return np.column_stack([(pixels[:, 0] - k[0, 2]) * z / k[0, 0], (pixels[:, 1] - k[1, 2]) * z / k[1, 1], z])
 
-    def _depth_grid(self, depth_m: np.ndarray, k: np.ndarray, intrinsics) -> _DepthGrid:
+    def _depth_grid(self, depth_m: np.ndarray, k: np.ndarray, intrinsics) -> DepthGrid:
         """Points and normals of every ``stride``-th pixel; normals from the neighbouring nodes,
         undefined across depth jumps (occluding edges)."""
         h, w = depth_m.shape
@@ -381,7 +367,7 @@ class FrameOdometry:
         length = np.linalg.norm(summed, axis=-1, keepdims=True)
         normals = np.where(valid[..., None] & (length > 0.0), summed / np.maximum(length, 1e-12), np.nan)
         normals = np.where((np.sum(normals * points, axis=-1) > 0.0)[..., None], -normals, normals)
-        return _DepthGrid(points.astype(np.float32), normals.astype(np.float32), stride)
+        return DepthGrid(points.astype(np.float32), normals.astype(np.float32), stride)
 
     def _nearest_keyframes(self, predicted: np.ndarray) -> list[int]:
         """Keyframe indices, nearest the predicted pose first (viewing direction and position)."""
@@ -396,7 +382,7 @@ class FrameOdometry:
         """Pose from feature matches to the given keyframes (plus ICP against the one with the most
         RANSAC inliers), or None when too few matches agree."""
         cfg = self.config
-        current, keyframe_of_match, world = [], [], []
+        current, keyframe_of_match, theirs, world = [], [], [], []
         for kf_id in keyframe_ids:
             kf = self._keyframes[kf_id]
             if len(kf.descriptors) < 2:
@@ -405,7 +391,8 @@ class FrameOdometry:
             good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < cfg.ratio_test * p[1].distance]
             current += [m.queryIdx for m in good]
             keyframe_of_match += [kf_id] * len(good)
-            world.append(kf.points_world[[m.trainIdx for m in good]])
+            theirs += [m.trainIdx for m in good]
+            world.append(kf.points_world[theirs[len(theirs) - len(good):]])
         if len(current) < cfg.min_inliers:
             return None
         matches = (np.array(current), np.concatenate(world))
@@ -422,6 +409,7 @@ class FrameOdometry:
             return None
         solution.feature_inliers = int(np.count_nonzero(inliers))
         solution.best_keyframe_inliers = int(np.bincount(keyframe_of_match[inliers]).max())
+        solution.matches = (matches[0][inliers], keyframe_of_match[inliers], np.array(theirs)[inliers])
         return solution
 
     def _inliers(self, camera_T_world: np.ndarray, features: _Features, matches, k: np.ndarray) -> np.ndarray:
@@ -513,11 +501,11 @@ class FrameOdometry:
                 up_world, measured_up = up_camera
                 sigma = np.sin(np.radians(cfg.gravity_sigma_deg))
                 predicted_up = camera_T_world[:3, :3] @ up_world
-                jac_up = -_skew(predicted_up) / sigma
+                jac_up = -skew(predicted_up) / sigma
                 hessian[:3, :3] += jac_up.T @ jac_up
                 gradient[:3] += jac_up.T @ (predicted_up - measured_up) / sigma
             step = np.linalg.lstsq(hessian, -gradient, rcond=None)[0]
-            camera_T_world = _exp_se3(step) @ camera_T_world
+            camera_T_world = exp_se3(step) @ camera_T_world
             if np.linalg.norm(step) < 1e-7:
                 break
         if len(res) > 6:
@@ -551,7 +539,7 @@ class FrameOdometry:
         r_z = (z[use_z] - depth[use_z]) / sigma_z[:, 0]
         return np.concatenate([j_u, j_v, dp[use_z, 2] / sigma_z]), np.concatenate([r_u, r_v, r_z])
 
-    def _icp_terms(self, camera_T_world, grid: _DepthGrid, keyframe: _Keyframe, k) -> tuple[np.ndarray, np.ndarray]:
+    def _icp_terms(self, camera_T_world, grid: DepthGrid, keyframe: Keyframe, k) -> tuple[np.ndarray, np.ndarray]:
         """Whitened point-to-plane residuals of the frame's grid points against the keyframe's
         (projective association) and their Jacobians, shape (R, 6), (R,)."""
         cfg = self.config
@@ -637,12 +625,35 @@ class FrameOdometry:
             return True
         return (poses[:, :3, 2] @ world_T_camera[:3, 2]).max() < np.cos(np.radians(cfg.keyframe_rotation_deg))
 
-    def _add_keyframe(self, features: _Features, grid: _DepthGrid, world_T_camera: np.ndarray) -> None:
+    def _add_keyframe(self, features: _Features, grid: DepthGrid, world_T_camera: np.ndarray, k: np.ndarray,
+                      accel: np.ndarray | None, solution: _Solution | None) -> np.ndarray:
+        """Add the frame to the map, tie it to the keyframes it matched and re-optimise the newest
+        keyframes' poses (``window_keyframes``); returns the frame's adjusted world_T_camera."""
+        cfg = self.config
         has_depth = np.isfinite(features.points_camera[:, 2])
-        points = features.points_camera[has_depth] @ world_T_camera[:3, :3].T + world_T_camera[:3, 3]
-        self._keyframes.append(_Keyframe(world_T_camera.copy(), features.descriptors[has_depth], points, grid))
-        if len(self._keyframes) > self.config.keyframe_limit:
-            del self._keyframes[0]
+        up = None if accel is None else accel / np.linalg.norm(accel)
+        keyframe = Keyframe(world_T_camera.copy(), features.descriptors[has_depth], features.pixels[has_depth],
+                            features.sigmas_px[has_depth], features.points_camera[has_depth], grid, up)
+        if solution is not None and solution.matches is not None:
+            current, kf_ids, theirs = solution.matches
+            mine = np.cumsum(has_depth) - 1
+            with_depth = has_depth[current]
+            for kf_id in np.unique(kf_ids[with_depth]):
+                pick = with_depth & (kf_ids == kf_id)
+                keyframe.edges.append(Edge(self._keyframes[kf_id], mine[current[pick]], theirs[pick]))
+        self._keyframes.append(keyframe)
+        if len(self._keyframes) > cfg.keyframe_limit:
+            dropped = self._keyframes.pop(0)
+            for kf in self._keyframes:
+                kf.edges = [edge for edge in kf.edges if edge.other is not dropped]
+        if cfg.window_keyframes > 0 and keyframe.edges:
+            # The first keyframe defines the world frame and never moves.
+            free = self._keyframes[max(1, len(self._keyframes) - cfg.window_keyframes):]
+            noise = NoiseModel(cfg.depth_noise_per_m2, cfg.huber_sigmas, cfg.icp_weight, cfg.icp_max_distance_m,
+                               np.sin(np.radians(cfg.gravity_sigma_deg)), cfg.ransac_reprojection_px)
+            norm = np.linalg.norm(self._up_sum)
+            adjust_window(free, self._up_sum / norm if norm > 0.0 else None, k, noise, cfg.window_iterations)
+        return keyframe.world_T_camera.copy()
 
 
 def _camera_matrix(frame: Frame) -> np.ndarray:
@@ -659,20 +670,6 @@ def _undistorted(pixels: np.ndarray, k: np.ndarray, intrinsics) -> np.ndarray:
 
 def _no_features() -> _Features:
     return _Features(np.empty((0, 2)), np.empty((0, 32), np.uint8), np.empty(0), np.empty((0, 3)))
-
-
-def _skew(vector: np.ndarray) -> np.ndarray:
-    """Cross-product matrix [v]x, shape (3, 3): [v]x @ w = v x w."""
-    x, y, z = vector
-    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
-
-
-def _exp_se3(twist: np.ndarray) -> np.ndarray:
-    """4x4 transform of a twist (omega [rad], v [m]), shape (6,), to first order in v."""
-    transform = np.eye(4)
-    transform[:3, :3] = cv2.Rodrigues(twist[:3])[0]
-    transform[:3, 3] = twist[3:]
-    return transform
 
 
 def _pose(world_T_camera: np.ndarray) -> Pose:

@@ -1,0 +1,228 @@
+"""Windowed keyframe adjustment of ``FrameOdometry`` (pipeline/odometry.py).
+
+When a keyframe is added, the poses of the newest keyframes are re-optimised together on everything
+that ties keyframes to each other: the feature matches between them (each side's 3-D point, lifted
+with its own depth, reprojected into the other and compared with the other's depth), point-to-plane
+distances of one keyframe's depth grid against the other's, and each keyframe's accelerometer up.
+Older keyframes that share matches with the window stay fixed and anchor it. Map points are not
+variables: every point is measured by its keyframe's depth, so it lives in that keyframe's optical
+frame and moves with it, which keeps the problem at 6 unknowns per keyframe (a dense normal matrix
+of a few dozen rows) instead of a full bundle adjustment's thousands.
+"""
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+
+
+@dataclass
+class DepthGrid:
+    """A frame's depth on a coarse grid, for the point-to-plane (ICP) terms."""
+
+    points: np.ndarray
+    """Points [m] in the optical frame, shape (Hg, Wg, 3); NaN where depth is missing."""
+    normals: np.ndarray
+    """Unit surface normals facing the camera, shape (Hg, Wg, 3); NaN where undefined."""
+    stride: int
+    """Pixels between grid nodes; node (i, j) sits at pixel (stride * j + stride // 2, stride * i + stride // 2)."""
+
+
+@dataclass
+class Edge:
+    """Feature matches from a keyframe to an older one: index arrays into both keyframes' features."""
+
+    other: "Keyframe"
+    """The older keyframe."""
+    mine: np.ndarray
+    """Indices into this keyframe's features, shape (M,), int."""
+    theirs: np.ndarray
+    """Indices into ``other``'s features, shape (M,), int."""
+
+
+@dataclass
+class Keyframe:
+    """A frame kept in the map: its pose, its features that have depth, its depth grid, its up."""
+
+    world_T_camera: np.ndarray
+    """Pose, shape (4, 4) [m]; revised by ``adjust_window``."""
+    descriptors: np.ndarray
+    """ORB descriptors, shape (M, 32), uint8."""
+    pixels: np.ndarray
+    """Pinhole keypoint positions [px], shape (M, 2)."""
+    sigmas_px: np.ndarray
+    """Keypoint position noise [px], shape (M,)."""
+    points_camera: np.ndarray
+    """3-D points [m] in this keyframe's optical frame, shape (M, 3)."""
+    grid: DepthGrid
+    """Depth grid in this keyframe's optical frame."""
+    up_camera: np.ndarray | None
+    """Measured unit up (accelerometer) in this keyframe's optical frame, or None."""
+    edges: list[Edge] = field(default_factory=list)
+    """Matches to older keyframes."""
+    points_world: np.ndarray = field(init=False)
+    """``points_camera`` in the world frame [m], shape (M, 3), kept in step with the pose."""
+
+    def __post_init__(self):
+        self.update_points()
+
+    def update_points(self) -> None:
+        self.points_world = self.points_camera @ self.world_T_camera[:3, :3].T + self.world_T_camera[:3, 3]
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """Noise and robustness settings the adjustment shares with the per-frame refinement."""
+
+    depth_noise_per_m2: float
+    """Depth sigma per squared range [1/m]."""
+    huber_sigmas: float
+    """Huber threshold [sigma]."""
+    icp_weight: float
+    """Weight of each point-to-plane residual."""
+    icp_max_distance_m: float
+    """Association gate of the point-to-plane pairs [m]."""
+    gravity_sigma_rad: float
+    """Sigma of the accelerometer's up [rad, as the sine of the angle]."""
+    inlier_px: float
+    """Matches reprojecting farther than this [px] (in either direction) are left out, re-decided
+    every iteration."""
+
+
+def skew(vector: np.ndarray) -> np.ndarray:
+    """Cross-product matrix [v]x, shape (3, 3): [v]x @ w = v x w."""
+    x, y, z = vector
+    return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def exp_se3(twist: np.ndarray) -> np.ndarray:
+    """4x4 transform of a twist (omega [rad], v [m]), shape (6,), to first order in v."""
+    transform = np.eye(4)
+    transform[:3, :3] = cv2.Rodrigues(twist[:3])[0]
+    transform[:3, 3] = twist[3:]
+    return transform
+
+
+def _point_jacobians(p: np.ndarray, a_R_b: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """d p / d delta_a and d p / d delta_b, shape (N, 3, 6) each, for p = a_T_w w_T_b q under left
+    perturbations a_T_w <- exp(delta_a) a_T_w and b_T_w <- exp(delta_b) b_T_w."""
+    ja = np.zeros((len(p), 3, 6))
+    ja[:, 0, 1], ja[:, 0, 2] = p[:, 2], -p[:, 1]
+    ja[:, 1, 0], ja[:, 1, 2] = -p[:, 2], p[:, 0]
+    ja[:, 2, 0], ja[:, 2, 1] = p[:, 1], -p[:, 0]
+    ja[:, :, 3:] = np.eye(3)
+    # q moves by -exp(delta_b) in b's frame: d q = [q]x omega_b - v_b, turned into a's frame.
+    jb = np.zeros_like(ja)
+    qx = np.zeros((len(q), 3, 3))
+    qx[:, 0, 1], qx[:, 0, 2], qx[:, 1, 0] = -q[:, 2], q[:, 1], q[:, 2]
+    qx[:, 1, 2], qx[:, 2, 0], qx[:, 2, 1] = -q[:, 0], -q[:, 1], q[:, 0]
+    jb[:, :, :3] = np.einsum("ij,njk->nik", a_R_b, qx)
+    jb[:, :, 3:] = -a_R_b
+    return ja, jb
+
+
+def _feature_terms(a: Keyframe, b: Keyframe, ia: np.ndarray, ib: np.ndarray, k: np.ndarray, noise: NoiseModel):
+    """Whitened residuals of b's points reprojected into a (pixel and depth) and their Jacobians
+    with respect to a's and b's poses, shapes (R, 6), (R, 6), (R,); plus the pixel error of each
+    match [px], shape (len(ia),)."""
+    a_T_b = np.linalg.inv(a.world_T_camera) @ b.world_T_camera
+    q = b.points_camera[ib]
+    p = q @ a_T_b[:3, :3].T + a_T_b[:3, 3]
+    z = np.maximum(p[:, 2], 1e-3)
+    fx, fy, cx, cy = k[0, 0], k[1, 1], k[0, 2], k[1, 2]
+    sigma = a.sigmas_px[ia]
+    r_u = fx * p[:, 0] / z + cx - a.pixels[ia, 0]
+    r_v = fy * p[:, 1] / z + cy - a.pixels[ia, 1]
+    # Both points carry depth noise: the difference has twice the variance of one.
+    sigma_z = np.sqrt(2.0) * noise.depth_noise_per_m2 * z ** 2
+    r_z = p[:, 2] - a.points_camera[ia, 2]
+    ja, jb = _point_jacobians(p, a_T_b[:3, :3], q)
+    rows = []
+    for jac in (ja, jb):
+        j_u = (fx / z)[:, None] * (jac[:, 0] - (p[:, 0] / z)[:, None] * jac[:, 2])
+        j_v = (fy / z)[:, None] * (jac[:, 1] - (p[:, 1] / z)[:, None] * jac[:, 2])
+        rows.append(np.concatenate([j_u / sigma[:, None], j_v / sigma[:, None], jac[:, 2] / sigma_z[:, None]]))
+    residual = np.concatenate([r_u / sigma, r_v / sigma, r_z / sigma_z])
+    return rows[0], rows[1], residual, np.hypot(r_u, r_v)
+
+
+def _icp_terms(a: Keyframe, b: Keyframe, noise: NoiseModel, k: np.ndarray):
+    """Whitened point-to-plane residuals of a's grid points against b's grid (projective
+    association) and their Jacobians with respect to a's and b's poses, (R, 6), (R, 6), (R,)."""
+    points = a.grid.points[::2, ::2].reshape(-1, 3).astype(np.float64)
+    points = points[np.isfinite(points[:, 2])]
+    b_T_a = np.linalg.inv(b.world_T_camera) @ a.world_T_camera
+    q = points @ b_T_a[:3, :3].T + b_T_a[:3, 3]
+    target = b.grid
+    rows, cols = target.points.shape[:2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        col = np.round((k[0, 0] * q[:, 0] / q[:, 2] + k[0, 2] - target.stride // 2) / target.stride)
+        row = np.round((k[1, 1] * q[:, 1] / q[:, 2] + k[1, 2] - target.stride // 2) / target.stride)
+    inside = (q[:, 2] > 0.0) & (col >= 0) & (col < cols) & (row >= 0) & (row < rows)
+    points, q = points[inside], q[inside]
+    node = (row[inside].astype(int), col[inside].astype(int))
+    target_points, target_normals = target.points[node].astype(np.float64), target.normals[node].astype(np.float64)
+    distance = np.sum(target_normals * (q - target_points), axis=1)
+    paired = np.isfinite(distance) & (np.linalg.norm(q - target_points, axis=1) < noise.icp_max_distance_m)
+    q, n = q[paired], target_normals[paired]
+    sigma = (noise.depth_noise_per_m2 * target_points[paired, 2] ** 2 / np.sqrt(noise.icp_weight))[:, None]
+    # r = n . (q - target), q = b_T_w w_T_a p: with b as the "a" of _point_jacobians the roles swap.
+    jb, ja = _point_jacobians(q, b_T_a[:3, :3], points[paired])
+    return (np.einsum("ni,nij->nj", n, ja) / sigma, np.einsum("ni,nij->nj", n, jb) / sigma,
+            distance[paired] / sigma[:, 0])
+
+
+def adjust_window(free: list[Keyframe], up_world: np.ndarray | None, k: np.ndarray, noise: NoiseModel,
+                  iterations: int) -> None:
+    """Re-optimise the poses of the ``free`` keyframes (in place) by Gauss-Newton on the Huber-weighted
+    terms of all their edges; keyframes outside ``free`` that an edge reaches are held fixed. Each
+    keyframe's ``points_world`` follows its pose."""
+    index = {id(kf): i for i, kf in enumerate(free)}
+    pairs = [(kf, edge) for kf in free for edge in kf.edges]
+    if not pairs:
+        return
+    if not any(id(edge.other) not in index for _, edge in pairs):
+        return  # nothing fixed anchors the window: its poses would float (gauge freedom)
+    n = len(free)
+    for _ in range(iterations):
+        hessian, gradient = np.zeros((6 * n, 6 * n)), np.zeros(6 * n)
+
+        def add(a: Keyframe, b: Keyframe, ja, jb, residual):
+            weight = np.minimum(1.0, noise.huber_sigmas / np.maximum(np.abs(residual), 1e-12))
+            for kf_i, j_i in ((a, ja), (b, jb)):
+                i = index.get(id(kf_i))
+                if i is None:
+                    continue
+                gradient[6 * i:6 * i + 6] += j_i.T @ (weight * residual)
+                for kf_j, j_j in ((a, ja), (b, jb)):
+                    j = index.get(id(kf_j))
+                    if j is not None:
+                        hessian[6 * i:6 * i + 6, 6 * j:6 * j + 6] += j_i.T @ (j_j * weight[:, None])
+
+        for kf, edge in pairs:
+            mine, theirs = edge.mine, edge.theirs
+            forward = _feature_terms(kf, edge.other, mine, theirs, k, noise)
+            backward = _feature_terms(edge.other, kf, theirs, mine, k, noise)
+            keep = (forward[3] < noise.inlier_px) & (backward[3] < noise.inlier_px)
+            rows = np.tile(keep, 3)
+            add(kf, edge.other, forward[0][rows], forward[1][rows], forward[2][rows])
+            add(edge.other, kf, backward[0][rows], backward[1][rows], backward[2][rows])
+            if noise.icp_weight > 0.0:
+                add(kf, edge.other, *_icp_terms(kf, edge.other, noise, k))
+        if up_world is not None:
+            for i, kf in enumerate(free):
+                if kf.up_camera is None:
+                    continue
+                camera_T_world = np.linalg.inv(kf.world_T_camera)
+                predicted = camera_T_world[:3, :3] @ up_world
+                jac = -skew(predicted) / noise.gravity_sigma_rad
+                hessian[6 * i:6 * i + 3, 6 * i:6 * i + 3] += jac.T @ jac
+                gradient[6 * i:6 * i + 3] += jac.T @ (predicted - kf.up_camera) / noise.gravity_sigma_rad
+        step = np.linalg.lstsq(hessian, -gradient, rcond=None)[0]
+        for i, kf in enumerate(free):
+            camera_T_world = exp_se3(step[6 * i:6 * i + 6]) @ np.linalg.inv(kf.world_T_camera)
+            kf.world_T_camera = np.linalg.inv(camera_T_world)
+        if np.abs(step).max() < 1e-7:
+            break
+    for kf in free:
+        kf.update_points()
