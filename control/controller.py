@@ -36,7 +36,8 @@ class StepCommand:
     trajectory: JointTrajectory
     """Joint references for both legs (a constant pose when holding)."""
     feedback_scale: np.ndarray
-    """Factor on the P and I terms per joint, shape (4,): the abled leg's is the assist gain (or 0)."""
+    """Factor on the P term and on the integrated error per joint, shape (4,): the abled leg's is the assist
+    gain (or 0)."""
     reason: str
     """The newest transition's reason, or the planner's for a step within a phase."""
 
