@@ -23,7 +23,8 @@ class ExoInterfaceMujoco:
 
     A heel strike (one ``StepEvent``) is a foot touching the floor or an obstacle after at least
     ``min_swing_s`` without any contact; its length is the stepping ankle's lead over the other ankle
-    along the trunk's heading at that instant.
+    along the trunk's heading at that instant, its hip advance the stance ankle's lead over the hips at
+    the previous strike (or ``reset``) minus its lead now.
 
     Args:
         exo: The exoskeleton's settings (the body is built from them).
@@ -77,6 +78,7 @@ class ExoInterfaceMujoco:
         # a landing counts only after a swing seen from here: a body placed a hair above the floor
         # must not report a step when it settles
         self._airborne_s = {side: 0.0 for side in SIDES}
+        self._ankles_ahead_at_strike = self._ankles_ahead_of_hips()
         self._clearance = foot_clearance(self.model, self.data, len(self.course))
 
     @property
@@ -176,6 +178,13 @@ class ExoInterfaceMujoco:
         return {side: bool(np.any((pairs[:, 0] == foot) & world_b | (pairs[:, 1] == foot) & world_a))
                 for side, foot in zip(SIDES, self._feet)}
 
+    def _ankles_ahead_of_hips(self) -> dict[str, float]:
+        """Each ankle's distance ahead of the hip axes along the trunk's heading [m]."""
+        heading = self.read_imu().yaw_rad
+        forward = np.array([math.cos(heading), math.sin(heading), 0.0])
+        hips = self.pelvis_position()
+        return {side: float(forward @ (ankle - hips)) for side, ankle in self.ankle_positions().items()}
+
     def _detect_heel_strikes(self) -> None:
         touching = self._feet_touching()
         for side in SIDES:
@@ -183,10 +192,12 @@ class ExoInterfaceMujoco:
                 self._airborne_s[side] += self.config.timestep_s
                 continue
             if self._airborne_s[side] >= self.min_swing_s:
-                heading = self.read_imu().yaw_rad
-                forward = np.array([math.cos(heading), math.sin(heading), 0.0])
-                ankles = self.ankle_positions()
-                other = "right" if side == "left" else "left"
-                self.events.append(StepEvent(t=self.t, leg=side, heading_rad=heading,
-                                             step_length_m=float(forward @ (ankles[side] - ankles[other]))))
+                ahead = self._ankles_ahead_of_hips()
+                stance = "right" if side == "left" else "left"
+                # the hip advance as an exoskeleton's encoders see it (control's definition): the stance
+                # ankle's lead over the hips at the previous strike (or the reset) minus its lead now
+                self.events.append(StepEvent(t=self.t, leg=side, heading_rad=self.read_imu().yaw_rad,
+                                             step_length_m=ahead[side] - ahead[stance],
+                                             hip_advance_m=self._ankles_ahead_at_strike[stance] - ahead[stance]))
+                self._ankles_ahead_at_strike = ahead
             self._airborne_s[side] = 0.0

@@ -91,12 +91,13 @@ def test_step_event():
         new = sim.poll_step_events()
         if new:
             ankles = sim.ankle_positions()
-            events += [(event, ankles["left"][0] - ankles["right"][0]) for event in new]
+            events += [(event, ankles["left"][0] - ankles["right"][0], sim.pelvis_position()[0]) for event in new]
     assert len(events) == 1
-    event, ankle_lead = events[0]
+    event, ankle_lead, hip_travel = events[0]
     assert event.leg == "left" and event.heading_rad == 0.0 and 0.3 < event.t < 1.2
     assert abs(event.step_length_m - ankle_lead) < 0.01  # read at the strike, within one 10 ms slice
     assert abs(event.step_length_m - 2.0 * length * math.sin(theta)) < 0.05  # the pose's nominal step
+    assert abs(event.hip_advance_m - hip_travel) < 0.01  # the stance foot held: encoders see the hips' travel
     assert not sim.clearance().contact
 
 
