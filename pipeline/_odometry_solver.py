@@ -69,16 +69,6 @@ class Keyframe:
     def update_points(self) -> None:
         self.points_world = self.points_camera @ self.world_T_camera[:3, :3].T + self.world_T_camera[:3, 3]
 
-    def rescale(self, ratio: float) -> None:
-        """Re-lift the points for a focal length ``1 / ratio`` times the one they were lifted with:
-        x and y scale by ``ratio`` at equal depth; normals by the inverse transpose of that."""
-        self.points_camera[:, :2] *= ratio
-        self.grid.points[..., :2] *= np.float32(ratio)
-        normals = self.grid.normals
-        normals[..., :2] /= np.float32(ratio)
-        normals /= np.linalg.norm(normals, axis=-1, keepdims=True)
-        self.update_points()
-
 
 @dataclass(frozen=True)
 class NoiseModel:
@@ -131,11 +121,10 @@ def _point_jacobians(p: np.ndarray, a_R_b: np.ndarray, q: np.ndarray) -> tuple[n
     return ja, jb
 
 
-def _feature_terms(a: Keyframe, b: Keyframe, ia: np.ndarray, ib: np.ndarray, k: np.ndarray, noise: NoiseModel,
-                   focal_scale: float):
+def _feature_terms(a: Keyframe, b: Keyframe, ia: np.ndarray, ib: np.ndarray, k: np.ndarray, noise: NoiseModel):
     """Whitened residuals of b's points reprojected into a (pixel and depth) and their Jacobians
-    with respect to a's and b's poses and the focal scale, shapes (R, 6), (R, 6), (R,), (R,); plus
-    the pixel error of each match [px], shape (len(ia),). ``k`` holds the scaled focal lengths."""
+    with respect to a's and b's poses, shapes (R, 6), (R, 6), (R,); plus the pixel error of each
+    match [px], shape (len(ia),)."""
     a_T_b = np.linalg.inv(a.world_T_camera) @ b.world_T_camera
     q = b.points_camera[ib]
     p = q @ a_T_b[:3, :3].T + a_T_b[:3, 3]
@@ -147,26 +136,18 @@ def _feature_terms(a: Keyframe, b: Keyframe, ia: np.ndarray, ib: np.ndarray, k: 
     # Both points carry depth noise: the difference has twice the variance of one.
     sigma_z = np.sqrt(2.0) * noise.depth_noise_per_m2 * z ** 2
     r_z = p[:, 2] - a.points_camera[ia, 2]
-    ja, jb = _point_jacobians(p, a_T_b[:3, :3], q)
-    # The focal scale s enters twice: b's point was lifted with it (x, y ~ 1 / s) and the
-    # projection multiplies by it; as a 7th column of b's block, d p / d s.
-    dq_ds = np.column_stack([-q[:, 0] / focal_scale, -q[:, 1] / focal_scale, np.zeros(len(q))])
-    dp_ds = (dq_ds @ a_T_b[:3, :3].T)[:, :, None]
     rows = []
-    for jac in (ja, np.concatenate([jb, dp_ds], axis=2)):
+    for jac in _point_jacobians(p, a_T_b[:3, :3], q):
         j_u = (fx / z)[:, None] * (jac[:, 0] - (p[:, 0] / z)[:, None] * jac[:, 2])
         j_v = (fy / z)[:, None] * (jac[:, 1] - (p[:, 1] / z)[:, None] * jac[:, 2])
         rows.append(np.concatenate([j_u / sigma[:, None], j_v / sigma[:, None], jac[:, 2] / sigma_z[:, None]]))
-    rows[1][:len(p), 6] += fx * p[:, 0] / z / focal_scale / sigma
-    rows[1][len(p):2 * len(p), 6] += fy * p[:, 1] / z / focal_scale / sigma
     residual = np.concatenate([r_u / sigma, r_v / sigma, r_z / sigma_z])
-    return rows[0], rows[1][:, :6], rows[1][:, 6], residual, np.hypot(r_u, r_v)
+    return rows[0], rows[1], residual, np.hypot(r_u, r_v)
 
 
-def _icp_terms(a: Keyframe, b: Keyframe, noise: NoiseModel, k: np.ndarray, focal_scale: float):
+def _icp_terms(a: Keyframe, b: Keyframe, noise: NoiseModel, k: np.ndarray):
     """Whitened point-to-plane residuals of a's grid points against b's grid (projective
-    association) and their Jacobians with respect to a's and b's poses and the focal scale,
-    (R, 6), (R, 6), (R,), (R,)."""
+    association) and their Jacobians with respect to a's and b's poses, (R, 6), (R, 6), (R,)."""
     points = a.grid.points[::2, ::2].reshape(-1, 3).astype(np.float64)
     points = points[np.isfinite(points[:, 2])]
     b_T_a = np.linalg.inv(b.world_T_camera) @ a.world_T_camera
@@ -186,86 +167,58 @@ def _icp_terms(a: Keyframe, b: Keyframe, noise: NoiseModel, k: np.ndarray, focal
     sigma = (noise.depth_noise_per_m2 * target_points[:, 2] ** 2 / np.sqrt(noise.icp_weight))[:, None]
     # r = n . (q - target), q = b_T_w w_T_a p: with b as the "a" of _point_jacobians the roles swap.
     jb, ja = _point_jacobians(q, b_T_a[:3, :3], points)
-    # Both grids were lifted with the focal scale (x, y ~ 1 / s); the normals' change is second order.
-    lateral = np.array([1.0, 1.0, 0.0])
-    dr_ds = (np.sum(n * (target_points * lateral), axis=1)
-             - np.sum(n * ((points * lateral) @ b_T_a[:3, :3].T), axis=1)) / focal_scale
     return (np.einsum("ni,nij->nj", n, ja) / sigma, np.einsum("ni,nij->nj", n, jb) / sigma,
-            dr_ds / sigma[:, 0], distance[paired] / sigma[:, 0])
+            distance[paired] / sigma[:, 0])
 
 
 def adjust_window(free: list[Keyframe], up_world: np.ndarray | None, k: np.ndarray, noise: NoiseModel,
-                  iterations: int, focal_scale: float, focal_prior: tuple[float, float] | None) -> tuple[float, float]:
+                  iterations: int) -> None:
     """Re-optimise the poses of the ``free`` keyframes (in place) by Gauss-Newton on the Huber-weighted
-    terms of all their edges; keyframes outside ``free`` that an edge reaches are held fixed. Each
-    keyframe's ``points_world`` follows its pose.
-
-    With ``focal_prior`` = (mean, sigma) the focal scale (focal lengths over those of ``k``) is
-    estimated too, under that prior, and every keyframe the window touches is re-lifted for it; the
-    caller re-lifts the others. Returns (focal scale, its 1-sigma from this window; inf when not
-    estimated or the window is empty)."""
+    terms of all their edges; keyframes outside ``free`` that an edge reaches are held fixed and
+    anchor the window (without any, nothing is done: the poses would float). Each keyframe's
+    ``points_world`` follows its pose."""
     index = {id(kf): i for i, kf in enumerate(free)}
     pairs = [(kf, edge) for kf in free for edge in kf.edges]
-    touched = {id(kf): kf for kf in free} | {id(edge.other): edge.other for _, edge in pairs}
-    if not pairs or len(touched) == len(free):
-        return focal_scale, np.inf  # no edges, or nothing fixed anchors the window (it would float)
-    n = len(free)
-    size = 6 * n + (focal_prior is not None)
-    information = np.zeros((size, size))
+    if all(id(edge.other) in index for _, edge in pairs):
+        return
+    size = 6 * len(free)
     for _ in range(iterations):
         hessian, gradient = np.zeros((size, size)), np.zeros(size)
-        scaled_k = k @ np.diag([focal_scale, focal_scale, 1.0])  # fx, fy scale; the principal point stays
 
-        def add(a: Keyframe, b: Keyframe, ja, jb, js, residual):
-            jac = np.zeros((len(residual), size))
-            for kf, block in ((a, ja), (b, jb)):
-                i = index.get(id(kf))
-                if i is not None:
-                    jac[:, 6 * i:6 * i + 6] += block
-            if focal_prior is not None:
-                jac[:, -1] = js
+        def add(a: Keyframe, b: Keyframe, ja, jb, residual):
+            # Only the two poses' 12 columns are non-zero: accumulate their 12x12 block.
+            blocks = [(index[id(kf)], jac) for kf, jac in ((a, ja), (b, jb)) if id(kf) in index]
+            jac = np.hstack([j for _, j in blocks])
             weight = np.minimum(1.0, noise.huber_sigmas / np.maximum(np.abs(residual), 1e-12))
-            hessian[...] += jac.T @ (jac * weight[:, None])
-            gradient[...] += jac.T @ (weight * residual)
+            block_hessian, block_gradient = jac.T @ (jac * weight[:, None]), jac.T @ (weight * residual)
+            for m, (i, _) in enumerate(blocks):
+                gradient[6 * i:6 * i + 6] += block_gradient[6 * m:6 * m + 6]
+                for n, (j, _) in enumerate(blocks):
+                    hessian[6 * i:6 * i + 6, 6 * j:6 * j + 6] += block_hessian[6 * m:6 * m + 6, 6 * n:6 * n + 6]
 
         for kf, edge in pairs:
-            mine, theirs = edge.mine, edge.theirs
-            forward = _feature_terms(kf, edge.other, mine, theirs, scaled_k, noise, focal_scale)
-            backward = _feature_terms(edge.other, kf, theirs, mine, scaled_k, noise, focal_scale)
-            rows = np.tile((forward[4] < noise.inlier_px) & (backward[4] < noise.inlier_px), 3)
-            add(kf, edge.other, *(term[rows] for term in forward[:4]))
-            add(edge.other, kf, *(term[rows] for term in backward[:4]))
+            forward = _feature_terms(kf, edge.other, edge.mine, edge.theirs, k, noise)
+            backward = _feature_terms(edge.other, kf, edge.theirs, edge.mine, k, noise)
+            rows = np.tile((forward[3] < noise.inlier_px) & (backward[3] < noise.inlier_px), 3)
+            add(kf, edge.other, *(term[rows] for term in forward[:3]))
+            add(edge.other, kf, *(term[rows] for term in backward[:3]))
             # Depth terms against the best-matched older keyframe only: the others overlap it
             # and would count the same depth errors again, at several times the cost.
             if noise.icp_weight > 0.0 and edge is max(kf.edges, key=lambda e: len(e.mine)):
-                add(kf, edge.other, *_icp_terms(kf, edge.other, noise, scaled_k, focal_scale))
+                add(kf, edge.other, *_icp_terms(kf, edge.other, noise, k))
         if up_world is not None:
             for i, kf in enumerate(free):
                 if kf.up_camera is None:
                     continue
-                camera_T_world = np.linalg.inv(kf.world_T_camera)
-                predicted = camera_T_world[:3, :3] @ up_world
+                predicted = kf.world_T_camera[:3, :3].T @ up_world
                 jac = -skew(predicted) / noise.gravity_sigma_rad
                 hessian[6 * i:6 * i + 3, 6 * i:6 * i + 3] += jac.T @ jac
                 gradient[6 * i:6 * i + 3] += jac.T @ (predicted - kf.up_camera) / noise.gravity_sigma_rad
-        if focal_prior is not None:
-            mean, sigma = focal_prior
-            hessian[-1, -1] += 1.0 / sigma ** 2
-            gradient[-1] += (focal_scale - mean) / sigma ** 2
-        information = hessian
         step = np.linalg.lstsq(hessian, -gradient, rcond=None)[0]
         for i, kf in enumerate(free):
             camera_T_world = exp_se3(step[6 * i:6 * i + 6]) @ np.linalg.inv(kf.world_T_camera)
             kf.world_T_camera = np.linalg.inv(camera_T_world)
-        if focal_prior is not None:
-            new_scale = focal_scale + step[-1]
-            for kf in touched.values():
-                kf.rescale(focal_scale / new_scale)
-            focal_scale = new_scale
         if np.abs(step).max() < 1e-7:
             break
     for kf in free:
         kf.update_points()
-    if focal_prior is None:
-        return focal_scale, np.inf
-    return focal_scale, float(np.sqrt(max(np.linalg.pinv(information)[-1, -1], 0.0)))

@@ -112,10 +112,6 @@ class OdometryConfig:
     matched hold them in place."""
     window_iterations: int = 5
     """Gauss-Newton iterations of that adjustment."""
-    focal_scale_sigma: float = 0.03
-    """1-sigma of the true focal lengths relative to the intrinsics' [share] (0: trust them): the
-    keyframe adjustment estimates one common scale of fx and fy under this prior, since a wrong
-    focal length bends the depth-lifted points against their reprojection as the camera turns."""
     keyframe_min_confidence: float = 0.2
     """Frames less confident than this become keyframes only when the map is about to be lost
     (fewer than twice ``min_inliers`` to every keyframe): a badly placed keyframe passes its error
@@ -162,7 +158,6 @@ class OdometryConfig:
             ("keyframe_min_confidence", 0.0 <= self.keyframe_min_confidence <= 1.0),
             ("window_keyframes", isinstance(self.window_keyframes, int) and self.window_keyframes >= 0),
             ("window_iterations", isinstance(self.window_iterations, int) and self.window_iterations >= 1),
-            ("focal_scale_sigma", 0.0 <= self.focal_scale_sigma < 0.5),
         ])
 
 
@@ -244,8 +239,6 @@ class FrameOdometry:
         """Sum of the unit accelerometer readings of tracked frames turned into the world frame: its
         direction is up in the world frame, averaged over the motion's own accelerations."""
         self._rng = np.random.default_rng(0)
-        self._focal_scale, self._focal_sigma = 1.0, self.config.focal_scale_sigma
-        """Estimated focal lengths over the intrinsics' (self-calibration) and its 1-sigma."""
         """RANSAC samples; seeded so a run replays exactly."""
 
     def track(self, frame: Frame) -> OdometryEstimate:
@@ -255,7 +248,7 @@ class FrameOdometry:
         depth_m[(depth_m < cfg.min_depth_m) | (depth_m > cfg.max_depth_m)] = 0.0
         if not np.any(depth_m > 0.0):
             return _lost("no valid depth in the frame")
-        k = _camera_matrix(frame, self._focal_scale)
+        k = _camera_matrix(frame)
         grid = self._depth_grid(depth_m, k, frame.intrinsics)
         if frame.color is None:
             features, why_no_features = _no_features(), "no colour image"
@@ -294,7 +287,7 @@ class FrameOdometry:
         world_T_camera = np.linalg.inv(solution.camera_T_world)
         keyframe = gravity_agrees and self._wants_keyframe(world_T_camera, solution, confidence, depth_only)
         if keyframe:
-            world_T_camera = self._add_keyframe(features, grid, world_T_camera, _camera_matrix(frame, 1.0),
+            world_T_camera = self._add_keyframe(features, grid, world_T_camera, _camera_matrix(frame),
                                                 frame.accel, solution)
         if gravity_agrees:
             self._accumulate_up(world_T_camera, frame.accel)
@@ -310,7 +303,7 @@ class FrameOdometry:
         """First frame: it becomes the world frame and the first keyframe."""
         if np.count_nonzero(np.isfinite(grid.points[..., 2])) < self.config.icp_min_points:
             return _lost("too little depth to start the map")
-        self._add_keyframe(features, grid, np.eye(4), _camera_matrix(frame, 1.0), frame.accel, None)
+        self._add_keyframe(features, grid, np.eye(4), _camera_matrix(frame), frame.accel, None)
         self._accumulate_up(np.eye(4), frame.accel)
         self._last_world_T_camera = np.eye(4)
         self._last_t = frame.t
@@ -660,25 +653,13 @@ class FrameOdometry:
             noise = NoiseModel(cfg.depth_noise_per_m2, cfg.huber_sigmas, cfg.icp_weight, cfg.icp_max_distance_m,
                                np.sin(np.radians(cfg.gravity_sigma_deg)), cfg.ransac_reprojection_px)
             norm = np.linalg.norm(self._up_sum)
-            prior = None
-            if cfg.focal_scale_sigma > 0.0:
-                prior = (1.0, cfg.focal_scale_sigma)
-            before = self._focal_scale
-            self._focal_scale, self._focal_sigma = adjust_window(
-                free, self._up_sum / norm if norm > 0.0 else None, k, noise, cfg.window_iterations,
-                self._focal_scale, prior)
-            import os
-            if os.environ.get("ODO_DEBUG"): print("focal", round(self._focal_scale, 4), round(self._focal_sigma, 4))
-            touched = {id(kf) for kf in free} | {id(edge.other) for kf in free for edge in kf.edges}
-            for kf in self._keyframes:
-                if id(kf) not in touched:
-                    kf.rescale(before / self._focal_scale)
+            adjust_window(free, self._up_sum / norm if norm > 0.0 else None, k, noise, cfg.window_iterations)
         return keyframe.world_T_camera.copy()
 
 
-def _camera_matrix(frame: Frame, focal_scale: float) -> np.ndarray:
+def _camera_matrix(frame: Frame) -> np.ndarray:
     intr = frame.intrinsics
-    return np.array([[intr.fx * focal_scale, 0.0, intr.ppx], [0.0, intr.fy * focal_scale, intr.ppy], [0.0, 0.0, 1.0]])
+    return np.array([[intr.fx, 0.0, intr.ppx], [0.0, intr.fy, intr.ppy], [0.0, 0.0, 1.0]])
 
 
 def _undistorted(pixels: np.ndarray, k: np.ndarray, intrinsics) -> np.ndarray:
