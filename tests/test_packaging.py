@@ -15,7 +15,7 @@ def test_wheel_imports_namespace(tmp_path):
                    check=True, capture_output=True)
     wheel = next(tmp_path.glob("exocross-*.whl"))
     names = zipfile.ZipFile(wheel).namelist()
-    for package in ("kernels", "pipeline", "control"):
+    for package in ("kernels", "pipeline", "control", "sim"):
         assert f"exocross/{package}/__init__.py" in names
     assert not any(n.startswith(("tests/", "bench/", "fixtures/")) for n in names)
     site = tmp_path / "site"
@@ -29,14 +29,22 @@ def test_wheel_imports_namespace(tmp_path):
 
 def test_launches_only_in_kernels():
     """Keep every wp.launch and Warp kernel decorator inside kernels/."""
-    for folder in ("pipeline", "control"):
+    for folder in ("pipeline", "control", "sim"):
         for path in (ROOT / folder).rglob("*.py"):
             text = path.read_text()
             assert not re.search(r"wp\.launch|@wp\.(kernel|func|struct)", text), path
 
 
 def test_control_needs_no_warp():
-    """Keep control/ free of Warp, the camera and the pipeline."""
+    """Keep control/ free of Warp, the camera, the pipeline and the simulator."""
     for path in (ROOT / "control").rglob("*.py"):
         text = path.read_text()
-        assert not re.search(r"^\s*(import|from)\s+(warp|pyrealsense2|exocross\.(kernels|pipeline))", text, re.M), path
+        assert not re.search(r"^\s*(import|from)\s+(warp|pyrealsense2|mujoco|exocross\.(kernels|pipeline|sim))", text,
+                             re.M), path
+
+
+def test_nothing_imports_the_simulator():
+    """Only the simulator itself imports exocross.sim (and, later, the ``simulate`` command)."""
+    for folder in ("kernels", "pipeline", "control"):
+        for path in (ROOT / folder).rglob("*.py"):
+            assert not re.search(r"^\s*(import|from)\s+exocross\.sim", path.read_text(), re.M), path
