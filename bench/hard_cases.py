@@ -135,8 +135,9 @@ def make_hard_cases(per_kind: int, *, seed: int = 14, width: int = 424, height: 
 
 
 def evaluate(perception, case: HardCase) -> dict:
-    """Run perception on a case: the obstacles at the target's image position, their near and far
-    edges against the truth (positive: reported farther than it is)."""
+    """Run perception on a case: the obstacle at the target's image position (of a split candidate,
+    the part spanning the target), its near edge and width against the truth (positive: reported
+    farther than it is), and the far edge of what eq. 1-2 merge it into."""
     result = perception.process(case.frame()).to_json()
     u, v = case.target_px()
     hits = [o for o in result["obstacles"] if "merged_from" not in o and "distance_min_m" in o
@@ -154,7 +155,7 @@ def evaluate(perception, case: HardCase) -> dict:
         # eq. 1-2 merge what belongs together; the controller steps over the merged whole
         merged = [m for m in result["obstacles"] if o["id"] in m.get("merged_from", [])]
         whole = merged[0] if merged else o
-        row.update(near_err=min(h["distance_min_m"] for h in hits) - case.near_m,
+        row.update(near_err=o["distance_min_m"] - case.near_m,
                    far_err=None if case.far_m is None else whole["distance_max_m"] - case.far_m,
                    width_err=o["width_m"] - case.target.width,
                    height_unknown="height_m" not in o, crossable=bool(o.get("crossable")),

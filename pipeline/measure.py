@@ -57,10 +57,16 @@ class MeasureConfig:
     band_step_deg: float | None = None
     """Angle between bands theta_i [deg]; None: vertical field of view / band_count, so the bands
     tile the view."""
-    near_trim_points: int = 3
-    """Points ignored at each end along the walking direction, whatever the obstacle's size [px]."""
+    near_trim_points: int = 10
+    """Points ignored at each end along the walking direction, whatever the obstacle's size [px]:
+    the tail of D4xx depth noise on a near face (trimming 3, generated boxes 0.25-0.8 m ahead came
+    up to 1.1 cm nearer than they are, trimming 10 up to 0.9 cm; trimming 30, the polylidar
+    obstacles up to 2.9 cm farther than their 3rd nearest point, trimming 10 up to 1.0 cm)."""
     side_trim_points: int = 3
     """Points ignored at each end across it [px]."""
+    footprint_trim_points: int = 3
+    """Pixels ignored at each end of the footprint of an obstacle without depth [px]: their ground
+    positions carry no depth noise, so a few speckle pixels are all there is to trim."""
     top_band_m: float = 0.02
     """The top surface: points within this below the 98th-percentile height [m]."""
     bins: int = 256
@@ -77,7 +83,7 @@ class MeasureConfig:
     """Neighbours nearer than this in space support a point, at zero depth [m]."""
     support_distance_per_m2: float = 0.01
     """Growth of that bound with the squared depth [1/m] (D4xx noise is about 0.004 z^2)."""
-    split_gap_m: float = 0.03
+    split_gap_m: float = 0.015
     """A gap this long along the walking direction without supported points cuts a candidate into
     separate obstacles (exact method), at zero distance [m]."""
     split_gap_per_m2: float = 0.015
@@ -89,6 +95,7 @@ class MeasureConfig:
         checks = [("method", self.method in ("exact", "band")), ("band_count", self.band_count >= 1),
                   ("band_step_deg", self.band_step_deg is None or 0.0 <= self.band_step_deg < 30.0),
                   ("near_trim_points", self.near_trim_points >= 0), ("side_trim_points", self.side_trim_points >= 0),
+                  ("footprint_trim_points", self.footprint_trim_points >= 0),
                   ("top_band_m", self.top_band_m >= 0.0), ("bins", self.bins >= 8), ("min_points", self.min_points >= 1),
                   ("min_height_m", self.min_height_m >= 0.0),
                   ("support_neighbours", 0 <= self.support_neighbours <= 8),
@@ -212,13 +219,14 @@ class MeasureStage:
 
             if reduced["x"][0][r] < c.min_points:
                 if cand.get("is_obstacle") and reduced[FOOTPRINT][0][r] > 0:
-                    self._annotate_footprint(cand, trimmed(FOOTPRINT, c.near_trim_points),
-                                             trimmed(FOOTPRINT, c.near_trim_points, from_far=True))
+                    self._annotate_footprint(cand, trimmed(FOOTPRINT, c.footprint_trim_points),
+                                             trimmed(FOOTPRINT, c.footprint_trim_points, from_far=True))
                 continue
-            parts = self._parts(reduced["x"][3][r], float(reduced["x"][1][r]), float(reduced["x"][2][r]))
-            if c.method == "exact" and len(parts) > 1:
-                self._annotate_parts(cand, candidates, parts, reduced, r)
-                continue
+            if c.method == "exact":
+                parts = self._parts(reduced["x"][3][r], float(reduced["x"][1][r]), float(reduced["x"][2][r]))
+                if len(parts) > 1:
+                    self._annotate_parts(cand, candidates, parts, reduced, r)
+                    continue
             y_lo, y_hi = trimmed("y", c.side_trim_points), trimmed("y", c.side_trim_points, from_far=True)
             along = "x" if c.method == "exact" else "band_d"
             d_lo, d_hi = trimmed(along, c.near_trim_points), trimmed(along, c.near_trim_points, from_far=True)
