@@ -3,16 +3,21 @@
     python bench/odometry_report.py [--realdata DIR] [--json FILE]
 
 TUM fr1/rpy (100 real Kinect frames at 10 Hz, 320x240, mocap ground truth): ATE RMSE of the camera
-positions after aligning the first frame (truth[0] @ estimate[0]^-1 @ estimate[k]), per-frame
-relative translation and rotation errors, and the time per frame, for ``FrameOdometry`` and, as the
-baseline measured in the same run, cv2.Odometry depth-only ICP (``OdometryAlgoType_COMMON``) chained
-frame to frame. A check that needs no ground truth comes with it: the median depth disagreement
+positions after aligning the first frame (truth[0] @ estimate[0]^-1 @ estimate[k]), also over frames
+0-39 and 40-99 and with the per-frame position errors' median / p90 / max, the ATE RMSE after the
+best rigid (SE(3), Horn / Umeyama without scale) alignment of the whole trajectory, per-frame
+relative translation and rotation errors, and the time per frame, for ``FrameOdometry``, for it
+without the keyframe adjustment (``window_keyframes=0``), for it with the ROS default Kinect
+intrinsics that TUM's own tools use instead of the recording's (a calibration sensitivity check,
+not a result) and, as the baseline measured in the same run, cv2.Odometry depth-only ICP
+(``OdometryAlgoType_COMMON``) chained frame to frame. A check that needs no ground truth comes with it: the median depth disagreement
 |dz| when each frame's depth is warped into the frame 10 later with the poses under test (with the
 mocap poses too, which shows how far the reference itself can be trusted). Speed: ms per frame on
 the demo walk at 424x240 and 640x480 (synthetic; the demo floor has only a faint weave).
 """
 
 import argparse
+import dataclasses
 import json
 import os
 import platform
@@ -26,12 +31,18 @@ import numpy as np
 
 from exocross.pipeline import DemoSceneConfig, FrameSourceDemo, FrameSourceRecording
 from exocross.pipeline.geometry import matrix_from_quaternion_wxyz
-from exocross.pipeline.odometry import FrameOdometry
+from exocross.pipeline.odometry import FrameOdometry, OdometryConfig
 
 ROOT = Path(__file__).resolve().parents[1]
 REALDATA = Path(os.environ.get("EXOCROSS_REALDATA", ROOT.parent / "shared" / "realdata"))
 DEPTH_CHECK_GAP = 10
 """Frames between the two depth images of the ground-truth-free check."""
+SPLIT_FRAME = 40
+"""The ATE is also given over frames before and from this one: the first fast sweep out and back
+(0-39) and the rest, which is tracked against the keyframes of that sweep."""
+ROS_DEFAULT_INTRINSICS_320 = {"fx": 262.5, "fy": 262.5, "ppx": 159.75, "ppy": 119.75}
+"""ROS default Kinect v1 intrinsics (525, 525, 319.5, 239.5 at 640x480, as TUM's own tools use them
+for the registered depth), halved for 320x240."""
 
 
 def _matrix(pose) -> np.ndarray:
@@ -41,10 +52,10 @@ def _matrix(pose) -> np.ndarray:
     return out
 
 
-def track_odometry(frames) -> tuple[list[np.ndarray], np.ndarray, int]:
+def track_odometry(frames, config: OdometryConfig | None = None) -> tuple[list[np.ndarray], np.ndarray, int]:
     """world_T_camera per frame (the last pose held through lost frames), ms per frame (wall clock,
     and CPU time of this process, which other jobs on the machine disturb less), lost count."""
-    odometry = FrameOdometry()
+    odometry = FrameOdometry(config)
     poses, times, lost, last = [], [], 0, np.eye(4)
     for frame in frames:
         t0, cpu0 = time.perf_counter(), time.process_time()
@@ -77,9 +88,26 @@ def track_cv_icp(frames) -> tuple[list[np.ndarray], np.ndarray, int]:
     return poses, np.array(times[1:]), failed
 
 
-def ate_rmse(truth, estimate) -> float:
+def position_errors(truth, estimate) -> np.ndarray:
+    """Per-frame position error [m] after aligning the first frame: truth[0] @ estimate[0]^-1 @ estimate[k]."""
     align = truth[0] @ np.linalg.inv(estimate[0])
-    return float(np.sqrt(np.mean([np.sum(((align @ e)[:3, 3] - t[:3, 3]) ** 2) for t, e in zip(truth, estimate)])))
+    return np.array([np.linalg.norm((align @ e)[:3, 3] - t[:3, 3]) for t, e in zip(truth, estimate)])
+
+
+def ate_rmse(truth, estimate) -> float:
+    """ATE RMSE [m] after aligning the first frame."""
+    return float(np.sqrt(np.mean(position_errors(truth, estimate) ** 2)))
+
+
+def ate_rmse_se3(truth, estimate) -> float:
+    """ATE RMSE [m] after the rigid motion that best maps the estimated positions onto the true ones
+    (Horn / Umeyama, no scale), the usual TUM benchmark convention."""
+    p = np.array([e[:3, 3] for e in estimate])
+    q = np.array([t[:3, 3] for t in truth])
+    u, _, vt = np.linalg.svd((q - q.mean(axis=0)).T @ (p - p.mean(axis=0)))
+    rotation = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
+    residual = (p - p.mean(axis=0)) @ rotation.T + q.mean(axis=0) - q
+    return float(np.sqrt(np.mean(np.sum(residual ** 2, axis=1))))
 
 
 def relative_errors(truth, estimate) -> tuple[np.ndarray, np.ndarray]:
@@ -120,12 +148,22 @@ def depth_disagreement(frames, poses, gap: int = DEPTH_CHECK_GAP) -> float:
 def tum_rows(realdata: Path) -> list[dict]:
     frames = list(FrameSourceRecording(realdata / "recordings" / "tum_fr1_rpy_desk"))
     truth = [_matrix(f.pose) for f in frames]
+    ros = dataclasses.replace(frames[0].intrinsics, **ROS_DEFAULT_INTRINSICS_320)
+    methods = (("FrameOdometry", frames, track_odometry),
+               ("FrameOdometry, no kf adjustment", frames, lambda f: track_odometry(f, OdometryConfig(window_keyframes=0))),
+               ("FrameOdometry, ROS intrinsics (*)", [dataclasses.replace(f, intrinsics=ros) for f in frames], track_odometry),
+               ("cv2.Odometry depth COMMON f2f", frames, track_cv_icp))
     rows = []
-    for method, track in (("FrameOdometry", track_odometry), ("cv2.Odometry depth COMMON f2f", track_cv_icp)):
-        poses, times, failures = track(frames)
+    for method, inputs, track in methods:
+        poses, times, failures = track(inputs)
         translation, rotation = relative_errors(truth, poses)
+        errors = position_errors(truth, poses)
         rows.append({
             "method": method, "frames": len(frames), "failures": int(failures), "ate_rmse_m": ate_rmse(truth, poses),
+            "ate_rmse_se3_m": ate_rmse_se3(truth, poses),
+            "ate_split_m": [float(np.sqrt(np.mean(errors[:SPLIT_FRAME] ** 2))),
+                            float(np.sqrt(np.mean(errors[SPLIT_FRAME:] ** 2)))],
+            "position_error_m": [float(np.median(errors)), float(np.percentile(errors, 90)), float(errors.max())],
             "rel_t_mm": [float(np.median(translation) * 1e3), float(np.percentile(translation, 90) * 1e3),
                          float(translation.max() * 1e3)],
             "rel_r_deg": [float(np.median(rotation)), float(np.percentile(rotation, 90)), float(rotation.max())],
@@ -172,18 +210,22 @@ def main() -> None:
     print(f"# odometry report  {report['meta']}")
     if (args.realdata / "recordings" / "tum_fr1_rpy_desk").is_dir():
         report["tum"] = tum_rows(args.realdata)
-        print("\nTUM fr1/rpy, 100 frames 320x240 at 10 Hz (errors against the mocap)")
-        print(f"{'method':32s} {'ATE cm':>7s} {'rel t mm med/p90/max':>22s} {'rel r deg med/p90/max':>22s} "
-              f"{'ms med/p90':>12s} {'cpu ms':>6s} {'fail':>5s} {'depth |dz| mm':>14s}")
+        print("\nTUM fr1/rpy, 100 frames 320x240 at 10 Hz (errors against the mocap; ATE cm: first-frame "
+              "aligned, then over frames 0-39 / 40-99, then SE(3)-aligned)")
+        print(f"{'method':34s} {'ATE':>5s} {'0-39/40-99':>11s} {'SE3':>5s} {'pos err cm med/p90/max':>22s} "
+              f"{'rel t mm med/p90/max':>21s} {'rel r deg med/p90/max':>21s} {'ms med/p90':>11s} {'cpu ms':>6s} "
+              f"{'fail':>4s} {'|dz| mm':>7s}")
         for row in report["tum"]:
             if "ate_rmse_m" in row:
-                t, r, ms = row["rel_t_mm"], row["rel_r_deg"], row["ms"]
-                print(f"{row['method']:32s} {row['ate_rmse_m'] * 100:7.2f} {t[0]:7.1f}/{t[1]:6.1f}/{t[2]:6.1f} "
-                      f"{r[0]:7.2f}/{r[1]:6.2f}/{r[2]:6.2f} {ms[0]:5.1f}/{ms[1]:5.1f} {row['cpu_ms']:6.1f} "
-                      f"{row['failures']:5d} {row['depth_dz_mm']:14.1f}")
+                t, r, ms, e, split = row["rel_t_mm"], row["rel_r_deg"], row["ms"], row["position_error_m"], row["ate_split_m"]
+                print(f"{row['method']:34s} {row['ate_rmse_m'] * 100:5.2f} {split[0] * 100:5.2f}/{split[1] * 100:5.2f} "
+                      f"{row['ate_rmse_se3_m'] * 100:5.2f} {e[0] * 100:8.2f}/{e[1] * 100:5.2f}/{e[2] * 100:6.2f} "
+                      f"{t[0]:6.1f}/{t[1]:6.1f}/{t[2]:6.1f} {r[0]:6.2f}/{r[1]:6.2f}/{r[2]:6.2f} {ms[0]:5.1f}/{ms[1]:5.1f} "
+                      f"{row['cpu_ms']:6.1f} {row['failures']:4d} {row['depth_dz_mm']:7.1f}")
             else:
-                print(f"{row['method']:32s} {'':>7s} {'':>22s} {'':>22s} {'':>12s} {'':>6s} {'':>5s} "
-                      f"{row['depth_dz_mm']:14.1f}")
+                print(f"{row['method']:34s} {'':>5s} {'':>11s} {'':>5s} {'':>22s} {'':>21s} {'':>21s} {'':>11s} "
+                      f"{'':>6s} {'':>4s} {row['depth_dz_mm']:7.1f}")
+        print("(*) not the recording's intrinsics: how much the calibration alone moves the result")
     else:
         print(f"\n(no TUM recording under {args.realdata}; real-data rows skipped)")
     print("\nDemo walk (synthetic), FrameOdometry")

@@ -199,7 +199,10 @@ def adjust_window(free: list[Keyframe], up_world: np.ndarray | None, k: np.ndarr
         for kf, edge in pairs:
             forward = _feature_terms(kf, edge.other, edge.mine, edge.theirs, k, noise)
             backward = _feature_terms(edge.other, kf, edge.theirs, edge.mine, k, noise)
-            rows = np.tile((forward[3] < noise.inlier_px) & (backward[3] < noise.inlier_px), 3)
+            # Single bad matches are dropped; a whole edge that is off (two keyframes that drifted
+            # apart) is kept, so that the gate adapts to the edge's median error.
+            error = np.maximum(forward[3], backward[3])
+            rows = np.tile(error < max(noise.inlier_px, 3.0 * np.median(error)), 3)
             add(kf, edge.other, *(term[rows] for term in forward[:3]))
             add(edge.other, kf, *(term[rows] for term in backward[:3]))
             # Depth terms against the best-matched older keyframe only: the others overlap it

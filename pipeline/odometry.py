@@ -110,7 +110,11 @@ class OdometryConfig:
     """Newest keyframes whose poses are re-optimised together whenever a keyframe is added (0: none),
     on their mutual feature matches, depth grids and accelerometer up; older keyframes they
     matched hold them in place."""
-    window_iterations: int = 5
+    loop_keyframe_count: int = 5
+    """A new keyframe is also matched against this many further keyframes of the nearest views
+    (beyond those its frame was tracked against); matches a RANSAC pose confirms tie them in the
+    adjustment."""
+    window_iterations: int = 3
     """Gauss-Newton iterations of that adjustment."""
     keyframe_min_confidence: float = 0.2
     """Frames less confident than this become keyframes only when the map is about to be lost
@@ -157,6 +161,7 @@ class OdometryConfig:
             ("gravity_sigma_deg", self.gravity_sigma_deg > 0.0),
             ("keyframe_min_confidence", 0.0 <= self.keyframe_min_confidence <= 1.0),
             ("window_keyframes", isinstance(self.window_keyframes, int) and self.window_keyframes >= 0),
+            ("loop_keyframe_count", isinstance(self.loop_keyframe_count, int) and self.loop_keyframe_count >= 0),
             ("window_iterations", isinstance(self.window_iterations, int) and self.window_iterations >= 1),
         ])
 
@@ -642,19 +647,50 @@ class FrameOdometry:
             for kf_id in np.unique(kf_ids[with_depth]):
                 pick = with_depth & (kf_ids == kf_id)
                 keyframe.edges.append(Edge(self._keyframes[kf_id], mine[current[pick]], theirs[pick]))
+            # Tie it also to older keyframes of a similar view that the frame was not matched
+            # against (a camera back at an earlier view): otherwise keyframes made at different
+            # times never constrain each other and a frame jumps as it switches between them.
+            linked = {id(edge.other) for edge in keyframe.edges}
+            unlinked = [i for i in self._nearest_keyframes(world_T_camera) if id(self._keyframes[i]) not in linked]
+            for kf_id in unlinked[:cfg.loop_keyframe_count if cfg.window_keyframes > 0 else 0]:
+                edge = self._verified_edge(features, has_depth, k, self._keyframes[kf_id], world_T_camera, accel)
+                if edge is not None:
+                    keyframe.edges.append(edge)
         self._keyframes.append(keyframe)
         if len(self._keyframes) > cfg.keyframe_limit:
             dropped = self._keyframes.pop(0)
             for kf in self._keyframes:
                 kf.edges = [edge for edge in kf.edges if edge.other is not dropped]
         if cfg.window_keyframes > 0 and keyframe.edges:
-            # The first keyframe defines the world frame and never moves.
+            # The oldest keyframe (the first, until the limit drops it) holds the world frame still.
             free = self._keyframes[max(1, len(self._keyframes) - cfg.window_keyframes):]
             noise = NoiseModel(cfg.depth_noise_per_m2, cfg.huber_sigmas, cfg.icp_weight, cfg.icp_max_distance_m,
                                np.sin(np.radians(cfg.gravity_sigma_deg)), cfg.ransac_reprojection_px)
             norm = np.linalg.norm(self._up_sum)
             adjust_window(free, self._up_sum / norm if norm > 0.0 else None, k, noise, cfg.window_iterations)
         return keyframe.world_T_camera.copy()
+
+
+    def _verified_edge(self, features: _Features, has_depth: np.ndarray, k: np.ndarray, other: Keyframe,
+                       world_T_camera: np.ndarray, accel: np.ndarray | None) -> Edge | None:
+        """The feature matches of a new keyframe to ``other`` that a RANSAC pose confirms (at least
+        twice ``min_inliers``), or None."""
+        cfg = self.config
+        if len(other.descriptors) < 2:
+            return None
+        pairs = self._matcher.knnMatch(features.descriptors, other.descriptors, k=2)
+        good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < cfg.ratio_test * p[1].distance]
+        if len(good) < 2 * cfg.min_inliers:
+            return None
+        current, theirs = np.array([m.queryIdx for m in good]), np.array([m.trainIdx for m in good])
+        matches = (current, other.points_world[theirs])
+        camera_T_world = self._ransac(features, matches, k, np.linalg.inv(world_T_camera), self._up_camera(accel))
+        if camera_T_world is None:
+            return None
+        inliers = self._inliers(camera_T_world, features, matches, k) & has_depth[current]
+        if np.count_nonzero(inliers) < 2 * cfg.min_inliers:
+            return None
+        return Edge(other, (np.cumsum(has_depth) - 1)[current[inliers]], theirs[inliers])
 
 
 def _camera_matrix(frame: Frame) -> np.ndarray:

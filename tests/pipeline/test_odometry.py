@@ -7,6 +7,7 @@ import pytest
 
 from exocross.pipeline import (ConfigError, DemoSceneConfig, Frame, FrameSourceDemo, FrameSourceRecording, Intrinsics,
                                Pose)
+from exocross.pipeline._odometry_solver import NoiseModel, adjust_window, exp_se3
 from exocross.pipeline.geometry import matrix_from_quaternion_wxyz, quaternion_wxyz_from_matrix, world_from_camera
 from exocross.pipeline.odometry import FrameOdometry, OdometryConfig
 
@@ -34,6 +35,14 @@ def _ate_rmse(truth: list[np.ndarray], estimate: list[np.ndarray]) -> float:
     """RMSE [m] of camera positions after aligning the first frame: truth[0] @ estimate[0]^-1 @ estimate[k]."""
     align = truth[0] @ np.linalg.inv(estimate[0])
     return float(np.sqrt(np.mean([np.sum(((align @ e)[:3, 3] - t[:3, 3]) ** 2) for t, e in zip(truth, estimate)])))
+
+
+def _ate_rmse_se3(truth: list[np.ndarray], estimate: list[np.ndarray]) -> float:
+    """RMSE [m] of camera positions after the best rigid alignment of all of them (Horn / Umeyama, no scale)."""
+    p, q = np.array([e[:3, 3] for e in estimate]), np.array([t[:3, 3] for t in truth])
+    u, _, vt = np.linalg.svd((q - q.mean(axis=0)).T @ (p - p.mean(axis=0)))
+    rotation = u @ np.diag([1.0, 1.0, np.sign(np.linalg.det(u @ vt))]) @ vt
+    return float(np.sqrt(np.mean(np.sum(((p - p.mean(axis=0)) @ rotation.T + q.mean(axis=0) - q) ** 2, axis=1))))
 
 
 def _texture(x: np.ndarray, y: np.ndarray, seed: int) -> np.ndarray:
@@ -135,6 +144,28 @@ def test_demo_scene():
     assert _ate_rmse(truth, estimate) < 0.01 and translation.max() < 0.01 and rotation.max() < 0.5
 
 
+def test_keyframe_adjustment_pulls_back_a_misplaced_keyframe():
+    """Return a keyframe knocked 2 cm and 1 deg off to where its matches and depth put it."""
+    odometry = FrameOdometry()
+    for frame in _walk(8):
+        odometry.track(frame)
+    keyframes = odometry._keyframes
+    assert len(keyframes) >= 2
+    settled = keyframes[-1].world_T_camera.copy()
+    keyframes[-1].world_T_camera = np.linalg.inv(exp_se3(np.array([0.0, 0.0175, 0.0, 0.02, 0.0, 0.0]))
+                                                 @ np.linalg.inv(settled))
+    cfg = odometry.config
+    noise = NoiseModel(cfg.depth_noise_per_m2, cfg.huber_sigmas, cfg.icp_weight, cfg.icp_max_distance_m,
+                       np.sin(np.radians(cfg.gravity_sigma_deg)), cfg.ransac_reprojection_px)
+    adjust_window(keyframes[1:], None, np.array([[_INTRINSICS.fx, 0.0, _INTRINSICS.ppx],
+                                                 [0.0, _INTRINSICS.fy, _INTRINSICS.ppy], [0.0, 0.0, 1.0]]), noise, 5)
+    error = np.linalg.inv(settled) @ keyframes[-1].world_T_camera
+    angle = np.degrees(np.arccos(np.clip((np.trace(error[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
+    assert np.linalg.norm(error[:3, 3]) < 0.003 and angle < 0.1, (error[:3, 3], angle)
+    np.testing.assert_allclose(keyframes[-1].points_world[0], keyframes[-1].world_T_camera[:3, :3]
+                               @ keyframes[-1].points_camera[0] + keyframes[-1].world_T_camera[:3, 3])
+
+
 def test_edge_flat_textureless_floor():
     """Answer a flat, uniformly grey floor with no confident pose: nothing fixes the in-plane motion."""
     estimates = _track_all(_walk(4, with_box=False, textured=False))
@@ -180,7 +211,8 @@ def test_reset():
 
 @pytest.mark.realdata
 def test_tum_fr1_rpy_ate(realdata):
-    """Keep the ATE RMSE on the real TUM fr1/rpy frames below 6.5 cm (measured 5.4: docs/odometry.md)."""
+    """Keep the ATE RMSE on the real TUM fr1/rpy frames below 5.5 cm after aligning the first frame
+    and below 4.2 cm after the best rigid alignment (measured 4.7 and 3.5: docs/odometry.md)."""
     frames = list(FrameSourceRecording(realdata / "recordings" / "tum_fr1_rpy_desk"))
     estimates = _track_all(frames)
     assert sum(e.lost for e in estimates) <= 2
@@ -189,4 +221,5 @@ def test_tum_fr1_rpy_ate(realdata):
         last = _matrix(e.pose) if e.pose is not None else last
         truth.append(_matrix(frame.pose))
         estimate.append(last)
-    assert _ate_rmse(truth, estimate) < 0.065
+    assert _ate_rmse(truth, estimate) < 0.055
+    assert _ate_rmse_se3(truth, estimate) < 0.042
