@@ -58,15 +58,14 @@ class GroundConfig:
     """Level planes within this of the most level one compete: the lowest of them is the floor, so
     a box top or a tread in view, however large, does not replace it [deg]."""
     mount_height_m: float | None = None
-    """Camera height above the floor the user stands on [m], expected until a frame has found the
-    ground; None: unknown. With it a plane below the floor (the landing of stairs down) does not
-    replace the floor."""
+    """Camera height above the floor the user stands on [m]; None: unknown. With it the floor is
+    the lowest level plane within ``ground_height_tolerance_m`` of it, so a plane below the floor
+    (the landing of stairs down) does not replace the floor; without it, the lowest level plane."""
     ground_height_tolerance_m: float = 0.10
-    """Level planes within this of the expected camera height (the previous frame's ground, else
-    ``mount_height_m``) are the floor's candidates, the lowest of them winning [m]."""
+    """Level planes within this of ``mount_height_m`` agree with the mount; a ground this much
+    higher or lower than the previous frame's is reported ``ambiguous`` [m]."""
     ground_memory_s: float = 1.0
-    """The previous frame's ground sets the expected height for later frames up to this long after
-    it [s]."""
+    """The previous frame's ground counts for that comparison up to this long after it [s]."""
     mount_pitch_deg: float | None = None
     """Camera pitch below the horizon for frames without an accelerometer [deg]; None: such frames
     report no ground."""
@@ -172,7 +171,8 @@ class GroundResult:
     reason: str = ""
     candidates: list[dict] = field(default_factory=list)
     ambiguous: bool = False
-    """Another level plane could have been the floor (see ``select_ground``)."""
+    """Another level plane could have been the floor (see ``select_ground``), or the ground moved by
+    more than ``ground_height_tolerance_m`` from the previous frame's."""
 
     def ground_json(self) -> dict:
         """SPEC ``ground`` object (``reason``, ``plane_count`` and ``ambiguous`` are extensions)."""
@@ -202,9 +202,8 @@ class GroundStage:
         # the frame's up vector reaches the kernels through a device array, so the graph stays valid
         self._up = wp.zeros(1, dtype=wp.vec3, device=self.device)
         self._up_host = wp.zeros(1, dtype=wp.vec3, device="cpu", pinned=self.device.is_cuda)
-        # so does the camera height expected from the mount or the previous frame's ground
-        self._expected = wp.zeros(1, dtype=wp.float32, device=self.device)
-        self._expected_host = wp.zeros(1, dtype=wp.float32, device="cpu", pinned=self.device.is_cuda)
+        # the camera height the mount gives (0: unknown)
+        self._mount_height = wp.array([config.mount_height_m or 0.0], dtype=wp.float32, device=self.device)
         self._last_ground: tuple[float, float] | None = None  # (t [s], camera height [m])
 
     def _allocate(self, shape: tuple[int, int]) -> None:
@@ -223,15 +222,14 @@ class GroundStage:
             return rot.T @ np.array([0.0, 0.0, 1.0])
         return None
 
-    def expected_height(self, t: float | None) -> float | None:
-        """Camera height above the floor expected at time ``t`` [m]: the previous frame's ground when it
-        was found less than ``ground_memory_s`` before (a frame at the same time or earlier is not a
-        continuation), else ``mount_height_m``."""
+    def previous_height(self, t: float | None) -> float | None:
+        """The camera height above the previous frame's ground [m] when that frame was taken less than
+        ``ground_memory_s`` before ``t`` (a frame at the same time or earlier is no continuation)."""
         if t is not None and self._last_ground is not None:
             last_t, height = self._last_ground
             if 0.0 < t - last_t <= self.config.ground_memory_s:
                 return height
-        return self.config.mount_height_m
+        return None
 
     def launch(self, points: wp.array, normals: wp.array, k: wp.vec4, up: np.ndarray | None, max_range: float,
                t: float | None = None) -> None:
@@ -240,8 +238,6 @@ class GroundStage:
             self._allocate(points.shape)
         self._up_host.numpy()[0] = (0.0, 0.0, 0.0) if up is None else up
         wp.copy(self._up, self._up_host)
-        self._expected_host.numpy()[0] = self.expected_height(t) or 0.0
-        wp.copy(self._expected, self._expected_host)
         self._t = t
         key = (points.ptr, normals.ptr, points.shape, tuple(k), max_range)
         self._graph.run(key, lambda: self._launch(points, normals, k, max_range))
@@ -256,7 +252,7 @@ class GroundStage:
                       fit_range=c.fit_range_m, refit_iterations=c.refit_iterations, sample_stride=c.sample_stride)
         b = self.planes
         ground = self.candidates.ground
-        select_ground(b.normals, b.offsets, b.coverage.counts, b.count, self._up, self._expected,
+        select_ground(b.normals, b.offsets, b.coverage.counts, b.count, self._up, self._mount_height,
                       max_angle=math.radians(c.max_ground_angle_deg), tie_angle=math.radians(c.ground_tie_angle_deg),
                       height_tolerance=c.ground_height_tolerance_m, out=ground,
                       ambiguous_out=self.candidates.ground_ambiguous)
@@ -285,6 +281,9 @@ class GroundStage:
             reason = (f"no plane within {c.max_ground_angle_deg:g} deg of the up vector" if planes
                       else "no plane found")
             return GroundResult(planes=planes, ground=None, up=up, reason=reason)
+        # a floor that jumps from the previous frame's (not the walk's bob) may be a box top or a landing
+        previous = self.previous_height(self._t)
+        jumped = previous is not None and abs(planes[g].offset - previous) > c.ground_height_tolerance_m
         if self._t is not None:
             self._last_ground = (self._t, planes[g].offset)
         region_count = int(region_count[0])
@@ -306,7 +305,7 @@ class GroundStage:
                 "_lateral": (float(lateral[r, 0]), float(lateral[r, 1])),
             })
         return GroundResult(planes=planes, ground=planes[g], up=up, candidates=candidates,
-                            ambiguous=bool(ambiguous[0]))
+                            ambiguous=bool(ambiguous[0]) or jumped)
 
 
 def _border_names(bits: int) -> list[str]:

@@ -1,5 +1,6 @@
 """The ground stage end to end: synthetic scenes with known geometry, and the shared real recordings."""
 
+import dataclasses
 import itertools
 import json
 import math
@@ -242,16 +243,15 @@ def test_plane_polygons_outline_and_holes():
     assert len(holes) == 2
 
 
-def test_expected_height_from_previous_frame_or_mount():
-    """Expect the previous frame's camera height for up to ground_memory_s after it, else the mount's."""
-    config = PerceptionConfig(ground=GroundConfig(mount_height_m=0.9, ground_memory_s=1.0))
-    perception = Perception(config)
-    stage = perception.ground_stage
-    assert stage.expected_height(0.0) == 0.9  # nothing seen yet
-    frame = FrameSourceDemo(device="cpu").render(0)
-    ground = perception.process(frame).to_json()["ground"]
-    assert ground["detected"] and ground["ambiguous"] is False
-    height = ground["camera_height_m"]
-    assert stage.expected_height(frame.t + 0.5) == pytest.approx(height, abs=1e-4)
-    assert stage.expected_height(frame.t) == 0.9  # the same instant is no continuation
-    assert stage.expected_height(frame.t + 1.5) == 0.9 and stage.expected_height(None) == 0.9
+def test_ground_jump_is_ambiguous():
+    """Flag a ground 20 cm off the previous frame's (0.1 s before) as ambiguous, not the walk's bob."""
+    perception = Perception()
+    source = FrameSourceDemo(device="cpu")
+    first, second = source.render(0), source.render(1)
+    assert perception.process(first).to_json()["ground"]["ambiguous"] is False
+    assert perception.process(second).to_json()["ground"]["ambiguous"] is False  # 1/15 s later
+    lower = FrameSourceDemo(DemoSceneConfig(camera_height=source.config.camera_height + 0.2), device="cpu").render(0)
+    ground = perception.process(dataclasses.replace(lower, t=second.t + 0.1)).to_json()["ground"]
+    assert ground["ambiguous"] is True
+    assert abs(ground["camera_height_m"] - source.config.camera_height - 0.2) < 0.02
+    assert perception.ground_stage.previous_height(second.t + 5.0) is None  # beyond ground_memory_s
