@@ -329,6 +329,12 @@ class FrameOdometry:
         if descriptors is None:
             return _no_features()
         image_pixels = np.array([kp.pt for kp in keypoints], dtype=np.float64)
+        fine = np.flatnonzero(np.array([kp.octave for kp in keypoints]) <= 1)
+        if len(fine):
+            refined = cv2.cornerSubPix(grey, image_pixels[fine].astype(np.float32).reshape(-1, 1, 2), (2, 2), (-1, -1),
+                                       (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_COUNT, 10, 0.01)).reshape(-1, 2)
+            moved = np.linalg.norm(refined - image_pixels[fine], axis=1) < 1.0
+            image_pixels[fine[moved]] = refined[moved]
         pixels = _undistorted(image_pixels, k, intrinsics)
         sigmas = self.config.pixel_noise_px * 1.2 ** np.array([kp.octave for kp in keypoints])
         return _Features(pixels, descriptors, sigmas, self._lift(image_pixels, pixels, depth_m, k))
