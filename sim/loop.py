@@ -1,0 +1,344 @@
+"""The closed loop: the MuJoCo exoskeleton walks a course with perception in the loop.
+
+Every camera period a frame is rendered from the hip camera's current pose (``CameraMujoco``),
+``Perception.process`` and the ``Tracker`` run on it exactly as on a real camera, and before every
+step the gait controller gets only what ``Tracker.query`` publishes. The controller's commands are
+tracked by ``execute_step`` through ``ExoInterfaceMujoco``; its ``wait`` is where physics advances,
+the pelvis guide follows the stance leg and the camera frames are taken. See ``docs/sim.md``.
+"""
+
+import math
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from exocross.control import ExoConfig, GaitController, GaitPhase, StepEvent, execute_step
+from exocross.control.controller import StepCommand
+from exocross.control.joint_pid import leg_slice
+from exocross.control.kinematics import ankle_ahead_of_hip, leg_points
+from exocross.control.trajectory import step_end_pose
+from exocross.pipeline.perception import Perception, PerceptionConfig
+from exocross.pipeline.poses import RecordedPoses
+from exocross.pipeline.tracking import Tracker, ViewGeometry
+
+from .camera import CameraMujoco, SimCameraConfig
+from .errors import SimConfigError
+from .exo import ExoInterfaceMujoco
+from .model import SIDES, CourseBox, SimModelConfig, standing_hip_height
+
+_HOLD_PHASES = (GaitPhase.TURN, GaitPhase.STOP)
+_CONTACT_M = 1e-3  # MuJoCo reports a contact from zero distance on; allow its solver's slack
+_MATCH_M = 0.2  # a tracked near edge this close to a true one is that obstacle (detection, artefact checks)
+
+
+@dataclass(frozen=True, kw_only=True)
+class Course:
+    """What the exoskeleton walks: obstacle boxes on the floor and, per box, whether it is meant to be crossed."""
+
+    boxes: tuple[CourseBox, ...]
+    """The obstacles, nearest first along +x; the body starts with its hips at x = 0."""
+    crossable: tuple[bool, ...]
+    """Per box: True when the exoskeleton can and should step over it; False when the right answer is
+    to turn or stop before it."""
+
+    def __post_init__(self):
+        if len(self.boxes) != len(self.crossable):
+            raise SimConfigError(f"course: {len(self.boxes)} boxes but {len(self.crossable)} crossable flags")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrialConfig:
+    """One closed-loop trial's settings."""
+
+    exo: ExoConfig = field(default_factory=ExoConfig)
+    """The controller's settings; ``planner.camera_ahead_of_hip_m`` is replaced by the simulated mount's."""
+    body: SimModelConfig = field(default_factory=SimModelConfig)
+    """The simulated body and camera mount."""
+    camera: SimCameraConfig = field(default_factory=SimCameraConfig)
+    """The simulated depth camera (its seed is replaced by the trial's)."""
+    perception: PerceptionConfig = field(default_factory=PerceptionConfig)
+    """Perception and tracking settings."""
+    camera_rate_hz: float = 15.0
+    """Frames per second [1/s]."""
+    settle_s: float = 0.2
+    """Physics run before the first frame [s]: right after a reset the guide carries no weight and the
+    accelerometer reads free fall."""
+    max_steps: int = 16
+    """The trial ends after this many commanded steps."""
+    max_holds: int = 3
+    """The trial ends after this many TURN or STOP decisions in a row (the pose held each time)."""
+    max_time_s: float = 60.0
+    """The trial ends at this simulated time [s]."""
+    done_beyond_m: float = 0.3
+    """The trial ends once both heels are this far beyond the last obstacle's far edge [m]."""
+    device: str = "cpu"
+    """Warp device of rendering and perception."""
+    pose_mode: str = "recorded"
+    """Tracker ego-motion: "recorded" (positional tracking on the simulator's true camera pose, as
+    ``Frame.pose``) or "legs" (leg odometry from the heel strikes' ``hip_advance_m``)."""
+
+    def __post_init__(self):
+        if self.pose_mode not in ("recorded", "legs"):
+            raise SimConfigError(f"trial.pose_mode: expected 'recorded' or 'legs', got {self.pose_mode!r}")
+        if not (self.camera_rate_hz > 0.0 and self.settle_s >= 0.0 and self.max_steps > 0 and self.max_holds > 0
+                and self.max_time_s > 0.0):
+            raise SimConfigError(f"trial: expected a positive camera rate, step and hold counts and time, got {self!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ObstacleOutcome:
+    """What happened at one obstacle of the course."""
+
+    crossable: bool
+    """The course's intent (``Course.crossable``)."""
+    crossed: bool
+    """Both heels ended beyond its far edge."""
+    contact: bool
+    """A foot touched it."""
+    min_clearance_m: float
+    """Smallest signed distance of either foot to it over the trial [m] (1.0: never within 1 m)."""
+    detection_distance_m: float | None
+    """Its near edge ahead of the point below the camera in the first frame the tracker reported it
+    [m], None if never."""
+
+    @property
+    def success(self) -> bool:
+        """Crossable: crossed without contact; not crossable: neither crossed nor touched."""
+        return (self.crossed if self.crossable else not self.crossed) and not self.contact
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrialResult:
+    """The outcome and timing of one trial."""
+
+    success: bool
+    """Every obstacle's ``ObstacleOutcome.success`` and no artefact-triggered crossing."""
+    obstacles: tuple[ObstacleOutcome, ...]
+    """Per course box."""
+    steps: int
+    """Steps commanded (TURN / STOP holds not counted)."""
+    phases: tuple[str, ...]
+    """The phase of every ``before_step`` decision, in order."""
+    transitions: tuple[str, ...]
+    """The controller's transition log, one line each: ``t source -> target (reason)``."""
+    turned: bool
+    """The controller entered TURN."""
+    stopped: bool
+    """The controller entered STOP."""
+    final_phase: str
+    """The phase of the last decision."""
+    artifact_crossings: int
+    """Crossing steps started with no course box near where the controller meant to cross."""
+    frames: int
+    """Camera frames rendered and processed."""
+    sim_time_s: float
+    """Simulated time [s]."""
+    frame_ms: float
+    """Median wall time per camera frame: render, perception and tracking [ms]."""
+    render_ms: float
+    """Median wall time of the render alone [ms]."""
+    wall_s: float
+    """Wall time of the whole trial [s]."""
+    end_reason: str
+    """Why the trial ended."""
+
+
+class _Loop:
+    """One trial's state: the body, camera, perception, tracker and controller, and the records."""
+
+    def __init__(self, course: Course, config: TrialConfig, seed: int):
+        body = config.body
+        # the controller's gait frame must sit below the camera, as the tracker's does
+        self.exo = replace(config.exo, planner=replace(config.exo.planner,
+                                                       camera_ahead_of_hip_m=body.camera_ahead_of_hip_m))
+        self.config, self.course = config, course
+        # mid-gait, the abled leg ahead: the affected leg's first step is a full one (from feet side by
+        # side a short step drags the toe, which hangs at right angles to the shank, through the floor)
+        self.start_angles = step_end_pose(np.zeros(4), self.exo.crossing.abled_side, 1.0, self.exo.gait)
+        self.sim = ExoInterfaceMujoco(self.exo, course.boxes, config=body, angles_rad=self.start_angles,
+                                      pelvis_xz_m=(0.0, _standing_hip_z(self.start_angles, self.exo)))
+        self.camera = CameraMujoco(self.sim.model, replace(config.camera, seed=seed), device=config.device)
+        self.perception = Perception(config.perception, device=config.device)
+        p = config.perception
+        view = ViewGeometry(self_zone_m=p.ground.self_zone_m, max_distance_m=p.ground.max_candidate_distance_m,
+                            corridor_width_m=p.similarity.corridor_width_m)
+        source = RecordedPoses() if config.pose_mode == "recorded" else None
+        self.tracker = Tracker(p.tracking, pose_mode=config.pose_mode, pose_source=source, path=p.path, view=view)
+        self.controller = GaitController(self.exo)
+        self.period = 1.0 / config.camera_rate_hz
+        self.next_frame_t = 0.0
+        self.frames = 0
+        self.frame_s: list[float] = []
+        self.render_s: list[float] = []
+        self.last_frame_t = -math.inf
+        self.detection: list[float | None] = [None] * len(course.boxes)
+        # the guide follows the stance leg: its ankle stays where it was when the step began
+        self.stance: str | None = None
+        self.planted_ankle: np.ndarray | None = None
+        self.command: StepCommand | None = None
+        self.step_t = 0.0
+
+    # -- the world between control periods
+
+    def wait(self, duration_s: float) -> None:
+        """One control period: physics, the guide over the stance foot, and any camera frame due."""
+        self.sim.advance(duration_s)
+        self._follow_stance(duration_s)
+        while self.sim.t >= self.next_frame_t:
+            self._frame()
+            self.next_frame_t += self.period
+
+    def _follow_stance(self, duration_s: float) -> None:
+        if self.stance is None:
+            return
+        # from the reference, not the measured angles: a guide that follows the measured stance leg feeds
+        # its own drift back (the hips move, the stance hip extends, the reference moves on) and runs away
+        self.step_t = min(self.step_t + duration_s, self.command.trajectory.duration_s)
+        hip, knee = self.command.trajectory.sample(self.step_t)[0][leg_slice(self.stance)]
+        ankle = leg_points(hip, knee, self.exo.leg).ankle  # (x, z) ahead of and below the hip axes
+        self.sim.set_pelvis_reference(self.planted_ankle[0] - ankle[0], self.planted_ankle[1] - ankle[1])
+
+    def plant(self, command: StepCommand) -> None:
+        """Fix the stance foot for the step about to start (a hold: the guide stays where it is)."""
+        self.command, self.step_t = command, 0.0
+        if command.side is None:
+            self.stance = None
+            return
+        self.stance = "right" if command.side == "left" else "left"
+        ankle = self.sim.ankle_positions()[self.stance]
+        self.planted_ankle = np.array([ankle[0], ankle[2]])
+
+    def _frame(self) -> None:
+        start = time.perf_counter()
+        frame = self.camera.render(self.sim.data, index=self.frames, t=self.sim.t, accel=self.sim.camera_accel())
+        rendered = time.perf_counter()
+        result = self.tracker.update(self.perception.process(frame), frame)
+        self.frame_s.append(time.perf_counter() - start)
+        self.render_s.append(rendered - start)
+        self.frames += 1
+        self.last_frame_t = frame.t
+        self._note_detections(result.obstacles)
+
+    def _note_detections(self, obstacles: list[dict]) -> None:
+        camera_x = self.sim.camera_position()[0]
+        for k, box in enumerate(self.course.boxes):
+            if self.detection[k] is not None:
+                continue
+            near = box.x - 0.5 * box.length - camera_x
+            if any(o.get("is_obstacle") and "distance_min_m" in o and abs(o["distance_min_m"] - near) < _MATCH_M
+                   for o in obstacles):
+                self.detection[k] = near
+
+    # -- what the controller needs from the body
+
+    def trailing_heel_m(self) -> float:
+        """The trailing heel along gait x (ahead of the point below the camera) from the joint angles [m]."""
+        q = self.sim.read_joints().angles_rad
+        leg = self.exo.leg
+        ahead = min(float(ankle_ahead_of_hip(*q[leg_slice(side)], leg)) for side in SIDES)
+        return ahead - leg.ankle_to_heel_m - self.exo.planner.camera_ahead_of_hip_m
+
+    def hold_until_frame_after(self, t: float, command: StepCommand) -> None:
+        """Keep the step's final pose until a frame newer than ``t`` exists: the controller starts no
+        crossing on a frame older than the last heel strike."""
+        pid = self.controller.pid
+        q_end = command.trajectory.sample(command.trajectory.duration_s)[0]
+        while self.last_frame_t <= t:
+            reading = self.sim.read_joints()
+            self.sim.send_torques(pid.torques(q_end, np.zeros_like(q_end), reading.angles_rad, reading.rates_rad_s,
+                                              feedback_scale=command.feedback_scale))
+            self.wait(pid.config.control_period_s)
+
+    def hold(self, angles: np.ndarray, duration_s: float) -> None:
+        """Hold ``angles`` with the controller's joint loop for ``duration_s``, the guide fixed."""
+        pid = self.controller.pid
+        for _ in range(max(1, round(duration_s / pid.config.control_period_s))):
+            reading = self.sim.read_joints()
+            self.sim.send_torques(pid.torques(angles, np.zeros(4), reading.angles_rad, reading.rates_rad_s))
+            self.sim.advance(pid.config.control_period_s)
+
+    def heels_beyond(self, x: float) -> bool:
+        leg = self.exo.leg
+        return all(a[0] - leg.ankle_to_heel_m > x for a in self.sim.ankle_positions().values())
+
+    def crossing_target_x(self) -> float | None:
+        """World x of the near edge the controller is crossing, from its crossing record and the abled ankle."""
+        crossing = self.controller.state.crossing
+        if crossing is None:
+            return None
+        return self.sim.ankle_positions()[self.exo.crossing.abled_side][0] + crossing.near_m
+
+
+def _standing_hip_z(angles: np.ndarray, exo: ExoConfig) -> float:
+    """Hip-axes height that puts the lower ankle ``ankle_height_m`` above the floor [m]."""
+    lowest = min(float(leg_points(*angles[leg_slice(side)], exo.leg).ankle[1]) for side in SIDES)
+    return exo.leg.ankle_height_m - lowest
+
+
+def run_trial(course: Course, config: TrialConfig | None = None, seed: int = 0) -> TrialResult:
+    """Walk ``course`` in closed loop and report what happened.
+
+    Args:
+        course: Obstacles and their intent.
+        config: The trial's settings; defaults to ``TrialConfig()``.
+        seed: Seeds the camera noise.
+    """
+    config = config or TrialConfig()
+    started = time.perf_counter()
+    loop = _Loop(course, config, seed)
+    sim, controller, tracker = loop.sim, loop.controller, loop.tracker
+    loop.hold(loop.start_angles, config.settle_s)
+    loop.next_frame_t = sim.t
+    loop.wait(controller.pid.config.control_period_s)  # the first frame
+    last_far = max((b.x + 0.5 * b.length for b in course.boxes), default=0.0)
+    events: tuple[StepEvent, ...] = ()
+    fault = None
+    phases: list[str] = []
+    steps = holds = artifact_crossings = 0
+    end_reason = "max steps"
+    while steps < config.max_steps:
+        if sim.t > config.max_time_s:
+            end_reason = "max time"
+            break
+        for event in events:
+            tracker.add_step(event)
+        query = tracker.query(sim.t, trailing_foot_m=loop.trailing_heel_m())
+        command = controller.before_step(query, sim.read_joints(), sim.read_imu(), events, step_fault=fault)
+        phases.append(command.phase.name)
+        if command.phase == GaitPhase.CROSS_AFFECTED and phases[-2:-1] != ["CROSS_AFFECTED"]:
+            target = loop.crossing_target_x()
+            if not any(abs(b.x - 0.5 * b.length - target) < _MATCH_M for b in course.boxes):
+                artifact_crossings += 1
+        if command.phase in _HOLD_PHASES:
+            holds += 1
+            if holds >= config.max_holds:
+                end_reason = f"{command.phase.name} held {holds} times: {command.reason}"
+                break
+        else:
+            holds = 0
+            steps += 1
+        loop.plant(command)
+        result = execute_step(sim, controller.pid, command, loop.wait)
+        events, fault = result.events, result.fault
+        if events:
+            loop.hold_until_frame_after(max(e.t for e in events), command)
+        if course.boxes and loop.heels_beyond(last_far + config.done_beyond_m):
+            end_reason = "beyond the last obstacle"
+            break
+    record = sim.clearance()
+    outcomes = tuple(ObstacleOutcome(
+        crossable=flag, crossed=loop.heels_beyond(box.x + 0.5 * box.length),
+        # the record holds one contact flag for all obstacles: a touched box is one the feet reached
+        contact=record.contact and record.min_clearance_m[k] <= _CONTACT_M,
+        min_clearance_m=float(record.min_clearance_m[k]), detection_distance_m=loop.detection[k])
+        for k, (box, flag) in enumerate(zip(course.boxes, course.crossable)))
+    log = controller.machine.log
+    return TrialResult(
+        success=all(o.success for o in outcomes) and artifact_crossings == 0, obstacles=outcomes, steps=steps,
+        phases=tuple(phases),
+        transitions=tuple(f"{r.t:.3f} {r.source.name} -> {r.target.name} ({r.reason})" for r in log),
+        turned=any(r.target == GaitPhase.TURN for r in log), stopped=any(r.target == GaitPhase.STOP for r in log),
+        final_phase=phases[-1] if phases else GaitPhase.NONE.name, artifact_crossings=artifact_crossings,
+        frames=loop.frames, sim_time_s=sim.t, frame_ms=1e3 * float(np.median(loop.frame_s)),
+        render_ms=1e3 * float(np.median(loop.render_s)), wall_s=time.perf_counter() - started, end_reason=end_reason)

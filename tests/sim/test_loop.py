@@ -1,0 +1,42 @@
+"""The closed loop: the MuJoCo exoskeleton walks a course with rendering, perception and tracking in the loop."""
+
+from dataclasses import replace
+
+import pytest
+
+pytest.importorskip("mujoco")
+
+from exocross.pipeline.perception import PerceptionConfig  # noqa: E402
+from exocross.sim.camera import SimCameraConfig  # noqa: E402
+from exocross.sim.loop import Course, TrialConfig, run_trial  # noqa: E402
+from exocross.sim.model import CourseBox  # noqa: E402
+
+# Small images and a low frame rate keep a trial within tens of seconds on the 2-core CPU: perception,
+# not the physics, is the cost (about 0.4 s a frame there).
+_PERCEPTION = PerceptionConfig()
+CONFIG = TrialConfig(camera=SimCameraConfig(width=212, height=120, fx=106.5, fy=106.5), camera_rate_hz=10.0,
+                     perception=replace(_PERCEPTION, ground=replace(_PERCEPTION.ground, self_zone_m=0.40)),
+                     max_steps=8, max_holds=2)
+CROSSING_PHASES = ("CROSS_AFFECTED", "CROSS_ABLED")
+
+
+def test_crossable_box_is_never_touched():
+    """A 9 cm high, 12 cm deep box 1.4 m ahead: no foot touches it and nothing but it triggers a crossing."""
+    course = Course(boxes=(CourseBox(x=1.4, y=0.0, length=0.12, width=0.5, height=0.09),), crossable=(True,))
+    result = run_trial(course, CONFIG, seed=1)
+    outcome = result.obstacles[0]
+    assert result.artifact_crossings == 0
+    assert not outcome.contact
+    assert outcome.detection_distance_m is not None and outcome.detection_distance_m > 0.8
+    if any(p in CROSSING_PHASES for p in result.phases):
+        assert outcome.min_clearance_m >= 0.02
+
+
+def test_box_too_high_ends_in_turn_or_stop():
+    """A 35 cm high box 1.3 m ahead: TURN or STOP before it, never a crossing step, no contact."""
+    course = Course(boxes=(CourseBox(x=1.3, y=0.0, length=0.2, width=0.6, height=0.35),), crossable=(False,))
+    result = run_trial(course, CONFIG, seed=2)
+    assert result.final_phase in ("TURN", "STOP")
+    assert not any(p in CROSSING_PHASES for p in result.phases)
+    assert not result.obstacles[0].contact and not result.obstacles[0].crossed
+    assert result.obstacles[0].success
