@@ -9,6 +9,9 @@ refinement gives the confidence. Without colour or texture the depth terms carry
 and where they cannot (a flat floor leaves the in-plane motion free) the confidence says so.
 Because old keyframes stay in the map, a camera that comes back to a view it has seen is measured
 against the old keyframe again instead of against a chain of new ones, so the error stops compounding.
+Each new keyframe is tied by its feature matches to the keyframes it was tracked against and to
+older ones of similar views, and the newest keyframes' poses are then re-optimised together on
+those matches, their depth grids and the accelerometer (``_odometry_solver.adjust_window``).
 
 World frame: the optical frame (x right, y down, z forward) of the first frame that could be tracked
 after construction or ``reset()``; ``OdometryEstimate.pose`` is world_T_camera in that frame.
@@ -675,7 +678,6 @@ class FrameOdometry:
             norm = np.linalg.norm(self._up_sum)
             adjust_window(free, self._up_sum / norm if norm > 0.0 else None, k, noise, cfg.window_iterations)
         return keyframe.world_T_camera.copy()
-
 
     def _verified_edge(self, features: _Features, has_depth: np.ndarray, k: np.ndarray, other: Keyframe,
                        world_T_camera: np.ndarray, accel: np.ndarray | None) -> Edge | None:
