@@ -84,12 +84,17 @@ class MapFrame:
         origin = pose.position - camera_height * axes[2]
         return cls(origin=origin, x_axis=axes[0], y_axis=axes[1], up=axes[2])
 
-    def planar(self, pose: Pose, up_camera: np.ndarray, camera_height: float) -> PlanarPose:
-        """The gait frame of a camera at ``pose`` whose ground normal in the optical frame is
-        ``up_camera`` and whose height above it is ``camera_height`` [m]."""
+    def planar(self, pose: Pose, camera_height: float, ground_up: np.ndarray | None = None) -> PlanarPose:
+        """The gait frame of a camera at ``pose``, ``camera_height`` [m] above the ground.
+
+        ``ground_up`` is this frame's ground normal in the optical frame: the gait frame perception
+        measured in stands on it. Without one the map's up stands in (through the pose), never the
+        accelerometer: one shaken by the walk, often the reason no ground was found, would turn the map.
+        """
         rotation = matrix_from_quaternion_wxyz(pose.orientation_wxyz)
+        up_camera = self.up_in_camera(pose) if ground_up is None else ground_up / np.linalg.norm(ground_up)
         forward = gait_axes(up_camera)[0] @ rotation.T
-        origin = pose.position - camera_height * (rotation @ (up_camera / np.linalg.norm(up_camera)))
+        origin = pose.position - camera_height * (rotation @ up_camera)
         rel = origin - self.origin
         return PlanarPose(float(rel @ self.x_axis), float(rel @ self.y_axis),
                           math.atan2(float(forward @ self.y_axis), float(forward @ self.x_axis)))

@@ -258,14 +258,21 @@ class Tracker:
         if self.pose_mode == "legs" and self._planar is not None:
             self._planar = base.compose(step)
 
-    def _frame_pose(self, frame: Frame, result: PerceptionResult, up: np.ndarray | None,
-                    height: float | None) -> tuple[PlanarPose | None, dict | None]:
-        """This frame's gait pose on the map, and the SPEC ``camera_pose`` it came from."""
+    def _frame_pose(self, frame: Frame, result: PerceptionResult) -> tuple[PlanarPose | None, dict | None,
+                                                                          np.ndarray | None, float | None]:
+        """This frame's gait pose on the map, the SPEC ``camera_pose`` it came from, and the up vector
+        (optical frame) and camera height [m] it was placed with."""
         t = frame.t
+        sample: PoseSample | None = None
+        if self.pose_mode in ("recorded", "odometry", "fused"):
+            sample = self.pose_source.sample(frame)
+            result.timing_ms[sample.source] = sample.elapsed_ms
+        usable = sample is not None and sample.pose is not None and sample.confidence >= self.config.min_pose_confidence
+        up, height = self._frame_ground(frame, result.ground or {}, sample.pose if usable else None)
         if self.pose_mode == "none":
-            return PlanarPose(0.0, 0.0, 0.0), None
+            return PlanarPose(0.0, 0.0, 0.0), None, up, height
         if up is None or height is None:
-            return self._bridge(t, "no ground plane and no accelerometer to place the camera")
+            return (*self._bridge(t, "no ground plane and no accelerometer to place the camera"), up, height)
         if self.pose_mode == "legs":
             if self._map is None:
                 self._map = MapFrame(origin=np.zeros(3), x_axis=np.array([1.0, 0.0, 0.0]),
@@ -273,26 +280,24 @@ class Tracker:
                 self._planar = self._planar or PlanarPose(0.0, 0.0, 0.0)
             self._leg_motion = None
             self._pose_confidence, self._pose_label, self._pose_lost_since = 1.0, "legs", None
-            return self._planar, self._pose_json(self._planar, up, height, "legs")
-        sample: PoseSample = self.pose_source.sample(frame)
-        result.timing_ms[sample.source] = sample.elapsed_ms
-        usable = sample.pose is not None and sample.confidence >= self.config.min_pose_confidence
+            return self._planar, self._pose_json(self._planar, up, height, "legs"), up, height
         if usable and self._map is None:
             self._map = MapFrame.at(sample.pose, self._map_up(frame, result, up), height)
             self._memory_heading = None
         if not usable:
             reason = sample.reason or f"pose confidence {sample.confidence:.2f} below the minimum"
             self._last_visual = None
-            return self._bridge(t, reason, legs=self.pose_mode == "fused")
-        planar = self._map.planar(sample.pose, up, height)
+            return (*self._bridge(t, reason, legs=self.pose_mode == "fused"), up, height)
+        planar = self._map.planar(sample.pose, height, up if (result.ground or {}).get("detected") else None)
         label = sample.source
         if self.pose_mode == "fused":
             planar, label = self._fuse(planar, t)
         self._accept(planar, t)
         self._pose_confidence, self._pose_label, self._pose_lost_since = sample.confidence, label, None
         if label == sample.source:
-            return planar, {**sample.pose.to_json(), "source": label, "confidence": round(sample.confidence, 3)}
-        return planar, self._pose_json(planar, up, height, label)
+            pose_json = {**sample.pose.to_json(), "source": label, "confidence": round(sample.confidence, 3)}
+            return planar, pose_json, up, height
+        return planar, self._pose_json(planar, up, height, label), up, height
 
     def _map_up(self, frame: Frame, result: PerceptionResult, up: np.ndarray) -> np.ndarray:
         """The map's up in the optical frame of its first frame: the ground normal, unless it is
@@ -359,8 +364,7 @@ class Tracker:
         self.events = []
         self._rebuilding_frames = max(0, self._rebuilding_frames - 1)
         ground = result.ground or {}
-        up, height = self._frame_ground(frame, ground)
-        planar, camera_pose = self._frame_pose(frame, result, up, height)
+        planar, camera_pose, up, height = self._frame_pose(frame, result)
         pose_known = planar is not None
         if pose_known and self.pose_mode != "none":
             self._check_turn(planar)
@@ -373,7 +377,9 @@ class Tracker:
             # a bridged pose: the obstacles in view say where the camera went
             planar = self._landmark_correction(detections, planar)
             self._planar = planar
-        view = _ground_view(frame.intrinsics, up, height, self.view) if up is not None else None
+        # a frame without the ground finds no candidates: it is blind, and misses nothing
+        view = (_ground_view(frame.intrinsics, up, height, self.view) if up is not None and ground.get("detected")
+                else None)
         matched = self._associate(detections, planar, frame.t)
         self._update_unmatched(matched, planar, view, frame.t)
         self._last_frame_t = frame.t
@@ -399,15 +405,16 @@ class Tracker:
         result.timing_ms["total"] = result.timing_ms.get("total", 0.0) + result.timing_ms["tracking"]
         return result
 
-    def _frame_ground(self, frame: Frame, ground: dict) -> tuple[np.ndarray | None, float | None]:
-        """The frame's up vector (ground normal, else the accelerometer, else the map's up through the
-        pose) in the optical frame and the camera height [m]."""
+    def _frame_ground(self, frame: Frame, ground: dict, pose) -> tuple[np.ndarray | None, float | None]:
+        """The frame's up vector in the optical frame and the camera height [m]: the ground plane's;
+        without one, the map's up through this frame's pose (the accelerometer carries the walk's
+        own accelerations, which is often why the ground was not found), else the accelerometer's."""
         if ground.get("detected"):
             up, height = np.asarray(ground["normal_camera"], np.float64), float(ground["camera_height_m"])
+        elif pose is not None and self._map is not None:
+            up, height = self._map.up_in_camera(pose), self._last_height
         elif frame.accel is not None:
             up, height = frame.accel / np.linalg.norm(frame.accel), self._last_height
-        elif frame.pose is not None and self._map is not None:
-            up, height = self._map.up_in_camera(frame.pose), self._last_height
         else:
             up, height = None, self._last_height
         if height is not None:

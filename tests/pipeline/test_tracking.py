@@ -18,6 +18,7 @@ from exocross.pipeline.tracking import Tracker, TrackingConfig
 
 SMALL = dict(width=424, height=240, fx=255.0, fy=255.0)
 TRAILING = TrackingConfig().trailing_foot_m
+SELF_ZONE_M = PerceptionConfig().ground.self_zone_m
 ODOMETRY_ATE_M = 0.065
 """TUM fr1/rpy trajectory error the odometry mode must stay under (5.4 cm measured, docs/odometry.md)."""
 
@@ -164,7 +165,8 @@ def test_visual_tracking_ids_and_dropout_bridge():
             if o["is_obstacle"] and o["visible"] and "distance_min_m" in o and "merged_from" not in o:
                 k = _box_of(scene, frame, o)
                 ids[k].add(o["id"])
-                if "near" not in o["border"]:
+                # the near edge is seen (not cut by the image border or the self zone)
+                if "near" not in o["border"] and truth[k, 0] > SELF_ZONE_M + TrackingConfig().view_margin_m:
                     assert abs(o["distance_min_m"] - truth[k, 0]) < 0.02
     assert all(len(v) == 1 for v in ids.values()), ids
     assert lost, "a box that left the view was never reported lost"
@@ -271,6 +273,29 @@ def test_step_query_refuses_stale_missing_and_groundless_answers():
     assert not query.trustworthy and "pose lost" in query.reasons
 
 
+def test_positional_memory_survives_frames_without_ground():
+    """Frames that found no ground (an accelerometer shaken by the step, say) see nothing: the tracks
+    are kept, not lost, the heading comes from the pose, not the shaken accelerometer, and the
+    query says there is no ground."""
+    scene = _scene(frame_count=12)
+    tracker = _positional()
+    run = []
+    for frame, result in _perceived(scene):
+        result = copy.deepcopy(result)
+        if 4 <= frame.index < 11:
+            result.ground, result.obstacles = {"detected": False, "reason": "no plane within 30 deg of the up vector"}, []
+            frame = type(frame)(**{**frame.__dict__, "accel": np.array([0.0, 9.0, -14.0])})
+        run.append((tracker.update(result, frame).to_json(), tracker.query(frame.t)))
+    ids = lambda r: {o["id"] for o in r["obstacles"] if o["is_obstacle"] and "merged_from" not in o}  # noqa: E731
+    assert ids(run[3][0]) and ids(run[3][0]) <= ids(run[10][0]) and ids(run[3][0]) <= ids(run[11][0])
+    assert not any("turn" in e or "lost" in e for r, _ in run for e in r["tracking"]["events"])
+    assert all("no ground" in q.reasons for r, q in run[4:11])
+    # while blind, the boxes are still re-expressed as the walk goes on
+    truth = scene.box_footprints(10)[0, 0]
+    near = min(o["distance_min_m"] for o in run[10][0]["obstacles"] if o["is_obstacle"] and "distance_min_m" in o)
+    assert near == pytest.approx(truth, abs=0.02)
+
+
 def test_fused_mode_rejects_a_visual_jump():
     """Fused mode: a 30 cm jump of the visual pose between frames is replaced by the legs' step."""
     scene = _scene(frame_count=30)
@@ -354,7 +379,7 @@ def _robust_spread(positions: np.ndarray) -> float:
 @pytest.mark.realdata
 def test_tum_positional_world_positions_agree(realdata):
     """Mocap poses on TUM fr1/rpy (handheld, turning fast: the turn rule is off, as it is meant for
-    walking): desk objects seen whole in 5 or more frames stay put on the map, 2.9 cm median
+    walking): desk objects seen whole in 5 or more frames stay put on the map, 3.6 cm median
     measured here (Kinect v1 depth at 320x240, segmentation of desk clutter)."""
     seen = _map_positions(realdata / "recordings" / "tum_fr1_rpy_desk", turn_deg=180.0)
     spreads = [_robust_spread(v) for v in seen.values() if len(v) >= 5]
