@@ -73,7 +73,8 @@ def main() -> None:
     print("\nTracked distance_min_m minus truth over rendered walks (424x240, 60 frames, two boxes), cm:\n")
     print("| walk | mode | in view: median abs / worst | out of view: median abs / worst |")
     print("|---|---|---|---|")
-    walks = [("clean poses", {}), ("pose noise 3 mm, 0.2 deg", dict(pose_noise_m=0.003, pose_noise_deg=0.2)),
+    walks = [("clean poses", {}), ("pose noise 2 mm, 0.15 deg", dict(pose_noise_m=0.002, pose_noise_deg=0.15)),
+             ("pose noise 3 mm, 0.2 deg", dict(pose_noise_m=0.003, pose_noise_deg=0.2)),
              ("pose noise 5 mm, 0.3 deg", dict(pose_noise_m=0.005, pose_noise_deg=0.3)),
              ("3 mm + pose dropout 0.2 s + 2 dropped frames",
               dict(pose_noise_m=0.003, pose_noise_deg=0.2, pose_dropout=(20, 23), dropped_frames=(30, 31)))]
