@@ -57,11 +57,12 @@ class MeasureConfig:
     band_step_deg: float | None = None
     """Angle between bands theta_i [deg]; None: vertical field of view / band_count, so the bands
     tile the view."""
-    near_trim_points: int = 10
+    near_trim_points: int = 15
     """Points ignored at each end along the walking direction, whatever the obstacle's size [px]:
-    the tail of D4xx depth noise on a near face (trimming 3, generated boxes 0.25-0.8 m ahead came
-    up to 1.1 cm nearer than they are, trimming 10 up to 0.9 cm; trimming 30, the polylidar
-    obstacles up to 2.9 cm farther than their 3rd nearest point, trimming 10 up to 1.0 cm)."""
+    the tail of D4xx depth noise on a near face. Fewer put the near edge nearer than it is
+    (generated boxes 0.25-0.8 m ahead: up to 1.1 cm trimming 3, 0.85 cm trimming 15), more
+    farther (polylidar obstacles against their 3rd nearest point: up to 1.4 cm trimming 15, 2.9 cm
+    trimming 30)."""
     side_trim_points: int = 3
     """Points ignored at each end across it [px]."""
     footprint_trim_points: int = 3
