@@ -19,8 +19,8 @@ from exocross.pipeline.tracking import Tracker, TrackingConfig
 SMALL = dict(width=424, height=240, fx=255.0, fy=255.0)
 TRAILING = TrackingConfig().trailing_foot_m
 SELF_ZONE_M = PerceptionConfig().ground.self_zone_m
-ODOMETRY_ATE_M = 0.065
-"""TUM fr1/rpy trajectory error the odometry mode must stay under (5.4 cm measured, docs/odometry.md)."""
+ODOMETRY_ATE_M = 0.05
+"""TUM fr1/rpy trajectory error the odometry mode must stay under (4.4 cm measured, docs/odometry.md)."""
 
 
 def _scene(**overrides) -> DemoSceneConfig:
