@@ -25,7 +25,7 @@ from exocross.pipeline.tracking import Tracker, ViewGeometry
 from .camera import CameraMujoco, SimCameraConfig
 from .errors import SimConfigError
 from .exo import ExoInterfaceMujoco
-from .model import SIDES, CourseBox, SimModelConfig, standing_hip_height
+from .model import SIDES, CourseBox, SimModelConfig
 
 _HOLD_PHASES = (GaitPhase.TURN, GaitPhase.STOP)
 _CONTACT_M = 1e-3  # MuJoCo reports a contact from zero distance on; allow its solver's slack

@@ -9,7 +9,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from exocross.pipeline import DemoBox, DemoSceneConfig, FrameSourceDemo, Perception, open_source
+from exocross.pipeline import DemoSceneConfig, FrameSourceDemo, Perception, open_source
 from exocross.pipeline.cli import make_tracker
 from exocross.pipeline.perception import PerceptionConfig
 from exocross.pipeline.poses import PoseSample, RecordedPoses
