@@ -151,8 +151,23 @@ def _icp_terms(a: Keyframe, b: Keyframe, noise: NoiseModel, k: np.ndarray):
     points = a.grid.points[::2, ::2].reshape(-1, 3).astype(np.float64)
     points = points[np.isfinite(points[:, 2])]
     b_T_a = np.linalg.inv(b.world_T_camera) @ a.world_T_camera
-    q = points @ b_T_a[:3, :3].T + b_T_a[:3, 3]
-    target = b.grid
+    points, q, target_points, n, distance = grid_pairs(points, b_T_a, b.grid, k, noise.icp_max_distance_m)
+    target_points, n = target_points.astype(np.float64), n.astype(np.float64)
+    sigma = (noise.depth_noise_per_m2 * target_points[:, 2] ** 2 / np.sqrt(noise.icp_weight))[:, None]
+    # r = n . (q - target), q = b_T_w w_T_a p: with b as the "a" of _point_jacobians the roles swap.
+    jb, ja = _point_jacobians(q, b_T_a[:3, :3], points)
+    return (np.einsum("ni,nij->nj", n, ja) / sigma, np.einsum("ni,nij->nj", n, jb) / sigma,
+            distance / sigma[:, 0])
+
+
+def grid_pairs(points: np.ndarray, target_T_source: np.ndarray, target: DepthGrid, k: np.ndarray,
+               max_distance_m: float) -> tuple[np.ndarray, ...]:
+    """Projective association: ``points`` (N, 3) of a source camera, moved into the ``target``
+    grid's camera by ``target_T_source`` (4, 4), each paired with the grid node it projects onto
+    when the two lie within ``max_distance_m`` [m]. Returns the paired source points, their moved
+    positions, the nodes' points and normals, and the point-to-plane distances n . (q - node) [m],
+    each with R rows."""
+    q = points @ target_T_source[:3, :3].T + target_T_source[:3, 3]
     rows, cols = target.points.shape[:2]
     with np.errstate(divide="ignore", invalid="ignore"):
         col = np.round((k[0, 0] * q[:, 0] / q[:, 2] + k[0, 2] - target.stride // 2) / target.stride)
@@ -160,15 +175,10 @@ def _icp_terms(a: Keyframe, b: Keyframe, noise: NoiseModel, k: np.ndarray):
     inside = (q[:, 2] > 0.0) & (col >= 0) & (col < cols) & (row >= 0) & (row < rows)
     points, q = points[inside], q[inside]
     node = (row[inside].astype(int), col[inside].astype(int))
-    target_points, target_normals = target.points[node].astype(np.float64), target.normals[node].astype(np.float64)
+    target_points, target_normals = target.points[node], target.normals[node]
     distance = np.sum(target_normals * (q - target_points), axis=1)
-    paired = np.isfinite(distance) & (np.linalg.norm(q - target_points, axis=1) < noise.icp_max_distance_m)
-    q, n, points, target_points = q[paired], target_normals[paired], points[paired], target_points[paired]
-    sigma = (noise.depth_noise_per_m2 * target_points[:, 2] ** 2 / np.sqrt(noise.icp_weight))[:, None]
-    # r = n . (q - target), q = b_T_w w_T_a p: with b as the "a" of _point_jacobians the roles swap.
-    jb, ja = _point_jacobians(q, b_T_a[:3, :3], points)
-    return (np.einsum("ni,nij->nj", n, ja) / sigma, np.einsum("ni,nij->nj", n, jb) / sigma,
-            distance[paired] / sigma[:, 0])
+    paired = np.isfinite(distance) & (np.linalg.norm(q - target_points, axis=1) < max_distance_m)
+    return points[paired], q[paired], target_points[paired], target_normals[paired], distance[paired]
 
 
 def adjust_window(free: list[Keyframe], up_world: np.ndarray | None, k: np.ndarray, noise: NoiseModel,

@@ -22,7 +22,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from ._odometry_solver import DepthGrid, Edge, Keyframe, NoiseModel, adjust_window, exp_se3, skew
+from ._odometry_solver import DepthGrid, Edge, Keyframe, NoiseModel, adjust_window, exp_se3, grid_pairs, skew
 from .errors import check_ranges
 from .frame import Frame, Pose
 from .geometry import quaternion_wxyz_from_matrix
@@ -561,24 +561,14 @@ class FrameOdometry:
         points = grid.points.reshape(-1, 3)
         points = points[np.isfinite(points[:, 2])]
         keyframe_T_camera = np.linalg.inv(camera_T_world @ keyframe.world_T_camera)
-        q = points @ keyframe_T_camera[:3, :3].T + keyframe_T_camera[:3, 3]
-        target = keyframe.grid
-        rows, cols = target.points.shape[:2]
-        with np.errstate(divide="ignore", invalid="ignore"):
-            col = np.round((k[0, 0] * q[:, 0] / q[:, 2] + k[0, 2] - target.stride // 2) / target.stride)
-            row = np.round((k[1, 1] * q[:, 1] / q[:, 2] + k[1, 2] - target.stride // 2) / target.stride)
-        inside = (q[:, 2] > 0.0) & (col >= 0) & (col < cols) & (row >= 0) & (row < rows)
-        points, q = points[inside], q[inside]
-        node = (row[inside].astype(int), col[inside].astype(int))
-        target_points, target_normals = target.points[node], target.normals[node]
-        distance = np.sum(target_normals * (q - target_points), axis=1)
-        paired = np.isfinite(distance) & (np.linalg.norm(q - target_points, axis=1) < cfg.icp_max_distance_m)
-        points, normals = points[paired], target_normals[paired] @ keyframe_T_camera[:3, :3]
-        sigma = cfg.depth_noise_per_m2 * target_points[paired, 2] ** 2
+        points, _, target_points, target_normals, distance = grid_pairs(points, keyframe_T_camera, keyframe.grid, k,
+                                                                        cfg.icp_max_distance_m)
+        normals = target_normals @ keyframe_T_camera[:3, :3]
+        sigma = cfg.depth_noise_per_m2 * target_points[:, 2] ** 2
         # r = n . (q - target) with q = keyframe_T_camera exp(-delta) p: dr/domega = m x p, dr/dv = -m,
         # m = the keyframe normal in this camera's frame.
         jac = np.hstack([np.cross(normals, points), -normals]) / sigma[:, None]
-        return jac, distance[paired] / sigma
+        return jac, distance / sigma
 
     def _confidence(self, solution: _Solution, up_camera) -> tuple[float, list[str], bool]:
         """(confidence 0..1, reasons for any loss of it, whether the pose agrees with the accelerometer's up)."""
