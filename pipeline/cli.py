@@ -46,9 +46,9 @@ def _cmd_run(args) -> int:
                 out.write(result)
                 progress.update(1)
                 if result.tracking["pose_source"] == "lost" and not warned:
-                    reason = next((e for e in result.tracking["events"] if "pose" in e), "no pose")
                     progress.write(f"exocross: warning: frame {frame.index}: --tracking {args.tracking} has no pose "
-                                   f"({reason}); obstacles are reported untracked until one comes", file=sys.stderr)
+                                   f"({result.tracking['pose_problem']}); obstacles are reported untracked until "
+                                   "one comes", file=sys.stderr)
                     warned = True
     if args.out:
         print(f"exocross: {out.count} frames -> {args.out}", file=sys.stderr)

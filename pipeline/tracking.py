@@ -41,8 +41,9 @@ POSE_MODES = ("none", "recorded", "odometry", "legs", "fused")
 falling back to the legs."""
 
 _NEAR, _FAR, _RIGHT, _LEFT, _HEIGHT, _SPEED = range(6)
-_MEASURED_KEYS = ("merged_into", "distance_min_m", "distance_max_m", "lateral_min_m", "lateral_max_m", "width_m",
-                  "height_m", "crossable")
+_GEOMETRY_KEYS = ("distance_min_m", "distance_max_m", "lateral_min_m", "lateral_max_m", "width_m", "height_m")
+"""A frame's own measurement of an obstacle's extent and height."""
+_MEASURED_KEYS = ("merged_into", *_GEOMETRY_KEYS, "crossable")
 """A frame's own measurement, replaced in the output by the track's filtered one."""
 _PIXEL_KEYS = ("mask_centroid_px", "bbox_px", "pixel_count", "similarity", "similarity_samples", "border", "nearest_m",
                "footprint_lateral_m", "ground_area_m2")
@@ -114,7 +115,8 @@ class TrackingConfig:
             ("height_sigma_m", self.height_sigma_m > 0.0), ("drift_m2_per_s", self.drift_m2_per_s >= 0.0),
             ("speed_m2_per_s3", self.speed_m2_per_s3 >= 0.0),
             ("initial_speed_sigma_m_s", self.initial_speed_sigma_m_s >= 0.0),
-            ("map_level_deg", 0.0 <= self.map_level_deg <= 90.0), ("turn_deg", 0.0 < self.turn_deg <= 180.0), ("forget_behind_m", self.forget_behind_m >= 0.0),
+            ("map_level_deg", 0.0 <= self.map_level_deg <= 90.0), ("turn_deg", 0.0 < self.turn_deg <= 180.0),
+            ("forget_behind_m", self.forget_behind_m >= 0.0),
             ("max_pose_gap_s", self.max_pose_gap_s >= 0.0), ("jump_m", self.jump_m > 0.0),
             ("min_pose_confidence", 0.0 <= self.min_pose_confidence <= 1.0), ("stale_s", self.stale_s > 0.0),
             ("view_margin_m", self.view_margin_m >= 0.0)])
@@ -228,6 +230,7 @@ class Tracker:
         self._pose_confidence = 0.0
         self._pose_label = "none"
         self._pose_lost_since: float | None = None
+        self._pose_problem: str | None = None
         self._last_visual: PlanarPose | None = None
         self._leg_motion: PlanarPose | None = None
         self._leg_heading_offset: float | None = None
@@ -279,7 +282,7 @@ class Tracker:
                                      y_axis=np.array([0.0, 1.0, 0.0]), up=np.array([0.0, 0.0, 1.0]))
                 self._planar = self._planar or PlanarPose(0.0, 0.0, 0.0)
             self._leg_motion = None
-            self._pose_confidence, self._pose_label, self._pose_lost_since = 1.0, "legs", None
+            self._pose_confidence, self._pose_label, self._pose_lost_since, self._pose_problem = 1.0, "legs", None, None
             return self._planar, self._pose_json(self._planar, up, height, "legs"), up, height
         if usable and self._map is None:
             self._map = MapFrame.at(sample.pose, self._map_up(frame, result, up), height)
@@ -293,7 +296,8 @@ class Tracker:
         if self.pose_mode == "fused":
             planar, label = self._fuse(planar, t)
         self._accept(planar, t)
-        self._pose_confidence, self._pose_label, self._pose_lost_since = sample.confidence, label, None
+        self._pose_confidence, self._pose_label = sample.confidence, label
+        self._pose_lost_since, self._pose_problem = None, None
         if label == sample.source:
             pose_json = {**sample.pose.to_json(), "source": label, "confidence": round(sample.confidence, 3)}
             return planar, pose_json, up, height
@@ -338,6 +342,7 @@ class Tracker:
         ``max_pose_gap_s``; past that the pose is lost and the memory with it."""
         if self._pose_lost_since is None:
             self._pose_lost_since = t
+        self._pose_problem = reason
         if self._planar is None or t - self._pose_lost_since > self.config.max_pose_gap_s:
             if self.tracks or self._map is not None:
                 self._clear(f"pose lost: {reason}")
@@ -401,6 +406,8 @@ class Tracker:
             result.camera_pose = camera_pose
         result.tracking = {"pose_source": self._pose_label, "pose_confidence": round(self._pose_confidence, 3),
                            "tracks": len(self.tracks), "events": list(self.events)}
+        if self._pose_problem is not None:
+            result.tracking["pose_problem"] = self._pose_problem
         result.timing_ms["tracking"] = (time.perf_counter() - start) * 1000.0
         result.timing_ms["total"] = result.timing_ms.get("total", 0.0) + result.timing_ms["tracking"]
         return result
@@ -684,7 +691,7 @@ class Tracker:
                 if track.seen_map_xy is not None:
                     entry["track"]["seen_map_xy_m"] = [round(v, 4) for v in track.seen_map_xy]
             if track.visible and "distance_min_m" in track.last_obstacle:
-                entry["measured"] = {k: track.last_obstacle[k] for k in _MEASURED_KEYS[1:-1] if k in track.last_obstacle}
+                entry["measured"] = {k: track.last_obstacle[k] for k in _GEOMETRY_KEYS if k in track.last_obstacle}
             out.append(entry)
             if not track.crossed and edges[0] > 0.0:
                 ahead.append(entry)
@@ -774,7 +781,8 @@ def _ground_view(intrinsics: Intrinsics, up: np.ndarray, height: float | None, v
         return None
     w, h = intrinsics.width, intrinsics.height
     border = ([(u, 0.0) for u in np.linspace(0, w - 1, 5)] + [(w - 1.0, v) for v in np.linspace(0, h - 1, 5)[1:]]
-              + [(u, h - 1.0) for u in np.linspace(w - 1, 0, 5)[1:]] + [(0.0, v) for v in np.linspace(h - 1, 0, 5)[1:-1]])
+              + [(u, h - 1.0) for u in np.linspace(w - 1, 0, 5)[1:]]
+              + [(0.0, v) for v in np.linspace(h - 1, 0, 5)[1:-1]])
     axes = gait_axes(up)
     points = []
     for u, v in border:

@@ -271,6 +271,7 @@ def test_step_query_refuses_stale_missing_and_groundless_answers():
     # the frame's obstacle is still reported, but nothing is kept without a pose
     assert [o["distance_min_m"] for o in result.obstacles] == [1.0] and not positional.tracks
     assert result.tracking["pose_source"] == "lost" and result.camera_pose is None
+    assert result.tracking["pose_problem"] == "tracking camera lost"
     query = positional.query(0.05)
     assert not query.trustworthy and "pose lost" in query.reasons
 
