@@ -197,8 +197,17 @@ class GaitConfig:
     """Longest step the controller takes, ankle to ankle [m] (perception's ``path.max_step_length_m``)."""
     step_duration_s: float = 1.0
     """Duration of a normal step [s]."""
-    swing_knee_flexion_rad: float = math.radians(60.0)
-    """Knee flexion at mid-swing of a normal step, for toe clearance [rad] (Winter 2009: about 60 deg)."""
+    swing_hip_flexion_rad: float = math.radians(35.0)
+    """Hip flexion at the lift pose of a normal step (35 % of it) [rad]."""
+    swing_knee_flexion_rad: float = math.radians(75.0)
+    """Knee flexion at the lift pose of a normal step [rad]. More than a healthy knee's 60 deg (Winter
+    2009): with the passive ankle at right angles to the shank, a folded knee points the toe down, and
+    only a higher lift keeps it off the floor (``step_trajectory``)."""
+    reach_hip_overshoot_rad: float = math.radians(20.0)
+    """At the reach pose (80 % of a normal step) the hip is this much beyond its heel-strike flexion [rad]:
+    the foot comes down from in front, as in terminal swing, instead of sweeping low over the floor."""
+    reach_shank_lean_rad: float = math.radians(10.0)
+    """Forward lean of the swing shank at the reach pose [rad]: the passive ankle's toe points up."""
 
     def __post_init__(self):
         _check("gait", self, [("hip_swing_rad", self.hip_swing_rad > 0.0),
@@ -207,7 +216,10 @@ class GaitConfig:
                               ("knee_stance_rad", 0.0 <= self.knee_stance_rad < math.pi / 2),
                               ("mu_min", 0.0 <= self.mu_min < 1.0), ("max_step_length_m", self.max_step_length_m > 0.0),
                               ("step_duration_s", self.step_duration_s > 0.0),
-                              ("swing_knee_flexion_rad", self.swing_knee_flexion_rad > 0.0)])
+                              ("swing_hip_flexion_rad", self.swing_hip_flexion_rad >= 0.0),
+                              ("swing_knee_flexion_rad", self.swing_knee_flexion_rad > 0.0),
+                              ("reach_hip_overshoot_rad", self.reach_hip_overshoot_rad >= 0.0),
+                              ("reach_shank_lean_rad", abs(self.reach_shank_lean_rad) < math.pi / 2)])
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -17,6 +17,9 @@ from .config import GaitConfig
 from .joint_pid import leg_slice
 from .kinematics import terminal_pose
 
+_LIFT_TIME = 0.35  # fractions of a normal step: the lift and reach poses of step_trajectory
+_REACH_TIME = 0.8
+
 
 @dataclass(frozen=True)
 class JointTrajectory:
@@ -81,17 +84,31 @@ def step_end_pose(start: np.ndarray, swing_side: str, mu: float, gait: GaitConfi
 
 def step_trajectory(start: np.ndarray, swing_side: str, mu: float, gait: GaitConfig, *,
                     duration_s: float | None = None) -> JointTrajectory:
-    """A normal step: from the measured pose through mid-swing (knee flexed for toe clearance) to heel strike.
+    """A normal step: from the measured pose through a lift and a reach pose to heel strike.
+
+    Lift (at 35 %): the knee folds to ``gait.swing_knee_flexion_rad`` with the hip at
+    ``gait.swing_hip_flexion_rad``. Reach (at 80 %): the hip ``gait.reach_hip_overshoot_rad`` beyond its
+    heel-strike flexion (at least upright), the shank leaning ``gait.reach_shank_lean_rad`` forward.
+    The passive ankle holds the affected foot at right angles to the shank, so a knee folded while the
+    thigh hangs points the toe at the floor; this order keeps the sole off the floor from a quarter of
+    the step on, for every step length (tests/control/test_trajectory.py checks it with
+    ``kinematics.leg_points``). The stance leg moves linearly from its start to its end pose.
 
     Args:
         start: Measured joint angles at the start [rad], shape (4,).
         swing_side: The leg that steps, "left" or "right".
         mu: Eq. (3)'s hip scaling for this step.
-        gait: Terminal angles, mid-swing knee flexion, step duration.
+        gait: Terminal angles, swing poses, step duration.
         duration_s: Step duration [s]; ``gait.step_duration_s`` when None.
     """
+    start = np.asarray(start, dtype=float)
     end = step_end_pose(start, swing_side, mu, gait)
-    middle = 0.5 * (np.asarray(start, dtype=float) + end)
-    middle[leg_slice(swing_side).start + 1] = gait.swing_knee_flexion_rad
+    hip, knee = leg_slice(swing_side).start, leg_slice(swing_side).start + 1
+    lift = start + _LIFT_TIME * (end - start)
+    lift[hip], lift[knee] = gait.swing_hip_flexion_rad, gait.swing_knee_flexion_rad
+    reach = start + _REACH_TIME * (end - start)
+    reach[hip] = max(end[hip], 0.0) + gait.reach_hip_overshoot_rad
+    reach[knee] = max(reach[hip] - gait.reach_shank_lean_rad, 0.0)
     duration = gait.step_duration_s if duration_s is None else duration_s
-    return JointTrajectory(np.array([0.0, 0.5 * duration, duration]), np.stack([start, middle, end]))
+    times = np.array([0.0, _LIFT_TIME, _REACH_TIME, 1.0]) * duration
+    return JointTrajectory(times, np.stack([start, lift, reach, end]))

@@ -15,7 +15,7 @@ from exocross.pipeline.geometry import quaternion_wxyz_from_matrix
 from .clearance import FootClearance, foot_clearance, worst_clearance
 from .errors import SimConfigError
 from .model import (CAMERA_ACCELEROMETER, CAMERA_SITE, PELVIS_BODY, SIDES, CourseBox, SimModelConfig, build_model,
-                    foot_geom_ids, standing_hip_height)
+                    LEVEL_ANKLE_DAMPING_S, foot_geom_ids, level_ankle, standing_hip_height)
 
 
 class ExoInterfaceMujoco:
@@ -56,11 +56,18 @@ class ExoInterfaceMujoco:
         self._motors = np.array([self.model.actuator(f"{name}_motor").id for name in JOINT_NAMES])
         self._guides = np.array([self.model.actuator(f"pelvis_{axis}_guide").id for axis in ("x", "z")])
         self._pelvis_qpos = np.array([self.model.joint(f"pelvis_{axis}").qposadr[0] for axis in ("x", "z")])
+        self._pelvis_dofs = np.array([self.model.joint(f"pelvis_{axis}").dofadr[0] for axis in ("x", "z")])
+        # per level-keeping ankle: its servo and the qpos addresses of its ankle, hip and knee
+        self._level_ankles = [(self.model.actuator(f"{side}_ankle_servo").id,
+                               *(self.model.joint(f"{side}_{joint}").qposadr[0] for joint in ("ankle", "hip", "knee")),
+                               *(self.model.joint(f"{side}_{joint}").dofadr[0] for joint in ("hip", "knee")))
+                              for side in SIDES if level_ankle(exo, self.config, side)]
         self._hip_height = standing_hip_height(exo.leg)
         self._feet = foot_geom_ids(self.model)
         self._world_geoms = np.flatnonzero(self.model.geom_bodyid == 0)
         self._pelvis = self.model.body(PELVIS_BODY).id
         self._camera = self.model.site(CAMERA_SITE).id
+        self._weight_support: float | None = None
         self.reset(np.zeros(len(JOINT_NAMES)) if angles_rad is None else angles_rad,
                    (0.0, self._hip_height) if pelvis_xz_m is None else pelvis_xz_m)
 
@@ -71,6 +78,8 @@ class ExoInterfaceMujoco:
         self.data.qpos[self._qpos] = np.asarray(angles_rad, dtype=float)
         self.data.qpos[self._pelvis_qpos] = self._pelvis_joint_values(pelvis_xz_m)
         self.data.ctrl[self._guides] = self._pelvis_joint_values(pelvis_xz_m)
+        for servo, ankle, hip, knee, _, _ in self._level_ankles:
+            self.data.qpos[ankle] = self.data.ctrl[servo] = self.data.qpos[knee] - self.data.qpos[hip]
         self.targets: tuple[np.ndarray, np.ndarray] | None = None
         self.torques_nm = np.zeros(len(JOINT_NAMES))
         mujoco.mj_forward(self.model, self.data)
@@ -80,6 +89,7 @@ class ExoInterfaceMujoco:
         self._airborne_s = {side: 0.0 for side in SIDES}
         self._ankles_ahead_at_strike = self._ankles_ahead_of_hips()
         self._clearance = foot_clearance(self.model, self.data, len(self.course))
+        self.set_weight_support(self._weight_support)
 
     @property
     def t(self) -> float:
@@ -118,12 +128,43 @@ class ExoInterfaceMujoco:
         for _ in range(max(1, round(duration_s / self.config.timestep_s))):
             torques = self.torques_nm if self.targets is None else self._position_loop()
             self.data.ctrl[self._motors] = torques
+            for servo, _, hip, knee, hip_dof, knee_dof in self._level_ankles:
+                # foot pitch is hip - knee + ankle; the servo's damping acts on the ankle rate alone, so
+                # the target leads by the rate the level sole needs (kp (target - q) + kv (rate - qd))
+                rate = self.data.qvel[knee_dof] - self.data.qvel[hip_dof]
+                self.data.ctrl[servo] = self.data.qpos[knee] - self.data.qpos[hip] + LEVEL_ANKLE_DAMPING_S * rate
             mujoco.mj_step(self.model, self.data)
             self._detect_heel_strikes()
             self._clearance = worst_clearance(self._clearance, foot_clearance(self.model, self.data, len(self.course)))
 
+    def set_user_torques(self, torques_nm: np.ndarray) -> None:
+        """Joint torques of the user's own muscles [N·m], shape (4,) in ``JOINT_NAMES`` order, added to the
+        motors' from now on (not limited by them)."""
+        self.data.qfrc_applied[self._dofs] = torques_nm
+
+    def set_weight_support(self, fraction: float | None) -> None:
+        """How the guide holds the pelvis up. None (the default): a stiff servo to the reference height.
+        A fraction in [0, 1): a constant lift of that fraction of the body's weight, damped by
+        ``SimModelConfig.support_damping_n_s_per_m``, with no height reference, like a treadmill's body-weight support; the legs carry the
+        rest, so the hips ride on the stance leg and a swing heel comes down until it meets the floor.
+        Kept across ``reset``."""
+        z = self._guides[1]
+        self._weight_support = fraction
+        if fraction is None:
+            self.model.actuator_gainprm[z, 0] = self.config.guide_stiffness_n_per_m
+            self.model.actuator_biasprm[z, 1:3] = -self.config.guide_stiffness_n_per_m, -self.config.guide_damping_n_s_per_m
+            self.data.qfrc_applied[self._pelvis_dofs[1]] = 0.0
+            return
+        if not 0.0 <= fraction < 1.0:
+            raise SimConfigError(f"weight support: expected a fraction in [0, 1), got {fraction!r}")
+        self.model.actuator_gainprm[z, 0] = self.model.actuator_biasprm[z, 1] = 0.0
+        self.model.actuator_biasprm[z, 2] = -self.config.support_damping_n_s_per_m
+        weight = float(self.model.body_subtreemass[self._pelvis]) * -float(self.model.opt.gravity[2])
+        self.data.qfrc_applied[self._pelvis_dofs[1]] = fraction * weight
+
     def set_pelvis_reference(self, x_m: float, z_m: float) -> None:
-        """Move the guide's reference: hip axes at x forward, z up [m] in the world."""
+        """Move the guide's reference: hip axes at x forward, z up [m] in the world (z unused while
+        ``set_weight_support`` holds a fraction)."""
         self.data.ctrl[self._guides] = self._pelvis_joint_values((x_m, z_m))
 
     def pelvis_position(self) -> np.ndarray:

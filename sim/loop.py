@@ -26,6 +26,7 @@ from .camera import CameraMujoco, SimCameraConfig
 from .errors import SimConfigError
 from .exo import ExoInterfaceMujoco
 from .model import SIDES, CourseBox, SimModelConfig
+from .user import AbledLeg, AbledLegConfig
 
 _HOLD_PHASES = (GaitPhase.TURN, GaitPhase.STOP)
 _CONTACT_M = 1e-3  # MuJoCo reports a contact from zero distance on; allow its solver's slack
@@ -59,11 +60,16 @@ class TrialConfig:
     """The simulated depth camera (its seed is replaced by the trial's)."""
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
     """Perception and tracking settings."""
+    user: AbledLegConfig = field(default_factory=AbledLegConfig)
+    """How the simulated user moves the abled leg."""
     camera_rate_hz: float = 15.0
     """Frames per second [1/s]."""
     settle_s: float = 0.2
     """Physics run before the first frame [s]: right after a reset the guide carries no weight and the
     accelerometer reads free fall."""
+    weight_support: float | None = 0.8
+    """Fraction of the body's weight the pelvis guide carries (``ExoInterfaceMujoco.set_weight_support``);
+    None holds the hips at the stance leg's planned height instead."""
     max_steps: int = 16
     """The trial ends after this many commanded steps."""
     max_holds: int = 3
@@ -158,6 +164,7 @@ class _Loop:
         self.start_angles = step_end_pose(np.zeros(4), self.exo.crossing.abled_side, 1.0, self.exo.gait)
         self.sim = ExoInterfaceMujoco(self.exo, course.boxes, config=body, angles_rad=self.start_angles,
                                       pelvis_xz_m=(0.0, _standing_hip_z(self.start_angles, self.exo)))
+        self.sim.set_weight_support(config.weight_support)
         self.camera = CameraMujoco(self.sim.model, replace(config.camera, seed=seed), device=config.device)
         self.perception = Perception(config.perception, device=config.device)
         p = config.perception
@@ -166,6 +173,7 @@ class _Loop:
         source = RecordedPoses() if config.pose_mode == "recorded" else None
         self.tracker = Tracker(p.tracking, pose_mode=config.pose_mode, pose_source=source, path=p.path, view=view)
         self.controller = GaitController(self.exo)
+        self.user = AbledLeg(self.exo, config.user, np.random.default_rng([seed, 1]))
         self.period = 1.0 / config.camera_rate_hz
         self.next_frame_t = 0.0
         self.frames = 0
@@ -182,7 +190,10 @@ class _Loop:
     # -- the world between control periods
 
     def wait(self, duration_s: float) -> None:
-        """One control period: physics, the guide over the stance foot, and any camera frame due."""
+        """One control period: the user's muscles, physics, the guide over the stance foot, and any camera
+        frame due."""
+        reading = self.sim.read_joints()
+        self.sim.set_user_torques(self.user.torques(self.step_t, reading.angles_rad, reading.rates_rad_s))
         self.sim.advance(duration_s)
         self._follow_stance(duration_s)
         while self.sim.t >= self.next_frame_t:
@@ -202,6 +213,7 @@ class _Loop:
     def plant(self, command: StepCommand) -> None:
         """Fix the stance foot for the step about to start (a hold: the guide stays where it is)."""
         self.command, self.step_t = command, 0.0
+        self.user.begin(command)
         if command.side is None:
             self.stance = None
             return

@@ -5,7 +5,8 @@ hangs in a guide: two slide joints (x forward, z up) driven by stiff position se
 the caller sets, no rotation and no sideways motion, so balance is not simulated (docs/sim.md). Each
 leg is thigh, shank and foot on hinge joints about the lateral axis: hip and knee with torque motors,
 the ankle a stiff spring (a passive ankle-foot orthosis) or welded. Geometry and masses come from
-``LegConfig``; joint ranges and motor limits from ``JointLimits``. Joint signs follow
+``LegConfig``; joint ranges and motor limits from ``JointLimits``. The abled leg's ankle is a servo that
+keeps its sole level (the user's own ankle, as control assumes). Joint signs follow
 ``exocross.control.kinematics``: hip flexion swings the thigh forward (+x), knee flexion swings the
 shank back, ankle dorsiflexion lifts the toe. Every body, geom, joint, site, actuator and sensor the
 code looks up has a name (``model.geom("left_foot")``).
@@ -30,6 +31,8 @@ PELVIS_BODY = "pelvis"
 """Name of the guided pelvis body, which carries the camera."""
 FLOOR_GEOM = "floor"
 """Name of the floor plane geom."""
+LEVEL_ANKLE_DAMPING_S = 0.05
+"""Damping of the abled ankle's servo as a fraction of its stiffness [s]."""
 
 # Contact filter bits: legs touch the world (floor, obstacles), never each other or the pelvis.
 _WORLD_BITS = 'contype="1" conaffinity="2"'
@@ -73,13 +76,19 @@ class SimModelConfig:
     foot_width_m: float = 0.10
     """Width of the foot box (shoe) [m]; its length and height are ``LegConfig``'s foot length and
     ankle height."""
-    ankle_stiffness_nm_per_rad: float | None = 300.0
+    ankle_stiffness_nm_per_rad: float | None = 30.0
     """Spring of the passive ankle, holding the foot at right angles to the shank [N·m/rad]; None welds
     the foot to the shank (a locked ankle)."""
     ankle_damping_nm_s_per_rad: float = 3.0
     """Damping of the passive ankle [N·m·s/rad]."""
     ankle_range_rad: float = 0.35
     """The passive ankle's range either way from right angles [rad] (about 20 deg)."""
+    abled_ankle_stiffness_nm_per_rad: float | None = 300.0
+    """The abled leg's own ankle: a position servo of this stiffness keeps its sole level, as control's
+    kinematics assume (``leg_points(sole_level=True)``) [N·m/rad]; None gives it the passive ankle too."""
+    abled_ankle_range_rad: float = 1.3
+    """The abled ankle's range either way from right angles [rad]: a level sole under a shank leaning
+    by up to this much (a human ankle does less and lifts the hip instead; not modelled)."""
     joint_damping_nm_s_per_rad: float = 0.5
     """Viscous friction of the hip and knee drives [N·m·s/rad]."""
     pelvis_mass_kg: float = 12.0
@@ -88,6 +97,9 @@ class SimModelConfig:
     """Stiffness of the pelvis guide's x and z servos [N/m]."""
     guide_damping_n_s_per_m: float = 2.0e4
     """Damping of the pelvis guide's servos [N·s/m]."""
+    support_damping_n_s_per_m: float = 500.0
+    """Vertical damping of the pelvis while the guide only carries part of the weight
+    (``ExoInterfaceMujoco.set_weight_support``) [N·s/m]."""
     camera_height_m: float = 0.85
     """Camera centre above the floor with the legs straight and the soles flat [m]."""
     camera_pitch_deg: float = 55.0
@@ -116,6 +128,7 @@ class SimModelConfig:
             raise SimConfigError(f"sim.ankle_stiffness_nm_per_rad: expected > 0 or None, got "
                                  f"{self.ankle_stiffness_nm_per_rad!r}")
         if min(self.ankle_damping_nm_s_per_rad, self.joint_damping_nm_s_per_rad, self.guide_damping_n_s_per_m,
+               self.support_damping_n_s_per_m,
                self.friction) < 0.0:
             raise SimConfigError(f"sim: expected damping and friction >= 0, got {self!r}")
         if not -90.0 <= self.camera_pitch_deg <= 90.0:
@@ -150,11 +163,20 @@ def _inertial(pos, mass_kg: float, inertia_kgm2: float) -> str:
     return f'<inertial pos="{_vec(pos)}" mass="{mass_kg:.15g}" diaginertia="{_vec([inertia_kgm2] * 3)}"/>'
 
 
+def level_ankle(exo: ExoConfig, config: SimModelConfig, side: str) -> bool:
+    """Whether ``side``'s ankle is the servo that keeps the sole level (the abled leg's own ankle)."""
+    return side == exo.crossing.abled_side and config.abled_ankle_stiffness_nm_per_rad is not None
+
+
 def _leg_xml(exo: ExoConfig, config: SimModelConfig, side: str) -> str:
     leg, limits = exo.leg, exo.limits
     lateral = config.hip_half_width_m if side == "left" else -config.hip_half_width_m
     joint_damping = f'damping="{config.joint_damping_nm_s_per_rad:.15g}"'
-    if config.ankle_stiffness_nm_per_rad is None:
+    if level_ankle(exo, config, side):
+        ankle_joint = (f'<joint name="{side}_ankle" type="hinge" axis="0 -1 0" limited="true" '
+                       f'range="{-config.abled_ankle_range_rad:.15g} {config.abled_ankle_range_rad:.15g}" '
+                       f'damping="{config.ankle_damping_nm_s_per_rad:.15g}"/>')
+    elif config.ankle_stiffness_nm_per_rad is None:
         ankle_joint = ""
     else:
         ankle_joint = (f'<joint name="{side}_ankle" type="hinge" axis="0 -1 0" limited="true" '
@@ -216,6 +238,10 @@ def build_mjcf(exo: ExoConfig, course: tuple[CourseBox, ...] | list[CourseBox] =
         f'ctrlrange="{-torque:.15g} {torque:.15g}"/>'
         for side in SIDES for joint, torque in (("hip", limits.hip_torque_max_nm), ("knee", limits.knee_torque_max_nm)))
     guide = f'kp="{config.guide_stiffness_n_per_m:.15g}" kv="{config.guide_damping_n_s_per_m:.15g}"'
+    motors += "".join(
+        f'\n    <position name="{side}_ankle_servo" joint="{side}_ankle" '
+        f'kp="{config.abled_ankle_stiffness_nm_per_rad:.15g}" kv="{LEVEL_ANKLE_DAMPING_S * config.abled_ankle_stiffness_nm_per_rad:.15g}"/>'
+        for side in SIDES if level_ankle(exo, config, side))
     solref = f"{config.contact_time_constant_s:.15g} 1"
     legs = "".join(_leg_xml(exo, config, side) for side in SIDES)
     return f"""<mujoco model="exocross_exoskeleton">

@@ -35,6 +35,7 @@ def _walk(config: ExoConfig, box: Box, *, steps: int = 14, stop_after_crossing: 
             recorded.append(exo.read_joints().angles_rad)
 
         events = execute_step(exo, controller.pid, command, advance).events
+        advance(controller.pid.config.control_period_s)  # the camera's next frame comes after the heel strike
         if command.phase in (P.CROSS_AFFECTED, P.CROSS_ABLED):
             soles[command.phase] = _sole_path(np.array(recorded), command.side, lead_ankle, config)
         lead_ankle += sum(e.step_length_m for e in events)
@@ -200,6 +201,7 @@ def test_stale_perception_mid_crossing_stops_straddling():
             assert controller.machine.log[-1].reason == "recovered while straddling"
             return
         events = execute_step(exo, controller.pid, command, exo.advance).events
+        exo.advance(controller.pid.config.control_period_s)  # the next frame comes after the heel strike
         lead_ankle += sum(e.step_length_m for e in events)
     raise AssertionError("never crossed")
 

@@ -3,6 +3,8 @@
 import numpy as np
 
 from exocross.control import ExoConfig, JointTrajectory, plan_crossing, step_trajectory
+from exocross.control.kinematics import leg_points
+from exocross.control.trajectory import step_end_pose
 
 from .world import standing_pose
 
@@ -38,10 +40,10 @@ def test_never_overshoots():
 
 
 def test_rates_match_finite_differences():
-    """Give rates that are the derivative of the angles."""
+    """Give rates that are the derivative of the angles (between key poses: the second derivative jumps there)."""
     config = ExoConfig()
     trajectory = step_trajectory(standing_pose(config, "left"), "right", 1.2, config.gait)
-    t = np.linspace(0.01, 0.99, 50)
+    t = np.linspace(0.013, 0.987, 50)
     q_plus, _ = trajectory.sample(t + 1e-6)
     q_minus, _ = trajectory.sample(t - 1e-6)
     np.testing.assert_allclose(trajectory.sample(t)[1], (q_plus - q_minus) / 2e-6, atol=1e-5)
@@ -57,3 +59,24 @@ def test_crossing_swing_within_joint_limits():
     limits = config.limits
     assert (q[:, [0, 2]] <= limits.hip_flexion_max_rad).all() and (q[:, [0, 2]] >= -limits.hip_extension_max_rad).all()
     assert (q[:, [1, 3]] <= limits.knee_flexion_max_rad).all() and (q[:, [1, 3]] >= 0.0).all()
+
+
+def test_normal_step_sole_clears_the_floor():
+    """With the affected leg's passive ankle (sole at right angles to the shank) and the abled leg's level
+    sole, heel and toe of a normal step stay above the floor from 30 % to 90 % of the step, for short to
+    long steps after short to long ones (the hips ride on the flat stance foot)."""
+    config = ExoConfig()
+    leg, gait = config.leg, config.gait
+    t = np.linspace(0.3, 0.85, 56) * gait.step_duration_s
+    for swing, stance in (("left", "right"), ("right", "left")):
+        passive = swing == config.crossing.affected_side
+        swing_cols = slice(0, 2) if swing == "left" else slice(2, 4)
+        stance_cols = slice(2, 4) if swing == "left" else slice(0, 2)
+        for mu_before in (0.0, 0.5, 1.0, 1.5):
+            start = step_end_pose(np.zeros(4), stance, mu_before, gait)
+            for mu in (0.0, 0.3, 0.7, 1.0, 1.5):
+                q, _ = step_trajectory(start, swing, mu, gait).sample(t)
+                hip_z = leg.ankle_height_m - leg_points(*q[:, stance_cols].T, leg).ankle[:, 1]
+                foot = leg_points(*q[:, swing_cols].T, leg, sole_level=not passive)
+                lowest = hip_z + np.minimum(foot.heel[:, 1], foot.toe[:, 1])
+                assert lowest.min() > 0.005, (swing, mu_before, mu, lowest.min())

@@ -138,3 +138,22 @@ def test_edge_contact_during_swing():
     sim.advance(0.5)
     sim.reset_clearance()
     assert not sim.clearance().contact and sim.clearance().min_clearance_m[0] > 0.05
+
+
+def test_abled_ankle_keeps_the_sole_level():
+    """Hold the abled (right) sole level in the air whatever the hip and knee do, as control's
+    ``leg_points(sole_level=True)`` assumes; the affected (left) foot stays at right angles to its shank."""
+    start = np.array([0.3, 0.9, 0.3, 0.9])
+    sim = ExoInterfaceMujoco(EXO, angles_rad=start, pelvis_xz_m=IN_THE_AIR)
+    assert EXO.crossing.abled_side == "right"
+    for hip, knee in ((0.3, 0.9), (-0.2, 0.4), (0.6, 0.2)):
+        target = np.array([hip, knee, hip, knee])
+        for _ in range(300):
+            sim.send_joint_targets(target, np.zeros(4))
+            sim.advance(0.002)
+        heel, toe = sim.data.site("right_heel").xpos, sim.data.site("right_toe").xpos
+        assert abs(toe[2] - heel[2]) < math.sin(math.radians(1.5)) * EXO.leg.foot_length_m  # 0.8 deg measured
+        shank = sim.data.site("left_ankle").xpos - sim.data.body("left_shank").xpos
+        sole = sim.data.site("left_toe").xpos - sim.data.site("left_heel").xpos
+        # the soft passive spring lets the foot droop under its own weight (1.9 deg measured)
+        assert abs(shank @ sole) < math.sin(math.radians(3.0)) * np.linalg.norm(shank) * np.linalg.norm(sole)

@@ -20,16 +20,18 @@ CONFIG = TrialConfig(camera=SimCameraConfig(width=212, height=120, fx=106.5, fy=
 CROSSING_PHASES = ("CROSS_AFFECTED", "CROSS_ABLED")
 
 
-def test_crossable_box_is_never_touched():
-    """A 9 cm high, 12 cm deep box 1.4 m ahead: no foot touches it and nothing but it triggers a crossing."""
+def test_crosses_a_box():
+    """A 9 cm high, 12 cm deep box 1.4 m ahead: seen from more than 0.8 m, crossed affected leg first and then
+    the abled leg, with both feet at least 2 cm clear of it, and nothing but it triggers a crossing."""
     course = Course(boxes=(CourseBox(x=1.4, y=0.0, length=0.12, width=0.5, height=0.09),), crossable=(True,))
     result = run_trial(course, CONFIG, seed=1)
     outcome = result.obstacles[0]
+    assert result.success, result.transitions
+    assert outcome.crossed and not outcome.contact and outcome.min_clearance_m >= 0.02
     assert result.artifact_crossings == 0
-    assert not outcome.contact
     assert outcome.detection_distance_m is not None and outcome.detection_distance_m > 0.8
-    if any(p in CROSSING_PHASES for p in result.phases):
-        assert outcome.min_clearance_m >= 0.02
+    crossing = result.phases.index("CROSS_AFFECTED")
+    assert result.phases[crossing:crossing + 2] == CROSSING_PHASES
 
 
 def test_box_too_high_ends_in_turn_or_stop():

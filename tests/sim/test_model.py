@@ -29,7 +29,7 @@ def test_smoke():
         for site in ("hip", "ankle", "heel", "toe"):
             model.site(f"{side}_{site}")
     model.site("camera"), model.sensor("camera_accel"), model.geom("floor"), model.body("pelvis")
-    assert model.nu == 6  # two guide servos, four joint motors
+    assert model.nu == 7  # two guide servos, four joint motors, the abled ankle's servo
     assert "<mujoco" in build_mjcf(ExoConfig())
 
 
@@ -55,7 +55,9 @@ def test_shape(exo, config, course):
                                                                                limits.knee_torque_max_nm])
     np.testing.assert_allclose(model.joint("left_hip").range,
                                [-limits.hip_extension_max_rad, limits.hip_flexion_max_rad])
-    assert (model.njnt == 8) == (config.ankle_stiffness_nm_per_rad is not None)
+    ankles = ((config.ankle_stiffness_nm_per_rad is not None)  # the affected one, welded without its spring
+              + (config.ankle_stiffness_nm_per_rad is not None or config.abled_ankle_stiffness_nm_per_rad is not None))
+    assert model.njnt == 6 + ankles
     for i, box in enumerate(course):
         np.testing.assert_allclose(data.geom(f"obstacle_{i}").xpos, [box.x, box.y, box.height / 2])
     # standing straight: soles on the floor, camera at its height, ahead of the hips, pitched down
