@@ -129,6 +129,25 @@ def _cmd_bench(args) -> int:
     return 0
 
 
+def _cmd_simulate(args) -> int:
+    from .perception import PerceptionConfig
+
+    try:
+        import mujoco  # noqa: F401  (the sim extra)
+    except ImportError:
+        raise ConfigError("exocross simulate needs the 'sim' extra: pip install 'exocross[sim]'") from None
+    # the one import of the simulator outside it (tests/test_packaging.py keeps it so)
+    from exocross.sim.cli import simulate
+    from exocross.sim.errors import SimError
+
+    perception = PerceptionConfig.from_file(args.config) if args.config else None
+    _device(args.device)
+    try:
+        return simulate(args, perception)
+    except SimError as exc:
+        raise ConfigError(str(exc)) from None
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of ``exocross``."""
     parser = argparse.ArgumentParser(prog="exocross", description="Obstacle perception for lower-limb exoskeletons.")
@@ -160,6 +179,21 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--repeats", type=int, default=4)
     bench.add_argument("--config", help="JSON file of PerceptionConfig settings")
     bench.set_defaults(handler=_cmd_bench)
+
+    simulate = sub.add_parser("simulate", help="closed-loop trials: the simulated exoskeleton walks randomised courses")
+    simulate.add_argument("--trials", type=int, default=20, help="randomised trials to run (default: 20)")
+    simulate.add_argument("--seed", type=int, default=0, help="seed of the run; trial i is the same for the same seed")
+    simulate.add_argument("--report", type=Path, help="write summary.json, trials.jsonl and plots into this directory")
+    simulate.add_argument("--device", default="cpu", help="Warp device: cpu, cuda or cuda:N (default: cpu)")
+    simulate.add_argument("--workers", type=int, default=1, help="trials run in this many processes (default: 1)")
+    simulate.add_argument("--save-failures", type=Path,
+                          help="write every failed trial as a recording (replays with exocross run) into this directory")
+    simulate.add_argument("--camera", default="212x120",
+                          help="simulated depth image WIDTHxHEIGHT, a D435's field of view (default: 212x120)")
+    simulate.add_argument("--rate", type=float, default=10.0, help="camera frames per second (default: 10)")
+    simulate.add_argument("--config", help="TOML or JSON file of PerceptionConfig settings")
+    simulate.add_argument("--quiet", action="store_true", help="no per-trial progress lines")
+    simulate.set_defaults(handler=_cmd_simulate)
 
     record = sub.add_parser("record", help="save a live RealSense stream as a recording directory")
     record.add_argument("out_dir", type=Path)

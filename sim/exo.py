@@ -199,6 +199,12 @@ class ExoInterfaceMujoco:
         """Restart the clearance record from the current instant (e.g. at the start of each step)."""
         self._clearance = foot_clearance(self.model, self.data, len(self.course))
 
+    def sole_points(self) -> np.ndarray:
+        """Heel and toe of both feet in the world's x-z plane [m], shape (2, 2, 2): side (``SIDES``
+        order), point (heel, toe), (x, z)."""
+        return np.array([[self.data.site(f"{side}_{point}").xpos[[0, 2]] for point in ("heel", "toe")]
+                         for side in SIDES])
+
     def ankle_positions(self) -> dict[str, np.ndarray]:
         """Each ankle axis's centre in the world [m], shape (3,), by side."""
         return {side: self.data.site(f"{side}_ankle").xpos.copy() for side in SIDES}

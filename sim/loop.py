@@ -78,6 +78,14 @@ class TrialConfig:
     """The trial ends at this simulated time [s]."""
     done_beyond_m: float = 0.3
     """The trial ends once both heels are this far beyond the last obstacle's far edge [m]."""
+    accel_noise_m_s2: float = 0.0
+    """Standard deviation of white noise on each accelerometer axis [m/s^2] (a D435i's is about 0.02)."""
+    frame_drop_probability: float = 0.0
+    """Chance that a camera frame is lost before perception (USB drops, a busy computer)."""
+    keep_frames: bool = False
+    """Keep every processed frame in ``TrialResult.kept_frames`` (to save a failed trial as a recording)."""
+    foot_sample_period_s: float = 0.01
+    """Period of the recorded foot paths (``TrialResult.foot_paths_m``) [s]."""
     device: str = "cpu"
     """Warp device of rendering and perception."""
     pose_mode: str = "recorded"
@@ -87,8 +95,11 @@ class TrialConfig:
     def __post_init__(self):
         if self.pose_mode not in ("recorded", "legs"):
             raise SimConfigError(f"trial.pose_mode: expected 'recorded' or 'legs', got {self.pose_mode!r}")
+        if not 0.0 <= self.frame_drop_probability < 1.0 or self.accel_noise_m_s2 < 0.0:
+            raise SimConfigError(f"trial: expected frame_drop_probability in [0, 1) and accel_noise_m_s2 >= 0, "
+                                 f"got {self.frame_drop_probability!r}, {self.accel_noise_m_s2!r}")
         if not (self.camera_rate_hz > 0.0 and self.settle_s >= 0.0 and self.max_steps > 0 and self.max_holds > 0
-                and self.max_time_s > 0.0):
+                and self.max_time_s > 0.0 and self.foot_sample_period_s > 0.0):
             raise SimConfigError(f"trial: expected a positive camera rate, step and hold counts and time, got {self!r}")
 
 
@@ -148,6 +159,15 @@ class TrialResult:
     """Wall time of the whole trial [s]."""
     end_reason: str
     """Why the trial ended."""
+    frames_dropped: int = 0
+    """Camera frames lost before perception (``TrialConfig.frame_drop_probability``)."""
+    frame_times_ms: tuple[float, ...] = ()
+    """Wall time of every processed frame: render, perception and tracking [ms]."""
+    foot_paths_m: np.ndarray | None = None
+    """Heel and toe of both feet over the trial in the world's x-z plane [m], shape (S, 2, 2, 2): sample,
+    side (``SIDES`` order), point (heel, toe), (x, z); one sample every ``foot_sample_period_s``."""
+    kept_frames: tuple = ()
+    """The processed frames (``pipeline.frame.Frame``) when ``TrialConfig.keep_frames``, else empty."""
 
 
 class _Loop:
@@ -177,6 +197,11 @@ class _Loop:
         self.period = 1.0 / config.camera_rate_hz
         self.next_frame_t = 0.0
         self.frames = 0
+        self.dropped = 0
+        self.kept: list = []
+        self.noise = np.random.default_rng([seed, 2])
+        self.feet: list[np.ndarray] = []
+        self.next_foot_t = 0.0
         self.frame_s: list[float] = []
         self.render_s: list[float] = []
         self.last_frame_t = -math.inf
@@ -196,6 +221,9 @@ class _Loop:
         self.sim.set_user_torques(self.user.torques(self.step_t, reading.angles_rad, reading.rates_rad_s))
         self.sim.advance(duration_s)
         self._follow_stance(duration_s)
+        if self.sim.t >= self.next_foot_t:
+            self.feet.append(self.sim.sole_points())
+            self.next_foot_t += self.config.foot_sample_period_s
         while self.sim.t >= self.next_frame_t:
             self._frame()
             self.next_frame_t += self.period
@@ -222,9 +250,16 @@ class _Loop:
         self.planted_ankle = np.array([ankle[0], ankle[2]])
 
     def _frame(self) -> None:
+        index = self.frames + self.dropped
+        if self.noise.random() < self.config.frame_drop_probability:
+            self.dropped += 1
+            return
         start = time.perf_counter()
-        frame = self.camera.render(self.sim.data, index=self.frames, t=self.sim.t, accel=self.sim.camera_accel())
+        accel = self.sim.camera_accel() + self.noise.normal(0.0, self.config.accel_noise_m_s2, 3)
+        frame = self.camera.render(self.sim.data, index=index, t=self.sim.t, accel=accel)
         rendered = time.perf_counter()
+        if self.config.keep_frames:
+            self.kept.append(frame)
         result = self.tracker.update(self.perception.process(frame), frame)
         self.frame_s.append(time.perf_counter() - start)
         self.render_s.append(rendered - start)
@@ -353,4 +388,6 @@ def run_trial(course: Course, config: TrialConfig | None = None, seed: int = 0) 
         turned=any(r.target == GaitPhase.TURN for r in log), stopped=any(r.target == GaitPhase.STOP for r in log),
         final_phase=phases[-1] if phases else GaitPhase.NONE.name, artifact_crossings=artifact_crossings,
         frames=loop.frames, sim_time_s=sim.t, frame_ms=1e3 * float(np.median(loop.frame_s)),
-        render_ms=1e3 * float(np.median(loop.render_s)), wall_s=time.perf_counter() - started, end_reason=end_reason)
+        render_ms=1e3 * float(np.median(loop.render_s)), wall_s=time.perf_counter() - started, end_reason=end_reason,
+        frames_dropped=loop.dropped, frame_times_ms=tuple(1e3 * s for s in loop.frame_s),
+        foot_paths_m=np.array(loop.feet), kept_frames=tuple(loop.kept))

@@ -1,0 +1,99 @@
+"""``exocross simulate``: randomised closed-loop trials, in parallel processes, with a report."""
+
+import argparse
+import multiprocessing
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import replace
+from pathlib import Path
+
+from exocross.pipeline.perception import PerceptionConfig
+
+from .camera import SimCameraConfig
+from .courses import CourseConfig, random_trial
+from .errors import SimConfigError
+from .loop import TrialConfig, run_trial
+from .metrics import format_table, summarize, trial_record
+from .report import save_failure, write_report
+
+
+def base_trial_config(device: str, camera: str, rate_hz: float, perception: PerceptionConfig | None) -> TrialConfig:
+    """The settings every trial starts from.
+
+    Args:
+        device: Warp device of rendering and perception.
+        camera: "WIDTHxHEIGHT" of the simulated depth camera; its focal length keeps a D435's field of
+            view (213 px at 424 px wide).
+        rate_hz: Camera frames per second.
+        perception: Perception settings; None: the defaults with the self zone widened to 0.40 m
+            (the simulated legs reach further into the image than the default's 0.20 m assumes).
+    """
+    try:
+        width, height = (int(v) for v in camera.lower().split("x"))
+    except ValueError:
+        raise SimConfigError(f"--camera: expected WIDTHxHEIGHT such as 424x240, got {camera!r}") from None
+    focal = 213.0 * width / 424.0
+    if perception is None:
+        default = PerceptionConfig()
+        perception = replace(default, ground=replace(default.ground, self_zone_m=0.40))
+    return TrialConfig(camera=SimCameraConfig(width=width, height=height, fx=focal, fy=focal), camera_rate_hz=rate_hz,
+                       perception=perception, device=device, max_steps=24, max_holds=6)
+
+
+def _quiet_worker() -> None:
+    import warp as wp
+
+    wp.config.log_level = wp.LOG_WARNING  # as the CLI's own process: no banner or module loads
+
+
+def _run_one(index: int, seed: int, base: TrialConfig, courses: CourseConfig, failures: str | None):
+    """One trial in a worker: the record, its foot paths and frame times; a failure saved if asked."""
+    trial = random_trial(index, seed, base, courses)
+    config = replace(trial.config, keep_frames=failures is not None)
+    result = run_trial(trial.course, config, seed=trial.seed)
+    record = trial_record(trial, result)
+    if failures is not None and not result.success and result.kept_frames:
+        record["saved_to"] = str(save_failure(Path(failures), trial, result, record))
+    return record, result.foot_paths_m, list(result.frame_times_ms)
+
+
+def simulate(args: argparse.Namespace, perception: PerceptionConfig | None = None) -> int:
+    """Run ``args.trials`` trials and report; exit code 0 when they ran (whatever their outcome)."""
+    if args.trials < 1 or args.workers < 1:
+        raise SimConfigError(f"expected --trials and --workers >= 1, got {args.trials} and {args.workers}")
+    base = base_trial_config(args.device, args.camera, args.rate, perception)
+    courses = CourseConfig()
+    records, foot_paths, frame_times = [], {}, []
+    started = time.perf_counter()
+
+    def collect(outcome):
+        record, path, times = outcome
+        records.append(record)
+        foot_paths[record["index"]] = path
+        frame_times.extend(times)
+        if not args.quiet:
+            status = "ok" if record["success"] else f"FAILED ({record['end_reason'][:70]})"
+            print(f"[{len(records)}/{args.trials}] trial {record['index']} {record['scenario']}: {status}",
+                  file=sys.stderr, flush=True)
+
+    failures = None if args.save_failures is None else str(args.save_failures)
+    if args.workers == 1:
+        for index in range(args.trials):
+            collect(_run_one(index, args.seed, base, courses, failures))
+    else:
+        # spawn: each worker starts its own Warp and MuJoCo rather than inheriting a forked runtime
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(max_workers=args.workers, mp_context=context, initializer=_quiet_worker) as pool:
+            futures = [pool.submit(_run_one, index, args.seed, base, courses, failures) for index in range(args.trials)]
+            for future in futures:
+                collect(future.result())
+    records.sort(key=lambda r: r["index"])
+    summary = summarize(records, frame_times)
+    summary.update(seed=args.seed, camera=args.camera, camera_rate_hz=args.rate, device=args.device,
+                   workers=args.workers, wall_s=time.perf_counter() - started)
+    print(format_table(summary))
+    if args.report is not None:
+        written = write_report(Path(args.report), summary, records, foot_paths, frame_times)
+        print(f"report: {', '.join(str(p) for p in written)}", file=sys.stderr)
+    return 0

@@ -1,0 +1,149 @@
+"""Randomised courses and trial settings for ``exocross simulate``.
+
+Each trial draws one scenario from ``CourseConfig``:
+
+- **cross**: one box meant to be crossed, height, depth and width drawn from the issue's ranges
+  (2-20 cm, 3-30 cm, 10-60 cm), sometimes the floor's colour;
+- **pair**: two such boxes in a row, far enough apart for both feet to land between them;
+- **too high** / **too long**: one box the exoskeleton must not cross (taller than the swing can clear
+  with its margins, or longer than the longest step lands beyond) and has to turn or stop before.
+
+The sizes that are meant to be crossed and those that are not are kept apart by a gap (e.g. crossable
+up to 20 cm high, not crossable from 30 cm), so that the intent is never a coin toss. Every trial also
+draws its camera mount (height and pitch), accelerometer noise, the user's abled-leg step error and
+the frame-drop rate. A trial is fully determined by (base seed, trial index).
+"""
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from .errors import SimConfigError
+from .loop import Course, TrialConfig
+from .model import CourseBox
+
+SCENARIOS = ("cross", "pair", "too_high", "too_long")
+
+
+@dataclass(frozen=True, kw_only=True)
+class CourseConfig:
+    """Ranges of the randomised courses; each (low, high) pair is drawn uniformly."""
+
+    scenario_weights: tuple[float, float, float, float] = (0.55, 0.15, 0.15, 0.15)
+    """Relative frequency of the ``SCENARIOS`` (cross, pair, too_high, too_long)."""
+    height_m: tuple[float, float] = (0.02, 0.20)
+    """Height of a box meant to be crossed [m]."""
+    depth_m: tuple[float, float] = (0.03, 0.30)
+    """Extent along the walking direction of a box meant to be crossed [m]."""
+    width_m: tuple[float, float] = (0.10, 0.60)
+    """Extent across the walking direction [m]."""
+    too_high_m: tuple[float, float] = (0.30, 0.45)
+    """Height of a box too high to cross [m] (the swing clears at most ``CrossingConfig.max_clearance_m``,
+    0.30 m, less the 5 cm margin)."""
+    too_long_m: tuple[float, float] = (0.80, 1.20)
+    """Depth of a box too long to cross [m] (the longest step is 0.70 m)."""
+    near_edge_m: tuple[float, float] = (1.1, 1.8)
+    """The first box's near edge ahead of the hips at the start [m]."""
+    lateral_offset_m: tuple[float, float] = (-0.05, 0.05)
+    """The box's centre to the left of the walking line [m]."""
+    pair_gap_m: tuple[float, float] = (0.9, 1.3)
+    """Free floor between the two boxes of a pair [m]: room to land, walk and approach again."""
+    floor_colored_probability: float = 0.1
+    """Chance that a box has nearly the floor's colour (found by its shape alone)."""
+    camera_height_m: tuple[float, float] = (0.80, 0.90)
+    """Camera above the floor standing [m]."""
+    camera_pitch_deg: tuple[float, float] = (45.0, 60.0)
+    """Optical axis below the horizon [deg]."""
+    accel_noise_m_s2: tuple[float, float] = (0.0, 0.05)
+    """Accelerometer noise per axis [m/s^2]."""
+    abled_step_error_sd_m: tuple[float, float] = (0.0, 0.03)
+    """Standard deviation of the user's abled-step error [m]."""
+    frame_drop_probability: tuple[float, float] = (0.0, 0.1)
+    """Share of camera frames lost."""
+
+    def __post_init__(self):
+        if len(self.scenario_weights) != len(SCENARIOS) or min(self.scenario_weights) < 0.0 \
+                or sum(self.scenario_weights) <= 0.0:
+            raise SimConfigError(f"courses.scenario_weights: expected {len(SCENARIOS)} weights >= 0, not all 0, "
+                                 f"got {self.scenario_weights!r}")
+        for name in ("height_m", "depth_m", "width_m", "too_high_m", "too_long_m", "near_edge_m", "lateral_offset_m",
+                     "pair_gap_m", "camera_height_m", "camera_pitch_deg", "accel_noise_m_s2",
+                     "abled_step_error_sd_m", "frame_drop_probability"):
+            low, high = getattr(self, name)
+            if not low <= high:
+                raise SimConfigError(f"courses.{name}: expected (low, high) with low <= high, got {(low, high)!r}")
+
+
+@dataclass(frozen=True, kw_only=True)
+class Trial:
+    """One randomised trial: what it is, its course and its settings."""
+
+    index: int
+    """Trial number within the run."""
+    seed: int
+    """Seed of everything random in the trial (the course, the camera noise, the user)."""
+    scenario: str
+    """One of ``SCENARIOS``."""
+    course: Course
+    """The obstacles and their intent."""
+    config: TrialConfig
+    """The trial's settings: the run's base settings with this trial's draws."""
+    draws: dict = field(default_factory=dict)
+    """The drawn values by name (for reports and saved failures)."""
+
+
+def _uniform(rng: np.random.Generator, bounds: tuple[float, float]) -> float:
+    return float(rng.uniform(*bounds))
+
+
+def _box(rng: np.random.Generator, config: CourseConfig, near: float, height: float, depth: float,
+         floor_color: tuple[float, float, float]) -> CourseBox:
+    if rng.random() < config.floor_colored_probability:
+        color = tuple(float(np.clip(c + rng.uniform(-8.0, 8.0), 0.0, 255.0)) for c in floor_color)
+    else:
+        color = tuple(float(c) for c in rng.uniform(20.0, 235.0, 3))
+    return CourseBox(x=near + 0.5 * depth, y=_uniform(rng, config.lateral_offset_m), length=depth,
+                     width=_uniform(rng, config.width_m), height=height, color=color)
+
+
+def random_trial(index: int, base_seed: int, base: TrialConfig, config: CourseConfig | None = None) -> Trial:
+    """Draw trial ``index`` of the run seeded ``base_seed`` (the same pair always gives the same trial).
+
+    Args:
+        index: Trial number.
+        base_seed: The run's seed.
+        base: Settings every trial starts from (resolution, frame rate, device, limits).
+        config: The ranges; defaults to ``CourseConfig()``.
+    """
+    config = config or CourseConfig()
+    seed = int(np.random.SeedSequence([base_seed, index]).generate_state(1)[0])
+    rng = np.random.default_rng(seed)
+    weights = np.asarray(config.scenario_weights, dtype=float)
+    scenario = SCENARIOS[int(rng.choice(len(SCENARIOS), p=weights / weights.sum()))]
+    floor = base.body.floor_color
+    near = _uniform(rng, config.near_edge_m)
+    if scenario == "too_high":
+        boxes = (_box(rng, config, near, _uniform(rng, config.too_high_m), _uniform(rng, config.depth_m), floor),)
+    elif scenario == "too_long":
+        boxes = (_box(rng, config, near, _uniform(rng, config.height_m), _uniform(rng, config.too_long_m), floor),)
+    else:
+        boxes = (_box(rng, config, near, _uniform(rng, config.height_m), _uniform(rng, config.depth_m), floor),)
+        if scenario == "pair":
+            second = boxes[0].x + 0.5 * boxes[0].length + _uniform(rng, config.pair_gap_m)
+            boxes += (_box(rng, config, second, _uniform(rng, config.height_m), _uniform(rng, config.depth_m), floor),)
+    crossable = scenario in ("cross", "pair")
+    course = Course(boxes=boxes, crossable=(crossable,) * len(boxes))
+    draws = {"camera_height_m": _uniform(rng, config.camera_height_m),
+             "camera_pitch_deg": _uniform(rng, config.camera_pitch_deg),
+             "accel_noise_m_s2": _uniform(rng, config.accel_noise_m_s2),
+             "abled_step_error_sd_m": _uniform(rng, config.abled_step_error_sd_m),
+             "frame_drop_probability": _uniform(rng, config.frame_drop_probability)}
+    ground = base.perception.ground
+    trial_config = replace(
+        base, body=replace(base.body, camera_height_m=draws["camera_height_m"],
+                           camera_pitch_deg=draws["camera_pitch_deg"]),
+        # the user states the mount height in the config, as on a real exoskeleton
+        perception=replace(base.perception, ground=replace(ground, mount_height_m=draws["camera_height_m"])),
+        user=replace(base.user, step_error_sd_m=draws["abled_step_error_sd_m"]),
+        accel_noise_m_s2=draws["accel_noise_m_s2"], frame_drop_probability=draws["frame_drop_probability"])
+    return Trial(index=index, seed=seed, scenario=scenario, course=course, config=trial_config, draws=draws)
