@@ -66,6 +66,11 @@ class GroundConfig:
     higher or lower than the previous frame's is reported ``ambiguous`` [m]."""
     ground_memory_s: float = 1.0
     """The previous frame's ground counts for that comparison up to this long after it [s]."""
+    gravity_time_constant_s: float = 0.0
+    """Low-pass time constant of the accelerometer before it gives the up vector [s]; 0: each frame's
+    reading alone. A heel strike or a jerky walk adds several m/s^2 to one reading, enough to tilt the
+    up vector past ``max_ground_angle_deg``; 0.3 s removes such spikes while following the trunk's
+    sway. The filter restarts after a gap longer than ``ground_memory_s``."""
     mount_pitch_deg: float | None = None
     """Camera pitch below the horizon for frames without an accelerometer [deg]; None: such frames
     report no ground."""
@@ -113,6 +118,7 @@ class GroundConfig:
             ("mount_height_m", self.mount_height_m is None or 0.0 < self.mount_height_m <= 5.0),
             ("ground_height_tolerance_m", self.ground_height_tolerance_m > 0.0),
             ("ground_memory_s", self.ground_memory_s >= 0.0),
+            ("gravity_time_constant_s", self.gravity_time_constant_s >= 0.0),
             ("self_zone_m", self.self_zone_m >= 0.0),
             ("min_neighbours", 0 <= self.min_neighbours <= 8),
             ("cell_size_m", 0.0 < self.cell_size_m <= 0.5),
@@ -205,6 +211,7 @@ class GroundStage:
         # the camera height the mount gives (0: unknown)
         self._mount_height = wp.array([config.mount_height_m or 0.0], dtype=wp.float32, device=self.device)
         self._last_ground: tuple[float, float] | None = None  # (t [s], camera height [m])
+        self._gravity: tuple[float, np.ndarray] | None = None  # (t [s], low-passed accelerometer [m/s^2])
 
     def _allocate(self, shape: tuple[int, int]) -> None:
         c = self.config
@@ -213,9 +220,16 @@ class GroundStage:
         self.candidates = CandidateBuffers(shape, self.device, max_regions=c.max_regions, grid_shape=grid)
         self._shape = shape
 
-    def up_vector(self, accel: np.ndarray | None) -> np.ndarray | None:
-        """Unit up vector in the optical frame from the accelerometer, else from the mount."""
+    def up_vector(self, accel: np.ndarray | None, t: float | None = None) -> np.ndarray | None:
+        """Unit up vector in the optical frame from the accelerometer (low-passed over the frames
+        when ``gravity_time_constant_s`` > 0; ``t`` is the frame's time [s]), else from the mount."""
         if accel is not None:
+            accel = np.asarray(accel, dtype=float)
+            previous = self._gravity
+            tau = self.config.gravity_time_constant_s
+            if tau > 0.0 and t is not None and previous is not None and 0.0 < t - previous[0] <= self.config.ground_memory_s:
+                accel = previous[1] + (1.0 - math.exp(-(t - previous[0]) / tau)) * (accel - previous[1])
+            self._gravity = None if t is None else (t, accel)
             return accel / np.linalg.norm(accel)
         if self.config.mount_pitch_deg is not None:
             rot = world_from_camera(math.radians(self.config.mount_pitch_deg), math.radians(self.config.mount_roll_deg))

@@ -168,7 +168,7 @@ class Perception:
 
     def launch_ground(self, frame: Frame) -> np.ndarray | None:
         """Queue stage 1 (planes, ground, candidates) on the geometry; return the up vector used."""
-        up = self.ground_stage.up_vector(frame.accel)
+        up = self.ground_stage.up_vector(frame.accel, frame.t)
         self.ground_stage.launch(self._points, self._normals, self._k, up, self.config.max_range_m, t=frame.t)
         return up
 

@@ -27,7 +27,8 @@ def base_trial_config(device: str, camera: str, rate_hz: float, perception: Perc
             view (213 px at 424 px wide).
         rate_hz: Camera frames per second.
         perception: Perception settings; None: the defaults with the self zone widened to 0.40 m
-            (the simulated legs reach further into the image than the default's 0.20 m assumes).
+            (the simulated legs reach further into the image than the default's 0.20 m assumes) and the
+            accelerometer low-passed over 0.3 s (the guided pelvis jolts at every heel strike).
     """
     try:
         width, height = (int(v) for v in camera.lower().split("x"))
@@ -36,7 +37,7 @@ def base_trial_config(device: str, camera: str, rate_hz: float, perception: Perc
     focal = 213.0 * width / 424.0
     if perception is None:
         default = PerceptionConfig()
-        perception = replace(default, ground=replace(default.ground, self_zone_m=0.40))
+        perception = replace(default, ground=replace(default.ground, self_zone_m=0.40, gravity_time_constant_s=0.3))
     return TrialConfig(camera=SimCameraConfig(width=width, height=height, fx=focal, fy=focal), camera_rate_hz=rate_hz,
                        perception=perception, device=device, max_steps=24, max_holds=6)
 

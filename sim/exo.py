@@ -3,6 +3,7 @@ targets, heel strikes; plus what only a simulator knows (the camera's pose and a
 feet's clearance over the obstacles) and ``advance`` to step the physics."""
 
 import math
+from collections import deque
 
 import mujoco
 import numpy as np
@@ -16,6 +17,9 @@ from .clearance import FootClearance, foot_clearance, worst_clearance
 from .errors import SimConfigError
 from .model import (CAMERA_ACCELEROMETER, CAMERA_SITE, PELVIS_BODY, SIDES, CourseBox, SimModelConfig, build_model,
                     LEVEL_ANKLE_DAMPING_S, foot_geom_ids, level_ankle, standing_hip_height)
+
+
+_ACCEL_WINDOW_STEPS = 5  # physics steps between the three camera positions of camera_accel
 
 
 class ExoInterfaceMujoco:
@@ -89,6 +93,7 @@ class ExoInterfaceMujoco:
         self._airborne_s = {side: 0.0 for side in SIDES}
         self._ankles_ahead_at_strike = self._ankles_ahead_of_hips()
         self._clearance = foot_clearance(self.model, self.data, len(self.course))
+        self._camera_history: deque = deque(maxlen=2 * _ACCEL_WINDOW_STEPS + 1)
         self.set_weight_support(self._weight_support)
 
     @property
@@ -135,6 +140,7 @@ class ExoInterfaceMujoco:
                 self.data.ctrl[servo] = self.data.qpos[knee] - self.data.qpos[hip] + LEVEL_ANKLE_DAMPING_S * rate
             mujoco.mj_step(self.model, self.data)
             self._detect_heel_strikes()
+            self._camera_history.append(self.data.site_xpos[self._camera].copy())
             self._clearance = worst_clearance(self._clearance, foot_clearance(self.model, self.data, len(self.course)))
 
     def set_user_torques(self, torques_nm: np.ndarray) -> None:
@@ -173,9 +179,18 @@ class ExoInterfaceMujoco:
 
     def camera_accel(self) -> np.ndarray:
         """The camera's accelerometer [m/s^2] in the depth optical frame, shape (3,): specific force as a
-        RealSense IMU reports it (SPEC section 1; points up at rest), from MuJoCo's accelerometer
-        sensor at the camera site as of the last physics step."""
-        return self.data.sensor(CAMERA_ACCELEROMETER).data.copy()
+        RealSense IMU reports it (SPEC section 1; points up at rest): the camera site's acceleration
+        5 ms ago (from its last 11 positions) less gravity, in the site's current frame."""
+        history = self._camera_history
+        if len(history) < _ACCEL_WINDOW_STEPS * 2 + 1:  # just after a reset: at rest
+            return self.data.sensor(CAMERA_ACCELEROMETER).data.copy()
+        # MuJoCo's accelerometer misses the guide's implicit damping (it read 10 m/s^2 backwards at a
+        # steady 0.36 m/s), so the site's own path gives the acceleration: a second difference over
+        # 2 x 5 physics steps, centred 5 steps ago
+        newest, middle, oldest = history[-1], history[-1 - _ACCEL_WINDOW_STEPS], history[-1 - 2 * _ACCEL_WINDOW_STEPS]
+        h = _ACCEL_WINDOW_STEPS * self.config.timestep_s
+        world = (newest - 2.0 * middle + oldest) / (h * h) - self.model.opt.gravity
+        return self.camera_rotation().T @ world
 
     def camera_rotation(self) -> np.ndarray:
         """Rotation world <- optical frame (x right, y down, z forward), shape (3, 3)."""

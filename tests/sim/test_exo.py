@@ -157,3 +157,25 @@ def test_abled_ankle_keeps_the_sole_level():
         sole = sim.data.site("left_toe").xpos - sim.data.site("left_heel").xpos
         # the soft passive spring lets the foot droop under its own weight (1.9 deg measured)
         assert abs(shank @ sole) < math.sin(math.radians(3.0)) * np.linalg.norm(shank) * np.linalg.norm(sole)
+
+
+def test_accelerometer_follows_the_motion():
+    """Read the specific force of a camera swayed back and forth by the guide as the second derivative of
+    its own path (central differences over 10 ms, against the reading centred on the same instant) plus
+    gravity, within 0.1 m/s^2; the sway peaks near 2 m/s^2 (MuJoCo's accelerometer sensor misses the
+    guide's implicit damping, which this reading must not)."""
+    sim = ExoInterfaceMujoco(EXO, pelvis_xz_m=IN_THE_AIR)
+    amplitude, omega = 0.05, 2.0 * math.pi
+    positions, readings = [], []
+    for _ in range(600):
+        sim.set_pelvis_reference(amplitude * math.sin(omega * (sim.t + 0.001)), IN_THE_AIR[1])
+        sim.send_torques(np.concatenate([gravity_torques(np.zeros(2), EXO.leg)] * 2))
+        sim.advance(0.001)
+        positions.append(sim.camera_position())
+        readings.append(sim.camera_rotation() @ sim.camera_accel())
+    p, h = np.array(positions), 0.01
+    i = np.arange(200, 580)
+    path = (p[i + 10] - 2.0 * p[i] + p[i - 10]) / (h * h) + np.array([0.0, 0.0, GRAVITY])
+    reading = np.array(readings)[i + 5]  # centred 5 steps before it is taken
+    assert np.abs(path[:, 0]).max() > 1.5
+    np.testing.assert_allclose(reading, path, atol=0.1)
