@@ -44,7 +44,13 @@ def test_control_needs_no_warp():
 
 
 def test_nothing_imports_the_simulator():
-    """Only the simulator itself imports exocross.sim (and, later, the ``simulate`` command)."""
+    """Only the simulator itself imports exocross.sim, and the ``simulate`` command's handler in
+    pipeline/cli.py, inside the handler (so ``exocross`` runs without the sim extra)."""
     for folder in ("kernels", "pipeline", "control"):
         for path in (ROOT / folder).rglob("*.py"):
-            assert not re.search(r"^\s*(import|from)\s+exocross\.sim", path.read_text(), re.M), path
+            text = path.read_text()
+            if path == ROOT / "pipeline" / "cli.py":
+                handler = re.search(r"^def _cmd_simulate\(.*?(?=^def )", text, re.S | re.M)
+                assert handler is not None, "pipeline/cli.py: no _cmd_simulate"
+                text = text.replace(handler.group(0), "")
+            assert not re.search(r"^\s*(import|from)\s+exocross\.sim", text, re.M), path

@@ -1,0 +1,98 @@
+"""``exocross simulate``: randomised trials, the summary's SPEC keys, the plots, failures saved as recordings."""
+
+import json
+
+import pytest
+
+pytest.importorskip("mujoco")
+pytest.importorskip("matplotlib")
+
+from exocross.pipeline.cli import main  # noqa: E402
+from exocross.pipeline.recording import FrameSourceRecording  # noqa: E402
+from exocross.sim.cli import base_trial_config  # noqa: E402
+from exocross.sim.courses import CourseConfig, random_trial  # noqa: E402
+from exocross.sim.errors import SimConfigError  # noqa: E402
+from exocross.sim.metrics import summarize  # noqa: E402
+
+BASE = base_trial_config("cpu", "212x120", 10.0, None)
+
+
+def test_trials_are_reproducible_and_within_the_ranges():
+    """Draw the same trial for the same (seed, index), sizes within the issue's ranges, intent per scenario."""
+    config = CourseConfig()
+    trials = [random_trial(i, 7, BASE, config) for i in range(200)]
+    assert random_trial(5, 7, BASE, config) == trials[5]
+    assert random_trial(5, 8, BASE, config).seed != trials[5].seed
+    scenarios = {t.scenario for t in trials}
+    assert scenarios == {"cross", "pair", "too_high", "too_long"}
+    for trial in trials:
+        boxes = trial.course.boxes
+        assert len(boxes) == (2 if trial.scenario == "pair" else 1)
+        assert all(trial.course.crossable) == (trial.scenario in ("cross", "pair"))
+        for box in boxes:
+            assert config.width_m[0] <= box.width <= config.width_m[1]
+            if trial.scenario in ("cross", "pair"):
+                assert 0.02 <= box.height <= 0.20 and 0.03 <= box.length <= 0.30
+        if trial.scenario == "too_high":
+            assert boxes[0].height >= 0.30
+        if trial.scenario == "too_long":
+            assert boxes[0].length >= 0.80
+        assert trial.config.body.camera_height_m == trial.config.perception.ground.mount_height_m
+        assert 45.0 <= trial.config.body.camera_pitch_deg <= 60.0
+
+
+def test_summary_counts_obstacles():
+    """success_rate over crossable obstacles, turn_correct_rate over the others, the smallest crossing clearance."""
+    def obstacle(crossable, crossed, contact, clearance):
+        success = (crossed if crossable else not crossed) and not contact
+        return {"crossable": crossable, "crossed": crossed, "contact": contact, "success": success,
+                "min_clearance_m": clearance, "detection_distance_m": 1.0, "depth_m": 0.1, "height_m": 0.1}
+
+    def record(index, scenario, obstacles):
+        return {"index": index, "scenario": scenario, "obstacles": obstacles, "success": all(o["success"] for o in obstacles),
+                "artifact_crossings": 0, "steps": 4, "frame_ms": 20.0, "wall_s": 5.0, "sim_time_s": 9.0,
+                "end_reason": "x"}
+
+    records = [record(0, "cross", [obstacle(True, True, False, 0.04)]),
+               record(1, "pair", [obstacle(True, True, False, 0.03), obstacle(True, False, True, -0.001)]),
+               record(2, "too_high", [obstacle(False, False, False, 0.5)]),
+               record(3, "too_long", [obstacle(False, True, False, 0.01)])]
+    summary = summarize(records)
+    assert summary["trials"] == 4
+    assert summary["success_rate"] == pytest.approx(2 / 3)
+    assert summary["turn_correct_rate"] == pytest.approx(1 / 2)
+    assert summary["min_clearance_m"] == pytest.approx(0.03)
+    assert summary["contacts"] == 1 and summary["artifact_crossings"] == 0
+
+
+def test_simulate_command_writes_the_report(tmp_path):
+    """Run two trials in two processes: summary.json with SPEC's keys, trials.jsonl, four plots, and every
+    failed trial saved as a recording that reads back."""
+    report, failures = tmp_path / "report", tmp_path / "failures"
+    code = main(["simulate", "--trials", "2", "--workers", "2", "--seed", "3", "--report", str(report),
+                 "--save-failures", str(failures), "--quiet"])
+    assert code == 0
+    summary = json.loads((report / "summary.json").read_text())
+    for key in ("trials", "success_rate", "min_clearance_m", "artifact_crossings", "turn_correct_rate"):
+        assert key in summary
+    assert summary["trials"] == 2
+    records = [json.loads(line) for line in (report / "trials.jsonl").read_text().splitlines()]
+    assert [r["index"] for r in records] == [0, 1]
+    for name in ("foot_paths.png", "clearance_histogram.png", "success_by_size.png", "frame_latency.png"):
+        assert (report / name).stat().st_size > 1000
+    for r in records:
+        if not r["success"]:
+            frames = list(FrameSourceRecording(r["saved_to"]))
+            assert len(frames) == r["frames"]
+            meta = json.loads((failures / f"trial_{r['index']:05d}" / "meta.json").read_text())
+            assert meta["simulation"]["obstacles"] == r["obstacles"]
+
+
+def test_exception_bad_arguments(capsys):
+    """Exit 2 with one line for zero trials or a malformed camera size."""
+    assert main(["simulate", "--trials", "0"]) == 2
+    assert "trials" in capsys.readouterr().err
+    assert main(["simulate", "--camera", "wide"]) == 2
+    assert "--camera" in capsys.readouterr().err
+    with pytest.raises(SimConfigError):
+        CourseConfig(height_m=(0.3, 0.1))
