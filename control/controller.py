@@ -209,12 +209,19 @@ class GaitController:
         if obstacle is None or gap > planner.approach_distance_m:
             facts.update(free_ground=self._free_step_m(query, q) is not None)
             return StepFacts(**facts, obstacle_ahead=False), None, None
-        facts.update(obstacle_ahead=True, obstacle_measured=obstacle.measured)
-        if not obstacle.measured:
+        # an obstacle not yet seen whole has no verdict: walk on towards it from afar, stop when near
+        unseen_end = not obstacle.far_side_seen
+        facts.update(obstacle_ahead=True,
+                     obstacle_measured=obstacle.measured and not (unseen_end and gap <= planner.decide_within_m))
+        if not facts["obstacle_measured"]:
             return StepFacts(**facts), None, obstacle
         error, height_error = self._error(obstacle), self._height_error(obstacle)
         depth = obstacle.distance_max_m - obstacle.distance_min_m
         window = crossing_window(depth, config, error)
+        if unseen_end:
+            approach = plan_approach_step(gap, next_side, window, config)
+            return StepFacts(**facts, crossable=True, crossable_reason="", approach=approach, landing_free=True), \
+                None, obstacle
         crossable, why = self._crossable(obstacle, window, error, height_error)
         approach = plan_approach_step(gap, next_side, window, config) if crossable else None
         candidate = None

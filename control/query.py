@@ -37,13 +37,18 @@ class ObstacleAhead:
     in_path: bool
     """Overlaps the walking corridor."""
     crossable: bool
-    """The exoskeleton's clearance and longest step can carry a foot over it (perception's verdict)."""
+    """The exoskeleton's clearance and longest step can carry a foot over it (perception's verdict;
+    no verdict while ``far_side_seen`` is False)."""
     visible: bool
     """Seen in the newest frame; False while positional tracking keeps it out of view."""
     crossed: bool
     """Lies behind the trailing foot."""
     last_seen_s: float
     """Time of the newest frame that observed it [s, the source's clock]."""
+    far_side_seen: bool = True
+    """A frame saw its far side (not cut by the image's far border). Until then its depth is a lower
+    bound and ``crossable`` no verdict: the controller approaches it from afar and stops within
+    ``PlannerConfig.decide_within_m``."""
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -183,6 +183,9 @@ class Track:
     measured: bool = False
     """... and its height (an obstacle without valid depth on its top has none)."""
     crossable: bool = False
+    far_side_seen: bool = False
+    """A frame saw it whole: its far side not cut by the image's far border, so its crossability is a
+    verdict (perception calls a cut obstacle not crossable only because it cannot see its end)."""
     crossed: bool = False
     visible: bool = True
     last_update_t: float = 0.0
@@ -565,10 +568,11 @@ class Tracker:
             variance[_HEIGHT] = 1.0
         if self.pose_mode == "none":
             variance[_SPEED] = c.initial_speed_sigma_m_s ** 2
+        whole = measured and "far" not in det.obstacle.get("border", ())
         track = Track(id=self._next_id, heading=heading, state=state, covariance=np.diag(variance),
                       is_obstacle=bool(det.obstacle.get("is_obstacle", True)), born_t=t, last_seen_t=t,
                       measured=measured, extent_measured="distance_min_m" in det.obstacle,
-                      crossable=bool(det.obstacle.get("crossable", False)),
+                      crossable=whole and bool(det.obstacle.get("crossable", False)), far_side_seen=whole,
                       last_update_t=t, last_obstacle=det.obstacle, seen_map_xy=_map_centre(det.edges, heading))
         self._next_id += 1
         self.tracks.append(track)
@@ -600,15 +604,18 @@ class Tracker:
                 track.is_obstacle, track.class_streak = says_obstacle, 0
         track.extent_measured |= "distance_min_m" in det.obstacle
         if "height_m" in det.obstacle:
-            says_crossable = bool(det.obstacle.get("crossable", False))
-            if not track.measured:
-                track.crossable = says_crossable
             track.measured = True
-            # crossability follows the class rule: one noisy measurement cannot turn the user away
-            # from an obstacle, nor make one crossable
-            track.crossable_streak = 0 if says_crossable == track.crossable else track.crossable_streak + 1
-            if track.crossable_streak >= self.config.class_switch_frames:
-                track.crossable, track.crossable_streak = says_crossable, 0
+            says_crossable = bool(det.obstacle.get("crossable", False))
+            if "far" in det.obstacle.get("border", ()):
+                pass  # its end unseen: no evidence either way
+            elif not track.far_side_seen:
+                track.crossable, track.far_side_seen, track.crossable_streak = says_crossable, True, 0
+            else:
+                # crossability follows the class rule: one noisy measurement cannot turn the user away
+                # from an obstacle, nor make one crossable
+                track.crossable_streak = 0 if says_crossable == track.crossable else track.crossable_streak + 1
+                if track.crossable_streak >= self.config.class_switch_frames:
+                    track.crossable, track.crossable_streak = says_crossable, 0
         track.frames_seen += 1
         track.last_seen_t = t
         track.missed_frames, track.missed_since_t = 0, None
@@ -749,7 +756,7 @@ class Tracker:
                 height_m=float(track.state[_HEIGHT]) if track.measured else 0.0,
                 distance_sigma_m=float(sigma[_NEAR]), height_sigma_m=float(sigma[_HEIGHT]), measured=track.measured,
                 in_path=bool(edges[2] <= half and edges[3] >= -half), crossable=track.crossable and track.measured,
-                visible=track.visible, crossed=track.crossed or bool(edges[1] < trailing),
+                far_side_seen=track.far_side_seen, visible=track.visible, crossed=track.crossed or bool(edges[1] < trailing),
                 last_seen_s=track.last_seen_t))
         ahead.sort(key=lambda o: o.distance_min_m)
         return StepQuery(t=t, obstacles=tuple(ahead), ground_detected=self._ground_detected,

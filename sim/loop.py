@@ -59,7 +59,8 @@ class TrialConfig:
     camera: SimCameraConfig = field(default_factory=SimCameraConfig)
     """The simulated depth camera (its seed is replaced by the trial's)."""
     perception: PerceptionConfig = field(default_factory=PerceptionConfig)
-    """Perception and tracking settings."""
+    """Perception and tracking settings; ``path``'s foot length, longest step, clearance and margin are
+    replaced by the exoskeleton's (``exo``), so that perception's crossability verdict is the exoskeleton's."""
     user: AbledLegConfig = field(default_factory=AbledLegConfig)
     """How the simulated user moves the abled leg."""
     camera_rate_hz: float = 15.0
@@ -186,8 +187,12 @@ class _Loop:
                                       pelvis_xz_m=(0.0, _standing_hip_z(self.start_angles, self.exo)))
         self.sim.set_weight_support(config.weight_support)
         self.camera = CameraMujoco(self.sim.model, replace(config.camera, seed=seed), device=config.device)
-        self.perception = Perception(config.perception, device=config.device)
-        p = config.perception
+        # perception's crossability verdict uses the exoskeleton's own limits, as a deployment's config would
+        exo = self.exo
+        p = replace(config.perception, path=replace(
+            config.perception.path, foot_length_m=exo.leg.foot_length_m, max_step_length_m=exo.gait.max_step_length_m,
+            max_clearance_m=exo.crossing.max_clearance_m, margin_m=exo.crossing.clearance_margin_m))
+        self.perception = Perception(p, device=config.device)
         view = ViewGeometry(self_zone_m=p.ground.self_zone_m, max_distance_m=p.ground.max_candidate_distance_m,
                             corridor_width_m=p.similarity.corridor_width_m)
         source = RecordedPoses() if config.pose_mode == "recorded" else None

@@ -251,6 +251,23 @@ def test_crossability_changes_only_on_repeated_evidence():
     assert crossable == [True, True, True, True, True, True, False, False]
 
 
+def test_far_border_gives_no_crossability_verdict():
+    """Frames that cut the obstacle at the image's far border say nothing about its crossability: the query
+    reports its far side unseen until a frame sees it whole, whose verdict then holds at once."""
+    tracker = Tracker(TrackingConfig(class_switch_frames=3))
+    cut = {**_box(near=1.6), "border": ["far"], "crossable": False}
+    seen = []
+    for k in range(4):
+        tracker.update(_result([cut], 0.1 * k), _frame(0.1 * k))
+        (o,) = tracker.query(0.1 * k).obstacles
+        seen.append((o.far_side_seen, o.crossable))
+    whole = {**_box(near=1.2), "crossable": True}
+    tracker.update(_result([whole], 0.4), _frame(0.4))
+    (o,) = tracker.query(0.4).obstacles
+    seen.append((o.far_side_seen, o.crossable))
+    assert seen == [(False, False)] * 4 + [(True, True)]
+
+
 def test_step_query_refuses_stale_missing_and_groundless_answers():
     """The query is trustworthy only with a fresh frame, a ground plane and (positional) a pose."""
     tracker = Tracker()
