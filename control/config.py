@@ -203,11 +203,10 @@ class GaitConfig:
     """Knee flexion at the lift pose of a normal step [rad]. More than a healthy knee's 60 deg (Winter
     2009): with the passive ankle at right angles to the shank, a folded knee points the toe down, and
     only a higher lift keeps it off the floor (``step_trajectory``)."""
-    reach_hip_overshoot_rad: float = math.radians(20.0)
-    """At the reach pose (80 % of a normal step) the hip is this much beyond its heel-strike flexion [rad]:
-    the foot comes down from in front, as in terminal swing, instead of sweeping low over the floor."""
-    reach_shank_lean_rad: float = math.radians(10.0)
-    """Forward lean of the swing shank at the reach pose [rad]: the passive ankle's toe points up."""
+    reach_lift_m: float = 0.10
+    """At the reach pose (70 % of a normal step) the swing ankle is this far above its heel-strike position
+    [m]: the foot comes down onto its landing spot from above instead of sweeping low over the floor
+    (or touching down early, long)."""
 
     def __post_init__(self):
         _check("gait", self, [("hip_swing_rad", self.hip_swing_rad > 0.0),
@@ -218,8 +217,7 @@ class GaitConfig:
                               ("step_duration_s", self.step_duration_s > 0.0),
                               ("swing_hip_flexion_rad", self.swing_hip_flexion_rad >= 0.0),
                               ("swing_knee_flexion_rad", self.swing_knee_flexion_rad > 0.0),
-                              ("reach_hip_overshoot_rad", self.reach_hip_overshoot_rad >= 0.0),
-                              ("reach_shank_lean_rad", abs(self.reach_shank_lean_rad) < math.pi / 2)])
+                              ("reach_lift_m", self.reach_lift_m >= 0.0)])
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -300,7 +300,7 @@ class GaitController:
             return self._crossable_cache[key]
         # The swing from the far end of the window, after a nominal step, decides in advance.
         start = step_trajectory(np.zeros(JOINT_COUNT), self.config.crossing.abled_side, 1.0,
-                                self.config.gait).poses[-1]
+                                self.config.gait, self.config.leg).poses[-1]
         plan, why = plan_crossing(start, self.config.crossing.affected_side,
                                   self.config.leg.ankle_to_toe_m + window[1], depth, obstacle.height_m,
                                   self.config, error_m=error, height_error_m=height_error)
@@ -412,7 +412,7 @@ class GaitController:
                 length = free
                 mu = mu_for_step_length(length, config.leg, config.gait, config.limits)
                 why = f"step shortened to {length:.3f} m: the free ground ends {query.free_length_m:.3f} m ahead"
-        trajectory = step_trajectory(q, next_side, mu, config.gait)
+        trajectory = step_trajectory(q, next_side, mu, config.gait, config.leg)
         return StepCommand(phase=phase, side=next_side, mu=mu, step_length_m=length, trajectory=trajectory,
                            feedback_scale=scale, reason=reason or why)
 

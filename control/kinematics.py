@@ -124,6 +124,17 @@ def leg_points(hip, knee, leg: LegConfig, *, sole_level: bool = False) -> LegPoi
                      toe=sole_centre + leg.ankle_to_toe_m * sole_dir)
 
 
+def angles_for_ankle(x_m: float, z_m: float, leg: LegConfig) -> tuple[float, float]:
+    """Inverse kinematics: the hip and knee flexion [rad] that put the ankle at (x forward, z up) [m] from
+    the hip axes, knee flexed (never hyperextended); a point out of reach gives the straight leg
+    pointing at it."""
+    thigh, shank = leg.thigh_length_m, leg.shank_length_m
+    squared = x_m * x_m + z_m * z_m
+    knee = math.acos(min(max((squared - thigh * thigh - shank * shank) / (2.0 * thigh * shank), -1.0), 1.0))
+    # the thigh leans forward of the hip-ankle line by the angle the folded knee opens
+    return math.atan2(x_m, -z_m) + math.atan2(shank * math.sin(knee), thigh + shank * math.cos(knee)), knee
+
+
 def ankle_ahead_of_hip(hip, knee, leg: LegConfig):
     """Ankle axis ahead of the hip axes along x [m] (shape of ``hip``)."""
     return leg.thigh_length_m * np.sin(hip) + leg.shank_length_m * np.sin(np.asarray(hip) - knee)

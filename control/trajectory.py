@@ -13,12 +13,12 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.interpolate import CubicHermiteSpline
 
-from .config import GaitConfig
+from .config import GaitConfig, LegConfig
 from .joint_pid import leg_slice
-from .kinematics import terminal_pose
+from .kinematics import angles_for_ankle, leg_points, terminal_pose
 
 _LIFT_TIME = 0.35  # fractions of a normal step: the lift and reach poses of step_trajectory
-_REACH_TIME = 0.8
+_REACH_TIME = 0.7
 
 
 @dataclass(frozen=True)
@@ -82,13 +82,13 @@ def step_end_pose(start: np.ndarray, swing_side: str, mu: float, gait: GaitConfi
     return end
 
 
-def step_trajectory(start: np.ndarray, swing_side: str, mu: float, gait: GaitConfig, *,
+def step_trajectory(start: np.ndarray, swing_side: str, mu: float, gait: GaitConfig, leg: LegConfig, *,
                     duration_s: float | None = None) -> JointTrajectory:
     """A normal step: from the measured pose through a lift and a reach pose to heel strike.
 
     Lift (at 35 %): the knee folds to ``gait.swing_knee_flexion_rad`` with the hip at
-    ``gait.swing_hip_flexion_rad``. Reach (at 80 %): the hip ``gait.reach_hip_overshoot_rad`` beyond its
-    heel-strike flexion (at least upright), the shank leaning ``gait.reach_shank_lean_rad`` forward.
+    ``gait.swing_hip_flexion_rad``. Reach (at 70 %): the ankle ``gait.reach_lift_m`` above its
+    heel-strike position (``kinematics.angles_for_ankle``), so the foot comes straight down.
     The passive ankle holds the affected foot at right angles to the shank, so a knee folded while the
     thigh hangs points the toe at the floor; this order keeps the sole off the floor from a quarter of
     the step on, for every step length (tests/control/test_trajectory.py checks it with
@@ -99,6 +99,7 @@ def step_trajectory(start: np.ndarray, swing_side: str, mu: float, gait: GaitCon
         swing_side: The leg that steps, "left" or "right".
         mu: Eq. (3)'s hip scaling for this step.
         gait: Terminal angles, swing poses, step duration.
+        leg: Segment lengths (for the reach pose).
         duration_s: Step duration [s]; ``gait.step_duration_s`` when None.
     """
     start = np.asarray(start, dtype=float)
@@ -107,8 +108,8 @@ def step_trajectory(start: np.ndarray, swing_side: str, mu: float, gait: GaitCon
     lift = start + _LIFT_TIME * (end - start)
     lift[hip], lift[knee] = gait.swing_hip_flexion_rad, gait.swing_knee_flexion_rad
     reach = start + _REACH_TIME * (end - start)
-    reach[hip] = max(end[hip], 0.0) + gait.reach_hip_overshoot_rad
-    reach[knee] = max(reach[hip] - gait.reach_shank_lean_rad, 0.0)
+    landing = leg_points(end[hip], end[knee], leg).ankle
+    reach[hip], reach[knee] = angles_for_ankle(float(landing[0]), float(landing[1]) + gait.reach_lift_m, leg)
     duration = gait.step_duration_s if duration_s is None else duration_s
     times = np.array([0.0, _LIFT_TIME, _REACH_TIME, 1.0]) * duration
     return JointTrajectory(times, np.stack([start, lift, reach, end]))

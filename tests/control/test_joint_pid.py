@@ -77,7 +77,7 @@ def test_tracks_steps_with_wrong_masses(mass_factor):
     knee fold to 75 deg in 0.35 s, and RMS 0.55 deg)."""
     config = ExoConfig()
     pid = JointPID(config.joint_control, config.limits, _scaled_masses(config.leg, mass_factor))
-    for trajectory in (step_trajectory(standing_pose(config, "left"), "right", 1.0, config.gait),
+    for trajectory in (step_trajectory(standing_pose(config, "left"), "right", 1.0, config.gait, config.leg),
                        _crossing_trajectory(config)):
         pid.state.reset()
         times, reference, measured, torques = _run(trajectory, pid, config.leg, hold_s=1.0)

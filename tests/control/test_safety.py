@@ -199,7 +199,7 @@ def test_step_events_report_the_hip_advance():
     mus, side, previous = (1.0, 0.35, 1.0, 1.2, 0.6), "right", 1.0
     for mu in mus:
         command = StepCommand(phase=P.WALK, side=side, mu=mu, step_length_m=None,
-                              trajectory=step_trajectory(exo.read_joints().angles_rad, side, mu, gait),
+                              trajectory=step_trajectory(exo.read_joints().angles_rad, side, mu, gait, leg),
                               feedback_scale=np.ones(4), reason="test")
         (event,) = execute_step(exo, pid, command, exo.advance).events
         expected = ahead(previous)[0] + ahead(mu)[1]

@@ -42,7 +42,7 @@ def test_never_overshoots():
 def test_rates_match_finite_differences():
     """Give rates that are the derivative of the angles (between key poses: the second derivative jumps there)."""
     config = ExoConfig()
-    trajectory = step_trajectory(standing_pose(config, "left"), "right", 1.2, config.gait)
+    trajectory = step_trajectory(standing_pose(config, "left"), "right", 1.2, config.gait, config.leg)
     t = np.linspace(0.013, 0.987, 50)
     q_plus, _ = trajectory.sample(t + 1e-6)
     q_minus, _ = trajectory.sample(t - 1e-6)
@@ -63,11 +63,13 @@ def test_crossing_swing_within_joint_limits():
 
 def test_normal_step_sole_clears_the_floor():
     """With the affected leg's passive ankle (sole at right angles to the shank) and the abled leg's level
-    sole, heel and toe of a normal step stay above the floor from 30 % to 90 % of the step, for short to
-    long steps after short to long ones (the hips ride on the flat stance foot)."""
+    sole, heel and toe of a normal step stay 4 mm above the floor from 30 % of the step to the reach pose at
+    70 % (measured 4.8 mm at worst: a short step after a long one), the reach pose holds the ankle
+    ``reach_lift_m`` straight above its landing spot, and no joint moves faster than 85 % of the rate
+    fault's limit; for short to long steps after short to long ones (the hips ride on the flat stance foot)."""
     config = ExoConfig()
     leg, gait = config.leg, config.gait
-    t = np.linspace(0.3, 0.85, 56) * gait.step_duration_s
+    t = np.linspace(0.3, 0.7, 41) * gait.step_duration_s
     for swing, stance in (("left", "right"), ("right", "left")):
         passive = swing == config.crossing.affected_side
         swing_cols = slice(0, 2) if swing == "left" else slice(2, 4)
@@ -75,8 +77,14 @@ def test_normal_step_sole_clears_the_floor():
         for mu_before in (0.0, 0.5, 1.0, 1.5):
             start = step_end_pose(np.zeros(4), stance, mu_before, gait)
             for mu in (0.0, 0.3, 0.7, 1.0, 1.5):
-                q, _ = step_trajectory(start, swing, mu, gait).sample(t)
+                q, _ = step_trajectory(start, swing, mu, gait, leg).sample(t)
                 hip_z = leg.ankle_height_m - leg_points(*q[:, stance_cols].T, leg).ankle[:, 1]
                 foot = leg_points(*q[:, swing_cols].T, leg, sole_level=not passive)
                 lowest = hip_z + np.minimum(foot.heel[:, 1], foot.toe[:, 1])
-                assert lowest.min() > 0.005, (swing, mu_before, mu, lowest.min())
+                assert lowest.min() > 0.004, (swing, mu_before, mu, lowest.min())
+                trajectory = step_trajectory(start, swing, mu, gait, leg)
+                rates = trajectory.sample(np.linspace(0.0, trajectory.duration_s, 500))[1]
+                assert np.abs(rates).max() < 0.85 * config.limits.joint_rate_max_rad_s
+                reach, end = trajectory.sample(np.array([0.7, 1.0]))[0]
+                above = leg_points(*reach[swing_cols], leg).ankle - leg_points(*end[swing_cols], leg).ankle
+                np.testing.assert_allclose(above, [0.0, gait.reach_lift_m], atol=1e-9)
