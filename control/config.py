@@ -207,6 +207,14 @@ class GaitConfig:
     """At the reach pose (70 % of a normal step) the swing ankle is this far above its heel-strike position
     [m]: the foot comes down onto its landing spot from above instead of sweeping low over the floor
     (or touching down early, long)."""
+    landing_delay_s: float = 0.5
+    """A step whose heel has not struck this long after its trajectory ended reaches for the floor [s]."""
+    landing_knee_rate_rad_s: float = 0.35
+    """Reaching for the floor, the stance knee flexes at this rate, so the hips sink until the hovering
+    heel lands [rad/s]: eq. (3)'s terminal pose does not put both feet at one height (a long step's
+    leading heel stays up to 4 cm above the floor while the stance leg holds its angles)."""
+    landing_knee_max_rad: float = 0.35
+    """The stance knee flexes at most this much further while reaching for the floor [rad]."""
 
     def __post_init__(self):
         _check("gait", self, [("hip_swing_rad", self.hip_swing_rad > 0.0),
@@ -217,7 +225,10 @@ class GaitConfig:
                               ("step_duration_s", self.step_duration_s > 0.0),
                               ("swing_hip_flexion_rad", self.swing_hip_flexion_rad >= 0.0),
                               ("swing_knee_flexion_rad", self.swing_knee_flexion_rad > 0.0),
-                              ("reach_lift_m", self.reach_lift_m >= 0.0)])
+                              ("reach_lift_m", self.reach_lift_m >= 0.0),
+                              ("landing_delay_s", self.landing_delay_s >= 0.0),
+                              ("landing_knee_rate_rad_s", self.landing_knee_rate_rad_s >= 0.0),
+                              ("landing_knee_max_rad", 0.0 <= self.landing_knee_max_rad < math.pi / 2)])
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -40,6 +40,26 @@ class StepCommand:
     gain (or 0)."""
     reason: str
     """The newest transition's reason, or the planner's for a step within a phase."""
+    landing: "Landing | None" = None
+    """How the step reaches for the floor when its heel has not struck by the trajectory's end (None:
+    it only holds the final pose)."""
+
+
+@dataclass(frozen=True, kw_only=True)
+class Landing:
+    """Reaching for the floor: after ``delay_s`` past the trajectory's end without a heel strike, the
+    reference of joint ``joint`` (the stance knee) grows at ``rate_rad_s`` up to ``max_rad`` more, so
+    the hips sink until the hovering heel lands (``GaitConfig.landing_*``)."""
+
+    joint: int
+    """Index into ``JOINT_NAMES``."""
+    delay_s: float
+    rate_rad_s: float
+    max_rad: float
+
+    def offset(self, t_after_end_s: float) -> float:
+        """The reference's extra flexion [rad] ``t_after_end_s`` after the trajectory's end."""
+        return min(max(t_after_end_s - self.delay_s, 0.0) * self.rate_rad_s, self.max_rad)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -380,6 +400,12 @@ class GaitController:
             q, hold_scale = np.zeros(JOINT_COUNT), np.zeros(JOINT_COUNT)
         next_side, _ = self._trailing_and_leading(q)
         abled = config.crossing.abled_side
+        gait = config.gait
+
+        def landing(swing: str) -> Landing:
+            stance = "right" if swing == "left" else "left"
+            return Landing(joint=leg_slice(stance).start + 1, delay_s=gait.landing_delay_s,
+                           rate_rad_s=gait.landing_knee_rate_rad_s, max_rad=gait.landing_knee_max_rad)
         scale = np.ones(JOINT_COUNT)
         scale[leg_slice(abled)] = config.crossing.abled_assist_gain if config.crossing.abled_mode == "assist" else 0.0
         hold = JointTrajectory(np.array([0.0, config.gait.step_duration_s]), np.stack([q, q]))
@@ -390,7 +416,7 @@ class GaitController:
             plan = self.state.crossing.plan
             return StepCommand(phase=phase, side=config.crossing.affected_side, mu=plan.mu,
                                step_length_m=plan.step_length_m, trajectory=plan.trajectory, feedback_scale=scale,
-                               reason=reason or facts.approach.reason)
+                               reason=reason or facts.approach.reason, landing=landing(config.crossing.affected_side))
         if phase == GaitPhase.CROSS_ABLED:
             crossing = self.state.crossing
             plan, why = plan_crossing(q, abled, self._abled_near_m(self.state.affected_step_m), crossing.depth_m,
@@ -399,7 +425,7 @@ class GaitController:
             trajectory = plan.trajectory if plan is not None else hold
             return StepCommand(phase=phase, side=abled, mu=plan.mu if plan else None,
                                step_length_m=plan.step_length_m if plan else None, trajectory=trajectory,
-                               feedback_scale=scale, reason=reason or why)
+                               feedback_scale=scale, reason=reason or why, landing=landing(abled) if plan else None)
         self.state.crossing, self.state.affected_step_m = None, None
         if phase == GaitPhase.APPROACH and facts.approach is not None and facts.approach.action == "step":
             mu, length, why = facts.approach.mu, facts.approach.step_length_m, facts.approach.reason
@@ -414,7 +440,7 @@ class GaitController:
                 why = f"step shortened to {length:.3f} m: the free ground ends {query.free_length_m:.3f} m ahead"
         trajectory = step_trajectory(q, next_side, mu, config.gait, config.leg)
         return StepCommand(phase=phase, side=next_side, mu=mu, step_length_m=length, trajectory=trajectory,
-                           feedback_scale=scale, reason=reason or why)
+                           feedback_scale=scale, reason=reason or why, landing=landing(next_side))
 
 
 def reading_fault(reading: JointReading, limits: JointLimits) -> str | None:
@@ -431,7 +457,7 @@ def reading_fault(reading: JointReading, limits: JointLimits) -> str | None:
 
 
 def execute_step(exo: ExoInterface, pid: JointPID, command: StepCommand, wait: Callable[[float], None], *,
-                 settle_s: float = 1.0) -> StepResult:
+                 settle_s: float = 2.0) -> StepResult:
     """Track ``command``'s trajectory with ``pid`` through ``exo`` and return the heel strikes.
 
     Every control period the reading is checked first (``reading_fault``: the SDK's fault, angles and
@@ -440,6 +466,8 @@ def execute_step(exo: ExoInterface, pid: JointPID, command: StepCommand, wait: C
     were any) is sent, one period passes, and the fault comes back in ``StepResult.fault`` for the next
     ``before_step`` to latch. The angle limits are checked before every step, not here: a swing
     planned up to a limit overshoots it by the tracking error, and the actuators' end stops hold.
+    After the trajectory the final pose is held until a heel strike, reaching for the floor by
+    ``command.landing`` when the heel hovers.
 
     Args:
         exo: The exoskeleton.
@@ -462,6 +490,8 @@ def execute_step(exo: ExoInterface, pid: JointPID, command: StepCommand, wait: C
             events.extend(exo.poll_step_events())
             return StepResult(events=tuple(events), fault=fault)
         q_ref, qd_ref = command.trajectory.sample(t)
+        if command.landing is not None and t > command.trajectory.duration_s:
+            q_ref[command.landing.joint] += command.landing.offset(t - command.trajectory.duration_s)
         exo.send_torques(pid.torques(q_ref, qd_ref, reading.angles_rad, reading.rates_rad_s,
                                      feedback_scale=command.feedback_scale))
         wait(period)

@@ -46,6 +46,13 @@ def _quiet_worker() -> None:
     import warp as wp
 
     wp.config.log_level = wp.LOG_WARNING  # as the CLI's own process: no banner or module loads
+    try:
+        import torch
+    except ImportError:
+        return
+    # one intra-op thread per worker: the workers already fill the cores, and torch's CPU FFT with a
+    # thread per core in every worker made frames 2x slower
+    torch.set_num_threads(1)
 
 
 def _run_one(index: int, seed: int, base: TrialConfig, courses: CourseConfig, failures: str | None):

@@ -256,3 +256,32 @@ def test_unseen_far_side_is_approached_then_stops(toe_gap_m, phase):
         assert command.side is not None and 0.0 < command.step_length_m < toe_gap_m
     else:
         assert controller.machine.log[-1].reason == "obstacle not measured"
+
+
+def test_hovering_heel_reaches_for_the_floor():
+    """With no heel strike by the trajectory's end, hold the final pose for ``landing_delay_s``, then flex
+    the stance knee at ``landing_knee_rate_rad_s`` up to ``landing_knee_max_rad`` more; the swing leg holds."""
+    config = ExoConfig()
+    gait = config.gait
+    controller = GaitController(config)
+    exo = ExoInterfaceSim(config.leg, standing_pose(config, "left"))
+    command = controller.before_step(query(()), exo.read_joints(), exo.read_imu())
+    assert command.side == "right" and command.landing.joint == 1  # the left (stance) knee
+    references = []
+    torques = controller.pid.torques
+
+    def spy(q_ref, *args, **kwargs):
+        references.append(np.array(q_ref))
+        return torques(q_ref, *args, **kwargs)
+
+    controller.pid.torques = spy
+    exo.poll_step_events = lambda: ()  # the heel never strikes
+    execute_step(exo, controller.pid, command, exo.advance)
+    period = config.joint_control.control_period_s
+    end = command.trajectory.sample(command.trajectory.duration_s)[0]
+    after = np.array(references[round(command.trajectory.duration_s / period):])
+    t = period * np.arange(len(after))
+    want = np.clip((t - gait.landing_delay_s) * gait.landing_knee_rate_rad_s, 0.0, gait.landing_knee_max_rad)
+    np.testing.assert_allclose(after[:, 1] - end[1], want, atol=period * gait.landing_knee_rate_rad_s + 1e-9)
+    np.testing.assert_allclose(after[:, [0, 2, 3]], np.broadcast_to(end[[0, 2, 3]], (len(after), 3)), atol=1e-12)
+    assert after[-1, 1] - end[1] == pytest.approx(gait.landing_knee_max_rad)
