@@ -249,11 +249,6 @@ class PlannerConfig:
     inside the crossing window."""
     approach_distance_m: float = 3.0
     """An obstacle in the path closer than this starts the approach [m]."""
-    decide_within_m: float = 0.8
-    """An obstacle whose far side is still unseen (``ObstacleAhead.far_side_seen``) is approached without
-    a verdict while its near edge is farther than this from the leading toe; nearer, it stops the gait
-    as unmeasured [m]. At the default mount the image's far border lies about 1.4 m ahead of the camera,
-    so any crossable obstacle is seen whole well before."""
     max_perception_age_s: float = 0.3
     """A step query whose newest frame is older than this is stale [s]. The controller's threshold is the
     authority: it ignores the tracker's own "stale" reason (``tracking.stale_s``) and judges

@@ -229,17 +229,20 @@ class GaitController:
         if obstacle is None or gap > planner.approach_distance_m:
             facts.update(free_ground=self._free_step_m(query, q) is not None)
             return StepFacts(**facts, obstacle_ahead=False), None, None
-        # an obstacle not yet seen whole has no verdict: walk on towards it from afar, stop when near
-        unseen_end = not obstacle.far_side_seen
-        facts.update(obstacle_ahead=True,
-                     obstacle_measured=obstacle.measured and not (unseen_end and gap <= planner.decide_within_m))
-        if not facts["obstacle_measured"]:
+        facts.update(obstacle_ahead=True, obstacle_measured=obstacle.measured)
+        if not obstacle.measured:
             return StepFacts(**facts), None, obstacle
         error, height_error = self._error(obstacle), self._height_error(obstacle)
         depth = obstacle.distance_max_m - obstacle.distance_min_m
         window = crossing_window(depth, config, error)
-        if unseen_end:
+        if not obstacle.far_side_seen:
+            # No verdict before it is seen whole (a tall box's top leaves the image's far border until
+            # about 0.6 m ahead): approach it on its depth so far, a lower bound, and stop as unmeasured
+            # where the crossing would start. The toe is then outside the buffer and nothing moves on.
             approach = plan_approach_step(gap, next_side, window, config)
+            if approach.action == "cross":
+                facts.update(obstacle_measured=False)
+                return StepFacts(**facts), None, obstacle
             return StepFacts(**facts, crossable=True, crossable_reason="", approach=approach, landing_free=True), \
                 None, obstacle
         crossable, why = self._crossable(obstacle, window, error, height_error)

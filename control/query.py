@@ -47,8 +47,7 @@ class ObstacleAhead:
     """Time of the newest frame that observed it [s, the source's clock]."""
     far_side_seen: bool = True
     """A frame saw its far side (not cut by the image's far border). Until then its depth is a lower
-    bound and ``crossable`` no verdict: the controller approaches it from afar and stops within
-    ``PlannerConfig.decide_within_m``."""
+    bound and ``crossable`` no verdict: the controller approaches it but starts no crossing."""
 
 
 @dataclass(frozen=True, kw_only=True)

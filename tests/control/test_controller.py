@@ -239,16 +239,16 @@ def test_short_crossing_step_latches(events):
     assert controller.before_step(query(()), joints, _HEALTHY_IMU).phase == P.STOP  # latched
 
 
-@pytest.mark.parametrize("toe_gap_m, phase", [(1.5, P.APPROACH), (0.5, P.STOP)])
-def test_unseen_far_side_is_approached_then_stops(toe_gap_m, phase):
-    """An obstacle not yet seen whole (cut by the image's far border, perception's "not crossable" no
-    verdict) is walked towards while far away and stops the gait within ``decide_within_m``; never TURN."""
+@pytest.mark.parametrize("toe_gap_m, phase", [(1.5, P.APPROACH), (0.5, P.APPROACH), (0.1, P.STOP)])
+def test_unseen_far_side_is_approached_but_never_crossed(toe_gap_m, phase):
+    """An obstacle not yet seen whole (cut by the image's far border; perception's "not crossable" no
+    verdict) is walked towards, never turned away from, and stops the gait where the crossing would start."""
     config = ExoConfig()
     controller = GaitController(config)
-    pose = standing_pose(config, config.crossing.abled_side)
+    pose = standing_pose(config, config.crossing.abled_side)  # the affected leg is next: it would cross
     joints = JointReading(t=0.0, angles_rad=pose, rates_rad_s=np.zeros(4))
-    toe = config.leg.ankle_to_toe_m + ankle_ahead_of_hip(pose[0], pose[1], config.leg)
-    box = Box(toe + toe_gap_m, toe + toe_gap_m + 0.3, 0.08, crossable=False)
+    toe = config.leg.ankle_to_toe_m + ankle_ahead_of_hip(pose[2], pose[3], config.leg)
+    box = Box(toe + toe_gap_m, toe + toe_gap_m + 0.1, 0.08, crossable=False)
     cut = replace(obstacle(box, 0.0), far_side_seen=False)
     command = controller.before_step(query((cut,)), joints, _HEALTHY_IMU)
     assert command.phase == phase
@@ -256,6 +256,8 @@ def test_unseen_far_side_is_approached_then_stops(toe_gap_m, phase):
         assert command.side is not None and 0.0 < command.step_length_m < toe_gap_m
     else:
         assert controller.machine.log[-1].reason == "obstacle not measured"
+    seen = controller.before_step(query((obstacle(box, 0.0),), t=1.0), joints, _HEALTHY_IMU)
+    assert seen.phase != P.CROSS_AFFECTED  # seen whole, perception's verdict (not crossable) holds
 
 
 def test_hovering_heel_reaches_for_the_floor():
