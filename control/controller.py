@@ -469,8 +469,8 @@ def execute_step(exo: ExoInterface, pid: JointPID, command: StepCommand, wait: C
     were any) is sent, one period passes, and the fault comes back in ``StepResult.fault`` for the next
     ``before_step`` to latch. The angle limits are checked before every step, not here: a swing
     planned up to a limit overshoots it by the tracking error, and the actuators' end stops hold.
-    After the trajectory the final pose is held until a heel strike, reaching for the floor by
-    ``command.landing`` when the heel hovers.
+    After the trajectory the final pose is held until the stepping leg's heel strikes, reaching for
+    the floor by ``command.landing`` when the heel hovers.
 
     Args:
         exo: The exoskeleton.
@@ -500,6 +500,8 @@ def execute_step(exo: ExoInterface, pid: JointPID, command: StepCommand, wait: C
         wait(period)
         t += period
         events.extend(exo.poll_step_events())
-        if events and t >= command.trajectory.duration_s:
+        # only the stepping leg's strike ends the step: the other foot touching down again (it hovered,
+        # or the weight shifted onto it) says nothing about where this one landed
+        if t >= command.trajectory.duration_s and any(e.leg == command.side for e in events):
             break
     return StepResult(events=tuple(events))

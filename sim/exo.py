@@ -20,13 +20,14 @@ from .model import (CAMERA_ACCELEROMETER, CAMERA_SITE, PELVIS_BODY, SIDES, Cours
 
 
 _ACCEL_WINDOW_STEPS = 5  # physics steps between the three camera positions of camera_accel
+_HOVER_SPEED_M_S = 0.02  # a sole within strike_tolerance_m moving slower than this has come to rest
 
 
 class ExoInterfaceMujoco:
     """``ExoInterface`` on the MuJoCo model of ``build_model``.
 
-    A heel strike (one ``StepEvent``) is a foot touching the floor or an obstacle after at least
-    ``min_swing_s`` without any contact; its length is the stepping ankle's lead over the other ankle
+    A heel strike (one ``StepEvent``) is a foot touching the floor or an obstacle (or its sole coming to
+    rest within ``strike_tolerance_m`` of the floor) after at least ``min_swing_s`` without; its length is the stepping ankle's lead over the other ankle
     along the trunk's heading at that instant, its hip advance the stance ankle's lead over the hips at
     the previous strike (or ``reset``) minus its lead now.
 
@@ -40,13 +41,17 @@ class ExoInterfaceMujoco:
         position_gains: (stiffness [N·m/rad], damping [N·m·s/rad]) of the emulated vendor position loop
             behind ``send_joint_targets`` (it adds MuJoCo's gravity and Coriolis torques).
         min_swing_s: A foot must have been in the air this long before its landing counts [s].
+        strike_tolerance_m: A sole (heel or toe) at rest this close above the floor counts as on it [m]: the
+            guided pelvis can neither drop nor tilt the last millimetres a body would, so a foot whose
+            planned pose ends a few mm above the floor would otherwise never land.
     """
 
     def __init__(self, exo: ExoConfig, course: tuple[CourseBox, ...] | list[CourseBox] = (), *,
                  config: SimModelConfig | None = None, angles_rad: np.ndarray | None = None,
                  pelvis_xz_m: tuple[float, float] | None = None,
-                 position_gains: tuple[float, float] = (600.0, 40.0), min_swing_s: float = 0.15):
-        if min_swing_s <= 0.0 or min(position_gains) < 0.0:
+                 position_gains: tuple[float, float] = (600.0, 40.0), min_swing_s: float = 0.15,
+                 strike_tolerance_m: float = 0.008):
+        if min_swing_s <= 0.0 or min(position_gains) < 0.0 or strike_tolerance_m < 0.0:
             raise SimConfigError(f"exo: expected min_swing_s > 0 and gains >= 0, got {min_swing_s}, {position_gains}")
         self.exo = exo
         self.course = tuple(course)
@@ -55,6 +60,7 @@ class ExoInterfaceMujoco:
         self.data = mujoco.MjData(self.model)
         self.position_gains = position_gains
         self.min_swing_s = min_swing_s
+        self.strike_tolerance_m = strike_tolerance_m
         self._qpos = np.array([self.model.joint(name).qposadr[0] for name in JOINT_NAMES])
         self._dofs = np.array([self.model.joint(name).dofadr[0] for name in JOINT_NAMES])
         self._motors = np.array([self.model.actuator(f"{name}_motor").id for name in JOINT_NAMES])
@@ -91,6 +97,7 @@ class ExoInterfaceMujoco:
         # a landing counts only after a swing seen from here: a body placed a hair above the floor
         # must not report a step when it settles
         self._airborne_s = {side: 0.0 for side in SIDES}
+        self._previous_soles = self.sole_points()
         self._ankles_ahead_at_strike = self._ankles_ahead_of_hips()
         self._clearance = foot_clearance(self.model, self.data, len(self.course))
         self._camera_history: deque = deque(maxlen=2 * _ACCEL_WINDOW_STEPS + 1)
@@ -237,8 +244,13 @@ class ExoInterfaceMujoco:
     def _feet_touching(self) -> dict[str, bool]:
         pairs = self.data.contact.geom[: self.data.ncon]
         world_a, world_b = np.isin(pairs[:, 0], self._world_geoms), np.isin(pairs[:, 1], self._world_geoms)
+        soles = self.sole_points()
+        speed = np.linalg.norm(soles - self._previous_soles, axis=-1).max(axis=1) / self.config.timestep_s
+        self._previous_soles = soles
+        # hovering: within the tolerance and at rest, not a sole skimming past the floor mid-swing
+        hovering = (soles[:, :, 1].min(axis=1) < self.strike_tolerance_m) & (speed < _HOVER_SPEED_M_S)
         return {side: bool(np.any((pairs[:, 0] == foot) & world_b | (pairs[:, 1] == foot) & world_a))
-                for side, foot in zip(SIDES, self._feet)}
+                or bool(hovering[k]) for k, (side, foot) in enumerate(zip(SIDES, self._feet))}
 
     def _ankles_ahead_of_hips(self) -> dict[str, float]:
         """Each ankle's distance ahead of the hip axes along the trunk's heading [m]."""

@@ -287,3 +287,20 @@ def test_hovering_heel_reaches_for_the_floor():
     np.testing.assert_allclose(after[:, 1] - end[1], want, atol=period * gait.landing_knee_rate_rad_s + 1e-9)
     np.testing.assert_allclose(after[:, [0, 2, 3]], np.broadcast_to(end[[0, 2, 3]], (len(after), 3)), atol=1e-12)
     assert after[-1, 1] - end[1] == pytest.approx(gait.landing_knee_max_rad)
+
+
+def test_only_the_stepping_leg_ends_the_step():
+    """The other foot touching down again at the trajectory's end does not end the step: the step runs on
+    until the stepping leg's own heel strike, and both strikes come back."""
+    config = ExoConfig()
+    controller = GaitController(config)
+    exo = ExoInterfaceSim(config.leg, standing_pose(config, "left"))
+    command = controller.before_step(query(()), exo.read_joints(), exo.read_imu())
+    assert command.side == "right"
+    stance_touch = StepEvent(t=0.5, leg="left", step_length_m=-0.48, heading_rad=0.0)
+    polls = iter([(stance_touch,)])
+    real_poll = exo.poll_step_events
+    exo.poll_step_events = lambda: next(polls, None) or real_poll()
+    events = execute_step(exo, controller.pid, command, exo.advance).events
+    assert [e.leg for e in events] == ["left", "right"]
+    assert events[1].step_length_m == pytest.approx(command.step_length_m, abs=0.006)
