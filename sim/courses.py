@@ -9,7 +9,10 @@ Each trial draws one scenario from ``CourseConfig``:
   with its margins, or longer than the longest step lands beyond) and has to turn or stop before.
 
 The sizes that are meant to be crossed and those that are not are kept apart by a gap (e.g. crossable
-up to 20 cm high, not crossable from 30 cm), so that the intent is never a coin toss. Every trial also
+up to 20 cm high, not crossable from 30 cm), so that the intent is never a coin toss; a box meant to
+be crossed is also redrawn until this exoskeleton can cross it with 2 cm of perception error to spare
+(``crossable_for``: a tall and deep box, 16 x 29 cm say, needs more hip flexion than the joint limits
+give). Every trial also
 draws its camera mount (height and pitch), accelerometer noise, the user's abled-leg step error and
 the frame-drop rate. A trial is fully determined by (base seed, trial index).
 """
@@ -18,11 +21,16 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
+from exocross.control import ExoConfig, plan_crossing
+from exocross.control.planner import crossing_window
+from exocross.control.trajectory import step_end_pose
+
 from .errors import SimConfigError
 from .loop import Course, TrialConfig
 from .model import CourseBox
 
 SCENARIOS = ("cross", "pair", "too_high", "too_long")
+_SPARE_ERROR_M = 0.02  # a box meant to be crossed is crossable with this much perception error
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -106,6 +114,29 @@ def _box(rng: np.random.Generator, config: CourseConfig, near: float, height: fl
                      width=_uniform(rng, config.width_m), height=height, color=color)
 
 
+def crossable_for(exo: ExoConfig, height_m: float, depth_m: float, error_m: float) -> bool:
+    """Whether the exoskeleton can step over a box of this height and depth when perception errs by
+    ``error_m``: the crossing window is not empty and a swing clears it from the window's far end after a
+    nominal abled step, as the controller's own check (``GaitController._crossable``)."""
+    window = crossing_window(depth_m, exo, error_m)
+    if window[1] < window[0]:
+        return False
+    start = step_end_pose(np.zeros(4), exo.crossing.abled_side, 1.0, exo.gait)
+    plan, _ = plan_crossing(start, exo.crossing.affected_side, exo.leg.ankle_to_toe_m + window[1], depth_m, height_m,
+                            exo, error_m=error_m, height_error_m=error_m)
+    return plan is not None
+
+
+def _crossable_size(rng: np.random.Generator, config: CourseConfig, exo: ExoConfig) -> tuple[float, float]:
+    """A (height, depth) drawn from the ranges that the exoskeleton can cross with 2 cm to spare."""
+    for _ in range(100):
+        height, depth = _uniform(rng, config.height_m), _uniform(rng, config.depth_m)
+        if crossable_for(exo, height, depth, _SPARE_ERROR_M):
+            return height, depth
+    raise SimConfigError(f"courses: no box within height {config.height_m} and depth {config.depth_m} m that "
+                         f"this exoskeleton can cross")
+
+
 def random_trial(index: int, base_seed: int, base: TrialConfig, config: CourseConfig | None = None) -> Trial:
     """Draw trial ``index`` of the run seeded ``base_seed`` (the same pair always gives the same trial).
 
@@ -127,10 +158,10 @@ def random_trial(index: int, base_seed: int, base: TrialConfig, config: CourseCo
     elif scenario == "too_long":
         boxes = (_box(rng, config, near, _uniform(rng, config.height_m), _uniform(rng, config.too_long_m), floor),)
     else:
-        boxes = (_box(rng, config, near, _uniform(rng, config.height_m), _uniform(rng, config.depth_m), floor),)
+        boxes = (_box(rng, config, near, *_crossable_size(rng, config, base.exo), floor),)
         if scenario == "pair":
             second = boxes[0].x + 0.5 * boxes[0].length + _uniform(rng, config.pair_gap_m)
-            boxes += (_box(rng, config, second, _uniform(rng, config.height_m), _uniform(rng, config.depth_m), floor),)
+            boxes += (_box(rng, config, second, *_crossable_size(rng, config, base.exo), floor),)
     crossable = scenario in ("cross", "pair")
     course = Course(boxes=boxes, crossable=(crossable,) * len(boxes))
     draws = {"camera_height_m": _uniform(rng, config.camera_height_m),

@@ -10,7 +10,7 @@ pytest.importorskip("matplotlib")
 from exocross.pipeline.cli import main  # noqa: E402
 from exocross.pipeline.recording import FrameSourceRecording  # noqa: E402
 from exocross.sim.cli import base_trial_config  # noqa: E402
-from exocross.sim.courses import CourseConfig, random_trial  # noqa: E402
+from exocross.sim.courses import CourseConfig, crossable_for, random_trial  # noqa: E402
 from exocross.sim.errors import SimConfigError  # noqa: E402
 from exocross.sim.metrics import summarize  # noqa: E402
 
@@ -18,7 +18,8 @@ BASE = base_trial_config("cpu", "212x120", 10.0, None)
 
 
 def test_trials_are_reproducible_and_within_the_ranges():
-    """Draw the same trial for the same (seed, index), sizes within the issue's ranges, intent per scenario."""
+    """Draw the same trial for the same (seed, index), sizes within the issue's ranges, intent per scenario,
+    every box meant to be crossed crossable by the exoskeleton with 2 cm of perception error."""
     config = CourseConfig()
     trials = [random_trial(i, 7, BASE, config) for i in range(200)]
     assert random_trial(5, 7, BASE, config) == trials[5]
@@ -33,6 +34,7 @@ def test_trials_are_reproducible_and_within_the_ranges():
             assert config.width_m[0] <= box.width <= config.width_m[1]
             if trial.scenario in ("cross", "pair"):
                 assert 0.02 <= box.height <= 0.20 and 0.03 <= box.length <= 0.30
+                assert crossable_for(BASE.exo, box.height, box.length, 0.02)
         if trial.scenario == "too_high":
             assert boxes[0].height >= 0.30
         if trial.scenario == "too_long":
@@ -96,3 +98,11 @@ def test_exception_bad_arguments(capsys):
     assert "--camera" in capsys.readouterr().err
     with pytest.raises(SimConfigError):
         CourseConfig(height_m=(0.3, 0.1))
+
+
+def test_crossable_for_matches_the_geometry():
+    """Low and short boxes are crossable, a box taller than the clearance or longer than the step is not."""
+    exo = BASE.exo
+    assert crossable_for(exo, 0.05, 0.10, 0.02)
+    assert not crossable_for(exo, exo.crossing.max_clearance_m, 0.10, 0.0)
+    assert not crossable_for(exo, 0.05, exo.gait.max_step_length_m, 0.0)
