@@ -129,9 +129,15 @@ def plan_crossing(start: np.ndarray, swing_side: str, near_m: float, depth_m: fl
         trajectory = JointTrajectory(times * duration, poses)
         x, z, q = _foot_heights(trajectory, swing_side, config)
         beside = np.maximum(np.maximum(near_m - x, x - (near_m + depth_m)), 0.0)
-        # The margin is kept from the box grown by each error along its own axis.
-        clearance_grown = np.hypot(np.maximum(beside - error_m, 0.0),
-                                   np.maximum(z - height_m - height_error_m, 0.0)).min(axis=(0, 2))
+        # The margin is kept from the box grown by each error along its own axis; while the foot rises
+        # from the floor (up to the raise pose) only its distance at the start, if that is less: a
+        # trailing foot may stand nearer the box than the margin, and must not get nearer still.
+        per_instant = np.hypot(np.maximum(beside - error_m, 0.0),
+                               np.maximum(z - height_m - height_error_m, 0.0)).min(axis=2)
+        required = np.full(_SAMPLE_COUNT, crossing.clearance_margin_m)
+        rising = np.linspace(0.0, 1.0, _SAMPLE_COUNT) < _RAISE_TIME
+        required[rising] = np.minimum(crossing.clearance_margin_m, per_instant[0].min())
+        clearance_grown = (per_instant - required[:, None]).min(axis=0) + crossing.clearance_margin_m
         within_limits = ((q[..., hip_index] <= limits.hip_flexion_max_rad).all(axis=0)
                          & (q[..., knee_index] <= limits.knee_flexion_max_rad).all(axis=0)
                          & (q[..., knee_index] >= 0.0).all(axis=0))

@@ -4,8 +4,9 @@ On hardware the user walks and the exoskeleton only assists the abled leg (``Cro
 in simulation something has to take the user's place. Here the user's muscles track the step the
 controller planned for that leg, as a cue-following user would, with a PD of their own, and miss the
 planned length by a random amount each step (``AbledLegConfig.step_error_sd_m``), which is what the
-planner's ``abled_step_error_m`` allows for. The exoskeleton's gravity compensation stays in place, so
-the muscles only add the PD.
+planner's ``abled_step_error_m`` allows for, and follow the step's ``landing`` (a stance knee that yields
+until a hovering heel lands). The exoskeleton's gravity compensation stays in place, so the muscles
+only add the PD.
 """
 
 from dataclasses import dataclass
@@ -72,6 +73,10 @@ class AbledLeg:
         trajectory = self.command.trajectory
         q_ref, qd_ref = trajectory.sample(min(t_s, trajectory.duration_s))
         q_ref, qd_ref = q_ref.copy(), qd_ref.copy()
+        landing = self.command.landing
+        if landing is not None and t_s > trajectory.duration_s:
+            # the user, too, sinks onto a heel that hovers (else the muscles hold the stance knee against it)
+            q_ref[landing.joint] += landing.offset(t_s - trajectory.duration_s)
         progress = min(max(t_s / trajectory.duration_s, 0.0), 1.0)
         q_ref[self.joints.start] += self.hip_miss_rad * progress * progress * (3.0 - 2.0 * progress)
         stiffness, damping = np.array(self.config.stiffness_nm_per_rad), np.array(self.config.damping_nm_s_per_rad)

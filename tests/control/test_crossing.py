@@ -71,3 +71,20 @@ def test_search_sole_points_match_the_forward_kinematics(swing):
     sole = points.heel[..., None, :] + along[:, None] * (points.toe - points.heel)[..., None, :]
     np.testing.assert_allclose(x, -stance_ankle[..., None, 0] + sole[..., 0], atol=1e-12)
     np.testing.assert_allclose(z, config.leg.ankle_height_m - stance_ankle[..., None, 1] + sole[..., 1], atol=1e-12)
+
+
+def test_trailing_foot_nearer_than_the_margin_still_crosses():
+    """The abled foot left 5.5 cm behind a 26 cm deep box (the margin is 5 cm plus 1 cm of error) still
+    finds its swing: while rising from the floor it only must not get nearer than it stood, later it keeps
+    the margin (found in the simulator: the check at the very first instant refused every swing)."""
+    config = ExoConfig()
+    start = np.radians([28.4, 5.0, -14.8, 13.3])  # the affected (left) foot over the box, the right behind it
+    plan, why = plan_crossing(start, "right", -0.434, 0.264, 0.034, config, error_m=0.01, height_error_m=0.01)
+    assert plan is not None, why
+    x, z, _ = _foot_heights(JointTrajectory(plan.trajectory.times_s, plan.trajectory.poses[:, None, :]), "right",
+                            config)
+    beside = np.maximum(np.maximum(-0.434 - x, x - (-0.434 + 0.264)), 0.0)[:, 0]
+    distance = np.hypot(np.maximum(beside - 0.01, 0.0), np.maximum(z[:, 0] - 0.044, 0.0)).min(axis=1)
+    assert distance.min() >= distance[0] - 1e-9  # never nearer than at the start
+    later = np.linspace(0.0, 1.0, len(distance)) >= 0.2
+    assert distance[later].min() >= config.crossing.clearance_margin_m
