@@ -167,6 +167,9 @@ class TrialResult:
     foot_paths_m: np.ndarray | None = None
     """Heel and toe of both feet over the trial in the world's x-z plane [m], shape (S, 2, 2, 2): sample,
     side (``SIDES`` order), point (heel, toe), (x, z); one sample every ``foot_sample_period_s``."""
+    crossing_errors_m: tuple[tuple[float, float, float], ...] = ()
+    """Per crossing started on a course box: the errors of what it was planned on, (near edge, depth,
+    height) measured minus true [m]."""
     kept_frames: tuple = ()
     """The processed frames (``pipeline.frame.Frame``) when ``TrialConfig.keep_frames``, else empty."""
 
@@ -357,6 +360,7 @@ def run_trial(course: Course, config: TrialConfig | None = None, seed: int = 0) 
     fault = None
     phases: list[str] = []
     steps = holds = artifact_crossings = 0
+    crossing_errors: list[tuple[float, float, float]] = []
     end_reason = "max steps"
     while steps < config.max_steps:
         if sim.t > config.max_time_s:
@@ -369,8 +373,13 @@ def run_trial(course: Course, config: TrialConfig | None = None, seed: int = 0) 
         phases.append(command.phase.name)
         if command.phase == GaitPhase.CROSS_AFFECTED and phases[-2:-1] != ["CROSS_AFFECTED"]:
             target = loop.crossing_target_x()
-            if not any(abs(b.x - 0.5 * b.length - target) < _MATCH_M for b in course.boxes):
+            box = min(course.boxes, key=lambda b: abs(b.x - 0.5 * b.length - target), default=None)
+            if box is None or abs(box.x - 0.5 * box.length - target) >= _MATCH_M:
                 artifact_crossings += 1
+            else:  # what the crossing was planned on, against the truth
+                crossing = controller.state.crossing
+                crossing_errors.append((target - (box.x - 0.5 * box.length), crossing.depth_m - box.length,
+                                        crossing.height_m - box.height))
         if command.phase in _HOLD_PHASES:
             holds += 1
             if holds >= config.max_holds:
@@ -404,4 +413,4 @@ def run_trial(course: Course, config: TrialConfig | None = None, seed: int = 0) 
         frames=loop.frames, sim_time_s=sim.t, frame_ms=1e3 * float(np.median(loop.frame_s)),
         render_ms=1e3 * float(np.median(loop.render_s)), wall_s=time.perf_counter() - started, end_reason=end_reason,
         frames_dropped=loop.dropped, frame_times_ms=tuple(1e3 * s for s in loop.frame_s),
-        foot_paths_m=np.array(loop.feet), kept_frames=tuple(loop.kept))
+        foot_paths_m=np.array(loop.feet), crossing_errors_m=tuple(crossing_errors), kept_frames=tuple(loop.kept))

@@ -26,6 +26,7 @@ def trial_record(trial: Trial, result: TrialResult) -> dict:
         "final_phase": result.final_phase, "artifact_crossings": result.artifact_crossings,
         "frames": result.frames, "frames_dropped": result.frames_dropped, "sim_time_s": result.sim_time_s,
         "frame_ms": finite_or_none(result.frame_ms), "render_ms": finite_or_none(result.render_ms), "wall_s": result.wall_s,
+        "crossing_errors_m": [list(e) for e in result.crossing_errors_m],
         "phases": list(result.phases), "transitions": list(result.transitions),
     }
 
@@ -69,6 +70,7 @@ def summarize(records: list[dict], frame_times_ms: list[float] | None = None) ->
         "crossings_below_clearance_goal": sum(c < CLEARANCE_GOAL_M for c in clearances),
         "detection_distance_m": {"median": float(np.median(detections)), "min": float(min(detections))}
         if detections else None,
+        "crossing_error_m": _error_stats([e for r in records for e in r.get("crossing_errors_m", [])]),
         "steps_mean": float(np.mean([r["steps"] for r in records])) if records else None,
         "frame_ms": {"median": float(np.median(frame_ms)), "p99": float(np.percentile(frame_ms, 99))}
         if frame_ms.size else None,
@@ -77,6 +79,16 @@ def summarize(records: list[dict], frame_times_ms: list[float] | None = None) ->
         "by_scenario": by_scenario,
         "end_reasons": _count(_reason_kind(r["end_reason"]) for r in records if not r["success"]),
     }
+
+
+def _error_stats(errors: list) -> dict | None:
+    """Median and largest absolute error of near edge, depth and height at the crossing decisions."""
+    if not errors:
+        return None
+    values = np.abs(np.asarray(errors, dtype=float))
+    return {name: {"median": float(np.median(values[:, k])), "max": float(values[:, k].max()),
+                   "mean_signed": float(np.mean(np.asarray(errors)[:, k]))}
+            for k, name in enumerate(("near", "depth", "height"))}
 
 
 def _reason_kind(reason: str) -> str:
