@@ -106,6 +106,9 @@ class TrackingConfig:
     view_margin_m: float = 0.05
     """A track counts as expected in view when its far edge lies this far inside the camera's
     ground footprint (and outside the self zone) [m]."""
+    own_foot_margin_m: float = 0.05
+    """A detection lying for the most part within this of one of the user's feet (``Frame.extras
+    ["feet_m"]``, from the joint encoders) is that foot, not an obstacle [m]."""
 
     def __post_init__(self):
         check_ranges("tracking", self, [
@@ -119,7 +122,7 @@ class TrackingConfig:
             ("forget_behind_m", self.forget_behind_m >= 0.0),
             ("max_pose_gap_s", self.max_pose_gap_s >= 0.0), ("jump_m", self.jump_m > 0.0),
             ("min_pose_confidence", 0.0 <= self.min_pose_confidence <= 1.0), ("stale_s", self.stale_s > 0.0),
-            ("view_margin_m", self.view_margin_m >= 0.0)])
+            ("view_margin_m", self.view_margin_m >= 0.0), ("own_foot_margin_m", self.own_foot_margin_m >= 0.0)])
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -376,7 +379,10 @@ class Tracker:
         pose_known = planar is not None
         if pose_known and self.pose_mode != "none":
             self._check_turn(planar)
+        feet = getattr(frame, "extras", {}).get("feet_m") or ()
         detections = [o for o in (result.obstacles or []) if "merged_from" not in o]
+        own_feet = [o for o in detections if _on_own_foot(o, feet, self.config.own_foot_margin_m)]
+        detections = [o for o in detections if o not in own_feet]
         if not pose_known:
             # no pose: nothing can be placed or kept; report the frame's obstacles as seen, untracked
             planar = PlanarPose(0.0, 0.0, 0.0)
@@ -409,6 +415,8 @@ class Tracker:
             result.camera_pose = camera_pose
         result.tracking = {"pose_source": self._pose_label, "pose_confidence": round(self._pose_confidence, 3),
                            "tracks": len(self.tracks), "events": list(self.events)}
+        if own_feet:
+            result.tracking["own_feet_ignored"] = len(own_feet)
         if self._pose_problem is not None:
             result.tracking["pose_problem"] = self._pose_problem
         result.timing_ms["tracking"] = (time.perf_counter() - start) * 1000.0
@@ -818,3 +826,23 @@ def _in_view(point: np.ndarray, polygon: np.ndarray, view: ViewGeometry, margin:
     signed = cross[valid] / lengths[valid]
     # the polygon's orientation depends on the image's handedness in the gait frame
     return bool(np.all(signed >= margin) or np.all(signed <= -margin))
+
+
+def _on_own_foot(obstacle: dict, feet, margin_m: float) -> bool:
+    """Whether at least half of a detection's ground footprint lies within ``margin_m`` of one of the
+    feet, each (near, far, right, left) in the gait frame [m]."""
+    if "distance_min_m" in obstacle:
+        near, far = obstacle["distance_min_m"], obstacle["distance_max_m"]
+        right, left = obstacle["lateral_min_m"], obstacle["lateral_max_m"]
+    elif "nearest_m" in obstacle and "footprint_lateral_m" in obstacle:
+        near = far = obstacle["nearest_m"]
+        right, left = obstacle["footprint_lateral_m"]
+    else:
+        return False
+    for foot in feet:
+        x0, x1, y0, y1 = foot[0] - margin_m, foot[1] + margin_m, foot[2] - margin_m, foot[3] + margin_m
+        along = (min(far, x1) - max(near, x0)) / (far - near) if far > near else float(x0 <= near <= x1)
+        across = (min(left, y1) - max(right, y0)) / (left - right) if left > right else float(y0 <= right <= y1)
+        if along > 0.0 and across > 0.0 and along * across >= 0.5:
+            return True
+    return False

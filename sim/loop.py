@@ -274,6 +274,7 @@ class _Loop:
         start = time.perf_counter()
         accel = self.sim.camera_accel() + self.noise.normal(0.0, self.config.accel_noise_m_s2, 3)
         frame = self.camera.render(self.sim.data, index=index, t=self.sim.t, accel=accel)
+        frame.extras["feet_m"] = self._feet_in_gait_frame()
         rendered = time.perf_counter()
         if self.config.keep_frames:
             self.kept.append(frame)
@@ -283,6 +284,19 @@ class _Loop:
         self.frames += 1
         self.last_frame_t = frame.t
         self._note_detections(result.obstacles)
+
+    def _feet_in_gait_frame(self) -> list[list[float]]:
+        """Both feet's soles as (near, far, right, left) in the gait frame [m], as an exoskeleton knows them
+        from its joint encoders (the heading is the world's x in this guided body)."""
+        camera = self.sim.camera_position()
+        soles = self.sim.sole_points()
+        half = 0.5 * self.config.body.foot_width_m
+        feet = []
+        for k, side in enumerate(SIDES):
+            y = float(self.sim.ankle_positions()[side][1] - camera[1])
+            xs = soles[k, :, 0] - camera[0]
+            feet.append([float(xs.min()), float(xs.max()), y - half, y + half])
+        return feet
 
     def _note_detections(self, obstacles: list[dict]) -> None:
         camera_x = self.sim.camera_position()[0]

@@ -268,6 +268,20 @@ def test_far_border_gives_no_crossability_verdict():
     assert seen == [(False, False)] * 4 + [(True, True)]
 
 
+def test_own_feet_are_not_tracked():
+    """A detection lying on one of the user's feet (the frame's ``feet_m`` from the encoders) is no track,
+    a box beside the foot is; the tracking section counts what it ignored."""
+    tracker = Tracker(TrackingConfig())
+    frame = _frame(0.1)
+    frame.extras = {"feet_m": [[0.30, 0.56, 0.04, 0.14], [-0.2, 0.06, -0.14, -0.04]]}
+    foot = {**_box(near=0.32), "distance_max_m": 0.55, "lateral_min_m": 0.05, "lateral_max_m": 0.15}
+    box = {**_box(near=0.9), "id": 1}
+    result = tracker.update(_result([foot, box], 0.1), frame)
+    assert [o["distance_min_m"] for o in result.obstacles] == [pytest.approx(0.9)]
+    assert result.tracking["own_feet_ignored"] == 1
+    assert len(tracker.tracks) == 1
+
+
 def test_step_query_refuses_stale_missing_and_groundless_answers():
     """The query is trustworthy only with a fresh frame, a ground plane and (positional) a pose."""
     tracker = Tracker()
