@@ -287,7 +287,8 @@ class CrossingConfig:
     max_clearance_m: float = 0.30
     """Highest obstacle top plus margin the swing may be asked to clear [m]."""
     crossing_duration_s: float = 1.6
-    """Duration of a crossing step [s]."""
+    """Duration of a crossing step [s]; a swing that would move a joint faster than 85 % of the rate fault's
+    limit takes 1.25 or 1.5 times as long (a box near the height limit)."""
 
     def __post_init__(self):
         if self.affected_side not in SIDES:

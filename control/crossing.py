@@ -25,6 +25,8 @@ _RAISE_TIME = 0.2
 _LIFT_TIMES = (0.4, 0.5)
 _REACH_TIME = 0.8
 _SAMPLE_COUNT = 80
+_RATE_SHARE = 0.85  # planned joint rates stay under this share of JointLimits.joint_rate_max_rad_s
+_DURATION_FACTORS = (1.0, 1.25, 1.5)  # a swing too fast for that at crossing_duration_s may take this much longer
 _SOLE_POINTS = np.linspace(0.0, 1.0, 7)
 
 
@@ -141,14 +143,22 @@ def plan_crossing(start: np.ndarray, swing_side: str, near_m: float, depth_m: fl
         within_limits = ((q[..., hip_index] <= limits.hip_flexion_max_rad).all(axis=0)
                          & (q[..., knee_index] <= limits.knee_flexion_max_rad).all(axis=0)
                          & (q[..., knee_index] >= 0.0).all(axis=0))
-        feasible = within_limits & (clearance_grown >= crossing.clearance_margin_m)
-        cost = np.where(feasible, lift_hip + 0.5 * lift_knee, np.inf)
+        # The joint rates too (tracking overshoots a reference planned right up to the rate fault's
+        # limit): a swing too fast at the nominal duration may take longer. Rates scale as 1 / duration.
+        rates = trajectory.sample(np.linspace(0.0, trajectory.duration_s, _SAMPLE_COUNT))[1]
+        fastest = np.abs(rates[..., [hip_index, knee_index]]).max(axis=(0, 2))
+        slowing = np.array(_DURATION_FACTORS)
+        fits = fastest[:, None] / slowing[None, :] <= _RATE_SHARE * limits.joint_rate_max_rad_s
+        factor = np.where(fits.any(axis=1), slowing[np.argmax(fits, axis=1)], np.inf)
+        feasible = within_limits & (clearance_grown >= crossing.clearance_margin_m) & np.isfinite(factor)
+        # the quickest crossing first, then the least lift
+        cost = np.where(feasible, 10.0 * factor + lift_hip + 0.5 * lift_knee, np.inf)
         pick = int(np.argmin(cost))
         if cost[pick] < best_cost:
             best_cost = cost[pick]
             clearance = np.hypot(beside[:, pick], np.maximum(z[:, pick] - height_m, 0.0)).min()
             best = CrossingPlan(step_length_m=step, mu=mu, clearance_m=float(clearance),
-                                trajectory=JointTrajectory(times * duration, poses[:, pick]))
+                                trajectory=JointTrajectory(times * duration * factor[pick], poses[:, pick]))
     if best is None:
         return None, f"no swing within the joint limits clears {top:.3f} m over {depth_m:.3f} m"
     return best, ""

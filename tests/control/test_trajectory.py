@@ -61,6 +61,20 @@ def test_crossing_swing_within_joint_limits():
     assert (q[:, [1, 3]] <= limits.knee_flexion_max_rad).all() and (q[:, [1, 3]] >= 0.0).all()
 
 
+def test_crossing_swing_within_the_rate_limit():
+    """Keep a tall box's crossing swing under 85 % of the joint-rate fault's limit, taking longer where it
+    must (a 19 cm box's swing planned up to the limit made the tracked knee trip the fault at 6.01 rad/s
+    in the simulator)."""
+    config = ExoConfig()
+    for height in (0.10, 0.15, 0.19):
+        plan, why = plan_crossing(standing_pose(config, "right"), "left", config.leg.ankle_to_toe_m + 0.1, 0.16,
+                                  height, config, error_m=0.01, height_error_m=0.01)
+        assert plan is not None, why
+        rates = plan.trajectory.sample(np.linspace(0.0, plan.trajectory.duration_s, 3000))[1]
+        assert np.abs(rates).max() <= 0.85 * config.limits.joint_rate_max_rad_s + 0.05
+        assert plan.trajectory.duration_s in (1.6, 2.0, 2.4)  # slowed down only as far as needed
+
+
 def test_normal_step_sole_clears_the_floor():
     """With the affected leg's passive ankle (sole at right angles to the shank) and the abled leg's level
     sole, heel and toe of a normal step stay 4 mm above the floor from 30 % of the step to the reach pose at
