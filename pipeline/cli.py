@@ -187,7 +187,7 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--device", default="cpu", help="Warp device: cpu, cuda or cuda:N (default: cpu)")
     simulate.add_argument("--workers", type=int, default=1, help="trials run in this many processes (default: 1)")
     simulate.add_argument("--save-failures", type=Path,
-                          help="write every failed trial as a recording (replays with exocross run) into this directory")
+                          help="write every failed trial as a recording (exocross run replays it) into this directory")
     simulate.add_argument("--camera", default="212x120",
                           help="simulated depth image WIDTHxHEIGHT, a D435's field of view (default: 212x120)")
     simulate.add_argument("--rate", type=float, default=10.0, help="camera frames per second (default: 10)")

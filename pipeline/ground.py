@@ -227,7 +227,8 @@ class GroundStage:
             accel = np.asarray(accel, dtype=float)
             previous = self._gravity
             tau = self.config.gravity_time_constant_s
-            if tau > 0.0 and t is not None and previous is not None and 0.0 < t - previous[0] <= self.config.ground_memory_s:
+            recent = t is not None and previous is not None and 0.0 < t - previous[0] <= self.config.ground_memory_s
+            if tau > 0.0 and recent:
                 accel = previous[1] + (1.0 - math.exp(-(t - previous[0]) / tau)) * (accel - previous[1])
             self._gravity = None if t is None else (t, accel)
             return accel / np.linalg.norm(accel)

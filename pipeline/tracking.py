@@ -107,8 +107,8 @@ class TrackingConfig:
     """A track counts as expected in view when its far edge lies this far inside the camera's
     ground footprint (and outside the self zone) [m]."""
     own_foot_margin_m: float = 0.05
-    """A detection lying for the most part within this of one of the user's feet (``Frame.extras
-    ["feet_m"]``, from the joint encoders) is that foot, not an obstacle [m]."""
+    """A detection lying for the most part within this of one of the user's feet (the frame's
+    ``extras["feet_m"]``, from the joint encoders) is that foot, not an obstacle [m]."""
 
     def __post_init__(self):
         check_ranges("tracking", self, [
@@ -764,7 +764,8 @@ class Tracker:
                 height_m=float(track.state[_HEIGHT]) if track.measured else 0.0,
                 distance_sigma_m=float(sigma[_NEAR]), height_sigma_m=float(sigma[_HEIGHT]), measured=track.measured,
                 in_path=bool(edges[2] <= half and edges[3] >= -half), crossable=track.crossable and track.measured,
-                far_side_seen=track.far_side_seen, visible=track.visible, crossed=track.crossed or bool(edges[1] < trailing),
+                far_side_seen=track.far_side_seen, visible=track.visible,
+                crossed=track.crossed or bool(edges[1] < trailing),
                 last_seen_s=track.last_seen_t))
         ahead.sort(key=lambda o: o.distance_min_m)
         return StepQuery(t=t, obstacles=tuple(ahead), ground_detected=self._ground_detected,

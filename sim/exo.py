@@ -27,7 +27,8 @@ class ExoInterfaceMujoco:
     """``ExoInterface`` on the MuJoCo model of ``build_model``.
 
     A heel strike (one ``StepEvent``) is a foot touching the floor or an obstacle (or its sole coming to
-    rest within ``strike_tolerance_m`` of the floor) after at least ``min_swing_s`` without; its length is the stepping ankle's lead over the other ankle
+    rest within ``strike_tolerance_m`` of the floor) after at least ``min_swing_s`` without; its length is
+    the stepping ankle's lead over the other ankle
     along the trunk's heading at that instant, its hip advance the stance ankle's lead over the hips at
     the previous strike (or ``reset``) minus its lead now.
 
@@ -158,14 +159,16 @@ class ExoInterfaceMujoco:
     def set_weight_support(self, fraction: float | None) -> None:
         """How the guide holds the pelvis up. None (the default): a stiff servo to the reference height.
         A fraction in [0, 1): a constant lift of that fraction of the body's weight, damped by
-        ``SimModelConfig.support_damping_n_s_per_m``, with no height reference, like a treadmill's body-weight support; the legs carry the
+        ``SimModelConfig.support_damping_n_s_per_m``, with no height reference, like a treadmill's
+        body-weight support; the legs carry the
         rest, so the hips ride on the stance leg and a swing heel comes down until it meets the floor.
         Kept across ``reset``."""
         z = self._guides[1]
         self._weight_support = fraction
         if fraction is None:
             self.model.actuator_gainprm[z, 0] = self.config.guide_stiffness_n_per_m
-            self.model.actuator_biasprm[z, 1:3] = -self.config.guide_stiffness_n_per_m, -self.config.guide_damping_n_s_per_m
+            self.model.actuator_biasprm[z, 1:3] = (-self.config.guide_stiffness_n_per_m,
+                                                   -self.config.guide_damping_n_s_per_m)
             self.data.qfrc_applied[self._pelvis_dofs[1]] = 0.0
             return
         if not 0.0 <= fraction < 1.0:

@@ -20,12 +20,14 @@ def trial_record(trial: Trial, result: TrialResult) -> dict:
                        "height_m": box.height, "crossable": bool(o.crossable), "crossed": bool(o.crossed),
                        "contact": bool(o.contact), "success": bool(o.success),
                        "min_clearance_m": float(o.min_clearance_m),
-                       "detection_distance_m": None if o.detection_distance_m is None else float(o.detection_distance_m)}
+                       "detection_distance_m": (None if o.detection_distance_m is None
+                                                else float(o.detection_distance_m))}
                       for box, o in zip(trial.course.boxes, result.obstacles)],
         "steps": result.steps, "turned": bool(result.turned), "stopped": bool(result.stopped),
         "final_phase": result.final_phase, "artifact_crossings": result.artifact_crossings,
         "frames": result.frames, "frames_dropped": result.frames_dropped, "sim_time_s": result.sim_time_s,
-        "frame_ms": finite_or_none(result.frame_ms), "render_ms": finite_or_none(result.render_ms), "wall_s": result.wall_s,
+        "frame_ms": finite_or_none(result.frame_ms), "render_ms": finite_or_none(result.render_ms),
+        "wall_s": result.wall_s,
         "crossing_errors_m": [list(e) for e in result.crossing_errors_m],
         "phases": list(result.phases), "transitions": list(result.transitions),
     }
@@ -56,7 +58,8 @@ def summarize(records: list[dict], frame_times_ms: list[float] | None = None) ->
     for scenario in SCENARIOS:
         subset = [r for r in records if r["scenario"] == scenario]
         if subset:
-            by_scenario[scenario] = {"trials": len(subset), "success_rate": sum(r["success"] for r in subset) / len(subset)}
+            by_scenario[scenario] = {"trials": len(subset),
+                                     "success_rate": sum(r["success"] for r in subset) / len(subset)}
     return {
         "trials": len(records),
         "success_rate": _rate(sum(o["crossed"] and not o["contact"] for o in crossable), len(crossable)),
@@ -117,13 +120,15 @@ def format_table(summary: dict) -> str:
             ("correct turn / stop (not crossable)", show(summary["turn_correct_rate"], "%")),
             ("artefact-triggered crossings", show(summary["artifact_crossings"])),
             ("min foot clearance", show(summary["min_clearance_m"], " m")),
-            (f"crossings under {100 * CLEARANCE_GOAL_M:.0f} cm clearance", show(summary["crossings_below_clearance_goal"])),
+            (f"crossings under {100 * CLEARANCE_GOAL_M:.0f} cm clearance",
+             show(summary["crossings_below_clearance_goal"])),
             ("foot-obstacle contacts", show(summary["contacts"])),
             ("detection distance (median)", show((summary["detection_distance_m"] or {}).get("median"), " m")),
             ("frame time median / p99", "-" if summary["frame_ms"] is None else
              f"{summary['frame_ms']['median']:.1f} / {summary['frame_ms']['p99']:.1f} ms"),
             ("wall time per trial (mean)", show(summary["trial_wall_s_mean"], " s"))]
-    rows += [(f"  {name}", f"{show(s['success_rate'], '%')} of {s['trials']}") for name, s in summary["by_scenario"].items()]
+    rows += [(f"  {name}", f"{show(s['success_rate'], '%')} of {s['trials']}")
+             for name, s in summary["by_scenario"].items()]
     width = max(len(name) for name, _ in rows)
     return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
 

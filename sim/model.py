@@ -240,7 +240,8 @@ def build_mjcf(exo: ExoConfig, course: tuple[CourseBox, ...] | list[CourseBox] =
     guide = f'kp="{config.guide_stiffness_n_per_m:.15g}" kv="{config.guide_damping_n_s_per_m:.15g}"'
     motors += "".join(
         f'\n    <position name="{side}_ankle_servo" joint="{side}_ankle" '
-        f'kp="{config.abled_ankle_stiffness_nm_per_rad:.15g}" kv="{LEVEL_ANKLE_DAMPING_S * config.abled_ankle_stiffness_nm_per_rad:.15g}"/>'
+        f'kp="{config.abled_ankle_stiffness_nm_per_rad:.15g}" '
+        f'kv="{LEVEL_ANKLE_DAMPING_S * config.abled_ankle_stiffness_nm_per_rad:.15g}"/>'
         for side in SIDES if level_ankle(exo, config, side))
     solref = f"{config.contact_time_constant_s:.15g} 1"
     legs = "".join(_leg_xml(exo, config, side) for side in SIDES)

@@ -105,7 +105,6 @@ def test_step_event():
 
 def test_edge_clearance_analytic():
     """Return a sole's height above a box top as its clearance, negative with contact when it sinks in."""
-    leg = EXO.leg
     box = CourseBox(x=0.0, y=0.09, length=0.4, width=0.2, height=0.1)
     far = CourseBox(x=3.0, y=0.0, length=0.2, width=0.2, height=0.1)
     sim = ExoInterfaceMujoco(EXO, (box, far), pelvis_xz_m=(0.0, HIP_HEIGHT + box.height + 0.05))

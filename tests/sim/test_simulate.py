@@ -51,7 +51,8 @@ def test_summary_counts_obstacles():
                 "min_clearance_m": clearance, "detection_distance_m": 1.0, "depth_m": 0.1, "height_m": 0.1}
 
     def record(index, scenario, obstacles):
-        return {"index": index, "scenario": scenario, "obstacles": obstacles, "success": all(o["success"] for o in obstacles),
+        return {"index": index, "scenario": scenario, "obstacles": obstacles,
+                "success": all(o["success"] for o in obstacles),
                 "artifact_crossings": 0, "steps": 4, "frame_ms": 20.0, "wall_s": 5.0, "sim_time_s": 9.0,
                 "end_reason": "x"}
 
