@@ -8,6 +8,7 @@ from concurrent.futures import ProcessPoolExecutor
 from dataclasses import replace
 from pathlib import Path
 
+from exocross.control import ExoConfig
 from exocross.pipeline.perception import PerceptionConfig
 
 from .camera import SimCameraConfig
@@ -28,7 +29,8 @@ def base_trial_config(device: str, camera: str, rate_hz: float, perception: Perc
         rate_hz: Camera frames per second.
         perception: Perception settings; None: the defaults with the self zone widened to 0.40 m
             (the simulated legs reach further into the image than the default's 0.20 m assumes) and the
-            accelerometer low-passed over 0.3 s (the guided pelvis jolts at every heel strike).
+            accelerometer low-passed over 0.3 s (the guided pelvis jolts at every heel strike). The
+            controller allows 2 cm of perception error (``PlannerConfig.perception_error_m``).
     """
     try:
         width, height = (int(v) for v in camera.lower().split("x"))
@@ -38,8 +40,12 @@ def base_trial_config(device: str, camera: str, rate_hz: float, perception: Perc
     if perception is None:
         default = PerceptionConfig()
         perception = replace(default, ground=replace(default.ground, self_zone_m=0.40, gravity_time_constant_s=0.3))
+    exo = ExoConfig()
+    # at 212x120 the far edge at the crossing decision is up to 3.7 cm short (median 6 mm, measured by
+    # the trials' crossing_errors_m), so the planner allows 2 cm where the default 1 cm suits 424x240+
+    exo = replace(exo, planner=replace(exo.planner, perception_error_m=0.02))
     return TrialConfig(camera=SimCameraConfig(width=width, height=height, fx=focal, fy=focal), camera_rate_hz=rate_hz,
-                       perception=perception, device=device, max_steps=24, max_holds=6)
+                       exo=exo, perception=perception, device=device, max_steps=24, max_holds=6)
 
 
 def _quiet_worker() -> None:
