@@ -45,7 +45,7 @@ def base_trial_config(device: str, camera: str, rate_hz: float, perception: Perc
     # the trials' crossing_errors_m), so the planner allows 2 cm where the default 1 cm suits 424x240+
     exo = replace(exo, planner=replace(exo.planner, perception_error_m=0.02))
     return TrialConfig(camera=SimCameraConfig(width=width, height=height, fx=focal, fy=focal), camera_rate_hz=rate_hz,
-                       exo=exo, perception=perception, device=device, max_steps=24, max_holds=6)
+                       exo=exo, perception=perception, device=device, max_steps=40, max_holds=6)
 
 
 def _quiet_worker() -> None:
