@@ -78,12 +78,12 @@ def _plots(directory: Path, records: list[dict], foot_paths: dict[int, np.ndarra
         axes.add_patch(plt.Rectangle((0.0, 0.0), box["depth_m"], box["height_m"], fill=False, lw=0.6,
                                      color="0.5"))
         for side, color in ((0, "tab:blue"), (1, "tab:orange")):
-            lowest = path[:, side, :, 1].argmin(axis=1)  # heel or toe, whichever is lower
-            points = path[np.arange(len(path)), side, lowest]
-            axes.plot(points[:, 0] - near, points[:, 1], color=color, lw=0.6, alpha=0.6)
+            for point, style in ((0, "-"), (1, ":")):  # heel, toe
+                axes.plot(path[:, side, point, 0] - near, path[:, side, point, 1], style, color=color, lw=0.6,
+                          alpha=0.5)
         drawn += 1
     axes.set(xlim=(-0.8, 1.0), ylim=(0.0, 0.45), xlabel="along the path from the near edge [m]",
-             ylabel="height [m]", title=f"Lowest sole point of both feet, {drawn} crossings "
+             ylabel="height [m]", title=f"Heel (solid) and toe (dotted) of both feet, {drawn} crossings "
                                         f"(blue left, orange right; boxes in grey)")
     axes.set_aspect("equal")
     written.append(_save(figure, directory / "foot_paths.png"))
