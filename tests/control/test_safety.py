@@ -78,7 +78,7 @@ def test_reset_while_straddling_finishes_the_crossing():
 
 def test_obstacle_between_the_feet_is_not_behind():
     """Keep an obstacle whose far edge the leading toe has passed but the trailing heel has not: the next
-    (trailing) leg would step into it, so stop rather than walk on."""
+    (trailing) leg would step into it, so stop, latched, rather than walk on."""
     config = ExoConfig()
     controller = GaitController(config)
     pose = standing_pose(config, "left")
@@ -87,6 +87,13 @@ def test_obstacle_between_the_feet_is_not_behind():
     command = controller.before_step(query((obstacle(box, 0.0),)), _joints(config, "left", 0.0), _IMU)
     assert command.phase == P.STOP and command.side is None
     assert controller.machine.log[-1].reason.startswith("no safe approach step")
+    # latched: the next frame sees only the obstacle's far part ahead (the foot on its near part), or
+    # nothing at all, and still nothing moves until a person resets it
+    far_part = Box(lead_ankle + 0.4, lead_ankle + 0.6, 0.05)
+    for ahead in ((obstacle(far_part, 0.0),), ()):
+        again = controller.before_step(query(ahead, t=1.0), _joints(config, "left", 1.0), _IMU)
+        assert again.phase == P.STOP and again.side is None
+    assert controller.machine.log[-1].latches and controller.state.latched is not None
 
 
 # -- 3. a joint fault while already stopped latches and is logged ---------------------------------------
