@@ -22,8 +22,11 @@ import math
 from dataclasses import dataclass
 
 from .config import ExoConfig
-from .crossing import crossing_step_length
+import numpy as np
+
+from .crossing import crossing_step_length, plan_crossing
 from .kinematics import gait_step_length, mu_for_step_length, step_length_range
+from .trajectory import step_end_pose
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -53,6 +56,20 @@ def crossing_window(depth_m: float, config: ExoConfig, error_m: float) -> tuple[
     # The longest step that still lands beyond fixes the farthest the stance toe may be.
     reach_gap = longest - crossing_step_length(leg.ankle_to_toe_m, depth_m, config, error_m)
     return config.planner.safety_buffer_m + error_m, min(config.planner.crossing_distance_m, reach_gap) - error_m
+
+
+def crossable_from_window(window_m: tuple[float, float], depth_m: float, height_m: float, config: ExoConfig, *,
+                          error_m: float, height_error_m: float) -> tuple[bool, str]:
+    """Whether an obstacle can be crossed at all, decided in advance for a non-empty ``crossing_window``:
+    the affected leg's swing from the window's far end, after a nominal abled step, clears it.
+
+    Returns:
+        (True, "") or (False, ``plan_crossing``'s reason).
+    """
+    start = step_end_pose(np.zeros(4), config.crossing.abled_side, 1.0, config.gait)
+    plan, why = plan_crossing(start, config.crossing.affected_side, config.leg.ankle_to_toe_m + window_m[1], depth_m,
+                              height_m, config, error_m=error_m, height_error_m=height_error_m)
+    return plan is not None, why
 
 
 def plan_approach_step(gap_m: float, next_side: str, window_m: tuple[float, float], config: ExoConfig) -> ApproachStep:

@@ -21,9 +21,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from exocross.control import ExoConfig, plan_crossing
-from exocross.control.planner import crossing_window
-from exocross.control.trajectory import step_end_pose
+from exocross.control import ExoConfig
+from exocross.control.planner import crossable_from_window, crossing_window
 
 from .errors import SimConfigError
 from .loop import Course, TrialConfig
@@ -116,15 +115,11 @@ def _box(rng: np.random.Generator, config: CourseConfig, near: float, height: fl
 
 def crossable_for(exo: ExoConfig, height_m: float, depth_m: float, error_m: float) -> bool:
     """Whether the exoskeleton can step over a box of this height and depth when perception errs by
-    ``error_m``: the crossing window is not empty and a swing clears it from the window's far end after a
-    nominal abled step, as the controller's own check (``GaitController._crossable``)."""
+    ``error_m``: the crossing window is not empty and ``planner.crossable_from_window``, the controller's
+    own advance check."""
     window = crossing_window(depth_m, exo, error_m)
-    if window[1] < window[0]:
-        return False
-    start = step_end_pose(np.zeros(4), exo.crossing.abled_side, 1.0, exo.gait)
-    plan, _ = plan_crossing(start, exo.crossing.affected_side, exo.leg.ankle_to_toe_m + window[1], depth_m, height_m,
-                            exo, error_m=error_m, height_error_m=error_m)
-    return plan is not None
+    return window[1] >= window[0] and crossable_from_window(window, depth_m, height_m, exo, error_m=error_m,
+                                                            height_error_m=error_m)[0]
 
 
 def _crossable_size(rng: np.random.Generator, config: CourseConfig, exo: ExoConfig) -> tuple[float, float]:
