@@ -12,7 +12,7 @@ from .crossing import CrossingPlan, crossing_step_length, plan_crossing
 from .interface import ExoInterface, ImuReading, JointReading, StepEvent
 from .joint_pid import JOINT_COUNT, JointPID, leg_slice
 from .kinematics import ankle_ahead_of_hip, gait_step_length, mu_for_step_length, step_length_range, toe_ahead_of_hip
-from .planner import crossing_window, plan_approach_step
+from .planner import crossable_from_window, crossing_window, plan_approach_step
 from .query import ObstacleAhead, StepQuery
 from .state_machine import GaitPhase, GaitStateMachine, StepFacts
 from .trajectory import JointTrajectory, step_trajectory
@@ -43,6 +43,14 @@ class StepCommand:
     landing: "Landing | None" = None
     """How the step reaches for the floor when its heel has not struck by the trajectory's end (None:
     it only holds the final pose)."""
+
+    def reference(self, t_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """Joint angles [rad] and rates [rad/s], each shape (4,), newly allocated, ``t_s`` into the step:
+        the trajectory (held at its end) plus, after it, the landing's yield of the stance knee."""
+        q, qd = self.trajectory.sample(t_s)
+        if self.landing is not None and t_s > self.trajectory.duration_s:
+            q[self.landing.joint] += self.landing.offset(t_s - self.trajectory.duration_s)
+        return q, qd
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -321,13 +329,8 @@ class GaitController:
         if key in self._crossable_cache:
             self._crossable_cache.move_to_end(key)
             return self._crossable_cache[key]
-        # The swing from the far end of the window, after a nominal step, decides in advance.
-        start = step_trajectory(np.zeros(JOINT_COUNT), self.config.crossing.abled_side, 1.0,
-                                self.config.gait, self.config.leg).poses[-1]
-        plan, why = plan_crossing(start, self.config.crossing.affected_side,
-                                  self.config.leg.ankle_to_toe_m + window[1], depth, obstacle.height_m,
-                                  self.config, error_m=error, height_error_m=height_error)
-        self._crossable_cache[key] = (plan is not None, why)
+        self._crossable_cache[key] = crossable_from_window(window, depth, obstacle.height_m, self.config,
+                                                           error_m=error, height_error_m=height_error)
         if len(self._crossable_cache) > _CROSSABLE_CACHE_SIZE:
             self._crossable_cache.popitem(last=False)
         return self._crossable_cache[key]
@@ -492,9 +495,7 @@ def execute_step(exo: ExoInterface, pid: JointPID, command: StepCommand, wait: C
             wait(period)
             events.extend(exo.poll_step_events())
             return StepResult(events=tuple(events), fault=fault)
-        q_ref, qd_ref = command.trajectory.sample(t)
-        if command.landing is not None and t > command.trajectory.duration_s:
-            q_ref[command.landing.joint] += command.landing.offset(t - command.trajectory.duration_s)
+        q_ref, qd_ref = command.reference(t)
         exo.send_torques(pid.torques(q_ref, qd_ref, reading.angles_rad, reading.rates_rad_s,
                                      feedback_scale=command.feedback_scale))
         wait(period)

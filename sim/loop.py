@@ -242,18 +242,9 @@ class _Loop:
         # from the reference, not the measured angles: a guide that follows the measured stance leg feeds
         # its own drift back (the hips move, the stance hip extends, the reference moves on) and runs away
         self.step_t += duration_s
-        hip, knee = self._reference(self.step_t)[leg_slice(self.stance)]
+        hip, knee = self.command.reference(self.step_t)[0][leg_slice(self.stance)]
         ankle = leg_points(hip, knee, self.exo.leg).ankle  # (x, z) ahead of and below the hip axes
         self.sim.set_pelvis_reference(self.planted_ankle[0] - ankle[0], self.planted_ankle[1] - ankle[1])
-
-    def _reference(self, t: float) -> np.ndarray:
-        """The command's joint references ``t`` into the step [rad], shape (4,), with its landing (the
-        stance knee yielding to a hovering heel) as ``execute_step`` applies it."""
-        trajectory, landing = self.command.trajectory, self.command.landing
-        q = trajectory.sample(min(t, trajectory.duration_s))[0].copy()
-        if landing is not None and t > trajectory.duration_s:
-            q[landing.joint] += landing.offset(t - trajectory.duration_s)
-        return q
 
     def plant(self, command: StepCommand) -> None:
         """Fix the stance foot for the step about to start (a hold: the guide stays where it is)."""
@@ -291,9 +282,10 @@ class _Loop:
         camera = self.sim.camera_position()
         soles = self.sim.sole_points()
         half = 0.5 * self.config.body.foot_width_m
+        ankles = self.sim.ankle_positions()
         feet = []
         for k, side in enumerate(SIDES):
-            y = float(self.sim.ankle_positions()[side][1] - camera[1])
+            y = float(ankles[side][1] - camera[1])
             xs = soles[k, :, 0] - camera[0]
             feet.append([float(xs.min()), float(xs.max()), y - half, y + half])
         return feet

@@ -71,12 +71,9 @@ class AbledLeg:
         if self.command is None:
             return torques
         trajectory = self.command.trajectory
-        q_ref, qd_ref = trajectory.sample(min(t_s, trajectory.duration_s))
-        q_ref, qd_ref = q_ref.copy(), qd_ref.copy()
-        landing = self.command.landing
-        if landing is not None and t_s > trajectory.duration_s:
-            # the user, too, sinks onto a heel that hovers (else the muscles hold the stance knee against it)
-            q_ref[landing.joint] += landing.offset(t_s - trajectory.duration_s)
+        # with the landing: the user, too, sinks onto a heel that hovers (else the muscles would hold the
+        # stance knee against it)
+        q_ref, qd_ref = self.command.reference(t_s)
         progress = min(max(t_s / trajectory.duration_s, 0.0), 1.0)
         q_ref[self.joints.start] += self.hip_miss_rad * progress * progress * (3.0 - 2.0 * progress)
         stiffness, damping = np.array(self.config.stiffness_nm_per_rad), np.array(self.config.damping_nm_s_per_rad)
