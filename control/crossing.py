@@ -51,14 +51,15 @@ def crossing_step_length(near_m: float, depth_m: float, config: ExoConfig, error
 
 
 def _foot_heights(trajectory: JointTrajectory, swing_side: str, config: ExoConfig):
-    """Sole points of the swing foot over the step, x and z each shape (T, candidates, P) [m].
+    """Sole points of the swing foot over the step, x and z each shape (T, candidates, P) [m], and the
+    sampled joint angles [rad] and rates [rad/s], each (T, candidates, 4).
 
     The forward kinematics of ``kinematics.leg_points``, written out for the sole alone: the search
     evaluates some 80 x 143 x 7 points per lift time, and the general form's stacking took most of it.
     """
     leg = config.leg
     stance_side = "right" if swing_side == "left" else "left"
-    q, _ = trajectory.sample(np.linspace(0.0, trajectory.duration_s, _SAMPLE_COUNT))
+    q, qd = trajectory.sample(np.linspace(0.0, trajectory.duration_s, _SAMPLE_COUNT))
     # The candidates differ only in the swing leg: the stance leg (so the hip) is worked out once.
     stance_ankle = leg_points(q[:, 0, leg_slice(stance_side)][:, 0], q[:, 0, leg_slice(stance_side)][:, 1], leg).ankle
     hip_x, hip_z = -stance_ankle[:, 0, None, None], leg.ankle_height_m - stance_ankle[:, 1, None, None]
@@ -74,7 +75,7 @@ def _foot_heights(trajectory: JointTrajectory, swing_side: str, config: ExoConfi
         cos_foot, sin_foot = np.cos(shank), np.sin(shank)
         x = ankle_x + leg.ankle_height_m * sin_foot + along * cos_foot
         z = ankle_z - leg.ankle_height_m * cos_foot + along * sin_foot
-    return hip_x + x, hip_z + z, q
+    return hip_x + x, hip_z + z, q, qd
 
 
 def plan_crossing(start: np.ndarray, swing_side: str, near_m: float, depth_m: float, height_m: float,
@@ -129,7 +130,7 @@ def plan_crossing(start: np.ndarray, swing_side: str, near_m: float, depth_m: fl
         poses[3, :, hip_index] = 0.5 * (lift_hip + end[hip_index])
         poses[3, :, knee_index] = 0.35 * lift_knee
         trajectory = JointTrajectory(times * duration, poses)
-        x, z, q = _foot_heights(trajectory, swing_side, config)
+        x, z, q, rates = _foot_heights(trajectory, swing_side, config)
         beside = np.maximum(np.maximum(near_m - x, x - (near_m + depth_m)), 0.0)
         # The margin is kept from the box grown by each error along its own axis; while the foot rises
         # from the floor (up to the raise pose) only its distance at the start, if that is less: a
@@ -145,7 +146,6 @@ def plan_crossing(start: np.ndarray, swing_side: str, near_m: float, depth_m: fl
                          & (q[..., knee_index] >= 0.0).all(axis=0))
         # The joint rates too (tracking overshoots a reference planned right up to the rate fault's
         # limit): a swing too fast at the nominal duration may take longer. Rates scale as 1 / duration.
-        rates = trajectory.sample(np.linspace(0.0, trajectory.duration_s, _SAMPLE_COUNT))[1]
         fastest = np.abs(rates[..., [hip_index, knee_index]]).max(axis=(0, 2))
         slowing = np.array(_DURATION_FACTORS)
         fits = fastest[:, None] / slowing[None, :] <= _RATE_SHARE * limits.joint_rate_max_rad_s

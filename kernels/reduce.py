@@ -182,6 +182,16 @@ def label_stats(labels: wp.array, values: wp.array, *, label_count: int,
     return out
 
 
+@wp.func
+def _range_bin(v: float, lo: float, hi: float, bins: int) -> int:
+    """The bin of ``v`` among ``bins`` equal bins over [lo, hi] (bin 0 when the range is empty)."""
+    span = hi - lo
+    b = int(0)
+    if span > 0.0:
+        b = wp.clamp(int((v - lo) / span * float(bins)), 0, bins - 1)
+    return b
+
+
 @wp.kernel
 def _label_range_histograms_kernel(labels: wp.array2d[wp.int32], values: wp.array2d[float], lo: wp.array[float],
                                    hi: wp.array[float], histograms_out: wp.array2d[wp.int32]):
@@ -190,12 +200,7 @@ def _label_range_histograms_kernel(labels: wp.array2d[wp.int32], values: wp.arra
     v = values[i, j]
     if label < 0 or label >= histograms_out.shape[0] or is_nan(v):
         return
-    span = hi[label] - lo[label]
-    bins = histograms_out.shape[1]
-    b = int(0)
-    if span > 0.0:
-        b = wp.clamp(int((v - lo[label]) / span * float(bins)), 0, bins - 1)
-    wp.atomic_add(histograms_out, label, b, 1)
+    wp.atomic_add(histograms_out, label, _range_bin(v, lo[label], hi[label], histograms_out.shape[1]), 1)
 
 
 def label_range_histograms(labels: wp.array, values: wp.array, lo: wp.array, hi: wp.array, *, bin_count: int,
@@ -278,12 +283,7 @@ def _label_bin_extents_kernel(labels: wp.array2d[wp.int32], values: wp.array2d[f
     v = values[i, j]
     if label < 0 or label >= lateral_min_out.shape[0] or is_nan(v):
         return
-    # the bin of label_range_histograms
-    span = hi[label] - lo[label]
-    bins = lateral_min_out.shape[1]
-    b = int(0)
-    if span > 0.0:
-        b = wp.clamp(int((v - lo[label]) / span * float(bins)), 0, bins - 1)
+    b = _range_bin(v, lo[label], hi[label], lateral_min_out.shape[1])  # the bin of label_range_histograms
     wp.atomic_min(lateral_min_out, label, b, lateral[i, j])
     wp.atomic_max(lateral_max_out, label, b, lateral[i, j])
     wp.atomic_max(height_max_out, label, b, height[i, j])

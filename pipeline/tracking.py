@@ -381,8 +381,9 @@ class Tracker:
             self._check_turn(planar)
         feet = getattr(frame, "extras", {}).get("feet_m") or ()
         detections = [o for o in (result.obstacles or []) if "merged_from" not in o]
-        own_feet = [o for o in detections if _on_own_foot(o, feet, self.config.own_foot_margin_m)]
-        detections = [o for o in detections if o not in own_feet]
+        on_foot = [_on_own_foot(o, feet, self.config.own_foot_margin_m) for o in detections]
+        own_feet = sum(on_foot)
+        detections = [o for o, foot in zip(detections, on_foot) if not foot]
         if not pose_known:
             # no pose: nothing can be placed or kept; report the frame's obstacles as seen, untracked
             planar = PlanarPose(0.0, 0.0, 0.0)
@@ -416,7 +417,7 @@ class Tracker:
         result.tracking = {"pose_source": self._pose_label, "pose_confidence": round(self._pose_confidence, 3),
                            "tracks": len(self.tracks), "events": list(self.events)}
         if own_feet:
-            result.tracking["own_feet_ignored"] = len(own_feet)
+            result.tracking["own_feet_ignored"] = own_feet
         if self._pose_problem is not None:
             result.tracking["pose_problem"] = self._pose_problem
         result.timing_ms["tracking"] = (time.perf_counter() - start) * 1000.0

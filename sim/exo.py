@@ -78,6 +78,10 @@ class ExoInterfaceMujoco:
         self._world_geoms = np.flatnonzero(self.model.geom_bodyid == 0)
         self._pelvis = self.model.body(PELVIS_BODY).id
         self._camera = self.model.site(CAMERA_SITE).id
+        # looked up once: the heel-strike check reads the soles every physics step
+        self._sole_sites = np.array([[self.model.site(f"{side}_{point}").id for point in ("heel", "toe")]
+                                     for side in SIDES])
+        self._ankle_sites = np.array([self.model.site(f"{side}_ankle").id for side in SIDES])
         self._weight_support: float | None = None
         self.reset(np.zeros(len(JOINT_NAMES)) if angles_rad is None else angles_rad,
                    (0.0, self._hip_height) if pelvis_xz_m is None else pelvis_xz_m)
@@ -227,12 +231,11 @@ class ExoInterfaceMujoco:
     def sole_points(self) -> np.ndarray:
         """Heel and toe of both feet in the world's x-z plane [m], shape (2, 2, 2): side (``SIDES``
         order), point (heel, toe), (x, z)."""
-        return np.array([[self.data.site(f"{side}_{point}").xpos[[0, 2]] for point in ("heel", "toe")]
-                         for side in SIDES])
+        return self.data.site_xpos[self._sole_sites][..., [0, 2]]
 
     def ankle_positions(self) -> dict[str, np.ndarray]:
         """Each ankle axis's centre in the world [m], shape (3,), by side."""
-        return {side: self.data.site(f"{side}_ankle").xpos.copy() for side in SIDES}
+        return {side: self.data.site_xpos[site].copy() for side, site in zip(SIDES, self._ankle_sites)}
 
     def _pelvis_joint_values(self, pelvis_xz_m: tuple[float, float]) -> np.ndarray:
         # the slides measure from the body's build position (x = 0, standing hip height)

@@ -62,7 +62,7 @@ def test_search_sole_points_match_the_forward_kinematics(swing):
     poses[:, :, leg_slice("right" if swing == "left" else "left")] = poses[:, :1, leg_slice(
         "right" if swing == "left" else "left")]  # one stance path for all candidates, as in the search
     trajectory = JointTrajectory(np.array([0.0, 0.3, 0.6, 1.0, 1.6]), poses)
-    x, z, q = _foot_heights(trajectory, swing, config)
+    x, z, q, _ = _foot_heights(trajectory, swing, config)
     stance = q[..., leg_slice("right" if swing == "left" else "left")]
     stance_ankle = leg_points(stance[..., 0], stance[..., 1], config.leg).ankle
     points = leg_points(q[..., leg_slice(swing)][..., 0], q[..., leg_slice(swing)][..., 1], config.leg,
@@ -81,7 +81,7 @@ def test_trailing_foot_nearer_than_the_margin_still_crosses():
     start = np.radians([28.4, 5.0, -14.8, 13.3])  # the affected (left) foot over the box, the right behind it
     plan, why = plan_crossing(start, "right", -0.434, 0.264, 0.034, config, error_m=0.01, height_error_m=0.01)
     assert plan is not None, why
-    x, z, _ = _foot_heights(JointTrajectory(plan.trajectory.times_s, plan.trajectory.poses[:, None, :]), "right",
+    x, z, _, _ = _foot_heights(JointTrajectory(plan.trajectory.times_s, plan.trajectory.poses[:, None, :]), "right",
                             config)
     beside = np.maximum(np.maximum(-0.434 - x, x - (-0.434 + 0.264)), 0.0)[:, 0]
     distance = np.hypot(np.maximum(beside - 0.01, 0.0), np.maximum(z[:, 0] - 0.044, 0.0)).min(axis=1)
