@@ -58,16 +58,27 @@ def crossing_window(depth_m: float, config: ExoConfig, error_m: float) -> tuple[
     return config.planner.safety_buffer_m + error_m, min(config.planner.crossing_distance_m, reach_gap) - error_m
 
 
+def approach_target_gap(window_m: tuple[float, float], config: ExoConfig) -> float:
+    """g*: the gap [m] the abled leg's step before the crossing aims at, ``abled_step_error_m`` inside
+    the window's far end (or its near end, where the window is narrower than that)."""
+    low, high = window_m
+    return max(low, high - config.planner.abled_step_error_m)
+
+
 def crossable_from_window(window_m: tuple[float, float], depth_m: float, height_m: float, config: ExoConfig, *,
-                          error_m: float, height_error_m: float) -> tuple[bool, str]:
+                          error_m: float, height_error_m: float, shortfall_m: float = 0.0) -> tuple[bool, str]:
     """Whether an obstacle can be crossed at all, decided in advance for a non-empty ``crossing_window``:
-    the affected leg's swing from the window's far end, after a nominal abled step, clears it.
+    the affected leg's swing clears it from the gap the approach aims at (``approach_target_gap``), less
+    ``shortfall_m``, after a nominal abled step. A farther start is the easier one (the foot has more
+    room to rise before the near edge), so the window's far end would promise crossings that the toe
+    landing at the target then cannot start.
 
     Returns:
         (True, "") or (False, ``plan_crossing``'s reason).
     """
+    gap = max(window_m[0], approach_target_gap(window_m, config) - shortfall_m)
     start = step_end_pose(np.zeros(4), config.crossing.abled_side, 1.0, config.gait)
-    plan, why = plan_crossing(start, config.crossing.affected_side, config.leg.ankle_to_toe_m + window_m[1], depth_m,
+    plan, why = plan_crossing(start, config.crossing.affected_side, config.leg.ankle_to_toe_m + gap, depth_m,
                               height_m, config, error_m=error_m, height_error_m=height_error_m)
     return plan is not None, why
 
@@ -95,7 +106,7 @@ def plan_approach_step(gap_m: float, next_side: str, window_m: tuple[float, floa
                                                    f"[{low:.3f}, {high:.3f}] m")
     shortest, longest = step_length_range(config.leg, config.gait, config.limits)
     nominal = min(float(gait_step_length(1.0, config.leg, config.gait)), longest)
-    target = max(low, high - planner.abled_step_error_m)
+    target = approach_target_gap(window_m, config)
     remaining = gap_m - target
     monitor = crossing.abled_mode == "monitor"
     if affected_next:

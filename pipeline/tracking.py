@@ -65,12 +65,17 @@ class TrackingConfig:
     this long, then are lost."""
     class_switch_frames: int = 3
     """Consecutive observations of the other class that flip a track between obstacle and artefact,
-    or between crossable and not; also the frames after a memory clear during which the step query
-    is not trustworthy (the memory is being rebuilt)."""
+    or between crossable and not, or that restart its far edge (``far_growth_sigmas``); also the frames
+    after a memory clear during which the step query is not trustworthy (the memory is being rebuilt)."""
     edge_sigma_m: float = 0.006
     """Measurement noise of an edge at the camera [m] (about 1 cm worst case measured at 0.25-0.8 m)."""
     range_sigma_per_m2: float = 0.004
-    """Growth of the edge noise with the squared distance from the camera [1/m] (D4xx depth error)."""
+    """Growth of the edge noise with the squared distance of that edge from the camera [1/m] (D4xx
+    depth error)."""
+    far_growth_sigmas: float = 3.0
+    """A far edge seen beyond the track's by more than this many standard deviations of their
+    difference in ``class_switch_frames`` frames in a row restarts the track's far edge there: the far
+    side of a low box merges with the floor seen from afar, so early far edges are short, not noisy."""
     height_sigma_m: float = 0.004
     """Measurement noise of the height [m]."""
     drift_m2_per_s: float = 1.0e-5
@@ -107,14 +112,16 @@ class TrackingConfig:
     """A track counts as expected in view when its far edge lies this far inside the camera's
     ground footprint (and outside the self zone) [m]."""
     own_foot_margin_m: float = 0.05
-    """A detection lying for the most part within this of one of the user's feet (the frame's
-    ``extras["feet_m"]``, from the joint encoders) is that foot, not an obstacle [m]."""
+    """A detection lying for the most part within this of one of the user's feet or of the floor a leg
+    hides from the camera (the frame's ``extras["feet_m"]`` and ``extras["legs_m"]``, from the joint
+    encoders) is the user's own body, not an obstacle [m]."""
 
     def __post_init__(self):
         check_ranges("tracking", self, [
             ("gate_m", self.gate_m > 0.0), ("max_missed_frames", self.max_missed_frames >= 0),
             ("max_missed_s", self.max_missed_s >= 0.0), ("class_switch_frames", self.class_switch_frames >= 1),
             ("edge_sigma_m", self.edge_sigma_m > 0.0), ("range_sigma_per_m2", self.range_sigma_per_m2 >= 0.0),
+            ("far_growth_sigmas", self.far_growth_sigmas > 0.0),
             ("height_sigma_m", self.height_sigma_m > 0.0), ("drift_m2_per_s", self.drift_m2_per_s >= 0.0),
             ("speed_m2_per_s3", self.speed_m2_per_s3 >= 0.0),
             ("initial_speed_sigma_m_s", self.initial_speed_sigma_m_s >= 0.0),
@@ -145,11 +152,13 @@ class _Observation:
     obstacle: dict
     corners: np.ndarray      # (4, 2) footprint corners on the map [m]
     seen: np.ndarray         # (5,) bool: which of near, far, right, left, height the frame saw
-    range_m: float           # distance from the camera, for its noise [m]
+    range_m: float           # distance of its near edge from the camera, for the noise [m]
+    far_range_m: float       # ... of its far edge [m]
 
     def along(self, edges: np.ndarray) -> "_Detection":
         """This observation with its edges along some track's axes."""
-        return _Detection(obstacle=self.obstacle, edges=edges, seen=self.seen, range_m=self.range_m)
+        return _Detection(obstacle=self.obstacle, edges=edges, seen=self.seen, range_m=self.range_m,
+                          far_range_m=self.far_range_m)
 
 
 @dataclass
@@ -159,7 +168,8 @@ class _Detection:
     obstacle: dict
     edges: np.ndarray        # (4,) near, far, right, left along the track axes [m]
     seen: np.ndarray         # (5,) bool: which of near, far, right, left, height the frame saw
-    range_m: float           # distance from the camera, for its noise [m]
+    range_m: float           # distance of its near edge from the camera, for the noise [m]
+    far_range_m: float       # ... of its far edge [m]
 
 
 @dataclass
@@ -181,6 +191,8 @@ class Track:
     missed_since_t: float | None = None
     class_streak: int = 0
     crossable_streak: int = 0
+    far_growth_streak: int = 0
+    """Consecutive frames that saw the far edge beyond what the track can explain."""
     extent_measured: bool = False
     """A frame measured the footprint from points standing off the ground."""
     measured: bool = False
@@ -379,11 +391,14 @@ class Tracker:
         pose_known = planar is not None
         if pose_known and self.pose_mode != "none":
             self._check_turn(planar)
-        feet = getattr(frame, "extras", {}).get("feet_m") or ()
+        extras = getattr(frame, "extras", {})
+        feet, legs = extras.get("feet_m") or (), extras.get("legs_m") or ()
         detections = [o for o in (result.obstacles or []) if "merged_from" not in o]
-        on_foot = [_on_own_foot(o, feet, self.config.own_foot_margin_m) for o in detections]
-        own_feet = sum(on_foot)
-        detections = [o for o, foot in zip(detections, on_foot) if not foot]
+        margin = self.config.own_foot_margin_m
+        on_foot = [_on_own_body(o, feet, margin) for o in detections]
+        on_leg = [not foot and _on_own_body(o, legs, margin) for o, foot in zip(detections, on_foot)]
+        own_feet, own_legs = sum(on_foot), sum(on_leg)
+        detections = [o for o, foot, leg in zip(detections, on_foot, on_leg) if not (foot or leg)]
         if not pose_known:
             # no pose: nothing can be placed or kept; report the frame's obstacles as seen, untracked
             planar = PlanarPose(0.0, 0.0, 0.0)
@@ -418,6 +433,8 @@ class Tracker:
                            "tracks": len(self.tracks), "events": list(self.events)}
         if own_feet:
             result.tracking["own_feet_ignored"] = own_feet
+        if own_legs:
+            result.tracking["own_legs_ignored"] = own_legs
         if self._pose_problem is not None:
             result.tracking["pose_problem"] = self._pose_problem
         result.timing_ms["tracking"] = (time.perf_counter() - start) * 1000.0
@@ -493,8 +510,9 @@ class Tracker:
         # the self zone cuts what lies nearer away from every candidate: a near edge there is the cut
         seen[_NEAR] &= bool(edges[0] > self.view.self_zone_m + self.config.view_margin_m)
         corners = np.array([[edges[0], edges[2]], [edges[0], edges[3]], [edges[1], edges[2]], [edges[1], edges[3]]])
-        range_m = math.hypot(edges[0], self._last_height or 0.0)
-        return _Observation(obstacle=obstacle, corners=planar.to_map(corners), seen=seen, range_m=range_m)
+        height = self._last_height or 0.0
+        return _Observation(obstacle=obstacle, corners=planar.to_map(corners), seen=seen,
+                            range_m=math.hypot(edges[0], height), far_range_m=math.hypot(edges[1], height))
 
     def _pairs(self, detections: list[dict], planar: PlanarPose) -> list[tuple[int, Track, _Detection]]:
         """Greedy gated nearest neighbour on the seen edges: (detection index, track, detection) pairs."""
@@ -560,7 +578,8 @@ class Tracker:
     def _measurement_noise(self, det: _Detection) -> np.ndarray:
         c = self.config
         edge = c.edge_sigma_m + c.range_sigma_per_m2 * det.range_m ** 2
-        return np.array([edge, edge, edge, edge, c.height_sigma_m]) ** 2
+        far = c.edge_sigma_m + c.range_sigma_per_m2 * det.far_range_m ** 2
+        return np.array([edge, far, edge, edge, c.height_sigma_m]) ** 2
 
     def _start(self, det: _Detection, heading: float, t: float) -> Track:
         c = self.config
@@ -590,10 +609,25 @@ class Tracker:
     def _correct(self, track: Track, det: _Detection, t: float) -> None:
         seen = det.seen
         z = np.append(det.edges, det.obstacle.get("height_m", 0.0))
+        noise = self._measurement_noise(det)
+        if seen[_FAR]:
+            # A far edge beyond what the track can explain is either a spike or the far side that a
+            # farther view missed (a low box's top merges with the floor at a grazing angle): held out
+            # of the filter until class_switch_frames frames in a row say so, then the edge restarts there.
+            far_sigma = math.sqrt(track.covariance[_FAR, _FAR] + noise[_FAR])
+            beyond = det.edges[1] - track.state[_FAR] > self.config.far_growth_sigmas * far_sigma
+            track.far_growth_streak = track.far_growth_streak + 1 if beyond else 0
+            if track.far_growth_streak >= self.config.class_switch_frames:
+                track.covariance[_FAR, :] = track.covariance[:, _FAR] = 0.0
+                track.covariance[_FAR, _FAR] = 0.5 ** 2
+                track.far_growth_streak = 0
+            elif beyond:
+                seen = seen.copy()
+                seen[_FAR] = False
         rows = np.flatnonzero(seen)
         if rows.size:
             h = np.eye(6)[rows]
-            r = np.diag(self._measurement_noise(det)[rows])
+            r = np.diag(noise[rows])
             p = track.covariance
             s = h @ p @ h.T + r
             gain = p @ h.T @ np.linalg.inv(s)
@@ -830,9 +864,9 @@ def _in_view(point: np.ndarray, polygon: np.ndarray, view: ViewGeometry, margin:
     return bool(np.all(signed >= margin) or np.all(signed <= -margin))
 
 
-def _on_own_foot(obstacle: dict, feet, margin_m: float) -> bool:
+def _on_own_body(obstacle: dict, parts, margin_m: float) -> bool:
     """Whether at least half of a detection's ground footprint lies within ``margin_m`` of one of the
-    feet, each (near, far, right, left) in the gait frame [m]."""
+    user's ``parts`` (soles, or the floor a leg hides), each (near, far, right, left) in the gait frame [m]."""
     if "distance_min_m" in obstacle:
         near, far = obstacle["distance_min_m"], obstacle["distance_max_m"]
         right, left = obstacle["lateral_min_m"], obstacle["lateral_max_m"]
@@ -841,8 +875,8 @@ def _on_own_foot(obstacle: dict, feet, margin_m: float) -> bool:
         right, left = obstacle["footprint_lateral_m"]
     else:
         return False
-    for foot in feet:
-        x0, x1, y0, y1 = foot[0] - margin_m, foot[1] + margin_m, foot[2] - margin_m, foot[3] + margin_m
+    for part in parts:
+        x0, x1, y0, y1 = part[0] - margin_m, part[1] + margin_m, part[2] - margin_m, part[3] + margin_m
         along = (min(far, x1) - max(near, x0)) / (far - near) if far > near else float(x0 <= near <= x1)
         across = (min(left, y1) - max(right, y0)) / (left - right) if left > right else float(y0 <= right <= y1)
         if along > 0.0 and across > 0.0 and along * across >= 0.5:

@@ -82,6 +82,9 @@ class ExoInterfaceMujoco:
         self._sole_sites = np.array([[self.model.site(f"{side}_{point}").id for point in ("heel", "toe")]
                                      for side in SIDES])
         self._ankle_sites = np.array([self.model.site(f"{side}_ankle").id for side in SIDES])
+        # the thigh body's origin is the hip axis, the shank body's the knee axis
+        self._hip_knee_bodies = np.array([[self.model.body(f"{side}_{part}").id for part in ("thigh", "shank")]
+                                          for side in SIDES])
         self._weight_support: float | None = None
         self.reset(np.zeros(len(JOINT_NAMES)) if angles_rad is None else angles_rad,
                    (0.0, self._hip_height) if pelvis_xz_m is None else pelvis_xz_m)
@@ -236,6 +239,13 @@ class ExoInterfaceMujoco:
     def ankle_positions(self) -> dict[str, np.ndarray]:
         """Each ankle axis's centre in the world [m], shape (3,), by side."""
         return {side: self.data.site_xpos[site].copy() for side, site in zip(SIDES, self._ankle_sites)}
+
+    def leg_axes(self) -> np.ndarray:
+        """Hip, knee and ankle axis centres of both legs in the world [m], shape (2, 3, 3): side (``SIDES``
+        order), joint (hip, knee, ankle), xyz."""
+        hips_knees = self.data.xpos[self._hip_knee_bodies]
+        ankles = self.data.site_xpos[self._ankle_sites][:, None, :]
+        return np.concatenate([hips_knees, ankles], axis=1)
 
     def _pelvis_joint_values(self, pelvis_xz_m: tuple[float, float]) -> np.ndarray:
         # the slides measure from the body's build position (x = 0, standing hip height)

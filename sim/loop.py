@@ -30,6 +30,7 @@ from .user import AbledLeg, AbledLegConfig
 
 _HOLD_PHASES = (GaitPhase.TURN, GaitPhase.STOP)
 _CONTACT_M = 1e-3  # MuJoCo reports a contact from zero distance on; allow its solver's slack
+_SHADOW_TOP = 0.8  # leg points above this share of the camera's height shadow the floor too far out to count
 _MATCH_M = 0.2  # a tracked near edge this close to a true one is that obstacle (detection, artefact checks)
 
 
@@ -174,6 +175,31 @@ class TrialResult:
     """The processed frames (``pipeline.frame.Frame``) when ``TrialConfig.keep_frames``, else empty."""
 
 
+def leg_shadows_m(sim: ExoInterfaceMujoco, body: SimModelConfig) -> list[list[float]]:
+    """The floor each thigh and shank hides from the camera, as (near, far, right, left) in the gait
+    frame [m]: the segment's points below ``_SHADOW_TOP`` of the camera's height, projected from the
+    camera onto the floor and widened by the segment's radius there (an exoskeleton knows them from its
+    encoders and its mount). A swinging shank seen against the floor otherwise makes a candidate well
+    beyond the foot."""
+    camera = sim.camera_position()
+    shadows = []
+    for axes in sim.leg_axes():
+        for (top, bottom), radius in zip(((axes[0], axes[1]), (axes[1], axes[2])),
+                                         (body.thigh_radius_m, body.shank_radius_m)):
+            points = top + np.linspace(0.0, 1.0, 9)[:, None] * (bottom - top)
+            points = points[points[:, 2] < _SHADOW_TOP * camera[2]]
+            if len(points) == 0:
+                continue
+            scale = camera[2] / (camera[2] - points[:, 2])  # where the ray through each point meets the floor
+            floor = camera + (points - camera) * scale[:, None]
+            spread = radius * scale.max()
+            shadows.append([float(floor[:, 0].min() - spread - camera[0]),
+                            float(floor[:, 0].max() + spread - camera[0]),
+                            float(floor[:, 1].min() - spread - camera[1]),
+                            float(floor[:, 1].max() + spread - camera[1])])
+    return shadows
+
+
 class _Loop:
     """One trial's state: the body, camera, perception, tracker and controller, and the records."""
 
@@ -266,6 +292,7 @@ class _Loop:
         accel = self.sim.camera_accel() + self.noise.normal(0.0, self.config.accel_noise_m_s2, 3)
         frame = self.camera.render(self.sim.data, index=index, t=self.sim.t, accel=accel)
         frame.extras["feet_m"] = self._feet_in_gait_frame()
+        frame.extras["legs_m"] = leg_shadows_m(self.sim, self.config.body)
         rendered = time.perf_counter()
         if self.config.keep_frames:
             self.kept.append(frame)

@@ -6,6 +6,8 @@ import pytest
 
 from exocross.control import CrossingConfig, ExoConfig, GaitConfig, GaitController, GaitPhase, ImuReading, JointReading
 from exocross.control import crossing_window, plan_approach_step
+from exocross.control.crossing import plan_crossing
+from exocross.control.planner import approach_target_gap, crossable_from_window
 from exocross.control.kinematics import mu_for_step_length, step_length_range, toe_ahead_of_hip
 from exocross.control.trajectory import step_end_pose
 
@@ -86,6 +88,33 @@ def test_edge_cross_only_on_the_affected_leg_turn():
     assert plan_approach_step(inside, config.crossing.affected_side, window, config).action == "cross"
     abled = plan_approach_step(inside + 0.3, config.crossing.abled_side, window, config)
     assert abled.action == "step" and window[0] <= abled.predicted_gap_m <= window[1]
+
+
+def test_advance_verdict_is_the_swing_from_the_approach_target():
+    """The advance check plans the swing from the gap the approach aims at, less the shortfall asked for,
+    not from the window's far end: for a tall box the farther start is the easier one, so a box that
+    only the far end clears is not called crossable."""
+    config = ExoConfig()
+    error, depth = config.planner.perception_error_m, 0.16
+    window = crossing_window(depth, config, error)
+    target = approach_target_gap(window, config)
+    assert target == pytest.approx(window[1] - config.planner.abled_step_error_m)
+    start = step_end_pose(np.zeros(4), config.crossing.abled_side, 1.0, config.gait)
+
+    def clears(gap, height):
+        return plan_crossing(start, config.crossing.affected_side, config.leg.ankle_to_toe_m + gap, depth, height,
+                             config, error_m=error, height_error_m=error)[0] is not None
+
+    heights = np.arange(0.10, 0.25, 0.0025)
+    only_far_end = [h for h in heights if clears(window[1], h) and not clears(target, h)]
+    assert only_far_end, "expected boxes that only the far end of the window clears"
+    for height in (only_far_end[0], only_far_end[-1]):
+        assert not crossable_from_window(window, depth, height, config, error_m=error, height_error_m=error)[0]
+    for height in heights:
+        for shortfall in (0.0, 0.02):
+            verdict = crossable_from_window(window, depth, height, config, error_m=error, height_error_m=error,
+                                            shortfall_m=shortfall)[0]
+            assert verdict == clears(max(window[0], target - shortfall), height)
 
 
 def test_edge_inside_buffer_stops():

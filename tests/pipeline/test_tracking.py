@@ -282,6 +282,44 @@ def test_own_feet_are_not_tracked():
     assert len(tracker.tracks) == 1
 
 
+def test_own_leg_shadows_are_not_tracked():
+    """A detection lying in the floor a leg hides from the camera (``legs_m``: a swinging shank seen
+    against the floor lands well beyond the foot) is no track; counted apart from the feet."""
+    tracker = Tracker(TrackingConfig())
+    frame = _frame(0.1)
+    frame.extras = {"feet_m": [[0.03, 0.29, 0.04, 0.14]], "legs_m": [[0.35, 0.70, 0.02, 0.16]]}
+    shank = {**_box(near=0.52), "distance_max_m": 0.65, "lateral_min_m": 0.08, "lateral_max_m": 0.12}
+    box = {**_box(near=0.9), "id": 1}
+    result = tracker.update(_result([shank, box], 0.1), frame)
+    assert [o["distance_min_m"] for o in result.obstacles] == [pytest.approx(0.9)]
+    assert result.tracking["own_legs_ignored"] == 1 and "own_feet_ignored" not in result.tracking
+
+
+def _far_edges(fars, config=TrackingConfig(class_switch_frames=3)):
+    tracker = Tracker(config)
+    out = []
+    for k, far in enumerate(fars):
+        box = {**_box(near=0.8), "distance_max_m": far}
+        (o,) = tracker.update(_result([box], 0.1 * k), _frame(0.1 * k)).obstacles
+        out.append(o["distance_max_m"])
+    return out
+
+
+def test_far_edge_restarts_when_seen_farther_in_frames_in_a_row():
+    """A low box's far side merges with the floor seen from afar: ten frames measure it 15 cm short,
+    then the true far edge (1.0 m) appears. After class_switch_frames frames in a row beyond what the
+    track explains it restarts at the new edge (a plain filter would still average in the short
+    frames); a single frame reaching farther is a spike and moves nothing."""
+    short, true = 0.85, 1.0
+    far = _far_edges([short] * 10 + [true] * 4)
+    assert far[10:12] == [pytest.approx(short, abs=1e-3)] * 2  # one or two frames: not yet evidence
+    assert far[12:] == [pytest.approx(true, abs=0.005)] * 2
+    spike = _far_edges([short] * 10 + [true] + [short] * 3)
+    assert spike[10:] == [pytest.approx(short, abs=1e-3)] * 4
+    plain = _far_edges([short] * 10 + [true] * 4, TrackingConfig(class_switch_frames=3, far_growth_sigmas=1e9))
+    assert plain[13] < true - 0.03
+
+
 def test_step_query_refuses_stale_missing_and_groundless_answers():
     """The query is trustworthy only with a fresh frame, a ground plane and (positional) a pose."""
     tracker = Tracker()

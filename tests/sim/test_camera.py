@@ -82,3 +82,29 @@ def test_exception():
         CameraMujoco(mujoco.MjModel.from_xml_string(mjcf), device="cpu")
     with pytest.raises(SimConfigError, match="dropout_discs"):
         SimCameraConfig(dropout_discs=((0.5, 0.0, 0.1, 1.5),))
+
+
+@pytest.mark.parametrize("angles", [(0.9, 0.5, -0.2, 0.1), (0.6, 1.3, -0.1, 0.0), (0.3, 0.2, 0.1, 0.4)])
+def test_leg_shadows_cover_the_floor_the_legs_hide(angles):
+    """Every pixel MuJoCo's ray caster sees on a thigh or shank lower than ``_SHADOW_TOP`` of the
+    camera's height (less the capsule's radius) has its ray meet the floor inside one of
+    ``leg_shadows_m``'s rectangles (the frame's ``legs_m``)."""
+    from exocross.sim.camera import camera_rays
+    from exocross.sim.loop import _SHADOW_TOP, leg_shadows_m
+    from exocross.sim.model import SimModelConfig
+
+    body = SimModelConfig()
+    sim = ExoInterfaceMujoco(EXO, (), angles_rad=np.array(angles), pelvis_xz_m=(0.0, HIP_HEIGHT + 0.05))
+    camera = CameraMujoco(sim.model, NOISE_FREE, device="cpu")
+    depth, geom = camera.mujoco_depth(sim.data)
+    rotation, position = camera.pose(sim.data)
+    legs = [sim.model.geom(f"{side}_{part}").id for side in ("left", "right") for part in ("thigh", "shank")]
+    rays = camera_rays(camera.intrinsics) @ rotation.T
+    points = position + rays * depth[..., None]
+    low = np.isin(geom, legs) & (points[..., 2] < _SHADOW_TOP * position[2] - body.thigh_radius_m)
+    assert low.sum() > 50
+    floor = rays[low, :2] * (position[2] / -rays[low, 2])[:, None]  # relative to the camera, as the gait frame
+    shadows = np.array(leg_shadows_m(sim, body))
+    inside = ((floor[:, None, 0] >= shadows[:, 0]) & (floor[:, None, 0] <= shadows[:, 1])
+              & (floor[:, None, 1] >= shadows[:, 2]) & (floor[:, None, 1] <= shadows[:, 3])).any(axis=1)
+    assert inside.all()
