@@ -242,6 +242,7 @@ class Tracker:
         self._velocity = PlanarPose(0.0, 0.0, 0.0)   # motion per second in the gait frame
         self._memory_heading: float | None = None
         self._last_height = None
+        self._own_body: list = []   # this frame's feet and leg shadows (near, far, right, left) [m]
         self._last_frame_t: float | None = None
         self._ground_detected = False
         self._free_length = 0.0
@@ -398,6 +399,7 @@ class Tracker:
         on_foot = [_on_own_body(o, feet, margin) for o in detections]
         on_leg = [not foot and _on_own_body(o, legs, margin) for o, foot in zip(detections, on_foot)]
         own_feet, own_legs = sum(on_foot), sum(on_leg)
+        self._own_body = list(feet) + list(legs)
         detections = [o for o, foot, leg in zip(detections, on_foot, on_leg) if not (foot or leg)]
         if not pose_known:
             # no pose: nothing can be placed or kept; report the frame's obstacles as seen, untracked
@@ -679,7 +681,9 @@ class Tracker:
                 continue
             track.visible, track.seen_map_xy = False, None
             far_mid = np.array([edges[1], 0.5 * (edges[2] + edges[3])])
-            expected = view is not None and _in_view(far_mid, view, self.view, c.view_margin_m)
+            # a track the user's own legs or feet lie over is hidden by them, not missed
+            expected = (view is not None and _in_view(far_mid, view, self.view, c.view_margin_m)
+                        and _covered_share(edges, self._own_body, c.own_foot_margin_m) == 0.0)
             if self.pose_mode != "none" and not expected:
                 if track.crossed and edges[1] < trailing - c.forget_behind_m:
                     self.events.append(f"forgot id {track.id}: crossed and {c.forget_behind_m:.1f} m behind")
@@ -864,17 +868,34 @@ def _in_view(point: np.ndarray, polygon: np.ndarray, view: ViewGeometry, margin:
     return bool(np.all(signed >= margin) or np.all(signed <= -margin))
 
 
+_COVER_SAMPLES = 7  # per side of the grid that measures how much of a footprint the user's body covers
+
+
+def _covered_share(footprint, parts, margin_m: float) -> float:
+    """The share of a ground footprint (near, far, right, left) lying within ``margin_m`` of the union
+    of the user's ``parts`` (soles, or the floor a leg hides), each (near, far, right, left) in the gait
+    frame [m], on a grid of points over the footprint (a leg's shadow comes as several rectangles)."""
+    if not len(parts):
+        return 0.0
+    near, far, right, left = footprint
+    xs, ys = np.linspace(near, far, _COVER_SAMPLES), np.linspace(right, left, _COVER_SAMPLES)
+    grid = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 1, 2)
+    boxes = np.asarray(parts, dtype=np.float64) + np.array([-margin_m, margin_m, -margin_m, margin_m])
+    inside = ((grid[..., 0] >= boxes[:, 0]) & (grid[..., 0] <= boxes[:, 1])
+              & (grid[..., 1] >= boxes[:, 2]) & (grid[..., 1] <= boxes[:, 3])).any(axis=1)
+    return float(inside.mean())
+
+
 def _on_own_body(obstacle: dict, parts, margin_m: float) -> bool:
-    """Whether at least half of a detection's ground footprint lies within ``margin_m`` of one of the
-    user's ``parts`` (soles, or the floor a leg hides), each (near, far, right, left) in the gait frame [m]."""
+    """Whether at least half of a detection's ground footprint lies on the user's ``parts`` (``_covered_share``)."""
     if "distance_min_m" in obstacle:
-        near, far = obstacle["distance_min_m"], obstacle["distance_max_m"]
-        right, left = obstacle["lateral_min_m"], obstacle["lateral_max_m"]
+        footprint = (obstacle["distance_min_m"], obstacle["distance_max_m"],
+                     obstacle["lateral_min_m"], obstacle["lateral_max_m"])
     elif "nearest_m" in obstacle and "footprint_lateral_m" in obstacle:
-        near = far = obstacle["nearest_m"]
-        right, left = obstacle["footprint_lateral_m"]
+        footprint = (obstacle["nearest_m"], obstacle["nearest_m"], *obstacle["footprint_lateral_m"])
     else:
         return False
+    return _covered_share(footprint, parts, margin_m) >= 0.5
     for part in parts:
         x0, x1, y0, y1 = part[0] - margin_m, part[1] + margin_m, part[2] - margin_m, part[3] + margin_m
         along = (min(far, x1) - max(near, x0)) / (far - near) if far > near else float(x0 <= near <= x1)

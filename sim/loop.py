@@ -30,6 +30,7 @@ from .user import AbledLeg, AbledLegConfig
 
 _HOLD_PHASES = (GaitPhase.TURN, GaitPhase.STOP)
 _CONTACT_M = 1e-3  # MuJoCo reports a contact from zero distance on; allow its solver's slack
+_SHADOW_PIECES = 8  # a leg segment's shadow as this many rectangles (one would cover a fan of free floor)
 _SHADOW_TOP = 0.8  # leg points above this share of the camera's height shadow the floor too far out to count
 _MATCH_M = 0.2  # a tracked near edge this close to a true one is that obstacle (detection, artefact checks)
 
@@ -176,27 +177,26 @@ class TrialResult:
 
 
 def leg_shadows_m(sim: ExoInterfaceMujoco, body: SimModelConfig) -> list[list[float]]:
-    """The floor each thigh and shank hides from the camera, as (near, far, right, left) in the gait
-    frame [m]: the segment's points below ``_SHADOW_TOP`` of the camera's height, projected from the
-    camera onto the floor and widened by the segment's radius there (an exoskeleton knows them from its
-    encoders and its mount). A swinging shank seen against the floor otherwise makes a candidate well
-    beyond the foot."""
+    """The floor the thighs and shanks hide from the camera, as rectangles (near, far, right, left) in the
+    gait frame [m]: each segment in ``_SHADOW_PIECES`` pieces, those below ``_SHADOW_TOP`` of the camera's
+    height projected from the camera onto the floor and widened by the segment's radius there (an
+    exoskeleton knows them from its encoders and its mount). A swinging shank seen against the floor
+    otherwise makes a candidate well beyond the foot."""
     camera = sim.camera_position()
     shadows = []
     for axes in sim.leg_axes():
         for (top, bottom), radius in zip(((axes[0], axes[1]), (axes[1], axes[2])),
                                          (body.thigh_radius_m, body.shank_radius_m)):
-            points = top + np.linspace(0.0, 1.0, 9)[:, None] * (bottom - top)
-            points = points[points[:, 2] < _SHADOW_TOP * camera[2]]
-            if len(points) == 0:
-                continue
-            scale = camera[2] / (camera[2] - points[:, 2])  # where the ray through each point meets the floor
-            floor = camera + (points - camera) * scale[:, None]
-            spread = radius * scale.max()
-            shadows.append([float(floor[:, 0].min() - spread - camera[0]),
-                            float(floor[:, 0].max() + spread - camera[0]),
-                            float(floor[:, 1].min() - spread - camera[1]),
-                            float(floor[:, 1].max() + spread - camera[1])])
+            points = top + np.linspace(0.0, 1.0, _SHADOW_PIECES + 1)[:, None] * (bottom - top)
+            for a, b in zip(points[:-1], points[1:]):
+                if max(a[2], b[2]) >= _SHADOW_TOP * camera[2]:
+                    continue
+                piece = np.stack([a, b])
+                scale = camera[2] / (camera[2] - piece[:, 2])  # where the ray through each end meets the floor
+                floor = (piece - camera) * scale[:, None]
+                spread = radius * scale.max()
+                shadows.append([float(floor[:, 0].min() - spread), float(floor[:, 0].max() + spread),
+                                float(floor[:, 1].min() - spread), float(floor[:, 1].max() + spread)])
     return shadows
 
 

@@ -295,6 +295,20 @@ def test_own_leg_shadows_are_not_tracked():
     assert result.tracking["own_legs_ignored"] == 1 and "own_feet_ignored" not in result.tracking
 
 
+@pytest.mark.parametrize("covered", [True, False])
+def test_a_track_under_the_legs_is_hidden_not_missed(covered):
+    """With positional memory (leg odometry here), a track that a leg's shadow covers is not expected in
+    view: frames without its detection do not lose it. Uncovered, it is lost after max_missed_frames."""
+    config = TrackingConfig(max_missed_frames=3, max_missed_s=10.0)
+    tracker = Tracker(config, pose_mode="legs")
+    tracker.update(_result([_box(near=0.9)], 0.0), _frame(0.0))
+    for k in range(1, 8):
+        frame = _frame(0.1 * k)
+        frame.extras = {"legs_m": [[0.85, 1.15, -0.15, 0.15]] if covered else []}
+        tracker.update(_result([], 0.1 * k), frame)
+    assert (len(tracker.tracks) == 1) == covered
+
+
 def _far_edges(fars, config=TrackingConfig(class_switch_frames=3)):
     tracker = Tracker(config)
     out = []
