@@ -29,9 +29,9 @@ class GroundConfig:
     inlier_angle_deg: float = 45.0
     """Normal-angle bound of a plane's inliers [deg]; wide, since per-pixel normals of raw D4xx
     depth scatter by tens of degrees and the distance bound does the real work."""
-    inlier_distance_m: float = 0.02
+    inlier_distance_m: float = 0.012
     """Point-to-plane bound of a plane's inliers at zero range [m]."""
-    inlier_distance_per_m2: float = 0.01
+    inlier_distance_per_m2: float = 0.008
     """Growth of that bound with squared depth [1/m]: D4xx depth noise is about 0.004 z^2, so this
     keeps 2.5 sigma of it."""
     min_plane_fraction: float = 0.01

@@ -50,7 +50,7 @@ class SimilarityConfig:
     elevation_threshold: float = 0.5
     """Fraction of a candidate's pixels that must have valid depth off the ground plane for its
     height alone to make it an obstacle."""
-    min_elevation_m: float = 0.04
+    min_elevation_m: float = 0.02
     """A point farther than this from the ground plane stands off it [m] (above the inlier band and
     D4xx noise at 2 m)."""
     color_normalization: str = "grey_world"

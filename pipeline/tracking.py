@@ -401,6 +401,10 @@ class Tracker:
         own_feet, own_legs = sum(on_foot), sum(on_leg)
         self._own_body = list(feet) + list(legs)
         detections = [o for o, foot, leg in zip(detections, on_foot, on_leg) if not (foot or leg)]
+        shadows = self._occlusion_shadows(planar, height) if pose_known else []
+        in_shadow = ["height_m" not in o and _on_own_body(o, shadows, margin) for o in detections]
+        shadowed = sum(in_shadow)
+        detections = [o for o, hidden in zip(detections, in_shadow) if not hidden]
         if not pose_known:
             # no pose: nothing can be placed or kept; report the frame's obstacles as seen, untracked
             planar = PlanarPose(0.0, 0.0, 0.0)
@@ -437,6 +441,8 @@ class Tracker:
             result.tracking["own_feet_ignored"] = own_feet
         if own_legs:
             result.tracking["own_legs_ignored"] = own_legs
+        if shadowed:
+            result.tracking["shadows_ignored"] = shadowed
         if self._pose_problem is not None:
             result.tracking["pose_problem"] = self._pose_problem
         result.timing_ms["tracking"] = (time.perf_counter() - start) * 1000.0
@@ -698,6 +704,23 @@ class Tracker:
                 continue
             kept.append(track)
         self.tracks = kept
+
+    def _occlusion_shadows(self, planar: PlanarPose, camera_height: float | None) -> list[list[float]]:
+        """The floor each measured obstacle track hides from the camera, (near, far, right, left) in the
+        gait frame [m]: from its near edge to where the ray over its top far edge meets the floor. A
+        detection there without any height (placed by its footprint) is that obstacle seen through the
+        ground's hole, not a second obstacle behind it in the landing zone."""
+        if not camera_height:
+            return []
+        shadows = []
+        for track in self.tracks:
+            top = track.state[_HEIGHT]
+            if not (track.measured and track.is_obstacle and 0.0 < top < camera_height):
+                continue
+            near, far, right, left = self._edges_now(track, planar)
+            scale = camera_height / (camera_height - top)
+            shadows.append([near, max(far, far * scale), min(right, right * scale), max(left, left * scale)])
+        return shadows
 
     def _edges_now(self, track: Track, planar: PlanarPose) -> np.ndarray:
         """The track's footprint [near, far, right, left] in the gait frame ``planar`` [m]."""

@@ -295,6 +295,23 @@ def test_own_leg_shadows_are_not_tracked():
     assert result.tracking["own_legs_ignored"] == 1 and "own_feet_ignored" not in result.tracking
 
 
+def test_a_tall_box_hides_the_floor_behind_it():
+    """A detection without height (placed by its footprint) inside the floor a measured 16 cm box hides
+    from a camera 0.85 m up (to 0.55 x 0.85 / 0.69 = 0.68 m) is the box seen through the ground's hole,
+    not a second obstacle in its landing zone; one beyond that is tracked."""
+    tracker = Tracker(TrackingConfig())
+    box = {**_box(near=0.40), "distance_max_m": 0.55, "height_m": 0.16}
+    tracker.update(_result([box], 0.0), _frame(0.0))
+    footprint = {"id": 1, "is_obstacle": True, "in_path": True, "visible": True, "border": [],
+                 "distance_min_m": 0.47, "distance_max_m": 0.65, "lateral_min_m": -0.08, "lateral_max_m": 0.08,
+                 "width_m": 0.16, "height_unknown": True, "crossable": False}
+    beyond = {**footprint, "id": 2, "distance_min_m": 0.75, "distance_max_m": 0.85}
+    result = tracker.update(_result([box, footprint, beyond], 0.1), _frame(0.1))
+    assert sorted(o["distance_min_m"] for o in result.obstacles) == [pytest.approx(0.40, abs=0.01),
+                                                                    pytest.approx(0.75, abs=0.01)]
+    assert result.tracking["shadows_ignored"] == 1
+
+
 @pytest.mark.parametrize("covered", [True, False])
 def test_a_track_under_the_legs_is_hidden_not_missed(covered):
     """With positional memory (leg odometry here), a track that a leg's shadow covers is not expected in
