@@ -29,9 +29,12 @@ class GroundConfig:
     inlier_angle_deg: float = 45.0
     """Normal-angle bound of a plane's inliers [deg]; wide, since per-pixel normals of raw D4xx
     depth scatter by tens of degrees and the distance bound does the real work."""
-    inlier_distance_m: float = 0.012
-    """Point-to-plane bound of a plane's inliers at zero range [m]."""
-    inlier_distance_per_m2: float = 0.008
+    inlier_distance_m: float = 0.015
+    """Point-to-plane bound of a plane's inliers at zero range [m]. With 2 cm a box 2-3 cm high stayed
+    inside the floor's band from the feet on (the band is 2.7 cm at the 0.85 m a hip camera sees its
+    feet from); at 1.5 cm the simulated 2-4 cm boxes were crossed in 11 of 16 trials (3 of 16 before),
+    and bench/similarity_cases.py's 150 cases, speckle and dropouts included, were all still right."""
+    inlier_distance_per_m2: float = 0.01
     """Growth of that bound with squared depth [1/m]: D4xx depth noise is about 0.004 z^2, so this
     keeps 2.5 sigma of it."""
     min_plane_fraction: float = 0.01

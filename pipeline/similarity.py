@@ -51,8 +51,9 @@ class SimilarityConfig:
     """Fraction of a candidate's pixels that must have valid depth off the ground plane for its
     height alone to make it an obstacle."""
     min_elevation_m: float = 0.02
-    """A point farther than this from the ground plane stands off it [m] (above the inlier band and
-    D4xx noise at 2 m)."""
+    """A point farther than this from the ground plane stands off it [m]: a floor-coloured box 2-4 cm
+    high is found by this cue alone (4 cm missed it). Depth noise stays out: the floor's inlier band is
+    wider than this beyond the feet, speckle has too few valid pixels and dropouts none."""
     color_normalization: str = "grey_world"
     """"grey_world", "chromaticity" or "unit" (see ``exocross.kernels.ColorNormalization``)."""
     color_bins_per_channel: int = 5
