@@ -919,10 +919,3 @@ def _on_own_body(obstacle: dict, parts, margin_m: float) -> bool:
     else:
         return False
     return _covered_share(footprint, parts, margin_m) >= 0.5
-    for part in parts:
-        x0, x1, y0, y1 = part[0] - margin_m, part[1] + margin_m, part[2] - margin_m, part[3] + margin_m
-        along = (min(far, x1) - max(near, x0)) / (far - near) if far > near else float(x0 <= near <= x1)
-        across = (min(left, y1) - max(right, y0)) / (left - right) if left > right else float(y0 <= right <= y1)
-        if along > 0.0 and across > 0.0 and along * across >= 0.5:
-            return True
-    return False
