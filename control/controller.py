@@ -1,6 +1,7 @@
 """The gait controller: before every step, facts from the exoskeleton and a fresh step query go through
 the state machine, and the phase's step comes back as a ``StepCommand`` that ``execute_step`` tracks."""
 
+import math
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -49,25 +50,41 @@ class StepCommand:
         the trajectory (held at its end) plus, after it, the landing's yield of the stance knee."""
         q, qd = self.trajectory.sample(t_s)
         if self.landing is not None and t_s > self.trajectory.duration_s:
-            q[self.landing.joint] += self.landing.offset(t_s - self.trajectory.duration_s)
+            hip = self.landing.joint - 1
+            q[hip], q[hip + 1] = self.landing.stance(q[hip], q[hip + 1], t_s - self.trajectory.duration_s)
         return q, qd
 
 
 @dataclass(frozen=True, kw_only=True)
 class Landing:
     """Reaching for the floor: after ``delay_s`` past the trajectory's end without a heel strike, the
-    reference of joint ``joint`` (the stance knee) grows at ``rate_rad_s`` up to ``max_rad`` more, so
-    the hips sink until the hovering heel lands (``GaitConfig.landing_*``)."""
+    stance knee's reference (joint ``joint``) flexes at ``rate_rad_s`` up to ``max_rad`` more and the
+    stance hip's (``joint - 1``) follows so that the stance ankle stays straight below where it was
+    relative to the hips: the hips sink straight down until the hovering heel lands
+    (``GaitConfig.landing_*``). A knee flexing alone also carried the hips, and the hovering foot with
+    them, forward: abled steps landed 10 cm beyond their plan."""
 
     joint: int
-    """Index into ``JOINT_NAMES``."""
+    """Index into ``JOINT_NAMES`` of the stance knee."""
     delay_s: float
     rate_rad_s: float
     max_rad: float
+    thigh_m: float
+    shank_m: float
 
     def offset(self, t_after_end_s: float) -> float:
-        """The reference's extra flexion [rad] ``t_after_end_s`` after the trajectory's end."""
+        """The stance knee's extra flexion [rad] ``t_after_end_s`` after the trajectory's end."""
         return min(max(t_after_end_s - self.delay_s, 0.0) * self.rate_rad_s, self.max_rad)
+
+    def stance(self, hip_rad: float, knee_rad: float, t_after_end_s: float) -> tuple[float, float]:
+        """The stance leg's (hip, knee) [rad] from its trajectory-end angles: the knee flexed by
+        ``offset``, the hip turned so that the ankle's offset along x from the hips is unchanged."""
+        knee = knee_rad + self.offset(t_after_end_s)
+        ahead = self.thigh_m * math.sin(hip_rad) + self.shank_m * math.sin(hip_rad - knee_rad)
+        # thigh sin(h) + shank sin(h - k) = a sin(h) - b cos(h) = r sin(h - phi)
+        a, b = self.thigh_m + self.shank_m * math.cos(knee), self.shank_m * math.sin(knee)
+        r = math.hypot(a, b)
+        return math.atan2(b, a) + math.asin(min(max(ahead / r, -1.0), 1.0)), knee
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -97,6 +114,9 @@ class StepResult:
     fault: str | None = None
     """Why the step was abandoned (SDK fault, a reading not finite or of the wrong shape, a joint rate
     above the limit), None when it ran to its end. Pass it to the next ``before_step`` as ``step_fault``."""
+    ended_s: float = 0.0
+    """Time into the step when it ended [s]: ``command.reference(ended_s)`` is the pose it ended on,
+    the landing's yield included, which is what to hold until the next step."""
 
 
 class GaitController:
@@ -411,7 +431,8 @@ class GaitController:
         def landing(swing: str) -> Landing:
             stance = "right" if swing == "left" else "left"
             return Landing(joint=leg_slice(stance).start + 1, delay_s=gait.landing_delay_s,
-                           rate_rad_s=gait.landing_knee_rate_rad_s, max_rad=gait.landing_knee_max_rad)
+                           rate_rad_s=gait.landing_knee_rate_rad_s, max_rad=gait.landing_knee_max_rad,
+                           thigh_m=config.leg.thigh_length_m, shank_m=config.leg.shank_length_m)
         scale = np.ones(JOINT_COUNT)
         scale[leg_slice(abled)] = config.crossing.abled_assist_gain if config.crossing.abled_mode == "assist" else 0.0
         hold = JointTrajectory(np.array([0.0, config.gait.step_duration_s]), np.stack([q, q]))
@@ -494,7 +515,7 @@ def execute_step(exo: ExoInterface, pid: JointPID, command: StepCommand, wait: C
             exo.send_torques(pid.safe_torques(reading.angles_rad, reading.rates_rad_s))
             wait(period)
             events.extend(exo.poll_step_events())
-            return StepResult(events=tuple(events), fault=fault)
+            return StepResult(events=tuple(events), fault=fault, ended_s=t)
         q_ref, qd_ref = command.reference(t)
         exo.send_torques(pid.torques(q_ref, qd_ref, reading.angles_rad, reading.rates_rad_s,
                                      feedback_scale=command.feedback_scale))
@@ -505,4 +526,4 @@ def execute_step(exo: ExoInterface, pid: JointPID, command: StepCommand, wait: C
         # or the weight shifted onto it) says nothing about where this one landed
         if t >= command.trajectory.duration_s and any(e.leg == command.side for e in events):
             break
-    return StepResult(events=tuple(events))
+    return StepResult(events=tuple(events), ended_s=t)

@@ -245,6 +245,7 @@ class _Loop:
         self.planted_ankle: np.ndarray | None = None
         self.command: StepCommand | None = None
         self.step_t = 0.0
+        self.held_t: float | None = None  # while holding after a step: the time into it whose pose is held
 
     # -- the world between control periods
 
@@ -252,7 +253,7 @@ class _Loop:
         """One control period: the user's muscles, physics, the guide over the stance foot, and any camera
         frame due."""
         reading = self.sim.read_joints()
-        self.sim.set_user_torques(self.user.torques(self.step_t, reading.angles_rad, reading.rates_rad_s))
+        self.sim.set_user_torques(self.user.torques(self._reference_t(), reading.angles_rad, reading.rates_rad_s))
         self.sim.advance(duration_s)
         self._follow_stance(duration_s)
         if self.sim.t >= self.next_foot_t:
@@ -268,13 +269,17 @@ class _Loop:
         # from the reference, not the measured angles: a guide that follows the measured stance leg feeds
         # its own drift back (the hips move, the stance hip extends, the reference moves on) and runs away
         self.step_t += duration_s
-        hip, knee = self.command.reference(self.step_t)[0][leg_slice(self.stance)]
+        hip, knee = self.command.reference(self._reference_t())[0][leg_slice(self.stance)]
         ankle = leg_points(hip, knee, self.exo.leg).ankle  # (x, z) ahead of and below the hip axes
         self.sim.set_pelvis_reference(self.planted_ankle[0] - ankle[0], self.planted_ankle[1] - ankle[1])
 
+    def _reference_t(self) -> float:
+        """Time into the step whose reference the user and the guide follow."""
+        return self.step_t if self.held_t is None else self.held_t
+
     def plant(self, command: StepCommand) -> None:
         """Fix the stance foot for the step about to start (a hold: the guide stays where it is)."""
-        self.command, self.step_t = command, 0.0
+        self.command, self.step_t, self.held_t = command, 0.0, None
         self.user.begin(command)
         if command.side is None:
             self.stance = None
@@ -336,11 +341,13 @@ class _Loop:
         ahead = min(float(ankle_ahead_of_hip(*q[leg_slice(side)], leg)) for side in SIDES)
         return ahead - leg.ankle_to_heel_m - self.exo.planner.camera_ahead_of_hip_m
 
-    def hold_until_frame_after(self, t: float, command: StepCommand) -> None:
-        """Keep the step's final pose until a frame newer than ``t`` exists: the controller starts no
-        crossing on a frame older than the last heel strike."""
+    def hold_until_frame_after(self, t: float, command: StepCommand, ended_s: float) -> None:
+        """Keep the pose the step ended on (its landing's yield included: the stance knee that bent to
+        let the heel down stays bent, as the user's does) until a frame newer than ``t`` exists: the
+        controller starts no crossing on a frame older than the last heel strike."""
         pid = self.controller.pid
-        q_end = command.trajectory.sample(command.trajectory.duration_s)[0]
+        q_end = command.reference(ended_s)[0]
+        self.held_t = ended_s  # the user and the guide hold it too
         while self.last_frame_t <= t:
             reading = self.sim.read_joints()
             self.sim.send_torques(pid.torques(q_end, np.zeros_like(q_end), reading.angles_rad, reading.rates_rad_s,
@@ -425,7 +432,7 @@ def run_trial(course: Course, config: TrialConfig | None = None, seed: int = 0) 
         result = execute_step(sim, controller.pid, command, loop.wait)
         events, fault = result.events, result.fault
         if events:
-            loop.hold_until_frame_after(max(e.t for e in events), command)
+            loop.hold_until_frame_after(max(e.t for e in events), command, result.ended_s)
         if course.boxes and loop.heels_beyond(last_far + config.done_beyond_m):
             end_reason = "beyond the last obstacle"
             break

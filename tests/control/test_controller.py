@@ -214,8 +214,14 @@ def test_step_events_report_the_executed_length():
     controller = GaitController(config)
     command = controller.before_step(query(()), exo.read_joints(), exo.read_imu())
     assert command.phase == P.WALK and command.side == "right"
-    events = execute_step(exo, controller.pid, command, exo.advance).events
+    start_t = exo.t
+    result = execute_step(exo, controller.pid, command, exo.advance)
+    events = result.events
     assert len(events) == 1 and events[0].leg == "right" and events[0].heading_rad == 0.25
+    # it ended on the heel strike's control period, after the trajectory
+    period = controller.pid.config.control_period_s
+    assert command.trajectory.duration_s <= result.ended_s == pytest.approx(exo.t - start_t, abs=1e-9)
+    assert result.ended_s - period < max(command.trajectory.duration_s, events[0].t - start_t) + 1e-9
     assert events[0].step_length_m == pytest.approx(command.step_length_m, abs=0.006)  # 5.0 mm measured
     exo.imu_fault = "lost"
     events = execute_step(exo, controller.pid,
@@ -262,7 +268,9 @@ def test_unseen_far_side_is_approached_but_never_crossed(toe_gap_m, phase):
 
 def test_hovering_heel_reaches_for_the_floor():
     """With no heel strike by the trajectory's end, hold the final pose for ``landing_delay_s``, then flex
-    the stance knee at ``landing_knee_rate_rad_s`` up to ``landing_knee_max_rad`` more; the swing leg holds."""
+    the stance knee at ``landing_knee_rate_rad_s`` up to ``landing_knee_max_rad`` more with the stance hip
+    turning so that the ankle stays at the same distance ahead of the hips (the hips sink straight down,
+    not forward with the hovering foot); the swing leg holds."""
     config = ExoConfig()
     gait = config.gait
     controller = GaitController(config)
@@ -285,8 +293,12 @@ def test_hovering_heel_reaches_for_the_floor():
     t = period * np.arange(len(after))
     want = np.clip((t - gait.landing_delay_s) * gait.landing_knee_rate_rad_s, 0.0, gait.landing_knee_max_rad)
     np.testing.assert_allclose(after[:, 1] - end[1], want, atol=period * gait.landing_knee_rate_rad_s + 1e-9)
-    np.testing.assert_allclose(after[:, [0, 2, 3]], np.broadcast_to(end[[0, 2, 3]], (len(after), 3)), atol=1e-12)
+    np.testing.assert_allclose(after[:, [2, 3]], np.broadcast_to(end[[2, 3]], (len(after), 2)), atol=1e-12)
     assert after[-1, 1] - end[1] == pytest.approx(gait.landing_knee_max_rad)
+    stance = leg_points(after[:, 0], after[:, 1], config.leg).ankle  # (x, z) of the ankle from the hips
+    start = leg_points(end[0], end[1], config.leg).ankle
+    np.testing.assert_allclose(stance[:, 0], start[0], atol=1e-9)
+    assert stance[-1, 1] > start[1] + 0.02  # the ankle 2 cm or more nearer the hips: they sank
 
 
 def test_only_the_stepping_leg_ends_the_step():
