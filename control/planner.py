@@ -66,17 +66,17 @@ def approach_target_gap(window_m: tuple[float, float], config: ExoConfig) -> flo
 
 
 def crossable_from_window(window_m: tuple[float, float], depth_m: float, height_m: float, config: ExoConfig, *,
-                          error_m: float, height_error_m: float, shortfall_m: float = 0.0) -> tuple[bool, str]:
+                          error_m: float, height_error_m: float, overshoot_m: float = 0.0) -> tuple[bool, str]:
     """Whether an obstacle can be crossed at all, decided in advance for a non-empty ``crossing_window``:
     the affected leg's swing clears it from the gap the approach aims at (``approach_target_gap``), less
-    ``shortfall_m``, after a nominal abled step. A farther start is the easier one (the foot has more
-    room to rise before the near edge), so the window's far end would promise crossings that the toe
-    landing at the target then cannot start.
+    ``overshoot_m`` (an abled step that went that much long), after a nominal abled step. A farther
+    start is the easier one (the foot has more room to rise before the near edge), so the window's far
+    end would promise crossings that the toe landing at the target then cannot start.
 
     Returns:
         (True, "") or (False, ``plan_crossing``'s reason).
     """
-    gap = max(window_m[0], approach_target_gap(window_m, config) - shortfall_m)
+    gap = max(window_m[0], approach_target_gap(window_m, config) - overshoot_m)
     start = step_end_pose(np.zeros(4), config.crossing.abled_side, 1.0, config.gait)
     plan, why = plan_crossing(start, config.crossing.affected_side, config.leg.ankle_to_toe_m + gap, depth_m,
                               height_m, config, error_m=error_m, height_error_m=height_error_m)

@@ -11,7 +11,7 @@ Each trial draws one scenario from ``CourseConfig``:
 The sizes that are meant to be crossed and those that are not are kept apart by a gap (e.g. crossable
 up to 20 cm high, not crossable from 30 cm), so that the intent is never a coin toss; a box meant to
 be crossed is also redrawn until this exoskeleton can cross it, with its planner's perception error,
-from 2 cm short of the gap its approach aims at, and the abled leg's last step can land in its crossing
+from 2 cm nearer than the gap its approach aims at, and the abled leg's last step can land in its crossing
 window (``crossable_for``: a tall and deep box, 16 x 29 cm say, needs more hip flexion than the joint
 limits give, and a 30 cm deep one leaves a window of 1 cm). Boxes crossable only from the ideal start
 are thus not drawn at all. Every trial also
@@ -31,7 +31,7 @@ from .loop import Course, TrialConfig
 from .model import CourseBox
 
 SCENARIOS = ("cross", "pair", "too_high", "too_long")
-_SPARE_SHORTFALL_M = 0.02  # a box meant to be crossed is crossable with the toe this much short of its target
+_SPARE_OVERSHOOT_M = 0.02  # a box meant to be crossed is crossable with the toe this much beyond its target
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -115,15 +115,15 @@ def _box(rng: np.random.Generator, config: CourseConfig, near: float, height: fl
                      width=_uniform(rng, config.width_m), height=height, color=color)
 
 
-def crossable_for(exo: ExoConfig, height_m: float, depth_m: float, shortfall_m: float = 0.0) -> bool:
+def crossable_for(exo: ExoConfig, height_m: float, depth_m: float, overshoot_m: float = 0.0) -> bool:
     """Whether the exoskeleton can step over a box of this height and depth, with its planner's
     perception error: the crossing window is at least ``abled_step_error_m`` wide (the abled leg's last
     step can land in it) and ``planner.crossable_from_window``, the controller's own advance check,
-    passes with the toe ending ``shortfall_m`` short of the approach's target."""
+    passes with the toe ending ``overshoot_m`` nearer the obstacle than the approach's target."""
     error = exo.planner.perception_error_m
     window = crossing_window(depth_m, exo, error)
     return window[1] - window[0] >= exo.planner.abled_step_error_m and crossable_from_window(
-        window, depth_m, height_m, exo, error_m=error, height_error_m=error, shortfall_m=shortfall_m)[0]
+        window, depth_m, height_m, exo, error_m=error, height_error_m=error, overshoot_m=overshoot_m)[0]
 
 
 def _crossable_size(rng: np.random.Generator, config: CourseConfig, exo: ExoConfig) -> tuple[float, float]:
@@ -131,7 +131,7 @@ def _crossable_size(rng: np.random.Generator, config: CourseConfig, exo: ExoConf
     it could cross only from its ideal start are not drawn (neither crossable nor too high)."""
     for _ in range(100):
         height, depth = _uniform(rng, config.height_m), _uniform(rng, config.depth_m)
-        if crossable_for(exo, height, depth, _SPARE_SHORTFALL_M):
+        if crossable_for(exo, height, depth, _SPARE_OVERSHOOT_M):
             return height, depth
     raise SimConfigError(f"courses: no box within height {config.height_m} and depth {config.depth_m} m that "
                          f"this exoskeleton can cross")

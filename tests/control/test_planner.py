@@ -91,7 +91,7 @@ def test_edge_cross_only_on_the_affected_leg_turn():
 
 
 def test_advance_verdict_is_the_swing_from_the_approach_target():
-    """The advance check plans the swing from the gap the approach aims at, less the shortfall asked for,
+    """The advance check plans the swing from the gap the approach aims at, less the overshoot asked for,
     not from the window's far end: for a tall box the farther start is the easier one, so a box that
     only the far end clears is not called crossable."""
     config = ExoConfig()
@@ -111,10 +111,10 @@ def test_advance_verdict_is_the_swing_from_the_approach_target():
     for height in (only_far_end[0], only_far_end[-1]):
         assert not crossable_from_window(window, depth, height, config, error_m=error, height_error_m=error)[0]
     for height in heights:
-        for shortfall in (0.0, 0.02):
+        for overshoot in (0.0, 0.02):
             verdict = crossable_from_window(window, depth, height, config, error_m=error, height_error_m=error,
-                                            shortfall_m=shortfall)[0]
-            assert verdict == clears(max(window[0], target - shortfall), height)
+                                            overshoot_m=overshoot)[0]
+            assert verdict == clears(max(window[0], target - overshoot), height)
 
 
 def test_edge_inside_buffer_stops():
