@@ -211,8 +211,9 @@ class GaitConfig:
     """A step whose heel has not struck this long after its trajectory ended reaches for the floor [s]."""
     landing_knee_rate_rad_s: float = 0.35
     """Reaching for the floor, the stance knee flexes at this rate (the stance hip turning with it to keep
-    the ankle below the same point), so the hips sink straight down until the hovering heel lands [rad/s]: eq. (3)'s terminal pose does not put both feet at one height (a long step's
-    leading heel stays up to 4 cm above the floor while the stance leg holds its angles)."""
+    the ankle below the same point), so the hips sink straight down until the hovering heel lands
+    [rad/s]: eq. (3)'s terminal pose does not put both feet at one height (a long step's leading heel
+    stays up to 4 cm above the floor while the stance leg holds its angles)."""
     landing_knee_max_rad: float = 0.35
     """The stance knee flexes at most this much further while reaching for the floor [rad]."""
 

@@ -1,18 +1,18 @@
 """The gait controller: before every step, facts from the exoskeleton and a fresh step query go through
 the state machine, and the phase's step comes back as a ``StepCommand`` that ``execute_step`` tracks."""
 
-import math
 from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .config import ExoConfig, JointLimits
+from .config import ExoConfig, JointLimits, LegConfig
 from .crossing import CrossingPlan, crossing_step_length, plan_crossing
 from .interface import ExoInterface, ImuReading, JointReading, StepEvent
 from .joint_pid import JOINT_COUNT, JointPID, leg_slice
-from .kinematics import ankle_ahead_of_hip, gait_step_length, mu_for_step_length, step_length_range, toe_ahead_of_hip
+from .kinematics import (ankle_ahead_of_hip, gait_step_length, hip_for_ankle_ahead, mu_for_step_length,
+                         step_length_range, toe_ahead_of_hip)
 from .planner import crossable_from_window, crossing_window, plan_approach_step
 from .query import ObstacleAhead, StepQuery
 from .state_machine import GaitPhase, GaitStateMachine, StepFacts
@@ -69,8 +69,7 @@ class Landing:
     delay_s: float
     rate_rad_s: float
     max_rad: float
-    thigh_m: float
-    shank_m: float
+    leg: LegConfig
 
     def offset(self, t_after_end_s: float) -> float:
         """The stance knee's extra flexion [rad] ``t_after_end_s`` after the trajectory's end."""
@@ -80,11 +79,8 @@ class Landing:
         """The stance leg's (hip, knee) [rad] from its trajectory-end angles: the knee flexed by
         ``offset``, the hip turned so that the ankle's offset along x from the hips is unchanged."""
         knee = knee_rad + self.offset(t_after_end_s)
-        ahead = self.thigh_m * math.sin(hip_rad) + self.shank_m * math.sin(hip_rad - knee_rad)
-        # thigh sin(h) + shank sin(h - k) = a sin(h) - b cos(h) = r sin(h - phi)
-        a, b = self.thigh_m + self.shank_m * math.cos(knee), self.shank_m * math.sin(knee)
-        r = math.hypot(a, b)
-        return math.atan2(b, a) + math.asin(min(max(ahead / r, -1.0), 1.0)), knee
+        ahead = float(ankle_ahead_of_hip(hip_rad, knee_rad, self.leg))
+        return hip_for_ankle_ahead(ahead, knee, self.leg), knee
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -432,7 +428,7 @@ class GaitController:
             stance = "right" if swing == "left" else "left"
             return Landing(joint=leg_slice(stance).start + 1, delay_s=gait.landing_delay_s,
                            rate_rad_s=gait.landing_knee_rate_rad_s, max_rad=gait.landing_knee_max_rad,
-                           thigh_m=config.leg.thigh_length_m, shank_m=config.leg.shank_length_m)
+                           leg=config.leg)
         scale = np.ones(JOINT_COUNT)
         scale[leg_slice(abled)] = config.crossing.abled_assist_gain if config.crossing.abled_mode == "assist" else 0.0
         hold = JointTrajectory(np.array([0.0, config.gait.step_duration_s]), np.stack([q, q]))

@@ -135,6 +135,15 @@ def angles_for_ankle(x_m: float, z_m: float, leg: LegConfig) -> tuple[float, flo
     return math.atan2(x_m, -z_m) + math.atan2(shank * math.sin(knee), thigh + shank * math.cos(knee)), knee
 
 
+def hip_for_ankle_ahead(x_m: float, knee_rad: float, leg: LegConfig) -> float:
+    """The hip flexion [rad] that puts the ankle ``x_m`` ahead of the hip axes with the knee flexed
+    ``knee_rad``: ``ankle_ahead_of_hip`` solved for the hip (clamped where x is out of reach)."""
+    # thigh sin(h) + shank sin(h - k) = a sin(h) - b cos(h) = r sin(h - phi)
+    a, b = leg.thigh_length_m + leg.shank_length_m * math.cos(knee_rad), leg.shank_length_m * math.sin(knee_rad)
+    r = math.hypot(a, b)
+    return math.atan2(b, a) + math.asin(min(max(x_m / r, -1.0), 1.0))
+
+
 def ankle_ahead_of_hip(hip, knee, leg: LegConfig):
     """Ankle axis ahead of the hip axes along x [m] (shape of ``hip``)."""
     return leg.thigh_length_m * np.sin(hip) + leg.shank_length_m * np.sin(np.asarray(hip) - knee)

@@ -21,10 +21,11 @@ fresh query.
 import math
 from dataclasses import dataclass
 
-from .config import ExoConfig
 import numpy as np
 
+from .config import ExoConfig
 from .crossing import crossing_step_length, plan_crossing
+from .joint_pid import JOINT_COUNT
 from .kinematics import gait_step_length, mu_for_step_length, step_length_range
 from .trajectory import step_end_pose
 
@@ -77,7 +78,7 @@ def crossable_from_window(window_m: tuple[float, float], depth_m: float, height_
         (True, "") or (False, ``plan_crossing``'s reason).
     """
     gap = max(window_m[0], approach_target_gap(window_m, config) - overshoot_m)
-    start = step_end_pose(np.zeros(4), config.crossing.abled_side, 1.0, config.gait)
+    start = step_end_pose(np.zeros(JOINT_COUNT), config.crossing.abled_side, 1.0, config.gait)
     plan, why = plan_crossing(start, config.crossing.affected_side, config.leg.ankle_to_toe_m + gap, depth_m,
                               height_m, config, error_m=error_m, height_error_m=height_error_m)
     return plan is not None, why

@@ -242,7 +242,6 @@ class Tracker:
         self._velocity = PlanarPose(0.0, 0.0, 0.0)   # motion per second in the gait frame
         self._memory_heading: float | None = None
         self._last_height = None
-        self._own_body: list = []   # this frame's feet and leg shadows (near, far, right, left) [m]
         self._last_frame_t: float | None = None
         self._ground_detected = False
         self._free_length = 0.0
@@ -396,13 +395,12 @@ class Tracker:
         feet, legs = extras.get("feet_m") or (), extras.get("legs_m") or ()
         detections = [o for o in (result.obstacles or []) if "merged_from" not in o]
         margin = self.config.own_foot_margin_m
-        on_foot = [_on_own_body(o, feet, margin) for o in detections]
-        on_leg = [not foot and _on_own_body(o, legs, margin) for o, foot in zip(detections, on_foot)]
+        on_foot = [_mostly_within(o, feet, margin) for o in detections]
+        on_leg = [not foot and _mostly_within(o, legs, margin) for o, foot in zip(detections, on_foot)]
         own_feet, own_legs = sum(on_foot), sum(on_leg)
-        self._own_body = list(feet) + list(legs)
         detections = [o for o, foot, leg in zip(detections, on_foot, on_leg) if not (foot or leg)]
         shadows = self._occlusion_shadows(planar, height) if pose_known else []
-        in_shadow = ["height_m" not in o and _on_own_body(o, shadows, margin) for o in detections]
+        in_shadow = ["height_m" not in o and _mostly_within(o, shadows, margin) for o in detections]
         shadowed = sum(in_shadow)
         detections = [o for o, hidden in zip(detections, in_shadow) if not hidden]
         if not pose_known:
@@ -417,7 +415,7 @@ class Tracker:
         view = (_ground_view(frame.intrinsics, up, height, self.view) if up is not None and ground.get("detected")
                 else None)
         matched = self._associate(detections, planar, frame.t)
-        self._update_unmatched(matched, planar, view, frame.t)
+        self._update_unmatched(matched, planar, view, frame.t, list(feet) + list(legs))
         self._last_frame_t = frame.t
         self._ground_detected = bool(ground.get("detected"))
         obstacles, ahead = self._report(planar, frame.t)
@@ -674,7 +672,9 @@ class Tracker:
         track.last_obstacle = det.obstacle
         track.seen_map_xy = _map_centre(det.edges, track.heading)
 
-    def _update_unmatched(self, matched: set[int], planar: PlanarPose, view, t: float) -> None:
+    def _update_unmatched(self, matched: set[int], planar: PlanarPose, view, t: float, own_body: list) -> None:
+        """Tracks not matched this frame: crossed, kept out of view, missed or lost. ``own_body``: the
+        frame's feet and leg shadows (near, far, right, left) [m], which hide what lies under them."""
         c = self.config
         kept = []
         for track in self.tracks:
@@ -689,7 +689,7 @@ class Tracker:
             far_mid = np.array([edges[1], 0.5 * (edges[2] + edges[3])])
             # a track the user's own legs or feet lie over is hidden by them, not missed
             expected = (view is not None and _in_view(far_mid, view, self.view, c.view_margin_m)
-                        and _covered_share(edges, self._own_body, c.own_foot_margin_m) == 0.0)
+                        and _covered_share(edges, own_body, c.own_foot_margin_m) == 0.0)
             if self.pose_mode != "none" and not expected:
                 if track.crossed and edges[1] < trailing - c.forget_behind_m:
                     self.events.append(f"forgot id {track.id}: crossed and {c.forget_behind_m:.1f} m behind")
@@ -891,13 +891,14 @@ def _in_view(point: np.ndarray, polygon: np.ndarray, view: ViewGeometry, margin:
     return bool(np.all(signed >= margin) or np.all(signed <= -margin))
 
 
-_COVER_SAMPLES = 7  # per side of the grid that measures how much of a footprint the user's body covers
+_COVER_SAMPLES = 7  # per side of the grid that measures how much of a footprint some rectangles cover
 
 
 def _covered_share(footprint, parts, margin_m: float) -> float:
     """The share of a ground footprint (near, far, right, left) lying within ``margin_m`` of the union
-    of the user's ``parts`` (soles, or the floor a leg hides), each (near, far, right, left) in the gait
-    frame [m], on a grid of points over the footprint (a leg's shadow comes as several rectangles)."""
+    of the rectangles ``parts`` (the user's soles, the floor a leg or an obstacle hides), each (near,
+    far, right, left) in the gait frame [m], on a grid of points over the footprint (a leg's shadow
+    comes as several rectangles)."""
     if not len(parts):
         return 0.0
     near, far, right, left = footprint
@@ -909,8 +910,9 @@ def _covered_share(footprint, parts, margin_m: float) -> float:
     return float(inside.mean())
 
 
-def _on_own_body(obstacle: dict, parts, margin_m: float) -> bool:
-    """Whether at least half of a detection's ground footprint lies on the user's ``parts`` (``_covered_share``)."""
+def _mostly_within(obstacle: dict, parts, margin_m: float) -> bool:
+    """Whether at least half of a detection's ground footprint lies on the rectangles ``parts``
+    (``_covered_share``)."""
     if "distance_min_m" in obstacle:
         footprint = (obstacle["distance_min_m"], obstacle["distance_max_m"],
                      obstacle["lateral_min_m"], obstacle["lateral_max_m"])

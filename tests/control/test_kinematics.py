@@ -8,7 +8,8 @@ import pytest
 
 from exocross.control import ExoConfig, GaitConfig, JointLimits, LegConfig, OutOfReachError
 from exocross.control import leg_points, mu_for_step_length, step_length, step_length_range
-from exocross.control.kinematics import ankle_ahead_of_hip, gait_step_length, mu_max, terminal_pose
+from exocross.control.kinematics import (ankle_ahead_of_hip, gait_step_length, hip_for_ankle_ahead, mu_max,
+                                         terminal_pose)
 
 from .mjcf import legs_mjcf
 
@@ -52,6 +53,20 @@ def test_inverse_round_trip_over_the_joint_range():
         found = mu_for_step_length(float(gait_step_length(mu, leg, gait)), leg, gait, limits)
         worst = max(worst, abs(found - mu))
     assert worst < 1e-7
+
+
+def test_hip_for_ankle_ahead_inverts_the_ankle_position():
+    """The hip that keeps the ankle at a given distance ahead for a given knee, over random legs and
+    stance poses, put back through ``ankle_ahead_of_hip``."""
+    rng = np.random.default_rng(11)
+    for _ in range(200):
+        leg = LegConfig.from_anthropometry(rng.uniform(50, 110), rng.uniform(1.5, 2.0))
+        hip, knee = rng.uniform(-0.4, 0.5), rng.uniform(0.0, 0.8)
+        x = float(ankle_ahead_of_hip(hip, knee, leg))
+        new_knee = knee + rng.uniform(0.0, 0.35)
+        assert float(ankle_ahead_of_hip(hip_for_ankle_ahead(x, new_knee, leg), new_knee, leg)) == pytest.approx(
+            x, abs=1e-9)
+        assert hip_for_ankle_ahead(x, knee, leg) == pytest.approx(hip, abs=1e-9)
 
 
 def test_exception_out_of_reach():
