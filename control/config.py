@@ -260,6 +260,10 @@ class PlannerConfig:
     permanent turn, nor may one lucky frame end it."""
     camera_ahead_of_hip_m: float = 0.0
     """Camera ahead of the hip axes along gait x [m]: the gait frame's origin lies below the camera."""
+    merge_foot_lengths: float = 1.5
+    """Obstacles ahead are crossed as one when the gap between them is less than this many foot lengths
+    (paper eq. 1-2: no foot fits between them); pieces of one box that perception saw apart are merged
+    the same way."""
 
     def __post_init__(self):
         _check("planner", self, [(f.name, getattr(self, f.name) >= 0.0) for f in fields(self)

@@ -140,6 +140,9 @@ class GaitController:
         """``StepQuery.t`` of the query the newest step was planned on [s, the source's clock]."""
         tracked_id: int | None = None
         """Track id of the obstacle being approached: its vanishing is a stop."""
+        tracked_aliases: tuple[int, ...] = ()
+        """Other ids that obstacle goes by: the tracks merged with it (``_merged_ahead``) or fused into it
+        (``ObstacleAhead.former_ids``); it is lost only when none of them is left either."""
         crossable_count: int = 0
         """In TURN: fresh, trustworthy queries in a row that found the obstacle ahead crossable."""
         last_counted_query_t: float | None = None
@@ -157,7 +160,7 @@ class GaitController:
         the pending heel strikes and the joint controller's integral. A crossing under way is kept, so a
         user straddling the obstacle finishes it through "recovered while straddling" rather than
         walking on through it. The machine stays in STOP until a ``before_step`` finds everything healthy."""
-        self.state.latched, self.state.tracked_id = None, None  # a lost track, too, was checked
+        self.state.latched, self.state.tracked_id, self.state.tracked_aliases = None, None, ()  # a lost track, too
         self.state.events.clear()
         self.pid.state.reset()
         self.machine.phase = GaitPhase.STOP
@@ -208,8 +211,9 @@ class GaitController:
         tracker clears its memory on a turn, so a track vanishing there is expected)."""
         if phase == GaitPhase.APPROACH:
             self.state.tracked_id = None if tracked is None else tracked.id
+            self.state.tracked_aliases = () if tracked is None else tracked.former_ids
         elif phase != GaitPhase.STOP:
-            self.state.tracked_id = None
+            self.state.tracked_id, self.state.tracked_aliases = None, ()
         if phase != GaitPhase.TURN:
             self.state.crossable_count, self.state.last_counted_query_t = 0, None
 
@@ -246,9 +250,10 @@ class GaitController:
         # the feet is still under the leg that has to step over it.
         ahead = [o for o in query.obstacles
                  if o.is_obstacle and o.in_path and not o.crossed and o.distance_max_m > heel]
+        names = {self.state.tracked_id, *self.state.tracked_aliases}
         facts.update(obstacle_lost=self.state.tracked_id is not None
-                     and all(o.id != self.state.tracked_id for o in query.obstacles))
-        obstacle = min(ahead, key=lambda o: o.distance_min_m, default=None)
+                     and not any(o.id in names or names.intersection(o.former_ids) for o in query.obstacles))
+        obstacle, members = _merged_ahead(ahead, config)
         gap = None if obstacle is None else obstacle.distance_min_m - toe
         if obstacle is None or gap > planner.approach_distance_m:
             facts.update(free_ground=self._free_step_m(query, q) is not None)
@@ -282,7 +287,7 @@ class GaitController:
                 candidate = _Crossing(near_m=near, depth_m=depth, height_m=obstacle.height_m, error_m=error,
                                       height_error_m=height_error, plan=plan)
         return StepFacts(**facts, crossable=crossable, crossable_reason=why, approach=approach,
-                         landing_free=self._landing_free(query, obstacle, error)), candidate, obstacle
+                         landing_free=self._landing_free(query, obstacle, members, error)), candidate, obstacle
 
     def _crossable_confirmed(self, query: StepQuery | None, facts: StepFacts) -> bool:
         """Count, in TURN, the new queries in a row on which the obstacle ahead could be crossed; any other
@@ -351,11 +356,12 @@ class GaitController:
             self._crossable_cache.popitem(last=False)
         return self._crossable_cache[key]
 
-    def _landing_free(self, query: StepQuery, obstacle: ObstacleAhead, error: float) -> bool:
-        """No other obstacle where the crossing feet land: a foot length plus margins beyond the far edge."""
+    def _landing_free(self, query: StepQuery, obstacle: ObstacleAhead, members: set[int], error: float) -> bool:
+        """No other obstacle where the crossing feet land: a foot length plus margins beyond the far edge
+        (``members``: the ids merged into ``obstacle``)."""
         crossing = self.config.crossing
         landing_end = obstacle.distance_max_m + 2 * crossing.far_edge_margin_m + error + self.config.leg.foot_length_m
-        return not any(o.id != obstacle.id and o.is_obstacle and o.in_path and not o.crossed
+        return not any(o.id not in members and o.is_obstacle and o.in_path and not o.crossed
                        and o.distance_min_m < landing_end and o.distance_max_m > obstacle.distance_max_m
                        for o in query.obstacles)
 
@@ -523,3 +529,35 @@ def execute_step(exo: ExoInterface, pid: JointPID, command: StepCommand, wait: C
         if t >= command.trajectory.duration_s and any(e.leg == command.side for e in events):
             break
     return StepResult(events=tuple(events), ended_s=t)
+
+
+def _merged_ahead(ahead: list[ObstacleAhead], config: ExoConfig) -> tuple[ObstacleAhead | None, set[int]]:
+    """The nearest obstacle ahead merged with those that follow it closer than
+    ``planner.merge_foot_lengths`` foot lengths (paper eq. 1-2's gap rule), and the ids merged. The
+    paper also asks the farther one to lie within a step; the landing check judges the ground beyond
+    an obstacle from any distance, so the merge that spares it must too. The whole is measured, seen
+    whole and crossable only if every part is; its id is the nearest part's, which the approach keeps
+    following."""
+    ordered = sorted(ahead, key=lambda o: o.distance_min_m)
+    if not ordered:
+        return None, set()
+    gap_limit = config.planner.merge_foot_lengths * config.leg.foot_length_m
+    group = [ordered[0]]
+    for o in ordered[1:]:
+        far = max(g.distance_max_m for g in group)
+        if o.distance_min_m - far < gap_limit:
+            group.append(o)
+    first = group[0]
+    members = {g.id for g in group}
+    if len(group) == 1:
+        return first, members
+    measured = all(g.measured for g in group)
+    return replace(
+        first, distance_min_m=min(g.distance_min_m for g in group), distance_max_m=max(g.distance_max_m for g in group),
+        lateral_min_m=min(g.lateral_min_m for g in group), lateral_max_m=max(g.lateral_max_m for g in group),
+        height_m=max(g.height_m for g in group) if measured else 0.0,
+        distance_sigma_m=max(g.distance_sigma_m for g in group), height_sigma_m=max(g.height_sigma_m for g in group),
+        measured=measured, crossable=all(g.crossable for g in group),
+        far_side_seen=all(g.far_side_seen for g in group), visible=any(g.visible for g in group),
+        last_seen_s=max(g.last_seen_s for g in group),
+        former_ids=tuple(sorted({i for g in group for i in (g.id, *g.former_ids)} - {first.id}))), members

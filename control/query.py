@@ -48,6 +48,9 @@ class ObstacleAhead:
     far_side_seen: bool = True
     """A frame saw its far side (not cut by the image's far border). Until then its depth is a lower
     bound and ``crossable`` no verdict: the controller approaches it but starts no crossing."""
+    former_ids: tuple[int, ...] = ()
+    """Ids of tracks the tracker found to be this obstacle and fused into it: an obstacle approached
+    under one of them is this one, not lost."""
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -17,11 +17,14 @@ A track's state is its footprint on the ground, [near, far, right, left] edges a
 forward speed. Edges a frame cannot see (the obstacle runs off the image's near, left or right
 border; a dropout has no measured extent) are not updated from it.
 
-Class rule: a track keeps the class of its first observation until ``class_switch_frames``
-consecutive observations say otherwise, so one noisy frame cannot turn an artefact into an
-obstacle or back.
+Class rule: a track keeps the class of its first measured observation (one with a height measured
+from points off the ground; before it, of its first observation) until
+``class_switch_frames`` consecutive observations say otherwise, so one noisy frame cannot turn an
+artefact into an obstacle or back. Unmeasured footprints (speckle-sized regions, which have too few
+pixels for any histogram and so always read as noise) are no evidence against a measured obstacle.
 """
 
+import itertools
 import math
 import time
 from dataclasses import dataclass, field
@@ -115,6 +118,13 @@ class TrackingConfig:
     """A detection lying for the most part within this of one of the user's feet or of the floor a leg
     hides from the camera (the frame's ``extras["feet_m"]`` and ``extras["legs_m"]``, from the joint
     encoders) is the user's own body, not an obstacle [m]."""
+    revive_s: float = 2.0
+    """With poses, a detection where a measured track was lost less than this ago brings that track
+    back, its id and state, instead of starting a new one [s]: a low box that a few frames in a row
+    miss is still the box the controller is approaching, not a new obstacle."""
+    fuse_overlap: float = 0.3
+    """Two measured tracks in view whose footprints share this fraction of the smaller one's area are
+    one obstacle and are fused (two boxes cannot share floor)."""
 
     def __post_init__(self):
         check_ranges("tracking", self, [
@@ -129,7 +139,8 @@ class TrackingConfig:
             ("forget_behind_m", self.forget_behind_m >= 0.0),
             ("max_pose_gap_s", self.max_pose_gap_s >= 0.0), ("jump_m", self.jump_m > 0.0),
             ("min_pose_confidence", 0.0 <= self.min_pose_confidence <= 1.0), ("stale_s", self.stale_s > 0.0),
-            ("view_margin_m", self.view_margin_m >= 0.0), ("own_foot_margin_m", self.own_foot_margin_m >= 0.0)])
+            ("view_margin_m", self.view_margin_m >= 0.0), ("own_foot_margin_m", self.own_foot_margin_m >= 0.0),
+            ("fuse_overlap", 0.0 < self.fuse_overlap <= 1.0), ("revive_s", self.revive_s >= 0.0)])
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -209,6 +220,10 @@ class Track:
     """The newest frame's result entry (similarity, pixels) of this track."""
     seen_map_xy: tuple[float, float] | None = None
     """Centre of the newest frame's footprint on the map [m]; None when not seen this frame."""
+    former_ids: tuple[int, ...] = ()
+    """Ids of the tracks fused into this one (``Tracker._fuse_overlapping``)."""
+    fused_into: int | None = None
+    """Set on a track while it is being fused into another."""
 
 
 class Tracker:
@@ -236,6 +251,8 @@ class Tracker:
         self.tracks: list[Track] = []
         self._next_id = 0
         self._merged_ids: dict[frozenset, int] = {}
+        self._lost: list[Track] = []
+        """Measured tracks lost in view within ``revive_s`` (positional modes), newest last."""
         self._map: MapFrame | None = None
         self._planar: PlanarPose | None = None
         self._planar_t: float | None = None
@@ -416,6 +433,7 @@ class Tracker:
                 else None)
         matched = self._associate(detections, planar, frame.t)
         self._update_unmatched(matched, planar, view, frame.t, list(feet) + list(legs))
+        self._fuse_overlapping()
         self._last_frame_t = frame.t
         self._ground_detected = bool(ground.get("detected"))
         obstacles, ahead = self._report(planar, frame.t)
@@ -477,23 +495,27 @@ class Tracker:
             self.events.append(f"memory cleared: {reason}")
             self._rebuilding_frames = self.config.class_switch_frames
         self.tracks = []
+        self._lost = []
         self._merged_ids = {}
 
     def _predict(self, t: float) -> None:
-        c = self.config
         for track in self.tracks:
-            dt = max(0.0, t - track.last_update_t)
-            track.last_update_t = t
-            if dt == 0.0:
-                continue
-            f = np.eye(6)
-            f[_NEAR, _SPEED] = f[_FAR, _SPEED] = dt
-            q = np.zeros(6)
-            q[:5] = c.drift_m2_per_s * dt
-            if self.pose_mode == "none":
-                q[_SPEED] = c.speed_m2_per_s3 * dt
-            track.state = f @ track.state
-            track.covariance = f @ track.covariance @ f.T + np.diag(q)
+            self._predict_track(track, t)
+
+    def _predict_track(self, track: Track, t: float) -> None:
+        c = self.config
+        dt = max(0.0, t - track.last_update_t)
+        track.last_update_t = t
+        if dt == 0.0:
+            return
+        f = np.eye(6)
+        f[_NEAR, _SPEED] = f[_FAR, _SPEED] = dt
+        q = np.zeros(6)
+        q[:5] = c.drift_m2_per_s * dt
+        if self.pose_mode == "none":
+            q[_SPEED] = c.speed_m2_per_s3 * dt
+        track.state = f @ track.state
+        track.covariance = f @ track.covariance @ f.T + np.diag(q)
 
     def _observe(self, obstacle: dict, planar: PlanarPose) -> _Observation | None:
         """A result entry's footprint on the map and which of its edges the frame saw, or None when
@@ -576,10 +598,37 @@ class Tracker:
             if k in used_dets:
                 continue
             observed = self._observe(obstacle, planar)
-            if observed is not None:
+            if observed is None:
+                continue
+            revived = self._revive(observed, t)
+            if revived is None:
                 det = observed.along(_edges_along(observed.corners[None], np.array([planar.heading]))[0, 0])
-                used_tracks.add(self._start(det, planar.heading, t).id)
+                revived = self._start(det, planar.heading, t)
+            used_tracks.add(revived.id)
         return used_tracks
+
+    def _revive(self, observed: _Observation, t: float) -> Track | None:
+        """The lost track (``revive_s``) this detection falls on, brought back and corrected with it;
+        None when there is none."""
+        self._lost = [track for track in self._lost if t - track.last_seen_t <= self.config.revive_s]
+        seen = observed.seen[:4].astype(np.float64)
+        if not self._lost or not seen.any():
+            return None
+        headings = np.array([track.heading for track in self._lost])
+        edges = _edges_along(observed.corners[None], headings)[:, 0]                    # (lost, 4)
+        states = np.stack([track.state[_EDGES] for track in self._lost])
+        sigmas = np.sqrt(np.stack([np.diag(track.covariance)[_EDGES] for track in self._lost]))
+        cost = (np.abs(edges - states) * seen).sum(axis=1) / seen.sum()
+        sigma = (sigmas * seen).sum(axis=1) / seen.sum()
+        k = int(np.argmin(cost))
+        if not cost[k] < self.config.gate_m + 3.0 * sigma[k]:
+            return None
+        track = self._lost.pop(k)
+        self._predict_track(track, t)
+        self._correct(track, observed.along(edges[k]), t)
+        self.tracks.append(track)
+        self.events.append(f"revived id {track.id}")
+        return track
 
     def _measurement_noise(self, det: _Detection) -> np.ndarray:
         c = self.config
@@ -645,8 +694,15 @@ class Tracker:
         if track.state[_LEFT] < track.state[_RIGHT]:
             track.state[_LEFT] = track.state[_RIGHT]
         says_obstacle = bool(det.obstacle.get("is_obstacle", True))
-        if says_obstacle == track.is_obstacle:
+        measured = "height_m" in det.obstacle
+        if measured and not track.measured:
+            # the first measured look decides: a speckle-sized footprint (too few pixels for any
+            # histogram, so "noise") that a low box first showed as must not hold the box's class
+            track.is_obstacle, track.class_streak = says_obstacle, 0
+        elif says_obstacle == track.is_obstacle:
             track.class_streak = 0
+        elif track.measured and not measured and not says_obstacle:
+            pass  # ... and such footprints are no evidence against a measured obstacle
         else:
             track.class_streak += 1
             if track.class_streak >= self.config.class_switch_frames:
@@ -701,9 +757,44 @@ class Tracker:
                 track.missed_since_t = track.last_seen_t
             if track.missed_frames > c.max_missed_frames or t - track.missed_since_t > c.max_missed_s:
                 self.events.append(f"lost id {track.id}")
+                if self.pose_mode != "none" and track.extent_measured:
+                    self._lost.append(track)
                 continue
             kept.append(track)
         self.tracks = kept
+
+    def _fuse_overlapping(self) -> None:
+        """Fuse measured tracks whose footprints overlap by ``fuse_overlap`` of the smaller one: two
+        boxes cannot share floor, so they are one obstacle that two frames cut differently (a low box's
+        top splits into two regions in one frame, one in the next). The older track keeps its id and
+        takes the union of the footprints, the greater height and the larger variances; the obstacle
+        class and crossability of either stay on the safe side (obstacle, not crossable)."""
+        c = self.config
+        for a, b in itertools.combinations(sorted(self.tracks, key=lambda tr: tr.id), 2):
+            if a.fused_into is not None or b.fused_into is not None:
+                continue
+            if not (a.extent_measured and b.extent_measured and a.visible and b.visible):
+                continue
+            corners = _corners(b.state[_EDGES], b.heading)
+            other = _edges_along(corners[None], np.array([a.heading]))[0, 0]
+            if _overlap_share(a.state[_EDGES], other) < c.fuse_overlap:
+                continue
+            union = np.array([min(a.state[_NEAR], other[0]), max(a.state[_FAR], other[1]),
+                              min(a.state[_RIGHT], other[2]), max(a.state[_LEFT], other[3])])
+            a.state[_EDGES] = union
+            if b.measured and (not a.measured or b.state[_HEIGHT] > a.state[_HEIGHT]):
+                a.state[_HEIGHT] = b.state[_HEIGHT]
+            variances = np.maximum(np.diag(a.covariance), np.diag(b.covariance))
+            a.covariance[np.diag_indices(6)] = variances
+            a.is_obstacle = a.is_obstacle or b.is_obstacle
+            a.crossable = a.crossable and b.crossable
+            a.far_side_seen = a.far_side_seen and b.far_side_seen
+            a.measured = a.measured or b.measured
+            a.frames_seen += b.frames_seen
+            a.former_ids = (*a.former_ids, b.id, *b.former_ids)
+            b.fused_into = a.id
+            self.events.append(f"fused id {b.id} into id {a.id}")
+        self.tracks = [track for track in self.tracks if track.fused_into is None]
 
     def _occlusion_shadows(self, planar: PlanarPose, camera_height: float | None) -> list[list[float]]:
         """The floor each measured obstacle track hides from the camera, (near, far, right, left) in the
@@ -724,11 +815,7 @@ class Tracker:
 
     def _edges_now(self, track: Track, planar: PlanarPose) -> np.ndarray:
         """The track's footprint [near, far, right, left] in the gait frame ``planar`` [m]."""
-        e = track.state[_EDGES]
-        corners = np.array([[e[0], e[2]], [e[0], e[3]], [e[1], e[2]], [e[1], e[3]]])
-        c, s = math.cos(track.heading), math.sin(track.heading)
-        on_map = corners @ np.array([[c, s], [-s, c]])
-        local = planar.from_map(on_map)
+        local = planar.from_map(_corners(track.state[_EDGES], track.heading))
         return np.array([local[:, 0].min(), local[:, 0].max(), local[:, 1].min(), local[:, 1].max()])
 
     # ----------------------------------------------------------------- output
@@ -828,7 +915,7 @@ class Tracker:
                 in_path=bool(edges[2] <= half and edges[3] >= -half), crossable=track.crossable and track.measured,
                 far_side_seen=track.far_side_seen, visible=track.visible,
                 crossed=track.crossed or bool(edges[1] < trailing),
-                last_seen_s=track.last_seen_t))
+                last_seen_s=track.last_seen_t, former_ids=track.former_ids))
         ahead.sort(key=lambda o: o.distance_min_m)
         return StepQuery(t=t, obstacles=tuple(ahead), ground_detected=self._ground_detected,
                          free_length_m=float(self._free_length), newest_observation_age_s=age,
@@ -843,6 +930,29 @@ def _edges_along(corners: np.ndarray, headings: np.ndarray) -> np.ndarray:
     x = corners[None, :, :, 0] * c + corners[None, :, :, 1] * s
     y = -corners[None, :, :, 0] * s + corners[None, :, :, 1] * c
     return np.stack([x.min(axis=2), x.max(axis=2), y.min(axis=2), y.max(axis=2)], axis=2)
+
+
+def _corners(edges: np.ndarray, heading: float) -> np.ndarray:
+    """The four map corners (4, 2) of a footprint [near, far, right, left] along map heading ``heading`` [m]."""
+    corners = np.array([[edges[0], edges[2]], [edges[0], edges[3]], [edges[1], edges[2]], [edges[1], edges[3]]])
+    c, s = math.cos(heading), math.sin(heading)
+    return corners @ np.array([[c, s], [-s, c]])
+
+
+def _overlap_share(a: np.ndarray, b: np.ndarray, floor_m: float = 0.01) -> float:
+    """Area shared by two footprints [near, far, right, left] over the smaller one's, each side taken as
+    at least ``floor_m`` (a footprint measured from one row of pixels has no depth)."""
+    def grown(e):
+        x, y = 0.5 * (e[0] + e[1]), 0.5 * (e[2] + e[3])
+        hx, hy = max(0.5 * (e[1] - e[0]), 0.5 * floor_m), max(0.5 * (e[3] - e[2]), 0.5 * floor_m)
+        return x - hx, x + hx, y - hy, y + hy
+    a, b = grown(a), grown(b)
+    dx = min(a[1], b[1]) - max(a[0], b[0])
+    dy = min(a[3], b[3]) - max(a[2], b[2])
+    if dx <= 0.0 or dy <= 0.0:
+        return 0.0
+    smaller = min((a[1] - a[0]) * (a[3] - a[2]), (b[1] - b[0]) * (b[3] - b[2]))
+    return dx * dy / smaller
 
 
 def _map_centre(edges: np.ndarray, heading: float) -> tuple[float, float]:

@@ -104,14 +104,38 @@ def test_turn_when_perception_says_not_crossable():
 
 
 def test_turn_when_landing_is_not_free():
-    """Turn when a second obstacle lies where the crossing feet would land."""
+    """Turn when a second obstacle lies where the crossing feet would land: beyond the merge gap (1.5 foot
+    lengths, 0.39 m) but inside the landing zone of a first obstacle measured to 2 cm (sigma), which is
+    a foot length plus 2 x 5 cm of margin plus 3 sigma (0.42 m) beyond its far edge."""
     config = ExoConfig()
     controller = GaitController(config)
     joints = JointReading(t=0.0, angles_rad=standing_pose(config, "left"), rates_rad_s=np.zeros(4))
-    first, second = Box(1.0, 1.1, 0.05), Box(1.25, 1.4, 0.05)
-    command = controller.before_step(query((obstacle(first, 0.0, id=1), obstacle(second, 0.0, id=2))), joints,
-                                     ImuReading(t=0.0, yaw_rad=0.0, pitch_rad=0.0, roll_rad=0.0))
+    first, second = Box(1.0, 1.1, 0.05), Box(1.5, 1.6, 0.05)
+    command = controller.before_step(query((obstacle(first, 0.0, id=1, sigma_m=0.02), obstacle(second, 0.0, id=2))),
+                                     joints, _HEALTHY_IMU)
     assert command.phase == P.TURN and controller.machine.log[-1].reason == "not enough free ground beyond the obstacle"
+
+
+@pytest.mark.parametrize("second, phase, reason", [
+    (Box(1.12, 1.15, 0.06), P.APPROACH, "obstacle ahead"),
+    (Box(1.25, 1.4, 0.05), P.TURN, "not crossable: too long")])
+def test_obstacles_closer_than_a_foot_are_crossed_as_one(second, phase, reason):
+    """Obstacles less than 1.5 foot lengths apart (paper eq. 1-2; also one box that perception saw as two
+    pieces) are one obstacle from the nearer's near edge to the farther's far edge at the greater height:
+    a 15 cm union is approached under the nearer's id, a 40 cm one is too long to cross."""
+    config = ExoConfig()
+    controller = GaitController(config)
+    joints = JointReading(t=0.0, angles_rad=standing_pose(config, "left"), rates_rad_s=np.zeros(4))
+    first = Box(1.0, 1.05, 0.05)
+    command = controller.before_step(query((obstacle(first, 0.0, id=1), obstacle(second, 0.0, id=2))), joints,
+                                     _HEALTHY_IMU)
+    assert command.phase == phase and controller.machine.log[-1].reason.startswith(reason)
+    if phase == P.APPROACH:
+        assert controller.state.tracked_id == 1 and controller.state.tracked_aliases == (2,)
+        # the nearer piece's track gone, the farther one left: the same obstacle, not lost
+        joints = JointReading(t=1.0, angles_rad=standing_pose(config, "right"), rates_rad_s=np.zeros(4))
+        command = controller.before_step(query((obstacle(second, 0.0, id=2),), t=1.0), joints, _HEALTHY_IMU)
+        assert command.phase == P.APPROACH
 
 
 _HEALTHY_IMU = ImuReading(t=0.0, yaw_rad=0.0, pitch_rad=0.0, roll_rad=0.0)

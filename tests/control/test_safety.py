@@ -291,6 +291,22 @@ def test_obstacle_lost_while_approaching_latches():
     assert controller.before_step(query((), t=3.0), _joints(config, "right", 3.0), _IMU).phase == P.WALK
 
 
+def test_obstacle_fused_into_another_track_is_not_lost():
+    """The tracker fused the approached track into an older one (``former_ids``): the same obstacle, so
+    the approach goes on under the new id; an unrelated track listed instead is still a loss."""
+    config = ExoConfig()
+    box = Box(2.0, 2.1, 0.05)
+    controller = GaitController(config)
+    controller.before_step(query((obstacle(box, 0.0, id=7),), t=0.0), _joints(config, "left", 0.0), _IMU)
+    fused = replace(obstacle(box, 0.0, id=3), former_ids=(7,))
+    after = controller.before_step(query((fused,), t=1.0), _joints(config, "right", 1.0), _IMU)
+    assert after.phase == P.APPROACH and controller.state.tracked_id == 3
+    other = GaitController(config)
+    other.before_step(query((obstacle(box, 0.0, id=7),), t=0.0), _joints(config, "left", 0.0), _IMU)
+    unrelated = replace(obstacle(box, 0.0, id=3), former_ids=(5,))
+    assert other.before_step(query((unrelated,), t=1.0), _joints(config, "right", 1.0), _IMU).phase == P.STOP
+
+
 def test_obstacle_crossed_by_the_tracker_is_not_lost():
     """Walk on when the approached track is still listed but marked crossed (it went behind)."""
     config = ExoConfig()

@@ -239,6 +239,61 @@ def test_class_changes_only_on_repeated_evidence():
     assert len({t.id for t in tracker.tracks}) == 1
 
 
+def _speckle(is_obstacle=False, near=1.02):
+    """A detection too small to measure: placed by its footprint only, no histogram, so "noise"."""
+    return {"id": 5, "is_obstacle": is_obstacle, "in_path": True, "visible": True, "border": [],
+            "nearest_m": near, "footprint_lateral_m": [-0.05, 0.0], "height_unknown": True, "crossable": False}
+
+
+def test_first_measured_look_sets_the_class():
+    """A low box first shows as a speckle-sized footprint ("noise": too few pixels for any histogram);
+    its first measured look as an obstacle sets the class at once, and later unmeasured footprints are no
+    evidence against it. Measured looks still need class_switch_frames in a row to flip it."""
+    tracker = Tracker(TrackingConfig(class_switch_frames=3))
+    looks = [_speckle(), _box(), _speckle(), _speckle(), _speckle(), _speckle(), _box(False), _box(False)]
+    classes = []
+    for k, look in enumerate(looks):
+        (o,) = tracker.update(_result([look], 0.1 * k), _frame(0.1 * k)).obstacles
+        classes.append(o["is_obstacle"])
+    assert classes == [False] + [True] * 7
+    assert len({t.id for t in tracker.tracks}) == 1
+    tracker.update(_result([_box(False)], 0.8), _frame(0.8))
+    assert not tracker.tracks[0].is_obstacle
+
+
+def test_overlapping_tracks_are_fused():
+    """Two measured detections sharing floor (one box cut into two regions) become one track: the older
+    id, the union of the footprints, the greater height, the other id in ``former_ids``; a box 2 cm
+    beside it stays apart."""
+    tracker = Tracker(TrackingConfig())
+    part = {**_box(near=1.05), "id": 1, "distance_max_m": 1.15, "lateral_min_m": -0.05, "lateral_max_m": 0.15,
+            "height_m": 0.12}
+    beside = {**_box(near=1.0), "id": 2, "lateral_min_m": 0.17, "lateral_max_m": 0.3}
+    result = tracker.update(_result([_box(near=1.0), part, beside], 0.0), _frame(0.0))
+    assert len(result.obstacles) == 2 and "fused id 1 into id 0" in result.tracking["events"]
+    fused, apart = sorted(tracker.query(0.0).obstacles, key=lambda o: o.lateral_min_m)
+    assert (fused.id, fused.former_ids, apart.former_ids) == (0, (1,), ())
+    assert [fused.distance_min_m, fused.distance_max_m, fused.lateral_min_m, fused.lateral_max_m] == \
+        pytest.approx([1.0, 1.2, -0.1, 0.15])
+    assert fused.height_m == pytest.approx(0.12)
+    assert apart.lateral_min_m == pytest.approx(0.17)
+
+
+@pytest.mark.parametrize("gap_s, near, revived", [(0.8, 1.0, True), (0.8, 1.5, False), (3.0, 1.0, False)])
+def test_a_lost_track_comes_back_with_its_id(gap_s, near, revived):
+    """With positional memory, a measured box lost in view (a low box a few frames miss) and seen again
+    at its place within revive_s (2 s) is the same track; elsewhere, or later, a new one starts."""
+    config = TrackingConfig(max_missed_frames=2, max_missed_s=10.0)
+    tracker = Tracker(config, pose_mode="legs")
+    tracker.update(_result([_box(near=1.0)], 0.0), _frame(0.0))
+    for k in range(1, 4):
+        tracker.update(_result([], 0.1 * k), _frame(0.1 * k))
+    assert not tracker.tracks
+    result = tracker.update(_result([_box(near=near)], gap_s), _frame(gap_s))
+    assert (tracker.tracks[0].id == 0) == revived
+    assert ("revived id 0" in result.tracking["events"]) == revived
+
+
 def test_crossability_changes_only_on_repeated_evidence():
     """One frame measuring the obstacle as not crossable does not turn the track away; three do."""
     tracker = Tracker(TrackingConfig(class_switch_frames=3))
