@@ -177,26 +177,40 @@ class TrialResult:
 
 
 def leg_shadows_m(sim: ExoInterfaceMujoco, body: SimModelConfig) -> list[list[float]]:
-    """The floor the thighs and shanks hide from the camera, as rectangles (near, far, right, left) in the
-    gait frame [m]: each segment in ``_SHADOW_PIECES`` pieces, those below ``_SHADOW_TOP`` of the camera's
-    height projected from the camera onto the floor and widened by the segment's radius there (an
-    exoskeleton knows them from its encoders and its mount). A swinging shank seen against the floor
-    otherwise makes a candidate well beyond the foot."""
+    """The floor the thighs, shanks and feet hide from the camera, as rectangles (near, far, right, left)
+    in the gait frame [m]: each segment in ``_SHADOW_PIECES`` pieces, those below ``_SHADOW_TOP`` of the
+    camera's height projected from the camera onto the floor and widened by the segment's half width
+    there (an exoskeleton knows them from its encoders and its mount). A swinging shank, or a foot
+    lifted over an obstacle, seen against the floor otherwise makes a candidate well beyond the foot."""
     camera = sim.camera_position()
+    ankle_height = sim.exo.leg.ankle_height_m
     shadows = []
-    for axes in sim.leg_axes():
+
+    def add(points: np.ndarray, radius: float) -> None:
+        """``points`` (P, K, 3): each piece's corners."""
+        for piece in points:
+            if piece[:, 2].max() >= _SHADOW_TOP * camera[2]:
+                continue
+            scale = camera[2] / (camera[2] - piece[:, 2])  # where the ray through each corner meets the floor
+            floor = (piece - camera) * scale[:, None]
+            spread = radius * scale.max()
+            shadows.append([float(floor[:, 0].min() - spread), float(floor[:, 0].max() + spread),
+                            float(floor[:, 1].min() - spread), float(floor[:, 1].max() + spread)])
+
+    steps = np.linspace(0.0, 1.0, _SHADOW_PIECES + 1)[:, None]
+    ankles = sim.ankle_positions()
+    for side, axes, sole in zip(SIDES, sim.leg_axes(), sim.sole_points()):
         for (top, bottom), radius in zip(((axes[0], axes[1]), (axes[1], axes[2])),
                                          (body.thigh_radius_m, body.shank_radius_m)):
-            points = top + np.linspace(0.0, 1.0, _SHADOW_PIECES + 1)[:, None] * (bottom - top)
-            for a, b in zip(points[:-1], points[1:]):
-                if max(a[2], b[2]) >= _SHADOW_TOP * camera[2]:
-                    continue
-                piece = np.stack([a, b])
-                scale = camera[2] / (camera[2] - piece[:, 2])  # where the ray through each end meets the floor
-                floor = (piece - camera) * scale[:, None]
-                spread = radius * scale.max()
-                shadows.append([float(floor[:, 0].min() - spread), float(floor[:, 0].max() + spread),
-                                float(floor[:, 1].min() - spread), float(floor[:, 1].max() + spread)])
+            line = top + steps * (bottom - top)
+            add(np.stack([line[:-1], line[1:]], axis=1), radius)
+        # the foot: its sole from heel to toe and its top an ankle height above, across the foot's width
+        heel, toe = (np.array([x, ankles[side][1], z]) for x, z in sole)
+        along = toe - heel
+        up = np.array([-along[2], 0.0, along[0]]) / max(np.linalg.norm(along), 1e-9)
+        line = heel + steps * along
+        add(np.stack([line[:-1], line[1:], line[:-1] + ankle_height * up, line[1:] + ankle_height * up], axis=1),
+            0.5 * body.foot_width_m)
     return shadows
 
 

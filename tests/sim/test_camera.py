@@ -84,11 +84,12 @@ def test_exception():
         SimCameraConfig(dropout_discs=((0.5, 0.0, 0.1, 1.5),))
 
 
-@pytest.mark.parametrize("angles", [(0.9, 0.5, -0.2, 0.1), (0.6, 1.3, -0.1, 0.0), (0.3, 0.2, 0.1, 0.4)])
+@pytest.mark.parametrize("angles", [(0.9, 0.5, -0.2, 0.1), (0.6, 1.3, -0.1, 0.0), (0.3, 0.2, 0.1, 0.4),
+                                    (1.1, 1.6, -0.2, 0.1)])
 def test_leg_shadows_cover_the_floor_the_legs_hide(angles):
-    """Every pixel MuJoCo's ray caster sees on a thigh or shank lower than ``_SHADOW_TOP`` of the
+    """Every pixel MuJoCo's ray caster sees on a thigh, shank or foot lower than ``_SHADOW_TOP`` of the
     camera's height (less the capsule's radius) has its ray meet the floor inside one of
-    ``leg_shadows_m``'s rectangles (the frame's ``legs_m``)."""
+    ``leg_shadows_m``'s rectangles (the frame's ``legs_m``); the last pose lifts a foot as over a box."""
     from exocross.sim.camera import camera_rays
     from exocross.sim.loop import _SHADOW_TOP, leg_shadows_m
     from exocross.sim.model import SimModelConfig
@@ -98,7 +99,7 @@ def test_leg_shadows_cover_the_floor_the_legs_hide(angles):
     camera = CameraMujoco(sim.model, NOISE_FREE, device="cpu")
     depth, geom = camera.mujoco_depth(sim.data)
     rotation, position = camera.pose(sim.data)
-    legs = [sim.model.geom(f"{side}_{part}").id for side in ("left", "right") for part in ("thigh", "shank")]
+    legs = [sim.model.geom(f"{side}_{part}").id for side in ("left", "right") for part in ("thigh", "shank", "foot")]
     rays = camera_rays(camera.intrinsics) @ rotation.T
     points = position + rays * depth[..., None]
     low = np.isin(geom, legs) & (points[..., 2] < _SHADOW_TOP * position[2] - body.thigh_radius_m)
