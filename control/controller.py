@@ -392,8 +392,10 @@ class GaitController:
         event = next((e for e in reversed(self.state.events) if e.leg == side), None)
         if crossing is None or event is None:
             return None
+        # Both legs: the heel at least far_edge_margin_m beyond the far edge as measured. The plan adds
+        # the perception error on top, so a step short of its plan by less than that error is over.
         if side == self.config.crossing.affected_side:
-            needed = crossing.plan.step_length_m - self.config.planner.affected_step_error_m
+            needed = crossing_step_length(crossing.near_m, crossing.depth_m, self.config, 0.0)
         else:  # measured from where the affected foot did land, not from its plan
             needed = self._abled_step_needed(self.state.affected_step_m)
         return event.step_length_m >= needed

@@ -269,6 +269,24 @@ def test_short_crossing_step_latches(events):
     assert controller.before_step(query(()), joints, _HEALTHY_IMU).phase == P.STOP  # latched
 
 
+@pytest.mark.parametrize("short_of_margin_m, phase", [(-0.002, P.CROSS_ABLED), (0.002, P.STOP)])
+def test_crossing_step_judged_by_the_heel_beyond_the_far_edge(short_of_margin_m, phase):
+    """The affected leg is over when its heel landed ``far_edge_margin_m`` beyond the far edge as measured:
+    a step short of its plan by most of the perception error the plan added on top is over (a tall box's
+    swing lands about 1 cm short in the simulator), one that leaves less than the margin is not."""
+    config = ExoConfig()
+    controller, command = _refusal(config)
+    crossing = controller.state.crossing
+    assert command.phase == P.CROSS_AFFECTED and crossing.error_m >= 0.01
+    beyond = crossing.near_m + crossing.depth_m + config.crossing.far_edge_margin_m + config.leg.ankle_to_heel_m
+    assert command.step_length_m == pytest.approx(beyond + crossing.error_m)
+    events = (StepEvent(t=1.0, leg=command.side, step_length_m=beyond - short_of_margin_m, heading_rad=0.0),)
+    joints = JointReading(t=1.2, angles_rad=standing_pose(config, "left"), rates_rad_s=np.zeros(4))
+    assert controller.before_step(query((), t=1.2), joints, _HEALTHY_IMU, events).phase == phase
+    if phase == P.STOP:
+        assert controller.machine.log[-1].reason == "affected leg did not land beyond the obstacle"
+
+
 @pytest.mark.parametrize("toe_gap_m, phase", [(1.5, P.APPROACH), (0.5, P.APPROACH), (0.1, P.STOP)])
 def test_unseen_far_side_is_approached_but_never_crossed(toe_gap_m, phase):
     """An obstacle not yet seen whole (cut by the image's far border; perception's "not crossable" no
