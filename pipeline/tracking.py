@@ -204,6 +204,9 @@ class Track:
     crossable_streak: int = 0
     far_growth_streak: int = 0
     """Consecutive frames that saw the far edge beyond what the track can explain."""
+    far_pending_m: float | None = None
+    """The farthest of those frames' far edges, along the track axes [m]: the step query reports it
+    (a crossing is planned over the longer of the two) until the streak restarts the edge or ends."""
     extent_measured: bool = False
     """A frame measured the footprint from points standing off the ground."""
     measured: bool = False
@@ -608,11 +611,12 @@ class Tracker:
         return used_tracks
 
     def _revive(self, observed: _Observation, t: float) -> Track | None:
-        """The lost track (``revive_s``) this detection falls on, brought back and corrected with it;
-        None when there is none."""
+        """The lost track (``revive_s``) this measured detection falls on, brought back and corrected with
+        it; None when there is none. Only a measured look revives: a speckle footprint near a lost track
+        would keep its old extent alive with nothing to check it against."""
         self._lost = [track for track in self._lost if t - track.last_seen_t <= self.config.revive_s]
         seen = observed.seen[:4].astype(np.float64)
-        if not self._lost or not seen.any():
+        if not self._lost or not seen.any() or "height_m" not in observed.obstacle:
             return None
         headings = np.array([track.heading for track in self._lost])
         edges = _edges_along(observed.corners[None], headings)[:, 0]                    # (lost, 4)
@@ -672,10 +676,11 @@ class Tracker:
             far_sigma = math.sqrt(track.covariance[_FAR, _FAR] + noise[_FAR])
             beyond = det.edges[1] - track.state[_FAR] > self.config.far_growth_sigmas * far_sigma
             track.far_growth_streak = track.far_growth_streak + 1 if beyond else 0
+            track.far_pending_m = max(track.far_pending_m or -math.inf, det.edges[1]) if beyond else None
             if track.far_growth_streak >= self.config.class_switch_frames:
                 track.covariance[_FAR, :] = track.covariance[:, _FAR] = 0.0
                 track.covariance[_FAR, _FAR] = 0.5 ** 2
-                track.far_growth_streak = 0
+                track.far_growth_streak, track.far_pending_m = 0, None
             elif beyond:
                 seen = seen.copy()
                 seen[_FAR] = False
@@ -734,7 +739,7 @@ class Tracker:
         c = self.config
         kept = []
         for track in self.tracks:
-            edges = self._edges_now(track, planar)
+            edges = self._edges_now(track, planar, far_m=track.far_pending_m)
             trailing = c.trailing_foot_m
             if edges[1] < trailing:
                 track.crossed = True
@@ -813,9 +818,13 @@ class Tracker:
             shadows.append([near, max(far, far * scale), min(right, right * scale), max(left, left * scale)])
         return shadows
 
-    def _edges_now(self, track: Track, planar: PlanarPose) -> np.ndarray:
-        """The track's footprint [near, far, right, left] in the gait frame ``planar`` [m]."""
-        local = planar.from_map(_corners(track.state[_EDGES], track.heading))
+    def _edges_now(self, track: Track, planar: PlanarPose, far_m: float | None = None) -> np.ndarray:
+        """The track's footprint [near, far, right, left] in the gait frame ``planar`` [m]; ``far_m``: a far
+        edge along the track axes to use where it lies beyond the filtered one."""
+        edges = track.state[_EDGES].copy()
+        if far_m is not None:
+            edges[1] = max(edges[1], far_m)
+        local = planar.from_map(_corners(edges, track.heading))
         return np.array([local[:, 0].min(), local[:, 0].max(), local[:, 1].min(), local[:, 1].max()])
 
     # ----------------------------------------------------------------- output
@@ -901,7 +910,7 @@ class Tracker:
             planar = planar.compose(self._leg_motion)   # the steps since the newest frame
         ahead = []
         for track in self.tracks:
-            edges = self._edges_now(track, planar)
+            edges = self._edges_now(track, planar, far_m=track.far_pending_m)
             if self.pose_mode == "none":
                 drift = track.state[_SPEED] * max(0.0, t - track.last_update_t)
                 edges = edges + np.array([drift, drift, 0.0, 0.0])

@@ -294,6 +294,17 @@ def test_a_lost_track_comes_back_with_its_id(gap_s, near, revived):
     assert ("revived id 0" in result.tracking["events"]) == revived
 
 
+def test_only_a_measured_look_revives_a_lost_track():
+    """A speckle footprint where a measured track was lost starts a track of its own: it cannot vouch for
+    the lost track's extent."""
+    tracker = Tracker(TrackingConfig(max_missed_frames=2, max_missed_s=10.0), pose_mode="legs")
+    tracker.update(_result([_box(near=1.0)], 0.0), _frame(0.0))
+    for k in range(1, 4):
+        tracker.update(_result([], 0.1 * k), _frame(0.1 * k))
+    result = tracker.update(_result([_speckle(near=1.05)], 0.5), _frame(0.5))
+    assert [t.id for t in tracker.tracks] == [1] and not result.tracking["events"]
+
+
 def test_crossability_changes_only_on_repeated_evidence():
     """One frame measuring the obstacle as not crossable does not turn the track away; three do."""
     tracker = Tracker(TrackingConfig(class_switch_frames=3))
@@ -404,6 +415,22 @@ def test_far_edge_restarts_when_seen_farther_in_frames_in_a_row():
     assert spike[10:] == [pytest.approx(short, abs=1e-3)] * 4
     plain = _far_edges([short] * 10 + [true] * 4, TrackingConfig(class_switch_frames=3, far_growth_sigmas=1e9))
     assert plain[13] < true - 0.03
+
+
+def test_step_query_plans_over_a_far_edge_held_out_of_the_filter():
+    """While frames see the far edge beyond the track's (held out of the filter until class_switch_frames
+    in a row), the step query reports the farthest of them: a 1.14 m strip first measured 7 cm deep must
+    not be crossed on the 7 cm when the box then leaves the view (seed 2026 trial 256). A frame back at
+    the track's edge ends it."""
+    tracker = Tracker(TrackingConfig(class_switch_frames=3))
+    fars, queried = [0.87] * 6 + [1.05, 1.2, 0.87], []
+    for k, far in enumerate(fars):
+        box = {**_box(near=0.8), "distance_max_m": far}
+        (o,) = tracker.update(_result([box], 0.1 * k), _frame(0.1 * k)).obstacles
+        (q,) = tracker.query(0.1 * k).obstacles
+        queried.append((o["distance_max_m"], q.distance_max_m))
+    assert [r for r, _ in queried] == [pytest.approx(0.87, abs=1e-3)] * 9
+    assert [q for _, q in queried[5:]] == pytest.approx([0.87, 1.05, 1.2, 0.87], abs=1e-3)
 
 
 def test_step_query_refuses_stale_missing_and_groundless_answers():
