@@ -205,8 +205,8 @@ class Track:
     far_growth_streak: int = 0
     """Consecutive frames that saw the far edge beyond what the track can explain."""
     far_pending_m: float | None = None
-    """The farthest of those frames' far edges, along the track axes [m]: the step query reports it
-    (a crossing is planned over the longer of the two) until the streak restarts the edge or ends."""
+    """The farthest of those frames' far edges, along the track axes [m]. While set, the step query
+    reports the far side unseen (no crossing verdict) until the streak restarts the edge or ends."""
     extent_measured: bool = False
     """A frame measured the footprint from points standing off the ground."""
     measured: bool = False
@@ -739,7 +739,7 @@ class Tracker:
         c = self.config
         kept = []
         for track in self.tracks:
-            edges = self._edges_now(track, planar, far_m=track.far_pending_m)
+            edges = self._edges_now(track, planar)
             trailing = c.trailing_foot_m
             if edges[1] < trailing:
                 track.crossed = True
@@ -818,13 +818,9 @@ class Tracker:
             shadows.append([near, max(far, far * scale), min(right, right * scale), max(left, left * scale)])
         return shadows
 
-    def _edges_now(self, track: Track, planar: PlanarPose, far_m: float | None = None) -> np.ndarray:
-        """The track's footprint [near, far, right, left] in the gait frame ``planar`` [m]; ``far_m``: a far
-        edge along the track axes to use where it lies beyond the filtered one."""
-        edges = track.state[_EDGES].copy()
-        if far_m is not None:
-            edges[1] = max(edges[1], far_m)
-        local = planar.from_map(_corners(edges, track.heading))
+    def _edges_now(self, track: Track, planar: PlanarPose) -> np.ndarray:
+        """The track's footprint [near, far, right, left] in the gait frame ``planar`` [m]."""
+        local = planar.from_map(_corners(track.state[_EDGES], track.heading))
         return np.array([local[:, 0].min(), local[:, 0].max(), local[:, 1].min(), local[:, 1].max()])
 
     # ----------------------------------------------------------------- output
@@ -910,7 +906,7 @@ class Tracker:
             planar = planar.compose(self._leg_motion)   # the steps since the newest frame
         ahead = []
         for track in self.tracks:
-            edges = self._edges_now(track, planar, far_m=track.far_pending_m)
+            edges = self._edges_now(track, planar)
             if self.pose_mode == "none":
                 drift = track.state[_SPEED] * max(0.0, t - track.last_update_t)
                 edges = edges + np.array([drift, drift, 0.0, 0.0])
@@ -922,7 +918,8 @@ class Tracker:
                 height_m=float(track.state[_HEIGHT]) if track.measured else 0.0,
                 distance_sigma_m=float(sigma[_NEAR]), height_sigma_m=float(sigma[_HEIGHT]), measured=track.measured,
                 in_path=bool(edges[2] <= half and edges[3] >= -half), crossable=track.crossable and track.measured,
-                far_side_seen=track.far_side_seen, visible=track.visible,
+                # a far edge seen beyond the track's and not yet settled leaves the depth in doubt
+                far_side_seen=track.far_side_seen and track.far_pending_m is None, visible=track.visible,
                 crossed=track.crossed or bool(edges[1] < trailing),
                 last_seen_s=track.last_seen_t, former_ids=track.former_ids))
         ahead.sort(key=lambda o: o.distance_min_m)

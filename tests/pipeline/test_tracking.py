@@ -417,20 +417,21 @@ def test_far_edge_restarts_when_seen_farther_in_frames_in_a_row():
     assert plain[13] < true - 0.03
 
 
-def test_step_query_plans_over_a_far_edge_held_out_of_the_filter():
+def test_far_edge_held_out_of_the_filter_leaves_the_far_side_unseen():
     """While frames see the far edge beyond the track's (held out of the filter until class_switch_frames
-    in a row), the step query reports the farthest of them: a 1.14 m strip first measured 7 cm deep must
-    not be crossed on the 7 cm when the box then leaves the view (seed 2026 trial 256). A frame back at
-    the track's edge ends it."""
+    in a row), the step query gives no crossing verdict (``far_side_seen`` False): a 1.14 m strip first
+    measured 7 cm deep must not be crossed on the 7 cm when it then leaves the view (seed 2026 trial
+    256). A frame back at the track's edge settles it (a spike)."""
     tracker = Tracker(TrackingConfig(class_switch_frames=3))
     fars, queried = [0.87] * 6 + [1.05, 1.2, 0.87], []
     for k, far in enumerate(fars):
         box = {**_box(near=0.8), "distance_max_m": far}
         (o,) = tracker.update(_result([box], 0.1 * k), _frame(0.1 * k)).obstacles
         (q,) = tracker.query(0.1 * k).obstacles
-        queried.append((o["distance_max_m"], q.distance_max_m))
-    assert [r for r, _ in queried] == [pytest.approx(0.87, abs=1e-3)] * 9
-    assert [q for _, q in queried[5:]] == pytest.approx([0.87, 1.05, 1.2, 0.87], abs=1e-3)
+        queried.append((o["distance_max_m"], q.distance_max_m, q.far_side_seen))
+    assert [r for r, _, _ in queried] == [pytest.approx(0.87, abs=1e-3)] * 9
+    assert [q for _, q, _ in queried] == [pytest.approx(0.87, abs=1e-3)] * 9
+    assert [seen for _, _, seen in queried[5:]] == [True, False, False, True]
 
 
 def test_step_query_refuses_stale_missing_and_groundless_answers():
