@@ -24,7 +24,6 @@ artefact into an obstacle or back. Unmeasured footprints (speckle-sized regions,
 pixels for any histogram and so always read as noise) are no evidence against a measured obstacle.
 """
 
-import itertools
 import math
 import time
 from dataclasses import dataclass, field
@@ -225,8 +224,6 @@ class Track:
     """Centre of the newest frame's footprint on the map [m]; None when not seen this frame."""
     former_ids: tuple[int, ...] = ()
     """Ids of the tracks fused into this one (``Tracker._fuse_overlapping``)."""
-    fused_into: int | None = None
-    """Set on a track while it is being fused into another."""
 
 
 class Tracker:
@@ -773,33 +770,42 @@ class Tracker:
         boxes cannot share floor, so they are one obstacle that two frames cut differently (a low box's
         top splits into two regions in one frame, one in the next). The older track keeps its id and
         takes the union of the footprints, the greater height and the larger variances; the obstacle
-        class and crossability of either stay on the safe side (obstacle, not crossable)."""
+        class and crossability of either stay on the safe side (obstacle, not crossable). Pairs are taken
+        in id order: each older track against all younger ones at once, again after each fusion grew it
+        (younger tracks change only later, as the older of their own pairs)."""
         c = self.config
-        for a, b in itertools.combinations(sorted(self.tracks, key=lambda tr: tr.id), 2):
-            if a.fused_into is not None or b.fused_into is not None:
+        tracks = sorted((tr for tr in self.tracks if tr.extent_measured and tr.visible), key=lambda tr: tr.id)
+        if len(tracks) < 2:
+            return
+        corners = np.stack([_corners(tr.state[_EDGES], tr.heading) for tr in tracks])    # (N, 4, 2)
+        fused: set[int] = set()
+        for i, a in enumerate(tracks[:-1]):
+            if a.id in fused:
                 continue
-            if not (a.extent_measured and b.extent_measured and a.visible and b.visible):
-                continue
-            corners = _corners(b.state[_EDGES], b.heading)
-            other = _edges_along(corners[None], np.array([a.heading]))[0, 0]
-            if _overlap_share(a.state[_EDGES], other) < c.fuse_overlap:
-                continue
-            union = np.array([min(a.state[_NEAR], other[0]), max(a.state[_FAR], other[1]),
-                              min(a.state[_RIGHT], other[2]), max(a.state[_LEFT], other[3])])
-            a.state[_EDGES] = union
-            if b.measured and (not a.measured or b.state[_HEIGHT] > a.state[_HEIGHT]):
-                a.state[_HEIGHT] = b.state[_HEIGHT]
-            variances = np.maximum(np.diag(a.covariance), np.diag(b.covariance))
-            a.covariance[np.diag_indices(6)] = variances
-            a.is_obstacle = a.is_obstacle or b.is_obstacle
-            a.crossable = a.crossable and b.crossable
-            a.far_side_seen = a.far_side_seen and b.far_side_seen
-            a.measured = a.measured or b.measured
-            a.frames_seen += b.frames_seen
-            a.former_ids = (*a.former_ids, b.id, *b.former_ids)
-            b.fused_into = a.id
-            self.events.append(f"fused id {b.id} into id {a.id}")
-        self.tracks = [track for track in self.tracks if track.fused_into is None]
+            j = i + 1
+            while j < len(tracks):
+                others = _edges_along(corners[j:], np.array([a.heading]))[0]            # (N - j, 4)
+                shares = _overlap_shares(a.state[_EDGES], others)
+                hits = [k for k in np.flatnonzero(shares >= c.fuse_overlap) if tracks[j + k].id not in fused]
+                if not hits:
+                    break
+                j += hits[0]
+                b, other = tracks[j], others[hits[0]]
+                a.state[_EDGES] = [min(a.state[_NEAR], other[0]), max(a.state[_FAR], other[1]),
+                                   min(a.state[_RIGHT], other[2]), max(a.state[_LEFT], other[3])]
+                if b.measured and (not a.measured or b.state[_HEIGHT] > a.state[_HEIGHT]):
+                    a.state[_HEIGHT] = b.state[_HEIGHT]
+                a.covariance[np.diag_indices(6)] = np.maximum(np.diag(a.covariance), np.diag(b.covariance))
+                a.is_obstacle = a.is_obstacle or b.is_obstacle
+                a.crossable = a.crossable and b.crossable
+                a.far_side_seen = a.far_side_seen and b.far_side_seen
+                a.measured = a.measured or b.measured
+                a.frames_seen += b.frames_seen
+                a.former_ids = (*a.former_ids, b.id, *b.former_ids)
+                fused.add(b.id)
+                self.events.append(f"fused id {b.id} into id {a.id}")
+                j += 1
+        self.tracks = [track for track in self.tracks if track.id not in fused]
 
     def _occlusion_shadows(self, planar: PlanarPose, camera_height: float | None) -> list[list[float]]:
         """The floor each measured obstacle track hides from the camera, (near, far, right, left) in the
@@ -945,20 +951,18 @@ def _corners(edges: np.ndarray, heading: float) -> np.ndarray:
     return corners @ np.array([[c, s], [-s, c]])
 
 
-def _overlap_share(a: np.ndarray, b: np.ndarray, floor_m: float = 0.01) -> float:
-    """Area shared by two footprints [near, far, right, left] over the smaller one's, each side taken as
-    at least ``floor_m`` (a footprint measured from one row of pixels has no depth)."""
+def _overlap_shares(a: np.ndarray, others: np.ndarray, floor_m: float = 0.01) -> np.ndarray:
+    """Area footprint ``a`` [near, far, right, left] shares with each of ``others`` (M, 4), over the
+    smaller one's, shape (M,); each side taken as at least ``floor_m`` (a footprint measured from one
+    row of pixels has no depth)."""
     def grown(e):
-        x, y = 0.5 * (e[0] + e[1]), 0.5 * (e[2] + e[3])
-        hx, hy = max(0.5 * (e[1] - e[0]), 0.5 * floor_m), max(0.5 * (e[3] - e[2]), 0.5 * floor_m)
-        return x - hx, x + hx, y - hy, y + hy
-    a, b = grown(a), grown(b)
-    dx = min(a[1], b[1]) - max(a[0], b[0])
-    dy = min(a[3], b[3]) - max(a[2], b[2])
-    if dx <= 0.0 or dy <= 0.0:
-        return 0.0
-    smaller = min((a[1] - a[0]) * (a[3] - a[2]), (b[1] - b[0]) * (b[3] - b[2]))
-    return dx * dy / smaller
+        centre = 0.5 * (e[..., [0, 2]] + e[..., [1, 3]])
+        half = np.maximum(0.5 * (e[..., [1, 3]] - e[..., [0, 2]]), 0.5 * floor_m)
+        return centre - half, centre + half                     # (..., 2) lower and upper (x, y)
+    (a_lo, a_hi), (o_lo, o_hi) = grown(np.asarray(a)), grown(others)
+    overlap = np.clip(np.minimum(a_hi, o_hi) - np.maximum(a_lo, o_lo), 0.0, None).prod(axis=-1)
+    smaller = np.minimum((a_hi - a_lo).prod(axis=-1), (o_hi - o_lo).prod(axis=-1))
+    return overlap / smaller
 
 
 def _map_centre(edges: np.ndarray, heading: float) -> tuple[float, float]:
