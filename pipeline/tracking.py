@@ -202,10 +202,8 @@ class Track:
     class_streak: int = 0
     crossable_streak: int = 0
     far_growth_streak: int = 0
-    """Consecutive frames that saw the far edge beyond what the track can explain."""
-    far_pending_m: float | None = None
-    """The farthest of those frames' far edges, along the track axes [m]. While set, the step query
-    reports the far side unseen (no crossing verdict) until the streak restarts the edge or ends."""
+    """Consecutive frames that saw the far edge beyond what the track can explain; while any, the step
+    query reports the far side unseen (no crossing verdict)."""
     extent_measured: bool = False
     """A frame measured the footprint from points standing off the ground."""
     measured: bool = False
@@ -673,11 +671,10 @@ class Tracker:
             far_sigma = math.sqrt(track.covariance[_FAR, _FAR] + noise[_FAR])
             beyond = det.edges[1] - track.state[_FAR] > self.config.far_growth_sigmas * far_sigma
             track.far_growth_streak = track.far_growth_streak + 1 if beyond else 0
-            track.far_pending_m = max(track.far_pending_m or -math.inf, det.edges[1]) if beyond else None
             if track.far_growth_streak >= self.config.class_switch_frames:
                 track.covariance[_FAR, :] = track.covariance[:, _FAR] = 0.0
                 track.covariance[_FAR, _FAR] = 0.5 ** 2
-                track.far_growth_streak, track.far_pending_m = 0, None
+                track.far_growth_streak = 0
             elif beyond:
                 seen = seen.copy()
                 seen[_FAR] = False
@@ -925,7 +922,7 @@ class Tracker:
                 distance_sigma_m=float(sigma[_NEAR]), height_sigma_m=float(sigma[_HEIGHT]), measured=track.measured,
                 in_path=bool(edges[2] <= half and edges[3] >= -half), crossable=track.crossable and track.measured,
                 # a far edge seen beyond the track's and not yet settled leaves the depth in doubt
-                far_side_seen=track.far_side_seen and track.far_pending_m is None, visible=track.visible,
+                far_side_seen=track.far_side_seen and track.far_growth_streak == 0, visible=track.visible,
                 crossed=track.crossed or bool(edges[1] < trailing),
                 last_seen_s=track.last_seen_t, former_ids=track.former_ids))
         ahead.sort(key=lambda o: o.distance_min_m)
