@@ -147,6 +147,9 @@ class GaitController:
         """In TURN: fresh, trustworthy queries in a row that found the obstacle ahead crossable."""
         last_counted_query_t: float | None = None
         """``StepQuery.t`` of the newest query counted in ``crossable_count``."""
+        leave_forward: bool = False
+        """The next step is the first since a crossing: its foot stands just beyond the obstacle and
+        leaves forward (``step_trajectory``'s ``leave_forward``)."""
 
     def __init__(self, config: ExoConfig):
         self.config = config
@@ -197,6 +200,10 @@ class GaitController:
             self.state.latched = f"joint fault: {facts.joint_fault}"
             self.machine.latch(facts.t, self.state.latched)
         self.state.events.clear()
+        if any(r.source == GaitPhase.CROSS_ABLED and r.target == GaitPhase.WALK for r in new):
+            # Over even when the same chain stops at once: a stop must not resume it as "straddling".
+            self.state.crossing, self.state.affected_step_m = None, None
+            self.state.leave_forward = True
         if phase == GaitPhase.CROSS_AFFECTED:  # entered only now, on the crossing planned from this pose
             self.state.crossing = candidate
         self._remember_track(phase, tracked)
@@ -469,7 +476,9 @@ class GaitController:
                 length = free
                 mu = mu_for_step_length(length, config.leg, config.gait, config.limits)
                 why = f"step shortened to {length:.3f} m: the free ground ends {query.free_length_m:.3f} m ahead"
-        trajectory = step_trajectory(q, next_side, mu, config.gait, config.leg)
+        trajectory = step_trajectory(q, next_side, mu, config.gait, config.leg,
+                                     leave_forward=self.state.leave_forward)
+        self.state.leave_forward = False
         return StepCommand(phase=phase, side=next_side, mu=mu, step_length_m=length, trajectory=trajectory,
                            feedback_scale=scale, reason=reason or why, landing=landing(next_side))
 

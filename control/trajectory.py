@@ -19,6 +19,8 @@ from .kinematics import angles_for_ankle, leg_points, terminal_pose
 
 _LIFT_TIME = 0.35  # fractions of a normal step: the lift and reach poses of step_trajectory
 _REACH_TIME = 0.7
+_LEAVE_TIME = 0.15  # the extra pose of a step that leaves forward (step_trajectory's leave_forward)
+_LEAVE_HIP_SHARE, _LEAVE_KNEE_SHARE = 0.6, 0.4
 
 
 @dataclass(frozen=True)
@@ -83,7 +85,7 @@ def step_end_pose(start: np.ndarray, swing_side: str, mu: float, gait: GaitConfi
 
 
 def step_trajectory(start: np.ndarray, swing_side: str, mu: float, gait: GaitConfig, leg: LegConfig, *,
-                    duration_s: float | None = None) -> JointTrajectory:
+                    duration_s: float | None = None, leave_forward: bool = False) -> JointTrajectory:
     """A normal step: from the measured pose through a lift and a reach pose to heel strike.
 
     Lift (at 35 %): the knee folds to ``gait.swing_knee_flexion_rad`` with the hip at
@@ -101,6 +103,11 @@ def step_trajectory(start: np.ndarray, swing_side: str, mu: float, gait: GaitCon
         gait: Terminal angles, swing poses, step duration.
         leg: Segment lengths (for the reach pose).
         duration_s: Step duration [s]; ``gait.step_duration_s`` when None.
+        leave_forward: Add a pose at 15 % with the hip 60 % and the knee 40 % of their way to the lift
+            pose, so the foot leaves forward: the first step after a crossing, whose trailing foot stands
+            just beyond the obstacle. Knee first, as in a normal step, the shank swings back while the
+            toe is still on the floor, and the heel rises backwards: in simulation it came within
+            0.8 cm of the far face of a 14.5 cm box it had landed 4 cm beyond.
     """
     start = np.asarray(start, dtype=float)
     end = step_end_pose(start, swing_side, mu, gait)
@@ -111,5 +118,11 @@ def step_trajectory(start: np.ndarray, swing_side: str, mu: float, gait: GaitCon
     landing = leg_points(end[hip], end[knee], leg).ankle
     reach[hip], reach[knee] = angles_for_ankle(float(landing[0]), float(landing[1]) + gait.reach_lift_m, leg)
     duration = gait.step_duration_s if duration_s is None else duration_s
-    times = np.array([0.0, _LIFT_TIME, _REACH_TIME, 1.0]) * duration
-    return JointTrajectory(times, np.stack([start, lift, reach, end]))
+    if not leave_forward:
+        times = np.array([0.0, _LIFT_TIME, _REACH_TIME, 1.0]) * duration
+        return JointTrajectory(times, np.stack([start, lift, reach, end]))
+    leave = start + _LEAVE_TIME * (end - start)
+    leave[hip] = start[hip] + _LEAVE_HIP_SHARE * (lift[hip] - start[hip])
+    leave[knee] = start[knee] + _LEAVE_KNEE_SHARE * (lift[knee] - start[knee])
+    times = np.array([0.0, _LEAVE_TIME, _LIFT_TIME, _REACH_TIME, 1.0]) * duration
+    return JointTrajectory(times, np.stack([start, leave, lift, reach, end]))

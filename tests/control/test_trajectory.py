@@ -1,6 +1,7 @@
 """Spline trajectories: through the key poses, at rest at both ends, never beyond the key poses' range."""
 
 import numpy as np
+import pytest
 
 from exocross.control import ExoConfig, JointTrajectory, plan_crossing, step_trajectory
 from exocross.control.kinematics import leg_points
@@ -75,12 +76,14 @@ def test_crossing_swing_within_the_rate_limit():
         assert plan.trajectory.duration_s in (1.6, 2.0, 2.4)  # slowed down only as far as needed
 
 
-def test_normal_step_sole_clears_the_floor():
+@pytest.mark.parametrize("leave_forward", [False, True])
+def test_normal_step_sole_clears_the_floor(leave_forward):
     """With the affected leg's passive ankle (sole at right angles to the shank) and the abled leg's level
     sole, heel and toe of a normal step stay 4 mm above the floor from 30 % of the step to the reach pose at
     70 % (measured 4.8 mm at worst: a short step after a long one), the reach pose holds the ankle
     ``reach_lift_m`` straight above its landing spot, and no joint moves faster than 85 % of the rate
-    fault's limit; for short to long steps after short to long ones (the hips ride on the flat stance foot)."""
+    fault's limit; for short to long steps after short to long ones (the hips ride on the flat stance foot),
+    and for the first step after a crossing, which leaves forward."""
     config = ExoConfig()
     leg, gait = config.leg, config.gait
     t = np.linspace(0.3, 0.7, 41) * gait.step_duration_s
@@ -91,12 +94,12 @@ def test_normal_step_sole_clears_the_floor():
         for mu_before in (0.0, 0.5, 1.0, 1.5):
             start = step_end_pose(np.zeros(4), stance, mu_before, gait)
             for mu in (0.0, 0.3, 0.7, 1.0, 1.5):
-                q, _ = step_trajectory(start, swing, mu, gait, leg).sample(t)
+                trajectory = step_trajectory(start, swing, mu, gait, leg, leave_forward=leave_forward)
+                q, _ = trajectory.sample(t)
                 hip_z = leg.ankle_height_m - leg_points(*q[:, stance_cols].T, leg).ankle[:, 1]
                 foot = leg_points(*q[:, swing_cols].T, leg, sole_level=not passive)
                 lowest = hip_z + np.minimum(foot.heel[:, 1], foot.toe[:, 1])
                 assert lowest.min() > 0.004, (swing, mu_before, mu, lowest.min())
-                trajectory = step_trajectory(start, swing, mu, gait, leg)
                 rates = trajectory.sample(np.linspace(0.0, trajectory.duration_s, 500))[1]
                 assert np.abs(rates).max() < 0.85 * config.limits.joint_rate_max_rad_s
                 reach, end = trajectory.sample(np.array([0.7, 1.0]))[0]

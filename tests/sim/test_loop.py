@@ -34,6 +34,17 @@ def test_crosses_a_box():
     assert result.phases[crossing:crossing + 2] == CROSSING_PHASES
 
 
+def test_trailing_foot_leaves_a_box_forward():
+    """A 12 cm high, 15 cm deep box: after the crossing, the affected foot's next step (its toe still on the
+    floor as the knee folds) keeps 2 cm from the box's far face; a knee-first lift there brought the
+    rising heel within 1.4 cm of it (seed 2026's trials came within 0.8 cm)."""
+    course = Course(boxes=(CourseBox(x=1.5, y=0.0, length=0.15, width=0.4, height=0.12),), crossable=(True,))
+    result = run_trial(course, CONFIG, seed=3)
+    outcome = result.obstacles[0]
+    assert result.success, result.transitions
+    assert outcome.crossed and not outcome.contact and outcome.min_clearance_m >= 0.02
+
+
 def test_box_too_high_ends_in_turn_or_stop():
     """A 35 cm high box 1.3 m ahead: TURN or STOP before it, never a crossing step, no contact."""
     course = Course(boxes=(CourseBox(x=1.3, y=0.0, length=0.2, width=0.6, height=0.35),), crossable=(False,))
