@@ -414,8 +414,12 @@ class Tracker:
         on_leg = [not foot and _mostly_within(o, legs, margin) for o, foot in zip(detections, on_foot)]
         own_feet, own_legs = sum(on_foot), sum(on_leg)
         detections = [o for o, foot, leg in zip(detections, on_foot, on_leg) if not (foot or leg)]
+        # A detection without height that mostly covers floor hidden from the camera, behind a measured
+        # obstacle or under the user's own legs and feet taken together, is a hole in the ground seen
+        # next to them, not an obstacle (one leg's shadow alone may hold less than half of it).
         shadows = self._occlusion_shadows(planar, height) if pose_known else []
-        in_shadow = ["height_m" not in o and _mostly_within(o, shadows, margin) for o in detections]
+        hidden_floor = [*shadows, *legs, *feet]
+        in_shadow = ["height_m" not in o and _mostly_within(o, hidden_floor, margin) for o in detections]
         shadowed = sum(in_shadow)
         detections = [o for o, hidden in zip(detections, in_shadow) if not hidden]
         if not pose_known:

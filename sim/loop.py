@@ -31,7 +31,7 @@ from .user import AbledLeg, AbledLegConfig
 _HOLD_PHASES = (GaitPhase.TURN, GaitPhase.STOP)
 _CONTACT_M = 1e-3  # MuJoCo reports a contact from zero distance on; allow its solver's slack
 _SHADOW_PIECES = 8  # a leg segment's shadow as this many rectangles (one would cover a fan of free floor)
-_SHADOW_TOP = 0.8  # leg points above this share of the camera's height shadow the floor too far out to count
+_SHADOW_TOP = 0.9  # leg points above this share of the camera's height are projected as if at it (see leg_shadows_m)
 _MATCH_M = 0.2  # a tracked near edge this close to a true one is that obstacle (detection, artefact checks)
 
 
@@ -178,10 +178,13 @@ class TrialResult:
 
 def leg_shadows_m(sim: ExoInterfaceMujoco, body: SimModelConfig) -> list[list[float]]:
     """The floor the thighs, shanks and feet hide from the camera, as rectangles (near, far, right, left)
-    in the gait frame [m]: each segment in ``_SHADOW_PIECES`` pieces, those below ``_SHADOW_TOP`` of the
-    camera's height projected from the camera onto the floor and widened by the segment's half width
-    there (an exoskeleton knows them from its encoders and its mount). A swinging shank, or a foot
-    lifted over an obstacle, seen against the floor otherwise makes a candidate well beyond the foot."""
+    in the gait frame [m]: each segment in ``_SHADOW_PIECES`` pieces projected from the camera onto the
+    floor and widened by the segment's half width there (an exoskeleton knows them from its encoders and
+    its mount); a piece's corners higher than ``_SHADOW_TOP`` of the camera's height as if at that height
+    (their true shadow runs far out, up to the horizon). A swinging shank, or a foot lifted over an
+    obstacle, seen against the floor otherwise makes a candidate well beyond the foot; a thigh raised for
+    a crossing fills the lower image, and the floor beside it came out as a 0.6 m candidate in the
+    path that no later frame could see again."""
     camera = sim.camera_position()
     ankle_height = sim.exo.leg.ankle_height_m
     shadows = []
@@ -189,9 +192,9 @@ def leg_shadows_m(sim: ExoInterfaceMujoco, body: SimModelConfig) -> list[list[fl
     def add(points: np.ndarray, radius: float) -> None:
         """``points`` (P, K, 3): each piece's corners."""
         for piece in points:
-            if piece[:, 2].max() >= _SHADOW_TOP * camera[2]:
-                continue
-            scale = camera[2] / (camera[2] - piece[:, 2])  # where the ray through each corner meets the floor
+            # where the ray through each corner meets the floor; a corner near the camera's height as
+            # if at _SHADOW_TOP of it (its true shadow runs out of view, and it hides that floor too)
+            scale = camera[2] / (camera[2] - np.minimum(piece[:, 2], _SHADOW_TOP * camera[2]))
             floor = (piece - camera) * scale[:, None]
             spread = radius * scale.max()
             shadows.append([float(floor[:, 0].min() - spread), float(floor[:, 0].max() + spread),

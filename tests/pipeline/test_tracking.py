@@ -14,7 +14,7 @@ from exocross.pipeline.cli import make_tracker
 from exocross.pipeline.perception import PerceptionConfig
 from exocross.pipeline.poses import PoseSample, RecordedPoses
 from exocross.pipeline.results import PerceptionResult
-from exocross.pipeline.tracking import Tracker, TrackingConfig
+from exocross.pipeline.tracking import Tracker, TrackingConfig, _covered_share
 
 SMALL = dict(width=424, height=240, fx=255.0, fy=255.0)
 TRAILING = TrackingConfig().trailing_foot_m
@@ -359,6 +359,26 @@ def test_own_leg_shadows_are_not_tracked():
     result = tracker.update(_result([shank, box], 0.1), frame)
     assert [o["distance_min_m"] for o in result.obstacles] == [pytest.approx(0.9)]
     assert result.tracking["own_legs_ignored"] == 1 and "own_feet_ignored" not in result.tracking
+
+
+def test_a_hole_next_to_the_own_foot_and_leg_is_not_tracked():
+    """A detection without height lying partly on a foot and partly in a leg's shadow (less than half on
+    either, most of it on both) is floor hidden from the camera, not an obstacle; a measured detection
+    with the same footprint is tracked."""
+    extras = {"feet_m": [[0.30, 0.50, 0.00, 0.30]], "legs_m": [[0.62, 0.75, 0.00, 0.30]]}
+    hole = {"id": 0, "is_obstacle": True, "in_path": True, "visible": True, "border": [],
+            "distance_min_m": 0.40, "distance_max_m": 1.00, "lateral_min_m": 0.00, "lateral_max_m": 0.30,
+            "width_m": 0.30, "height_unknown": True, "crossable": False}
+    assert max(_covered_share((0.40, 1.00, 0.00, 0.30), part, 0.05) for part in extras.values()) < 0.5
+    tracker = Tracker(TrackingConfig())
+    frame = _frame(0.1)
+    frame.extras = extras
+    result = tracker.update(_result([hole], 0.1), frame)
+    assert result.obstacles == [] and not tracker.tracks
+    assert result.tracking["shadows_ignored"] == 1
+    measured = {**_box(near=0.40), "distance_max_m": 1.00, "lateral_min_m": 0.00, "lateral_max_m": 0.30}
+    result = Tracker(TrackingConfig()).update(_result([measured], 0.1), frame)
+    assert [o["distance_min_m"] for o in result.obstacles] == [pytest.approx(0.40)]
 
 
 def test_a_tall_box_hides_the_floor_behind_it():
