@@ -1,6 +1,7 @@
 """``exocross simulate``: randomised closed-loop trials, in parallel processes, with a report."""
 
 import argparse
+import json
 import multiprocessing
 import sys
 import time
@@ -80,10 +81,19 @@ def simulate(args: argparse.Namespace, perception: PerceptionConfig | None = Non
     courses = CourseConfig()
     records, foot_paths, frame_times = [], {}, []
     started = time.perf_counter()
+    # Each record is on disk as soon as its trial ends (completion order), so a run cut short keeps
+    # what it ran; the report at the end rewrites the file sorted by trial index.
+    partial = None
+    if args.report is not None:
+        Path(args.report).mkdir(parents=True, exist_ok=True)
+        partial = (Path(args.report) / "trials.jsonl").open("w", encoding="utf-8")
 
     def collect(outcome):
         record, path, times = outcome
         records.append(record)
+        if partial is not None:
+            partial.write(json.dumps(record) + "\n")
+            partial.flush()
         foot_paths[record["index"]] = path
         frame_times.extend(times)
         if not args.quiet:
@@ -92,16 +102,22 @@ def simulate(args: argparse.Namespace, perception: PerceptionConfig | None = Non
                   file=sys.stderr, flush=True)
 
     failures = None if args.save_failures is None else str(args.save_failures)
-    if args.workers == 1:
-        for index in range(args.trials):
-            collect(_run_one(index, args.seed, base, courses, failures))
-    else:
-        # spawn: each worker starts its own Warp and MuJoCo rather than inheriting a forked runtime
-        context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(max_workers=args.workers, mp_context=context, initializer=_quiet_worker) as pool:
-            futures = [pool.submit(_run_one, index, args.seed, base, courses, failures) for index in range(args.trials)]
-            for future in futures:
-                collect(future.result())
+    try:
+        if args.workers == 1:
+            for index in range(args.trials):
+                collect(_run_one(index, args.seed, base, courses, failures))
+        else:
+            # spawn: each worker starts its own Warp and MuJoCo rather than inheriting a forked runtime
+            context = multiprocessing.get_context("spawn")
+            with ProcessPoolExecutor(max_workers=args.workers, mp_context=context,
+                                     initializer=_quiet_worker) as pool:
+                futures = [pool.submit(_run_one, index, args.seed, base, courses, failures)
+                           for index in range(args.trials)]
+                for future in futures:
+                    collect(future.result())
+    finally:
+        if partial is not None:
+            partial.close()
     records.sort(key=lambda r: r["index"])
     summary = summarize(records, frame_times)
     summary.update(seed=args.seed, camera=args.camera, camera_rate_hz=args.rate, device=args.device,

@@ -91,6 +91,23 @@ def test_simulate_command_writes_the_report(tmp_path):
             assert meta["simulation"]["obstacles"] == r["obstacles"]
 
 
+def test_trials_already_run_are_on_disk_when_a_run_is_cut_short(tmp_path, monkeypatch):
+    """A run that ends early (here the second trial raises) leaves the first trial's record in trials.jsonl."""
+    import exocross.sim.cli as sim_cli
+
+    def run_one(index, *args):
+        if index == 1:
+            raise RuntimeError("worker died")
+        return {"index": index, "success": True, "scenario": "cross", "end_reason": ""}, None, [20.0]
+
+    monkeypatch.setattr(sim_cli, "_run_one", run_one)
+    report = tmp_path / "report"
+    with pytest.raises(RuntimeError, match="worker died"):
+        main(["simulate", "--trials", "3", "--workers", "1", "--report", str(report), "--quiet"])
+    records = [json.loads(line) for line in (report / "trials.jsonl").read_text().splitlines()]
+    assert [r["index"] for r in records] == [0]
+
+
 def test_exception_bad_arguments(capsys):
     """Exit 2 with one line for zero trials or a malformed camera size."""
     assert main(["simulate", "--trials", "0"]) == 2
