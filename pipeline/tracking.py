@@ -116,7 +116,8 @@ class TrackingConfig:
     own_foot_margin_m: float = 0.05
     """A detection lying for the most part within this of one of the user's feet or of the floor a leg
     hides from the camera (the frame's ``extras["feet_m"]`` and ``extras["legs_m"]``, from the joint
-    encoders) is the user's own body, not an obstacle [m]."""
+    encoders) is the user's own body, not an obstacle [m]; one without height, also within this of the
+    floor the legs' upper parts hide far out (``extras["legs_far_m"]``) or a measured obstacle hides."""
     revive_s: float = 2.0
     """With poses, a detection where a measured track was lost less than this ago brings that track
     back, its id and state, instead of starting a new one [s]: a low box that a few frames in a row
@@ -202,8 +203,11 @@ class Track:
     class_streak: int = 0
     crossable_streak: int = 0
     far_growth_streak: int = 0
-    """Consecutive frames that saw the far edge beyond what the track can explain; while any, the step
-    query reports the far side unseen (no crossing verdict)."""
+    """Consecutive frames that saw the far edge beyond what the track can explain; while any and the
+    track is in view, the step query reports the far side unseen (no crossing verdict)."""
+    far_pending_m: float | None = None
+    """The farthest of those frames' far edges, along the track axes [m]: once the track is out of
+    view, where no frame can settle the streak any more, the step query reports it as the far edge."""
     extent_measured: bool = False
     """A frame measured the footprint from points standing off the ground."""
     measured: bool = False
@@ -408,6 +412,7 @@ class Tracker:
             self._check_turn(planar)
         extras = getattr(frame, "extras", {})
         feet, legs = extras.get("feet_m") or (), extras.get("legs_m") or ()
+        legs_far = extras.get("legs_far_m") or ()
         detections = [o for o in (result.obstacles or []) if "merged_from" not in o]
         margin = self.config.own_foot_margin_m
         on_foot = [_mostly_within(o, feet, margin) for o in detections]
@@ -415,10 +420,10 @@ class Tracker:
         own_feet, own_legs = sum(on_foot), sum(on_leg)
         detections = [o for o, foot, leg in zip(detections, on_foot, on_leg) if not (foot or leg)]
         # A detection without height that mostly covers floor hidden from the camera, behind a measured
-        # obstacle or under the user's own legs and feet taken together, is a hole in the ground seen
-        # next to them, not an obstacle (one leg's shadow alone may hold less than half of it).
+        # obstacle or by the user's own legs (the far shadow of the parts near the camera's height too)
+        # and feet, all taken together, is a hole in the ground seen next to them, not an obstacle.
         shadows = self._occlusion_shadows(planar, height) if pose_known else []
-        hidden_floor = [*shadows, *legs, *feet]
+        hidden_floor = [*shadows, *legs, *legs_far, *feet]
         in_shadow = ["height_m" not in o and _mostly_within(o, hidden_floor, margin) for o in detections]
         shadowed = sum(in_shadow)
         detections = [o for o, hidden in zip(detections, in_shadow) if not hidden]
@@ -675,10 +680,11 @@ class Tracker:
             far_sigma = math.sqrt(track.covariance[_FAR, _FAR] + noise[_FAR])
             beyond = det.edges[1] - track.state[_FAR] > self.config.far_growth_sigmas * far_sigma
             track.far_growth_streak = track.far_growth_streak + 1 if beyond else 0
+            track.far_pending_m = max(track.far_pending_m or -math.inf, det.edges[1]) if beyond else None
             if track.far_growth_streak >= self.config.class_switch_frames:
                 track.covariance[_FAR, :] = track.covariance[:, _FAR] = 0.0
                 track.covariance[_FAR, _FAR] = 0.5 ** 2
-                track.far_growth_streak = 0
+                track.far_growth_streak, track.far_pending_m = 0, None
             elif beyond:
                 seen = seen.copy()
                 seen[_FAR] = False
@@ -800,6 +806,9 @@ class Tracker:
                 a.is_obstacle = a.is_obstacle or b.is_obstacle
                 a.crossable = a.crossable and b.crossable
                 a.far_side_seen = a.far_side_seen and b.far_side_seen
+                if b.far_pending_m is not None:  # b's unsettled far edge, moved onto a's axes
+                    a.far_pending_m = max(a.far_pending_m or -math.inf, other[1] + b.far_pending_m - b.state[_FAR])
+                a.far_growth_streak = max(a.far_growth_streak, b.far_growth_streak)
                 a.measured = a.measured or b.measured
                 a.frames_seen += b.frames_seen
                 a.former_ids = (*a.former_ids, b.id, *b.former_ids)
@@ -825,9 +834,11 @@ class Tracker:
             shadows.append([near, max(far, far * scale), min(right, right * scale), max(left, left * scale)])
         return shadows
 
-    def _edges_now(self, track: Track, planar: PlanarPose) -> np.ndarray:
-        """The track's footprint [near, far, right, left] in the gait frame ``planar`` [m]."""
-        local = planar.from_map(_corners(track.state[_EDGES], track.heading))
+    def _edges_now(self, track: Track, planar: PlanarPose, far_m: float | None = None) -> np.ndarray:
+        """The track's footprint [near, far, right, left] in the gait frame ``planar`` [m]; with
+        ``far_m``, its far edge there instead (along the track axes)."""
+        edges = track.state[_EDGES] if far_m is None else np.array([track.state[_NEAR], far_m, *track.state[2:4]])
+        local = planar.from_map(_corners(edges, track.heading))
         return np.array([local[:, 0].min(), local[:, 0].max(), local[:, 1].min(), local[:, 1].max()])
 
     # ----------------------------------------------------------------- output
@@ -913,7 +924,12 @@ class Tracker:
             planar = planar.compose(self._leg_motion)   # the steps since the newest frame
         ahead = []
         for track in self.tracks:
-            edges = self._edges_now(track, planar)
+            far_in_doubt = track.far_growth_streak > 0
+            if far_in_doubt and not track.visible:
+                # out of view no frame can settle the far edge: the farthest one seen, conservatively
+                edges, far_in_doubt = self._edges_now(track, planar, max(track.far_pending_m, track.state[_FAR])), False
+            else:
+                edges = self._edges_now(track, planar)
             if self.pose_mode == "none":
                 drift = track.state[_SPEED] * max(0.0, t - track.last_update_t)
                 edges = edges + np.array([drift, drift, 0.0, 0.0])
@@ -926,7 +942,7 @@ class Tracker:
                 distance_sigma_m=float(sigma[_NEAR]), height_sigma_m=float(sigma[_HEIGHT]), measured=track.measured,
                 in_path=bool(edges[2] <= half and edges[3] >= -half), crossable=track.crossable and track.measured,
                 # a far edge seen beyond the track's and not yet settled leaves the depth in doubt
-                far_side_seen=track.far_side_seen and track.far_growth_streak == 0, visible=track.visible,
+                far_side_seen=track.far_side_seen and not far_in_doubt, visible=track.visible,
                 crossed=track.crossed or bool(edges[1] < trailing),
                 last_seen_s=track.last_seen_t, former_ids=track.former_ids))
         ahead.sort(key=lambda o: o.distance_min_m)

@@ -31,7 +31,7 @@ from .user import AbledLeg, AbledLegConfig
 _HOLD_PHASES = (GaitPhase.TURN, GaitPhase.STOP)
 _CONTACT_M = 1e-3  # MuJoCo reports a contact from zero distance on; allow its solver's slack
 _SHADOW_PIECES = 8  # a leg segment's shadow as this many rectangles (one would cover a fan of free floor)
-_SHADOW_TOP = 0.9  # leg points above this share of the camera's height are projected as if at it (see leg_shadows_m)
+_SHADOW_TOP = 0.8  # leg pieces reaching above this share of the camera's height shadow the floor far out (see leg_shadows_m)
 _MATCH_M = 0.2  # a tracked near edge this close to a true one is that obstacle (detection, artefact checks)
 
 
@@ -176,29 +176,36 @@ class TrialResult:
     """The processed frames (``pipeline.frame.Frame``) when ``TrialConfig.keep_frames``, else empty."""
 
 
-def leg_shadows_m(sim: ExoInterfaceMujoco, body: SimModelConfig) -> list[list[float]]:
+def leg_shadows_m(sim: ExoInterfaceMujoco, body: SimModelConfig) -> tuple[list[list[float]], list[list[float]]]:
     """The floor the thighs, shanks and feet hide from the camera, as rectangles (near, far, right, left)
     in the gait frame [m]: each segment in ``_SHADOW_PIECES`` pieces projected from the camera onto the
     floor and widened by the segment's half width there (an exoskeleton knows them from its encoders and
-    its mount); a piece's corners higher than ``_SHADOW_TOP`` of the camera's height as if at that height
-    (their true shadow runs far out, up to the horizon). A swinging shank, or a foot lifted over an
-    obstacle, seen against the floor otherwise makes a candidate well beyond the foot; a thigh raised for
-    a crossing fills the lower image, and the floor beside it came out as a 0.6 m candidate in the
-    path that no later frame could see again."""
+    its mount). A swinging shank, or a foot lifted over an obstacle, seen against the floor otherwise
+    makes a candidate well beyond the foot.
+
+    Returns:
+        (near, far): ``near`` the pieces wholly below ``_SHADOW_TOP`` of the camera's height (the
+        frame's ``legs_m``); ``far`` the others, their corners projected as if at that height (the
+        frame's ``legs_far_m``): their true shadow runs out to the horizon. A thigh raised for a crossing
+        fills the lower image and the floor beside it came out as a 0.6 m candidate without height in the
+        path; but such a shadow also covers real obstacles ahead in the path (a 1.14 m strip's far part
+        was not seen, and the strip was crossed on its near part), so only detections without height
+        count as hidden there.
+    """
     camera = sim.camera_position()
     ankle_height = sim.exo.leg.ankle_height_m
-    shadows = []
+    near, far = [], []
 
     def add(points: np.ndarray, radius: float) -> None:
         """``points`` (P, K, 3): each piece's corners."""
         for piece in points:
-            # where the ray through each corner meets the floor; a corner near the camera's height as
-            # if at _SHADOW_TOP of it (its true shadow runs out of view, and it hides that floor too)
+            high = piece[:, 2].max() >= _SHADOW_TOP * camera[2]
+            # where the ray through each corner meets the floor
             scale = camera[2] / (camera[2] - np.minimum(piece[:, 2], _SHADOW_TOP * camera[2]))
             floor = (piece - camera) * scale[:, None]
             spread = radius * scale.max()
-            shadows.append([float(floor[:, 0].min() - spread), float(floor[:, 0].max() + spread),
-                            float(floor[:, 1].min() - spread), float(floor[:, 1].max() + spread)])
+            (far if high else near).append([float(floor[:, 0].min() - spread), float(floor[:, 0].max() + spread),
+                                            float(floor[:, 1].min() - spread), float(floor[:, 1].max() + spread)])
 
     steps = np.linspace(0.0, 1.0, _SHADOW_PIECES + 1)[:, None]
     ankles = sim.ankle_positions()
@@ -214,7 +221,7 @@ def leg_shadows_m(sim: ExoInterfaceMujoco, body: SimModelConfig) -> list[list[fl
         line = heel + steps * along
         add(np.stack([line[:-1], line[1:], line[:-1] + ankle_height * up, line[1:] + ankle_height * up], axis=1),
             0.5 * body.foot_width_m)
-    return shadows
+    return near, far
 
 
 class _Loop:
@@ -314,7 +321,7 @@ class _Loop:
         accel = self.sim.camera_accel() + self.noise.normal(0.0, self.config.accel_noise_m_s2, 3)
         frame = self.camera.render(self.sim.data, index=index, t=self.sim.t, accel=accel)
         frame.extras["feet_m"] = self._feet_in_gait_frame()
-        frame.extras["legs_m"] = leg_shadows_m(self.sim, self.config.body)
+        frame.extras["legs_m"], frame.extras["legs_far_m"] = leg_shadows_m(self.sim, self.config.body)
         rendered = time.perf_counter()
         if self.config.keep_frames:
             self.kept.append(frame)

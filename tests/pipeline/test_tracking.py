@@ -361,11 +361,12 @@ def test_own_leg_shadows_are_not_tracked():
     assert result.tracking["own_legs_ignored"] == 1 and "own_feet_ignored" not in result.tracking
 
 
-def test_a_hole_next_to_the_own_foot_and_leg_is_not_tracked():
-    """A detection without height lying partly on a foot and partly in a leg's shadow (less than half on
-    either, most of it on both) is floor hidden from the camera, not an obstacle; a measured detection
-    with the same footprint is tracked."""
-    extras = {"feet_m": [[0.30, 0.50, 0.00, 0.30]], "legs_m": [[0.62, 0.75, 0.00, 0.30]]}
+@pytest.mark.parametrize("leg_key", ["legs_m", "legs_far_m"])
+def test_a_hole_next_to_the_own_foot_and_leg_is_not_tracked(leg_key):
+    """A detection without height lying partly on a foot and partly in a leg's shadow, near or far out
+    (less than half on either, most of it on both), is floor hidden from the camera, not an obstacle; a
+    measured detection with the same footprint is tracked."""
+    extras = {"feet_m": [[0.30, 0.50, 0.00, 0.30]], leg_key: [[0.62, 0.75, 0.00, 0.30]]}
     hole = {"id": 0, "is_obstacle": True, "in_path": True, "visible": True, "border": [],
             "distance_min_m": 0.40, "distance_max_m": 1.00, "lateral_min_m": 0.00, "lateral_max_m": 0.30,
             "width_m": 0.30, "height_unknown": True, "crossable": False}
@@ -379,6 +380,21 @@ def test_a_hole_next_to_the_own_foot_and_leg_is_not_tracked():
     measured = {**_box(near=0.40), "distance_max_m": 1.00, "lateral_min_m": 0.00, "lateral_max_m": 0.30}
     result = Tracker(TrackingConfig()).update(_result([measured], 0.1), frame)
     assert [o["distance_min_m"] for o in result.obstacles] == [pytest.approx(0.40)]
+
+
+def test_the_far_shadow_of_a_raised_thigh_hides_only_detections_without_height():
+    """The floor a thigh raised near the camera's height hides far out (``legs_far_m``) holds real
+    obstacles ahead too: a measured box there is tracked, a detection without height is not."""
+    frame = _frame(0.1)
+    frame.extras = {"legs_far_m": [[0.40, 2.50, -0.30, 0.60]]}
+    box = {**_box(near=0.9), "distance_max_m": 1.3}
+    hole = {"id": 1, "is_obstacle": True, "in_path": True, "visible": True, "border": [],
+            "distance_min_m": 1.5, "distance_max_m": 1.9, "lateral_min_m": 0.1, "lateral_max_m": 0.4,
+            "width_m": 0.3, "height_unknown": True, "crossable": False}
+    tracker = Tracker(TrackingConfig())
+    result = tracker.update(_result([box, hole], 0.1), frame)
+    assert [o["distance_min_m"] for o in result.obstacles] == [pytest.approx(0.9)]
+    assert result.tracking["shadows_ignored"] == 1 and "own_legs_ignored" not in result.tracking
 
 
 def test_a_tall_box_hides_the_floor_behind_it():
@@ -452,6 +468,25 @@ def test_far_edge_held_out_of_the_filter_leaves_the_far_side_unseen():
     assert [r for r, _, _ in queried] == [pytest.approx(0.87, abs=1e-3)] * 9
     assert [q for _, q, _ in queried] == [pytest.approx(0.87, abs=1e-3)] * 9
     assert [seen for _, _, seen in queried[5:]] == [True, False, False, True]
+
+
+def test_far_edge_in_doubt_out_of_view_is_the_farthest_seen():
+    """Out of view, no frame can settle a far edge held out of the filter: the step query then reports
+    the farthest one seen, with a verdict (a 10.7 cm deep box tracked 2.2 cm deep stopped the user before
+    it for good, seed 2026 trial 73; the 1.14 m strip of trial 256 is then too long to cross)."""
+    config = TrackingConfig(class_switch_frames=3, max_missed_frames=3, max_missed_s=10.0)
+    tracker = Tracker(config, pose_mode="legs")
+    for k, far in enumerate([0.87] * 4 + [1.05, 1.2]):
+        tracker.update(_result([{**_box(near=0.8), "distance_max_m": far}], 0.1 * k), _frame(0.1 * k))
+    (in_view,) = tracker.query(0.5).obstacles
+    assert in_view.visible and not in_view.far_side_seen
+    assert in_view.distance_max_m == pytest.approx(0.87, abs=1e-3)
+    frame = _frame(0.6)
+    frame.extras = {"legs_m": [[0.75, 1.30, -0.15, 0.15]]}  # a leg hides it: not expected in view
+    tracker.update(_result([], 0.6), frame)
+    (hidden,) = tracker.query(0.6).obstacles
+    assert not hidden.visible and hidden.far_side_seen
+    assert hidden.distance_max_m == pytest.approx(1.2, abs=1e-3)
 
 
 def test_step_query_refuses_stale_missing_and_groundless_answers():

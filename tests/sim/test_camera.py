@@ -89,7 +89,7 @@ def test_exception():
 def test_leg_shadows_cover_the_floor_the_legs_hide(angles):
     """Every pixel MuJoCo's ray caster sees on a thigh, shank or foot lower than ``_SHADOW_TOP`` of the
     camera's height (less the capsule's radius) has its ray meet the floor inside one of
-    ``leg_shadows_m``'s rectangles (the frame's ``legs_m``); the last pose lifts a foot as over a box."""
+    ``leg_shadows_m``'s near rectangles (the frame's ``legs_m``); the last pose lifts a foot as over a box."""
     from exocross.sim.camera import camera_rays
     from exocross.sim.loop import _SHADOW_TOP, leg_shadows_m
     from exocross.sim.model import SimModelConfig
@@ -105,7 +105,7 @@ def test_leg_shadows_cover_the_floor_the_legs_hide(angles):
     low = np.isin(geom, legs) & (points[..., 2] < _SHADOW_TOP * position[2] - body.thigh_radius_m)
     assert low.sum() > 50
     floor = rays[low, :2] * (position[2] / -rays[low, 2])[:, None]  # relative to the camera, as the gait frame
-    shadows = np.array(leg_shadows_m(sim, body))
+    shadows = np.array(leg_shadows_m(sim, body)[0])
     inside = ((floor[:, None, 0] >= shadows[:, 0]) & (floor[:, None, 0] <= shadows[:, 1])
               & (floor[:, None, 1] >= shadows[:, 2]) & (floor[:, None, 1] <= shadows[:, 3])).any(axis=1)
     assert inside.all()
