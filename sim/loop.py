@@ -31,7 +31,7 @@ from .user import AbledLeg, AbledLegConfig
 _HOLD_PHASES = (GaitPhase.TURN, GaitPhase.STOP)
 _CONTACT_M = 1e-3  # MuJoCo reports a contact from zero distance on; allow its solver's slack
 _SHADOW_PIECES = 8  # a leg segment's shadow as this many rectangles (one would cover a fan of free floor)
-_SHADOW_TOP = 0.8  # leg pieces reaching above this share of the camera's height shadow the floor far out (see leg_shadows_m)
+_SHADOW_TOP = 0.8  # leg pieces reaching above this share of the camera's height shadow far out (leg_shadows_m)
 _MATCH_M = 0.2  # a tracked near edge this close to a true one is that obstacle (detection, artefact checks)
 
 
@@ -204,8 +204,9 @@ def leg_shadows_m(sim: ExoInterfaceMujoco, body: SimModelConfig) -> tuple[list[l
             scale = camera[2] / (camera[2] - np.minimum(piece[:, 2], _SHADOW_TOP * camera[2]))
             floor = (piece - camera) * scale[:, None]
             spread = radius * scale.max()
-            (far if high else near).append([float(floor[:, 0].min() - spread), float(floor[:, 0].max() + spread),
-                                            float(floor[:, 1].min() - spread), float(floor[:, 1].max() + spread)])
+            rectangle = [float(floor[:, 0].min() - spread), float(floor[:, 0].max() + spread),
+                         float(floor[:, 1].min() - spread), float(floor[:, 1].max() + spread)]
+            (far if high else near).append(rectangle)
 
     steps = np.linspace(0.0, 1.0, _SHADOW_PIECES + 1)[:, None]
     ankles = sim.ankle_positions()
