@@ -204,30 +204,37 @@ def test_stale_stop_resumes_when_fresh():
     assert controller.before_step(query(()), joints, _HEALTHY_IMU).phase == P.WALK
 
 
+def _walk_into(config: ExoConfig, box: Box, phase: GaitPhase, *, steps: int = 14):
+    """Walk at ``box`` on fresh queries until a step leaves the controller in ``phase``; returns (controller,
+    exo, camera x, joints, heel strikes) for the decision that follows."""
+    exo = ExoInterfaceSim(config.leg, standing_pose(config, config.crossing.affected_side))
+    controller = GaitController(config)
+    lead_ankle, events = 0.0, ()
+    for _ in range(steps):
+        joints = exo.read_joints()
+        camera = hip_x(lead_ankle, joints.angles_rad, config)
+        if controller.machine.phase == phase:
+            return controller, exo, camera, joints, events
+        command = controller.before_step(query((obstacle(box, camera),), t=exo.t, age_s=0.0), joints,
+                                         exo.read_imu(), events)
+        events = execute_step(exo, controller.pid, command, exo.advance).events
+        exo.advance(controller.pid.config.control_period_s)  # the next frame comes after the heel strike
+        lead_ankle += sum(e.step_length_m for e in events)
+    raise AssertionError(f"never reached {phase.name}")
+
+
 def test_stale_perception_mid_crossing_stops_straddling():
     """Stop with the affected leg over when perception goes stale, then finish with the abled leg once fresh."""
     config = ExoConfig()
     box = Box(1.6, 1.75, 0.10)
-    exo = ExoInterfaceSim(config.leg, standing_pose(config, config.crossing.affected_side))
-    controller = GaitController(config)
-    lead_ankle, events = 0.0, ()
-    for _ in range(12):
-        joints = exo.read_joints()
-        camera = hip_x(lead_ankle, joints.angles_rad, config)
-        crossed_affected = controller.machine.phase == P.CROSS_AFFECTED
-        command = controller.before_step(query((obstacle(box, camera),), t=exo.t,
-                                               age_s=1.0 if crossed_affected else 0.0), joints, exo.read_imu(), events)
-        if crossed_affected:
-            assert command.phase == P.STOP and controller.state.affected_step_m is not None
-            fresh = controller.before_step(query((obstacle(box, camera),), t=exo.t + 0.1, age_s=0.0),
-                                           exo.read_joints(), exo.read_imu())
-            assert fresh.phase == P.CROSS_ABLED and fresh.side == config.crossing.abled_side
-            assert controller.machine.log[-1].reason == "recovered while straddling"
-            return
-        events = execute_step(exo, controller.pid, command, exo.advance).events
-        exo.advance(controller.pid.config.control_period_s)  # the next frame comes after the heel strike
-        lead_ankle += sum(e.step_length_m for e in events)
-    raise AssertionError("never crossed")
+    controller, exo, camera, joints, events = _walk_into(config, box, P.CROSS_AFFECTED, steps=12)
+    command = controller.before_step(query((obstacle(box, camera),), t=exo.t, age_s=1.0), joints, exo.read_imu(),
+                                     events)
+    assert command.phase == P.STOP and controller.state.affected_step_m is not None
+    fresh = controller.before_step(query((obstacle(box, camera),), t=exo.t + 0.1, age_s=0.0),
+                                   exo.read_joints(), exo.read_imu())
+    assert fresh.phase == P.CROSS_ABLED and fresh.side == config.crossing.abled_side
+    assert controller.machine.log[-1].reason == "recovered while straddling"
 
 
 def test_a_stop_right_after_the_crossing_resumes_walking_not_crossing():
@@ -237,31 +244,19 @@ def test_a_stop_right_after_the_crossing_resumes_walking_not_crossing():
     crossing leaves forward (the extra key pose of ``step_trajectory``'s ``leave_forward``)."""
     config = ExoConfig()
     box, ghost = Box(1.6, 1.75, 0.10), Box(2.3, 2.5, 0.0, measured=False)
-    exo = ExoInterfaceSim(config.leg, standing_pose(config, config.crossing.affected_side))
-    controller = GaitController(config)
-    lead_ankle, events = 0.0, ()
-    for _ in range(14):
-        joints = exo.read_joints()
-        camera = hip_x(lead_ankle, joints.angles_rad, config)
-        crossed_abled = controller.machine.phase == P.CROSS_ABLED
-        seen = (obstacle(box, camera), obstacle(ghost, camera, id=2)) if crossed_abled else (obstacle(box, camera),)
-        command = controller.before_step(query(seen, t=exo.t, age_s=0.0), joints, exo.read_imu(), events)
-        if crossed_abled:
-            reasons = [r.reason for r in controller.machine.log[-2:]]
-            assert command.phase == P.STOP and reasons == ["crossing complete", "obstacle not measured"]
-            assert controller.state.affected_step_m is None and controller.state.crossing is None
-            resumed = controller.before_step(query((obstacle(box, camera),), t=exo.t + 0.1, age_s=0.0),
-                                             exo.read_joints(), exo.read_imu())
-            assert resumed.phase == P.WALK and controller.machine.log[-1].reason == "recovered"
-            assert resumed.side == config.crossing.affected_side and len(resumed.trajectory.times_s) == 5
-            later = controller.before_step(query((obstacle(box, camera),), t=exo.t + 0.2, age_s=0.0),
-                                           exo.read_joints(), exo.read_imu())
-            assert len(later.trajectory.times_s) == 4  # only the first step after the crossing
-            return
-        events = execute_step(exo, controller.pid, command, exo.advance).events
-        exo.advance(controller.pid.config.control_period_s)  # the next frame comes after the heel strike
-        lead_ankle += sum(e.step_length_m for e in events)
-    raise AssertionError("never crossed")
+    controller, exo, camera, joints, events = _walk_into(config, box, P.CROSS_ABLED)
+    seen = (obstacle(box, camera), obstacle(ghost, camera, id=2))
+    command = controller.before_step(query(seen, t=exo.t, age_s=0.0), joints, exo.read_imu(), events)
+    reasons = [r.reason for r in controller.machine.log[-2:]]
+    assert command.phase == P.STOP and reasons == ["crossing complete", "obstacle not measured"]
+    assert controller.state.affected_step_m is None and controller.state.crossing is None
+    resumed = controller.before_step(query((obstacle(box, camera),), t=exo.t + 0.1, age_s=0.0),
+                                     exo.read_joints(), exo.read_imu())
+    assert resumed.phase == P.WALK and controller.machine.log[-1].reason == "recovered"
+    assert resumed.side == config.crossing.affected_side and len(resumed.trajectory.times_s) == 5
+    later = controller.before_step(query((obstacle(box, camera),), t=exo.t + 0.2, age_s=0.0),
+                                   exo.read_joints(), exo.read_imu())
+    assert len(later.trajectory.times_s) == 4  # only the first step after the crossing
 
 
 def test_step_events_report_the_executed_length():
