@@ -5,7 +5,7 @@ argument and accepts preallocated outputs, so a stage can allocate once and reus
 Invalid pixels travel as NaN (points, depth, angles) or -1 (labels, bins).
 """
 
-from .candidates import CandidateBuffers, candidate_regions, select_ground
+from .candidates import CandidateBuffers, candidate_regions, raised_ground, select_ground
 from .color import ColorNormalization, L0Buffers, downsample, l0_smooth, normalize_color
 from .errors import DeviceError, KernelError, ShapeError
 from .gradients import GradientKernel, depth_from_points, depth_gradients, gradient_angles
@@ -63,6 +63,7 @@ __all__ = [
     "normalize_color",
     "normals_from_points",
     "points_from_depth",
+    "raised_ground",
     "render_floor_boxes",
     "render_scene",
     "select_ground",

@@ -151,6 +151,127 @@ def _ground_axes_kernel(ground: wp.array[wp.int32], plane_normals: wp.array[wp.v
     axes_out[2] = rot[1]
 
 
+@wp.kernel
+def _ground_height_row_sums_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.vec3],
+                                   ground: wp.array[wp.int32], plane_normals: wp.array[wp.vec3],
+                                   plane_offsets: wp.array[float], radius: int, span: int,
+                                   sums_out: wp.array2d[wp.vec2]):
+    # (sum of heights, count) of the ground pixels in columns j-radius..j+radius of row i
+    i, s = wp.tid()
+    g = ground[0]
+    j0 = span_first(s, span)
+    j1 = wp.min(j0 + span, labels.shape[1])
+    width = labels.shape[1]
+    n = wp.vec3()
+    d = float(0.0)
+    if g >= 0:
+        n = plane_normals[g]
+        d = plane_offsets[g]
+    j = j0 - 1
+    while j + 1 < j1:
+        j += 1
+        total = wp.vec2()
+        if g >= 0:
+            k = wp.max(j - radius, 0) - 1
+            last = wp.min(j + radius, width - 1)
+            while k + 1 <= last:
+                k += 1
+                if labels[i, k] == g:
+                    total += wp.vec2(wp.dot(n, points[i, k]) + d, 1.0)
+        sums_out[i, j] = total
+
+
+@wp.kernel
+def _raised_ground_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.vec3], ground: wp.array[wp.int32],
+                          sums: wp.array2d[wp.vec2], radius: int, min_count: float, min_height: float,
+                          height_per_sq_range: float, span: int, labels_out: wp.array2d[wp.int32]):
+    i, s = wp.tid()
+    g = ground[0]
+    j0 = span_first(s, span)
+    j1 = wp.min(j0 + span, labels.shape[1])
+    first_row = wp.max(i - radius, 0)
+    last_row = wp.min(i + radius, labels.shape[0] - 1)
+    j = j0 - 1
+    while j + 1 < j1:
+        j += 1
+        label = labels[i, j]
+        if g >= 0 and label == g:
+            total = wp.vec2()
+            r = first_row - 1
+            while r + 1 <= last_row:
+                r += 1
+                total += sums[r, j]
+            z = points[i, j][2]
+            if total[1] >= min_count and total[0] > total[1] * (min_height + height_per_sq_range * z * z):
+                label = -1
+        labels_out[i, j] = label
+
+
+def raised_ground(
+    labels: wp.array,
+    points: wp.array,
+    ground: wp.array,
+    plane_normals: wp.array,
+    plane_offsets: wp.array,
+    *,
+    radius: int,
+    min_height: float,
+    height_per_sq_range: float = 0.0,
+    min_fraction: float = 0.5,
+    sums: wp.array | None = None,
+    out: wp.array | None = None,
+) -> wp.array:
+    """Take ground pixels off the ground where the ground around them stands above the plane: an
+    obstacle lower than the inlier bound (a 2 cm box 1 m ahead) is a ground inlier pixel by pixel,
+    but the mean of its pixels' heights stands clear of the floor's depth noise, which the mean
+    shrinks by the window's side.
+
+    A pixel labelled ``ground[0]`` is relabelled -1 when its window of (2 ``radius`` + 1)^2 pixels
+    holds at least ``min_fraction`` of ground pixels and their mean height n . p + d above the
+    plane exceeds ``min_height`` + ``height_per_sq_range`` * z^2 (z: the pixel's depth). Only ground
+    pixels enter the mean, so the floor beside a tall box (not ground) stays ground.
+
+    Args:
+        labels: Plane per pixel (-1 none), shape (H, W), int32.
+        points: Points [m], shape (H, W), vec3; ground pixels have valid points.
+        ground: Ground plane index, shape (1,), int32; -1 leaves every label as it is.
+        plane_normals, plane_offsets: The planes (n . p + d = 0, n facing the camera) [m], shape (P,).
+        radius: Half side of the window [px] (>= 1).
+        min_height: Mean height above which the window is raised, at zero depth [m] (> 0).
+        height_per_sq_range: Growth of that bound with the pixel's squared depth [1/m].
+        min_fraction: Share of the window's pixels that must be ground, in (0, 1].
+        sums: Scratch, shape (H, W), vec2.
+        out: Buffer, shape (H, W), int32; may be ``labels`` itself.
+
+    Returns:
+        The labels with raised ground pixels set to -1, shape (H, W), int32, on ``labels.device``.
+        Allocates only when ``sums`` or ``out`` is None.
+    """
+    dims: dict[str, int] = {}
+    check_array("labels", labels, shape=("H", "W"), dtype=wp.int32, bindings=dims)
+    device = labels.device
+    check_array("points", points, shape=("H", "W"), dtype=wp.vec3, device=device, bindings=dims)
+    check_array("ground", ground, shape=(1,), dtype=wp.int32, device=device)
+    check_array("plane_normals", plane_normals, shape=("P",), dtype=wp.vec3, device=device, bindings=dims)
+    check_array("plane_offsets", plane_offsets, shape=("P",), dtype=wp.float32, device=device, bindings=dims)
+    if radius < 1 or min_height <= 0.0 or height_per_sq_range < 0.0 or not 0.0 < min_fraction <= 1.0:
+        raise KernelError("expected radius >= 1, min_height > 0, height_per_sq_range >= 0 and 0 < min_fraction <= 1, "
+                          f"got {radius}, {min_height}, {height_per_sq_range}, {min_fraction}")
+    sums = output_array("sums", sums, labels.shape, wp.vec2, device)
+    out = output_array("out", out, labels.shape, wp.int32, device)
+    span = row_span(device, labels.shape[1])
+    dim = span_dim(labels.shape[0], labels.shape[1], span)
+    wp.launch(_ground_height_row_sums_kernel, dim=dim,
+              inputs=[labels, points, ground, plane_normals, plane_offsets, int(radius), span],
+              outputs=[sums], device=device)
+    min_count = min_fraction * (2 * radius + 1) ** 2
+    wp.launch(_raised_ground_kernel, dim=dim,
+              inputs=[labels, points, ground, sums, int(radius), float(min_count), float(min_height),
+                      float(height_per_sq_range), span],
+              outputs=[out], device=device)
+    return out
+
+
 @wp.func
 def _cell(forward: float, lateral: float, inv_cell_size: float, rows: int, cols: int) -> int:
     """Flat top-view cell (row = forward, col = lateral from the right edge) of a ground position,

@@ -10,7 +10,7 @@ import numpy as np
 import warp as wp
 
 from exocross.kernels import (BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_TOP, CandidateBuffers, PlaneBuffers,
-                              candidate_regions, detect_planes, select_ground)
+                              candidate_regions, detect_planes, raised_ground, select_ground)
 
 from .errors import check_ranges
 from .geometry import world_from_camera
@@ -82,6 +82,16 @@ class GroundConfig:
     self_zone_m: float = 0.20
     """Pixels whose ground point is nearer than this to the point below the camera are the user's
     own feet, never candidates, so an obstacle the foot touches stays separate from the foot [m]."""
+    raised_radius_px: int = 2
+    """Half side of the window whose mean height above the ground plane takes raised ground pixels
+    off the ground [px]; 0: off. A box 2-3 cm high is inside the inlier band pixel by pixel (2.7 cm
+    1 m ahead), but the mean of a 5 x 5 window shrinks the floor's depth noise fivefold."""
+    raised_height_m: float = 0.008
+    """A window whose ground pixels stand higher than this on average is raised, at zero depth [m]."""
+    raised_height_per_m2: float = 0.002
+    """Growth of that bound with the pixel's squared depth [1/m]: 1.2 cm at 1.4 m, where a 2 cm box
+    1.1 m ahead of a hip camera is seen, and where the window's mean floor noise is about 1 mm;
+    the plane's fit errors, which the mean does not shrink, grow with the distance."""
     min_neighbours: int = 4
     """A candidate pixel needs this many of its 8 neighbours to be candidates too: depth noise
     leaves isolated non-ground pixels, and one noisy normal of the sample grid (``sample_stride``
@@ -123,6 +133,9 @@ class GroundConfig:
             ("ground_memory_s", self.ground_memory_s >= 0.0),
             ("gravity_time_constant_s", self.gravity_time_constant_s >= 0.0),
             ("self_zone_m", self.self_zone_m >= 0.0),
+            ("raised_radius_px", 0 <= self.raised_radius_px <= 8),
+            ("raised_height_m", self.raised_height_m > 0.0),
+            ("raised_height_per_m2", self.raised_height_per_m2 >= 0.0),
             ("min_neighbours", 0 <= self.min_neighbours <= 8),
             ("cell_size_m", 0.0 < self.cell_size_m <= 0.5),
             ("min_cell_pixels", self.min_cell_pixels >= 1),
@@ -221,6 +234,7 @@ class GroundStage:
         self.planes = PlaneBuffers(shape, self.device, max_planes=c.max_planes)
         grid = (math.ceil(c.grid_length_m / c.cell_size_m), 2 * math.ceil(c.grid_width_m / c.cell_size_m / 2))
         self.candidates = CandidateBuffers(shape, self.device, max_regions=c.max_regions, grid_shape=grid)
+        self._height_sums = wp.zeros(shape, dtype=wp.vec2, device=self.device)
         self._shape = shape
 
     def up_vector(self, accel: np.ndarray | None, t: float | None = None) -> np.ndarray | None:
@@ -274,6 +288,10 @@ class GroundStage:
                       max_angle=math.radians(c.max_ground_angle_deg), tie_angle=math.radians(c.ground_tie_angle_deg),
                       height_tolerance=c.ground_height_tolerance_m, out=ground,
                       ambiguous_out=self.candidates.ground_ambiguous)
+        if c.raised_radius_px > 0:
+            raised_ground(b.labels, points, ground, b.normals, b.offsets, radius=c.raised_radius_px,
+                          min_height=c.raised_height_m, height_per_sq_range=c.raised_height_per_m2,
+                          sums=self._height_sums, out=b.labels)
         candidate_regions(b.labels, points, ground, b.normals, b.offsets, b.coverage, k, self.candidates,
                           self_zone=c.self_zone_m, max_range=max_range, cell_size=c.cell_size_m,
                           min_cell_pixels=c.min_cell_pixels, min_neighbours=c.min_neighbours)

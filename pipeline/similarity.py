@@ -50,10 +50,13 @@ class SimilarityConfig:
     elevation_threshold: float = 0.5
     """Fraction of a candidate's pixels that must have valid depth off the ground plane for its
     height alone to make it an obstacle."""
-    min_elevation_m: float = 0.02
-    """A point farther than this from the ground plane stands off it [m]: a floor-coloured box 2-4 cm
-    high is found by this cue alone (4 cm missed it). Depth noise stays out: the floor's inlier band is
-    wider than this beyond the feet, speckle has too few valid pixels and dropouts none."""
+    min_elevation_m: float = 0.015
+    """A point farther than this from the ground plane stands off it [m], as for the measurement
+    (``MeasureConfig.min_height_m``): a floor-coloured box 2-4 cm high is found by this cue alone (4 cm
+    missed it; at 2 cm half of a 2 cm box's noisy points fell short, and the simulated user walked into
+    two such boxes called noise). Depth noise stays out: a window of floor that the ground's raised
+    test takes off the ground stands about 1.2 cm high, speckle has too few valid pixels and dropouts
+    none."""
     color_normalization: str = "grey_world"
     """"grey_world", "chromaticity" or "unit" (see ``exocross.kernels.ColorNormalization``)."""
     color_bins_per_channel: int = 5
@@ -209,16 +212,19 @@ class SimilarityStage:
             if r >= c.max_candidates:
                 cand["is_obstacle"] = True  # not measured: never dismiss it as noise
                 continue
-            distances, samples = {}, {}
+            distances, samples, evidence = {}, {}, False
             for m in METRICS:
                 a, b = region_hist[m][r], ground_hist[m][r]
                 samples[m] = int(min(a.sum(), b.sum()))
                 enough = samples[m] >= c.min_samples and not (m == "color" and not self.has_color)
                 distances[m] = round(histogram_distance(a, b), 4) if enough else 0.0
+                evidence |= enough
             near, off = (int(x) for x in elevation[r])
             samples["elevation"] = near + off
             distances["elevation"] = round(off / cand["pixel_count"], 4) if near + off >= c.min_samples else 0.0
+            evidence |= c.elevation_cue and near + off >= c.min_samples
             cand["similarity"] = distances
             cand["similarity_samples"] = samples
+            cand["similarity_evidence"] = bool(evidence)
             cand["is_obstacle"] = (any(distances[m] > thresholds[m] for m in METRICS)
                                    or (c.elevation_cue and distances["elevation"] >= c.elevation_threshold))

@@ -47,8 +47,8 @@ _GEOMETRY_KEYS = ("distance_min_m", "distance_max_m", "lateral_min_m", "lateral_
 """A frame's own measurement of an obstacle's extent and height."""
 _MEASURED_KEYS = ("merged_into", *_GEOMETRY_KEYS, "crossable")
 """A frame's own measurement, replaced in the output by the track's filtered one."""
-_PIXEL_KEYS = ("mask_centroid_px", "bbox_px", "pixel_count", "similarity", "similarity_samples", "border", "nearest_m",
-               "footprint_lateral_m", "ground_area_m2")
+_PIXEL_KEYS = ("mask_centroid_px", "bbox_px", "pixel_count", "similarity", "similarity_samples", "similarity_evidence",
+               "border", "nearest_m", "footprint_lateral_m", "ground_area_m2")
 """What only a frame that sees the obstacle can say."""
 _EDGES = slice(_NEAR, _LEFT + 1)
 
@@ -212,6 +212,8 @@ class Track:
     """A frame measured the footprint from points standing off the ground."""
     measured: bool = False
     """... and its height (an obstacle without valid depth on its top has none)."""
+    class_judged: bool = False
+    """A measured look with evidence for its class (``similarity_evidence``) has set ``is_obstacle``."""
     crossable: bool = False
     far_side_seen: bool = False
     """A frame saw it whole: its far side not cut by the image's far border, so its crossability is a
@@ -255,6 +257,8 @@ class Tracker:
         self._merged_ids: dict[frozenset, int] = {}
         self._lost: list[Track] = []
         """Measured tracks lost in view within ``revive_s`` (positional modes), newest last."""
+        self._missed_in_view: set[int] = set()
+        """Ids of the tracks in view that the newest frame missed (they may fuse with one it saw)."""
         self._map: MapFrame | None = None
         self._planar: PlanarPose | None = None
         self._planar_t: float | None = None
@@ -663,6 +667,7 @@ class Tracker:
         track = Track(id=self._next_id, heading=heading, state=state, covariance=np.diag(variance),
                       is_obstacle=bool(det.obstacle.get("is_obstacle", True)), born_t=t, last_seen_t=t,
                       measured=measured, extent_measured="distance_min_m" in det.obstacle,
+                      class_judged=measured and det.obstacle.get("similarity_evidence", True),
                       crossable=whole and bool(det.obstacle.get("crossable", False)), far_side_seen=whole,
                       last_update_t=t, last_obstacle=det.obstacle, seen_map_xy=_map_centre(det.edges, heading))
         self._next_id += 1
@@ -704,10 +709,13 @@ class Tracker:
             track.state[_LEFT] = track.state[_RIGHT]
         says_obstacle = bool(det.obstacle.get("is_obstacle", True))
         measured = "height_m" in det.obstacle
-        if measured and not track.measured:
-            # the first measured look decides: a speckle-sized footprint (too few pixels for any
-            # histogram, so "noise") that a low box first showed as must not hold the box's class
-            track.is_obstacle, track.class_streak = says_obstacle, 0
+        judged = det.obstacle.get("similarity_evidence", True)
+        if not judged:
+            pass  # too few pixels for any cue: "noise" by default, no evidence either way
+        elif measured and not track.class_judged:
+            # the first measured look with evidence decides: a speckle-sized footprint (too few pixels
+            # for any cue, so "noise") that a low box first showed as must not hold the box's class
+            track.is_obstacle, track.class_streak, track.class_judged = says_obstacle, 0, True
         elif says_obstacle == track.is_obstacle:
             track.class_streak = 0
         elif track.measured and not measured and not says_obstacle:
@@ -742,6 +750,7 @@ class Tracker:
         frame's feet and leg shadows (near, far, right, left) [m], which hide what lies under them."""
         c = self.config
         kept = []
+        self._missed_in_view = set()
         for track in self.tracks:
             edges = self._edges_now(track, planar)
             trailing = c.trailing_foot_m
@@ -769,6 +778,7 @@ class Tracker:
                 if self.pose_mode != "none" and track.extent_measured:
                     self._lost.append(track)
                 continue
+            self._missed_in_view.add(track.id)
             kept.append(track)
         self.tracks = kept
 
@@ -779,9 +789,12 @@ class Tracker:
         takes the union of the footprints, the greater height and the larger variances; the obstacle
         class and crossability of either stay on the safe side (obstacle, not crossable). Pairs are taken
         in id order: each older track against all younger ones at once, again after each fusion grew it
-        (younger tracks change only later, as the older of their own pairs)."""
+        (younger tracks change only later, as the older of their own pairs). A track missed in view takes
+        part too: the box whose near part it was is now seen whole as a younger track, and the older id,
+        the one the controller approaches, lives on seen (not lost a few frames later)."""
         c = self.config
-        tracks = sorted((tr for tr in self.tracks if tr.extent_measured and tr.visible), key=lambda tr: tr.id)
+        taking_part = [tr for tr in self.tracks if tr.extent_measured and (tr.visible or tr.id in self._missed_in_view)]
+        tracks = sorted(taking_part, key=lambda tr: tr.id)
         if len(tracks) < 2:
             return
         corners = np.stack([_corners(tr.state[_EDGES], tr.heading) for tr in tracks])    # (N, 4, 2)
@@ -810,7 +823,11 @@ class Tracker:
                     a.far_pending_m = max(a.far_pending_m or -math.inf, other[1] + b.far_pending_m - b.state[_FAR])
                 a.far_growth_streak = max(a.far_growth_streak, b.far_growth_streak)
                 a.measured = a.measured or b.measured
+                a.class_judged = a.class_judged or b.class_judged
                 a.frames_seen += b.frames_seen
+                if b.visible and not a.visible:  # seen this frame as b
+                    a.visible, a.last_seen_t, a.last_obstacle = True, b.last_seen_t, b.last_obstacle
+                    a.seen_map_xy, a.missed_frames, a.missed_since_t = b.seen_map_xy, 0, None
                 a.former_ids = (*a.former_ids, b.id, *b.former_ids)
                 fused.add(b.id)
                 self.events.append(f"fused id {b.id} into id {a.id}")

@@ -620,12 +620,15 @@ def _robust_spread(positions: np.ndarray) -> float:
 @pytest.mark.realdata
 def test_tum_positional_world_positions_agree(realdata):
     """Mocap poses on TUM fr1/rpy (handheld, turning fast: the turn rule is off, as it is meant for
-    walking): desk objects seen whole in 5 or more frames stay put on the map, 3.6 cm median
-    measured here (Kinect v1 depth at 320x240, segmentation of desk clutter)."""
+    walking): desk objects seen whole in 5 or more frames stay put on the map (Kinect v1 depth at
+    320x240, segmentation of desk clutter). Measured here: median 4.0 cm, upper quartile 5.3 cm over 18
+    tracks; 3.5 / 7.7 cm over 17 before a look without evidence for its class stopped counting and
+    tracks missed in view fused with the track seen over them."""
     seen = _map_positions(realdata / "recordings" / "tum_fr1_rpy_desk", turn_deg=180.0)
     spreads = [_robust_spread(v) for v in seen.values() if len(v) >= 5]
     assert len(spreads) >= 10
-    assert np.median(spreads) < 0.04, spreads
+    assert np.median(spreads) < 0.045, spreads
+    assert np.percentile(spreads, 75) < 0.065, spreads
 
 
 @pytest.mark.realdata
