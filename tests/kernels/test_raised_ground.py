@@ -66,10 +66,11 @@ def _floor_with_box(device, box_height, noise_coeff, seed):
 
     def points(noise, seed):
         depth, _ = render_floor_boxes(lo, hi, color, wp.vec4(*K), wp.mat33(*rot.astype(np.float32).ravel()),
-                                      wp.vec3(-0.15, 0.0, HEIGHT), shape=SHAPE, floor_color=wp.vec3(150.0, 150.0, 150.0),
-                                      dropout=wp.vec3(0.0, 0.0, 0.0), noise_coeff=noise, depth_scale=0.0005,
-                                      max_range=4.0, seed=seed)
-        return points_from_depth(depth, 0.0005, wp.vec4(*K), wp.zeros(5, dtype=wp.float32, device=device), max_range=4.0)
+                                      wp.vec3(-0.15, 0.0, HEIGHT), shape=SHAPE,
+                                      floor_color=wp.vec3(150.0, 150.0, 150.0), dropout=wp.vec3(0.0, 0.0, 0.0),
+                                      noise_coeff=noise, depth_scale=0.0005, max_range=4.0, seed=seed)
+        no_distortion = wp.zeros(5, dtype=wp.float32, device=device)
+        return points_from_depth(depth, 0.0005, wp.vec4(*K), no_distortion, max_range=4.0)
 
     clean = points(0.0, 0).numpy()
     world = clean @ rot.T + np.array([-0.15, 0.0, HEIGHT])

@@ -58,6 +58,18 @@ def test_unmeasured_regions_stay_obstacles():
     assert all(o["is_obstacle"] for o in unmeasured)
 
 
+def test_evidence_says_whether_any_cue_had_enough_pixels():
+    """``similarity_evidence`` is true on a box's candidate, and false on every candidate when no cue can
+    gather ``min_samples`` pixels: then it is "noise" by default, which tracking must not take as a verdict."""
+    frame = make_cases(5, seed=11)[0].frame()   # a coloured box
+    judged = Perception().process(frame).to_json()["obstacles"]
+    assert any(o["similarity_evidence"] and o["is_obstacle"] for o in judged)
+    assert all(o["similarity_evidence"] == (max(o["similarity_samples"].values()) >= SimilarityConfig().min_samples)
+               for o in judged)
+    starved = Perception(PerceptionConfig(similarity=SimilarityConfig(min_samples=10 ** 6))).process(frame).to_json()
+    assert starved["obstacles"] and not any(o["similarity_evidence"] or o["is_obstacle"] for o in starved["obstacles"])
+
+
 def test_in_path_corridor():
     """Flag a box straight ahead in path and one far to the side not."""
     from exocross.pipeline import DemoBox, DemoSceneConfig, FrameSourceDemo

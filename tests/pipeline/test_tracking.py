@@ -261,6 +261,43 @@ def test_first_measured_look_sets_the_class():
     assert not tracker.tracks[0].is_obstacle
 
 
+def test_a_measured_look_without_evidence_does_not_set_the_class():
+    """A low box first measured on a few dozen pixels (too few for any cue, so "noise" by default) and
+    then seen as an obstacle on enough of them is an obstacle at once: the look without evidence decided
+    nothing (it used to set "noise", which then took class_switch_frames obstacle looks to undo)."""
+    tracker = Tracker(TrackingConfig(class_switch_frames=3))
+    unjudged = {**_box(False), "height_m": 0.021, "similarity_evidence": False}
+    looks = [unjudged, {**_box(), "similarity_evidence": True}, unjudged, {**_box(False), "similarity_evidence": True}]
+    classes = []
+    for k, look in enumerate(looks):
+        (o,) = tracker.update(_result([look], 0.1 * k), _frame(0.1 * k)).obstacles
+        classes.append(o["is_obstacle"])
+    assert classes == [False, True, True, True]   # and one judged "noise" look does not flip it back
+    assert len({t.id for t in tracker.tracks}) == 1
+
+
+def test_a_track_missed_in_view_fuses_with_the_track_seen_over_it():
+    """A low box's near part (id 0, the one the controller approaches) and its far part (id 1) are two
+    tracks; the next frames see the box whole (its near edge a little nearer) and match it to the far
+    part. The near part, missed, lies inside it: the two are fused into the older id, seen in this frame,
+    not lost a few frames on."""
+    tracker = Tracker(TrackingConfig(max_missed_frames=2))
+    near_part = {**_box(near=1.0), "distance_max_m": 1.05}
+    far_part = {**_box(near=1.2), "id": 1, "distance_max_m": 1.4}
+    tracker.update(_result([near_part, far_part], 0.0), _frame(0.0))
+    assert len(tracker.tracks) == 2
+    for k in range(1, 5):
+        whole = {**_box(near=0.95), "distance_max_m": 1.4}
+        result = tracker.update(_result([whole], 0.1 * k), _frame(0.1 * k))
+        if k == 1:
+            assert "fused id 1 into id 0" in result.tracking["events"]
+        (o,) = result.obstacles
+        assert (o["id"], o["visible"]) == (0, True)
+    (ahead,) = tracker.query(0.4).obstacles
+    assert ahead.id == 0 and ahead.former_ids == (1,)
+    assert [ahead.distance_min_m, ahead.distance_max_m] == pytest.approx([0.95, 1.4], abs=0.06)
+
+
 def test_overlapping_tracks_are_fused():
     """Two measured detections sharing floor (one box cut into two regions) become one track: the older
     id, the union of the footprints, the greater height, the other id in ``former_ids``; a box 2 cm
