@@ -42,6 +42,8 @@ from .errors import check_ranges
 from .transfer import HostMirror
 
 QUANTITIES = ("x", "y", "z", "band_d", "band_h")
+TRIM_REFERENCE_PIXELS = 424 * 240
+"""The image size the ``MeasureConfig.*_trim_points`` counts are given for [px]."""
 FOOTPRINT = "footprint"
 """The candidate pixels' ground positions along the walking direction, all of them."""
 
@@ -58,16 +60,18 @@ class MeasureConfig:
     """Angle between bands theta_i [deg]; None: vertical field of view / band_count, so the bands
     tile the view."""
     near_trim_points: int = 15
-    """Points ignored at each end along the walking direction, whatever the obstacle's size [px]:
-    the tail of D4xx depth noise on a near face. Fewer put the near edge nearer than it is
-    (generated boxes 0.25-0.8 m ahead: up to 1.1 cm trimming 3, 0.85 cm trimming 15), more
-    farther (polylidar obstacles against their 3rd nearest point: up to 1.4 cm trimming 15, 2.9 cm
-    trimming 30)."""
+    """Points ignored at each end along the walking direction, whatever the obstacle's size, at
+    424x240 [px]: the tail of D4xx depth noise on a near face. Fewer put the near edge nearer than it
+    is (generated boxes 0.25-0.8 m ahead: up to 1.1 cm trimming 3, 0.85 cm trimming 15), more farther
+    (polylidar obstacles against their 3rd nearest point: up to 1.4 cm trimming 15, 2.9 cm trimming
+    30). Every ``*_trim_points`` scales with the image's pixel count (at least 1 point), so the same
+    floor is trimmed at any resolution: 15 points at 212x120 are a whole row of a low box's top 1 m
+    ahead, and its far edge came out 2-3 cm short."""
     side_trim_points: int = 3
-    """Points ignored at each end across it [px]."""
+    """Points ignored at each end across it, at 424x240 [px]."""
     footprint_trim_points: int = 3
-    """Pixels ignored at each end of the footprint of an obstacle without depth [px]: their ground
-    positions carry no depth noise, so a few speckle pixels are all there is to trim."""
+    """Pixels ignored at each end of the footprint of an obstacle without depth, at 424x240 [px]:
+    their ground positions carry no depth noise, so a few speckle pixels are all there is to trim."""
     top_band_m: float = 0.02
     """The top surface: points within this below the 98th-percentile height [m]."""
     bins: int = 256
@@ -212,10 +216,11 @@ class MeasureStage:
                 continue
 
             def trimmed(name, points_before, from_far=False):
-                """The value with ``points_before`` of the region's points before it (from the far end)."""
+                """The value with ``points_before`` (at 424x240) of the region's points before it (from the
+                far end)."""
                 count, lo, hi, hist = reduced[name]
                 n = int(count[r])
-                q = min(points_before / n, 0.5) if n else 0.0
+                q = min(self._trim(points_before) / n, 0.5) if n else 0.0
                 return quantile_from_histogram(hist[r], float(lo[r]), float(hi[r]), 1.0 - q if from_far else q)
 
             if reduced["x"][0][r] < c.min_points:
@@ -239,6 +244,12 @@ class MeasureStage:
                          "lateral_min_m": round(y_lo, 4), "lateral_max_m": round(y_hi, 4),
                          "width_m": round(y_hi - y_lo, 4), "height_m": round(height, 4),
                          "measurement": c.method})
+
+    def _trim(self, points_at_reference: int) -> float:
+        """A ``*_trim_points`` count for this frame's image size [px]."""
+        if points_at_reference <= 0:
+            return 0.0
+        return max(1.0, round(points_at_reference * self._shape[0] * self._shape[1] / TRIM_REFERENCE_PIXELS))
 
     def _parts(self, counts: np.ndarray, lo: float, hi: float) -> list[tuple[int, int]]:
         """Bin ranges (first, last) of a candidate's parts along x: runs of bins with points between gaps
@@ -275,7 +286,7 @@ class MeasureStage:
             counts = np.zeros_like(hist[r])
             counts[first:last + 1] = hist[r][first:last + 1]
             n = int(counts.sum())
-            q = min(c.near_trim_points / n, 0.5)
+            q = min(self._trim(c.near_trim_points) / n, 0.5)
             near = quantile_from_histogram(counts, lo_r, hi_r, q)
             far = quantile_from_histogram(counts, lo_r, hi_r, 1.0 - q)
             bins = slice(first, last + 1)

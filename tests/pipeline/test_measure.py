@@ -41,6 +41,26 @@ def test_measure_generated_boxes(device, method, d_tol, h_tol):
         assert o["distance_max_m"] > o["distance_min_m"] and o["measurement"] == method
 
 
+@pytest.mark.parametrize("width, height", [(212, 120), (424, 240)])
+@pytest.mark.parametrize("depth", [0.04, 0.10, 0.20])
+def test_a_low_box_keeps_its_far_edge_at_any_resolution(width, height, depth):
+    """A 2.2 cm box 0.9 m ahead: its near and far edges within 2 cm, at 212x120 as at 424x240, since the
+    trimmed points scale with the image (15 points at 212x120, a whole row of its top, cut 2.6-3.1 cm
+    off the far edge of the 10 and 20 cm deep ones)."""
+    from exocross.pipeline import DemoBox, DemoSceneConfig
+
+    near = 0.9
+    box = DemoBox(x=near + depth / 2, y=0.0, length=depth, width=0.2, height=0.022, color=(200.0, 40.0, 40.0))
+    f = 128.0 * width / 212.0
+    config = DemoSceneConfig(width=width, height=height, fx=f, fy=f, pitch_deg=50.0, boxes=(box,),
+                             dropout=(0.0, 0.0, 0.0))
+    result = Perception().process(FrameSourceDemo(config, device="cpu").render(0)).to_json()
+    measured = [o for o in result["obstacles"] if "height_m" in o and "merged_from" not in o]
+    o = max(measured, key=lambda o: o["pixel_count"])
+    assert abs(o["distance_min_m"] - near) <= 0.01
+    assert abs(o["distance_max_m"] - (near + depth)) <= 0.02
+
+
 def _obstacle(i, near, far, height=0.1, border=()):
     return {"id": i, "is_obstacle": True, "in_path": True, "visible": True, "distance_min_m": near,
             "distance_max_m": far, "lateral_min_m": -0.1, "lateral_max_m": 0.1 + i * 0.01, "width_m": 0.2,
