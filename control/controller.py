@@ -279,8 +279,8 @@ class GaitController:
             if approach.action == "cross":
                 facts.update(obstacle_measured=False)
                 return StepFacts(**facts), None, obstacle
-            return StepFacts(**facts, crossable=True, crossable_reason="", approach=approach, landing_free=True), \
-                None, obstacle
+            return StepFacts(**facts, crossable=True, crossable_reason="", crossable_verdict=False, approach=approach,
+                             landing_free=True), None, obstacle
         crossable, why = self._crossable(obstacle, window, error, height_error)
         approach = plan_approach_step(gap, next_side, window, config) if crossable else None
         candidate = None
@@ -304,8 +304,11 @@ class GaitController:
             return False
         if query is not None and state.last_counted_query_t is not None and not query.t > state.last_counted_query_t:
             return state.crossable_count >= self.config.planner.turn_release_queries
+        # a depth so far (far side unseen) is no verdict: a box too long to cross would draw the user
+        # towards it in turns and approaches until the toe stood at its near face
         good = (facts.perception_ok and facts.obstacle_ahead and facts.obstacle_measured and facts.crossable
-                and facts.landing_free and facts.joint_fault is None and facts.imu_fault is None)
+                and facts.crossable_verdict and facts.landing_free and facts.joint_fault is None
+                and facts.imu_fault is None)
         state.crossable_count = state.crossable_count + 1 if good else 0
         state.last_counted_query_t = None if query is None else query.t
         return state.crossable_count >= self.config.planner.turn_release_queries

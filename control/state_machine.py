@@ -70,6 +70,9 @@ class StepFacts:
     """Perception and the crossing plan (eq. 2's length rule, clearance, joint limits) both allow it."""
     crossable_reason: str = ""
     """Why not, when not crossable."""
+    crossable_verdict: bool = True
+    """``crossable`` is a verdict on the obstacle seen whole (its far side seen), not an approach on
+    its depth so far, a lower bound."""
     landing_free: bool = True
     """The ground beyond the obstacle is free for the landing foot."""
     free_ground: bool = True
@@ -78,7 +81,7 @@ class StepFacts:
     """The track of the obstacle being approached vanished from the query (neither crossed nor behind
     the trailing heel: then it would still be listed)."""
     crossable_confirmed: bool = False
-    """In TURN: the obstacle ahead was crossable, measured and with free landing ground on
+    """In TURN: the obstacle ahead was crossable (a verdict), measured and with free landing ground on
     ``planner.turn_release_queries`` fresh, trustworthy queries in a row."""
     approach: ApproachStep | None = None
     """The planner's verdict for this step (APPROACH), None without an obstacle."""

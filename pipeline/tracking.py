@@ -729,7 +729,12 @@ class Tracker:
             track.measured = True
             says_crossable = bool(det.obstacle.get("crossable", False))
             if "far" in det.obstacle.get("border", ()):
-                pass  # its end unseen: no evidence either way
+                # Its end unseen: no verdict. Reaching beyond the far edge that a whole look gave, it
+                # shows that look was cut short (a region one row short of the far border, seen so in
+                # one frame): the verdict is withdrawn until a whole look again.
+                far_sigma = math.sqrt(track.covariance[_FAR, _FAR] + noise[_FAR])
+                if track.far_side_seen and det.edges[1] - track.state[_FAR] > self.config.far_growth_sigmas * far_sigma:
+                    track.far_side_seen, track.crossable, track.crossable_streak = False, False, 0
             elif not track.far_side_seen:
                 track.crossable, track.far_side_seen, track.crossable_streak = says_crossable, True, 0
             else:

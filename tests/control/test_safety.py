@@ -256,16 +256,21 @@ def test_assisted_leg_integral_torque_does_not_jump_with_the_scale():
     ((False, True, True, True), 3),
     ((False, True, True, False, True, True), None),
     ((False, True, True, "unmeasured", True), None),
+    ((False, "far side unseen", "far side unseen", "far side unseen", "far side unseen"), None),
 ])
 def test_turn_released_after_consecutive_crossable_queries(verdicts, released):
     """Leave TURN for APPROACH on ``turn_release_queries`` (3) new queries in a row that find the obstacle
-    crossable; one noisy frame in between starts the count again."""
+    crossable; one noisy frame in between starts the count again. A box whose far side is unseen is
+    approached on its depth so far, which is no verdict: it never releases a TURN."""
     config = ExoConfig()
     controller = GaitController(config)
     phases = []
     for k, crossable in enumerate(verdicts):
         box = Box(2.0, 2.1, 0.05, crossable=crossable is True, measured=crossable != "unmeasured")
-        the_query = query((obstacle(box, 0.0),), t=float(k))
+        ahead = obstacle(box, 0.0)
+        if crossable == "far side unseen":
+            ahead = replace(ahead, far_side_seen=False)
+        the_query = query((ahead,), t=float(k))
         phases.append(controller.before_step(the_query, _joints(config, "left", float(k)), _IMU).phase)
         if k == 2:  # the same query again counts once only
             assert controller.before_step(the_query, _joints(config, "left", 2.5), _IMU).phase == P.TURN

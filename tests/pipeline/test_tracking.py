@@ -371,6 +371,24 @@ def test_far_border_gives_no_crossability_verdict():
     assert seen == [(False, False)] * 4 + [(True, True)]
 
 
+@pytest.mark.parametrize("cut_far, withdrawn", [(1.40, True), (1.21, False)])
+def test_a_cut_look_beyond_the_far_edge_withdraws_the_verdict(cut_far, withdrawn):
+    """A 96 cm box whose region stopped a row short of the far border in one frame looked 34 cm deep and
+    crossable; the frames after it, cut by the border, reach beyond that far edge: the verdict is
+    withdrawn (far side unseen, not crossable) until a whole look again. A cut look within the far edge
+    (the border just at the box's end) leaves it."""
+    tracker = Tracker(TrackingConfig(class_switch_frames=3))
+    tracker.update(_result([{**_box(near=1.0), "crossable": True}], 0.0), _frame(0.0))   # far edge 1.2 m
+    cut = {**_box(near=1.0), "distance_max_m": cut_far, "border": ["far"], "crossable": False}
+    for k in range(1, 3):
+        tracker.update(_result([cut], 0.1 * k), _frame(0.1 * k))
+        (o,) = tracker.query(0.1 * k).obstacles
+        assert (o.far_side_seen, o.crossable) == ((False, False) if withdrawn else (True, True))
+    tracker.update(_result([{**_box(near=1.0), "crossable": True}], 0.3), _frame(0.3))
+    (o,) = tracker.query(0.3).obstacles
+    assert (o.far_side_seen, o.crossable) == (True, True)
+
+
 def test_own_feet_are_not_tracked():
     """A detection lying on one of the user's feet (the frame's ``feet_m`` from the encoders) is no track,
     a box beside the foot is; the tracking section counts what it ignored."""
