@@ -20,6 +20,10 @@ from .trajectory import JointTrajectory, step_trajectory
 
 _ANGLE_TOLERANCE_RAD = 0.05  # measured angles this far beyond the joint limits are a fault, not noise
 _CROSSABLE_CACHE_SIZE = 64  # crossability verdicts kept: a few obstacles' worth of noisy sizes
+_FEET_TOGETHER_M = 0.05
+"""Ankles nearer than this along the walking direction stand together: which one leads is then the
+encoders' noise and the landing's settling (a 4 cm step lands its foot 0-2 cm ahead), so the leg that
+stepped last counts as leading and the legs alternate [m]."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -147,6 +151,8 @@ class GaitController:
         """In TURN: fresh, trustworthy queries in a row that found the obstacle ahead crossable."""
         last_counted_query_t: float | None = None
         """``StepQuery.t`` of the newest query counted in ``crossable_count``."""
+        last_step_side: str | None = None
+        """The leg of the newest step commanded."""
         leave_forward: bool = False
         """The next step is the first since a crossing: its foot stands just beyond the obstacle and
         leaves forward (``step_trajectory``'s ``leave_forward``)."""
@@ -208,8 +214,10 @@ class GaitController:
             self.state.crossing = candidate
         self._remember_track(phase, tracked)
         command = self._command(phase, facts, joints, query, reason)
-        if command.side is not None and query is not None:
-            self.state.last_step_query_t = query.t
+        if command.side is not None:
+            self.state.last_step_side = command.side
+            if query is not None:
+                self.state.last_step_query_t = query.t
         return command
 
     def _remember_track(self, phase: GaitPhase, tracked: ObstacleAhead | None) -> None:
@@ -343,8 +351,14 @@ class GaitController:
         return max(self.config.planner.perception_error_m, 3.0 * obstacle.height_sigma_m)
 
     def _trailing_and_leading(self, q: np.ndarray) -> tuple[str, str]:
+        """(the leg to step next, the leading leg): the one behind steps, and with the feet together the
+        one that did not step last (``_FEET_TOGETHER_M``): a short approach step that landed level with
+        the other foot was stepped again and again by the same leg, the toe gaining a few mm each time."""
         ahead = {side: float(ankle_ahead_of_hip(q[leg_slice(side)][0], q[leg_slice(side)][1], self.config.leg))
                  for side in ("left", "right")}
+        last = self.state.last_step_side
+        if last is not None and abs(ahead["left"] - ahead["right"]) < _FEET_TOGETHER_M:
+            return ("right" if last == "left" else "left"), last
         return ("right", "left") if ahead["left"] >= ahead["right"] else ("left", "right")
 
     def _crossable(self, obstacle: ObstacleAhead, window: tuple[float, float], error: float,

@@ -7,6 +7,7 @@ import pytest
 
 from exocross.control import (ExoConfig, ExoInterface, ExoInterfaceSim, GaitController, GaitPhase, ImuReading,
                               JointReading, StepEvent, execute_step, leg_points)
+from exocross.control.joint_pid import leg_slice
 from exocross.control.kinematics import ankle_ahead_of_hip
 
 from .world import Box, hip_x, obstacle, query, standing_pose
@@ -257,6 +258,29 @@ def test_a_stop_right_after_the_crossing_resumes_walking_not_crossing():
     later = controller.before_step(query((obstacle(box, camera),), t=exo.t + 0.2, age_s=0.0),
                                    exo.read_joints(), exo.read_imu())
     assert len(later.trajectory.times_s) == 4  # only the first step after the crossing
+
+
+@pytest.mark.parametrize("apart_m, alternate", [(0.0, True), (0.03, True), (0.10, False)])
+def test_with_the_feet_together_the_legs_alternate(apart_m, alternate):
+    """A short step that lands its foot level with the other (4 cm commanded, 0-2 cm executed) leaves
+    the order of the feet to encoder noise: the leg that did not step last steps next. With the feet a
+    real step apart the one behind steps, whichever stepped last."""
+    config = ExoConfig()
+    controller = GaitController(config)
+    imu = ImuReading(t=0.0, yaw_rad=0.0, pitch_rad=0.0, roll_rad=0.0)
+    # the right ankle apart_m ahead of the left one, knees straight
+    hips = np.linspace(0.0, 0.3, 3001)
+    right_hip = hips[np.argmin([abs(ankle_ahead_of_hip(h, 0.0, config.leg) - apart_m) for h in hips])]
+    pose = np.zeros(4)
+    pose[leg_slice("right").start] = right_hip
+    sides = []
+    for k in range(3):
+        joints = JointReading(t=float(k), angles_rad=pose, rates_rad_s=np.zeros(4))
+        sides.append(controller.before_step(query((), t=float(k)), joints, imu, ()).side)
+    if alternate:
+        assert sides[0] != sides[1] and sides[2] == sides[0]
+    else:
+        assert sides == ["left", "left", "left"]   # the left foot is 10 cm behind
 
 
 def test_step_events_report_the_executed_length():
