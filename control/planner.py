@@ -7,8 +7,7 @@ on an affected-leg turn with the abled toe leading and the measured gap in the w
 [buffer + e, d3' - e] (``crossing_window``; e the perception error, d3' = d3 or less when the obstacle
 is long). The step before it is therefore the abled leg's, the least precise one: the plan aims that
 step at g* = max(low, high - ``abled_step_error_m``), near the far end of the window, so that an
-overshoot still ends inside it and a shortfall only costs one more pair of steps; a window narrower
-than twice that error (a deep box's) is aimed at its centre (``approach_aim_gap``). The remaining
+overshoot still ends inside it and a shortfall only costs one more pair of steps. The remaining
 distance g - g* is covered in the fewest pairs of steps no longer than the nominal step: on its turn
 the affected leg takes what the pairs leave beyond nominal abled steps (so the abled leg's last step
 before the crossing is a full one, and the affected foot starts the crossing a step behind, where
@@ -61,27 +60,16 @@ def crossing_window(depth_m: float, config: ExoConfig, error_m: float) -> tuple[
 
 
 def approach_target_gap(window_m: tuple[float, float], config: ExoConfig) -> float:
-    """g*: the gap [m] the advance check (``crossable_from_window``) starts the crossing from,
-    ``abled_step_error_m`` inside the window's far end (or its near end, where the window is narrower
-    than that). The approach aims there too, or farther (``approach_aim_gap``): a farther start is the
-    easier one, so the check stays on the safe side."""
+    """g*: the gap [m] the abled leg's step before the crossing aims at, ``abled_step_error_m`` inside
+    the window's far end (or its near end, where the window is narrower than that)."""
     low, high = window_m
     return max(low, high - config.planner.abled_step_error_m)
-
-
-def approach_aim_gap(window_m: tuple[float, float], config: ExoConfig) -> float:
-    """The gap [m] the abled leg's step before the crossing aims at: ``approach_target_gap``, or the
-    window's centre where the window is narrower than twice ``abled_step_error_m``. Aimed at the near
-    end of a narrow window (a deep box's, 3-4 cm wide), any long abled step ended inside the buffer and
-    stopped the user (6 of the first 385 trials of seed 2026); from the centre it may err either way."""
-    low, high = window_m
-    return max(approach_target_gap(window_m, config), 0.5 * (low + high))
 
 
 def crossable_from_window(window_m: tuple[float, float], depth_m: float, height_m: float, config: ExoConfig, *,
                           error_m: float, height_error_m: float, overshoot_m: float = 0.0) -> tuple[bool, str]:
     """Whether an obstacle can be crossed at all, decided in advance for a non-empty ``crossing_window``:
-    the affected leg's swing clears it from ``approach_target_gap`` (where the approach aims, or nearer), less
+    the affected leg's swing clears it from the gap the approach aims at (``approach_target_gap``), less
     ``overshoot_m`` (an abled step that went that much long), after a nominal abled step. A farther
     start is the easier one (the foot has more room to rise before the near edge), so the window's far
     end would promise crossings that the toe landing at the target then cannot start.
@@ -119,7 +107,7 @@ def plan_approach_step(gap_m: float, next_side: str, window_m: tuple[float, floa
                                                    f"[{low:.3f}, {high:.3f}] m")
     shortest, longest = step_length_range(config.leg, config.gait, config.limits)
     nominal = min(float(gait_step_length(1.0, config.leg, config.gait)), longest)
-    target = approach_aim_gap(window_m, config)
+    target = approach_target_gap(window_m, config)
     remaining = gap_m - target
     monitor = crossing.abled_mode == "monitor"
     if affected_next:

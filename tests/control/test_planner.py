@@ -90,23 +90,6 @@ def test_edge_cross_only_on_the_affected_leg_turn():
     assert abled.action == "step" and window[0] <= abled.predicted_gap_m <= window[1]
 
 
-@pytest.mark.parametrize("depth", [0.10, 0.30])
-def test_the_abled_step_aims_inside_the_window_by_its_error_or_at_a_narrow_ones_centre(depth):
-    """The abled leg's last step before the crossing aims abled_step_error_m inside the window's far end;
-    a deep box's window narrower than twice that is aimed at its centre, so that an abled step that goes
-    long by less than half the window still ends inside it (from its near end, any overshoot stopped)."""
-    config = ExoConfig()
-    window = crossing_window(depth, config, config.planner.perception_error_m)
-    low, high = window
-    abled = plan_approach_step(0.5, config.crossing.abled_side, window, config)
-    assert abled.action == "step"
-    if high - low >= 2 * config.planner.abled_step_error_m:
-        assert depth == 0.10 and abled.predicted_gap_m == pytest.approx(high - config.planner.abled_step_error_m)
-    else:
-        assert depth == 0.30 and abled.predicted_gap_m == pytest.approx(0.5 * (low + high))
-        assert approach_target_gap(window, config) < abled.predicted_gap_m   # the advance check's harder start
-
-
 def test_advance_verdict_is_the_swing_from_the_approach_target():
     """The advance check plans the swing from the gap the approach aims at, less the overshoot asked for,
     not from the window's far end: for a tall box the farther start is the easier one, so a box that
