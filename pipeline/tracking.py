@@ -257,8 +257,6 @@ class Tracker:
         self._merged_ids: dict[frozenset, int] = {}
         self._lost: list[Track] = []
         """Measured tracks lost in view within ``revive_s`` (positional modes), newest last."""
-        self._missed_in_view: set[int] = set()
-        """Ids of the tracks in view that the newest frame missed (they may fuse with one it saw)."""
         self._map: MapFrame | None = None
         self._planar: PlanarPose | None = None
         self._planar_t: float | None = None
@@ -443,8 +441,8 @@ class Tracker:
         view = (_ground_view(frame.intrinsics, up, height, self.view) if up is not None and ground.get("detected")
                 else None)
         matched = self._associate(detections, planar, frame.t)
-        self._update_unmatched(matched, planar, view, frame.t, list(feet) + list(legs))
-        self._fuse_overlapping()
+        missed_in_view = self._update_unmatched(matched, planar, view, frame.t, list(feet) + list(legs))
+        self._fuse_overlapping(missed_in_view)
         self._last_frame_t = frame.t
         self._ground_detected = bool(ground.get("detected"))
         obstacles, ahead = self._report(planar, frame.t)
@@ -674,6 +672,12 @@ class Tracker:
         self.tracks.append(track)
         return track
 
+    def _far_beyond(self, track: Track, det: _Detection, noise: np.ndarray) -> bool:
+        """The detection's far edge lies beyond what the track can explain: ``far_growth_sigmas`` of the
+        track's far-edge and the measurement's noise together."""
+        far_sigma = math.sqrt(track.covariance[_FAR, _FAR] + noise[_FAR])
+        return bool(det.edges[1] - track.state[_FAR] > self.config.far_growth_sigmas * far_sigma)
+
     def _correct(self, track: Track, det: _Detection, t: float) -> None:
         seen = det.seen
         z = np.append(det.edges, det.obstacle.get("height_m", 0.0))
@@ -682,8 +686,7 @@ class Tracker:
             # A far edge beyond what the track can explain is either a spike or the far side that a
             # farther view missed (a low box's top merges with the floor at a grazing angle): held out
             # of the filter until class_switch_frames frames in a row say so, then the edge restarts there.
-            far_sigma = math.sqrt(track.covariance[_FAR, _FAR] + noise[_FAR])
-            beyond = det.edges[1] - track.state[_FAR] > self.config.far_growth_sigmas * far_sigma
+            beyond = self._far_beyond(track, det, noise)
             track.far_growth_streak = track.far_growth_streak + 1 if beyond else 0
             track.far_pending_m = max(track.far_pending_m or -math.inf, det.edges[1]) if beyond else None
             if track.far_growth_streak >= self.config.class_switch_frames:
@@ -732,8 +735,7 @@ class Tracker:
                 # Its end unseen: no verdict. Reaching beyond the far edge that a whole look gave, it
                 # shows that look was cut short (a region one row short of the far border, seen so in
                 # one frame): the verdict is withdrawn until a whole look again.
-                far_sigma = math.sqrt(track.covariance[_FAR, _FAR] + noise[_FAR])
-                if track.far_side_seen and det.edges[1] - track.state[_FAR] > self.config.far_growth_sigmas * far_sigma:
+                if track.far_side_seen and self._far_beyond(track, det, noise):
                     track.far_side_seen, track.crossable, track.crossable_streak = False, False, 0
             elif not track.far_side_seen:
                 track.crossable, track.far_side_seen, track.crossable_streak = says_crossable, True, 0
@@ -750,12 +752,13 @@ class Tracker:
         track.last_obstacle = det.obstacle
         track.seen_map_xy = _map_centre(det.edges, track.heading)
 
-    def _update_unmatched(self, matched: set[int], planar: PlanarPose, view, t: float, own_body: list) -> None:
+    def _update_unmatched(self, matched: set[int], planar: PlanarPose, view, t: float, own_body: list) -> set[int]:
         """Tracks not matched this frame: crossed, kept out of view, missed or lost. ``own_body``: the
-        frame's feet and leg shadows (near, far, right, left) [m], which hide what lies under them."""
+        frame's feet and leg shadows (near, far, right, left) [m], which hide what lies under them.
+        Returns the ids of the tracks kept that this frame missed in view."""
         c = self.config
         kept = []
-        self._missed_in_view = set()
+        missed_in_view = set()
         for track in self.tracks:
             edges = self._edges_now(track, planar)
             trailing = c.trailing_foot_m
@@ -783,11 +786,12 @@ class Tracker:
                 if self.pose_mode != "none" and track.extent_measured:
                     self._lost.append(track)
                 continue
-            self._missed_in_view.add(track.id)
+            missed_in_view.add(track.id)
             kept.append(track)
         self.tracks = kept
+        return missed_in_view
 
-    def _fuse_overlapping(self) -> None:
+    def _fuse_overlapping(self, missed_in_view: set[int]) -> None:
         """Fuse measured tracks whose footprints overlap by ``fuse_overlap`` of the smaller one: two
         boxes cannot share floor, so they are one obstacle that two frames cut differently (a low box's
         top splits into two regions in one frame, one in the next). The older track keeps its id and
@@ -798,7 +802,7 @@ class Tracker:
         part too: the box whose near part it was is now seen whole as a younger track, and the older id,
         the one the controller approaches, lives on seen (not lost a few frames later)."""
         c = self.config
-        taking_part = [tr for tr in self.tracks if tr.extent_measured and (tr.visible or tr.id in self._missed_in_view)]
+        taking_part = [tr for tr in self.tracks if tr.extent_measured and (tr.visible or tr.id in missed_in_view)]
         tracks = sorted(taking_part, key=lambda tr: tr.id)
         if len(tracks) < 2:
             return
