@@ -225,8 +225,10 @@ class GaitController:
         other phase forgets it: a crossing (the obstacle is behind once done), WALK, and TURN (the
         tracker clears its memory on a turn, so a track vanishing there is expected)."""
         if phase == GaitPhase.APPROACH:
-            self.state.tracked_id = None if tracked is None else tracked.id
-            self.state.tracked_aliases = () if tracked is None else tracked.former_ids
+            # An unmeasured footprint approached (perhaps speckle) may vanish: no latched stop for that.
+            kept = tracked is not None and tracked.measured
+            self.state.tracked_id = tracked.id if kept else None
+            self.state.tracked_aliases = tracked.former_ids if kept else ()
         elif phase != GaitPhase.STOP:
             self.state.tracked_id, self.state.tracked_aliases = None, ()
         if phase != GaitPhase.TURN:
@@ -274,11 +276,15 @@ class GaitController:
             facts.update(free_ground=self._free_step_m(query, q) is not None)
             return StepFacts(**facts, obstacle_ahead=False), None, None
         facts.update(obstacle_ahead=True, obstacle_measured=obstacle.measured)
-        if not obstacle.measured:
-            return StepFacts(**facts), None, obstacle
         error, height_error = self._error(obstacle), self._height_error(obstacle)
         depth = obstacle.distance_max_m - obstacle.distance_min_m
         window = crossing_window(depth, config, error)
+        if not obstacle.measured:
+            # A box at the image's far border can stay too few pixels to measure from where the user
+            # stands: approach its footprint while a step fits before the crossing window; the state
+            # machine stops as unmeasured on anything but such a step.
+            approach = plan_approach_step(gap, next_side, window, config)
+            return StepFacts(**facts, crossable_verdict=False, approach=approach), None, obstacle
         if not obstacle.far_side_seen:
             # No verdict before it is seen whole (a tall box's top leaves the image's far border until
             # about 0.6 m ahead): approach it on its depth so far, a lower bound, and stop as unmeasured

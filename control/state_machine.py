@@ -65,7 +65,8 @@ class StepFacts:
     obstacle_ahead: bool = False
     """An obstacle in the path, not yet crossed, within ``planner.approach_distance_m``."""
     obstacle_measured: bool = True
-    """That obstacle's extent and height were measured."""
+    """That obstacle's extent and height were measured. Unmeasured, only an approach step on its footprint
+    (``approach`` "step") may be taken."""
     crossable: bool = True
     """Perception and the crossing plan (eq. 2's length rule, clearance, joint limits) both allow it."""
     crossable_reason: str = ""
@@ -102,10 +103,11 @@ class StepFacts:
     @property
     def stop_cleared(self) -> bool:
         """Nothing that caused a stop applies any more: no fault, no latch, good perception, and nothing
-        that would stop the next step again (an unmeasured obstacle, the toe already inside the buffer,
-        a crossing due on a frame older than the last heel strike, no free ground ahead)."""
+        that would stop the next step again (an unmeasured obstacle with no approach step before it, the
+        toe already inside the buffer, a crossing due on a frame older than the last heel strike, no free
+        ground ahead)."""
         action = None if self.approach is None else self.approach.action
-        blocked = (self.obstacle_ahead and (not self.obstacle_measured or action == "stop"
+        blocked = (self.obstacle_ahead and ((not self.obstacle_measured and action != "step") or action == "stop"
                                             or (action == "cross" and not self.frame_after_step))
                    or (not self.obstacle_ahead and not self.free_ground))
         return (self.joint_fault is None and self.imu_fault is None and not self.latched and self.perception_ok
@@ -174,7 +176,7 @@ TRANSITIONS: tuple[Transition, ...] = (
     Transition(frozenset({_P.WALK, _P.APPROACH}), _P.STOP, "obstacle lost while approaching",
                lambda f: f.obstacle_lost, latches=True),
     Transition(frozenset({_P.WALK, _P.APPROACH}), _P.STOP, "obstacle not measured",
-               lambda f: f.obstacle_ahead and not f.obstacle_measured),
+               lambda f: f.obstacle_ahead and not f.obstacle_measured and not _approach("step")(f)),
     Transition(frozenset({_P.WALK, _P.APPROACH}), _P.TURN, "not crossable",
                lambda f: f.obstacle_ahead and not f.crossable, lambda f: f.crossable_reason),
     Transition(frozenset({_P.WALK, _P.APPROACH}), _P.TURN, "not enough free ground beyond the obstacle",

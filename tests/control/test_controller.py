@@ -240,11 +240,11 @@ def test_stale_perception_mid_crossing_stops_straddling():
 
 def test_a_stop_right_after_the_crossing_resumes_walking_not_crossing():
     """The crossing is over once the abled leg landed beyond, even when the same decision stops at once (an
-    unmeasured obstacle ahead): the stop resumes with a walking step, never another abled-leg crossing swing
+    unmeasured obstacle right ahead): the stop resumes with a walking step, never another abled-leg crossing swing
     planned over the obstacle behind (a simulated trial looped on it), and that first step after the
     crossing leaves forward (the extra key pose of ``step_trajectory``'s ``leave_forward``)."""
     config = ExoConfig()
-    box, ghost = Box(1.6, 1.75, 0.10), Box(2.3, 2.5, 0.0, measured=False)
+    box, ghost = Box(1.6, 1.75, 0.10), Box(2.0, 2.2, 0.0, measured=False)  # no step fits before it
     controller, exo, camera, joints, events = _walk_into(config, box, P.CROSS_ABLED)
     seen = (obstacle(box, camera), obstacle(ghost, camera, id=2))
     command = controller.before_step(query(seen, t=exo.t, age_s=0.0), joints, exo.read_imu(), events)
@@ -359,6 +359,28 @@ def test_unseen_far_side_is_approached_but_never_crossed(toe_gap_m, phase):
         assert controller.machine.log[-1].reason == "obstacle not measured"
     seen = controller.before_step(query((obstacle(box, 0.0),), t=1.0), joints, _HEALTHY_IMU)
     assert seen.phase != P.CROSS_AFFECTED  # seen whole, perception's verdict (not crossable) holds
+
+
+@pytest.mark.parametrize("toe_gap_m, phase", [(1.4, P.APPROACH), (0.6, P.APPROACH), (0.1, P.STOP)])
+def test_unmeasured_obstacle_is_approached_on_its_footprint_but_never_crossed(toe_gap_m, phase):
+    """A footprint with no height yet (a box at the image's far border, too few pixels to measure from
+    where the user stands: simulated trials stopped 1.4 m before one for good) is walked towards while a
+    step fits before the crossing window, and stops the gait, unlatched, where the crossing would start."""
+    config = ExoConfig()
+    controller = GaitController(config)
+    pose = standing_pose(config, config.crossing.abled_side)  # the affected leg is next: it would cross
+    joints = JointReading(t=0.0, angles_rad=pose, rates_rad_s=np.zeros(4))
+    toe = config.leg.ankle_to_toe_m + ankle_ahead_of_hip(pose[2], pose[3], config.leg)
+    far = Box(toe + toe_gap_m, toe + toe_gap_m + 0.1, 0.0, measured=False)
+    command = controller.before_step(query((obstacle(far, 0.0, id=4),)), joints, _HEALTHY_IMU)
+    assert command.phase == phase and controller.state.latched is None
+    if phase == P.APPROACH:
+        assert command.side is not None and 0.0 < command.step_length_m < toe_gap_m - 0.1
+        # a footprint that vanishes (speckle) is no lost obstacle: nothing latches, the walk goes on
+        gone = controller.before_step(query((), t=1.0), joints, _HEALTHY_IMU)
+        assert gone.phase == P.WALK and controller.state.latched is None
+    else:
+        assert controller.machine.log[-1].reason == "obstacle not measured"
 
 
 def test_hovering_heel_reaches_for_the_floor():
