@@ -6,8 +6,11 @@ toe-to-obstacle gap g shrinks by s. The affected leg crosses first, from behind,
 on an affected-leg turn with the abled toe leading and the measured gap in the window
 [buffer + e, d3' - e] (``crossing_window``; e the perception error, d3' = d3 or less when the obstacle
 is long). The step before it is therefore the abled leg's, the least precise one: the plan aims that
-step at g* = max(low, high - ``abled_step_error_m``), near the far end of the window, so that an
-overshoot still ends inside it and a shortfall only costs one more pair of steps. The remaining
+step at g* = max((low + high) / 2, high - ``abled_step_error_m``), near the far end of the window (its
+centre when narrow), so that an overshoot still ends inside it and a shortfall only costs one more pair
+of steps; a crossing may also start up to the perception error beyond a far end that the crossing
+step's reach bounds (it holds that error twice), so an abled step just short of a deep box's narrow
+window crosses from there if the swing planned from the measured pose fits. The remaining
 distance g - g* is covered in the fewest pairs of steps no longer than the nominal step: on its turn
 the affected leg takes what the pairs leave beyond nominal abled steps (so the abled leg's last step
 before the crossing is a full one, and the affected foot starts the crossing a step behind, where
@@ -61,23 +64,27 @@ def crossing_window(depth_m: float, config: ExoConfig, error_m: float) -> tuple[
 
 def approach_target_gap(window_m: tuple[float, float], config: ExoConfig) -> float:
     """g*: the gap [m] the abled leg's step before the crossing aims at, ``abled_step_error_m`` inside
-    the window's far end (or its near end, where the window is narrower than that)."""
+    the window's far end, or its centre where the window is narrower than twice that: a deep box's
+    window is 3-4 cm wide, and an aim at its near end left the re-measured gap of an abled step a few
+    millimetres long inside the buffer (simulated trials stopped there for good)."""
     low, high = window_m
-    return max(low, high - config.planner.abled_step_error_m)
+    return max(0.5 * (low + high), high - config.planner.abled_step_error_m)
 
 
 def crossable_from_window(window_m: tuple[float, float], depth_m: float, height_m: float, config: ExoConfig, *,
                           error_m: float, height_error_m: float, overshoot_m: float = 0.0) -> tuple[bool, str]:
     """Whether an obstacle can be crossed at all, decided in advance for a non-empty ``crossing_window``:
-    the affected leg's swing clears it from the gap the approach aims at (``approach_target_gap``), less
-    ``overshoot_m`` (an abled step that went that much long), after a nominal abled step. A farther
-    start is the easier one (the foot has more room to rise before the near edge), so the window's far
-    end would promise crossings that the toe landing at the target then cannot start.
+    the affected leg's swing clears it, after a nominal abled step, from ``abled_step_error_m`` inside the
+    window's far end (where a wide window's approach aims, ``approach_target_gap``; a narrow one's aim,
+    its centre, lies farther) less ``overshoot_m`` (an abled step that went that much long), but not
+    nearer than the window's near end. A farther start is the easier one (the foot has more room to rise
+    before the near edge), so the window's far end would promise crossings that the toe landing at the
+    target then cannot start.
 
     Returns:
         (True, "") or (False, ``plan_crossing``'s reason).
     """
-    gap = max(window_m[0], approach_target_gap(window_m, config) - overshoot_m)
+    gap = max(window_m[0], window_m[1] - config.planner.abled_step_error_m - overshoot_m)
     start = step_end_pose(np.zeros(JOINT_COUNT), config.crossing.abled_side, 1.0, config.gait)
     plan, why = plan_crossing(start, config.crossing.affected_side, config.leg.ankle_to_toe_m + gap, depth_m,
                               height_m, config, error_m=error_m, height_error_m=height_error_m)
@@ -105,6 +112,15 @@ def plan_approach_step(gap_m: float, next_side: str, window_m: tuple[float, floa
     if affected_next and gap_m <= high:
         return ApproachStep(action="cross", reason=f"toe {gap_m:.3f} m before the obstacle, within "
                                                    f"[{low:.3f}, {high:.3f}] m")
+    # A far end bound by the crossing step's reach holds the perception error twice (in the step's landing
+    # margin and off the reach): the crossing may start up to that error beyond it, the swing planned from
+    # the measured pose deciding, rather than after a shortest step that leaves the feet side by side (an
+    # abled step just short of a deep box's narrow window shuffled up to it and then found no swing).
+    error = low - planner.safety_buffer_m
+    reach_end = min(high + error, planner.crossing_distance_m - error)
+    if affected_next and gap_m <= reach_end:
+        return ApproachStep(action="cross", reason=f"toe {gap_m:.3f} m before the obstacle, within the perception "
+                                                   f"error beyond the window's reach-bound far end {high:.3f} m")
     shortest, longest = step_length_range(config.leg, config.gait, config.limits)
     nominal = min(float(gait_step_length(1.0, config.leg, config.gait)), longest)
     target = approach_target_gap(window_m, config)

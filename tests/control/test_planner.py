@@ -6,7 +6,7 @@ import pytest
 
 from exocross.control import CrossingConfig, ExoConfig, GaitConfig, GaitController, GaitPhase, ImuReading, JointReading
 from exocross.control import crossing_window, plan_approach_step
-from exocross.control.crossing import plan_crossing
+from exocross.control.crossing import crossing_step_length, plan_crossing
 from exocross.control.planner import approach_target_gap, crossable_from_window
 from exocross.control.kinematics import mu_for_step_length, step_length_range, toe_ahead_of_hip
 from exocross.control.trajectory import step_end_pose
@@ -60,8 +60,10 @@ def test_toe_in_window_when_crossing_starts(mode, least_cross_rate):
         if plan.action == "cross":
             crossed += 1
             gaps.append(gap)
-            _, high = crossing_window(depth, config, planner.perception_error_m)
-            assert planner.safety_buffer_m <= gap <= high + planner.perception_error_m <= planner.crossing_distance_m
+            # the true gap lets the longest step land the heel the margin beyond the true far edge
+            _, longest = step_length_range(config.leg, config.gait, config.limits)
+            needed = crossing_step_length(config.leg.ankle_to_toe_m + gap, depth, config, 0.0)
+            assert planner.safety_buffer_m <= gap <= planner.crossing_distance_m and needed <= longest + 1e-9
         else:
             assert plan.action == "stop" and any(r in plan.reason for r in _STOP_REASONS), plan
             stops_without_deviation += deviation < 0.01
@@ -88,6 +90,42 @@ def test_edge_cross_only_on_the_affected_leg_turn():
     assert plan_approach_step(inside, config.crossing.affected_side, window, config).action == "cross"
     abled = plan_approach_step(inside + 0.3, config.crossing.abled_side, window, config)
     assert abled.action == "step" and window[0] <= abled.predicted_gap_m <= window[1]
+
+
+def test_a_narrow_window_is_aimed_at_its_centre():
+    """A deep box's window is narrower than twice ``abled_step_error_m``: the abled step before the crossing
+    aims at its centre, not at its near end, where a few millimetres of overshoot or re-measurement ended
+    inside the buffer; a wide window is still aimed ``abled_step_error_m`` inside its far end."""
+    config = ExoConfig()
+    spread = config.planner.abled_step_error_m
+    for depth, narrow in ((0.30, True), (0.10, False)):
+        low, high = crossing_window(depth, config, config.planner.perception_error_m)
+        assert (high - low < 2 * spread) == narrow
+        plan = plan_approach_step(0.5, config.crossing.abled_side, (low, high), config)
+        assert plan.action == "step"
+        assert plan.predicted_gap_m == pytest.approx(0.5 * (low + high) if narrow else high - spread)
+
+
+def test_the_crossing_may_start_just_beyond_a_reach_bound_window():
+    """A window's far end bound by the crossing step's reach holds the perception error twice: an abled step
+    just short of a deep box's window crosses from up to that error beyond it (its swing from the pose
+    clearing the box) instead of shuffling up in shortest steps; one bound by d3 is not widened."""
+    config = ExoConfig()
+    error, d3 = config.planner.perception_error_m, config.planner.crossing_distance_m
+    affected = config.crossing.affected_side
+    start = step_end_pose(np.zeros(4), config.crossing.abled_side, 1.0, config.gait)
+    low, high = crossing_window(0.30, config, error)
+    assert high < d3 - error  # bound by the reach
+    for beyond, action in ((0.5 * error, "cross"), (error - 1e-6, "cross"), (error + 0.002, "step")):
+        plan = plan_approach_step(high + beyond, affected, (low, high), config)
+        assert plan.action == action, plan
+        if action == "cross":
+            swing, why = plan_crossing(start, affected, config.leg.ankle_to_toe_m + high + beyond, 0.30, 0.05, config,
+                                       error_m=error, height_error_m=error)
+            assert swing is not None, why
+    low, high = crossing_window(0.10, config, error)
+    assert high == pytest.approx(d3 - error)  # bound by d3
+    assert plan_approach_step(high + 0.5 * error, affected, (low, high), config).action == "step"
 
 
 def test_advance_verdict_is_the_swing_from_the_approach_target():
