@@ -8,7 +8,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .config import ExoConfig, JointLimits, LegConfig
-from .crossing import CrossingPlan, crossing_step_length, plan_crossing
+from .crossing import CrossingPlan, crossing_step_length, plan_abled_after, plan_crossing
 from .interface import ExoInterface, ImuReading, JointReading, StepEvent
 from .joint_pid import JOINT_COUNT, JointPID, leg_slice
 from .kinematics import (ankle_ahead_of_hip, gait_step_length, hip_for_ankle_ahead, mu_for_step_length,
@@ -303,6 +303,10 @@ class GaitController:
             near = leg.ankle_to_toe_m + gap
             plan, why = plan_crossing(q, crossing.affected_side, near, depth, obstacle.height_m, config,
                                       error_m=error, height_error_m=height_error)
+            if plan is not None:  # and the abled leg can follow from where it ends
+                follow, why = plan_abled_after(plan, near, depth, obstacle.height_m, config, error_m=error,
+                                               height_error_m=height_error)
+                plan = plan if follow is not None else None
             crossable = plan is not None
             if plan is not None:
                 candidate = _Crossing(near_m=near, depth_m=depth, height_m=obstacle.height_m, error_m=error,
@@ -486,7 +490,8 @@ class GaitController:
             trajectory = plan.trajectory if plan is not None else hold
             return StepCommand(phase=phase, side=abled, mu=plan.mu if plan else None,
                                step_length_m=plan.step_length_m if plan else None, trajectory=trajectory,
-                               feedback_scale=scale, reason=reason or why, landing=landing(abled) if plan else None)
+                               feedback_scale=scale, reason=reason if plan is not None else "; ".join(filter(None, (reason, why))),
+                               landing=landing(abled) if plan else None)
         self.state.crossing, self.state.affected_step_m = None, None
         if phase == GaitPhase.APPROACH and facts.approach is not None and facts.approach.action == "step":
             mu, length, why = facts.approach.mu, facts.approach.step_length_m, facts.approach.reason

@@ -15,7 +15,7 @@ import numpy as np
 from .config import ExoConfig
 from .errors import OutOfReachError
 from .joint_pid import leg_slice
-from .kinematics import gait_step_length, leg_points, mu_for_step_length
+from .kinematics import angles_for_ankle, gait_step_length, hip_for_ankle_ahead, leg_points, mu_for_step_length
 from .trajectory import JointTrajectory, step_end_pose
 
 # Candidate lift poses of the swing leg (fractions of the joint range) and when it is reached.
@@ -162,3 +162,46 @@ def plan_crossing(start: np.ndarray, swing_side: str, near_m: float, depth_m: fl
     if best is None:
         return None, f"no swing within the joint limits clears {top:.3f} m over {depth_m:.3f} m"
     return best, ""
+
+
+def landed_pose(pose: np.ndarray, swing_side: str, config: ExoConfig) -> np.ndarray:
+    """The joint angles [rad], shape (4,), once a step that ended in ``pose`` has landed: the hips sunk
+    straight down, the stance knee flexing (up to ``gait.landing_knee_max_rad``) under an unmoved stance
+    ankle, until the swing foot's lowest sole point (heel or toe) reaches the floor below the stance sole,
+    as the controller's ``Landing`` reaches for it. A long crossing step ends with the heel up to 2 cm in
+    the air; landed, the stance knee is some 15 degrees more flexed (measured in the simulator), which is
+    where the next swing starts from."""
+    leg = config.leg
+    landed = np.array(pose, dtype=float)
+    swing, stance = leg_slice(swing_side), leg_slice("right" if swing_side == "left" else "left")
+    foot = leg_points(landed[swing.start], landed[swing.start + 1], leg,
+                      sole_level=swing_side != config.crossing.affected_side)
+    ankle = leg_points(landed[stance.start], landed[stance.start + 1], leg).ankle
+    hover = min(float(foot.heel[1]), float(foot.toe[1])) - (float(ankle[1]) - leg.ankle_height_m)
+    if hover > 0.0:
+        hip, knee = angles_for_ankle(float(ankle[0]), float(ankle[1]) + hover, leg)
+        knee = min(knee, landed[stance.start + 1] + config.gait.landing_knee_max_rad)
+        landed[stance] = hip_for_ankle_ahead(float(ankle[0]), knee, leg), knee
+    return landed
+
+
+def plan_abled_after(affected: CrossingPlan, near_m: float, depth_m: float, height_m: float, config: ExoConfig, *,
+                     error_m: float = 0.0, height_error_m: float = 0.0) -> tuple[CrossingPlan | None, str]:
+    """The abled leg's crossing swing from where ``affected``, the affected leg's crossing plan, lands
+    (``landed_pose``): asked before the affected leg sets off, so that no crossing starts that the second
+    leg cannot finish (deep, tall boxes let the affected leg over and then found no abled swing from the
+    landed pose: simulated users were left straddling them).
+
+    Args:
+        affected: The affected leg's crossing plan (``plan_crossing``).
+        near_m: The obstacle's near edge ahead of the abled (stance) ankle at the start of ``affected`` [m].
+        depth_m, height_m, config, error_m, height_error_m: As for ``plan_crossing``.
+
+    Returns:
+        (plan, "") when the abled leg can follow, else (None, the reason).
+    """
+    start = landed_pose(affected.trajectory.poses[-1], config.crossing.affected_side, config)
+    plan, why = plan_crossing(start, config.crossing.abled_side,
+                              near_m - affected.step_length_m, depth_m, height_m, config, error_m=error_m,
+                              height_error_m=height_error_m)
+    return plan, "" if plan is not None else f"the abled leg's swing after the affected one: {why}"

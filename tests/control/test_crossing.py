@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from exocross.control import ExoConfig, JointTrajectory, crossing_step_length, leg_points, plan_crossing
-from exocross.control.crossing import _foot_heights
+from exocross.control.crossing import _foot_heights, landed_pose
 from exocross.control.joint_pid import leg_slice
 
 from .world import standing_pose
@@ -88,3 +88,34 @@ def test_trailing_foot_nearer_than_the_margin_still_crosses():
     assert distance.min() >= distance[0] - 1e-9  # never nearer than at the start
     later = np.linspace(0.0, 1.0, len(distance)) >= 0.2
     assert distance[later].min() >= config.crossing.clearance_margin_m
+
+
+@pytest.mark.parametrize("step_m, hovers", [(0.68, True), (0.30, False)])
+def test_landed_pose_sinks_the_hips_until_the_hovering_foot_is_down(step_m, hovers):
+    """A long step's end pose leaves the swing heel in the air; landed, the stance knee has flexed under an
+    unmoved stance ankle until the swing foot's lowest sole point is level with the stance sole (forward
+    kinematics); a step that ends with the foot at or below the floor is left as it is."""
+    from exocross.control.kinematics import mu_for_step_length
+    from exocross.control.trajectory import step_end_pose
+
+    config = ExoConfig()
+    leg, affected = config.leg, config.crossing.affected_side
+    stance_side = config.crossing.abled_side
+    mu = mu_for_step_length(step_m, leg, config.gait, config.limits)
+    end = step_end_pose(standing_pose(config, stance_side), affected, mu, config.gait)
+
+    def lowest_above_stance_sole(q):
+        foot = leg_points(q[leg_slice(affected)][0], q[leg_slice(affected)][1], leg)
+        ankle = leg_points(q[leg_slice(stance_side)][0], q[leg_slice(stance_side)][1], leg).ankle
+        return min(foot.heel[1], foot.toe[1]) - (ankle[1] - leg.ankle_height_m), ankle
+
+    hover, ankle = lowest_above_stance_sole(end)
+    landed = landed_pose(end, affected, config)
+    assert (hover > 0.005) == hovers
+    np.testing.assert_array_equal(landed[leg_slice(affected)], end[leg_slice(affected)])
+    if hovers:
+        after, landed_ankle = lowest_above_stance_sole(landed)
+        assert after == pytest.approx(0.0, abs=1e-9) and landed_ankle[0] == pytest.approx(ankle[0], abs=1e-9)
+        assert landed[leg_slice(stance_side)][1] > end[leg_slice(stance_side)][1]
+    else:
+        np.testing.assert_array_equal(landed, end)

@@ -6,7 +6,7 @@ import pytest
 
 from exocross.control import CrossingConfig, ExoConfig, GaitConfig, GaitController, GaitPhase, ImuReading, JointReading
 from exocross.control import crossing_window, plan_approach_step
-from exocross.control.crossing import crossing_step_length, plan_crossing
+from exocross.control.crossing import crossing_step_length, plan_abled_after, plan_crossing
 from exocross.control.planner import approach_target_gap, crossable_from_window
 from exocross.control.kinematics import mu_for_step_length, step_length_range, toe_ahead_of_hip
 from exocross.control.trajectory import step_end_pose
@@ -128,31 +128,57 @@ def test_the_crossing_may_start_just_beyond_a_reach_bound_window():
     assert plan_approach_step(high + 0.5 * error, affected, (low, high), config).action == "step"
 
 
-def test_advance_verdict_is_the_swing_from_the_approach_target():
-    """The advance check plans the swing from the gap the approach aims at, less the overshoot asked for,
-    not from the window's far end: for a tall box the farther start is the easier one, so a box that
-    only the far end clears is not called crossable."""
+def _crosses(config: ExoConfig, gap: float, depth: float, height: float, error: float) -> bool:
+    """Both swings from a nominal stance with the toe ``gap`` before the box: the affected leg's, then the
+    abled leg's from where it lands."""
+    start = step_end_pose(np.zeros(4), config.crossing.abled_side, 1.0, config.gait)
+    near = config.leg.ankle_to_toe_m + gap
+    plan = plan_crossing(start, config.crossing.affected_side, near, depth, height, config, error_m=error,
+                         height_error_m=error)[0]
+    return plan is not None and plan_abled_after(plan, near, depth, height, config, error_m=error,
+                                                 height_error_m=error)[0] is not None
+
+
+def test_advance_verdict_is_both_swings_from_both_ends_of_the_approach():
+    """The advance check plans both swings from the nearest start the approach allows (the gap it aims at,
+    less the overshoot asked for) and from the window's far end: a tall box that the swings clear from
+    only one of them (the abled leg, left farther behind from the far end, is the one that fails there)
+    is not called crossable."""
     config = ExoConfig()
     error, depth = config.planner.perception_error_m, 0.16
     window = crossing_window(depth, config, error)
     target = approach_target_gap(window, config)
     assert target == pytest.approx(window[1] - config.planner.abled_step_error_m)
-    start = step_end_pose(np.zeros(4), config.crossing.abled_side, 1.0, config.gait)
-
-    def clears(gap, height):
-        return plan_crossing(start, config.crossing.affected_side, config.leg.ankle_to_toe_m + gap, depth, height,
-                             config, error_m=error, height_error_m=error)[0] is not None
-
     heights = np.arange(0.10, 0.25, 0.0025)
-    only_far_end = [h for h in heights if clears(window[1], h) and not clears(target, h)]
-    assert only_far_end, "expected boxes that only the far end of the window clears"
-    for height in (only_far_end[0], only_far_end[-1]):
+    one_end_only = [h for h in heights if _crosses(config, window[1], depth, h, error)
+                    != _crosses(config, target, depth, h, error)]
+    assert one_end_only, "expected boxes that the swings clear from one end of the approach only"
+    for height in (one_end_only[0], one_end_only[-1]):
         assert not crossable_from_window(window, depth, height, config, error_m=error, height_error_m=error)[0]
     for height in heights:
         for overshoot in (0.0, 0.02):
             verdict = crossable_from_window(window, depth, height, config, error_m=error, height_error_m=error,
                                             overshoot_m=overshoot)[0]
-            assert verdict == clears(max(window[0], target - overshoot), height)
+            assert verdict == (_crosses(config, max(window[0], target - overshoot), depth, height, error)
+                               and _crosses(config, window[1], depth, height, error))
+
+
+def test_a_deep_tall_box_the_abled_leg_cannot_follow_over_is_not_crossable():
+    """From the window's far end the affected leg clears a 27 cm deep, 14 cm high box (with 2 cm of
+    perception error), but the abled leg, left that much farther behind, finds no swing from where the
+    affected foot lands: not crossable (simulated users were left straddling such a box)."""
+    config = ExoConfig()
+    error, depth, height = 0.02, 0.27, 0.14
+    window = crossing_window(depth, config, error)
+    start = step_end_pose(np.zeros(4), config.crossing.abled_side, 1.0, config.gait)
+    near = config.leg.ankle_to_toe_m + window[1]
+    affected, why = plan_crossing(start, config.crossing.affected_side, near, depth, height, config, error_m=error,
+                                  height_error_m=error)
+    assert affected is not None, why
+    follow, why = plan_abled_after(affected, near, depth, height, config, error_m=error, height_error_m=error)
+    assert follow is None and "abled leg" in why
+    verdict, reason = crossable_from_window(window, depth, height, config, error_m=error, height_error_m=error)
+    assert not verdict and "abled leg" in reason
 
 
 def test_edge_inside_buffer_stops():
