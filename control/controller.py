@@ -488,10 +488,10 @@ class GaitController:
                                       crossing.height_m, config, error_m=crossing.error_m,
                                       height_error_m=crossing.height_error_m)
             trajectory = plan.trajectory if plan is not None else hold
+            told = reason if plan is not None else "; ".join(filter(None, (reason, why)))
             return StepCommand(phase=phase, side=abled, mu=plan.mu if plan else None,
                                step_length_m=plan.step_length_m if plan else None, trajectory=trajectory,
-                               feedback_scale=scale, reason=reason if plan is not None else "; ".join(filter(None, (reason, why))),
-                               landing=landing(abled) if plan else None)
+                               feedback_scale=scale, reason=told, landing=landing(abled) if plan else None)
         self.state.crossing, self.state.affected_step_m = None, None
         if phase == GaitPhase.APPROACH and facts.approach is not None and facts.approach.action == "step":
             mu, length, why = facts.approach.mu, facts.approach.step_length_m, facts.approach.reason
