@@ -9,6 +9,7 @@ from exocross.control import (ExoConfig, ExoInterface, ExoInterfaceSim, GaitCont
                               JointReading, StepEvent, execute_step, leg_points)
 from exocross.control.joint_pid import leg_slice
 from exocross.control.kinematics import ankle_ahead_of_hip
+from exocross.control.planner import crossable_from_window, crossing_window
 
 from .world import Box, hip_x, obstacle, query, standing_pose
 
@@ -381,6 +382,27 @@ def test_unmeasured_obstacle_is_approached_on_its_footprint_but_never_crossed(to
         assert gone.phase == P.WALK and controller.state.latched is None
     else:
         assert controller.machine.log[-1].reason == "obstacle not measured"
+
+
+def test_no_crossing_starts_that_the_abled_leg_cannot_finish():
+    """Just beyond a deep box's narrow window (within the perception error that a reach-bound far end
+    allows) the affected leg's swing clears a 30 cm deep, 11 cm high box, yet the abled leg, left that far
+    behind, finds no swing from where the affected foot lands: the controller turns instead of starting a
+    crossing that would leave the user straddling the box (simulated trials did)."""
+    config = ExoConfig()
+    controller = GaitController(config)
+    pose = standing_pose(config, config.crossing.abled_side)  # the affected leg is next: it would cross
+    joints = JointReading(t=0.0, angles_rad=pose, rates_rad_s=np.zeros(4))
+    toe = config.leg.ankle_to_toe_m + ankle_ahead_of_hip(pose[2], pose[3], config.leg)
+    error, depth, height = 0.02, 0.30, 0.11  # a track of sigma 6.7 mm: 3 sigma is the planner's error
+    low, high = crossing_window(depth, config, error)
+    gap = high + 0.75 * error
+    assert crossable_from_window((low, high), depth, height, config, error_m=error, height_error_m=error)[0]
+    ahead = replace(obstacle(Box(toe + gap, toe + gap + depth, height), 0.0, sigma_m=error / 3),
+                    height_sigma_m=error / 3)
+    command = controller.before_step(query((ahead,)), joints, _HEALTHY_IMU)
+    assert command.phase == P.TURN and command.side is None
+    assert "the abled leg's swing after the affected one" in controller.machine.log[-1].reason
 
 
 def test_hovering_heel_reaches_for_the_floor():
