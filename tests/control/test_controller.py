@@ -143,12 +143,17 @@ def test_obstacles_closer_than_a_foot_are_crossed_as_one(second, phase, reason):
 _HEALTHY_IMU = ImuReading(t=0.0, yaw_rad=0.0, pitch_rad=0.0, roll_rad=0.0)
 
 
+def _standing_affected_next(config: ExoConfig) -> tuple[GaitController, JointReading, float]:
+    """A new controller, a standing reading with the affected leg next (it would cross) and the leading
+    toe ahead of the hips [m]."""
+    pose = standing_pose(config, config.crossing.abled_side)
+    joints = JointReading(t=0.0, angles_rad=pose, rates_rad_s=np.zeros(4))
+    return GaitController(config), joints, config.leg.ankle_to_toe_m + ankle_ahead_of_hip(pose[2], pose[3], config.leg)
+
+
 def _refusal(config: ExoConfig, **change):
     """The controller's first command with the toe inside the crossing window, after one change."""
-    controller = GaitController(config)
-    pose = standing_pose(config, config.crossing.abled_side)  # the affected leg is next
-    joints = JointReading(t=0.0, angles_rad=pose, rates_rad_s=np.zeros(4))
-    toe = config.leg.ankle_to_toe_m + ankle_ahead_of_hip(pose[2], pose[3], config.leg)
+    controller, joints, toe = _standing_affected_next(config)
     box = Box(toe + 0.08, toe + 0.18, 0.05)
     imu = change.pop("imu", _HEALTHY_IMU)
     joints = change.pop("joints", joints)
@@ -346,10 +351,7 @@ def test_unseen_far_side_is_approached_but_never_crossed(toe_gap_m, phase):
     """An obstacle not yet seen whole (cut by the image's far border; perception's "not crossable" no
     verdict) is walked towards, never turned away from, and stops the gait where the crossing would start."""
     config = ExoConfig()
-    controller = GaitController(config)
-    pose = standing_pose(config, config.crossing.abled_side)  # the affected leg is next: it would cross
-    joints = JointReading(t=0.0, angles_rad=pose, rates_rad_s=np.zeros(4))
-    toe = config.leg.ankle_to_toe_m + ankle_ahead_of_hip(pose[2], pose[3], config.leg)
+    controller, joints, toe = _standing_affected_next(config)
     box = Box(toe + toe_gap_m, toe + toe_gap_m + 0.1, 0.08, crossable=False)
     cut = replace(obstacle(box, 0.0), far_side_seen=False)
     command = controller.before_step(query((cut,)), joints, _HEALTHY_IMU)
@@ -368,10 +370,7 @@ def test_unmeasured_obstacle_is_approached_on_its_footprint_but_never_crossed(to
     where the user stands: simulated trials stopped 1.4 m before one for good) is walked towards while a
     step fits before the crossing window, and stops the gait, unlatched, where the crossing would start."""
     config = ExoConfig()
-    controller = GaitController(config)
-    pose = standing_pose(config, config.crossing.abled_side)  # the affected leg is next: it would cross
-    joints = JointReading(t=0.0, angles_rad=pose, rates_rad_s=np.zeros(4))
-    toe = config.leg.ankle_to_toe_m + ankle_ahead_of_hip(pose[2], pose[3], config.leg)
+    controller, joints, toe = _standing_affected_next(config)
     far = Box(toe + toe_gap_m, toe + toe_gap_m + 0.1, 0.0, measured=False)
     command = controller.before_step(query((obstacle(far, 0.0, id=4),)), joints, _HEALTHY_IMU)
     assert command.phase == phase and controller.state.latched is None
@@ -390,10 +389,7 @@ def test_no_crossing_starts_that_the_abled_leg_cannot_finish():
     behind, finds no swing from where the affected foot lands: the controller turns instead of starting a
     crossing that would leave the user straddling the box (simulated trials did)."""
     config = ExoConfig()
-    controller = GaitController(config)
-    pose = standing_pose(config, config.crossing.abled_side)  # the affected leg is next: it would cross
-    joints = JointReading(t=0.0, angles_rad=pose, rates_rad_s=np.zeros(4))
-    toe = config.leg.ankle_to_toe_m + ankle_ahead_of_hip(pose[2], pose[3], config.leg)
+    controller, joints, toe = _standing_affected_next(config)
     error, depth, height = 0.02, 0.30, 0.11  # a track of sigma 6.7 mm: 3 sigma is the planner's error
     low, high = crossing_window(depth, config, error)
     gap = high + 0.75 * error
