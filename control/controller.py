@@ -8,7 +8,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from .config import ExoConfig, JointLimits, LegConfig
-from .crossing import CrossingPlan, crossing_step_length, plan_abled_after, plan_crossing
+from .crossing import CrossingPlan, crossing_step_length, plan_crossing, plan_crossing_pair
 from .interface import ExoInterface, ImuReading, JointReading, StepEvent
 from .joint_pid import JOINT_COUNT, JointPID, leg_slice
 from .kinematics import (ankle_ahead_of_hip, gait_step_length, hip_for_ankle_ahead, mu_for_step_length,
@@ -241,7 +241,7 @@ class GaitController:
         """The facts, the crossing planned from the measured pose when the toe is in the window, and the
         obstacle ahead."""
         config = self.config
-        leg, planner, crossing = config.leg, config.planner, config.crossing
+        leg, planner = config.leg, config.planner
         joint_fault = self._joint_fault(joints) if step_fault is None else f"during the step: {step_fault}"
         facts = dict(t=joints.t, joint_fault=joint_fault, imu_fault=self._imu_fault(imu),
                      straddling=self.state.affected_step_m is not None, latched=self.state.latched is not None,
@@ -301,12 +301,8 @@ class GaitController:
         if approach is not None and approach.action == "cross":
             # Plan the real swing from the measured pose: its verdict is final.
             near = leg.ankle_to_toe_m + gap
-            plan, why = plan_crossing(q, crossing.affected_side, near, depth, obstacle.height_m, config,
-                                      error_m=error, height_error_m=height_error)
-            if plan is not None:  # and the abled leg can follow from where it ends
-                follow, why = plan_abled_after(plan, near, depth, obstacle.height_m, config, error_m=error,
-                                               height_error_m=height_error)
-                plan = plan if follow is not None else None
+            plan, why = plan_crossing_pair(q, near, depth, obstacle.height_m, config, error_m=error,
+                                           height_error_m=height_error)
             crossable = plan is not None
             if plan is not None:
                 candidate = _Crossing(near_m=near, depth_m=depth, height_m=obstacle.height_m, error_m=error,

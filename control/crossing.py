@@ -205,3 +205,20 @@ def plan_abled_after(affected: CrossingPlan, near_m: float, depth_m: float, heig
                               near_m - affected.step_length_m, depth_m, height_m, config, error_m=error_m,
                               height_error_m=height_error_m)
     return plan, "" if plan is not None else f"the abled leg's swing after the affected one: {why}"
+
+
+def plan_crossing_pair(start: np.ndarray, near_m: float, depth_m: float, height_m: float, config: ExoConfig, *,
+                       error_m: float = 0.0, height_error_m: float = 0.0) -> tuple[CrossingPlan | None, str]:
+    """The affected leg's crossing plan from ``start`` (``plan_crossing``, ``near_m`` ahead of the abled
+    stance ankle) when the abled leg can follow it (``plan_abled_after``).
+
+    Returns:
+        (the affected leg's plan, "") or (None, the reason of the swing that fails).
+    """
+    plan, why = plan_crossing(start, config.crossing.affected_side, near_m, depth_m, height_m, config,
+                              error_m=error_m, height_error_m=height_error_m)
+    if plan is None:
+        return None, why
+    follow, why = plan_abled_after(plan, near_m, depth_m, height_m, config, error_m=error_m,
+                                   height_error_m=height_error_m)
+    return (plan, "") if follow is not None else (None, why)

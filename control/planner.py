@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .config import ExoConfig
-from .crossing import crossing_step_length, plan_abled_after, plan_crossing
+from .crossing import crossing_step_length, plan_crossing_pair
 from .joint_pid import JOINT_COUNT
 from .kinematics import gait_step_length, mu_for_step_length, step_length_range
 from .trajectory import step_end_pose
@@ -75,7 +75,7 @@ def crossable_from_window(window_m: tuple[float, float], depth_m: float, height_
                           error_m: float, height_error_m: float, overshoot_m: float = 0.0) -> tuple[bool, str]:
     """Whether an obstacle can be crossed at all, decided in advance for a non-empty ``crossing_window``:
     after a nominal abled step, the affected leg's swing and then the abled leg's from where it lands
-    (``plan_abled_after``) clear it from both ends of the starts an approach makes: the nearest,
+    (``plan_crossing_pair``) clear it from both ends of the starts an approach makes: the nearest,
     ``abled_step_error_m`` inside the window's far end (where a wide window's approach aims,
     ``approach_target_gap``) less ``overshoot_m`` (an abled step that went that much long) but not nearer
     than the window's near end, and the window's far end. Each end is the harder one for one leg: the
@@ -90,12 +90,8 @@ def crossable_from_window(window_m: tuple[float, float], depth_m: float, height_
     nearest = max(low, high - config.planner.abled_step_error_m - overshoot_m)
     start = step_end_pose(np.zeros(JOINT_COUNT), config.crossing.abled_side, 1.0, config.gait)
     for gap in dict.fromkeys((nearest, high)):
-        near = config.leg.ankle_to_toe_m + gap
-        plan, why = plan_crossing(start, config.crossing.affected_side, near, depth_m, height_m, config,
-                                  error_m=error_m, height_error_m=height_error_m)
-        if plan is not None:
-            plan, why = plan_abled_after(plan, near, depth_m, height_m, config, error_m=error_m,
-                                         height_error_m=height_error_m)
+        plan, why = plan_crossing_pair(start, config.leg.ankle_to_toe_m + gap, depth_m, height_m, config,
+                                       error_m=error_m, height_error_m=height_error_m)
         if plan is None:
             return False, why
     return True, ""

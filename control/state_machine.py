@@ -101,14 +101,20 @@ class StepFacts:
                 and self.trustworthy)
 
     @property
+    def unmeasured_stop(self) -> bool:
+        """An unmeasured obstacle ahead with no approach step on its footprint before it: a stop."""
+        return self.obstacle_ahead and not self.obstacle_measured and not (
+            self.approach is not None and self.approach.action == "step")
+
+    @property
     def stop_cleared(self) -> bool:
         """Nothing that caused a stop applies any more: no fault, no latch, good perception, and nothing
         that would stop the next step again (an unmeasured obstacle with no approach step before it, the
         toe already inside the buffer, a crossing due on a frame older than the last heel strike, no free
         ground ahead)."""
         action = None if self.approach is None else self.approach.action
-        blocked = (self.obstacle_ahead and ((not self.obstacle_measured and action != "step") or action == "stop"
-                                            or (action == "cross" and not self.frame_after_step))
+        blocked = (self.unmeasured_stop
+                   or (self.obstacle_ahead and (action == "stop" or (action == "cross" and not self.frame_after_step)))
                    or (not self.obstacle_ahead and not self.free_ground))
         return (self.joint_fault is None and self.imu_fault is None and not self.latched and self.perception_ok
                 and not blocked)
@@ -176,7 +182,7 @@ TRANSITIONS: tuple[Transition, ...] = (
     Transition(frozenset({_P.WALK, _P.APPROACH}), _P.STOP, "obstacle lost while approaching",
                lambda f: f.obstacle_lost, latches=True),
     Transition(frozenset({_P.WALK, _P.APPROACH}), _P.STOP, "obstacle not measured",
-               lambda f: f.obstacle_ahead and not f.obstacle_measured and not _approach("step")(f)),
+               lambda f: f.unmeasured_stop),
     Transition(frozenset({_P.WALK, _P.APPROACH}), _P.TURN, "not crossable",
                lambda f: f.obstacle_ahead and not f.crossable, lambda f: f.crossable_reason),
     Transition(frozenset({_P.WALK, _P.APPROACH}), _P.TURN, "not enough free ground beyond the obstacle",
