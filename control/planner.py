@@ -8,9 +8,9 @@ on an affected-leg turn with the abled toe leading and the measured gap in the w
 is long). The step before it is therefore the abled leg's, the least precise one: the plan aims that
 step at g* = max((low + high) / 2, high - ``abled_step_error_m``), near the far end of the window (its
 centre when narrow), so that an overshoot still ends inside it and a shortfall only costs one more pair
-of steps; a crossing may also start up to the perception error beyond a far end that the crossing
-step's reach bounds (it holds that error twice), so an abled step just short of a deep box's narrow
-window crosses from there if the swing planned from the measured pose fits. The remaining
+of steps; a crossing may also start up to the perception error beyond the far end (with the measured
+gap within d3 and the crossing step's reach, the window's far end less that error), so an abled step that
+fell a little short crosses from there if the swing planned from the measured pose fits. The remaining
 distance g - g* is covered in the fewest pairs of steps no longer than the nominal step: on its turn
 the affected leg takes what the pairs leave beyond nominal abled steps (so the abled leg's last step
 before the crossing is a full one, and the affected foot starts the crossing a step behind, where
@@ -118,15 +118,16 @@ def plan_approach_step(gap_m: float, next_side: str, window_m: tuple[float, floa
     if affected_next and gap_m <= high:
         return ApproachStep(action="cross", reason=f"toe {gap_m:.3f} m before the obstacle, within "
                                                    f"[{low:.3f}, {high:.3f}] m")
-    # A far end bound by the crossing step's reach holds the perception error twice (in the step's landing
-    # margin and off the reach): the crossing may start up to that error beyond it, the swing planned from
-    # the measured pose deciding, rather than after a shortest step that leaves the feet side by side (an
-    # abled step just short of a deep box's narrow window shuffled up to it and then found no swing).
+    # The window's far end lies the perception error inside what the crossing allows (d3, or the crossing
+    # step's reach, which holds that error in its landing margin): an abled step that fell up to that error
+    # short of the window crosses from there, the swing planned from the measured pose deciding, rather
+    # than after a shortest affected step, which leaves the feet side by side (deep and tall boxes then had
+    # no swing left) and whose toe-down foot lands toe first, centimetres short.
     error = low - planner.safety_buffer_m
-    reach_end = min(high + error, planner.crossing_distance_m - error)
-    if affected_next and gap_m <= reach_end:
+    start_end = min(high + error, planner.crossing_distance_m)
+    if affected_next and gap_m <= start_end:
         return ApproachStep(action="cross", reason=f"toe {gap_m:.3f} m before the obstacle, within the perception "
-                                                   f"error beyond the window's reach-bound far end {high:.3f} m")
+                                                   f"error beyond the window's far end {high:.3f} m")
     shortest, longest = step_length_range(config.leg, config.gait, config.limits)
     nominal = min(float(gait_step_length(1.0, config.leg, config.gait)), longest)
     target = approach_target_gap(window_m, config)

@@ -384,8 +384,8 @@ def test_unmeasured_obstacle_is_approached_on_its_footprint_but_never_crossed(to
 
 
 def test_no_crossing_starts_that_the_abled_leg_cannot_finish():
-    """Just beyond a deep box's narrow window (within the perception error that a reach-bound far end
-    allows) the affected leg's swing clears a 30 cm deep, 11 cm high box, yet the abled leg, left that far
+    """Just beyond a deep box's narrow window (within the perception error beyond its far end, from where a
+    crossing may start) the affected leg's swing clears a 30 cm deep, 11 cm high box, yet the abled leg, left that far
     behind, finds no swing from where the affected foot lands: the controller turns instead of starting a
     crossing that would leave the user straddling the box (simulated trials did)."""
     config = ExoConfig()

@@ -47,7 +47,8 @@ def _approach(rng, config: ExoConfig, gap_m: float, abled_deviation_m: float, de
 
 @pytest.mark.parametrize("mode, least_cross_rate", [("assist", 0.98), ("monitor", 0.75)])
 def test_toe_in_window_when_crossing_starts(mode, least_cross_rate):
-    """Start every crossing with the true toe gap in [buffer, d3], or stop with a reason (2000 approaches)."""
+    """Start every crossing with the true toe gap in [buffer, d3 + e] (d3 bounds the measured gap), or stop
+    with a reason (2000 approaches)."""
     rng = np.random.default_rng(2345)
     crossed, stops_without_deviation, gaps = 0, 0, []
     cases = 2000
@@ -63,14 +64,15 @@ def test_toe_in_window_when_crossing_starts(mode, least_cross_rate):
             # the true gap lets the longest step land the heel the margin beyond the true far edge
             _, longest = step_length_range(config.leg, config.gait, config.limits)
             needed = crossing_step_length(config.leg.ankle_to_toe_m + gap, depth, config, 0.0)
-            assert planner.safety_buffer_m <= gap <= planner.crossing_distance_m and needed <= longest + 1e-9
+            d3_true = planner.crossing_distance_m + planner.perception_error_m
+            assert planner.safety_buffer_m <= gap <= d3_true and needed <= longest + 1e-9
         else:
             assert plan.action == "stop" and any(r in plan.reason for r in _STOP_REASONS), plan
             stops_without_deviation += deviation < 0.01
     assert crossed >= least_cross_rate * cases
     if mode == "assist":
         assert stops_without_deviation == 0
-    assert min(gaps) >= 0.02 and max(gaps) <= 0.15
+    assert min(gaps) >= 0.02 and max(gaps) <= 0.15 + planner.perception_error_m
 
 
 def test_turn_when_no_window():
@@ -106,26 +108,30 @@ def test_a_narrow_window_is_aimed_at_its_centre():
         assert plan.predicted_gap_m == pytest.approx(0.5 * (low + high) if narrow else high - spread)
 
 
-def test_the_crossing_may_start_just_beyond_a_reach_bound_window():
-    """A window's far end bound by the crossing step's reach holds the perception error twice: an abled step
-    just short of a deep box's window crosses from up to that error beyond it (its swing from the pose
-    clearing the box) instead of shuffling up in shortest steps; one bound by d3 is not widened."""
+def test_the_crossing_may_start_up_to_the_error_beyond_the_window():
+    """The window's far end lies the perception error inside what the crossing allows, the crossing step's
+    reach (which holds that error in its landing margin) or d3: an abled step that fell up to that error
+    short of the window crosses from there (its swing from the pose clearing the box) instead of shuffling
+    up in shortest steps; never from a measured gap beyond d3 or beyond the reach."""
     config = ExoConfig()
     error, d3 = config.planner.perception_error_m, config.planner.crossing_distance_m
     affected = config.crossing.affected_side
     start = step_end_pose(np.zeros(4), config.crossing.abled_side, 1.0, config.gait)
-    low, high = crossing_window(0.30, config, error)
-    assert high < d3 - error  # bound by the reach
-    for beyond, action in ((0.5 * error, "cross"), (error - 1e-6, "cross"), (error + 0.002, "step")):
-        plan = plan_approach_step(high + beyond, affected, (low, high), config)
-        assert plan.action == action, plan
-        if action == "cross":
-            swing, why = plan_crossing(start, affected, config.leg.ankle_to_toe_m + high + beyond, 0.30, 0.05, config,
-                                       error_m=error, height_error_m=error)
-            assert swing is not None, why
-    low, high = crossing_window(0.10, config, error)
-    assert high == pytest.approx(d3 - error)  # bound by d3
-    assert plan_approach_step(high + 0.5 * error, affected, (low, high), config).action == "step"
+    _, longest = step_length_range(config.leg, config.gait, config.limits)
+    for depth, reach_bound in ((0.30, True), (0.10, False)):
+        low, high = crossing_window(depth, config, error)
+        assert (high < d3 - error) == reach_bound
+        for beyond, action in ((0.5 * error, "cross"), (error - 1e-6, "cross"), (error + 0.002, "step")):
+            plan = plan_approach_step(high + beyond, affected, (low, high), config)
+            assert plan.action == action, (depth, beyond, plan)
+            if action == "cross":
+                near = config.leg.ankle_to_toe_m + high + beyond
+                assert high + beyond <= d3
+                # the longest step still lands the heel the margin beyond a far edge the error farther
+                assert crossing_step_length(near, depth, config, error) <= longest + 1e-9
+                swing, why = plan_crossing(start, affected, near, depth, 0.05, config,
+                                           error_m=error, height_error_m=error)
+                assert swing is not None, why
 
 
 def _crosses(config: ExoConfig, gap: float, depth: float, height: float, error: float) -> bool:
@@ -196,7 +202,7 @@ def _joints_after(config: ExoConfig, lead_side: str, step_m: float) -> JointRead
 
 
 def test_controller_approaches_from_kinematics():
-    """Reach CROSS_AFFECTED with the true toe gap in [buffer, d3] through the whole controller (60 approaches).
+    """Reach CROSS_AFFECTED with the true toe gap in [buffer, d3 + e] through the whole controller (60 approaches).
 
     The toe comes from the joint angles (forward kinematics), the obstacle from a noisy query; the abled
     leg misses its planned step by up to 4 cm.
@@ -228,7 +234,9 @@ def test_controller_approaches_from_kinematics():
         true_gap = box.near_m - (lead_ankle + config.leg.ankle_to_toe_m)
         outcomes.append(command.phase)
         if command.phase == GaitPhase.CROSS_AFFECTED:
-            assert config.planner.safety_buffer_m <= true_gap <= config.planner.crossing_distance_m
+            # d3 bounds the measured gap
+            d3_true = config.planner.crossing_distance_m + config.planner.perception_error_m
+            assert config.planner.safety_buffer_m <= true_gap <= d3_true
         else:
             # Refusals name their reason: an abled step that ended inside the buffer, or a swing that
             # cannot clear the obstacle from the stance the abled leg left.
