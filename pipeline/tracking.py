@@ -226,6 +226,9 @@ class Track:
     """The newest frame's result entry (similarity, pixels) of this track."""
     seen_map_xy: tuple[float, float] | None = None
     """Centre of the newest frame's footprint on the map [m]; None when not seen this frame."""
+    seen_edges: np.ndarray | None = None
+    """This frame's footprint [near, far, right, left] along the track axes [m], shape (4,), before the
+    filter; None when not seen this frame."""
     former_ids: tuple[int, ...] = ()
     """Ids of the tracks fused into this one (``Tracker._fuse_overlapping``)."""
 
@@ -667,7 +670,8 @@ class Tracker:
                       measured=measured, extent_measured="distance_min_m" in det.obstacle,
                       class_judged=measured and det.obstacle.get("similarity_evidence", True),
                       crossable=whole and bool(det.obstacle.get("crossable", False)), far_side_seen=whole,
-                      last_update_t=t, last_obstacle=det.obstacle, seen_map_xy=_map_centre(det.edges, heading))
+                      last_update_t=t, last_obstacle=det.obstacle, seen_map_xy=_map_centre(det.edges, heading),
+                      seen_edges=det.edges.copy())
         self._next_id += 1
         self.tracks.append(track)
         return track
@@ -750,7 +754,7 @@ class Tracker:
         track.missed_frames, track.missed_since_t = 0, None
         track.visible = True
         track.last_obstacle = det.obstacle
-        track.seen_map_xy = _map_centre(det.edges, track.heading)
+        track.seen_map_xy, track.seen_edges = _map_centre(det.edges, track.heading), det.edges.copy()
 
     def _update_unmatched(self, matched: set[int], planar: PlanarPose, view, t: float, own_body: list) -> set[int]:
         """Tracks not matched this frame: crossed, kept out of view, missed or lost. ``own_body``: the
@@ -767,7 +771,7 @@ class Tracker:
             if track.id in matched:
                 kept.append(track)
                 continue
-            track.visible, track.seen_map_xy = False, None
+            track.visible, track.seen_map_xy, track.seen_edges = False, None, None
             far_mid = np.array([edges[1], 0.5 * (edges[2] + edges[3])])
             # a track the user's own legs or feet lie over is hidden by them, not missed
             expected = (view is not None and _in_view(far_mid, view, self.view, c.view_margin_m)
@@ -800,13 +804,17 @@ class Tracker:
         in id order: each older track against all younger ones at once, again after each fusion grew it
         (younger tracks change only later, as the older of their own pairs). A track missed in view takes
         part too: the box whose near part it was is now seen whole as a younger track, and the older id,
-        the one the controller approaches, lives on seen (not lost a few frames later)."""
+        the one the controller approaches, lives on seen (not lost a few frames later). A track seen
+        this frame takes part with the union of its filtered footprint and this frame's: a filtered near
+        edge lags a detection that has just grown over the older track by centimetres (a simulated box's
+        front face, tracked alone for a few frames, was lost beside the whole box and the approach
+        stopped)."""
         c = self.config
         taking_part = [tr for tr in self.tracks if tr.extent_measured and (tr.visible or tr.id in missed_in_view)]
         tracks = sorted(taking_part, key=lambda tr: tr.id)
         if len(tracks) < 2:
             return
-        corners = np.stack([_corners(tr.state[_EDGES], tr.heading) for tr in tracks])    # (N, 4, 2)
+        corners = np.stack([_corners(_fusion_footprint(tr), tr.heading) for tr in tracks])    # (N, 4, 2)
         fused: set[int] = set()
         for i, a in enumerate(tracks[:-1]):
             if a.id in fused:
@@ -814,7 +822,7 @@ class Tracker:
             j = i + 1
             while j < len(tracks):
                 others = _edges_along(corners[j:], np.array([a.heading]))[0]            # (N - j, 4)
-                shares = _overlap_shares(a.state[_EDGES], others)
+                shares = _overlap_shares(_fusion_footprint(a), others)
                 hits = [k for k in np.flatnonzero(shares >= c.fuse_overlap) if tracks[j + k].id not in fused]
                 if not hits:
                     break
@@ -992,6 +1000,16 @@ def _corners(edges: np.ndarray, heading: float) -> np.ndarray:
     corners = np.array([[edges[0], edges[2]], [edges[0], edges[3]], [edges[1], edges[2]], [edges[1], edges[3]]])
     c, s = math.cos(heading), math.sin(heading)
     return corners @ np.array([[c, s], [-s, c]])
+
+
+def _fusion_footprint(track: Track) -> np.ndarray:
+    """The footprint [near, far, right, left] along the track axes [m] that ``Tracker._fuse_overlapping``
+    compares: the filtered one grown by this frame's detection when one was seen."""
+    edges = track.state[_EDGES]
+    if track.seen_edges is None:
+        return edges
+    low, high = np.minimum(edges, track.seen_edges), np.maximum(edges, track.seen_edges)
+    return np.array([low[_NEAR], high[_FAR], low[_RIGHT], high[_LEFT]])
 
 
 def _overlap_shares(a: np.ndarray, others: np.ndarray, floor_m: float = 0.01) -> np.ndarray:

@@ -298,6 +298,28 @@ def test_a_track_missed_in_view_fuses_with_the_track_seen_over_it():
     assert [ahead.distance_min_m, ahead.distance_max_m] == pytest.approx([0.95, 1.4], abs=0.06)
 
 
+def test_a_track_fuses_with_the_detection_that_grew_over_it():
+    """A tall box's front face (id 0, the one the controller approaches) and its top (id 1) are two tracks
+    with floor between them; the next frame sees the box whole and matches it to the top, whose filtered
+    near edge moves only part of the way. The whole box's detection covers the front face: the two are
+    fused into the older id in that frame, seen, not left to be lost beside it (a simulated approach
+    stopped on "obstacle lost")."""
+    tracker = Tracker(TrackingConfig(max_missed_frames=2))
+    face = {**_box(near=1.0), "distance_max_m": 1.03}
+    top = {**_box(near=1.15), "id": 1, "distance_max_m": 1.22}
+    for k in range(3):
+        tracker.update(_result([face, top], 0.1 * k), _frame(0.1 * k))
+    assert len(tracker.tracks) == 2
+    whole = {**_box(near=1.0), "distance_max_m": 1.22}
+    result = tracker.update(_result([whole], 0.3), _frame(0.3))
+    assert "fused id 1 into id 0" in result.tracking["events"]
+    (o,) = result.obstacles
+    assert (o["id"], o["visible"]) == (0, True)
+    (ahead,) = tracker.query(0.3).obstacles
+    assert ahead.former_ids == (1,)
+    assert [ahead.distance_min_m, ahead.distance_max_m] == pytest.approx([1.0, 1.22], abs=0.01)
+
+
 def test_overlapping_tracks_are_fused():
     """Two measured detections sharing floor (one box cut into two regions) become one track: the older
     id, the union of the footprints, the greater height, the other id in ``former_ids``; a box 2 cm
