@@ -3,6 +3,7 @@
 import argparse
 import json
 import multiprocessing
+import signal
 import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
@@ -52,6 +53,8 @@ def base_trial_config(device: str, camera: str, rate_hz: float, perception: Perc
 def _quiet_worker() -> None:
     import warp as wp
 
+    # Ctrl-C is the parent's to handle: it lets the running trials finish and reports them
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     wp.config.log_level = wp.LOG_WARNING  # as the CLI's own process: no banner or module loads
     try:
         import torch
@@ -74,7 +77,8 @@ def _run_one(index: int, seed: int, base: TrialConfig, courses: CourseConfig, fa
 
 
 def simulate(args: argparse.Namespace, perception: PerceptionConfig | None = None) -> int:
-    """Run ``args.trials`` trials and report; exit code 0 when they ran (whatever their outcome)."""
+    """Run ``args.trials`` trials and report; exit code 0 when they ran (whatever their outcome), 130 when
+    Ctrl-C cut the run short (the trials finished by then are reported, ``interrupted`` in the summary)."""
     if args.trials < 1 or args.workers < 1:
         raise SimConfigError(f"expected --trials and --workers >= 1, got {args.trials} and {args.workers}")
     base = base_trial_config(args.device, args.camera, args.rate, perception)
@@ -102,6 +106,7 @@ def simulate(args: argparse.Namespace, perception: PerceptionConfig | None = Non
                   file=sys.stderr, flush=True)
 
     failures = None if args.save_failures is None else str(args.save_failures)
+    interrupted = False
     try:
         if args.workers == 1:
             for index in range(args.trials):
@@ -109,21 +114,40 @@ def simulate(args: argparse.Namespace, perception: PerceptionConfig | None = Non
         else:
             # spawn: each worker starts its own Warp and MuJoCo rather than inheriting a forked runtime
             context = multiprocessing.get_context("spawn")
-            with ProcessPoolExecutor(max_workers=args.workers, mp_context=context,
-                                     initializer=_quiet_worker) as pool:
-                futures = [pool.submit(_run_one, index, args.seed, base, courses, failures)
-                           for index in range(args.trials)]
+            pool = ProcessPoolExecutor(max_workers=args.workers, mp_context=context, initializer=_quiet_worker)
+            futures = [pool.submit(_run_one, index, args.seed, base, courses, failures)
+                       for index in range(args.trials)]
+            try:
                 for future in futures:
                     collect(future.result())
+            except KeyboardInterrupt:
+                # the trials not started are dropped; the ones running finish and are reported too
+                print("exocross: interrupted: finishing the trials already running", file=sys.stderr)
+                pool.shutdown(wait=True, cancel_futures=True)
+                for future in futures[len(records):]:
+                    if future.done() and not future.cancelled() and future.exception() is None:
+                        collect(future.result())
+                raise
+            finally:
+                pool.shutdown(wait=True, cancel_futures=True)
+    except KeyboardInterrupt:
+        # a long run cut short still reports the trials it finished
+        interrupted = True
+        print(f"exocross: simulate interrupted after {len(records)} of {args.trials} trials; reporting those",
+              file=sys.stderr)
     finally:
         if partial is not None:
             partial.close()
+    if not records:
+        return 130
     records.sort(key=lambda r: r["index"])
     summary = summarize(records, frame_times)
     summary.update(seed=args.seed, camera=args.camera, camera_rate_hz=args.rate, device=args.device,
                    workers=args.workers, wall_s=time.perf_counter() - started)
+    if interrupted:
+        summary.update(interrupted=True, trials_requested=args.trials)
     print(format_table(summary))
     if args.report is not None:
         written = write_report(Path(args.report), summary, records, foot_paths, frame_times)
         print(f"report: {', '.join(str(p) for p in written)}", file=sys.stderr)
-    return 0
+    return 130 if interrupted else 0

@@ -108,6 +108,32 @@ def test_trials_already_run_are_on_disk_when_a_run_is_cut_short(tmp_path, monkey
     assert [r["index"] for r in records] == [0]
 
 
+def test_an_interrupted_run_reports_the_trials_it_finished(tmp_path, monkeypatch, capsys):
+    """Ctrl-C during a run (here while the third trial runs) still prints the table and writes the report
+    of the trials finished, marked interrupted, and exits 130."""
+    import exocross.sim.cli as sim_cli
+
+    def run_one(index, *args):
+        if index == 2:
+            raise KeyboardInterrupt
+        box = {"crossable": True, "crossed": True, "contact": False, "success": True, "min_clearance_m": 0.05,
+               "detection_distance_m": 1.2, "depth_m": 0.1, "height_m": 0.08, "x_m": 1.5}
+        record = {"index": index, "scenario": "cross", "obstacles": [box], "success": True, "artifact_crossings": 0,
+                  "steps": 6, "frame_ms": 20.0, "wall_s": 5.0, "sim_time_s": 9.0, "end_reason": "beyond"}
+        return record, None, [20.0, 22.0]
+
+    monkeypatch.setattr(sim_cli, "_run_one", run_one)
+    report = tmp_path / "report"
+    code = main(["simulate", "--trials", "4", "--workers", "1", "--report", str(report), "--quiet"])
+    assert code == 130
+    summary = json.loads((report / "summary.json").read_text())
+    assert (summary["trials"], summary["interrupted"], summary["trials_requested"]) == (2, True, 4)
+    assert summary["success_rate"] == 1.0
+    assert [json.loads(line)["index"] for line in (report / "trials.jsonl").read_text().splitlines()] == [0, 1]
+    assert (report / "frame_latency.png").stat().st_size > 1000
+    assert "interrupted after 2 of 4 trials" in capsys.readouterr().err
+
+
 def test_exception_bad_arguments(capsys):
     """Exit 2 with one line for zero trials or a malformed camera size."""
     assert main(["simulate", "--trials", "0"]) == 2
