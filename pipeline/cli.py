@@ -183,6 +183,8 @@ def build_parser() -> argparse.ArgumentParser:
     simulate = sub.add_parser("simulate", help="closed-loop trials: the simulated exoskeleton walks randomised courses")
     simulate.add_argument("--trials", type=int, default=20, help="randomised trials to run (default: 20)")
     simulate.add_argument("--seed", type=int, default=0, help="seed of the run; trial i is the same for the same seed")
+    simulate.add_argument("--first-trial", type=int, default=0,
+                          help="index of the first trial, to split a long run over machines or resume one (default: 0)")
     simulate.add_argument("--report", type=Path, help="write summary.json, trials.jsonl and plots into this directory")
     simulate.add_argument("--device", default="cpu", help="Warp device: cpu, cuda or cuda:N (default: cpu)")
     simulate.add_argument("--workers", type=int, default=1, help="trials run in this many processes (default: 1)")

@@ -79,8 +79,10 @@ def _run_one(index: int, seed: int, base: TrialConfig, courses: CourseConfig, fa
 def simulate(args: argparse.Namespace, perception: PerceptionConfig | None = None) -> int:
     """Run ``args.trials`` trials and report; exit code 0 when they ran (whatever their outcome), 130 when
     Ctrl-C cut the run short (the trials finished by then are reported, ``interrupted`` in the summary)."""
-    if args.trials < 1 or args.workers < 1:
-        raise SimConfigError(f"expected --trials and --workers >= 1, got {args.trials} and {args.workers}")
+    if args.trials < 1 or args.workers < 1 or args.first_trial < 0:
+        raise SimConfigError(f"expected --trials and --workers >= 1 and --first-trial >= 0, got {args.trials}, "
+                             f"{args.workers} and {args.first_trial}")
+    indices = range(args.first_trial, args.first_trial + args.trials)
     base = base_trial_config(args.device, args.camera, args.rate, perception)
     courses = CourseConfig()
     records, foot_paths, frame_times = [], {}, []
@@ -109,14 +111,14 @@ def simulate(args: argparse.Namespace, perception: PerceptionConfig | None = Non
     interrupted = False
     try:
         if args.workers == 1:
-            for index in range(args.trials):
+            for index in indices:
                 collect(_run_one(index, args.seed, base, courses, failures))
         else:
             # spawn: each worker starts its own Warp and MuJoCo rather than inheriting a forked runtime
             context = multiprocessing.get_context("spawn")
             pool = ProcessPoolExecutor(max_workers=args.workers, mp_context=context, initializer=_quiet_worker)
             futures = [pool.submit(_run_one, index, args.seed, base, courses, failures)
-                       for index in range(args.trials)]
+                       for index in indices]
             try:
                 for future in futures:
                     collect(future.result())
@@ -142,7 +144,7 @@ def simulate(args: argparse.Namespace, perception: PerceptionConfig | None = Non
         return 130
     records.sort(key=lambda r: r["index"])
     summary = summarize(records, frame_times)
-    summary.update(seed=args.seed, camera=args.camera, camera_rate_hz=args.rate, device=args.device,
+    summary.update(seed=args.seed, first_trial=args.first_trial, camera=args.camera, camera_rate_hz=args.rate, device=args.device,
                    workers=args.workers, wall_s=time.perf_counter() - started)
     if interrupted:
         summary.update(interrupted=True, trials_requested=args.trials)

@@ -108,6 +108,14 @@ def test_trials_already_run_are_on_disk_when_a_run_is_cut_short(tmp_path, monkey
     assert [r["index"] for r in records] == [0]
 
 
+def _crossed_trial_record(index: int) -> dict:
+    """A trial record as trial_record writes it, of one box crossed with 5 cm to spare (no simulation)."""
+    box = {"crossable": True, "crossed": True, "contact": False, "success": True, "min_clearance_m": 0.05,
+           "detection_distance_m": 1.2, "depth_m": 0.1, "height_m": 0.08, "x_m": 1.5}
+    return {"index": index, "scenario": "cross", "obstacles": [box], "success": True, "artifact_crossings": 0,
+            "steps": 6, "frame_ms": 20.0, "wall_s": 5.0, "sim_time_s": 9.0, "end_reason": "beyond"}
+
+
 def test_an_interrupted_run_reports_the_trials_it_finished(tmp_path, monkeypatch, capsys):
     """Ctrl-C during a run (here while the third trial runs) still prints the table and writes the report
     of the trials finished, marked interrupted, and exits 130."""
@@ -116,11 +124,7 @@ def test_an_interrupted_run_reports_the_trials_it_finished(tmp_path, monkeypatch
     def run_one(index, *args):
         if index == 2:
             raise KeyboardInterrupt
-        box = {"crossable": True, "crossed": True, "contact": False, "success": True, "min_clearance_m": 0.05,
-               "detection_distance_m": 1.2, "depth_m": 0.1, "height_m": 0.08, "x_m": 1.5}
-        record = {"index": index, "scenario": "cross", "obstacles": [box], "success": True, "artifact_crossings": 0,
-                  "steps": 6, "frame_ms": 20.0, "wall_s": 5.0, "sim_time_s": 9.0, "end_reason": "beyond"}
-        return record, None, [20.0, 22.0]
+        return _crossed_trial_record(index), None, [20.0, 22.0]
 
     monkeypatch.setattr(sim_cli, "_run_one", run_one)
     report = tmp_path / "report"
@@ -134,12 +138,31 @@ def test_an_interrupted_run_reports_the_trials_it_finished(tmp_path, monkeypatch
     assert "interrupted after 2 of 4 trials" in capsys.readouterr().err
 
 
+def test_first_trial_runs_the_trials_from_that_index(tmp_path, monkeypatch):
+    """--first-trial 5 --trials 3 runs trials 5, 6 and 7 of the seed (a long run split over machines)."""
+    import exocross.sim.cli as sim_cli
+
+    def run_one(index, seed, *args):
+        return {**_crossed_trial_record(index), "seed": seed}, None, [20.0]
+
+    monkeypatch.setattr(sim_cli, "_run_one", run_one)
+    report = tmp_path / "report"
+    assert main(["simulate", "--trials", "3", "--first-trial", "5", "--seed", "9", "--report", str(report),
+                 "--quiet"]) == 0
+    records = [json.loads(line) for line in (report / "trials.jsonl").read_text().splitlines()]
+    assert [(r["index"], r["seed"]) for r in records] == [(5, 9), (6, 9), (7, 9)]
+    summary = json.loads((report / "summary.json").read_text())
+    assert (summary["trials"], summary["first_trial"]) == (3, 5)
+
+
 def test_exception_bad_arguments(capsys):
     """Exit 2 with one line for zero trials or a malformed camera size."""
     assert main(["simulate", "--trials", "0"]) == 2
     assert "trials" in capsys.readouterr().err
     assert main(["simulate", "--camera", "wide"]) == 2
     assert "--camera" in capsys.readouterr().err
+    assert main(["simulate", "--first-trial", "-1"]) == 2
+    assert "--first-trial" in capsys.readouterr().err
     with pytest.raises(SimConfigError):
         CourseConfig(height_m=(0.3, 0.1))
 
