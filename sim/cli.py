@@ -145,8 +145,7 @@ def simulate(args: argparse.Namespace, perception: PerceptionConfig | None = Non
     records.sort(key=lambda r: r["index"])
     summary = summarize(records, frame_times)
     summary.update(seed=args.seed, first_trial=args.first_trial, camera=args.camera, camera_rate_hz=args.rate,
-                   device=args.device,
-                   workers=args.workers, wall_s=time.perf_counter() - started)
+                   device=args.device, workers=args.workers, wall_s=time.perf_counter() - started)
     if interrupted:
         summary.update(interrupted=True, trials_requested=args.trials)
     print(format_table(summary))
