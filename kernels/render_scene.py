@@ -7,6 +7,7 @@ depth unit, Gaussian noise growing with the square of the range (a D4xx stereo c
 that return no depth or speckle, and a minimum and maximum range.
 """
 
+import math
 from enum import IntEnum
 
 import warp as wp
@@ -16,7 +17,9 @@ from ._checks import check_array, output_array
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
 
 _MISS = 1.0e30
-_LIGHT = wp.constant(wp.vec3(0.3, 0.2, 1.0) / wp.length(wp.vec3(0.3, 0.2, 1.0)))  # towards the light, unit
+# towards the light, unit; normalised in Python: a Warp builtin called at import would start Warp
+# (its banner and CUDA probe) before the CLI has set how quiet it should be
+_LIGHT = wp.constant(wp.vec3(*(c / math.sqrt(0.3**2 + 0.2**2 + 1.0) for c in (0.3, 0.2, 1.0))))
 _COLOR_NOISE_SPAN = wp.constant(2.0 * 12.0**0.5)  # a uniform draw over this span has sigma 2 levels
 
 

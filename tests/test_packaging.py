@@ -54,3 +54,12 @@ def test_nothing_imports_the_simulator():
                 assert handler is not None, "pipeline/cli.py: no _cmd_simulate"
                 text = text.replace(handler.group(0), "")
             assert not re.search(r"^\s*(import|from)\s+exocross\.sim", text, re.M), path
+
+
+def test_importing_starts_no_warp():
+    """Import every package without starting Warp: its banner and CUDA probe (stdout and stderr) wait
+    until the CLI has set how quiet Warp is, so a spawned simulate worker prints nothing either."""
+    code = "import exocross.kernels, exocross.pipeline, exocross.control, exocross.sim.cli, exocross.pipeline.cli"
+    proc = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
+    # a started Warp says so: its banner on stdout, or without a CUDA driver its warning on stderr
+    assert proc.stdout == "" and proc.stderr == ""
