@@ -90,8 +90,10 @@ def decide(ground_detected: bool, obstacles: list[dict], ground_reach_m: float |
 
     ``stop`` without a ground plane or when an obstacle in the corridor cannot be measured; ``walk``
     when nothing in the corridor is an obstacle; else ``cross`` or ``turn`` for the nearest obstacle
-    (merged where eq. 1-2 merge it). ``free_length_m`` is the distance to that obstacle, or the
-    farthest ground seen when the corridor is clear.
+    (merged where eq. 1-2 merge it), ``cross`` only if it is crossable together with the obstacles
+    that follow it closer than 1.5 foot lengths (no landing between them, at any distance).
+    ``free_length_m`` is the distance to that obstacle, or the farthest ground seen when the corridor
+    is clear.
     """
     if not ground_detected:
         return {"decision": "stop", "free_length_m": 0.0}
@@ -100,6 +102,15 @@ def decide(ground_detected: bool, obstacles: list[dict], ground_reach_m: float |
         return {"decision": "walk", "free_length_m": round(max(ground_reach_m or 0.0, 0.0), 4)}
     if any("distance_min_m" not in o for o in ahead):
         return {"decision": "stop", "free_length_m": 0.0}
-    nearest = min(ahead, key=lambda o: o["distance_min_m"])
-    decision = "cross" if nearest["crossable"] else "turn"
+    ordered = sorted(ahead, key=lambda o: o["distance_min_m"])
+    nearest = ordered[0]
+    # no foot lands between obstacles closer together than eq. 1's 1.5 foot lengths: the nearest is
+    # crossed together with those, however far away they are (eq. 2 merges them only within a step)
+    group = [nearest]
+    for o in ordered[1:]:
+        if o["distance_min_m"] - max(g["distance_max_m"] for g in group) >= 1.5 * config.foot_length_m:
+            break
+        group.append(o)
+    crossable = nearest["crossable"] if len(group) == 1 else is_crossable(_combine(group, -1), config)
+    decision = "cross" if crossable else "turn"
     return {"decision": decision, "free_length_m": round(max(nearest["distance_min_m"], 0.0), 4)}

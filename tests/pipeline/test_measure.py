@@ -120,15 +120,34 @@ def test_decide():
     assert decide(True, [low, unmeasured], 2.0, CONFIG)["decision"] == "stop"
 
 
+def test_decide_no_crossing_without_a_landing():
+    """Turn at a low box with a tall one right behind it, too far away for eq. 1-2 to merge them (no
+    foot lands between them); cross when the gap behind it takes 1.5 foot lengths."""
+    low = _obstacle(0, 0.5, 0.6, 0.05)
+    low["crossable"] = True
+    for gap, decision in ((0.01, "turn"), (1.5 * 0.26 - 0.01, "turn"), (1.5 * 0.26 + 0.01, "cross")):
+        tall = _obstacle(1, 0.6 + gap, 1.0 + gap, 0.3)
+        tall["crossable"] = False
+        assert merge_obstacles([low, tall], CONFIG, next_id=2) == []
+        assert decide(True, [low, tall], 2.0, CONFIG) == {"decision": decision, "free_length_m": 0.5}
+    # two low boxes close together that one step clears as a whole are crossed
+    second = _obstacle(1, 0.62, 0.68, 0.05)
+    second["crossable"] = True
+    assert decide(True, [low, second], 2.0, CONFIG)["decision"] == "cross"
+
+
 def test_demo_path_json():
-    """Give the demo's boxes SPEC fields, and a path decision."""
+    """Give the demo's boxes SPEC fields, and a path decision: turn at the first box, which is low and
+    short enough to cross, but the second begins 31 cm behind it, no landing for a 26 cm foot."""
     result = Perception().process(FrameSourceDemo(device="cpu").render(0)).to_json()
     boxes = [o for o in result["obstacles"] if o["is_obstacle"]]
     assert len(boxes) == 2
     for o in boxes:
         assert {"distance_min_m", "distance_max_m", "lateral_min_m", "lateral_max_m", "height_m", "width_m",
                 "crossable"} <= set(o)
-    assert result["path"]["decision"] == "cross" and 0.6 < result["path"]["free_length_m"] < 0.7
+    first, second = sorted(boxes, key=lambda o: o["distance_min_m"])
+    assert first["crossable"] and 0.28 < second["distance_min_m"] - first["distance_max_m"] < 1.5 * 0.26
+    assert result["path"]["decision"] == "turn" and 0.6 < result["path"]["free_length_m"] < 0.7
     assert "measure" in result["timing_ms"]
 
 
