@@ -152,11 +152,15 @@ def evaluate(perception, case: HardCase) -> dict:
         on_target = [h for h in hits if h["distance_min_m"] - 0.02 <= case.near_m + case.target.length / 2
                      and h["distance_max_m"] + 0.02 >= case.near_m]
         o = min(on_target or hits, key=lambda o: o["pixel_count"])
-        # eq. 1-2 merge what belongs together; the controller steps over the merged whole
+        # eq. 1-2 merge what belongs together within a step, and the controller steps over the merged
+        # whole; farther away the parts of the split candidate stand for it
         merged = [m for m in result["obstacles"] if o["id"] in m.get("merged_from", [])]
-        whole = merged[0] if merged else o
+        root = o.get("split_from", o["id"])
+        family = [m for m in result["obstacles"] if "merged_from" not in m and "distance_max_m" in m
+                  and m.get("split_from", m["id"]) == root]
+        far_edge = merged[0]["distance_max_m"] if merged else max(m["distance_max_m"] for m in family)
         row.update(near_err=o["distance_min_m"] - case.near_m,
-                   far_err=None if case.far_m is None else whole["distance_max_m"] - case.far_m,
+                   far_err=None if case.far_m is None else far_edge - case.far_m,
                    width_err=o["width_m"] - case.target.width,
                    height_unknown="height_m" not in o, crossable=bool(o.get("crossable")),
                    separate=len({h["id"] for h in result["obstacles"] if "merged_from" not in h

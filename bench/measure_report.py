@@ -106,7 +106,8 @@ def hard_summary(rows) -> list[str]:
             line += (f" | near err median {np.median(near):+.2f} worst farther {near.max():+.2f} worst nearer "
                      f"{near.min():+.2f} cm, {np.mean(near > 1.0):.0%} > 1 cm farther | width |err| median "
                      f"{np.median(width):.2f} max {width.max():.2f}"
-                     + (f" | far err median {np.median(far):+.2f} cm" if far.size else "") +
+                     + (f" | far err median {np.median(far):+.2f} worst short {far.min():+.2f} cm"
+                        if far.size else "") +
                      f" | height unknown {np.mean([r['height_unknown'] for r in found]):.0%}, crossable "
                      f"{np.mean([r['crossable'] for r in found]):.0%}")
         cam = [abs(r["camera_height_err"]) * 100 for r in sel if r["camera_height_err"] is not None]
