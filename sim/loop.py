@@ -33,6 +33,7 @@ _CONTACT_M = 1e-3  # MuJoCo reports a contact from zero distance on; allow its s
 _SHADOW_PIECES = 8  # a leg segment's shadow as this many rectangles (one would cover a fan of free floor)
 _SHADOW_TOP = 0.8  # leg pieces reaching above this share of the camera's height shadow far out (leg_shadows_m)
 _MATCH_M = 0.2  # a tracked near edge this close to a true one is that obstacle (detection, artefact checks)
+TOE_CLOSE_M = 0.03  # the paper's failures came with the foot this close to the obstacle
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -121,6 +122,12 @@ class ObstacleOutcome:
     detection_distance_m: float | None
     """Its near edge ahead of the point below the camera in the first frame the tracker reported it
     [m], None if never."""
+    toe_close_frames: int = 0
+    """Frames with a toe within ``TOE_CLOSE_M`` before its near face, after it was first reported."""
+    toe_close_same_track: int = 0
+    """Of those, the frames that still reported the track first reported for it (same id)."""
+    toe_close_near_error_m: float | None = None
+    """Largest |near edge error| of that track over those frames [m]; None without such a frame."""
 
     @property
     def success(self) -> bool:
@@ -265,6 +272,8 @@ class _Loop:
         self.render_s: list[float] = []
         self.last_frame_t = -math.inf
         self.detection: list[float | None] = [None] * len(course.boxes)
+        self.first_track: list[int | None] = [None] * len(course.boxes)
+        self.toe_close = [[0, 0, None] for _ in course.boxes]  # frames, same track, largest |near error|
         # the guide follows the stance leg: its ankle stays where it was when the step began
         self.stance: str | None = None
         self.planted_ankle: np.ndarray | None = None
@@ -332,6 +341,7 @@ class _Loop:
         self.frames += 1
         self.last_frame_t = frame.t
         self._note_detections(result.obstacles)
+        self._note_toe_close(result.obstacles)
 
     def _feet_in_gait_frame(self) -> list[list[float]]:
         """Both feet's soles as (near, far, right, left) in the gait frame [m], as an exoskeleton knows them
@@ -353,9 +363,30 @@ class _Loop:
             if self.detection[k] is not None:
                 continue
             near = box.x - 0.5 * box.length - camera_x
-            if any(o.get("is_obstacle") and "distance_min_m" in o and abs(o["distance_min_m"] - near) < _MATCH_M
-                   for o in obstacles):
+            matches = [o for o in obstacles if o.get("is_obstacle") and "distance_min_m" in o
+                       and abs(o["distance_min_m"] - near) < _MATCH_M]
+            if matches:
                 self.detection[k] = near
+                self.first_track[k] = min(matches, key=lambda o: abs(o["distance_min_m"] - near))["id"]
+
+    def _note_toe_close(self, obstacles: list[dict]) -> None:
+        """With a toe within ``TOE_CLOSE_M`` before a reported box: is its first track still reported, and
+        how far off is that track's near edge (the paper's main failure)."""
+        camera_x = self.sim.camera_position()[0]
+        toes = self.sim.sole_points()[:, 1, 0]
+        for k, box in enumerate(self.course.boxes):
+            if self.first_track[k] is None:
+                continue
+            face = box.x - 0.5 * box.length
+            if not any(0.0 <= face - toe <= TOE_CLOSE_M for toe in toes):
+                continue
+            record = self.toe_close[k]
+            record[0] += 1
+            track = [o for o in obstacles if o["id"] == self.first_track[k] and "distance_min_m" in o]
+            if track:
+                record[1] += 1
+                error = abs(track[0]["distance_min_m"] - (face - camera_x))
+                record[2] = error if record[2] is None else max(record[2], error)
 
     # -- what the controller needs from the body
 
@@ -466,7 +497,9 @@ def run_trial(course: Course, config: TrialConfig | None = None, seed: int = 0) 
         crossable=flag, crossed=loop.heels_beyond(box.x + 0.5 * box.length),
         # the record holds one contact flag for all obstacles: a touched box is one the feet reached
         contact=record.contact and record.min_clearance_m[k] <= _CONTACT_M,
-        min_clearance_m=float(record.min_clearance_m[k]), detection_distance_m=loop.detection[k])
+        min_clearance_m=float(record.min_clearance_m[k]), detection_distance_m=loop.detection[k],
+        toe_close_frames=loop.toe_close[k][0], toe_close_same_track=loop.toe_close[k][1],
+        toe_close_near_error_m=loop.toe_close[k][2])
         for k, (box, flag) in enumerate(zip(course.boxes, course.crossable)))
     log = controller.machine.log
     return TrialResult(

@@ -21,7 +21,9 @@ def trial_record(trial: Trial, result: TrialResult) -> dict:
                        "contact": bool(o.contact), "success": bool(o.success),
                        "min_clearance_m": float(o.min_clearance_m),
                        "detection_distance_m": (None if o.detection_distance_m is None
-                                                else float(o.detection_distance_m))}
+                                                else float(o.detection_distance_m)),
+                       "toe_close_frames": o.toe_close_frames, "toe_close_same_track": o.toe_close_same_track,
+                       "toe_close_near_error_m": o.toe_close_near_error_m}
                       for box, o in zip(trial.course.boxes, result.obstacles)],
         "steps": result.steps, "turned": bool(result.turned), "stopped": bool(result.stopped),
         "final_phase": result.final_phase, "artifact_crossings": result.artifact_crossings,
@@ -73,6 +75,7 @@ def summarize(records: list[dict], frame_times_ms: list[float] | None = None) ->
         "crossings_below_clearance_goal": sum(c < CLEARANCE_GOAL_M for c in clearances),
         "detection_distance_m": {"median": float(np.median(detections)), "min": float(min(detections))}
         if detections else None,
+        "toe_close": _toe_close_stats(obstacles),
         "crossing_error_m": _error_stats([e for r in records for e in r.get("crossing_errors_m", [])]),
         "steps_mean": float(np.mean([r["steps"] for r in records])) if records else None,
         "frame_ms": {"median": float(np.median(frame_ms)), "p99": float(np.percentile(frame_ms, 99))}
@@ -82,6 +85,19 @@ def summarize(records: list[dict], frame_times_ms: list[float] | None = None) ->
         "by_scenario": by_scenario,
         "end_reasons": _count(_reason_kind(r["end_reason"]) for r in records if not r["success"]),
     }
+
+
+def _toe_close_stats(obstacles: list[dict]) -> dict | None:
+    """Frames with a toe within 3 cm before a reported obstacle: the share that still reported its first
+    track, and the median and largest of each obstacle's largest |near edge error| of that track."""
+    close = [o for o in obstacles if o.get("toe_close_frames")]
+    if not close:
+        return None
+    frames = sum(o["toe_close_frames"] for o in close)
+    errors = [o["toe_close_near_error_m"] for o in close if o["toe_close_near_error_m"] is not None]
+    return {"obstacles": len(close), "frames": frames,
+            "same_track_rate": sum(o["toe_close_same_track"] for o in close) / frames,
+            "near_error_m": {"median": float(np.median(errors)), "max": float(max(errors))} if errors else None}
 
 
 def _error_stats(errors: list) -> dict | None:
@@ -124,6 +140,7 @@ def format_table(summary: dict) -> str:
              show(summary["crossings_below_clearance_goal"])),
             ("foot-obstacle contacts", show(summary["contacts"])),
             ("detection distance (median)", show((summary["detection_distance_m"] or {}).get("median"), " m")),
+            ("toe within 3 cm: same track / near edge |err| max", _show_toe_close(summary.get("toe_close"))),
             ("frame time median / p99", "-" if summary["frame_ms"] is None else
              f"{summary['frame_ms']['median']:.1f} / {summary['frame_ms']['p99']:.1f} ms"),
             ("wall time per trial (mean)", show(summary["trial_wall_s_mean"], " s"))]
@@ -131,6 +148,13 @@ def format_table(summary: dict) -> str:
              for name, s in summary["by_scenario"].items()]
     width = max(len(name) for name, _ in rows)
     return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
+
+
+def _show_toe_close(stats: dict | None) -> str:
+    if stats is None:
+        return "-"
+    error = "-" if stats["near_error_m"] is None else f"{100 * stats['near_error_m']['max']:.1f} cm"
+    return f"{100 * stats['same_track_rate']:.1f} % of {stats['frames']} frames / {error}"
 
 
 def finite_or_none(value: float) -> float | None:

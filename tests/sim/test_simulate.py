@@ -138,6 +138,24 @@ def test_an_interrupted_run_reports_the_trials_it_finished(tmp_path, monkeypatch
     assert "interrupted after 2 of 4 trials" in capsys.readouterr().err
 
 
+def test_summary_of_frames_with_a_toe_close():
+    """toe_close: the share of frames with a toe within 3 cm that still reported the obstacle's first
+    track, over all obstacles, and the median and largest of their worst near edge errors."""
+    def box(frames, same, error):
+        return {"crossable": True, "crossed": True, "contact": False, "success": True, "min_clearance_m": 0.05,
+                "detection_distance_m": 1.2, "depth_m": 0.1, "height_m": 0.08, "toe_close_frames": frames,
+                "toe_close_same_track": same, "toe_close_near_error_m": error}
+
+    records = [{**_crossed_trial_record(0), "obstacles": [box(3, 3, 0.004), box(0, 0, None)]},
+               {**_crossed_trial_record(1), "obstacles": [box(1, 0, None)]},
+               {**_crossed_trial_record(2), "obstacles": [box(2, 2, 0.012)]}]
+    stats = summarize(records)["toe_close"]
+    assert (stats["obstacles"], stats["frames"]) == (3, 6)
+    assert stats["same_track_rate"] == pytest.approx(5 / 6)
+    assert stats["near_error_m"] == {"median": pytest.approx(0.008), "max": pytest.approx(0.012)}
+    assert summarize([_crossed_trial_record(0)])["toe_close"] is None
+
+
 def test_first_trial_runs_the_trials_from_that_index(tmp_path, monkeypatch):
     """--first-trial 5 --trials 3 runs trials 5, 6 and 7 of the seed (a long run split over machines)."""
     import exocross.sim.cli as sim_cli
