@@ -360,14 +360,17 @@ class _Loop:
     def _note_detections(self, obstacles: list[dict]) -> None:
         camera_x = self.sim.camera_position()[0]
         for k, box in enumerate(self.course.boxes):
-            if self.detection[k] is not None:
+            if self.first_track[k] is not None:
                 continue
             near = box.x - 0.5 * box.length - camera_x
             matches = [o for o in obstacles if o.get("is_obstacle") and "distance_min_m" in o
                        and abs(o["distance_min_m"] - near) < _MATCH_M]
-            if matches:
+            if matches and self.detection[k] is None:
                 self.detection[k] = near
-                self.first_track[k] = min(matches, key=lambda o: abs(o["distance_min_m"] - near))["id"]
+            # a merged entry's id is the frame's, not a track's
+            tracks = [o for o in matches if "merged_from" not in o]
+            if tracks:
+                self.first_track[k] = min(tracks, key=lambda o: abs(o["distance_min_m"] - near))["id"]
 
     def _note_toe_close(self, obstacles: list[dict]) -> None:
         """With a toe within ``TOE_CLOSE_M`` before a reported box: is its first track still reported, and
@@ -382,7 +385,8 @@ class _Loop:
                 continue
             record = self.toe_close[k]
             record[0] += 1
-            track = [o for o in obstacles if o["id"] == self.first_track[k] and "distance_min_m" in o]
+            track = [o for o in obstacles if o["id"] == self.first_track[k] and "distance_min_m" in o
+                     and "merged_from" not in o]
             if track:
                 record[1] += 1
                 error = abs(track[0]["distance_min_m"] - (face - camera_x))
