@@ -130,7 +130,7 @@ def _cmd_bench(args) -> int:
 
 
 def _cmd_simulate(args) -> int:
-    from .perception import PerceptionConfig
+    from .settings import read_settings
 
     try:
         import mujoco  # noqa: F401  (the sim extra)
@@ -140,12 +140,24 @@ def _cmd_simulate(args) -> int:
     from exocross.sim.cli import simulate
     from exocross.sim.errors import SimError
 
-    perception = PerceptionConfig.from_file(args.config) if args.config else None
+    settings = read_settings(args.config) if args.config else None
     _device(args.device)
     try:
-        return simulate(args, perception)
+        return simulate(args, settings and settings.perception, settings and settings.exo)
     except SimError as exc:
         raise ConfigError(str(exc)) from None
+
+
+def _cmd_config(args) -> int:
+    from .settings import defaults_toml, read_settings
+
+    if args.print_defaults:
+        sys.stdout.write(defaults_toml())
+        return 0
+    settings = read_settings(args.check)
+    exo = "; the exoskeleton's too" if settings.exo is not None else ""
+    print(f"{args.check}: valid settings{exo}", file=sys.stderr)
+    return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -158,7 +170,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("source", help="recording directory, RealSense .bag, 'realsense' (live) or 'demo'")
     run.add_argument("--out", help="results JSON-lines file (default: standard output)")
     run.add_argument("--device", default="cpu", help="Warp device: cpu, cuda or cuda:N (default: cpu)")
-    run.add_argument("--config", help="JSON file of PerceptionConfig settings (see docs/config.md)")
+    run.add_argument("--config", help="TOML (or JSON) settings file (exocross config --print-defaults)")
     run.add_argument("--tracking", choices=sorted(TRACKING_MODES), default="visual",
                      help="visual: obstacles tracked in view; positional: kept out of view with the source's poses; "
                           "odometry: with poses estimated from the frames (default: visual)")
@@ -167,7 +179,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     calibrate = sub.add_parser("calibrate", help="distance distributions and thresholds from labelled candidates")
     calibrate.add_argument("labels", help="JSON lines of {recording, index, u, v, label: obstacle|artifact}")
-    calibrate.add_argument("--config", help="JSON file of PerceptionConfig settings")
+    calibrate.add_argument("--config", help="TOML (or JSON) settings file")
     calibrate.add_argument("--device", default="cpu")
     calibrate.add_argument("--json", help="also write the report as JSON")
     calibrate.set_defaults(handler=_cmd_calibrate)
@@ -177,7 +189,7 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--device", default="cpu", help="Warp device: cpu, cuda or cuda:N (CPU is the baseline)")
     bench.add_argument("--frames", type=int, default=5)
     bench.add_argument("--repeats", type=int, default=4)
-    bench.add_argument("--config", help="JSON file of PerceptionConfig settings")
+    bench.add_argument("--config", help="TOML (or JSON) settings file")
     bench.set_defaults(handler=_cmd_bench)
 
     simulate = sub.add_parser("simulate", help="closed-loop trials: the simulated exoskeleton walks randomised courses")
@@ -193,9 +205,17 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--camera", default="212x120",
                           help="simulated depth image WIDTHxHEIGHT, a D435's field of view (default: 212x120)")
     simulate.add_argument("--rate", type=float, default=10.0, help="camera frames per second (default: 10)")
-    simulate.add_argument("--config", help="TOML or JSON file of PerceptionConfig settings")
+    simulate.add_argument("--config", help="TOML (or JSON) settings file; its perception settings replace the "
+                          "simulator's, its [exo] table the simulated exoskeleton's")
     simulate.add_argument("--quiet", action="store_true", help="no per-trial progress lines")
     simulate.set_defaults(handler=_cmd_simulate)
+
+    config = sub.add_parser("config", help="print every setting as TOML, or check a settings file")
+    action = config.add_mutually_exclusive_group(required=True)
+    action.add_argument("--print-defaults", action="store_true",
+                        help="print every setting at its default, with its one-line doc, as TOML")
+    action.add_argument("--check", metavar="FILE", help="validate a TOML (or JSON) settings file")
+    config.set_defaults(handler=_cmd_config)
 
     record = sub.add_parser("record", help="save a live RealSense stream as a recording directory")
     record.add_argument("out_dir", type=Path)

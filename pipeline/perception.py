@@ -1,7 +1,5 @@
 """The per-frame orchestrator: uploads a frame once, runs the stages on the device, copies back once."""
 
-import dataclasses
-import json
 import math
 import time
 from dataclasses import dataclass, field
@@ -65,46 +63,19 @@ class PerceptionConfig:
 
     @classmethod
     def from_dict(cls, data: dict) -> "PerceptionConfig":
-        """Build from a JSON object such as ``{"max_range_m": 3.0, "ground": {"self_zone_m": 0.25}}``;
-        unknown keys raise ``ConfigError``."""
-        nested = {"ground": GroundConfig, "similarity": SimilarityConfig, "measure": MeasureConfig,
-                  "path": PathConfig, "tracking": TrackingConfig, "odometry": OdometryConfig}
-        kwargs = {}
-        for key, value in data.items():
-            if key in nested:
-                if not isinstance(value, dict):
-                    raise ConfigError(f"{key}: expected an object, got {value!r}")
-                kwargs[key] = _build(nested[key], value, prefix=f"{key}.")
-            else:
-                kwargs[key] = value
-        return _build(cls, kwargs)
+        """Build from a dict such as ``{"max_range_m": 3.0, "ground": {"self_zone_m": 0.25}}``; unknown
+        keys and values of the wrong type raise ``ConfigError``."""
+        from .settings import build_config
+
+        return build_config(cls, data)
 
     @classmethod
     def from_file(cls, path: str | Path) -> "PerceptionConfig":
-        """Read a JSON config file."""
-        try:
-            data = json.loads(Path(path).read_text(encoding="utf-8"))
-        except FileNotFoundError:
-            raise ConfigError(f"{path}: no such file") from None
-        except (OSError, json.JSONDecodeError) as exc:
-            raise ConfigError(f"{path}: not a readable JSON config ({exc})") from None
-        if not isinstance(data, dict):
-            raise ConfigError(f"{path}: expected a JSON object")
-        try:
-            return cls.from_dict(data)
-        except ConfigError as exc:
-            raise ConfigError(f"{path}: {exc}") from None
+        """Read a settings file, TOML or JSON (``pipeline/settings.py``); its ``[exo]`` table is checked
+        too but not part of the result."""
+        from .settings import read_settings
 
-
-def _build(cls, data: dict, prefix: str = ""):
-    names = {f.name for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - names)
-    if unknown:
-        raise ConfigError(f"unknown setting {prefix}{unknown[0]} (known: {', '.join(sorted(names))})")
-    try:
-        return cls(**data)
-    except TypeError as exc:
-        raise ConfigError(f"{prefix}: {exc}") from None
+        return read_settings(path).perception
 
 
 class Perception:

@@ -21,7 +21,8 @@ from .metrics import format_table, summarize, trial_record
 from .report import save_failure, write_report
 
 
-def base_trial_config(device: str, camera: str, rate_hz: float, perception: PerceptionConfig | None) -> TrialConfig:
+def base_trial_config(device: str, camera: str, rate_hz: float, perception: PerceptionConfig | None,
+                      exo: ExoConfig | None = None) -> TrialConfig:
     """The settings every trial starts from.
 
     Args:
@@ -31,8 +32,9 @@ def base_trial_config(device: str, camera: str, rate_hz: float, perception: Perc
         rate_hz: Camera frames per second.
         perception: Perception settings; None: the defaults with the self zone widened to 0.40 m
             (the simulated legs reach further into the image than the default's 0.20 m assumes) and the
-            accelerometer low-passed over 0.3 s (the guided pelvis jolts at every heel strike). The
-            controller allows 2 cm of perception error (``PlannerConfig.perception_error_m``).
+            accelerometer low-passed over 0.3 s (the guided pelvis jolts at every heel strike).
+        exo: The simulated exoskeleton's settings; None: the defaults with 2 cm of perception error
+            allowed for by the planner (``PlannerConfig.perception_error_m``).
     """
     try:
         width, height = (int(v) for v in camera.lower().split("x"))
@@ -42,10 +44,11 @@ def base_trial_config(device: str, camera: str, rate_hz: float, perception: Perc
     if perception is None:
         default = PerceptionConfig()
         perception = replace(default, ground=replace(default.ground, self_zone_m=0.40, gravity_time_constant_s=0.3))
-    exo = ExoConfig()
-    # at 212x120 the far edge at the crossing decision is up to 3.7 cm short (median 6 mm, measured by
-    # the trials' crossing_errors_m), so the planner allows 2 cm where the default 1 cm suits 424x240+
-    exo = replace(exo, planner=replace(exo.planner, perception_error_m=0.02))
+    if exo is None:
+        exo = ExoConfig()
+        # at 212x120 the far edge at the crossing decision is up to 3.7 cm short (median 6 mm, measured by
+        # the trials' crossing_errors_m), so the planner allows 2 cm where the default 1 cm suits 424x240+
+        exo = replace(exo, planner=replace(exo.planner, perception_error_m=0.02))
     return TrialConfig(camera=SimCameraConfig(width=width, height=height, fx=focal, fy=focal), camera_rate_hz=rate_hz,
                        exo=exo, perception=perception, device=device, max_steps=40, max_holds=6)
 
@@ -76,14 +79,14 @@ def _run_one(index: int, seed: int, base: TrialConfig, courses: CourseConfig, fa
     return record, result.foot_paths_m, list(result.frame_times_ms)
 
 
-def simulate(args: argparse.Namespace, perception: PerceptionConfig | None = None) -> int:
+def simulate(args: argparse.Namespace, perception: PerceptionConfig | None = None, exo: ExoConfig | None = None) -> int:
     """Run ``args.trials`` trials and report; exit code 0 when they ran (whatever their outcome), 130 when
     Ctrl-C cut the run short (the trials finished by then are reported, ``interrupted`` in the summary)."""
     if args.trials < 1 or args.workers < 1 or args.first_trial < 0:
         raise SimConfigError(f"expected --trials and --workers >= 1 and --first-trial >= 0, got {args.trials}, "
                              f"{args.workers} and {args.first_trial}")
     indices = range(args.first_trial, args.first_trial + args.trials)
-    base = base_trial_config(args.device, args.camera, args.rate, perception)
+    base = base_trial_config(args.device, args.camera, args.rate, perception, exo)
     courses = CourseConfig()
     records, foot_paths, frame_times = [], {}, []
     started = time.perf_counter()
