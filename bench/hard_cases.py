@@ -20,6 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from exocross.pipeline import DemoBox, DemoSceneConfig, FrameSourceDemo
+from exocross.pipeline.path import PathConfig
 
 KINDS = ("small_in_front", "shadowed_pair", "noise_touching", "no_depth", "tall_close", "foot_close")
 FLOOR = (165.0, 155.0, 135.0)
@@ -137,7 +138,8 @@ def make_hard_cases(per_kind: int, *, seed: int = 14, width: int = 424, height: 
 def evaluate(perception, case: HardCase) -> dict:
     """Run perception on a case: the obstacle at the target's image position (of a split candidate,
     the part spanning the target), its near edge and width against the truth (positive: reported
-    farther than it is), and the far edge of what eq. 1-2 merge it into."""
+    farther than it is), and the far edge of what the controller steps over with it: the obstacles
+    following it closer than eq. 1's 1.5 foot lengths."""
     result = perception.process(case.frame()).to_json()
     u, v = case.target_px()
     hits = [o for o in result["obstacles"] if "merged_from" not in o and "distance_min_m" in o
@@ -152,15 +154,17 @@ def evaluate(perception, case: HardCase) -> dict:
         on_target = [h for h in hits if h["distance_min_m"] - 0.02 <= case.near_m + case.target.length / 2
                      and h["distance_max_m"] + 0.02 >= case.near_m]
         o = min(on_target or hits, key=lambda o: o["pixel_count"])
-        # eq. 1-2 merge what belongs together within a step, and the controller steps over the merged
-        # whole; farther away the parts of the split candidate stand for it
-        merged = [m for m in result["obstacles"] if o["id"] in m.get("merged_from", [])]
-        root = o.get("split_from", o["id"])
-        family = [m for m in result["obstacles"] if "merged_from" not in m and "distance_max_m" in m
-                  and m.get("split_from", m["id"]) == root]
-        far_edge = merged[0]["distance_max_m"] if merged else max(m["distance_max_m"] for m in family)
+        # what the controller steps over: the obstacles that follow the target closer than eq. 1's 1.5
+        # foot lengths (no landing between them), merged by eq. 1-2 within a step or not
+        chain_far = o["distance_max_m"]
+        for m in sorted((m for m in result["obstacles"] if "merged_from" not in m and "distance_min_m" in m
+                         and m.get("is_obstacle") and m["distance_min_m"] > o["distance_min_m"]),
+                        key=lambda m: m["distance_min_m"]):
+            if m["distance_min_m"] - chain_far >= 1.5 * PathConfig().foot_length_m:
+                break
+            chain_far = max(chain_far, m["distance_max_m"])
         row.update(near_err=o["distance_min_m"] - case.near_m,
-                   far_err=None if case.far_m is None else far_edge - case.far_m,
+                   far_err=None if case.far_m is None else chain_far - case.far_m,
                    width_err=o["width_m"] - case.target.width,
                    height_unknown="height_m" not in o, crossable=bool(o.get("crossable")),
                    separate=len({h["id"] for h in result["obstacles"] if "merged_from" not in h
