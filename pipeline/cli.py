@@ -9,19 +9,19 @@ import warp as wp
 
 from exocross.kernels import KernelError
 
+from .device import describe_device, resolve_device, start_warp
 from .errors import ConfigError, PipelineError
 
 EXIT_BAD_INPUT = 2
 
 
-def _device(name: str) -> wp.Device:
-    """The Warp device of ``--device``; ``cuda`` means the first CUDA device."""
-    alias = "cuda:0" if name == "cuda" else name
-    try:
-        return wp.get_device(alias)
-    except ValueError:
-        available = ", ".join(d.alias for d in wp.get_devices())
-        raise ConfigError(f"--device {name}: no such device here (available: {available})") from None
+def _device(args) -> wp.Device:
+    """Start Warp, resolve ``--device`` and, unless ``--quiet``, say on stderr which device runs."""
+    start_warp(verbose=args.verbose or args.debug)
+    device = resolve_device(args.device)
+    if not args.quiet:
+        print(f"exocross: {args.command} on {describe_device(device)}", file=sys.stderr)
+    return device
 
 
 def _cmd_run(args) -> int:
@@ -31,15 +31,16 @@ def _cmd_run(args) -> int:
     from .results import ResultWriter
     from .sources import open_source
 
-    device = _device(args.device)
     config = PerceptionConfig.from_file(args.config) if args.config else PerceptionConfig()
+    device = _device(args)
     with wp.ScopedDevice(device):
         perception = Perception(config, device=device)
         source = open_source(args.source, device=device)
         tracker = make_tracker(args.tracking, config)
         out = ResultWriter(args.out if args.out else sys.stdout)
+        # a progress bar is for a terminal: in a log its carriage-return frames bury the lines that matter
         with source, out, tqdm(total=source.frame_count, unit="frame", desc="exocross run",
-                               disable=args.quiet, file=sys.stderr) as progress:
+                               disable=args.quiet or not sys.stderr.isatty(), file=sys.stderr) as progress:
             warned = False
             for frame in source:
                 result = tracker.update(perception.process(frame), frame)
@@ -50,7 +51,7 @@ def _cmd_run(args) -> int:
                                    f"({result.tracking['pose_problem']}); obstacles are reported untracked until "
                                    "one comes", file=sys.stderr)
                     warned = True
-    if args.out:
+    if args.out and not args.quiet:
         print(f"exocross: {out.count} frames -> {args.out}", file=sys.stderr)
     return 0
 
@@ -106,7 +107,7 @@ def _cmd_calibrate(args) -> int:
     from .perception import Perception, PerceptionConfig
 
     config = PerceptionConfig.from_file(args.config) if args.config else PerceptionConfig()
-    device = _device(args.device)
+    device = _device(args)
     with wp.ScopedDevice(device):
         report = summarize(measure(Perception(config, device=device), read_labels(args.labels)))
     print(format_report(report))
@@ -120,7 +121,7 @@ def _cmd_bench(args) -> int:
     from .perception import PerceptionConfig
 
     config = PerceptionConfig.from_file(args.config) if args.config else PerceptionConfig()
-    device = _device(args.device)
+    device = _device(args)
     with wp.ScopedDevice(device):
         report = run_bench(str(device), frames=args.frames, repeats=args.repeats, config=config)
     print(format_bench(report))
@@ -141,7 +142,7 @@ def _cmd_simulate(args) -> int:
     from exocross.sim.errors import SimError
 
     settings = read_settings(args.config) if args.config else None
-    _device(args.device)
+    _device(args)
     try:
         return simulate(args, settings and settings.perception, settings and settings.exo)
     except SimError as exc:
@@ -166,7 +167,16 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--debug", action="store_true", help="show tracebacks instead of one-line errors")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    run = sub.add_parser("run", help="run perception on a source and write one JSON line per frame")
+    # the output options of every command that runs perception
+    output = argparse.ArgumentParser(add_help=False)
+    loudness = output.add_mutually_exclusive_group()
+    loudness.add_argument("-q", "--quiet", action="store_true",
+                          help="errors and warnings only: no device line, progress bar or per-trial lines")
+    loudness.add_argument("-v", "--verbose", action="store_true",
+                          help="also Warp's own start-up report (its banner and CUDA driver probe) on stderr")
+
+    run = sub.add_parser("run", parents=[output],
+                         help="run perception on a source and write one JSON line per frame")
     run.add_argument("source", help="recording directory, RealSense .bag, 'realsense' (live) or 'demo'")
     run.add_argument("--out", help="results JSON-lines file (default: standard output)")
     run.add_argument("--device", default="cpu", help="Warp device: cpu, cuda or cuda:N (default: cpu)")
@@ -174,17 +184,17 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--tracking", choices=sorted(TRACKING_MODES), default="visual",
                      help="visual: obstacles tracked in view; positional: kept out of view with the source's poses; "
                           "odometry: with poses estimated from the frames (default: visual)")
-    run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(handler=_cmd_run)
 
-    calibrate = sub.add_parser("calibrate", help="distance distributions and thresholds from labelled candidates")
+    calibrate = sub.add_parser("calibrate", parents=[output],
+                               help="distance distributions and thresholds from labelled candidates")
     calibrate.add_argument("labels", help="JSON lines of {recording, index, u, v, label: obstacle|artifact}")
     calibrate.add_argument("--config", help="TOML (or JSON) settings file")
     calibrate.add_argument("--device", default="cpu")
     calibrate.add_argument("--json", help="also write the report as JSON")
     calibrate.set_defaults(handler=_cmd_calibrate)
 
-    bench = sub.add_parser("bench", help="per-stage latency on the demo scene at 424x240 and 640x480")
+    bench = sub.add_parser("bench", parents=[output], help="per-stage latency on the demo scene at 424x240 and 640x480")
     bench.add_argument("--json", help="write the results (SPEC bench format)")
     bench.add_argument("--device", default="cpu", help="Warp device: cpu, cuda or cuda:N (CPU is the baseline)")
     bench.add_argument("--frames", type=int, default=5)
@@ -192,7 +202,8 @@ def build_parser() -> argparse.ArgumentParser:
     bench.add_argument("--config", help="TOML (or JSON) settings file")
     bench.set_defaults(handler=_cmd_bench)
 
-    simulate = sub.add_parser("simulate", help="closed-loop trials: the simulated exoskeleton walks randomised courses")
+    simulate = sub.add_parser("simulate", parents=[output],
+                              help="closed-loop trials: the simulated exoskeleton walks randomised courses")
     simulate.add_argument("--trials", type=int, default=20, help="randomised trials to run (default: 20)")
     simulate.add_argument("--seed", type=int, default=0, help="seed of the run; trial i is the same for the same seed")
     simulate.add_argument("--first-trial", type=int, default=0,
@@ -207,7 +218,6 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--rate", type=float, default=10.0, help="camera frames per second (default: 10)")
     simulate.add_argument("--config", help="TOML (or JSON) settings file; its perception settings replace the "
                           "simulator's, its [exo] table the simulated exoskeleton's")
-    simulate.add_argument("--quiet", action="store_true", help="no per-trial progress lines")
     simulate.set_defaults(handler=_cmd_simulate)
 
     config = sub.add_parser("config", help="print every setting as TOML, or check a settings file")

@@ -11,6 +11,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from exocross.control import ExoConfig
+from exocross.pipeline.device import start_warp
 from exocross.pipeline.perception import PerceptionConfig
 
 from .camera import SimCameraConfig
@@ -59,6 +60,7 @@ def _quiet_worker() -> None:
     # Ctrl-C is the parent's to handle: it lets the running trials finish and reports them
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     wp.config.log_level = wp.LOG_WARNING  # as the CLI's own process: no banner or module loads
+    start_warp()  # nor the CUDA driver probe's warning, once per worker
     try:
         import torch
     except ImportError:

@@ -57,6 +57,22 @@ def _exocross(*args):
     return subprocess.run([sys.executable, "-m", "exocross.pipeline.cli", *args], capture_output=True, text=True)
 
 
+def test_output_in_a_log_is_one_line_each(tmp_path, demo_fixture):
+    """With stderr not a terminal: the device named once in exocross's words, no progress bar frames, no
+    Warp message (its CUDA driver warning on a machine without one); --quiet: nothing; --verbose: Warp's
+    start-up report on stderr, the JSON lines on stdout untouched."""
+    out = tmp_path / "r.jsonl"
+    proc = _exocross("run", str(demo_fixture), "--out", str(out))
+    assert proc.returncode == 0 and "\r" not in proc.stderr and "Warp" not in proc.stderr
+    device_line, done = proc.stderr.splitlines()
+    assert device_line.startswith("exocross: run on cpu") and done == f"exocross: 4 frames -> {out}"
+    proc = _exocross("run", str(demo_fixture), "--out", str(out), "--quiet")
+    assert proc.returncode == 0 and proc.stderr == ""
+    proc = _exocross("run", str(demo_fixture), "--verbose")
+    assert proc.returncode == 0 and "Warp" in proc.stderr
+    _assert_results([json.loads(line) for line in proc.stdout.splitlines()], 4)
+
+
 def test_exit_2_keeps_earlier_results(tmp_path, demo_fixture):
     """Exit 2 with one line naming the truncated PNG, keeping the results before it."""
     rec = tmp_path / "rec"
