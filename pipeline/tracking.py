@@ -804,7 +804,11 @@ class Tracker:
         in id order: each older track against all younger ones at once, again after each fusion grew it
         (younger tracks change only later, as the older of their own pairs). A track missed in view takes
         part too: the box whose near part it was is now seen whole as a younger track, and the older id,
-        the one the controller approaches, lives on seen (not lost a few frames later). A track seen
+        the one the controller approaches, lives on seen (not lost a few frames later). A track placed
+        by its footprint alone (no height: the ground's hole, which runs on over floor a leg hides)
+        fused with a measured one takes the measured extent, not the union: the union took a box's
+        near edge 74 cm back, behind the foot about to cross it (simulated trial 17 of seed 2026). A
+        track seen
         this frame takes part with the union of its filtered footprint and this frame's: a filtered near
         edge lags a detection that has just grown over the older track by centimetres (a simulated box's
         front face, tracked alone for a few frames, was lost beside the whole box and the approach
@@ -828,8 +832,13 @@ class Tracker:
                     break
                 j += hits[0]
                 b, other = tracks[j], others[hits[0]]
-                a.state[_EDGES] = [min(a.state[_NEAR], other[0]), max(a.state[_FAR], other[1]),
-                                   min(a.state[_RIGHT], other[2]), max(a.state[_LEFT], other[3])]
+                if a.measured and not b.measured:  # a footprint (no height) never widens a measured extent
+                    pass
+                elif b.measured and not a.measured:
+                    a.state[_EDGES] = other
+                else:
+                    a.state[_EDGES] = [min(a.state[_NEAR], other[0]), max(a.state[_FAR], other[1]),
+                                       min(a.state[_RIGHT], other[2]), max(a.state[_LEFT], other[3])]
                 if b.measured and (not a.measured or b.state[_HEIGHT] > a.state[_HEIGHT]):
                     a.state[_HEIGHT] = b.state[_HEIGHT]
                 a.covariance[np.diag_indices(6)] = np.maximum(np.diag(a.covariance), np.diag(b.covariance))

@@ -320,6 +320,24 @@ def test_a_track_fuses_with_the_detection_that_grew_over_it():
     assert [ahead.distance_min_m, ahead.distance_max_m] == pytest.approx([1.0, 1.22], abs=0.01)
 
 
+@pytest.mark.parametrize("footprint_first", [False, True])
+def test_a_footprint_never_grows_a_measured_obstacle(footprint_first):
+    """A heightless obstacle (placed by its footprint: the ground's hole, running on over floor a leg
+    hides) overlapping a measured box is fused with it into one track that keeps the box's measured
+    extent, whichever is older; the union took a box's near edge 74 cm back in a simulated trial."""
+    tracker = Tracker(TrackingConfig())
+    box = _box(near=1.0)
+    hole = {**_box(near=0.5), "distance_max_m": 1.1}
+    del hole["height_m"]
+    first, second = (hole, box) if footprint_first else (box, hole)
+    tracker.update(_result([first], 0.0), _frame(0.0))
+    result = tracker.update(_result([first, {**second, "id": 1}], 0.1), _frame(0.1))
+    assert any(e.startswith("fused id") for e in result.tracking["events"])
+    (fused,) = tracker.query(0.1).obstacles
+    assert [fused.distance_min_m, fused.distance_max_m] == pytest.approx([1.0, 1.2], abs=0.01)
+    assert fused.measured and fused.height_m == pytest.approx(0.1)
+
+
 def test_overlapping_tracks_are_fused():
     """Two measured detections sharing floor (one box cut into two regions) become one track: the older
     id, the union of the footprints, the greater height, the other id in ``former_ids``; a box 2 cm
