@@ -1,6 +1,7 @@
 """The ``exocross`` command line (SPEC section 4)."""
 
 import argparse
+import contextlib
 import sys
 import time
 from pathlib import Path
@@ -27,6 +28,7 @@ def _device(args) -> wp.Device:
 def _cmd_run(args) -> int:
     from tqdm import tqdm
 
+    from .overlay import OverlayWriter, draw_overlay, read_layers
     from .perception import Perception, PerceptionConfig
     from .results import ResultWriter
     from .sources import open_source
@@ -38,13 +40,19 @@ def _cmd_run(args) -> int:
         source = open_source(args.source, device=device)
         tracker = make_tracker(args.tracking, config)
         out = ResultWriter(args.out if args.out else sys.stdout)
+        overlay = OverlayWriter(args.overlay) if args.overlay else contextlib.nullcontext()
         # a progress bar is for a terminal: in a log its carriage-return frames bury the lines that matter
-        with source, out, tqdm(total=source.frame_count, unit="frame", desc="exocross run",
-                               disable=args.quiet or not sys.stderr.isatty(), file=sys.stderr) as progress:
+        with source, out, overlay, tqdm(total=source.frame_count, unit="frame", desc="exocross run",
+                                        disable=args.quiet or not sys.stderr.isatty(), file=sys.stderr) as progress:
             warned = False
             for frame in source:
-                result = tracker.update(perception.process(frame), frame)
+                seen = perception.process(frame)
+                layers = read_layers(perception, seen.to_json()) if args.overlay else None
+                result = tracker.update(seen, frame)
                 out.write(result)
+                if args.overlay:
+                    image = draw_overlay(frame, result.to_json(), layers, config.similarity.corridor_width_m)
+                    overlay.write(image, frame.index, frame.t)
                 progress.update(1)
                 if result.tracking["pose_source"] == "lost" and not warned:
                     progress.write(f"exocross: warning: frame {frame.index}: --tracking {args.tracking} has no pose "
@@ -53,6 +61,8 @@ def _cmd_run(args) -> int:
                     warned = True
     if args.out and not args.quiet:
         print(f"exocross: {out.count} frames -> {args.out}", file=sys.stderr)
+    if args.overlay and not args.quiet:
+        print(f"exocross: {overlay.count} overlays -> {args.overlay}", file=sys.stderr)
     return 0
 
 
@@ -179,6 +189,7 @@ def build_parser() -> argparse.ArgumentParser:
                          help="run perception on a source and write one JSON line per frame")
     run.add_argument("source", help="recording directory, RealSense .bag, 'realsense' (live) or 'demo'")
     run.add_argument("--out", help="results JSON-lines file (default: standard output)")
+    run.add_argument("--overlay", help="draw each frame's perception: a directory of PNGs, or a .mp4 / .avi video")
     run.add_argument("--device", default="cpu", help="Warp device: cpu, cuda or cuda:N (default: cpu)")
     run.add_argument("--config", help="TOML (or JSON) settings file (exocross config --print-defaults)")
     run.add_argument("--tracking", choices=sorted(TRACKING_MODES), default="visual",
