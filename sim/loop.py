@@ -125,7 +125,8 @@ class ObstacleOutcome:
     toe_close_frames: int = 0
     """Frames with a toe within ``TOE_CLOSE_M`` before its near face, after it was first reported."""
     toe_close_same_track: int = 0
-    """Of those, the frames that still reported the track first reported for it (same id)."""
+    """Of those, the frames that still reported the track first reported for it (its id, or the id of
+    the older track it was fused into)."""
     toe_close_near_error_m: float | None = None
     """Largest |near edge error| of that track over those frames [m]; None without such a frame."""
 
@@ -385,8 +386,10 @@ class _Loop:
                 continue
             record = self.toe_close[k]
             record[0] += 1
-            track = [o for o in obstacles if o["id"] == self.first_track[k] and "distance_min_m" in o
-                     and "merged_from" not in o]
+            # the first track, or the older one it was fused into (which carries its id in former_ids)
+            first = self.first_track[k]
+            ids = {tr.id for tr in self.tracker.tracks if tr.id == first or first in tr.former_ids}
+            track = [o for o in obstacles if o["id"] in ids and "distance_min_m" in o and "merged_from" not in o]
             if track:
                 record[1] += 1
                 error = abs(track[0]["distance_min_m"] - (face - camera_x))
