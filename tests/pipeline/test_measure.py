@@ -168,6 +168,17 @@ def test_hard_cases(device, kind):
             assert not row["crossable"] and row["decision"] != "cross", row
 
 
+def test_foot_close_never_farther(device):
+    """A shoe-sized box standing 3 cm before an obstacle (the paper's failure): the obstacle's near edge is
+    never reported more than 1 cm farther than it is (taken together with the foot it comes out nearer,
+    the safe side; bench/measure_report.md)."""
+    perception = Perception(device=device)
+    for case in make_hard_cases(3, seed=42, kinds=("foot_close",)):
+        row = evaluate_hard(perception, case)
+        assert row["found"] and row["near_err"] <= 0.01, row
+        assert abs(row["camera_height_err"]) < 0.01, row
+
+
 def test_shadowed_pair_splits(device):
     """Cut a tall box and the low box in its shadow, one candidate, into two obstacles: the tall one's
     near and far edges and the low one's far edge within 1 cm, its height within 1 cm."""
