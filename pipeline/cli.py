@@ -2,6 +2,7 @@
 
 import argparse
 import contextlib
+import os
 import sys
 import time
 from pathlib import Path
@@ -264,6 +265,11 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("exocross: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # the reader of the results went away (`exocross run demo | head`): stop quietly, as a shell
+        # tool does; what is left unflushed goes nowhere instead of raising again at exit
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
 
 
 if __name__ == "__main__":

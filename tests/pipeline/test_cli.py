@@ -73,6 +73,13 @@ def test_output_in_a_log_is_one_line_each(tmp_path, demo_fixture):
     _assert_results([json.loads(line) for line in proc.stdout.splitlines()], 4)
 
 
+def test_a_reader_that_stops_early_ends_the_run_quietly(demo_fixture):
+    """`exocross run SOURCE | head -c 100`: the run stops when the pipe closes, without a traceback."""
+    command = f"{sys.executable} -m exocross.pipeline.cli run {demo_fixture} -q | head -c 100"
+    proc = subprocess.run(command, shell=True, capture_output=True, text=True)
+    assert len(proc.stdout) == 100 and "Traceback" not in proc.stderr and "Error" not in proc.stderr
+
+
 def test_exit_2_keeps_earlier_results(tmp_path, demo_fixture):
     """Exit 2 with one line naming the truncated PNG, keeping the results before it."""
     rec = tmp_path / "rec"
