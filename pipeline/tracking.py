@@ -809,10 +809,9 @@ class Tracker:
         fused with a measured one takes the measured extent, not the union: the union took a box's
         near edge 74 cm back, behind the foot about to cross it (simulated trial 17 of seed 2026). A
         track seen
-        this frame takes part with the union of its filtered footprint and this frame's: a filtered near
-        edge lags a detection that has just grown over the older track by centimetres (a simulated box's
-        front face, tracked alone for a few frames, was lost beside the whole box and the approach
-        stopped)."""
+        this frame takes part with this frame's footprint, not its filtered one: a filtered near edge lags
+        a detection that has just grown over the older track by centimetres (a simulated box's front
+        face, tracked alone for a few frames, was lost beside the whole box and the approach stopped)."""
         c = self.config
         taking_part = [tr for tr in self.tracks if tr.extent_measured and (tr.visible or tr.id in missed_in_view)]
         tracks = sorted(taking_part, key=lambda tr: tr.id)
@@ -1013,12 +1012,11 @@ def _corners(edges: np.ndarray, heading: float) -> np.ndarray:
 
 def _fusion_footprint(track: Track) -> np.ndarray:
     """The footprint [near, far, right, left] along the track axes [m] that ``Tracker._fuse_overlapping``
-    compares: the filtered one grown by this frame's detection when one was seen."""
-    edges = track.state[_EDGES]
-    if track.seen_edges is None:
-        return edges
-    low, high = np.minimum(edges, track.seen_edges), np.maximum(edges, track.seen_edges)
-    return np.array([low[_NEAR], high[_FAR], low[_RIGHT], high[_LEFT]])
+    compares: this frame's detection when one was seen, else the filtered one. Not their union: a
+    filtered state still on its way from an old place (an artefact's footprint 0.6 m to the side that a
+    box's top part was matched to) made a union spanning both, and the fusion put the box's near edge
+    37 cm nearer (simulated trial 166 of seed 2026 turned: "too long")."""
+    return track.state[_EDGES] if track.seen_edges is None else track.seen_edges
 
 
 def _overlap_shares(a: np.ndarray, others: np.ndarray, floor_m: float = 0.01) -> np.ndarray:

@@ -338,6 +338,21 @@ def test_a_footprint_never_grows_a_measured_obstacle(footprint_first):
     assert fused.measured and fused.height_m == pytest.approx(0.1)
 
 
+def test_fusion_compares_what_a_frame_saw():
+    """A track seen in the frame takes part in fusion with that frame's footprint, not the filtered one
+    (which can still be on its way from an old place) nor their union; one missed, with its filtered one."""
+    from exocross.pipeline.tracking import _fusion_footprint
+
+    tracker = Tracker(TrackingConfig())
+    tracker.update(_result([_box(near=1.0)], 0.0), _frame(0.0))
+    (track,) = tracker.tracks
+    track.state[:4] = [0.5, 0.6, -0.9, -0.8]  # filtered, elsewhere
+    track.seen_edges = np.array([1.0, 1.2, -0.1, 0.1])
+    np.testing.assert_allclose(_fusion_footprint(track), [1.0, 1.2, -0.1, 0.1])
+    track.seen_edges = None
+    np.testing.assert_allclose(_fusion_footprint(track), [0.5, 0.6, -0.9, -0.8])
+
+
 def test_overlapping_tracks_are_fused():
     """Two measured detections sharing floor (one box cut into two regions) become one track: the older
     id, the union of the footprints, the greater height, the other id in ``former_ids``; a box 2 cm
