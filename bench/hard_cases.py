@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from exocross.pipeline import DemoBox, DemoSceneConfig, FrameSourceDemo
-from exocross.pipeline.path import PathConfig
+from exocross.pipeline.path import PathConfig, landing_group
 
 KINDS = ("small_in_front", "shadowed_pair", "noise_touching", "no_depth", "tall_close", "foot_close")
 FLOOR = (165.0, 155.0, 135.0)
@@ -156,13 +156,9 @@ def evaluate(perception, case: HardCase) -> dict:
         o = min(on_target or hits, key=lambda o: o["pixel_count"])
         # what the controller steps over: the obstacles that follow the target closer than eq. 1's 1.5
         # foot lengths (no landing between them), merged by eq. 1-2 within a step or not
-        chain_far = o["distance_max_m"]
-        for m in sorted((m for m in result["obstacles"] if "merged_from" not in m and "distance_min_m" in m
-                         and m.get("is_obstacle") and m["distance_min_m"] > o["distance_min_m"]),
-                        key=lambda m: m["distance_min_m"]):
-            if m["distance_min_m"] - chain_far >= 1.5 * PathConfig().foot_length_m:
-                break
-            chain_far = max(chain_far, m["distance_max_m"])
+        following = [m for m in result["obstacles"] if "merged_from" not in m and "distance_min_m" in m
+                     and m.get("is_obstacle") and m["distance_min_m"] > o["distance_min_m"]]
+        chain_far = max(m["distance_max_m"] for m in landing_group([o, *following], PathConfig()))
         row.update(near_err=o["distance_min_m"] - case.near_m,
                    far_err=None if case.far_m is None else chain_far - case.far_m,
                    width_err=o["width_m"] - case.target.width,

@@ -187,7 +187,7 @@ def _inset(result: dict, height: int, corridor_width_m: float, config: OverlayCo
         color = RED if o["is_obstacle"] else GREY
         corners = [px(o["distance_min_m"], o["lateral_max_m"]), px(o["distance_max_m"], o["lateral_min_m"])]
         if o.get("visible", True):
-            cv2.rectangle(panel, corners[0], corners[1], color, 1 if not o["is_obstacle"] else 2)
+            cv2.rectangle(panel, corners[0], corners[1], color, 2 if o["is_obstacle"] else 1)
         else:
             _dashed_rectangle(panel, corners[0], corners[1], color)
         cv2.putText(panel, str(o["id"]), (corners[0][0], corners[0][1] - 3), cv2.FONT_HERSHEY_SIMPLEX, 0.35,

@@ -85,6 +85,19 @@ def _combine(group: list[dict], obstacle_id: int) -> dict:
     return out
 
 
+def landing_group(obstacles: list[dict], config: PathConfig) -> list[dict]:
+    """The nearest of measured ``obstacles`` and those following it closer together than eq. 1's 1.5
+    foot lengths, nearest first: no foot lands between them, so they are stepped over together however
+    far away they are (eq. 2 merges them only within a step)."""
+    ordered = sorted(obstacles, key=lambda o: o["distance_min_m"])
+    group = ordered[:1]
+    for o in ordered[1:]:
+        if o["distance_min_m"] - max(g["distance_max_m"] for g in group) >= 1.5 * config.foot_length_m:
+            break
+        group.append(o)
+    return group
+
+
 def decide(ground_detected: bool, obstacles: list[dict], ground_reach_m: float | None, config: PathConfig) -> dict:
     """SPEC ``path``: the decision for the obstacles ahead and the free length before the first one.
 
@@ -102,15 +115,8 @@ def decide(ground_detected: bool, obstacles: list[dict], ground_reach_m: float |
         return {"decision": "walk", "free_length_m": round(max(ground_reach_m or 0.0, 0.0), 4)}
     if any("distance_min_m" not in o for o in ahead):
         return {"decision": "stop", "free_length_m": 0.0}
-    ordered = sorted(ahead, key=lambda o: o["distance_min_m"])
-    nearest = ordered[0]
-    # no foot lands between obstacles closer together than eq. 1's 1.5 foot lengths: the nearest is
-    # crossed together with those, however far away they are (eq. 2 merges them only within a step)
-    group = [nearest]
-    for o in ordered[1:]:
-        if o["distance_min_m"] - max(g["distance_max_m"] for g in group) >= 1.5 * config.foot_length_m:
-            break
-        group.append(o)
+    group = landing_group(ahead, config)
+    nearest = group[0]
     crossable = nearest["crossable"] if len(group) == 1 else is_crossable(_combine(group, -1), config)
     decision = "cross" if crossable else "turn"
     return {"decision": decision, "free_length_m": round(max(nearest["distance_min_m"], 0.0), 4)}

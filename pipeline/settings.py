@@ -60,9 +60,8 @@ def build_config(cls, data: dict, prefix: str = ""):
     hints = typing.get_type_hints(cls)
     kwargs = {}
     for name, value in data.items():
-        default = _default(known[name])
-        if dataclasses.is_dataclass(default):
-            kwargs[name] = build_config(type(default), value, prefix=f"{prefix}{name}.")
+        if dataclasses.is_dataclass(hints[name]):
+            kwargs[name] = build_config(hints[name], value, prefix=f"{prefix}{name}.")
         else:
             kwargs[name] = _typed(hints[name], value, f"{prefix}{name}")
     try:
@@ -79,10 +78,6 @@ def _qualified(message: str, prefix: str) -> str:
         if message.startswith(".".join(parts[k:]) + "."):
             return ".".join(parts[:k] + [message])
     return f"{prefix}{message}"
-
-
-def _default(f: dataclasses.Field):
-    return f.default_factory() if f.default is dataclasses.MISSING else f.default
 
 
 def _typed(hint, value, name: str):

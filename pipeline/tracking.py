@@ -808,10 +808,10 @@ class Tracker:
         by its footprint alone (no height: the ground's hole, which runs on over floor a leg hides)
         fused with a measured one takes the measured extent, not the union: the union took a box's
         near edge 74 cm back, behind the foot about to cross it (simulated trial 17 of seed 2026). A
-        track seen
-        this frame takes part with this frame's footprint, not its filtered one: a filtered near edge lags
-        a detection that has just grown over the older track by centimetres (a simulated box's front
-        face, tracked alone for a few frames, was lost beside the whole box and the approach stopped)."""
+        track seen this frame takes part with this frame's footprint, not its filtered one: a filtered
+        near edge lags a detection that has just grown over the older track by centimetres (a simulated
+        box's front face, tracked alone for a few frames, was lost beside the whole box and the approach
+        stopped)."""
         c = self.config
         taking_part = [tr for tr in self.tracks if tr.extent_measured and (tr.visible or tr.id in missed_in_view)]
         tracks = sorted(taking_part, key=lambda tr: tr.id)
@@ -831,11 +831,10 @@ class Tracker:
                     break
                 j += hits[0]
                 b, other = tracks[j], others[hits[0]]
-                if a.measured and not b.measured:  # a footprint (no height) never widens a measured extent
-                    pass
-                elif b.measured and not a.measured:
+                # a footprint (no height) never widens a measured extent: the measured one is kept
+                if b.measured and not a.measured:
                     a.state[_EDGES] = other
-                else:
+                elif a.measured == b.measured:
                     a.state[_EDGES] = [min(a.state[_NEAR], other[0]), max(a.state[_FAR], other[1]),
                                        min(a.state[_RIGHT], other[2]), max(a.state[_LEFT], other[3])]
                 if b.measured and (not a.measured or b.state[_HEIGHT] > a.state[_HEIGHT]):
