@@ -31,29 +31,35 @@ def _cmd_run(args) -> int:
 
     from .overlay import OverlayWriter, draw_overlay, read_layers
     from .perception import Perception, PerceptionConfig
+    from .rerun_view import RerunView, read_cloud
     from .results import ResultWriter
     from .sources import open_source
 
     config = PerceptionConfig.from_file(args.config) if args.config else PerceptionConfig()
     device = _device(args)
+    viewing = args.rerun is not None
     with wp.ScopedDevice(device):
         perception = Perception(config, device=device)
         source = open_source(args.source, device=device)
         tracker = make_tracker(args.tracking, config)
         out = ResultWriter(args.out if args.out else sys.stdout)
         overlay = OverlayWriter(args.overlay) if args.overlay else contextlib.nullcontext()
+        viewer = RerunView(args.rerun) if viewing else contextlib.nullcontext()
         # a progress bar is for a terminal: in a log its carriage-return frames bury the lines that matter
-        with source, out, overlay, tqdm(total=source.frame_count, unit="frame", desc="exocross run",
+        with source, out, overlay, viewer, tqdm(total=source.frame_count, unit="frame", desc="exocross run",
                                         disable=args.quiet or not sys.stderr.isatty(), file=sys.stderr) as progress:
             warned = False
             for frame in source:
                 seen = perception.process(frame)
                 layers = read_layers(perception, seen.to_json()) if args.overlay else None
+                cloud = read_cloud(perception) if viewing else None
                 result = tracker.update(seen, frame)
                 out.write(result)
                 if args.overlay:
                     image = draw_overlay(frame, result.to_json(), layers, config.similarity.corridor_width_m)
                     overlay.write(image, frame.index, frame.t)
+                if viewing:
+                    viewer.log(frame, result.to_json(), cloud)
                 progress.update(1)
                 if result.tracking["pose_source"] == "lost" and not warned:
                     progress.write(f"exocross: warning: frame {frame.index}: --tracking {args.tracking} has no pose "
@@ -64,6 +70,8 @@ def _cmd_run(args) -> int:
         print(f"exocross: {out.count} frames -> {args.out}", file=sys.stderr)
     if args.overlay and not args.quiet:
         print(f"exocross: {overlay.count} overlays -> {args.overlay}", file=sys.stderr)
+    if viewing and not args.quiet:
+        print(f"exocross: {viewer.count} frames -> rerun {args.rerun or '(viewer)'}", file=sys.stderr)
     return 0
 
 
@@ -191,6 +199,9 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("source", help="recording directory, RealSense .bag, 'realsense' (live) or 'demo'")
     run.add_argument("--out", help="results JSON-lines file (default: standard output)")
     run.add_argument("--overlay", help="draw each frame's perception: a directory of PNGs, or a .mp4 / .avi video")
+    run.add_argument("--rerun", nargs="?", const="", metavar="DEST",
+                     help="log every frame to a rerun 3-D view (extra viz): alone spawns the viewer; a .rrd path "
+                          "saves to that file; rerun+http://HOST:PORT/proxy or HOST:PORT connects to a viewer")
     run.add_argument("--device", default="cpu", help="Warp device: cpu, cuda or cuda:N (default: cpu)")
     run.add_argument("--config", help="TOML (or JSON) settings file (exocross config --print-defaults)")
     run.add_argument("--tracking", choices=sorted(TRACKING_MODES), default="visual",
