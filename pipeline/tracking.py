@@ -51,6 +51,8 @@ _PIXEL_KEYS = ("mask_centroid_px", "bbox_px", "pixel_count", "similarity", "simi
                "border", "nearest_m", "footprint_lateral_m", "ground_area_m2")
 """What only a frame that sees the obstacle can say."""
 _EDGES = slice(_NEAR, _LEFT + 1)
+_UNSEEN_EDGE_SIGMA_M = 0.5
+"""Doubt of an edge no frame has seen yet, placed at one it saw [m]."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -59,7 +61,7 @@ class TrackingConfig:
 
     gate_m: float = 0.15
     """A detection joins a track when their seen edges differ by less than this on average, plus
-    three sigma of the track's uncertainty [m]."""
+    three sigma of the track's uncertainty [m] (edges the track has never seen not counted)."""
     max_missed_frames: int = 5
     """A track expected in view but not detected for more than this many frames is lost."""
     max_missed_s: float = 0.5
@@ -565,10 +567,8 @@ class Tracker:
         seen[seen.sum(axis=1) == 0] = 1.0
         states = np.stack([track.state[_EDGES] for track in self.tracks])
         variances = np.stack([np.diag(track.covariance)[_EDGES] for track in self.tracks])
-        count = seen.sum(axis=1)
-        cost = (np.abs(edges - states[:, None, :]) * seen).sum(axis=2) / count
-        sigma = np.sqrt((variances[:, None, :] * seen).sum(axis=2) / count)
-        gated = np.argwhere(cost < self.config.gate_m + 3.0 * sigma)
+        cost, gate = self._gate(edges, states[:, None, :], variances[:, None, :], seen)
+        gated = np.argwhere(cost < gate)
         order = np.argsort(cost[gated[:, 0], gated[:, 1]], kind="stable")
         pairs, used_dets, used_tracks = [], set(), set()
         for i, j in gated[order]:
@@ -578,6 +578,23 @@ class Tracker:
                 used_tracks.add(i)
                 pairs.append((k, self.tracks[i], ob.along(edges[i, j])))
         return pairs
+
+    def _gate(self, edges: np.ndarray, states: np.ndarray, variances: np.ndarray,
+              seen: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """How far detection edges lie from track edges and how far they may: the mean difference over
+        the seen edges [m], and ``gate_m`` plus three root-mean-square sigmas of the seen edges the
+        track knows [m]. Arrays broadcast over their leading axes, the last is (near, far, right, left)
+        [m], [m^2]; ``seen`` is 1.0 for an edge the frame saw (all four when it saw none). An edge the
+        track has never seen (``_UNSEEN_EDGE_SIGMA_M`` of doubt) does not widen the gate for the
+        others: it opened it by a metre, and a ground hole's footprint took a detection 1.5 m to the
+        side, then the box 1.3 m beyond (simulated trial 68 of seed 2026). A track that knows none of
+        the seen edges has only their doubt."""
+        count = seen.sum(axis=-1)
+        cost = (np.abs(edges - states) * seen).sum(axis=-1) / count
+        known = seen * (variances < 0.5 * _UNSEEN_EDGE_SIGMA_M ** 2)
+        known = np.where(known.sum(axis=-1, keepdims=True) > 0, known, seen)
+        sigma = np.sqrt((variances * known).sum(axis=-1) / known.sum(axis=-1))
+        return cost, self.config.gate_m + 3.0 * sigma
 
     def _landmark_correction(self, detections: list[dict], planar: PlanarPose) -> PlanarPose:
         """A predicted pose moved so the obstacles in view land where their tracks are: the mean offset
@@ -630,11 +647,10 @@ class Tracker:
         headings = np.array([track.heading for track in self._lost])
         edges = _edges_along(observed.corners[None], headings)[:, 0]                    # (lost, 4)
         states = np.stack([track.state[_EDGES] for track in self._lost])
-        sigmas = np.sqrt(np.stack([np.diag(track.covariance)[_EDGES] for track in self._lost]))
-        cost = (np.abs(edges - states) * seen).sum(axis=1) / seen.sum()
-        sigma = (sigmas * seen).sum(axis=1) / seen.sum()
+        variances = np.stack([np.diag(track.covariance)[_EDGES] for track in self._lost])
+        cost, gate = self._gate(edges, states, variances, seen)
         k = int(np.argmin(cost))
-        if not cost[k] < self.config.gate_m + 3.0 * sigma[k]:
+        if not cost[k] < gate[k]:
             return None
         track = self._lost.pop(k)
         self._predict_track(track, t)
@@ -657,7 +673,7 @@ class Tracker:
         variance = np.zeros(6)
         variance[:5] = noise
         # an edge the frame did not see starts at the one it did, with a metre's doubt
-        variance[:4][~det.seen[:4]] = 0.5 ** 2
+        variance[:4][~det.seen[:4]] = _UNSEEN_EDGE_SIGMA_M ** 2
         measured = "height_m" in det.obstacle
         state[_HEIGHT] = det.obstacle.get("height_m", 0.0)
         if not measured:
@@ -695,7 +711,7 @@ class Tracker:
             track.far_pending_m = max(track.far_pending_m or -math.inf, det.edges[1]) if beyond else None
             if track.far_growth_streak >= self.config.class_switch_frames:
                 track.covariance[_FAR, :] = track.covariance[:, _FAR] = 0.0
-                track.covariance[_FAR, _FAR] = 0.5 ** 2
+                track.covariance[_FAR, _FAR] = _UNSEEN_EDGE_SIGMA_M ** 2
                 track.far_growth_streak, track.far_pending_m = 0, None
             elif beyond:
                 seen = seen.copy()

@@ -397,6 +397,21 @@ def test_only_a_measured_look_revives_a_lost_track():
     assert [t.id for t in tracker.tracks] == [1] and not result.tracking["events"]
 
 
+@pytest.mark.parametrize("aside", [False, True])
+def test_an_edge_a_track_never_saw_does_not_widen_its_gate(aside):
+    """A footprint without height knows its near edge and has half a metre of doubt about its far one.
+    A measured box on it joins it; one whose near edge lies as close but 1 m to the side is another
+    obstacle: the far edge's doubt once opened the gate for all edges (simulated trial 68, seed 2026)."""
+    tracker = Tracker(TrackingConfig(), pose_mode="legs")
+    tracker.update(_result([_speckle(near=1.0)], 0.0), _frame(0.0))
+    box = _box(near=1.05)
+    if aside:
+        box.update(distance_max_m=1.6, lateral_min_m=0.9, lateral_max_m=1.3, width_m=0.4)
+    tracker.update(_result([box], 0.1), _frame(0.1))
+    assert len(tracker.tracks) == (2 if aside else 1)
+    assert any(t.id == 0 and t.measured != aside for t in tracker.tracks)
+
+
 def test_crossability_changes_only_on_repeated_evidence():
     """One frame measuring the obstacle as not crossable does not turn the track away; three do."""
     tracker = Tracker(TrackingConfig(class_switch_frames=3))
@@ -731,14 +746,17 @@ def _robust_spread(positions: np.ndarray) -> float:
 def test_tum_positional_world_positions_agree(realdata):
     """Mocap poses on TUM fr1/rpy (handheld, turning fast: the turn rule is off, as it is meant for
     walking): desk objects seen whole in 5 or more frames stay put on the map (Kinect v1 depth at
-    320x240, segmentation of desk clutter). Measured here: median 4.0 cm, upper quartile 5.3 cm over 18
-    tracks; 3.5 / 7.7 cm over 17 before a look without evidence for its class stopped counting and
-    tracks missed in view fused with the track seen over them."""
+    320x240, segmentation of desk clutter). Measured here: median 4.0 cm, upper quartile 7.3 cm, worst
+    14 cm over 24 tracks. Before edges a track never saw stopped widening its gate: 3.8 / 5.7 / 19 cm
+    over 19 (a track took detections of clutter 1.5 m apart; the stricter gate starts more tracks,
+    which fusion then joins less cleanly); 3.5 / 7.7 cm over 17 before a look without evidence for its
+    class stopped counting and tracks missed in view fused with the track seen over them."""
     seen = _map_positions(realdata / "recordings" / "tum_fr1_rpy_desk", turn_deg=180.0)
     spreads = [_robust_spread(v) for v in seen.values() if len(v) >= 5]
     assert len(spreads) >= 10
     assert np.median(spreads) < 0.045, spreads
-    assert np.percentile(spreads, 75) < 0.065, spreads
+    assert np.percentile(spreads, 75) < 0.08, spreads
+    assert max(spreads) < 0.16, spreads
 
 
 @pytest.mark.realdata
