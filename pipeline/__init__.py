@@ -13,7 +13,9 @@ from .path import PathConfig, decide, is_crossable, merge_obstacles
 from .perception import Perception, PerceptionConfig
 from .realsense import FrameSourceBag, FrameSourceRealSense
 from .recording import FrameSourceRecording, RecordingWriter
+from .rerun_view import RerunView
 from .results import PerceptionResult, ResultWriter
+from .rosbag import FrameSourceRosbag
 from .similarity import SimilarityConfig, SimilarityStage
 from .sources import open_source
 from .tracking import POSE_MODES, Tracker, TrackingConfig, ViewGeometry
@@ -29,6 +31,7 @@ __all__ = [
     "FrameSourceDemo",
     "FrameSourceRealSense",
     "FrameSourceRecording",
+    "FrameSourceRosbag",
     "GroundConfig",
     "GroundResult",
     "GroundStage",
@@ -42,6 +45,7 @@ __all__ = [
     "Perception",
     "PerceptionConfig",
     "PerceptionResult",
+    "RerunView",
     "PipelineError",
     "Plane",
     "Pose",

@@ -10,7 +10,7 @@ import warp as wp
 
 from exocross.kernels import Distortion, normals_from_points, points_from_depth, sampled_shape
 
-from .errors import ConfigError
+from .errors import ConfigError, PipelineError
 from .frame import Frame, Intrinsics
 from .ground import GroundConfig, GroundResult, GroundStage
 from .measure import MeasureConfig, MeasureStage
@@ -99,6 +99,14 @@ class Perception:
         self._intrinsics: Intrinsics | None = None
         self._mirror = HostMirror()
         self.last_ground: GroundResult | None = None
+
+    @property
+    def points(self) -> wp.array:
+        """The last frame's point cloud in the camera frame, shape (H, W), vec3 [m] (zero where no
+        depth), on the device: for views that copy it only when they draw."""
+        if self._intrinsics is None:
+            raise PipelineError("perception: no frame processed yet")
+        return self._points
 
     def _allocate(self, intrinsics: Intrinsics) -> None:
         shape = (intrinsics.height, intrinsics.width)

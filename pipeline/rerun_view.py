@@ -105,8 +105,7 @@ def read_cloud(perception) -> CloudLayers:
     """The cloud and labels of the frame ``perception`` processed last (on the CPU device, views of its
     buffers: log them before the next frame)."""
     last = perception.last_ground
-    # Perception keeps its cloud private; this view is its one reader outside the stages
-    return CloudLayers(points=perception._points.numpy(), plane_labels=perception.ground_stage.planes.labels.numpy(),
+    return CloudLayers(points=perception.points.numpy(), plane_labels=perception.ground_stage.planes.labels.numpy(),
                        ground=None if last is None else last.ground)
 
 
