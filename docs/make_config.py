@@ -5,6 +5,7 @@ from pathlib import Path
 
 from exocross.control import CrossingConfig, GaitConfig, JointControlConfig, JointLimits, LegConfig, PlannerConfig
 from exocross.pipeline import GroundConfig, PerceptionConfig
+from exocross.pipeline.faults import SensorFaultConfig
 from exocross.pipeline.measure import MeasureConfig
 from exocross.pipeline.odometry import OdometryConfig
 from exocross.pipeline.path import PathConfig
@@ -22,6 +23,7 @@ SECTIONS = [
     ("`tracking` (`TrackingConfig`): obstacles over frames, positional memory, step query", TrackingConfig,
      "tracking."),
     ("`odometry` (`OdometryConfig`): RGB-D odometry of `--tracking odometry`", OdometryConfig, "odometry."),
+    ("`faults` (`SensorFaultConfig`): when sensor data is a per-frame fault (SAFETY.md)", SensorFaultConfig, "faults."),
     ("`exo.leg` (`LegConfig`): segment geometry and masses", LegConfig, "exo.leg."),
     ("`exo.limits` (`JointLimits`): joint ranges, torque limits, fault thresholds", JointLimits, "exo.limits."),
     ("`exo.gait` (`GaitConfig`): eq. (3)'s terminal angles and step timing", GaitConfig, "exo.gait."),

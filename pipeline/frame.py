@@ -118,6 +118,10 @@ class Frame:
     """world_T_camera from a pose source, or None."""
     extras: dict = field(default_factory=dict)
     """Source-specific annotations kept with the frame (e.g. ``accel_source``); never required."""
+    faults: tuple[str, ...] = ()
+    """Sensor faults of this frame (``pipeline/faults.py`` lists the codes): what a working sensor can
+    produce once (a NaN or all-zero accelerometer sample) is kept here, not raised; the reading
+    itself is dropped (``accel`` None)."""
 
     def __post_init__(self):
         if not isinstance(self.depth, np.ndarray) or self.depth.ndim != 2 or self.depth.dtype != np.uint16:
@@ -133,10 +137,13 @@ class Frame:
             if self.color.dtype != np.uint8 or self.color.shape != (*expected, 3):
                 raise FrameError(f"color: expected a {(*expected, 3)} uint8 array, got {_describe(self.color)}")
         if self.accel is not None:
-            accel = _finite_vector("accel", self.accel, 3)
-            if np.linalg.norm(accel) < 1e-6:
-                raise FrameError("accel: expected a non-zero specific force, got (0, 0, 0)")
-            object.__setattr__(self, "accel", accel)
+            # three numbers or the input is broken; a NaN or zero sample is the sensor's fault, this frame's only
+            accel = _vector("accel", self.accel, 3)
+            fault = ("accel_nonfinite" if not np.all(np.isfinite(accel)) else
+                     "accel_zero" if np.linalg.norm(accel) < 1e-6 else None)
+            object.__setattr__(self, "accel", None if fault else accel)
+            if fault:
+                object.__setattr__(self, "faults", (*self.faults, fault))
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -144,12 +151,19 @@ class Frame:
         return self.depth.shape
 
 
-def _finite_vector(name: str, value, length: int) -> np.ndarray:
+def _vector(name: str, value, length: int) -> np.ndarray:
     try:
         arr = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
         raise FrameError(f"{name}: expected {length} numbers, got {value!r}") from None
-    if arr.shape != (length,) or not np.all(np.isfinite(arr)):
+    if arr.shape != (length,):
+        raise FrameError(f"{name}: expected {length} numbers, got {value!r}")
+    return arr
+
+
+def _finite_vector(name: str, value, length: int) -> np.ndarray:
+    arr = _vector(name, value, length)
+    if not np.all(np.isfinite(arr)):
         raise FrameError(f"{name}: expected {length} finite numbers, got {value!r}")
     return arr
 

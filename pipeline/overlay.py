@@ -63,6 +63,9 @@ class OverlayLayers:
 def read_layers(perception, result: dict) -> OverlayLayers:
     """The label images of the frame ``perception`` processed last, ``result`` its untracked result JSON
     (whose candidate ids are the frame's own)."""
+    if perception.last_faults:  # no stage ran on a faulted frame: nothing to outline
+        nothing = np.full(perception.last_shape, -1, np.int32)
+        return OverlayLayers(plane_labels=nothing, ground_index=None, candidate_labels=nothing, candidate_regions=[])
     ground = perception.last_ground
     is_obstacle = {o["id"]: o["is_obstacle"] for o in result["obstacles"]}
     regions = [(c["_region"], is_obstacle.get(c["id"], False)) for c in (ground.candidates if ground else [])]

@@ -11,6 +11,7 @@ import warp as wp
 from exocross.kernels import Distortion, normals_from_points, points_from_depth, sampled_shape
 
 from .errors import ConfigError, PipelineError
+from .faults import SensorFaultConfig, sensor_faults
 from .frame import Frame, Intrinsics
 from .ground import GroundConfig, GroundResult, GroundStage
 from .measure import MeasureConfig, MeasureStage
@@ -54,6 +55,8 @@ class PerceptionConfig:
     """Obstacle tracking over frames (``exocross run --tracking``)."""
     odometry: OdometryConfig = field(default_factory=OdometryConfig)
     """RGB-D odometry, the pose source of ``--tracking odometry``."""
+    faults: SensorFaultConfig = field(default_factory=SensorFaultConfig)
+    """When a frame's sensor data is a fault that puts the frame in the safe state."""
 
     def __post_init__(self):
         if not 0.1 < self.max_range_m <= 20.0:
@@ -99,10 +102,15 @@ class Perception:
         self._intrinsics: Intrinsics | None = None
         self._mirror = HostMirror()
         self.last_ground: GroundResult | None = None
+        self._color_seen = False
+        self.last_faults: list[str] = []
+        """Sensor faults of the last frame: when any, no stage ran on it and no buffer holds it."""
+        self.last_shape: tuple[int, int] | None = None
+        """(H, W) of the last frame [px]."""
 
     @property
     def points(self) -> wp.array:
-        """The last frame's point cloud in the camera frame, shape (H, W), vec3 [m] (zero where no
+        """The last frame's point cloud in the camera frame, shape (H, W), vec3 [m] (NaN where no
         depth), on the device: for views that copy it only when they draw."""
         if self._intrinsics is None:
             raise PipelineError("perception: no frame processed yet")
@@ -163,6 +171,15 @@ class Perception:
             timing[name] = (now - stage_start) * 1000.0
             stage_start = now
 
+        faults = sensor_faults(frame, self.config.faults, self.config.max_range_m, self._color_seen)
+        self._color_seen |= frame.color is not None
+        self.last_faults, self.last_shape = faults, frame.shape
+        if faults:
+            self.last_ground = None
+            timing["total"] = (time.perf_counter() - start) * 1000.0
+            return PerceptionResult(index=frame.index, t=frame.t, faults=faults, obstacles=[], timing_ms=timing,
+                                    ground={"detected": False, "reason": "sensor fault: " + ", ".join(faults)},
+                                    path={"decision": "stop", "free_length_m": 0.0})
         self.upload(frame)
         lap("upload")
         self.launch_geometry(frame)

@@ -104,6 +104,9 @@ class CloudLayers:
 def read_cloud(perception) -> CloudLayers:
     """The cloud and labels of the frame ``perception`` processed last (on the CPU device, views of its
     buffers: log them before the next frame)."""
+    if perception.last_faults:  # no stage ran on a faulted frame: no cloud
+        return CloudLayers(points=np.full((*perception.last_shape, 3), np.nan, np.float32),
+                           plane_labels=np.full(perception.last_shape, -1, np.int32), ground=None)
     last = perception.last_ground
     return CloudLayers(points=perception.points.numpy(), plane_labels=perception.ground_stage.planes.labels.numpy(),
                        ground=None if last is None else last.ground)

@@ -29,6 +29,8 @@ class PerceptionResult:
     """*(ext)* the tracker's state this frame: pose source and confidence, live tracks, events."""
     timing_ms: dict[str, float] = field(default_factory=dict)
     """Wall time per stage and ``total`` [ms]."""
+    faults: list[str] = field(default_factory=list)
+    """*(ext)* this frame's sensor faults (``pipeline/faults.py``); left out of the JSON when none."""
 
     def to_json(self) -> dict:
         """The SPEC section 3 object."""
@@ -37,6 +39,8 @@ class PerceptionResult:
             value = getattr(self, key)
             if value is not None:
                 out[key] = value
+        if self.faults:
+            out["faults"] = list(self.faults)
         out["timing_ms"] = {k: round(v, 4) for k, v in self.timing_ms.items()}
         return out
 

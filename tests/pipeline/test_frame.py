@@ -29,15 +29,24 @@ def test_smoke():
     (dict(depth_scale=0.0), "depth_scale"),
     (dict(color=np.zeros((3, 4), np.uint8)), "color"),
     (dict(color=np.zeros((3, 4, 3), np.float32)), "color"),
-    (dict(accel=[0.0, float("nan"), 1.0]), "accel"),
-    (dict(accel=[0.0, 0.0, 0.0]), "accel"),
     (dict(accel=[1.0, 2.0]), "accel"),
+    (dict(accel=[0.0, "x", 1.0]), "accel"),
     (dict(t=float("inf")), "t"),
 ])
 def test_exception(overrides, match):
     """Reject malformed arrays and non-finite values with FrameError."""
     with pytest.raises(FrameError, match=match):
         _frame(**overrides)
+
+
+@pytest.mark.parametrize("accel, fault", [([0.0, float("nan"), 1.0], "accel_nonfinite"),
+                                          ([0.0, -float("inf"), 1.0], "accel_nonfinite"),
+                                          ([0.0, 0.0, 0.0], "accel_zero")])
+def test_a_bad_accelerometer_sample_is_a_fault_not_an_error(accel, fault):
+    """What a live IMU produces now and then is this frame's fault: the sample is dropped, the frame kept."""
+    frame = _frame(accel=accel)
+    assert frame.accel is None and frame.faults == (fault,)
+    assert _frame(accel=[0.0, -9.81, 0.0]).faults == ()
 
 
 @pytest.mark.parametrize("kwargs, match", [

@@ -1,0 +1,72 @@
+"""Per-frame sensor faults: what a working sensor can produce now and then, told apart from broken input.
+
+A fault is this frame's, not the run's: the frame's result lists it (``faults``), perception puts
+the frame in the safe state (no ground, no obstacles, decision ``stop``) and the run goes on; the next
+good frame recovers. Broken input (missing or truncated files, unreadable meta, wrong image sizes,
+bad intrinsics, an accelerometer entry that is not three numbers) stays the SPEC's one-line error,
+exit code 2. SAFETY.md has the table of both.
+
+Codes:
+
+- ``accel_nonfinite``: an accelerometer sample with NaN or infinity (set by ``Frame``; the sample is dropped).
+- ``accel_zero``: an all-zero sample, what an IMU that has not started reports (set by ``Frame``).
+- ``accel_implausible``: a sample whose magnitude is far from 1 g (``SensorFaultConfig``).
+- ``depth_empty``: too few pixels with depth inside the range for any plane (a covered, saturated
+  or blinded camera; all-zero depth).
+- ``color_missing``: no colour in a frame of a source that gave colour before: the appearance cue
+  would silently go (an obstacle the colour of nothing else but shaped like the floor reads as noise).
+"""
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import ConfigError
+from .frame import Frame
+
+STANDARD_GRAVITY = 9.80665
+"""[m/s^2]"""
+
+
+@dataclass(frozen=True, kw_only=True)
+class SensorFaultConfig:
+    """When a frame's sensor data is a fault rather than a reading."""
+
+    accel_min_g: float = 0.2
+    """An accelerometer magnitude below this many g is implausible (a dead axis, a free fall): the
+    walk's own accelerations at the hip take about 0.2 g off gravity at most (0.76 g seen handheld,
+    TUM fr1/rpy; 0.83 g in the simulator)."""
+    accel_max_g: float = 4.0
+    """... and above this many g (a knock on the camera, a saturated axis); heel strikes reach 2.5 g
+    at the simulated hip, so a bound near 1 g would stop the walk at every step."""
+    min_depth_fraction: float = 0.01
+    """A frame with fewer of its pixels holding depth inside ``max_range_m`` is empty."""
+
+    def __post_init__(self):
+        if not 0.0 <= self.accel_min_g < 1.0 < self.accel_max_g:
+            raise ConfigError(f"faults: expected 0 <= accel_min_g < 1 < accel_max_g, got {self!r}")
+        if not 0.0 <= self.min_depth_fraction < 1.0:
+            raise ConfigError(f"faults.min_depth_fraction: expected 0..1, got {self.min_depth_fraction}")
+
+
+def sensor_faults(frame: Frame, config: SensorFaultConfig, max_range_m: float, color_expected: bool) -> list[str]:
+    """The fault codes of ``frame`` (its own ``faults`` first), in the order of the module's list.
+
+    Args:
+        frame: The frame; its depth is read on the host before it is uploaded.
+        config: Fault thresholds.
+        max_range_m: Depth beyond this is invalid [m] (``PerceptionConfig.max_range_m``).
+        color_expected: The source gave colour in an earlier frame.
+    """
+    faults = list(frame.faults)
+    if frame.accel is not None:
+        g = float(np.linalg.norm(frame.accel)) / STANDARD_GRAVITY
+        if not config.accel_min_g <= g <= config.accel_max_g:
+            faults.append("accel_implausible")
+    max_units = max_range_m / frame.depth_scale
+    valid = np.count_nonzero((frame.depth > 0) & (frame.depth <= max_units))
+    if valid < config.min_depth_fraction * frame.depth.size:
+        faults.append("depth_empty")
+    if color_expected and frame.color is None:
+        faults.append("color_missing")
+    return faults
