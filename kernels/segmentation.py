@@ -233,16 +233,35 @@ def _offset_peaks_kernel(hist: wp.array2d[wp.int32], peak_normals: wp.array[wp.v
         plane_support_out[slot] = c
 
 
+@wp.func
+def _ranks_before(support_a: int, offset_a: float, normal_a: wp.vec3, support_b: int, offset_b: float,
+                  normal_b: wp.vec3) -> bool:
+    # a total order: more support first, then the nearer plane, then the normal's components. Planes
+    # arrive in the order threads found them, which a GPU does not fix; on a tie in support the
+    # order decided which of two near-duplicates survived, and plane heights differed by 1 cm between
+    # machines.
+    if support_a != support_b:
+        return support_a > support_b
+    if offset_a != offset_b:
+        return offset_a < offset_b
+    if normal_a[0] != normal_b[0]:
+        return normal_a[0] < normal_b[0]
+    if normal_a[1] != normal_b[1]:
+        return normal_a[1] < normal_b[1]
+    return normal_a[2] < normal_b[2]
+
+
 @wp.kernel
 def _sort_planes_kernel(plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float],
                         plane_support: wp.array[wp.int32], plane_count: wp.array[wp.int32], max_planes: int,
                         merge_cos: float, merge_distance: float):
-    # one thread: insertion sort of a short list by support, descending; then drop planes that
-    # repeat a better-supported one (a dominant normal split over neighbouring bins), then truncate
+    # one thread: insertion sort of a short list by support, descending (``_ranks_before``); then drop
+    # planes that repeat a better-supported one (a dominant normal split over neighbouring bins), then truncate
     n = wp.min(plane_count[0], plane_normals.shape[0])
     for a in range(1, n):
         b = a
-        while b > 0 and plane_support[b] > plane_support[b - 1]:
+        while b > 0 and _ranks_before(plane_support[b], plane_offsets[b], plane_normals[b], plane_support[b - 1],
+                                      plane_offsets[b - 1], plane_normals[b - 1]):
             tn = plane_normals[b]
             plane_normals[b] = plane_normals[b - 1]
             plane_normals[b - 1] = tn

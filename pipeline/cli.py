@@ -42,7 +42,7 @@ def _cmd_run(args) -> int:
         perception = Perception(config, device=device)
         source = open_source(args.source, device=device)
         tracker = make_tracker(args.tracking, config)
-        out = ResultWriter(args.out if args.out else sys.stdout)
+        out = ResultWriter(args.out if args.out else sys.stdout, timing=not args.no_timing)
         overlay = OverlayWriter(args.overlay) if args.overlay else contextlib.nullcontext()
         viewer = RerunView(args.rerun) if viewing else contextlib.nullcontext()
         # a progress bar is for a terminal: in a log its carriage-return frames bury the lines that matter
@@ -202,6 +202,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--rerun", nargs="?", const="", metavar="DEST",
                      help="log every frame to a rerun 3-D view (extra viz): alone spawns the viewer; a .rrd path "
                           "saves to that file; rerun+http://HOST:PORT/proxy or HOST:PORT connects to a viewer")
+    run.add_argument("--no-timing", action="store_true",
+                     help="leave timing_ms out of the results: the same input then gives byte-identical output")
     run.add_argument("--device", default="cpu", help="Warp device: cpu, cuda or cuda:N (default: cpu)")
     run.add_argument("--config", help="TOML (or JSON) settings file (exocross config --print-defaults)")
     run.add_argument("--tracking", choices=sorted(TRACKING_MODES), default="visual",

@@ -50,9 +50,11 @@ class ResultWriter:
 
     Args:
         target: Output path, or an open text stream (e.g. ``sys.stdout``).
+        timing: Write each result's ``timing_ms``; without it the same input gives the same bytes.
     """
 
-    def __init__(self, target: str | Path | IO[str]):
+    def __init__(self, target: str | Path | IO[str], *, timing: bool = True):
+        self.timing = timing
         if isinstance(target, (str, Path)):
             try:
                 self._stream = open(target, "w", encoding="utf-8")
@@ -72,7 +74,10 @@ class ResultWriter:
 
     def write(self, result: PerceptionResult) -> None:
         """Append one result line."""
-        self._stream.write(json.dumps(result.to_json(), allow_nan=False, default=_json_default) + "\n")
+        entry = result.to_json()
+        if not self.timing:
+            del entry["timing_ms"]
+        self._stream.write(json.dumps(entry, allow_nan=False, default=_json_default) + "\n")
         self._stream.flush()
         self.count += 1
 

@@ -257,3 +257,45 @@ def test_exception():
     p = wp.zeros(SHAPE, dtype=wp.vec3, device="cpu")
     with pytest.raises(KernelError, match="buffers"):
         _detect(p, p, PlaneBuffers((10, 10), "cpu"))
+
+
+def _ref_sort_planes(normals, offsets, support, max_planes, merge_cos, merge_distance):
+    """NumPy reference of the plane sort: more support first, then nearer, then by normal; a plane
+    repeating a kept one (normals within ``merge_cos``, offsets within ``merge_distance``) is dropped."""
+    order = sorted(range(len(support)), key=lambda k: (-support[k], offsets[k], *normals[k]))
+    kept = []
+    for a in order:
+        repeats = any(np.dot(normals[a], normals[b]) >= merge_cos and abs(offsets[a] - offsets[b]) <= merge_distance
+                      for b in kept)
+        if not repeats and len(kept) < max_planes:
+            kept.append(a)
+    return kept
+
+
+def test_plane_order_does_not_depend_on_arrival_order(device):
+    """A GPU finds planes in no fixed order: every arrival order of the same planes gives the same list,
+    the reference's. Two near-duplicate floors (2 cm apart) with equal support are the case that made
+    plane heights differ by 1 cm between machines."""
+    from exocross.kernels.segmentation import _sort_planes_kernel
+
+    up = np.array([0.0, -0.6, -0.8], np.float32)
+    wall = np.array([0.0, 0.0, -1.0], np.float32)
+    side = np.array([-1.0, 0.0, 0.0], np.float32)
+    normals = np.array([up, up, wall, side, up, wall], np.float32)
+    offsets = np.array([0.82, 0.80, 1.9, 0.7, 0.55, 2.5], np.float32)
+    support = np.array([1000, 1000, 1500, 1000, 400, 1500], np.int32)
+    merge_cos, merge_distance, max_planes = math.cos(math.radians(12.0)), 0.04, 4
+    want = _ref_sort_planes(normals, offsets, support, max_planes, merge_cos, merge_distance)
+    rng = np.random.default_rng(1)
+    for _ in range(12):
+        order = rng.permutation(len(support))
+        n = wp.array(normals[order], dtype=wp.vec3, device=device)
+        d = wp.array(offsets[order], dtype=wp.float32, device=device)
+        s = wp.array(support[order], dtype=wp.int32, device=device)
+        count = wp.array([len(support)], dtype=wp.int32, device=device)
+        wp.launch(_sort_planes_kernel, dim=1, inputs=[n, d, s, count, max_planes, merge_cos, merge_distance],
+                  device=device)
+        kept = int(count.numpy()[0])
+        np.testing.assert_array_equal(d.numpy()[:kept], offsets[want])
+        np.testing.assert_array_equal(s.numpy()[:kept], support[want])
+        np.testing.assert_array_equal(n.numpy()[:kept], normals[want])
