@@ -20,7 +20,7 @@ import math
 
 import warp as wp
 
-from ._checks import check_array, output_array
+from ._checks import check_array
 from ._floats import is_nan
 from ._launch import row_span, span_dim, span_first
 from .errors import KernelError
