@@ -100,7 +100,9 @@ def _cmd_record(args) -> int:
     from .realsense import FrameSourceRealSense
     from .recording import RecordingWriter
 
-    source = FrameSourceRealSense(width=args.width, height=args.height, fps=args.fps)
+    # a recording holds what the camera saw: an unplug ends it (exit 2, the frames before it kept) rather
+    # than filling it with the live source's camera_disconnected stand-ins
+    source = FrameSourceRealSense(width=args.width, height=args.height, fps=args.fps, reconnect=False)
     deadline = time.monotonic() + args.seconds if args.seconds else None
     with source:
         frames = iter(source)
@@ -111,7 +113,8 @@ def _cmd_record(args) -> int:
             try:
                 for frame in frames:
                     writer.write(frame)
-                    if (args.frames and writer.frame_count >= args.frames) or (deadline and time.monotonic() > deadline):
+                    enough = args.frames and writer.frame_count >= args.frames
+                    if enough or (deadline and time.monotonic() > deadline):
                         break
             except KeyboardInterrupt:
                 pass

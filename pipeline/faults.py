@@ -15,6 +15,9 @@ Codes:
   or blinded camera; all-zero depth).
 - ``color_missing``: no colour in a frame of a source that gave colour before: the appearance cue
   would silently go (an obstacle the colour of nothing else but shaped like the floor reads as noise).
+- ``camera_disconnected``: no frame at all: the live camera stopped delivering (unplugged, USB reset) and
+  its source is reconnecting. The source stands in an empty frame for the outage
+  (``disconnected_frame``), so the results keep one line per report with its index and time.
 """
 
 from dataclasses import dataclass
@@ -22,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import ConfigError
-from .frame import Frame
+from .frame import Frame, Intrinsics
 
 STANDARD_GRAVITY = 9.80665
 """[m/s^2]"""
@@ -59,6 +62,8 @@ def sensor_faults(frame: Frame, config: SensorFaultConfig, max_range_m: float, c
         color_expected: The source gave colour in an earlier frame.
     """
     faults = list(frame.faults)
+    if "camera_disconnected" in faults:
+        return faults   # a stand-in, not a reading: its empty depth is no second fault
     if frame.accel is not None:
         g = float(np.linalg.norm(frame.accel)) / STANDARD_GRAVITY
         if not config.accel_min_g <= g <= config.accel_max_g:
@@ -70,3 +75,20 @@ def sensor_faults(frame: Frame, config: SensorFaultConfig, max_range_m: float, c
     if color_expected and frame.color is None:
         faults.append("color_missing")
     return faults
+
+
+def disconnected_frame(index: int, t: float, intrinsics: Intrinsics, depth_scale: float, why: str) -> Frame:
+    """The frame a live source gives while its camera is gone: no depth, colour, accelerometer or pose, and
+    the fault ``camera_disconnected``, so that perception reports the safe state at ``t`` [s, the source's
+    clock] and the tracker keeps its tracks as over any faulted frame.
+
+    Args:
+        index: The frame number the source gives it (sources keep counting through an outage).
+        t: When the source reported the outage [s].
+        intrinsics: The camera's last intrinsics (the image size of the empty depth).
+        depth_scale: The camera's last depth scale [m per unit].
+        why: What the camera's SDK said, kept in ``extras["camera_disconnected"]``.
+    """
+    return Frame(index=index, t=t, depth=np.zeros((intrinsics.height, intrinsics.width), np.uint16),
+                 depth_scale=depth_scale, intrinsics=intrinsics, faults=("camera_disconnected",),
+                 extras={"camera_disconnected": why})
