@@ -153,20 +153,25 @@ def _cmd_bench(args) -> int:
 
 
 def _cmd_simulate(args) -> int:
-    from .settings import read_settings
+    from .settings import Settings, read_settings
 
     try:
         import mujoco  # noqa: F401  (the sim extra)
     except ImportError:
         raise ConfigError("exocross simulate needs the 'sim' extra: pip install 'exocross[sim]'") from None
     # the one import of the simulator outside it (tests/test_packaging.py keeps it so)
-    from exocross.sim.cli import simulate
+    from exocross.sim.cli import simulate, simulator_defaults
     from exocross.sim.errors import SimError
 
-    settings = read_settings(args.config) if args.config else None
+    # a file's settings on top of the simulator's own defaults, not the pipeline's: a file with only
+    # [exo.crossing] must not undo the simulator's self zone and accelerometer filter
+    perception, exo = simulator_defaults()
+    if args.config:
+        settings = read_settings(args.config, base=Settings(perception, exo))
+        perception, exo = settings.perception, settings.exo
     _device(args)
     try:
-        return simulate(args, settings and settings.perception, settings and settings.exo)
+        return simulate(args, perception, exo)
     except SimError as exc:
         raise ConfigError(str(exc)) from None
 

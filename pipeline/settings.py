@@ -40,13 +40,14 @@ class Settings:
     then uses its own default)."""
 
 
-def build_config(cls, data: dict, prefix: str = ""):
+def build_config(cls, data: dict, prefix: str = "", base=None):
     """A frozen config dataclass from a dict of its settings, nested configs as nested dicts.
 
     Args:
         cls: The config class.
         data: Settings by field name; missing ones keep their defaults.
         prefix: Dotted path of ``cls`` in the file, for error messages (``"ground."``).
+        base: An instance of ``cls`` whose values the missing settings keep instead of the defaults.
 
     Raises:
         ConfigError: An unknown key, a value of the wrong type, or one the class rejects.
@@ -61,11 +62,12 @@ def build_config(cls, data: dict, prefix: str = ""):
     kwargs = {}
     for name, value in data.items():
         if dataclasses.is_dataclass(hints[name]):
-            kwargs[name] = build_config(hints[name], value, prefix=f"{prefix}{name}.")
+            kwargs[name] = build_config(hints[name], value, prefix=f"{prefix}{name}.",
+                                        base=None if base is None else getattr(base, name))
         else:
             kwargs[name] = _typed(hints[name], value, f"{prefix}{name}")
     try:
-        return cls(**kwargs)
+        return cls(**kwargs) if base is None else dataclasses.replace(base, **kwargs)
     except (TypeError, ValueError) as exc:  # the class's own range checks (pipeline's or control's)
         raise ConfigError(_qualified(str(exc), prefix)) from None
 
@@ -103,20 +105,23 @@ def _typed(hint, value, name: str):
     raise ConfigError(f"{name}: expected {expected}, got {value!r}")
 
 
-def settings_from_dict(data: dict) -> Settings:
-    """``Settings`` from a parsed file: ``PerceptionConfig``'s settings and an optional ``exo`` table."""
+def settings_from_dict(data: dict, base: Settings | None = None) -> Settings:
+    """``Settings`` from a parsed file: ``PerceptionConfig``'s settings and an optional ``exo`` table;
+    what the file leaves out keeps ``base``'s values (a command's own defaults), else the defaults."""
     data = dict(data)
     exo_data = data.pop("exo", None)
-    perception = build_config(PerceptionConfig, data)
+    perception = build_config(PerceptionConfig, data, base=base and base.perception)
+    base_exo = base and base.exo
     if exo_data is None:
-        return Settings(perception)
+        return Settings(perception, base_exo)
     from exocross.control import ExoConfig
 
-    return Settings(perception, build_config(ExoConfig, exo_data, prefix="exo."))
+    return Settings(perception, build_config(ExoConfig, exo_data, prefix="exo.", base=base_exo))
 
 
-def read_settings(path: str | Path) -> Settings:
-    """Read a settings file: TOML (``.toml``) or JSON (any other name, the older format).
+def read_settings(path: str | Path, base: Settings | None = None) -> Settings:
+    """Read a settings file: TOML (``.toml``) or JSON (any other name, the older format); what it
+    leaves out keeps ``base``'s values, else the defaults.
 
     Raises:
         ConfigError: "FILE: problem" for a missing or unparsable file and for any bad setting.
@@ -136,7 +141,7 @@ def read_settings(path: str | Path) -> Settings:
     if not isinstance(data, dict):
         raise ConfigError(f"{path}: expected a table (JSON object) of settings")
     try:
-        return settings_from_dict(data)
+        return settings_from_dict(data, base)
     except ConfigError as exc:
         raise ConfigError(f"{path}: {exc}") from None
 

@@ -22,6 +22,19 @@ from .metrics import format_table, summarize, trial_record
 from .report import save_failure, write_report
 
 
+def simulator_defaults() -> tuple[PerceptionConfig, ExoConfig]:
+    """The perception and exoskeleton settings of the simulator where a settings file says nothing: the
+    defaults with the self zone widened to 0.40 m (the simulated legs reach further into the image than
+    the default's 0.20 m assumes), the accelerometer low-passed over 0.3 s (the guided pelvis jolts at
+    every heel strike) and 2 cm of perception error allowed for by the planner."""
+    perception = PerceptionConfig()
+    perception = replace(perception, ground=replace(perception.ground, self_zone_m=0.40, gravity_time_constant_s=0.3))
+    exo = ExoConfig()
+    # at 212x120 the far edge at the crossing decision is up to 3.7 cm short (median 6 mm, measured by
+    # the trials' crossing_errors_m), so the planner allows 2 cm where the default 1 cm suits 424x240+
+    return perception, replace(exo, planner=replace(exo.planner, perception_error_m=0.02))
+
+
 def base_trial_config(device: str, camera: str, rate_hz: float, perception: PerceptionConfig | None,
                       exo: ExoConfig | None = None) -> TrialConfig:
     """The settings every trial starts from.
@@ -31,25 +44,17 @@ def base_trial_config(device: str, camera: str, rate_hz: float, perception: Perc
         camera: "WIDTHxHEIGHT" of the simulated depth camera; its focal length keeps a D435's field of
             view (213 px at 424 px wide).
         rate_hz: Camera frames per second.
-        perception: Perception settings; None: the defaults with the self zone widened to 0.40 m
-            (the simulated legs reach further into the image than the default's 0.20 m assumes) and the
-            accelerometer low-passed over 0.3 s (the guided pelvis jolts at every heel strike).
-        exo: The simulated exoskeleton's settings; None: the defaults with 2 cm of perception error
-            allowed for by the planner (``PlannerConfig.perception_error_m``).
+        perception: Perception settings; None: ``simulator_defaults``'.
+        exo: The simulated exoskeleton's settings; None: ``simulator_defaults``'.
     """
     try:
         width, height = (int(v) for v in camera.lower().split("x"))
     except ValueError:
         raise SimConfigError(f"--camera: expected WIDTHxHEIGHT such as 424x240, got {camera!r}") from None
     focal = 213.0 * width / 424.0
-    if perception is None:
-        default = PerceptionConfig()
-        perception = replace(default, ground=replace(default.ground, self_zone_m=0.40, gravity_time_constant_s=0.3))
-    if exo is None:
-        exo = ExoConfig()
-        # at 212x120 the far edge at the crossing decision is up to 3.7 cm short (median 6 mm, measured by
-        # the trials' crossing_errors_m), so the planner allows 2 cm where the default 1 cm suits 424x240+
-        exo = replace(exo, planner=replace(exo.planner, perception_error_m=0.02))
+    default_perception, default_exo = simulator_defaults()
+    perception = default_perception if perception is None else perception
+    exo = default_exo if exo is None else exo
     return TrialConfig(camera=SimCameraConfig(width=width, height=height, fx=focal, fy=focal), camera_rate_hz=rate_hz,
                        exo=exo, perception=perception, device=device, max_steps=40, max_holds=6)
 

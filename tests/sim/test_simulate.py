@@ -173,6 +173,35 @@ def test_first_trial_runs_the_trials_from_that_index(tmp_path, monkeypatch):
     assert (summary["trials"], summary["first_trial"]) == (3, 5)
 
 
+@pytest.mark.parametrize("text, side", [("[exo.crossing]\naffected_side = \"right\"\n", "right"),
+                                        ("[ground]\ncluster_angle_deg = 11.0\n", "left")])
+def test_a_settings_file_goes_on_top_of_the_simulator_defaults(tmp_path, monkeypatch, text, side):
+    """``simulate --config`` with a file that sets one thing keeps the simulator's own self zone,
+    accelerometer filter and planner error allowance, not the pipeline's defaults."""
+    import exocross.sim.cli as sim_cli
+    from exocross.pipeline.perception import PerceptionConfig
+
+    seen = {}
+
+    def simulate(args, perception, exo):
+        seen.update(perception=perception, exo=exo)
+        return 0
+
+    monkeypatch.setattr(sim_cli, "simulate", simulate)
+    settings = tmp_path / "exo.toml"
+    settings.write_text(text)
+    assert main(["simulate", "--trials", "1", "--config", str(settings), "--quiet"]) == 0
+    perception, exo = seen["perception"], seen["exo"]
+    default_perception, default_exo = sim_cli.simulator_defaults()
+    zone = perception.ground.self_zone_m
+    assert zone == default_perception.ground.self_zone_m != PerceptionConfig().ground.self_zone_m
+    assert perception.ground.gravity_time_constant_s == default_perception.ground.gravity_time_constant_s
+    assert exo.planner.perception_error_m == default_exo.planner.perception_error_m == 0.02
+    assert exo.crossing.affected_side == side
+    if "cluster_angle_deg" in text:
+        assert perception.ground.cluster_angle_deg == 11.0
+
+
 def test_exception_bad_arguments(capsys):
     """Exit 2 with one line for zero trials or a malformed camera size."""
     assert main(["simulate", "--trials", "0"]) == 2
