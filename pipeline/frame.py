@@ -59,7 +59,7 @@ class Intrinsics:
                 model=str(data.get("model", "none")),
                 coeffs=tuple(float(c) for c in data.get("coeffs", (0.0,) * 5)),
             )
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:   # OverflowError: a width of Infinity
             if isinstance(exc, FrameError):
                 raise
             raise FrameError(f"intrinsics: expected width, height, fx, fy, ppx, ppy numbers ({exc})") from None

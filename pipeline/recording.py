@@ -34,6 +34,9 @@ class FrameSourceRecording:
             self.depth_scale = float(self.meta["depth_scale"])
         except (KeyError, TypeError, ValueError) as exc:
             raise SourceError(f"{meta_path}: {exc if isinstance(exc, FrameError) else f'missing or bad key {exc}'}") from None
+        # checked here, not first in frame 1, so that the error names the file that holds it
+        if not (math.isfinite(self.depth_scale) and self.depth_scale > 0.0):
+            raise SourceError(f"{meta_path}: depth_scale: expected a finite value > 0, got {self.depth_scale}")
         self.frames_path = self.path / "frames.jsonl"
         if not self.frames_path.is_file():
             raise SourceError(f"{self.frames_path}: no such file")
@@ -47,15 +50,21 @@ class FrameSourceRecording:
         return False
 
     def __iter__(self) -> Iterator[Frame]:
-        with self.frames_path.open("r", encoding="utf-8") as fh:
+        # bytes, decoded line by line: a damaged byte is then that line's error, not the whole file's,
+        # and lines are the ones frame_count counted
+        with self.frames_path.open("rb") as fh:
             for line_no, line in enumerate(fh, start=1):
                 if line.strip():
                     yield self._frame(line, line_no)
 
-    def _frame(self, line: str, line_no: int) -> Frame:
+    def _frame(self, line: bytes, line_no: int) -> Frame:
         where = f"{self.frames_path}:{line_no}"
         try:
-            entry = json.loads(line)
+            try:
+                text = line.decode("utf-8")
+            except UnicodeDecodeError as exc:
+                raise SourceError(f"{where}: not UTF-8 text (byte {exc.start})") from None
+            entry = json.loads(text)
             if not isinstance(entry, dict):
                 raise ValueError("expected a JSON object")
             depth_path = self.path / entry["depth"]
@@ -78,6 +87,9 @@ class FrameSourceRecording:
             if entry.get("pose") is not None:
                 pose = Pose(position=entry["pose"]["position"], orientation_wxyz=entry["pose"]["orientation_wxyz"])
             extras = {k: v for k, v in entry.items() if k not in _FRAME_KEYS}
+            for key in _RECTANGLE_EXTRAS:
+                if extras.get(key) is not None:
+                    _check_rectangles(key, extras[key])
             return Frame(
                 index=int(entry["index"]), t=float(entry["t"]), depth=depth, depth_scale=self.depth_scale,
                 intrinsics=self.intrinsics, color=color, accel=entry.get("accel"), pose=pose, extras=extras,
@@ -90,11 +102,26 @@ class FrameSourceRecording:
             raise SourceError(f"{where}: not valid JSON ({exc.msg})") from None
         except KeyError as exc:
             raise SourceError(f"{where}: missing key {exc}") from None
-        except (TypeError, ValueError) as exc:
+        except (TypeError, ValueError, OverflowError) as exc:   # OverflowError: an index of Infinity
             raise SourceError(f"{where}: {exc}") from None
 
 
 _FRAME_KEYS = {"index", "t", "depth", "color", "accel", "pose"}
+_RECTANGLE_EXTRAS = ("feet_m", "legs_m", "legs_far_m")
+"""Extras the simulator writes (sim/loop.py) and the tracker reads as floor it must not take for
+obstacles: in a recording they are input like any other, so a wrong one is that line's error."""
+
+
+def _check_rectangles(name: str, value) -> None:
+    """Raise ``FrameError`` unless ``value`` is a list of finite (near, far, right, left) rectangles [m]."""
+    try:
+        boxes = np.asarray(value, dtype=np.float64)
+        fits = isinstance(value, list) and (not value or (boxes.ndim == 2 and boxes.shape[1] == 4
+                                                          and bool(np.all(np.isfinite(boxes)))))
+    except (TypeError, ValueError):
+        fits = False
+    if not fits:
+        raise FrameError(f"{name}: expected a list of [near, far, right, left] rectangles in metres, got {value!r}")
 
 
 class RecordingWriter:
