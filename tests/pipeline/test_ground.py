@@ -118,13 +118,22 @@ def test_no_ground_beyond_30_deg():
     assert result["obstacles"] == []
 
 
-def test_edge_all_depth_missing():
-    """Handle a frame without any depth: no plane, no ground, no candidates."""
+@pytest.mark.parametrize("every", [0, 50])
+def test_edge_all_depth_missing(every):
+    """A frame without depth is the sensor's fault (``depth_empty``: no ground, no candidates, stop); one
+    with a reading at every 50th pixel only (2 %, above the fault's share) finds no plane."""
     _, frame = _scene(55, 0.85)
-    empty = Frame(index=0, t=0.0, depth=np.zeros_like(frame.depth), depth_scale=0.001, intrinsics=frame.intrinsics,
+    depth = np.zeros_like(frame.depth)
+    if every:
+        depth.flat[::every] = frame.depth.flat[::every]
+    empty = Frame(index=0, t=0.0, depth=depth, depth_scale=frame.depth_scale, intrinsics=frame.intrinsics,
                   accel=frame.accel)
     result = Perception().process(empty).to_json()
-    assert result["ground"] == {"detected": False, "reason": "no plane found", "plane_count": 0}
+    if every:
+        assert result["ground"] == {"detected": False, "reason": "no plane found", "plane_count": 0}
+    else:
+        assert result["ground"] == {"detected": False, "reason": "sensor fault: depth_empty"}
+        assert result["faults"] == ["depth_empty"] and result["path"]["decision"] == "stop"
     assert result["obstacles"] == []
 
 

@@ -400,5 +400,8 @@ def test_run_realsense_goes_on_over_an_unplug(monkeypatch, tmp_path, floor):
     assert all(b["t"] > a["t"] for a, b in zip(results, results[1:]))
     assert [r.get("faults", []) for r in results] == [[]] * 4 + [["camera_disconnected"]] * 2 + [[]] * 4
     for r in results[4:6]:
-        assert r["ground"]["detected"] is False and r["path"]["decision"] == "stop" and r["obstacles"] == []
+        # the stand-ins see nothing; a track the tracker still coasts (its time depends on the reconnect's
+        # wall-clock backoff) is reported out of view
+        assert r["ground"]["detected"] is False and r["path"]["decision"] == "stop"
+        assert all(not o["visible"] for o in r["obstacles"])
     assert all(r["ground"]["detected"] for r in results[:4] + results[6:])
