@@ -4,6 +4,7 @@ Importing this package opens no camera and starts no CUDA work.
 """
 
 from .demo import DemoBox, DemoSceneConfig, FrameSourceDemo
+from .drills import Drill, DrillSource
 from .errors import ConfigError, FrameError, PipelineError, SourceError
 from .frame import Frame, Intrinsics, Pose
 from .ground import GroundConfig, GroundResult, GroundStage, Plane
@@ -24,6 +25,8 @@ __all__ = [
     "ConfigError",
     "DemoBox",
     "DemoSceneConfig",
+    "Drill",
+    "DrillSource",
     "Frame",
     "FrameError",
     "FrameOdometry",
