@@ -105,8 +105,9 @@ class TrackingConfig:
     """A missing or rejected pose is bridged this long (constant velocity, corrected by the
     obstacles in view); longer, and the pose is lost and positional memory dropped [s]."""
     jump_m: float = 0.15
-    """In fused mode a visual pose step that differs from the legs' (or the constant-velocity
-    prediction) by more than this is a jump, and the legs are used instead [m]."""
+    """A pose step that differs from the legs' (fused mode) or the constant-velocity prediction by more
+    than this is a jump [m]: fused mode uses the legs instead, recorded poses are bridged (a relocalising
+    T265) and, jumped for longer than ``max_pose_gap_s``, the memory is dropped and rebuilt."""
     min_pose_confidence: float = 0.3
     """Odometry poses below this confidence are not used; the step query calls such answers
     untrustworthy."""
@@ -339,6 +340,13 @@ class Tracker:
         label = sample.source
         if self.pose_mode == "fused":
             planar, label = self._fuse(planar, t)
+        elif self.pose_mode == "recorded" and self._planar is not None and t - self._planar_t <= self.config.max_pose_gap_s:
+            # a pose tracker that relocalises jumps: moving the memory with it would put every obstacle
+            # out of view where it is not; bridged instead, and past max_pose_gap_s the memory is rebuilt
+            predicted = self._planar.compose(self._predicted_motion(t))
+            jump = math.hypot(planar.x - predicted.x, planar.y - predicted.y)
+            if jump > self.config.jump_m:
+                return (*self._bridge(t, f"pose jumped {jump:.2f} m"), up, height)
         self._accept(planar, t)
         self._pose_confidence, self._pose_label = sample.confidence, label
         self._pose_lost_since, self._pose_problem = None, None

@@ -688,6 +688,40 @@ def test_fused_mode_rejects_a_visual_jump():
                 assert k is not None and abs(o["distance_min_m"] - truth[k, 0]) < 0.03
 
 
+@pytest.mark.parametrize("jump_frames", [2, 30])
+def test_a_recorded_pose_that_jumps_is_bridged_then_the_memory_rebuilt(jump_frames):
+    """Recorded poses that jump 50 cm to the side (a T265 relocalising): the jumped frames are bridged,
+    the obstacles stay where they are and the step query says the pose is not trustworthy; a jump that
+    lasts past max_pose_gap_s drops the memory, which is rebuilt at the new pose and trusted again."""
+    scene = _scene(frame_count=40)
+
+    class Jumpy(RecordedPoses):
+        def sample(self, frame):
+            sample = super().sample(frame)
+            if 15 <= frame.index < 15 + jump_frames:
+                pose = sample.pose
+                sample = PoseSample(type(pose)(position=pose.position + [0.0, 0.5, 0.0],
+                                               orientation_wxyz=pose.orientation_wxyz), "recorded", 1.0)
+            return sample
+
+    view = make_tracker("positional", PerceptionConfig()).view
+    run = _track(scene, Tracker(pose_mode="recorded", pose_source=Jumpy(), view=view))
+    bridged = [r["index"] for _, r, _ in run if any("pose bridged: pose jumped" in e for e in r["tracking"]["events"])]
+    gap_frames = int(TrackingConfig().max_pose_gap_s * scene.fps)
+    assert bridged == list(range(15, 15 + min(jump_frames, gap_frames + 1)))
+    assert all(not q.trustworthy for _, r, q in run if r["index"] in bridged)
+    for frame, result, _ in run[:bridged[-1] + 1]:   # the bridged frames too: the obstacles stay put
+        truth = scene.box_footprints(frame.index)
+        for o in result["obstacles"]:
+            if o["is_obstacle"] and "distance_min_m" in o and "merged_from" not in o and truth[0, 1] > TRAILING:
+                k = _box_of(scene, frame, o)
+                assert k is not None and abs(o["distance_min_m"] - truth[k, 0]) < 0.03
+    lost = [r["index"] for _, r, _ in run if any("pose lost" in e for e in r["tracking"]["events"])]
+    assert bool(lost) == (jump_frames > gap_frames + 1)
+    if lost:
+        assert run[-1][2].trustworthy and run[-1][1]["obstacles"]
+
+
 def test_bad_detections_are_ignored():
     """A candidate with NaN extents starts no track and breaks nothing."""
     tracker = Tracker()
@@ -744,14 +778,16 @@ def _robust_spread(positions: np.ndarray) -> float:
 
 @pytest.mark.realdata
 def test_tum_positional_world_positions_agree(realdata):
-    """Mocap poses on TUM fr1/rpy (handheld, turning fast: the turn rule is off, as it is meant for
-    walking): desk objects seen whole in 5 or more frames stay put on the map (Kinect v1 depth at
+    """Mocap poses on TUM fr1/rpy (handheld, turning fast: the turn and pose-jump rules are off, as they
+    are meant for walking): desk objects seen whole in 5 or more frames stay put on the map (Kinect v1 depth at
     320x240, segmentation of desk clutter). Measured here: median 4.0 cm, upper quartile 7.3 cm, worst
     14 cm over 24 tracks. Before edges a track never saw stopped widening its gate: 3.8 / 5.7 / 19 cm
     over 19 (a track took detections of clutter 1.5 m apart; the stricter gate starts more tracks,
     which fusion then joins less cleanly); 3.5 / 7.7 cm over 17 before a look without evidence for its
     class stopped counting and tracks missed in view fused with the track seen over them."""
-    seen = _map_positions(realdata / "recordings" / "tum_fr1_rpy_desk", turn_deg=180.0)
+    # handheld, turning fast: the turn rule and the pose-jump rule are for walking (the rpy rotations move
+    # the camera's place on the map up to 1 m within 0.6 s, which walking never does)
+    seen = _map_positions(realdata / "recordings" / "tum_fr1_rpy_desk", turn_deg=180.0, jump_m=10.0)
     spreads = [_robust_spread(v) for v in seen.values() if len(v) >= 5]
     assert len(spreads) >= 10
     assert np.median(spreads) < 0.045, spreads
