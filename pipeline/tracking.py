@@ -340,9 +340,11 @@ class Tracker:
         label = sample.source
         if self.pose_mode == "fused":
             planar, label = self._fuse(planar, t)
-        elif self.pose_mode == "recorded" and self._planar is not None and t - self._planar_t <= self.config.max_pose_gap_s:
+        elif (self.pose_mode == "recorded" and self._planar is not None
+              and t - self._planar_t <= self.config.max_pose_gap_s):
             # a pose tracker that relocalises jumps: moving the memory with it would put every obstacle
             # out of view where it is not; bridged instead, and past max_pose_gap_s the memory is rebuilt
+            # (frames farther apart than that: nothing predicts so far)
             predicted = self._planar.compose(self._predicted_motion(t))
             jump = math.hypot(planar.x - predicted.x, planar.y - predicted.y)
             if jump > self.config.jump_m:
