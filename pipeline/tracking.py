@@ -267,6 +267,7 @@ class Tracker:
         self._planar: PlanarPose | None = None
         self._planar_t: float | None = None
         self._velocity = PlanarPose(0.0, 0.0, 0.0)   # motion per second in the gait frame
+        self._velocity_known = False                  # measured from two poses of the current map
         self._memory_heading: float | None = None
         self._last_height = None
         self._last_frame_t: float | None = None
@@ -340,11 +341,11 @@ class Tracker:
         label = sample.source
         if self.pose_mode == "fused":
             planar, label = self._fuse(planar, t)
-        elif (self.pose_mode == "recorded" and self._planar is not None
+        elif (self.pose_mode == "recorded" and self._velocity_known
               and t - self._planar_t <= self.config.max_pose_gap_s):
             # a pose tracker that relocalises jumps: moving the memory with it would put every obstacle
             # out of view where it is not; bridged instead, and past max_pose_gap_s the memory is rebuilt
-            # (frames farther apart than that: nothing predicts so far)
+            # (before two poses give a velocity, or frames farther apart than that: nothing to predict with)
             predicted = self._planar.compose(self._predicted_motion(t))
             jump = math.hypot(planar.x - predicted.x, planar.y - predicted.y)
             if jump > self.config.jump_m:
@@ -389,6 +390,7 @@ class Tracker:
         if self._planar is not None and self._planar_t is not None and t > self._planar_t:
             motion, dt = planar.relative_to(self._planar), t - self._planar_t
             self._velocity = PlanarPose(motion.x / dt, motion.y / dt, motion.heading / dt)
+            self._velocity_known = True
         self._planar, self._planar_t = planar, t
 
     def _bridge(self, t: float, reason: str, legs: bool = False) -> tuple[PlanarPose | None, dict | None]:
@@ -400,7 +402,7 @@ class Tracker:
         if self._planar is None or t - self._pose_lost_since > self.config.max_pose_gap_s:
             if self.tracks or self._map is not None:
                 self._clear(f"pose lost: {reason}")
-            self._map, self._planar, self._planar_t = None, None, None
+            self._map, self._planar, self._planar_t, self._velocity_known = None, None, None, False
             self._pose_confidence, self._pose_label = 0.0, "lost"
             return None, None
         motion = (self._leg_motion if legs and self._leg_motion is not None else self._predicted_motion(t))

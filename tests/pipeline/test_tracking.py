@@ -722,6 +722,16 @@ def test_a_recorded_pose_that_jumps_is_bridged_then_the_memory_rebuilt(jump_fram
         assert run[-1][2].trustworthy and run[-1][1]["obstacles"]
 
 
+def test_a_slow_camera_walking_fast_is_no_pose_jump():
+    """3 frames a second at 0.6 m/s: 20 cm a frame from the first step on, which no velocity predicts
+    before two poses have given one; smooth motion is never taken for a jump."""
+    scene = _scene(frame_count=8, fps=3.0, speed=0.6)
+    view = make_tracker("positional", PerceptionConfig()).view
+    run = _track(scene, Tracker(pose_mode="recorded", pose_source=RecordedPoses(), view=view))
+    assert not any("jumped" in e for _, r, _ in run for e in r["tracking"]["events"])
+    assert all(r["camera_pose"]["source"] == "recorded" for _, r, _ in run)
+
+
 def test_bad_detections_are_ignored():
     """A candidate with NaN extents starts no track and breaks nothing."""
     tracker = Tracker()
