@@ -15,6 +15,7 @@ import cv2
 import numpy as np
 
 from .errors import ConfigError
+from .poses import gait_axes
 
 GREEN = (0, 200, 0)
 ORANGE = (0, 140, 255)
@@ -78,12 +79,8 @@ def gait_to_pixels(points_gait: np.ndarray, ground: dict, intrinsics) -> np.ndar
     """Gait-frame points (N, 3) [m] to pixels (N, 2) through the reported ground plane; NaN behind the
     camera. The gait frame: x forward along the optical axis projected on the floor, y left, z up, its
     origin the floor point below the camera (SPEC section 1)."""
-    up = np.asarray(ground["normal_camera"], dtype=np.float64)
-    forward = np.array([0.0, 0.0, 1.0]) - up[2] * up
-    forward /= np.linalg.norm(forward)
-    left = np.cross(up, forward)
-    origin = -ground["camera_height_m"] * up
-    cam = origin + points_gait[:, :1] * forward + points_gait[:, 1:2] * left + points_gait[:, 2:3] * up
+    axes = gait_axes(ground["normal_camera"])   # rows: gait x, y, z in the optical frame
+    cam = -ground["camera_height_m"] * axes[2] + np.asarray(points_gait, dtype=np.float64) @ axes
     with np.errstate(divide="ignore", invalid="ignore"):
         uv = np.stack([intrinsics.fx * cam[:, 0] / cam[:, 2] + intrinsics.ppx,
                        intrinsics.fy * cam[:, 1] / cam[:, 2] + intrinsics.ppy], axis=-1)
