@@ -17,6 +17,7 @@ from .recording import FrameSourceRecording, RecordingWriter
 from .rerun_view import RerunView
 from .results import PerceptionResult, ResultWriter
 from .rosbag import FrameSourceRosbag
+from .runtime import FrameRuntime, LiveResult, paced_frames, perceive
 from .similarity import SimilarityConfig, SimilarityStage
 from .sources import open_source
 from .tracking import POSE_MODES, Tracker, TrackingConfig, ViewGeometry
@@ -30,6 +31,7 @@ __all__ = [
     "Frame",
     "FrameError",
     "FrameOdometry",
+    "FrameRuntime",
     "FrameSourceBag",
     "FrameSourceDemo",
     "FrameSourceRealSense",
@@ -39,6 +41,7 @@ __all__ = [
     "GroundResult",
     "GroundStage",
     "Intrinsics",
+    "LiveResult",
     "MeasureConfig",
     "MeasureStage",
     "OdometryConfig",
@@ -64,4 +67,6 @@ __all__ = [
     "is_crossable",
     "merge_obstacles",
     "open_source",
+    "paced_frames",
+    "perceive",
 ]

@@ -33,11 +33,16 @@ def _cmd_run(args) -> int:
     from .perception import Perception, PerceptionConfig
     from .rerun_view import RerunView, read_cloud
     from .results import ResultWriter
+    from .runtime import FrameRuntime
     from .sources import open_source
 
     config = PerceptionConfig.from_file(args.config) if args.config else PerceptionConfig()
     device = _device(args)
     viewing = args.rerun is not None
+    # a live camera does not wait for perception: its frames go through the runtime's newest-frame hand-off,
+    # and --realtime plays a recorded source that way at the rate of its time stamps
+    live_camera = str(args.source) == "realsense"
+    live = live_camera or args.realtime
     with wp.ScopedDevice(device):
         perception = Perception(config, device=device)
         source = open_source(args.source, device=device)
@@ -45,29 +50,49 @@ def _cmd_run(args) -> int:
         out = ResultWriter(args.out if args.out else sys.stdout, timing=not args.no_timing)
         overlay = OverlayWriter(args.overlay) if args.overlay else contextlib.nullcontext()
         viewer = RerunView(args.rerun) if viewing else contextlib.nullcontext()
+        drawn = {}   # what the overlay and the viewer read of the frame perception has just processed
+
+        def perceive_and_track(frame):
+            seen = perception.process(frame)
+            # perception's buffers hold this frame only until the next one: read them before the tracker
+            drawn["layers"] = read_layers(perception, seen.to_json()) if args.overlay else None
+            drawn["cloud"] = read_cloud(perception) if viewing else None
+            return tracker.update(seen, frame)
+
+        runtime = FrameRuntime(source, perceive_and_track, pace=not live_camera) if live else None
         # a progress bar is for a terminal: in a log its carriage-return frames bury the lines that matter
-        with source, out, overlay, viewer, tqdm(total=source.frame_count, unit="frame", desc="exocross run",
-                                        disable=args.quiet or not sys.stderr.isatty(), file=sys.stderr) as progress:
+        # the runtime is left before the source: its capture thread stops reading first
+        with source, out, overlay, viewer, runtime or contextlib.nullcontext(), \
+                tqdm(total=source.frame_count, unit="frame", desc="exocross run",
+                     disable=args.quiet or not sys.stderr.isatty(), file=sys.stderr) as progress:
             warned = False
-            for frame in source:
-                seen = perception.process(frame)
-                layers = read_layers(perception, seen.to_json()) if args.overlay else None
-                cloud = read_cloud(perception) if viewing else None
-                result = tracker.update(seen, frame)
-                out.write(result)
+
+            def emit(frame, result, entry, dropped: int) -> None:
+                """Write one processed frame: ``entry`` is the result line (a ``LiveResult`` from the runtime)."""
+                nonlocal warned
+                out.write(entry)
                 if args.overlay:
-                    image = draw_overlay(frame, result.to_json(), layers, config.similarity.corridor_width_m)
+                    image = draw_overlay(frame, result.to_json(), drawn["layers"], config.similarity.corridor_width_m)
                     overlay.write(image, frame.index, frame.t)
                 if viewing:
-                    viewer.log(frame, result.to_json(), cloud)
-                progress.update(1)
+                    viewer.log(frame, result.to_json(), drawn["cloud"])
+                progress.update(1 + dropped)
                 if result.tracking["pose_source"] == "lost" and not warned:
                     progress.write(f"exocross: warning: frame {frame.index}: --tracking {args.tracking} has no pose "
                                    f"({result.tracking['pose_problem']}); obstacles are reported untracked until "
                                    "one comes", file=sys.stderr)
                     warned = True
+
+            if live:
+                for published in runtime.results():
+                    emit(published.frame, published.result, published, published.dropped_frames)
+            else:
+                for frame in source:
+                    result = perceive_and_track(frame)
+                    emit(frame, result, result, 0)
+    dropped_note = f" ({runtime.dropped_count} dropped while perception was busy)" if live else ""
     if args.out and not args.quiet:
-        print(f"exocross: {out.count} frames -> {args.out}", file=sys.stderr)
+        print(f"exocross: {out.count} frames -> {args.out}{dropped_note}", file=sys.stderr)
     if args.overlay and not args.quiet:
         print(f"exocross: {overlay.count} overlays -> {args.overlay}", file=sys.stderr)
     if viewing and not args.quiet:
@@ -139,13 +164,20 @@ def _cmd_calibrate(args) -> int:
 
 
 def _cmd_bench(args) -> int:
-    from .bench import format_bench, run_bench, write_bench
+    from .bench import RESOLUTIONS, format_bench, run_bench, write_bench
     from .perception import PerceptionConfig
 
     config = PerceptionConfig.from_file(args.config) if args.config else PerceptionConfig()
+    resolutions = RESOLUTIONS if args.resolutions == "all" else []
+    for size in [] if resolutions else args.resolutions.split(","):
+        width, _, height = size.strip().partition("x")
+        if not (width.isdigit() and height.isdigit() and int(width) >= 16 and int(height) >= 16):
+            raise ConfigError(f"--resolutions: expected WIDTHxHEIGHT[,...] of at least 16x16 or 'all', got {size!r}")
+        resolutions.append((int(width), int(height)))
     device = _device(args)
     with wp.ScopedDevice(device):
-        report = run_bench(str(device), frames=args.frames, repeats=args.repeats, config=config)
+        report = run_bench(str(device), frames=args.frames, repeats=args.repeats, config=config,
+                           resolutions=tuple(resolutions), frame_stats=args.frame_stats)
     print(format_bench(report))
     if args.json:
         write_bench(report, args.json)
@@ -217,6 +249,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--tracking", choices=sorted(TRACKING_MODES), default="visual",
                      help="visual: obstacles tracked in view; positional: kept out of view with the source's poses; "
                           "odometry: with poses estimated from the frames (default: visual)")
+    run.add_argument("--realtime", action="store_true",
+                     help="play the source at the rate of its frame time stamps, as a live camera: capture on its "
+                          "own thread, perception on the newest frame, dropped_frames in each result ('realsense' "
+                          "always runs so)")
     run.set_defaults(handler=_cmd_run)
 
     calibrate = sub.add_parser("calibrate", parents=[output],
@@ -227,9 +263,17 @@ def build_parser() -> argparse.ArgumentParser:
     calibrate.add_argument("--json", help="also write the report as JSON")
     calibrate.set_defaults(handler=_cmd_calibrate)
 
-    bench = sub.add_parser("bench", parents=[output], help="per-stage latency on the demo scene at 424x240 and 640x480")
+    bench = sub.add_parser("bench", parents=[output],
+                           help="per-stage latency on the demo scene against a NumPy/OpenCV baseline timed in the "
+                                "same run (baseline_ratio = baseline time / device time)")
     bench.add_argument("--json", help="write the results (SPEC bench format)")
-    bench.add_argument("--device", default="cpu", help="Warp device: cpu, cuda or cuda:N (CPU is the baseline)")
+    bench.add_argument("--device", default="cpu",
+                       help="Warp device: cpu, cuda or cuda:N (the NumPy baseline runs on the host for every device; "
+                            "on CUDA cpu_ratio adds the Warp CPU device)")
+    bench.add_argument("--resolutions", default="424x240,640x480",
+                       help="comma-separated WIDTHxHEIGHT, or 'all' (424x240, 640x480, 1024x768)")
+    bench.add_argument("--frame-stats", action="store_true",
+                       help="add per-frame launches, graph replays, host peak RSS and CUDA memory to every row")
     bench.add_argument("--frames", type=int, default=5)
     bench.add_argument("--repeats", type=int, default=4)
     bench.add_argument("--config", help="TOML (or JSON) settings file")
