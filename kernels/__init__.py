@@ -6,7 +6,7 @@ Invalid pixels travel as NaN (points, depth, angles) or -1 (labels, bins).
 """
 
 from .candidates import CandidateBuffers, candidate_regions, raised_ground, select_ground
-from .color import ColorNormalization, L0Buffers, downsample, l0_smooth, normalize_color
+from .color import ColorNormalization, L0Buffers, channel_means, l0_smooth, normalize_color
 from .errors import DeviceError, KernelError, ShapeError
 from .gradients import GradientKernel, depth_from_points, depth_gradients, gradient_angles
 from .gravity import band_compensation, elevated_labels, gait_from_plane, gait_from_points
@@ -19,7 +19,7 @@ from .regions import BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_TOP, hole_
 from .render import render_floor_boxes
 from .render_scene import SceneGeomType, render_scene
 from .segmentation import PlaneBuffers, detect_planes
-from .similarity import SimilarityBuffers, similarity_histograms
+from .similarity import SimilarityBuffers, ground_sample_boxes, similarity_histograms
 from .support import supported_labels
 
 __all__ = [
@@ -43,15 +43,16 @@ __all__ = [
     "band_compensation",
     "bin_indices",
     "candidate_regions",
+    "channel_means",
     "color_bin_indices",
     "depth_from_points",
     "depth_gradients",
     "detect_planes",
-    "downsample",
     "elevated_labels",
     "gait_from_plane",
     "gait_from_points",
     "gradient_angles",
+    "ground_sample_boxes",
     "hole_regions",
     "l0_smooth",
     "label_bin_extents",

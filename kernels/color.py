@@ -3,18 +3,21 @@ Gradient Minimization", SIGGRAPH Asia 2011).
 
 FFT route: the L0 solve needs a full-image 2-D FFT per iteration. Warp's tile FFT works on tiles
 that fit one block's shared memory, so an image-sized transform would need hand-written
-row/column passes and transposes. torch.fft (cuFFT on CUDA, pocketfft on the CPU) takes the same
-memory through ``wp.to_torch`` without a copy, on either device, so the per-pixel steps stay Warp
-kernels and only the transforms go to torch. Without torch (it is an optional extra) CPU arrays
-fall back to NumPy's FFT; CUDA arrays then raise, since the fallback would leave the device.
+row/column passes and transposes. The per-pixel steps stay Warp kernels and only the transforms
+leave Warp, on the same memory without a copy: on CUDA through torch.fft (cuFFT; torch is the
+optional ``torch`` extra, and CUDA arrays raise without it), on the CPU through scipy.fft
+(pocketfft, one thread: torch's CPU FFT with its thread pool ran several times slower on a loaded
+2-core machine, and NumPy's FFT over the two outer axes of an (H, W, 3) array about 5x slower).
 """
 
 from enum import IntEnum
 
 import numpy as np
+import scipy.fft
 import warp as wp
 
 from ._checks import check_array, output_array
+from ._launch import row_span, span_dim, span_first
 from .errors import KernelError
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
@@ -34,161 +37,205 @@ class ColorNormalization(IntEnum):
 
 
 @wp.kernel
-def _channel_sums_kernel(color: wp.array3d[wp.uint8], sums_out: wp.array[float]):
-    i, j = wp.tid()
-    for c in range(3):
-        wp.atomic_add(sums_out, c, float(color[i, j, c]))
+def _channel_sums_kernel(color: wp.array3d[wp.uint8], span: int, sums_out: wp.array[wp.int32]):
+    i, s = wp.tid()
+    first = span_first(s, span)
+    stop = wp.min(first + span, color.shape[1])
+    r = int(0)
+    g = int(0)
+    b = int(0)
+    j = first - 1
+    while j + 1 < stop:
+        j += 1
+        r += int(color[i, j, 0])
+        g += int(color[i, j, 1])
+        b += int(color[i, j, 2])
+    # integer sums: exact and the same in any order of the atomics (255 * 1024 * 768 < 2^31)
+    wp.atomic_add(sums_out, 0, r)
+    wp.atomic_add(sums_out, 1, g)
+    wp.atomic_add(sums_out, 2, b)
 
 
 @wp.kernel
-def _normalize_color_kernel(color: wp.array3d[wp.uint8], mode: int, sums: wp.array[float],
-                            color_out: wp.array3d[float]):
-    i, j = wp.tid()
-    r = float(color[i, j, 0])
-    g = float(color[i, j, 1])
-    b = float(color[i, j, 2])
-    scale = 1.0 / 255.0
-    if mode == 2:
-        count = float(color.shape[0] * color.shape[1])
-        for c in range(3):
-            mean = wp.max(sums[c] / count, 1.0)
-            color_out[i, j, c] = wp.min(float(color[i, j, c]) * 0.5 / mean, 1.0)
-        return
-    if mode == 1:
-        total = r + g + b
-        if total < 1.0:  # black: no hue to recover
-            r = 1.0
-            g = 1.0
-            b = 1.0
-            total = 3.0
-        scale = 1.0 / total
-    color_out[i, j, 0] = r * scale
-    color_out[i, j, 1] = g * scale
-    color_out[i, j, 2] = b * scale
+def _means_kernel(sums: wp.array[wp.int32], pixel_count: float, means_out: wp.array[float]):
+    c = wp.tid()
+    means_out[c] = float(sums[c]) / pixel_count
 
 
-def normalize_color(color: wp.array, *, mode: ColorNormalization = ColorNormalization.CHROMATICITY,
-                    out: wp.array | None = None, scratch: wp.array | None = None) -> wp.array:
-    """Normalise an 8-bit RGB image against lighting.
+def channel_means(color: wp.array, *, out: wp.array | None = None, scratch: wp.array | None = None) -> wp.array:
+    """Mean of each channel of an 8-bit RGB image: the grey-world light estimate.
 
     Args:
         color: RGB, shape (H, W, 3), uint8.
-        mode: ``ColorNormalization``.
-        out: Buffer, shape (H, W, 3), float32.
-        scratch: Channel-sum buffer, shape (3,), float32 (``GREY_WORLD`` only).
+        out: Buffer, shape (3,), float32.
+        scratch: Integer channel sums, shape (3,), int32.
 
     Returns:
-        Normalised colour in [0, 1], shape (H, W, 3), float32, on ``color.device``. Allocates only where
-        no buffer is given.
+        Channel means in [0, 255], shape (3,), float32, on ``color.device``. Allocates only where no
+        buffer is given.
     """
     check_array("color", color, shape=("H", "W", 3), dtype=wp.uint8)
-    out = output_array("out", out, color.shape, wp.float32, color.device)
-    scratch = output_array("scratch", scratch, (3,), wp.float32, color.device)
-    if mode == ColorNormalization.GREY_WORLD:
-        scratch.zero_()
-        wp.launch(_channel_sums_kernel, dim=color.shape[:2], inputs=[color], outputs=[scratch], device=color.device)
-    wp.launch(_normalize_color_kernel, dim=color.shape[:2], inputs=[color, int(mode), scratch], outputs=[out],
+    out = output_array("out", out, (3,), wp.float32, color.device)
+    scratch = output_array("scratch", scratch, (3,), wp.int32, color.device)
+    scratch.zero_()
+    span = row_span(color.device, color.shape[1])
+    wp.launch(_channel_sums_kernel, dim=span_dim(color.shape[0], color.shape[1], span), inputs=[color, span],
+              outputs=[scratch], device=color.device)
+    wp.launch(_means_kernel, dim=3, inputs=[scratch, float(max(color.shape[0] * color.shape[1], 1))],
+              outputs=[out], device=color.device)
+    return out
+
+
+@wp.func
+def _normalized(color: wp.array3d[wp.uint8], i: int, j: int, mode: int, means: wp.array[float]) -> wp.vec3:
+    r = float(color[i, j, 0])
+    g = float(color[i, j, 1])
+    b = float(color[i, j, 2])
+    if mode == 2:
+        return wp.vec3(wp.min(r * 0.5 / wp.max(means[0], 1.0), 1.0), wp.min(g * 0.5 / wp.max(means[1], 1.0), 1.0),
+                       wp.min(b * 0.5 / wp.max(means[2], 1.0), 1.0))
+    scale = 1.0 / 255.0
+    if mode == 1:
+        total = r + g + b
+        if total < 1.0:  # black: no hue to recover
+            return wp.vec3(1.0 / 3.0)
+        scale = 1.0 / total
+    return wp.vec3(r * scale, g * scale, b * scale)
+
+
+@wp.kernel
+def _normalize_color_kernel(color: wp.array3d[wp.uint8], mode: int, means: wp.array[float], factor: int,
+                            color_out: wp.array3d[float]):
+    i, j = wp.tid()
+    acc = wp.vec3(0.0)
+    for di in range(factor):
+        for dj in range(factor):
+            acc += _normalized(color, i * factor + di, j * factor + dj, mode, means)
+    acc = acc / float(factor * factor)
+    color_out[i, j, 0] = acc[0]
+    color_out[i, j, 1] = acc[1]
+    color_out[i, j, 2] = acc[2]
+
+
+def normalize_color(color: wp.array, *, mode: ColorNormalization = ColorNormalization.CHROMATICITY,
+                    factor: int = 1, means: wp.array | None = None, out: wp.array | None = None) -> wp.array:
+    """Normalise an 8-bit RGB image against lighting, optionally reduced by a box filter.
+
+    Args:
+        color: RGB, shape (H, W, 3), uint8; may be a window (a slice) of a larger image.
+        mode: ``ColorNormalization``.
+        factor: Each output pixel is the mean of a ``factor`` x ``factor`` block of normalised pixels
+            (the last rows/columns that do not fill a block are dropped).
+        means: Channel means of the whole image, shape (3,), float32 (``channel_means``), for
+            ``GREY_WORLD``; None computes them from ``color``, which is right only when ``color`` is
+            the whole image.
+        out: Buffer, shape (H // factor, W // factor, 3), float32.
+
+    Returns:
+        Normalised colour in [0, 1], shape (H // factor, W // factor, 3), float32, on ``color.device``.
+        Allocates only where no buffer is given.
+    """
+    check_array("color", color, shape=("H", "W", 3), dtype=wp.uint8)
+    if factor < 1:
+        raise KernelError(f"factor: expected >= 1, got {factor}")
+    shape = (color.shape[0] // factor, color.shape[1] // factor, 3)
+    out = output_array("out", out, shape, wp.float32, color.device)
+    if means is None:
+        means = channel_means(color) if mode == ColorNormalization.GREY_WORLD else wp.zeros(3, dtype=wp.float32,
+                                                                                           device=color.device)
+    check_array("means", means, shape=(3,), dtype=wp.float32, device=color.device)
+    wp.launch(_normalize_color_kernel, dim=shape[:2], inputs=[color, int(mode), means, int(factor)], outputs=[out],
               device=color.device)
     return out
 
 
-@wp.kernel
-def _downsample_kernel(image: wp.array3d[float], factor: int, image_out: wp.array3d[float]):
-    i, j = wp.tid()
-    inv = 1.0 / float(factor * factor)
-    for c in range(image.shape[2]):
-        acc = float(0.0)
-        for di in range(factor):
-            for dj in range(factor):
-                acc += image[i * factor + di, j * factor + dj, c]
-        image_out[i, j, c] = acc * inv
-
-
-def downsample(image: wp.array, *, factor: int, out: wp.array | None = None) -> wp.array:
-    """Box-filter an image down by an integer factor (the last rows/columns that do not fill a block
-    are dropped).
-
-    Args:
-        image: Image, shape (H, W, C), float32.
-        factor: Integer reduction (>= 1).
-        out: Buffer, shape (H // factor, W // factor, C), float32.
-
-    Returns:
-        The reduced image on ``image.device``. Allocates only when ``out`` is None.
-    """
-    check_array("image", image, shape=("H", "W", "C"), dtype=wp.float32)
-    if factor < 1:
-        raise KernelError(f"factor: expected >= 1, got {factor}")
-    shape = (image.shape[0] // factor, image.shape[1] // factor, image.shape[2])
-    out = output_array("out", out, shape, wp.float32, image.device)
-    wp.launch(_downsample_kernel, dim=shape[:2], inputs=[image, int(factor)], outputs=[out], device=image.device)
-    return out
+@wp.func
+def _kept(s: wp.array2d[wp.vec3], i: int, j: int, i_next: int, j_next: int, threshold: float) -> bool:
+    """Whether the gradient of S at (i, j) survives: its energy, summed over channels, reaches the threshold."""
+    p = s[i, j]
+    dh = s[i, j_next] - p
+    dv = s[i_next, j] - p
+    return wp.dot(dh, dh) + wp.dot(dv, dv) >= threshold
 
 
 @wp.kernel
-def _l0_gradients_kernel(s: wp.array3d[float], threshold: float, h_out: wp.array3d[float],
-                         v_out: wp.array3d[float]):
-    i, j = wp.tid()
+def _l0_divergence_kernel(s: wp.array2d[wp.vec3], threshold: float, span: int, div_out: wp.array2d[wp.vec3]):
+    # D^T (h, v) of the thresholded circular forward differences (h, v) of S, in one pass: h of the
+    # left neighbour is carried along the span, v of the upper one recomputed, none of them stored
+    i, t = wp.tid()
     rows = s.shape[0]
     cols = s.shape[1]
-    jn = (j + 1) % cols  # circular differences, as the FFT solve assumes
-    i_next = (i + 1) % rows
-    energy = float(0.0)
-    for c in range(s.shape[2]):
-        dh = s[i, jn, c] - s[i, j, c]
-        dv = s[i_next, j, c] - s[i, j, c]
-        energy += dh * dh + dv * dv
-    keep = energy >= threshold
-    for c in range(s.shape[2]):
-        if keep:
-            h_out[i, j, c] = s[i, jn, c] - s[i, j, c]
-            v_out[i, j, c] = s[i_next, j, c] - s[i, j, c]
-        else:
-            h_out[i, j, c] = 0.0
-            v_out[i, j, c] = 0.0
+    i_prev = wp.where(i > 0, i - 1, rows - 1)
+    i_next = wp.where(i + 1 < rows, i + 1, 0)
+    first = span_first(t, span)
+    stop = wp.min(first + span, cols)
+    zero = wp.vec3(0.0)
+    j_prev = wp.where(first > 0, first - 1, cols - 1)
+    h_left = zero
+    if _kept(s, i, j_prev, i_next, first, threshold):
+        h_left = s[i, first] - s[i, j_prev]
+    j = first - 1
+    while j + 1 < stop:
+        j += 1
+        j_next = wp.where(j + 1 < cols, j + 1, 0)
+        p = s[i, j]
+        dh = s[i, j_next] - p
+        dv = s[i_next, j] - p
+        h = zero
+        v = zero
+        if wp.dot(dh, dh) + wp.dot(dv, dv) >= threshold:
+            h = dh
+            v = dv
+        v_up = zero
+        if _kept(s, i_prev, j, i, j_next, threshold):
+            v_up = p - s[i_prev, j]
+        div_out[i, j] = (h_left - h) + (v_up - v)
+        h_left = h
 
 
-@wp.kernel
-def _l0_divergence_kernel(h: wp.array3d[float], v: wp.array3d[float], div_out: wp.array3d[float]):
-    i, j = wp.tid()
-    rows = h.shape[0]
-    cols = h.shape[1]
-    jp = (j + cols - 1) % cols
-    ip = (i + rows - 1) % rows
-    for c in range(h.shape[2]):
-        # transpose of the forward difference, applied to (h, v)
-        div_out[i, j, c] = (h[i, jp, c] - h[i, j, c]) + (v[ip, j, c] - v[i, j, c])
+def _pixels(image: wp.array) -> wp.array:
+    """A contiguous (H, W, 3) float32 array seen as (H, W) vec3, the same memory."""
+    return wp.array(ptr=image.ptr, dtype=wp.vec3, shape=image.shape[:2], device=image.device, copy=False)
 
 
 class _FFT:
-    """rfft2/irfft2 over the two image axes of (H, W, C) float32 Warp arrays, through torch or NumPy."""
+    """rfft2/irfft2 over the two image axes of (H, W, 3) float32 Warp arrays: scipy.fft on the CPU,
+    torch.fft on CUDA."""
 
     def __init__(self, like: wp.array):
-        try:
-            import torch
-        except ImportError:
-            torch = None
-        if torch is None and like.device.is_cuda:
-            raise KernelError("l0_smooth: CUDA arrays need torch for the FFT (install exocross[torch])")
-        self.torch = torch
+        self.torch = None
+        if like.device.is_cuda:
+            try:
+                import torch
+            except ImportError:
+                raise KernelError("l0_smooth: CUDA arrays need torch for the FFT (install exocross[torch])") from None
+            self.torch = torch
         rows, cols = like.shape[0], like.shape[1]
         ky = 2.0 * np.pi * np.fft.fftfreq(rows)[:, None]
         kx = 2.0 * np.pi * np.fft.rfftfreq(cols)[None, :]
         # |F(forward difference)|^2 along each axis: 2 - 2 cos(omega)
         grad_energy = ((2.0 - 2.0 * np.cos(kx)) + (2.0 - 2.0 * np.cos(ky)))[..., None].astype(np.float32)
-        self.grad_energy = torch.from_numpy(grad_energy).to(wp.device_to_torch(like.device)) if torch else grad_energy
+        self.grad_energy = (self.torch.from_numpy(grad_energy).to(wp.device_to_torch(like.device)) if self.torch
+                            else grad_energy)
         self.size = (rows, cols)
 
     def view(self, arr: wp.array):
         return wp.to_torch(arr) if self.torch else arr.numpy()
 
     def forward(self, x):
-        return self.torch.fft.rfft2(x, dim=(0, 1)) if self.torch else np.fft.rfft2(x, axes=(0, 1))
+        return self.torch.fft.rfft2(x, dim=(0, 1)) if self.torch else scipy.fft.rfft2(x, axes=(0, 1))
 
     def inverse(self, x):
         if self.torch:
             return self.torch.fft.irfft2(x, s=self.size, dim=(0, 1))
-        return np.fft.irfft2(x, s=self.size, axes=(0, 1)).astype(np.float32)
+        return scipy.fft.irfft2(x, s=self.size, axes=(0, 1))
+
+    @staticmethod
+    def assign(view, values) -> None:
+        if isinstance(view, np.ndarray):
+            np.copyto(view, values)
+        else:
+            view.copy_(values)
 
 
 class L0Buffers:
@@ -201,9 +248,7 @@ class L0Buffers:
     def __init__(self, like: wp.array):
         self.shape = like.shape
         self.device = like.device
-        self.h = wp.empty_like(like)
-        self.v = wp.empty_like(like)
-        self.div = wp.empty_like(like)
+        self.div = wp.empty(like.shape[:2], dtype=wp.vec3, device=like.device)
         self.fft = _FFT(like)
 
 
@@ -225,40 +270,41 @@ def l0_smooth(
     forward difference.
 
     Args:
-        image: Image, shape (H, W, C), float32, values about [0, 1] (``normalize_color``'s output).
+        image: Colour image, shape (H, W, 3), float32, values about [0, 1] (``normalize_color``'s output).
         lam: Smoothing weight lambda; larger gives fewer, larger regions.
         kappa: Growth factor of beta (> 1).
         beta_max: Last beta.
-        out: Buffer, shape (H, W, C), float32; may not alias ``image``.
+        out: Contiguous buffer, shape (H, W, 3), float32; may not alias ``image``.
         buffers: ``L0Buffers`` for this shape; allocated per call when None.
 
     Returns:
-        Smoothed image, shape (H, W, C), float32, on ``image.device``. Allocates the result when ``out``
+        Smoothed image, shape (H, W, 3), float32, on ``image.device``. Allocates the result when ``out``
         is None, the work buffers when ``buffers`` is None, and the spectra on every call.
     """
-    check_array("image", image, shape=("H", "W", "C"), dtype=wp.float32)
+    check_array("image", image, shape=("H", "W", 3), dtype=wp.float32)
     if lam <= 0.0 or kappa <= 1.0 or beta_max <= 2.0 * lam:
         raise KernelError(f"expected lam > 0, kappa > 1, beta_max > 2 lam, got {lam}, {kappa}, {beta_max}")
     device = image.device
     out = output_array("out", out, image.shape, wp.float32, device)
     if out.ptr == image.ptr:
         raise KernelError("out: must not alias image")
+    if not out.is_contiguous:
+        raise KernelError("out: must be contiguous (the FFT works in place on it)")
     if buffers is None:
         buffers = L0Buffers(image)
     if buffers.shape != image.shape or buffers.device != device:
         raise KernelError(f"buffers: expected shape {image.shape} on {device}, got {buffers.shape} on {buffers.device}")
-    fft, h, v, div = buffers.fft, buffers.h, buffers.v, buffers.div
+    fft, div = buffers.fft, buffers.div
     wp.copy(out, image)
     spectrum_i = fft.forward(fft.view(image))
     s_view = fft.view(out)
+    pixels = _pixels(out)
+    span = row_span(device, image.shape[1])
+    dim = span_dim(image.shape[0], image.shape[1], span)
     beta = 2.0 * lam
     while beta < beta_max:
-        wp.launch(_l0_gradients_kernel, dim=image.shape[:2], inputs=[out, lam / beta], outputs=[h, v], device=device)
-        wp.launch(_l0_divergence_kernel, dim=image.shape[:2], inputs=[h, v], outputs=[div], device=device)
+        wp.launch(_l0_divergence_kernel, dim=dim, inputs=[pixels, lam / beta, span], outputs=[div], device=device)
         solved = fft.inverse((spectrum_i + beta * fft.forward(fft.view(div))) / (1.0 + beta * fft.grad_energy))
-        if fft.torch:
-            s_view.copy_(solved)
-        else:
-            wp.copy(out, wp.array(solved, dtype=wp.float32, device=device))
+        fft.assign(s_view, solved)
         beta *= kappa
     return out

@@ -14,6 +14,7 @@ A pixel whose 3x3 neighbourhood holds an invalid depth (NaN) has NaN gradients a
 """
 
 from enum import IntEnum
+from typing import Any
 
 import warp as wp
 
@@ -33,17 +34,28 @@ class GradientKernel(IntEnum):
     SCHARR = 1
 
 
-@wp.kernel
-def _depth_gradients_kernel(depth: wp.array2d[float], side: float, centre: float, norm: float, stride: int,
-                            gx_out: wp.array2d[float], gy_out: wp.array2d[float]):
-    i, j = wp.tid()
+@wp.func
+def _depth(depth: wp.array2d[float], i: int, j: int) -> float:
+    return depth[i, j]
+
+
+@wp.func
+def _depth(points: wp.array2d[wp.vec3], i: int, j: int) -> float:
+    return points[i, j][2]
+
+
+@wp.func
+def sobel_gradient(depth: Any, i: int, j: int, side: float, centre: float, norm: float, stride: int) -> wp.vec2:
+    """(gx, gy) [m/px] at pixel (i, j) of a depth image, or of an organized cloud's z, with the 3x3
+    stencil (``side``, ``centre``, ``norm``: 1, 2, 1/8 for Sobel) spread ``stride`` px apart and
+    replicated borders; shared by ``depth_gradients`` and the similarity histograms."""
     h = depth.shape[0]
     w = depth.shape[1]
     gx = float(0.0)
     gy = float(0.0)
     for di in range(-1, 2):
         for dj in range(-1, 2):
-            z = depth[wp.clamp(i + di * stride, 0, h - 1), wp.clamp(j + dj * stride, 0, w - 1)]
+            z = _depth(depth, wp.clamp(i + di * stride, 0, h - 1), wp.clamp(j + dj * stride, 0, w - 1))
             # smoothing weight across the derivative axis
             wx = side
             if di == 0:
@@ -53,8 +65,21 @@ def _depth_gradients_kernel(depth: wp.array2d[float], side: float, centre: float
                 wy = centre
             gx += wx * float(dj) * z
             gy += wy * float(di) * z
-    gx_out[i, j] = gx * norm / float(stride)
-    gy_out[i, j] = gy * norm / float(stride)
+    return wp.vec2(gx * norm / float(stride), gy * norm / float(stride))
+
+
+@wp.kernel
+def _depth_gradients_kernel(depth: wp.array2d[float], side: float, centre: float, norm: float, stride: int,
+                            gx_out: wp.array2d[float], gy_out: wp.array2d[float]):
+    i, j = wp.tid()
+    g = sobel_gradient(depth, i, j, side, centre, norm, stride)
+    gx_out[i, j] = g[0]
+    gy_out[i, j] = g[1]
+
+
+def stencil_weights(kernel: GradientKernel) -> tuple[float, float, float]:
+    """(side, centre, norm) of a 3x3 derivative stencil, as ``sobel_gradient`` takes them."""
+    return (1.0, 2.0, 1.0 / 8.0) if kernel == GradientKernel.SOBEL else (3.0, 10.0, 1.0 / 32.0)
 
 
 def depth_gradients(
@@ -82,7 +107,7 @@ def depth_gradients(
         raise KernelError(f"stride: expected >= 1, got {stride}")
     gx_out = output_array("gx_out", gx_out, depth.shape, wp.float32, depth.device)
     gy_out = output_array("gy_out", gy_out, depth.shape, wp.float32, depth.device)
-    side, centre, norm = (1.0, 2.0, 1.0 / 8.0) if kernel == GradientKernel.SOBEL else (3.0, 10.0, 1.0 / 32.0)
+    side, centre, norm = stencil_weights(kernel)
     wp.launch(_depth_gradients_kernel, dim=depth.shape, inputs=[depth, side, centre, norm, int(stride)],
               outputs=[gx_out, gy_out], device=depth.device)
     return gx_out, gy_out
@@ -110,22 +135,30 @@ def depth_from_points(points: wp.array, *, out: wp.array | None = None) -> wp.ar
     return out
 
 
+@wp.func
+def gradient_angles_at(g: wp.vec2, min_magnitude: float) -> wp.vec2:
+    """(orientation, normal angle) [rad] of one gradient (module docstring); NaN for both where the
+    gradient is NaN or weaker than ``min_magnitude``."""
+    x = g[0]
+    y = g[1]
+    if is_nan(x) or is_nan(y) or x * x + y * y < min_magnitude * min_magnitude:
+        return wp.vec2(NAN, NAN)
+    normal_angle = wp.atan2(-y, -x)
+    # atan(y / x) without the division: the gradient folded into the half plane x >= 0, which for
+    # x < 0 is the normal's direction (-x, -y)
+    orientation = normal_angle
+    if not (x < 0.0 or (x == 0.0 and y < 0.0)):
+        orientation = wp.atan2(y, x)
+    return wp.vec2(orientation, normal_angle)
+
+
 @wp.kernel
 def _gradient_angles_kernel(gx: wp.array2d[float], gy: wp.array2d[float], min_magnitude: float,
                             orientation_out: wp.array2d[float], normal_angle_out: wp.array2d[float]):
     i, j = wp.tid()
-    x = gx[i, j]
-    y = gy[i, j]
-    if is_nan(x) or is_nan(y) or x * x + y * y < min_magnitude * min_magnitude:
-        orientation_out[i, j] = NAN
-        normal_angle_out[i, j] = NAN
-        return
-    # atan(y / x) without the division: fold the gradient into the half plane x >= 0
-    if x < 0.0 or (x == 0.0 and y < 0.0):
-        orientation_out[i, j] = wp.atan2(-y, -x)
-    else:
-        orientation_out[i, j] = wp.atan2(y, x)
-    normal_angle_out[i, j] = wp.atan2(-y, -x)
+    angles = gradient_angles_at(wp.vec2(gx[i, j], gy[i, j]), min_magnitude)
+    orientation_out[i, j] = angles[0]
+    normal_angle_out[i, j] = angles[1]
 
 
 def gradient_angles(

@@ -11,16 +11,21 @@ wp.set_module_options({"enable_backward": False})  # forward only: nothing here 
 INF = wp.constant(float("inf"))
 
 
-@wp.kernel
-def _bin_indices_kernel(values: wp.array2d[float], lo: float, hi: float, bin_count: int,
-                        bins_out: wp.array2d[wp.int32]):
-    i, j = wp.tid()
-    v = values[i, j]
+@wp.func
+def equal_width_bin(v: float, lo: float, hi: float, bin_count: int) -> int:
+    """The bin of ``v`` among ``bin_count`` equal bins over [lo, hi]; -1 for NaN or out of range."""
     b = int(-1)
     if not is_nan(v) and v >= lo and v <= hi:
         # hi itself belongs to the last bin, so a closed range like [-pi/2, pi/2] loses nothing
         b = wp.min(int((v - lo) / (hi - lo) * float(bin_count)), bin_count - 1)
-    bins_out[i, j] = b
+    return b
+
+
+@wp.kernel
+def _bin_indices_kernel(values: wp.array2d[float], lo: float, hi: float, bin_count: int,
+                        bins_out: wp.array2d[wp.int32]):
+    i, j = wp.tid()
+    bins_out[i, j] = equal_width_bin(values[i, j], lo, hi, bin_count)
 
 
 def bin_indices(values: wp.array, *, lo: float, hi: float, bin_count: int,

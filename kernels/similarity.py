@@ -5,14 +5,39 @@ elevation (how many of its valid points stand off the ground plane).
 The ground sample of a candidate is every ground inlier inside its bounding box grown by
 ``margin`` times its size (at least ``min_margin`` pixels) on each side: floor right next to the
 hole, so a lighting gradient across the floor changes both histograms alike.
+
+One pass visits only those boxes: each thread takes one candidate's row (or one pixel of it on
+CUDA) and computes the depth gradient, its two angles and their bins where it counts them, so no
+full-image gradient, angle or bin image is made.
 """
 
+import numpy as np
 import warp as wp
 
 from ._checks import check_array
 from ._floats import is_nan
+from ._launch import row_span, span_first
+from .errors import KernelError, ShapeError
+from .gradients import GradientKernel, gradient_angles_at, sobel_gradient, stencil_weights
+from .reduce import equal_width_bin
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
+
+
+def ground_sample_boxes(bbox: np.ndarray, *, margin: float, min_margin: int) -> np.ndarray:
+    """The ground sample boxes of regions, as the histogram kernel grows them (not clipped).
+
+    Args:
+        bbox: Region boxes (u0, v0, u1, v1) [px], shape (R, 4), int.
+        margin, min_margin: As ``similarity_histograms`` takes them.
+
+    Returns:
+        Grown boxes (u0, v0, u1, v1) [px], shape (R, 4), int64.
+    """
+    bbox = np.asarray(bbox, np.int64).reshape(-1, 4)
+    size = bbox[:, 2:] - bbox[:, :2] + 1
+    grow = np.maximum((margin * size.astype(np.float32)).astype(np.int64), min_margin)
+    return np.concatenate([bbox[:, :2] - grow, bbox[:, 2:] + grow], axis=1)
 
 
 @wp.func
@@ -38,12 +63,17 @@ def _similarity_histograms_kernel(
     bbox: wp.array2d[wp.int32],
     region_count: wp.array[wp.int32],
     color_bins: wp.array2d[wp.int32],
+    color_slots: wp.array[wp.int32],
     color_factor: int,
-    orientation_bins: wp.array2d[wp.int32],
-    normal_bins: wp.array2d[wp.int32],
+    side: float,
+    centre: float,
+    norm: float,
+    stride: int,
+    min_gradient: float,
     margin: float,
     min_margin: int,
     min_elevation: float,
+    span: int,
     region_color_out: wp.array2d[wp.int32],
     region_orientation_out: wp.array2d[wp.int32],
     region_normal_out: wp.array2d[wp.int32],
@@ -52,36 +82,46 @@ def _similarity_histograms_kernel(
     ground_normal_out: wp.array2d[wp.int32],
     region_elevation_out: wp.array2d[wp.int32],
 ):
-    i, j = wp.tid()
+    s, i, t = wp.tid()
     slots = wp.min(region_count[0], region_color_out.shape[0])
-    ci = wp.min(i / color_factor, color_bins.shape[0] - 1)
-    cj = wp.min(j / color_factor, color_bins.shape[1] - 1)
-    cb = color_bins[ci, cj]
-    ob = orientation_bins[i, j]
-    nb = normal_bins[i, j]
-    r = region_labels[i, j]
-    if r >= 0 and r < slots:
-        _add_bins(region_color_out, region_orientation_out, region_normal_out, r, cb, ob, nb)
-        g = ground[0]
-        p = points[i, j]
-        if g >= 0 and not is_nan(p[2]):
-            # bin 0: valid depth near the ground plane; bin 1: standing off it (above or below)
-            height = wp.dot(plane_normals[g], p) + plane_offsets[g]
-            wp.atomic_add(region_elevation_out, r, wp.where(wp.abs(height) > min_elevation, 1, 0), 1)
+    if s >= slots:
+        return
+    u0 = bbox[s, 0]
+    v0 = bbox[s, 1]
+    u1 = bbox[s, 2]
+    v1 = bbox[s, 3]
+    if u1 < u0:  # region without pixels
+        return
+    mu = wp.max(int(margin * float(u1 - u0 + 1)), min_margin)
+    mv = wp.max(int(margin * float(v1 - v0 + 1)), min_margin)
+    if i < v0 - mv or i > v1 + mv:
         return
     g = ground[0]
-    if g < 0 or plane_labels[i, j] != g:
-        return
-    for s in range(slots):
-        u0 = bbox[s, 0]
-        v0 = bbox[s, 1]
-        u1 = bbox[s, 2]
-        v1 = bbox[s, 3]
-        if u1 < u0:  # region without pixels
-            continue
-        mu = wp.max(int(margin * float(u1 - u0 + 1)), min_margin)
-        mv = wp.max(int(margin * float(v1 - v0 + 1)), min_margin)
-        if j >= u0 - mu and j <= u1 + mu and i >= v0 - mv and i <= v1 + mv:
+    first = span_first(t, span)
+    j = wp.max(first, u0 - mu) - 1
+    stop = wp.min(wp.min(first + span, region_labels.shape[1]), u1 + mu + 1)
+    with_color = color_slots[s] != 0
+    while j + 1 < stop:
+        j += 1
+        r = region_labels[i, j]
+        in_region = r == s
+        if not in_region and ((r >= 0 and r < slots) or g < 0 or plane_labels[i, j] != g):
+            continue  # another candidate, or not ground
+        cb = int(-1)
+        if with_color:
+            cb = color_bins[wp.min(i / color_factor, color_bins.shape[0] - 1),
+                            wp.min(j / color_factor, color_bins.shape[1] - 1)]
+        angles = gradient_angles_at(sobel_gradient(points, i, j, side, centre, norm, stride), min_gradient)
+        ob = equal_width_bin(angles[0], -0.5 * wp.pi, 0.5 * wp.pi, region_orientation_out.shape[1])
+        nb = equal_width_bin(angles[1], -wp.pi, wp.pi, region_normal_out.shape[1])
+        if in_region:
+            _add_bins(region_color_out, region_orientation_out, region_normal_out, s, cb, ob, nb)
+            p = points[i, j]
+            if g >= 0 and not is_nan(p[2]):
+                # bin 0: valid depth near the ground plane; bin 1: standing off it (above or below)
+                height = wp.dot(plane_normals[g], p) + plane_offsets[g]
+                wp.atomic_add(region_elevation_out, s, wp.where(wp.abs(height) > min_elevation, 1, 0), 1)
+        else:
             _add_bins(ground_color_out, ground_orientation_out, ground_normal_out, s, cb, ob, nb)
 
 
@@ -123,16 +163,22 @@ def similarity_histograms(
     bbox: wp.array,
     region_count: wp.array,
     color_bins: wp.array,
-    orientation_bins: wp.array,
-    normal_bins: wp.array,
+    color_slots: wp.array,
     buffers: SimilarityBuffers,
     *,
     color_factor: int = 1,
+    gradient_kernel: GradientKernel = GradientKernel.SOBEL,
+    gradient_stride: int = 1,
+    min_gradient: float = 0.0,
     margin: float = 0.5,
     min_margin: int = 8,
     min_elevation: float = 0.04,
 ) -> SimilarityBuffers:
     """Histograms of each candidate region and of the ground sample around it, in one pass.
+
+    Each counted pixel adds its colour bin, the bin of its depth-gradient orientation over
+    [-pi/2, pi/2] and that of its 2-D surface-normal angle over [-pi, pi] (``depth_gradients`` on the
+    cloud's z and ``gradient_angles`` at that pixel; bin counts from ``buffers``).
 
     Args:
         region_labels: Candidate region per pixel (-1 none), shape (H, W), int32.
@@ -143,11 +189,14 @@ def similarity_histograms(
         bbox: Region boxes (u0, v0, u1, v1) [px], shape (R, 4), int32; R >= ``buffers.slots``.
         region_count: Regions in the frame, shape (1,), int32.
         color_bins: Colour bin per pixel of a colour image reduced by ``color_factor`` (-1 none),
-            shape (H // f, W // f), int32; a (1, 1) array of -1 when the frame has no colour.
-        orientation_bins: Gradient-orientation bin per pixel (-1 none), shape (H, W), int32.
-        normal_bins: Surface-normal-angle bin per pixel (-1 none), shape (H, W), int32.
-        buffers: ``SimilarityBuffers`` whose bin counts match the bin indices.
+            shape (H // f, W // f), int32 (any shape when no slot reads it).
+        color_slots: 1 where a slot's colour bins are valid over its whole ground sample box, else 0
+            (no colour counted for it), shape (>= slots,), int32.
+        buffers: ``SimilarityBuffers`` whose bin counts match the bins.
         color_factor: Pixel (i, j) reads colour bin (i // f, j // f).
+        gradient_kernel: Stencil of the depth gradient.
+        gradient_stride: Tap spacing of the depth gradient [px].
+        min_gradient: Gradients weaker than this have no direction [m/px].
         margin: Ground sample box growth per side, as a fraction of the region's size.
         min_margin: Least growth per side [px].
         min_elevation: A region pixel with valid depth farther than this from the ground plane [m]
@@ -159,18 +208,25 @@ def similarity_histograms(
     dims: dict[str, int] = {}
     check_array("region_labels", region_labels, shape=("H", "W"), dtype=wp.int32, bindings=dims)
     device = region_labels.device
-    for name, arr in (("plane_labels", plane_labels), ("orientation_bins", orientation_bins),
-                      ("normal_bins", normal_bins)):
-        check_array(name, arr, shape=("H", "W"), dtype=wp.int32, device=device, bindings=dims)
+    check_array("plane_labels", plane_labels, shape=("H", "W"), dtype=wp.int32, device=device, bindings=dims)
     check_array("points", points, shape=("H", "W"), dtype=wp.vec3, device=device, bindings=dims)
     check_array("color_bins", color_bins, shape=("h", "w"), dtype=wp.int32, device=device)
     check_array("bbox", bbox, shape=("R", 4), dtype=wp.int32, device=device)
+    check_array("color_slots", color_slots, shape=("S",), dtype=wp.int32, device=device)
+    if bbox.shape[0] < buffers.slots or color_slots.shape[0] < buffers.slots:
+        raise ShapeError(f"bbox, color_slots: expected >= {buffers.slots} rows, got {bbox.shape[0]}, "
+                         f"{color_slots.shape[0]}")
+    if gradient_stride < 1:
+        raise KernelError(f"gradient_stride: expected >= 1, got {gradient_stride}")
     outputs = buffers.all()
     for arr in outputs:
         arr.zero_()
-    wp.launch(_similarity_histograms_kernel, dim=region_labels.shape,
+    h, w = region_labels.shape
+    span = row_span(device, w)
+    side, centre, norm = stencil_weights(gradient_kernel)
+    wp.launch(_similarity_histograms_kernel, dim=(buffers.slots, h, (w + span - 1) // span),
               inputs=[region_labels, plane_labels, points, plane_normals, plane_offsets, ground, bbox, region_count,
-                      color_bins, int(color_factor), orientation_bins, normal_bins, float(margin), int(min_margin),
-                      float(min_elevation)],
+                      color_bins, color_slots, int(color_factor), side, centre, norm, int(gradient_stride),
+                      float(min_gradient), float(margin), int(min_margin), float(min_elevation), span],
               outputs=list(outputs), device=device)
     return buffers

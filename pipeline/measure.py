@@ -29,14 +29,13 @@ of them being where the ground ends in front of it. It gets distances and latera
 ``height_m`` and ``height_unknown: true``, and is never crossable.
 """
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
 
-from exocross.kernels import (band_compensation, gait_from_plane, label_bin_extents, label_range_histograms, label_stats,
-                              split_vec3, supported_labels)
+from exocross.kernels import (band_compensation, depth_from_points, gait_from_plane, label_bin_extents,
+                              label_range_histograms, label_stats, split_vec3, supported_labels)
 
 from .errors import check_ranges
 from .transfer import HostMirror
@@ -141,6 +140,7 @@ class MeasureStage:
     def _allocate(self, shape):
         d, s, b = self.device, self.slots, self.config.bins
         self.gait = wp.empty(shape, dtype=wp.vec3, device=d)
+        self.depth = wp.empty(shape, dtype=wp.float32, device=d) if self.config.method == "band" else None
         self.labels = wp.empty(shape, dtype=wp.int32, device=d)
         self.values = {q: wp.empty(shape, dtype=wp.float32, device=d) for q in QUANTITIES}
         self.stats = {q: (wp.empty(s, dtype=wp.int32, device=d), *(wp.empty(s, dtype=wp.float32, device=d)
@@ -155,12 +155,11 @@ class MeasureStage:
         """The reduced quantities: the band method's two only when it measures."""
         return QUANTITIES if self.config.method == "band" else QUANTITIES[:3]
 
-    def launch(self, points, depth, region_labels, footprint_forward, planes, ground, pitch: float,
+    def launch(self, points, region_labels, footprint_forward, planes, ground, pitch: float,
                band_step: float) -> None:
-        """Queue the reductions (``depth``: metric depth image; ``footprint_forward``: the candidate
-        pixels' ground positions along the walking direction, ``CandidateBuffers.forward``;
-        ``planes``: ``PlaneBuffers``; ``pitch``: IMU inclination of the optical axis below the
-        horizon [rad]; ``band_step`` [rad])."""
+        """Queue the reductions (``footprint_forward``: the candidate pixels' ground positions along
+        the walking direction, ``CandidateBuffers.forward``; ``planes``: ``PlaneBuffers``; ``pitch``:
+        IMU inclination of the optical axis below the horizon [rad]; ``band_step`` [rad])."""
         c = self.config
         if points.shape != self._shape:
             self._allocate(points.shape)
@@ -172,8 +171,8 @@ class MeasureStage:
                          distance_per_sq_range=c.support_distance_per_m2, out=self.labels)
         if c.method == "band":
             # with camera height 0 the band height is -D sin(alpha); the camera height is added on the host
-            band_compensation(depth, band_count=c.band_count, pitch=pitch, band_step=band_step, camera_height=0.0,
-                              distance_out=v["band_d"], height_out=v["band_h"])
+            band_compensation(depth_from_points(points, out=self.depth), band_count=c.band_count, pitch=pitch,
+                              band_step=band_step, camera_height=0.0, distance_out=v["band_d"], height_out=v["band_h"])
         for q in self._quantities:
             count, vmin, vmax, vsum, vmean = label_stats(self.labels, v[q], label_count=self.slots, out=self.stats[q])
             label_range_histograms(self.labels, v[q], vmin, vmax, bin_count=c.bins, out=self.hist[q])

@@ -193,7 +193,7 @@ class Perception:
         lap("similarity")
         if up is not None:
             pitch = math.asin(max(-1.0, min(1.0, -float(up[2]))))
-            self.measure_stage.launch(self._points, self.similarity_stage.depth, candidates.labels,
+            self.measure_stage.launch(self._points, candidates.labels,
                                       candidates.forward, planes, candidates.ground, pitch, self._band_step)
         lap("measure")
         ground = self.ground_stage.read(up, self._mirror)

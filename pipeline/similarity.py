@@ -3,8 +3,10 @@ with the ground next to it.
 
 Appearance: the colour image is normalised against the light (grey world: each channel's image
 mean scaled to 0.5), reduced by ``color_scale``, flattened by L0 gradient minimisation, and
-histogrammed in ``color_bins_per_channel``^3 joint bins. Shape: the depth image's Sobel gradients
-give each pixel a gradient orientation (18 bins over -90..90 deg) and a 2-D surface-normal angle
+histogrammed in ``color_bins_per_channel``^3 joint bins. Only windows around the candidates that
+can give colour evidence are normalised and smoothed (``color_extent``): the decision reads no
+other colour pixel, and L0 over the whole image cost most of the frame on a CPU. Shape: the depth
+image's Sobel gradients give each pixel a gradient orientation (18 bins over -90..90 deg) and a 2-D surface-normal angle
 (36 bins over -180..180 deg). Each candidate's three histograms are compared with those of its
 ground sample (ground inliers in its bounding box grown by ``ground_margin``) by the Euclidean
 distance of the normalised histograms; a candidate is an obstacle when its colour distance or
@@ -18,15 +20,14 @@ histogram separates it; its height does. Depth dropouts have no valid depth and 
 valid pixels, so neither reaches ``elevation_threshold``.
 """
 
-import math
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
 
-from exocross.kernels import (ColorNormalization, L0Buffers, SimilarityBuffers, bin_indices, color_bin_indices,
-                              depth_from_points, depth_gradients, downsample, gradient_angles, l0_smooth,
-                              normalize_color, similarity_histograms)
+from exocross.kernels import (ColorNormalization, L0Buffers, SimilarityBuffers, channel_means, color_bin_indices,
+                              ground_sample_boxes, l0_smooth, normalize_color, similarity_histograms)
 
 from .errors import check_ranges
 from .transfer import HostMirror
@@ -64,6 +65,14 @@ class SimilarityConfig:
     sits inside a bin, not on an edge where noise would split the floor between two bins."""
     color_scale: int = 2
     """Colour is reduced by this factor before L0 smoothing (the L0 cost falls with its square)."""
+    color_extent: str = "candidates"
+    """Where colour is normalised, reduced and L0-smoothed: "candidates" (the ground sample box of
+    each candidate with at least ``min_samples`` pixels, overlapping boxes joined; on CUDA this reads
+    the candidate boxes back mid-frame) or "image" (the whole image, as in the paper). The smoothing
+    differs only near a window's edge (``color_window_pad_px``)."""
+    color_window_pad_px: int = 8
+    """A colour window reaches this far beyond its ground sample box [px of the reduced image], so
+    L0's circular boundary (a window's opposite edges meet in its FFT) stays off the sampled pixels."""
     l0_lambda: float = 0.02
     """L0 smoothing weight lambda (Xu et al. 2011)."""
     l0_kappa: float = 4.0
@@ -99,6 +108,8 @@ class SimilarityConfig:
             ("color_normalization", self.color_normalization in ("grey_world", "chromaticity", "unit")),
             ("color_bins_per_channel", 1 <= self.color_bins_per_channel <= 16),
             ("color_scale", 1 <= self.color_scale <= 8),
+            ("color_extent", self.color_extent in ("candidates", "image")),
+            ("color_window_pad_px", 0 <= self.color_window_pad_px <= 64),
             ("l0_lambda", self.l0_lambda > 0.0),
             ("l0_kappa", self.l0_kappa > 1.0),
             ("min_gradient_m_per_px", self.min_gradient_m_per_px >= 0.0),
@@ -122,6 +133,45 @@ def histogram_distance(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.linalg.norm(a / sa - b / sb))
 
 
+_WINDOW_SIZES_KEPT = 16
+"""Colour window sizes whose buffers and FFT set-up are kept between frames."""
+
+_WINDOW_QUANTUM_PX = 8
+"""Colour window sides are rounded up to a multiple of this [px of the reduced image], so a candidate
+moving by a pixel keeps its window size (and its buffers), and FFT lengths have small factors."""
+
+
+def _snap(window: tuple[int, int, int, int], rows: int, cols: int) -> tuple[int, int, int, int]:
+    """Grow a window (v0, u0, v1, u1) to sides of a multiple of ``_WINDOW_QUANTUM_PX``, inside the image."""
+    v0, u0, v1, u1 = window
+    q = _WINDOW_QUANTUM_PX
+    height = min(-(-(v1 - v0) // q) * q, rows)
+    width = min(-(-(u1 - u0) // q) * q, cols)
+    v0, u0 = min(v0, rows - height), min(u0, cols - width)
+    return v0, u0, v0 + height, u0 + width
+
+
+def _join_overlapping(windows: list[tuple[int, int, int, int]], rows: int,
+                      cols: int) -> list[tuple[int, int, int, int]]:
+    """Replace overlapping windows by their snapped union until none overlap: each reduced pixel is
+    smoothed once, by one window."""
+    joined = sorted(windows)
+    changed = True
+    while changed:
+        changed = False
+        for a in range(len(joined)):
+            for b in range(a + 1, len(joined)):
+                p, q = joined[a], joined[b]
+                if p[0] < q[2] and q[0] < p[2] and p[1] < q[3] and q[1] < p[3]:
+                    joined[a] = _snap((min(p[0], q[0]), min(p[1], q[1]), max(p[2], q[2]), max(p[3], q[3])), rows, cols)
+                    del joined[b]
+                    changed = True
+                    break
+            if changed:
+                break
+    return joined
+
+
 class SimilarityStage:
     """Histograms on the device, distances and decisions on the host after the frame's read-back.
 
@@ -138,27 +188,50 @@ class SimilarityStage:
         self.histograms = SimilarityBuffers(self.device, slots=c.max_candidates,
                                             color_bins=c.color_bins_per_channel ** 3,
                                             orientation_bins=c.orientation_bins, normal_bins=c.normal_bins)
-        self._no_color = wp.full((1, 1), -1, dtype=wp.int32, device=self.device)
+        self.color_means = wp.zeros(3, dtype=wp.float32, device=self.device)
+        self._color_sums = wp.zeros(3, dtype=wp.int32, device=self.device)
+        self.color_slots = wp.zeros(c.max_candidates, dtype=wp.int32, device=self.device)
+        self._windows: OrderedDict[tuple[int, int], tuple[wp.array, wp.array, L0Buffers]] = OrderedDict()
+        self.color_windows: list[tuple[int, int, int, int]] = []
+        """The last frame's colour windows (v0, u0, v1, u1) [px of the reduced image, ends exclusive]."""
 
     def _allocate(self, shape: tuple[int, int]) -> None:
         f = self.config.color_scale
-        small = (shape[0] // f, shape[1] // f)
-        d = self.device
-        self.color_u8 = wp.empty((*shape, 3), dtype=wp.uint8, device=d)
-        self.color_norm = wp.empty((*shape, 3), dtype=wp.float32, device=d)
-        self.color_small = wp.empty((*small, 3), dtype=wp.float32, device=d)
-        self.color_smooth = wp.empty((*small, 3), dtype=wp.float32, device=d)
-        self.color_sums = wp.zeros(3, dtype=wp.float32, device=d)
-        self.color_bins = wp.empty(small, dtype=wp.int32, device=d)
-        self.l0 = None  # built on first colour frame: it needs torch or NumPy set up for the FFT
-        self.depth = wp.empty(shape, dtype=wp.float32, device=d)
-        self.gx = wp.empty(shape, dtype=wp.float32, device=d)
-        self.gy = wp.empty(shape, dtype=wp.float32, device=d)
-        self.orientation = wp.empty(shape, dtype=wp.float32, device=d)
-        self.normal_angle = wp.empty(shape, dtype=wp.float32, device=d)
-        self.orientation_bins = wp.empty(shape, dtype=wp.int32, device=d)
-        self.normal_bins = wp.empty(shape, dtype=wp.int32, device=d)
+        self.color_u8 = wp.empty((*shape, 3), dtype=wp.uint8, device=self.device)
+        self.color_bins = wp.full((shape[0] // f, shape[1] // f), -1, dtype=wp.int32, device=self.device)
+        self._windows.clear()
         self._shape = shape
+
+    def _window_buffers(self, shape: tuple[int, int]) -> tuple[wp.array, wp.array, L0Buffers]:
+        """Reduced-colour, smoothed and L0 work buffers for a window size, kept for the recent sizes."""
+        if shape in self._windows:
+            self._windows.move_to_end(shape)
+            return self._windows[shape]
+        image = wp.empty((*shape, 3), dtype=wp.float32, device=self.device)
+        entry = (image, wp.empty_like(image), L0Buffers(image))
+        self._windows[shape] = entry
+        if len(self._windows) > _WINDOW_SIZES_KEPT:
+            self._windows.popitem(last=False)
+        return entry
+
+    def _plan_color_windows(self, candidates) -> tuple[list[tuple[int, int, int, int]], np.ndarray]:
+        """Windows of the reduced colour image to smooth, and the slots whose ground sample box they cover."""
+        c = self.config
+        rows, cols = self.color_bins.shape
+        slots = np.zeros(c.max_candidates, np.int32)
+        if c.color_extent == "image":
+            slots[:] = 1
+            return [(0, 0, rows, cols)], slots
+        count = min(int(candidates.count.numpy()[0]), c.max_candidates)
+        # a region with fewer pixels than a histogram needs gives no colour evidence: no window for it
+        used = np.flatnonzero(candidates.pixel_count.numpy()[:count] >= c.min_samples)
+        slots[used] = 1
+        boxes = ground_sample_boxes(candidates.bbox.numpy()[used], margin=c.ground_margin,
+                                    min_margin=c.ground_min_margin_px)
+        f, pad = c.color_scale, c.color_window_pad_px
+        windows = [_snap((max(v0 // f - pad, 0), max(u0 // f - pad, 0), min(v1 // f + 1 + pad, rows),
+                          min(u1 // f + 1 + pad, cols)), rows, cols) for u0, v0, u1, v1 in boxes]
+        return _join_overlapping(windows, rows, cols), slots
 
     def launch(self, points: wp.array, color: np.ndarray | None, plane_labels: wp.array, plane_normals: wp.array,
                plane_offsets: wp.array, candidates, default_stride: int) -> None:
@@ -168,29 +241,28 @@ class SimilarityStage:
         if points.shape != self._shape:
             self._allocate(points.shape)
         self.has_color = color is not None
-        color_bins, factor = self._no_color, 1
+        self.color_windows = []
+        slots = np.zeros(c.max_candidates, np.int32)
         if color is not None:
             wp.copy(self.color_u8, wp.array(np.ascontiguousarray(color), dtype=wp.uint8, device="cpu"))
-            normalize_color(self.color_u8, mode=ColorNormalization[c.color_normalization.upper()],
-                            out=self.color_norm, scratch=self.color_sums)
-            small = self.color_norm
-            if c.color_scale > 1:
-                small = downsample(self.color_norm, factor=c.color_scale, out=self.color_small)
-            if self.l0 is None:
-                self.l0 = L0Buffers(small)
-            l0_smooth(small, lam=c.l0_lambda, kappa=c.l0_kappa, out=self.color_smooth, buffers=self.l0)
-            color_bin_indices(self.color_smooth, bins_per_channel=c.color_bins_per_channel, out=self.color_bins)
-            color_bins, factor = self.color_bins, c.color_scale
-        depth_from_points(points, out=self.depth)
-        depth_gradients(self.depth, stride=c.gradient_stride_px or default_stride, gx_out=self.gx, gy_out=self.gy)
-        gradient_angles(self.gx, self.gy, min_magnitude=c.min_gradient_m_per_px,
-                        orientation_out=self.orientation, normal_angle_out=self.normal_angle)
-        bin_indices(self.orientation, lo=-math.pi / 2, hi=math.pi / 2, bin_count=c.orientation_bins,
-                    out=self.orientation_bins)
-        bin_indices(self.normal_angle, lo=-math.pi, hi=math.pi, bin_count=c.normal_bins, out=self.normal_bins)
+            mode = ColorNormalization[c.color_normalization.upper()]
+            if mode == ColorNormalization.GREY_WORLD:
+                channel_means(self.color_u8, out=self.color_means, scratch=self._color_sums)
+            self.color_windows, slots = self._plan_color_windows(candidates)
+            f = c.color_scale
+            for v0, u0, v1, u1 in self.color_windows:
+                reduced, smoothed, l0 = self._window_buffers((v1 - v0, u1 - u0))
+                normalize_color(self.color_u8[v0 * f:v1 * f, u0 * f:u1 * f], mode=mode, factor=f,
+                                means=self.color_means, out=reduced)
+                l0_smooth(reduced, lam=c.l0_lambda, kappa=c.l0_kappa, out=smoothed, buffers=l0)
+                color_bin_indices(smoothed, bins_per_channel=c.color_bins_per_channel,
+                                  out=self.color_bins[v0:v1, u0:u1])
+        self.color_slots.assign(slots)
         similarity_histograms(candidates.labels, plane_labels, points, plane_normals, plane_offsets,
-                              candidates.ground, candidates.bbox, candidates.count, color_bins, self.orientation_bins,
-                              self.normal_bins, self.histograms, color_factor=factor, margin=c.ground_margin,
+                              candidates.ground, candidates.bbox, candidates.count, self.color_bins, self.color_slots,
+                              self.histograms, color_factor=c.color_scale,
+                              gradient_stride=c.gradient_stride_px or default_stride,
+                              min_gradient=c.min_gradient_m_per_px, margin=c.ground_margin,
                               min_margin=c.ground_min_margin_px, min_elevation=c.min_elevation_m)
 
     def read(self, mirror: HostMirror) -> tuple[np.ndarray, ...]:
