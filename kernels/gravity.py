@@ -22,6 +22,7 @@ import warp as wp
 
 from ._checks import check_array, output_array
 from ._floats import is_nan
+from ._launch import row_span, span_dim, span_first
 from .errors import KernelError
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
@@ -125,15 +126,25 @@ def band_compensation(
 
 @wp.kernel
 def _gait_from_plane_kernel(points: wp.array2d[wp.vec3], plane_normals: wp.array[wp.vec3],
-                            plane_offsets: wp.array[float], ground: wp.array[wp.int32],
+                            plane_offsets: wp.array[float], ground: wp.array[wp.int32], span: int,
                             gait_out: wp.array2d[wp.vec3]):
-    i, j = wp.tid()
-    p = points[i, j]
+    i, s = wp.tid()
     g = ground[0]
-    if g < 0 or is_nan(p[2]):
-        gait_out[i, j] = wp.vec3(NAN, NAN, NAN)
-        return
-    gait_out[i, j] = gait_rotation(plane_normals[g]) * p + wp.vec3(0.0, 0.0, plane_offsets[g])
+    rotation = wp.mat33(0.0)
+    shift = wp.vec3(0.0)
+    if g >= 0:
+        rotation = gait_rotation(plane_normals[g])
+        shift = wp.vec3(0.0, 0.0, plane_offsets[g])
+    first = span_first(s, span)
+    stop = wp.min(first + span, points.shape[1])
+    j = first - 1
+    while j + 1 < stop:
+        j += 1
+        p = points[i, j]
+        if g < 0 or is_nan(p[2]):
+            gait_out[i, j] = wp.vec3(NAN, NAN, NAN)
+        else:
+            gait_out[i, j] = rotation * p + shift
 
 
 def gait_from_plane(points: wp.array, plane_normals: wp.array, plane_offsets: wp.array, ground: wp.array, *,
@@ -154,8 +165,9 @@ def gait_from_plane(points: wp.array, plane_normals: wp.array, plane_offsets: wp
     check_array("points", points, shape=("H", "W"), dtype=wp.vec3)
     check_array("ground", ground, shape=(1,), dtype=wp.int32, device=points.device)
     out = output_array("out", out, points.shape, wp.vec3, points.device)
-    wp.launch(_gait_from_plane_kernel, dim=points.shape, inputs=[points, plane_normals, plane_offsets, ground],
-              outputs=[out], device=points.device)
+    span = row_span(points.device, points.shape[1])
+    wp.launch(_gait_from_plane_kernel, dim=span_dim(*points.shape, span),
+              inputs=[points, plane_normals, plane_offsets, ground, span], outputs=[out], device=points.device)
     return out
 
 

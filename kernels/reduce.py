@@ -4,6 +4,7 @@ import warp as wp
 
 from ._checks import check_array, output_array
 from ._floats import is_nan
+from ._launch import row_span, span_dim, span_first
 from .errors import KernelError
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
@@ -130,18 +131,23 @@ def _init_stats_kernel(count_out: wp.array[wp.int32], min_out: wp.array[float], 
 
 
 @wp.kernel
-def _accumulate_stats_kernel(labels: wp.array2d[wp.int32], values: wp.array2d[float],
+def _accumulate_stats_kernel(labels: wp.array2d[wp.int32], values: wp.array2d[float], span: int,
                              count_out: wp.array[wp.int32], min_out: wp.array[float],
                              max_out: wp.array[float], sum_out: wp.array[float]):
-    i, j = wp.tid()
-    label = labels[i, j]
-    v = values[i, j]
-    if label < 0 or label >= count_out.shape[0] or is_nan(v):
-        return
-    wp.atomic_add(count_out, label, 1)
-    wp.atomic_min(min_out, label, v)
-    wp.atomic_max(max_out, label, v)
-    wp.atomic_add(sum_out, label, v)
+    i, s = wp.tid()
+    first = span_first(s, span)
+    stop = wp.min(first + span, labels.shape[1])
+    j = first - 1
+    while j + 1 < stop:
+        j += 1
+        label = labels[i, j]
+        v = values[i, j]
+        if label < 0 or label >= count_out.shape[0] or is_nan(v):
+            continue
+        wp.atomic_add(count_out, label, 1)
+        wp.atomic_min(min_out, label, v)
+        wp.atomic_max(max_out, label, v)
+        wp.atomic_add(sum_out, label, v)
 
 
 @wp.kernel
@@ -181,7 +187,8 @@ def label_stats(labels: wp.array, values: wp.array, *, label_count: int,
     if label_count == 0:
         return out
     wp.launch(_init_stats_kernel, dim=label_count, inputs=[], outputs=[count, vmin, vmax, vsum], device=device)
-    wp.launch(_accumulate_stats_kernel, dim=labels.shape, inputs=[labels, values],
+    span = row_span(device, labels.shape[1])
+    wp.launch(_accumulate_stats_kernel, dim=span_dim(*labels.shape, span), inputs=[labels, values, span],
               outputs=[count, vmin, vmax, vsum], device=device)
     wp.launch(_mean_kernel, dim=label_count, inputs=[count, vsum], outputs=[vmean], device=device)
     return out
@@ -199,13 +206,18 @@ def _range_bin(v: float, lo: float, hi: float, bins: int) -> int:
 
 @wp.kernel
 def _label_range_histograms_kernel(labels: wp.array2d[wp.int32], values: wp.array2d[float], lo: wp.array[float],
-                                   hi: wp.array[float], histograms_out: wp.array2d[wp.int32]):
-    i, j = wp.tid()
-    label = labels[i, j]
-    v = values[i, j]
-    if label < 0 or label >= histograms_out.shape[0] or is_nan(v):
-        return
-    wp.atomic_add(histograms_out, label, _range_bin(v, lo[label], hi[label], histograms_out.shape[1]), 1)
+                                   hi: wp.array[float], span: int, histograms_out: wp.array2d[wp.int32]):
+    i, s = wp.tid()
+    first = span_first(s, span)
+    stop = wp.min(first + span, labels.shape[1])
+    j = first - 1
+    while j + 1 < stop:
+        j += 1
+        label = labels[i, j]
+        v = values[i, j]
+        if label < 0 or label >= histograms_out.shape[0] or is_nan(v):
+            continue
+        wp.atomic_add(histograms_out, label, _range_bin(v, lo[label], hi[label], histograms_out.shape[1]), 1)
 
 
 def label_range_histograms(labels: wp.array, values: wp.array, lo: wp.array, hi: wp.array, *, bin_count: int,
@@ -235,19 +247,25 @@ def label_range_histograms(labels: wp.array, values: wp.array, lo: wp.array, hi:
         raise KernelError(f"bin_count: expected >= 1, got {bin_count}")
     out = output_array("out", out, (lo.shape[0], bin_count), wp.int32, device)
     out.zero_()
-    wp.launch(_label_range_histograms_kernel, dim=labels.shape, inputs=[labels, values, lo, hi], outputs=[out],
-              device=device)
+    span = row_span(device, labels.shape[1])
+    wp.launch(_label_range_histograms_kernel, dim=span_dim(*labels.shape, span), inputs=[labels, values, lo, hi, span],
+              outputs=[out], device=device)
     return out
 
 
 @wp.kernel
-def _split_vec3_kernel(vectors: wp.array2d[wp.vec3], x_out: wp.array2d[float], y_out: wp.array2d[float],
+def _split_vec3_kernel(vectors: wp.array2d[wp.vec3], span: int, x_out: wp.array2d[float], y_out: wp.array2d[float],
                        z_out: wp.array2d[float]):
-    i, j = wp.tid()
-    v = vectors[i, j]
-    x_out[i, j] = v[0]
-    y_out[i, j] = v[1]
-    z_out[i, j] = v[2]
+    i, s = wp.tid()
+    first = span_first(s, span)
+    stop = wp.min(first + span, vectors.shape[1])
+    j = first - 1
+    while j + 1 < stop:
+        j += 1
+        v = vectors[i, j]
+        x_out[i, j] = v[0]
+        y_out[i, j] = v[1]
+        z_out[i, j] = v[2]
 
 
 def split_vec3(vectors: wp.array, *, out: tuple[wp.array, wp.array, wp.array] | None = None):
@@ -265,7 +283,9 @@ def split_vec3(vectors: wp.array, *, out: tuple[wp.array, wp.array, wp.array] | 
         out = tuple(wp.empty(vectors.shape, dtype=wp.float32, device=vectors.device) for _ in range(3))
     for name, arr in zip(("x", "y", "z"), out):
         check_array(f"out.{name}", arr, shape=vectors.shape, dtype=wp.float32, device=vectors.device)
-    wp.launch(_split_vec3_kernel, dim=vectors.shape, inputs=[vectors], outputs=list(out), device=vectors.device)
+    span = row_span(vectors.device, vectors.shape[1])
+    wp.launch(_split_vec3_kernel, dim=span_dim(*vectors.shape, span), inputs=[vectors, span], outputs=list(out),
+              device=vectors.device)
     return out
 
 
@@ -280,18 +300,23 @@ def _init_bin_extents_kernel(lateral_min_out: wp.array2d[float], lateral_max_out
 
 @wp.kernel
 def _label_bin_extents_kernel(labels: wp.array2d[wp.int32], values: wp.array2d[float], lo: wp.array[float],
-                              hi: wp.array[float], lateral: wp.array2d[float], height: wp.array2d[float],
+                              hi: wp.array[float], lateral: wp.array2d[float], height: wp.array2d[float], span: int,
                               lateral_min_out: wp.array2d[float], lateral_max_out: wp.array2d[float],
                               height_max_out: wp.array2d[float]):
-    i, j = wp.tid()
-    label = labels[i, j]
-    v = values[i, j]
-    if label < 0 or label >= lateral_min_out.shape[0] or is_nan(v):
-        return
-    b = _range_bin(v, lo[label], hi[label], lateral_min_out.shape[1])  # the bin of label_range_histograms
-    wp.atomic_min(lateral_min_out, label, b, lateral[i, j])
-    wp.atomic_max(lateral_max_out, label, b, lateral[i, j])
-    wp.atomic_max(height_max_out, label, b, height[i, j])
+    i, s = wp.tid()
+    first = span_first(s, span)
+    stop = wp.min(first + span, labels.shape[1])
+    j = first - 1
+    while j + 1 < stop:
+        j += 1
+        label = labels[i, j]
+        v = values[i, j]
+        if label < 0 or label >= lateral_min_out.shape[0] or is_nan(v):
+            continue
+        b = _range_bin(v, lo[label], hi[label], lateral_min_out.shape[1])  # the bin of label_range_histograms
+        wp.atomic_min(lateral_min_out, label, b, lateral[i, j])
+        wp.atomic_max(lateral_max_out, label, b, lateral[i, j])
+        wp.atomic_max(height_max_out, label, b, height[i, j])
 
 
 def label_bin_extents(labels: wp.array, values: wp.array, lo: wp.array, hi: wp.array, lateral: wp.array,
@@ -329,6 +354,7 @@ def label_bin_extents(labels: wp.array, values: wp.array, lo: wp.array, hi: wp.a
     for name, arr in zip(("lateral_min_out", "lateral_max_out", "height_max_out"), out):
         check_array(name, arr, shape=shape, dtype=wp.float32, device=device)
     wp.launch(_init_bin_extents_kernel, dim=shape, inputs=[], outputs=list(out), device=device)
-    wp.launch(_label_bin_extents_kernel, dim=labels.shape, inputs=[labels, values, lo, hi, lateral, height],
-              outputs=list(out), device=device)
+    span = row_span(device, labels.shape[1])
+    wp.launch(_label_bin_extents_kernel, dim=span_dim(*labels.shape, span),
+              inputs=[labels, values, lo, hi, lateral, height, span], outputs=list(out), device=device)
     return out

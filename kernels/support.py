@@ -11,6 +11,7 @@ import warp as wp
 
 from ._checks import check_array, output_array
 from ._floats import is_nan
+from ._launch import row_span, span_dim, span_first
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
 
@@ -24,28 +25,33 @@ def _stands_off(gait: wp.array2d[wp.vec3], i: int, j: int, min_height: float) ->
 @wp.kernel
 def _supported_labels_kernel(labels: wp.array2d[wp.int32], gait: wp.array2d[wp.vec3], points: wp.array2d[wp.vec3],
                              min_height: float, min_neighbours: int, distance: float, distance_per_sq_range: float,
-                             labels_out: wp.array2d[wp.int32]):
-    i, j = wp.tid()
-    r = labels[i, j]
-    if r < 0 or not _stands_off(gait, i, j, min_height):
-        labels_out[i, j] = -1
-        return
-    p = points[i, j]
-    # the bound grows like D4xx depth noise, with the square of the depth
-    bound = distance + distance_per_sq_range * p[2] * p[2]
-    bound_sq = bound * bound
+                             span: int, labels_out: wp.array2d[wp.int32]):
+    i, s = wp.tid()
     h = labels.shape[0]
     w = labels.shape[1]
-    support = int(0)
-    for di in range(-1, 2):
-        for dj in range(-1, 2):
-            ni = i + di
-            nj = j + dj
-            if (di != 0 or dj != 0) and ni >= 0 and ni < h and nj >= 0 and nj < w:
-                if labels[ni, nj] == r and _stands_off(gait, ni, nj, min_height):
-                    if wp.length_sq(points[ni, nj] - p) <= bound_sq:
-                        support += 1
-    labels_out[i, j] = r if support >= min_neighbours else -1
+    first = span_first(s, span)
+    stop = wp.min(first + span, w)
+    j = first - 1
+    while j + 1 < stop:
+        j += 1
+        r = labels[i, j]
+        if r < 0 or not _stands_off(gait, i, j, min_height):
+            labels_out[i, j] = -1
+            continue
+        p = points[i, j]
+        # the bound grows like D4xx depth noise, with the square of the depth
+        bound = distance + distance_per_sq_range * p[2] * p[2]
+        bound_sq = bound * bound
+        support = int(0)
+        for di in range(-1, 2):
+            for dj in range(-1, 2):
+                ni = i + di
+                nj = j + dj
+                if (di != 0 or dj != 0) and ni >= 0 and ni < h and nj >= 0 and nj < w:
+                    if labels[ni, nj] == r and _stands_off(gait, ni, nj, min_height):
+                        if wp.length_sq(points[ni, nj] - p) <= bound_sq:
+                            support += 1
+        labels_out[i, j] = wp.where(support >= min_neighbours, r, -1)
 
 
 def supported_labels(labels: wp.array, gait: wp.array, points: wp.array, *, min_height: float, min_neighbours: int,
@@ -77,8 +83,9 @@ def supported_labels(labels: wp.array, gait: wp.array, points: wp.array, *, min_
     check_array("gait", gait, shape=("H", "W"), dtype=wp.vec3, device=labels.device, bindings=dims)
     check_array("points", points, shape=("H", "W"), dtype=wp.vec3, device=labels.device, bindings=dims)
     out = output_array("out", out, labels.shape, wp.int32, labels.device)
-    wp.launch(_supported_labels_kernel, dim=labels.shape,
+    span = row_span(labels.device, labels.shape[1])
+    wp.launch(_supported_labels_kernel, dim=span_dim(*labels.shape, span),
               inputs=[labels, gait, points, float(min_height), int(min_neighbours), float(distance),
-                      float(distance_per_sq_range)],
+                      float(distance_per_sq_range), span],
               outputs=[out], device=labels.device)
     return out
