@@ -3,7 +3,6 @@ drills of ``pipeline/drills.py`` (frame drops, an unplug, an IMU stall, pose-tra
 demo walk through perception, the tracker and the gait controller: the controller stops on missing, stale
 or untrustworthy data, never starts a crossing on it, and walks on when the data is back."""
 
-import json
 import sys
 from dataclasses import dataclass, replace
 from types import SimpleNamespace
@@ -15,7 +14,7 @@ from exocross.control import ExoConfig, GaitController, GaitPhase, ImuReading, J
 from exocross.control.trajectory import step_end_pose
 from exocross.pipeline import (DemoBox, DemoSceneConfig, FrameSourceDemo, FrameSourceRealSense, GroundConfig,
                                Perception, PerceptionConfig, SourceError, TrackingConfig)
-from exocross.pipeline.cli import main, make_tracker
+from exocross.pipeline.cli import make_tracker
 from exocross.pipeline.drills import Drill, DrillSource
 from exocross.pipeline.realsense import ACCEL_TIMEOUT_S, RECONNECT_DELAYS_S
 
@@ -383,25 +382,3 @@ def test_live_source_drops_a_stalled_imu_sample(monkeypatch, floor):
     got = _read(FrameSourceRealSense(sleep=lambda s: None))
     assert ACCEL_TIMEOUT_S == 0.1   # frame 2's sample is 67 ms old, frame 3's 133 ms
     assert [f.accel is not None for f in got] == [True, True, True, False, False, True, True]
-
-
-def test_run_realsense_goes_on_over_an_unplug(monkeypatch, tmp_path, floor):
-    """``exocross run realsense`` through an unplug: one result line per frame and stand-in, indices and times
-    increasing, the outage's lines camera_disconnected in the safe state, ground found again after it; the
-    run ends when the user stops it (exit 130) with every line written."""
-    script = [frameset(f, 1000.0 * f.t, 1000.0 * f.t) for f in floor[:4]] + [Unplug("Frame didn't arrive within "
-                                                                                    "2000", absent_for=1)]
-    script += [frameset(f, 1000.0 * f.t, 1000.0 * f.t) for f in floor[8:12]]
-    _fake_camera(monkeypatch, floor, script)
-    out = tmp_path / "results.jsonl"
-    assert main(["run", "realsense", "--out", str(out), "--device", "cpu", "-q"]) == 130
-    results = [json.loads(line) for line in out.read_text().splitlines()]
-    assert [r["index"] for r in results] == list(range(10))
-    assert all(b["t"] > a["t"] for a, b in zip(results, results[1:]))
-    assert [r.get("faults", []) for r in results] == [[]] * 4 + [["camera_disconnected"]] * 2 + [[]] * 4
-    for r in results[4:6]:
-        # the stand-ins see nothing; a track the tracker still coasts (its time depends on the reconnect's
-        # wall-clock backoff) is reported out of view
-        assert r["ground"]["detected"] is False and r["path"]["decision"] == "stop"
-        assert all(not o["visible"] for o in r["obstacles"])
-    assert all(r["ground"]["detected"] for r in results[:4] + results[6:])

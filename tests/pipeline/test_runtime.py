@@ -315,6 +315,7 @@ def test_run_realsense_uses_the_runtime(monkeypatch, tmp_path, floor):
         assert "capture_to_result" in r["timing_ms"]
         if r["index"] in (4, 5):
             assert r["faults"] == ["camera_disconnected"] and r["path"]["decision"] == "stop"
+            assert r["ground"]["detected"] is False and all(not o["visible"] for o in r["obstacles"])
         else:
             assert "faults" not in r
     assert results[-1]["ground"]["detected"]
