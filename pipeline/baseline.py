@@ -32,6 +32,7 @@ import numpy as np
 from .path import decide, is_crossable, merge_obstacles
 from .perception import PerceptionConfig
 from .results import PerceptionResult
+from .similarity import color_scale_for
 
 _NOT_CANDIDATE, _OFF_GRID = -2, -1
 _BORDERS = ("far", "near", "left", "right")
@@ -430,7 +431,7 @@ class PerceptionBaseline:
     def similarity(self, frame, points, plane, labels, g, region, candidates) -> None:
         """Histogram distances, ``is_obstacle`` and ``in_path`` of each candidate (in place)."""
         c = self.config.similarity
-        color_bins, f = None, c.color_scale
+        color_bins, f = None, color_scale_for(c, frame.intrinsics.width)
         if frame.color is not None:
             norm = _normalize_color(frame.color, c.color_normalization)
             h, w = norm.shape[0] // f, norm.shape[1] // f

@@ -2,7 +2,7 @@
 with the ground next to it.
 
 Appearance: the colour image is normalised against the light (grey world: each channel's image
-mean scaled to 0.5), reduced by ``color_scale``, flattened by L0 gradient minimisation, and
+mean scaled to 0.5), reduced (``color_scale``), flattened by L0 gradient minimisation, and
 histogrammed in ``color_bins_per_channel``^3 joint bins. Only windows around the candidates that
 can give colour evidence are normalised and smoothed (``color_extent``): the decision reads no
 other colour pixel, and L0 over the whole image cost most of the frame on a CPU. Shape: the depth
@@ -63,8 +63,10 @@ class SimilarityConfig:
     color_bins_per_channel: int = 5
     """Colour bins per channel; the histogram has this cubed. Odd, so the grey-world mean (0.5)
     sits inside a bin, not on an edge where noise would split the floor between two bins."""
-    color_scale: int = 2
-    """Colour is reduced by this factor before L0 smoothing (the L0 cost falls with its square)."""
+    color_scale: int | None = None
+    """Colour is reduced by this factor before L0 smoothing (the L0 cost falls with its square); None:
+    2 up to 424 px wide, then growing with the width so the reduced image stays about 212 px wide
+    (3 at 640x480, 5 at 1024x768): the colour histograms need no more pixels at a finer camera mode."""
     color_extent: str = "candidates"
     """Where colour is normalised, reduced and L0-smoothed: "candidates" (the ground sample box of
     each candidate with at least ``min_samples`` pixels, overlapping boxes joined; on CUDA this reads
@@ -107,7 +109,7 @@ class SimilarityConfig:
             ("min_elevation_m", self.min_elevation_m > 0.0),
             ("color_normalization", self.color_normalization in ("grey_world", "chromaticity", "unit")),
             ("color_bins_per_channel", 1 <= self.color_bins_per_channel <= 16),
-            ("color_scale", 1 <= self.color_scale <= 8),
+            ("color_scale", self.color_scale is None or 1 <= self.color_scale <= 8),
             ("color_extent", self.color_extent in ("candidates", "image")),
             ("color_window_pad_px", 0 <= self.color_window_pad_px <= 64),
             ("l0_lambda", self.l0_lambda > 0.0),
@@ -125,6 +127,13 @@ class SimilarityConfig:
         check_ranges("similarity", self, checks)
 
 
+def color_scale_for(config: SimilarityConfig, width: int) -> int:
+    """The colour reduction factor at an image width [px] (``SimilarityConfig.color_scale``)."""
+    if config.color_scale is not None:
+        return config.color_scale
+    return max(2, round(width / _REDUCED_COLOR_WIDTH_PX))
+
+
 def histogram_distance(a: np.ndarray, b: np.ndarray) -> float:
     """Euclidean distance of two histograms after normalising each to sum 1 (0 if either is empty)."""
     sa, sb = a.sum(), b.sum()
@@ -132,6 +141,9 @@ def histogram_distance(a: np.ndarray, b: np.ndarray) -> float:
         return 0.0
     return float(np.linalg.norm(a / sa - b / sb))
 
+
+_REDUCED_COLOR_WIDTH_PX = 212
+"""Width of the reduced colour image that ``color_scale`` None aims at [px]."""
 
 _WINDOW_SIZES_KEPT = 16
 """Colour window sizes whose buffers and FFT set-up are kept between frames."""
@@ -196,7 +208,7 @@ class SimilarityStage:
         """The last frame's colour windows (v0, u0, v1, u1) [px of the reduced image, ends exclusive]."""
 
     def _allocate(self, shape: tuple[int, int]) -> None:
-        f = self.config.color_scale
+        self.color_factor = f = color_scale_for(self.config, shape[1])
         self.color_u8 = wp.empty((*shape, 3), dtype=wp.uint8, device=self.device)
         self.color_bins = wp.full((shape[0] // f, shape[1] // f), -1, dtype=wp.int32, device=self.device)
         self._windows.clear()
@@ -228,7 +240,7 @@ class SimilarityStage:
         slots[used] = 1
         boxes = ground_sample_boxes(candidates.bbox.numpy()[used], margin=c.ground_margin,
                                     min_margin=c.ground_min_margin_px)
-        f, pad = c.color_scale, c.color_window_pad_px
+        f, pad = self.color_factor, c.color_window_pad_px
         windows = [_snap((max(v0 // f - pad, 0), max(u0 // f - pad, 0), min(v1 // f + 1 + pad, rows),
                           min(u1 // f + 1 + pad, cols)), rows, cols) for u0, v0, u1, v1 in boxes]
         return _join_overlapping(windows, rows, cols), slots
@@ -249,7 +261,7 @@ class SimilarityStage:
             if mode == ColorNormalization.GREY_WORLD:
                 channel_means(self.color_u8, out=self.color_means, scratch=self._color_sums)
             self.color_windows, slots = self._plan_color_windows(candidates)
-            f = c.color_scale
+            f = self.color_factor
             for v0, u0, v1, u1 in self.color_windows:
                 reduced, smoothed, l0 = self._window_buffers((v1 - v0, u1 - u0))
                 normalize_color(self.color_u8[v0 * f:v1 * f, u0 * f:u1 * f], mode=mode, factor=f,
@@ -260,7 +272,7 @@ class SimilarityStage:
         self.color_slots.assign(slots)
         similarity_histograms(candidates.labels, plane_labels, points, plane_normals, plane_offsets,
                               candidates.ground, candidates.bbox, candidates.count, self.color_bins, self.color_slots,
-                              self.histograms, color_factor=c.color_scale,
+                              self.histograms, color_factor=self.color_factor,
                               gradient_stride=c.gradient_stride_px or default_stride,
                               min_gradient=c.min_gradient_m_per_px, margin=c.ground_margin,
                               min_margin=c.ground_min_margin_px, min_elevation=c.min_elevation_m)
