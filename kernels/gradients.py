@@ -16,6 +16,7 @@ A pixel whose 3x3 neighbourhood holds an invalid depth (NaN) has NaN gradients a
 from enum import IntEnum
 from typing import Any
 
+import numpy as np
 import warp as wp
 
 from ._checks import check_array, output_array
@@ -150,6 +151,73 @@ def gradient_angles_at(g: wp.vec2, min_magnitude: float) -> wp.vec2:
     if not (x < 0.0 or (x == 0.0 and y < 0.0)):
         orientation = wp.atan2(y, x)
     return wp.vec2(orientation, normal_angle)
+
+
+@wp.func
+def _passes(x: float, y: float, edge: wp.vec3) -> bool:
+    """Whether direction (x, y) lies at or counter-clockwise past the edge direction (cos e, sin e),
+    for directions less than a half turn apart: the sign of sin(angle - e), without a trigonometric call."""
+    return y * edge[0] - x * edge[1] >= 0.0
+
+
+@wp.func
+def _edges_passed(x: float, y: float, upper: bool, edges: wp.array[wp.vec3]) -> int:
+    """How many of the increasing bin edges the direction's angle reaches (binary search). On the full
+    turn (``edges[k][2]`` -1 at or below angle 0, +1 above) a direction in the upper half plane
+    (``upper``) passes every lower edge and one in the lower half no upper edge; the rest are less
+    than a half turn away, where ``_passes`` holds."""
+    lo = int(0)
+    hi = edges.shape[0]
+    while lo < hi:
+        mid = (lo + hi + 1) / 2
+        edge = edges[mid - 1]
+        passed = _passes(x, y, edge)
+        if edge[2] < 0.0 and upper:
+            passed = True
+        if edge[2] > 0.0 and not upper:
+            passed = False
+        if passed:
+            lo = mid
+        else:
+            hi = mid - 1
+    return lo
+
+
+@wp.func
+def gradient_angle_bins(g: wp.vec2, min_magnitude: float, orientation_edges: wp.array[wp.vec3],
+                        normal_edges: wp.array[wp.vec3]) -> wp.vec2i:
+    """Equal-width bins of a gradient's orientation over [-pi/2, pi/2] and of its normal angle over
+    (-pi, pi] (``angle_bin_edges``), the bins ``gradient_angles`` and ``bin_indices`` give, found
+    by comparisons instead of two atan2 calls (about half the cost of the similarity histograms
+    on a CPU); (-1, -1) where the gradient is NaN or weaker than ``min_magnitude``."""
+    x = g[0]
+    y = g[1]
+    if is_nan(x) or is_nan(y) or x * x + y * y < min_magnitude * min_magnitude:
+        return wp.vec2i(-1, -1)
+    # the normal (-x, -y): upper half plane for angles in (0, pi], pi itself included
+    u = -x
+    v = -y
+    normal = _edges_passed(u, v, v > 0.0 or (v == 0.0 and u < 0.0), normal_edges)
+    # the orientation: the gradient folded into the half plane x >= 0, angle in [-pi/2, pi/2]
+    if x < 0.0 or (x == 0.0 and y < 0.0):
+        x = u
+        y = v
+    return wp.vec2i(_edges_passed(x, y, True, orientation_edges), normal)
+
+
+def angle_bin_edges(lo: float, bin_count: int) -> np.ndarray:
+    """The inner edges of ``bin_count`` equal angle bins for ``gradient_angle_bins``: over
+    [-pi/2, pi/2] (``lo`` -pi/2) or (-pi, pi] (``lo`` -pi), as (cos e, sin e, side), shape
+    (bin_count - 1, 3), float32; side is 0 on the half turn, where any two directions are less than a
+    half turn apart, and on the full turn -1 for an edge at or below 0, +1 above."""
+    span = -2.0 * lo
+    e = lo + span * np.arange(1, bin_count) / bin_count
+    side = np.where(e <= 0.0, -1.0, 1.0) if span > np.pi else np.zeros_like(e)
+    edges = np.stack([np.cos(e), np.sin(e), side], axis=-1)
+    # an edge on an axis gets its exact zero, so a gradient along the axis (a noise-free floor's gx
+    # is exactly 0) lands in the upper bin as floor((angle - lo) / width) puts it
+    edges[:, :2][np.abs(edges[:, :2]) < 1e-9] = 0.0
+    return edges.astype(np.float32)
 
 
 @wp.kernel

@@ -18,8 +18,7 @@ from ._checks import check_array
 from ._floats import is_nan
 from ._launch import row_span, span_first
 from .errors import KernelError, ShapeError
-from .gradients import GradientKernel, gradient_angles_at, sobel_gradient, stencil_weights
-from .reduce import equal_width_bin
+from .gradients import GradientKernel, angle_bin_edges, gradient_angle_bins, sobel_gradient, stencil_weights
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
 
@@ -70,6 +69,8 @@ def _similarity_histograms_kernel(
     norm: float,
     stride: int,
     min_gradient: float,
+    orientation_edges: wp.array[wp.vec3],
+    normal_edges: wp.array[wp.vec3],
     margin: float,
     min_margin: int,
     min_elevation: float,
@@ -111,9 +112,10 @@ def _similarity_histograms_kernel(
         if with_color:
             cb = color_bins[wp.min(i / color_factor, color_bins.shape[0] - 1),
                             wp.min(j / color_factor, color_bins.shape[1] - 1)]
-        angles = gradient_angles_at(sobel_gradient(points, i, j, side, centre, norm, stride), min_gradient)
-        ob = equal_width_bin(angles[0], -0.5 * wp.pi, 0.5 * wp.pi, region_orientation_out.shape[1])
-        nb = equal_width_bin(angles[1], -wp.pi, wp.pi, region_normal_out.shape[1])
+        bins = gradient_angle_bins(sobel_gradient(points, i, j, side, centre, norm, stride), min_gradient,
+                                   orientation_edges, normal_edges)
+        ob = bins[0]
+        nb = bins[1]
         if in_region:
             _add_bins(region_color_out, region_orientation_out, region_normal_out, s, cb, ob, nb)
             p = points[i, j]
@@ -145,6 +147,8 @@ class SimilarityBuffers:
         self.ground_orientation = wp.zeros((slots, orientation_bins), dtype=wp.int32, device=device)
         self.ground_normal = wp.zeros((slots, normal_bins), dtype=wp.int32, device=device)
         self.region_elevation = wp.zeros((slots, 2), dtype=wp.int32, device=device)
+        self.orientation_edges = wp.array(angle_bin_edges(-np.pi / 2, orientation_bins), dtype=wp.vec3, device=device)
+        self.normal_edges = wp.array(angle_bin_edges(-np.pi, normal_bins), dtype=wp.vec3, device=device)
 
     def all(self) -> tuple[wp.array, ...]:
         """The seven histogram arrays: region colour, orientation, normal; ground colour,
@@ -227,6 +231,7 @@ def similarity_histograms(
     wp.launch(_similarity_histograms_kernel, dim=(buffers.slots, h, (w + span - 1) // span),
               inputs=[region_labels, plane_labels, points, plane_normals, plane_offsets, ground, bbox, region_count,
                       color_bins, color_slots, int(color_factor), side, centre, norm, int(gradient_stride),
-                      float(min_gradient), float(margin), int(min_margin), float(min_elevation), span],
+                      float(min_gradient), buffers.orientation_edges, buffers.normal_edges, float(margin),
+                      int(min_margin), float(min_elevation), span],
               outputs=list(outputs), device=device)
     return buffers

@@ -5,6 +5,7 @@ import pytest
 import warp as wp
 
 from exocross.kernels import GradientKernel, depth_from_points, depth_gradients, gradient_angles
+from exocross.kernels.gradients import angle_bin_edges, gradient_angle_bins
 
 
 def _ref_gradients(depth, side, centre, norm):
@@ -95,3 +96,36 @@ def test_depth_from_points(device):
     p[2, 3] = np.nan
     got = depth_from_points(wp.array(p, dtype=wp.vec3, device=device), out=_poison((6, 7), device)).numpy()
     np.testing.assert_array_equal(got, p[..., 2])
+
+
+@wp.kernel
+def _angle_bins_kernel(g: wp.array[wp.vec2], orientation_edges: wp.array[wp.vec3], normal_edges: wp.array[wp.vec3],
+                       bins_out: wp.array[wp.vec2i]):
+    k = wp.tid()
+    bins_out[k] = gradient_angle_bins(g[k], 0.01, orientation_edges, normal_edges)
+
+
+@pytest.mark.parametrize("orientation_bins, normal_bins", [(18, 36), (7, 5), (2, 3)])
+def test_angle_bins_match_atan2(device, orientation_bins, normal_bins):
+    """The comparison-only bins equal floor((angle - lo) / width) of atan(gy / gx) in [-pi/2, pi/2] and
+    atan2(-gy, -gx) in (-pi, pi], for gradients in every direction, on the axes, and too weak."""
+    rng = np.random.default_rng(24)
+    g = rng.normal(0.0, 1.0, (4000, 2))
+    axes = np.array([[1, 0], [-1, 0], [0, 1], [0, -1], [2, 2], [-2, 2], [2, -2], [-2, -2]], float)
+    g = np.concatenate([g, axes, [[0.001, 0.0], [np.nan, 1.0]]]).astype(np.float32)
+    out = wp.zeros(len(g), dtype=wp.vec2i, device=device)
+    wp.launch(_angle_bins_kernel, dim=len(g),
+              inputs=[wp.array(g, dtype=wp.vec2, device=device),
+                      wp.array(angle_bin_edges(-np.pi / 2, orientation_bins), dtype=wp.vec3, device=device),
+                      wp.array(angle_bin_edges(-np.pi, normal_bins), dtype=wp.vec3, device=device)],
+              outputs=[out], device=device)
+    x, y = g[:, 0].astype(np.float64), g[:, 1].astype(np.float64)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        orientation = np.where(x == 0, np.pi / 2, np.arctan(y / x))
+        normal = np.arctan2(-y, -x)
+        normal = np.where((y == 0) & (x > 0), np.pi, normal)  # (-pi, pi]: the -x direction is +pi
+        valid = x * x + y * y >= 0.01 ** 2
+        want_o = np.minimum(((orientation + np.pi / 2) / np.pi * orientation_bins).astype(int), orientation_bins - 1)
+        want_n = np.minimum(((normal + np.pi) / (2 * np.pi) * normal_bins).astype(int), normal_bins - 1)
+    want = np.stack([np.where(valid, want_o, -1), np.where(valid, want_n, -1)], -1)
+    np.testing.assert_array_equal(out.numpy(), want)
