@@ -304,7 +304,11 @@ def l0_smooth(
     beta = 2.0 * lam
     while beta < beta_max:
         wp.launch(_l0_divergence_kernel, dim=dim, inputs=[pixels, lam / beta, span], outputs=[div], device=device)
-        solved = fft.inverse((spectrum_i + beta * fft.forward(fft.view(div))) / (1.0 + beta * fft.grad_energy))
-        fft.assign(s_view, solved)
+        spectrum = fft.forward(fft.view(div))
+        # (F(I) + beta F(div)) / (1 + beta |F(D)|^2) in place: the spectra are the size of the image
+        spectrum *= beta
+        spectrum += spectrum_i
+        spectrum /= 1.0 + beta * fft.grad_energy
+        fft.assign(s_view, fft.inverse(spectrum))
         beta *= kappa
     return out
