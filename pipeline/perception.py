@@ -2,6 +2,7 @@
 
 import math
 import time
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -39,6 +40,12 @@ class PerceptionConfig:
     """Neighbour distance of the normal estimate [px]; None scales it with the focal length,
     max(2, round(fx / 85)) (3 at 424x240, 5 at 640x480, 7 at 1024x768 for a D435), so D4xx depth
     noise (about 4 mm at 1 m) tilts normals equally at every resolution."""
+    parallel_stages: bool = True
+    """On the CPU, run the measure stage on a second thread while the similarity stage runs: both only
+    read the ground stage's buffers, and Warp's CPU kernels and scipy's FFT release Python's GIL, so
+    on a 2-core CPU the measure stage's time is mostly hidden. Their ``timing_ms`` then overlap (each
+    is its own stage's wall time; ``total`` the frame's). From the second frame of a size on, so the
+    kernels are loaded one thread at a time; CUDA queues both on one stream either way."""
     graphs: bool = True
     """Replay the geometry and ground stages' launches as captured graphs (CUDA graphs, or Warp's
     recorded operation stream on the CPU) from the second frame of a size on: each of their ~45
@@ -101,6 +108,8 @@ class Perception:
                                           slots=self.config.similarity.max_candidates)
         self._intrinsics: Intrinsics | None = None
         self._mirror = HostMirror()
+        self._measure_thread: ThreadPoolExecutor | None = None
+        self._warm_shape: tuple[int, int] | None = None   # a frame of this size ran every stage once
         self.last_ground: GroundResult | None = None
         self._color_seen = False
         self.last_faults: list[str] = []
@@ -188,14 +197,34 @@ class Perception:
         lap("ground")
         planes = self.ground_stage.planes
         candidates = self.ground_stage.candidates
-        self.similarity_stage.launch(self._points, frame.color, planes.labels, planes.normals, planes.offsets,
-                                     candidates, self._normal_stride)
-        lap("similarity")
-        if up is not None:
-            pitch = math.asin(max(-1.0, min(1.0, -float(up[2]))))
-            self.measure_stage.launch(self._points, candidates.labels,
-                                      candidates.forward, planes, candidates.ground, pitch, self._band_step)
-        lap("measure")
+
+        def launch_measure() -> float:
+            measure_start = time.perf_counter()
+            if up is not None:
+                pitch = math.asin(max(-1.0, min(1.0, -float(up[2]))))
+                self.measure_stage.launch(self._points, candidates.labels, candidates.forward, planes,
+                                          candidates.ground, pitch, self._band_step)
+            return (time.perf_counter() - measure_start) * 1000.0
+
+        beside = None
+        if self.config.parallel_stages and self.device.is_cpu and self._warm_shape == frame.shape:
+            if self._measure_thread is None:
+                self._measure_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="exocross-measure")
+            beside = self._measure_thread.submit(launch_measure)
+        try:
+            self.similarity_stage.launch(self._points, frame.color, planes.labels, planes.normals, planes.offsets,
+                                         candidates, self._normal_stride)
+            lap("similarity")
+        finally:
+            # the measure stage's launches end before anything else touches the frame's buffers
+            measure_ms = beside.result() if beside is not None else None
+        if measure_ms is None:
+            launch_measure()
+            lap("measure")
+        else:
+            timing["measure"] = measure_ms
+            stage_start = time.perf_counter()
+        self._warm_shape = frame.shape
         ground = self.ground_stage.read(up, self._mirror)
         self.similarity_stage.annotate(ground.candidates, self.similarity_stage.read(self._mirror))
         reach = None
