@@ -151,6 +151,15 @@ def _ground_axes_kernel(ground: wp.array[wp.int32], plane_normals: wp.array[wp.v
     axes_out[2] = rot[1]
 
 
+@wp.func
+def _ground_height(labels: wp.array2d[wp.int32], points: wp.array2d[wp.vec3], g: int, n: wp.vec3, d: float, i: int,
+                   k: int) -> wp.vec2:
+    """(height above the ground plane, 1) of a ground pixel, (0, 0) of any other (and without a ground)."""
+    if g < 0 or labels[i, k] != g:
+        return wp.vec2()
+    return wp.vec2(wp.dot(n, points[i, k]) + d, 1.0)
+
+
 @wp.kernel
 def _ground_height_row_sums_kernel(labels: wp.array2d[wp.int32], points: wp.array2d[wp.vec3],
                                    ground: wp.array[wp.int32], plane_normals: wp.array[wp.vec3],
@@ -167,17 +176,33 @@ def _ground_height_row_sums_kernel(labels: wp.array2d[wp.int32], points: wp.arra
     if g >= 0:
         n = plane_normals[g]
         d = plane_offsets[g]
+    if span > 1:
+        # a whole row per thread (the CPU): slide the window, each pixel's height taken once
+        total = wp.vec2()
+        last = wp.min(j0 + radius, width - 1)
+        k = wp.max(j0 - radius, 0) - 1
+        while k + 1 <= last:
+            k += 1
+            total += _ground_height(labels, points, g, n, d, i, k)
+        j = j0 - 1
+        while j + 1 < j1:
+            j += 1
+            if j > j0:
+                if j + radius < width:
+                    total += _ground_height(labels, points, g, n, d, i, j + radius)
+                if j - radius - 1 >= 0:
+                    total -= _ground_height(labels, points, g, n, d, i, j - radius - 1)
+            sums_out[i, j] = total
+        return
     j = j0 - 1
     while j + 1 < j1:
         j += 1
         total = wp.vec2()
-        if g >= 0:
-            k = wp.max(j - radius, 0) - 1
-            last = wp.min(j + radius, width - 1)
-            while k + 1 <= last:
-                k += 1
-                if labels[i, k] == g:
-                    total += wp.vec2(wp.dot(n, points[i, k]) + d, 1.0)
+        k = wp.max(j - radius, 0) - 1
+        last = wp.min(j + radius, width - 1)
+        while k + 1 <= last:
+            k += 1
+            total += _ground_height(labels, points, g, n, d, i, k)
         sums_out[i, j] = total
 
 
