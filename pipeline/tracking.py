@@ -232,6 +232,9 @@ class Track:
     seen_edges: np.ndarray | None = None
     """This frame's footprint [near, far, right, left] along the track axes [m], shape (4,), before the
     filter; None when not seen this frame."""
+    cut_edges: np.ndarray | None = None
+    """Which of those edges the frame did not see (cut by the image border or the self zone), shape
+    (4,), bool: there the obstacle reaches at least as far out as ``seen_edges``."""
     former_ids: tuple[int, ...] = ()
     """Ids of the tracks fused into this one (``Tracker._fuse_overlapping``)."""
 
@@ -783,6 +786,7 @@ class Tracker:
         track.visible = True
         track.last_obstacle = det.obstacle
         track.seen_map_xy, track.seen_edges = _map_centre(det.edges, track.heading), det.edges.copy()
+        track.cut_edges = ~det.seen[:4]
 
     def _update_unmatched(self, matched: set[int], planar: PlanarPose, view, t: float, own_body: list) -> set[int]:
         """Tracks not matched this frame: crossed, kept out of view, missed or lost. ``own_body``: the
@@ -903,10 +907,20 @@ class Tracker:
             shadows.append([near, max(far, far * scale), min(right, right * scale), max(left, left * scale)])
         return shadows
 
-    def _edges_now(self, track: Track, planar: PlanarPose, far_m: float | None = None) -> np.ndarray:
+    def _edges_now(self, track: Track, planar: PlanarPose, far_m: float | None = None,
+                   widen_cut: bool = False) -> np.ndarray:
         """The track's footprint [near, far, right, left] in the gait frame ``planar`` [m]; with
-        ``far_m``, its far edge there instead (along the track axes)."""
+        ``far_m``, its far edge there instead (along the track axes). ``widen_cut``: where this frame's
+        look was cut, out to where that look reached, if the filtered edge lies inside it: what is
+        reported and queried, so a wide detection cut at the image border and matched to a track beside
+        the corridor is not reported beside it (polylidar basement frame 3 was called free, --tracking
+        visual); the filter itself keeps the edge, which would otherwise only ever grow."""
         edges = track.state[_EDGES] if far_m is None else np.array([track.state[_NEAR], far_m, *track.state[2:4]])
+        if widen_cut and track.seen_edges is not None and track.cut_edges is not None:
+            seen = track.seen_edges
+            widened = np.array([min(edges[0], seen[0]), max(edges[1], seen[1]), min(edges[2], seen[2]),
+                                max(edges[3], seen[3])])
+            edges = np.where(track.cut_edges, widened, edges)
         local = planar.from_map(_corners(edges, track.heading))
         return np.array([local[:, 0].min(), local[:, 0].max(), local[:, 1].min(), local[:, 1].max()])
 
@@ -918,7 +932,7 @@ class Tracker:
         out, ahead = [], []
         half = self.view.corridor_width_m / 2.0
         for track in sorted(self.tracks, key=lambda tr: tr.id):
-            edges = self._edges_now(track, planar)
+            edges = self._edges_now(track, planar, widen_cut=True)
             entry = {k: v for k, v in track.last_obstacle.items() if k not in _MEASURED_KEYS}
             if not track.visible:
                 for k in _PIXEL_KEYS:
@@ -998,7 +1012,7 @@ class Tracker:
                 # out of view no frame can settle the far edge: the farthest one seen, conservatively
                 edges, far_in_doubt = self._edges_now(track, planar, max(track.far_pending_m, track.state[_FAR])), False
             else:
-                edges = self._edges_now(track, planar)
+                edges = self._edges_now(track, planar, widen_cut=True)
             if self.pose_mode == "none":
                 drift = track.state[_SPEED] * max(0.0, t - track.last_update_t)
                 edges = edges + np.array([drift, drift, 0.0, 0.0])

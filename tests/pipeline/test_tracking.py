@@ -854,3 +854,22 @@ def test_tum_odometry_mode_poses_every_frame(realdata):
     align = truth[0] @ np.linalg.inv(estimate[0])
     errors = [np.linalg.norm((align @ e)[:3, 3] - g[:3, 3]) for e, g in zip(estimate, truth)]
     assert len(errors) == 100 and math.sqrt(np.mean(np.square(errors))) < ODOMETRY_ATE_M
+
+
+def test_an_edge_cut_by_the_border_widens_what_is_reported():
+    """A wide detection cut at the right image border, matched to a track that lay left of the corridor:
+    the obstacle reaches at least to where the frame saw it (a cut edge is a bound), so it is reported
+    and queried in the corridor. Before, the unseen right edge kept the track's old value and the path
+    was called free (polylidar basement frame 3, --tracking visual)."""
+    tracker = Tracker(TrackingConfig())
+    aside = {**_box(near=1.2), "distance_max_m": 1.6, "lateral_min_m": 0.5, "lateral_max_m": 1.0, "width_m": 0.5}
+    (o,) = tracker.update(_result([aside], 0.0), _frame(0.0)).obstacles
+    assert not o["in_path"]
+    cut = {**aside, "border": ["right"], "lateral_min_m": -0.9, "width_m": 1.9}
+    result = tracker.update(_result([cut], 0.1), _frame(0.1))
+    (o,) = result.obstacles
+    assert len(tracker.tracks) == 1
+    assert o["lateral_min_m"] <= -0.9 + 1e-6 and o["lateral_max_m"] >= 0.95
+    assert o["in_path"] and result.path["decision"] != "walk"
+    (ahead,) = tracker.query(0.1).obstacles
+    assert ahead.in_path and ahead.lateral_min_m <= -0.9 + 1e-6
