@@ -873,3 +873,18 @@ def test_an_edge_cut_by_the_border_widens_what_is_reported():
     assert o["in_path"] and result.path["decision"] != "walk"
     (ahead,) = tracker.query(0.1).obstacles
     assert ahead.in_path and ahead.lateral_min_m <= -0.9 + 1e-6
+
+
+@pytest.mark.realdata
+def test_polylidar_tracked_decisions_agree_with_perception(realdata):
+    """Visual tracking on the basement frames (seconds apart, the camera moving): the tracked path decision
+    is perception's own, turn in every frame, the boxes about 1.2 m ahead in the corridor; tracks beside the
+    corridor matched with wide border-cut regions once made it walk in frames 3-4."""
+    source = open_source(realdata / "recordings" / "polylidar_d435_basement")
+    perception = Perception()
+    tracker = make_tracker("visual", PerceptionConfig())
+    with source:
+        for frame in source:
+            result = perception.process(frame)
+            own = result.path["decision"]
+            assert tracker.update(result, frame).path["decision"] == own == "turn", frame.index
