@@ -805,9 +805,15 @@ class Tracker:
                 continue
             track.visible, track.seen_map_xy, track.seen_edges = False, None, None
             far_mid = np.array([edges[1], 0.5 * (edges[2] + edges[3])])
-            # a track the user's own legs or feet lie over is hidden by them, not missed
-            expected = (view is not None and _in_view(far_mid, view, self.view, c.view_margin_m)
-                        and _covered_share(edges, own_body, c.own_foot_margin_m) == 0.0)
+            # A track the user's own legs or feet lie over is hidden by them, not missed. One without a
+            # height only while they hide most of it: the floor beside a swinging foot or a box's far top
+            # edge, seen once as a region without height, was kept with most of it in view, never seen
+            # again and never missed, and stopped the user for good once it lay between the feet (seed
+            # 2026 trial 56). The controller lets such tracks vanish; a measured one stays hidden by any
+            # overlap, since its part beside a leg may be ignored as the leg's.
+            covered = _covered_share(edges, own_body, c.own_foot_margin_m)
+            hidden = covered >= _MOSTLY if not track.measured else covered > 0.0
+            expected = view is not None and _in_view(far_mid, view, self.view, c.view_margin_m) and not hidden
             if self.pose_mode != "none" and not expected:
                 if track.crossed and edges[1] < trailing - c.forget_behind_m:
                     self.events.append(f"forgot id {track.id}: crossed and {c.forget_behind_m:.1f} m behind")
@@ -1121,6 +1127,7 @@ def _in_view(point: np.ndarray, polygon: np.ndarray, view: ViewGeometry, margin:
 
 
 _COVER_SAMPLES = 7  # per side of the grid that measures how much of a footprint some rectangles cover
+_MOSTLY = 0.5  # the share of a footprint some rectangles must cover for it to lie mostly within them
 
 
 def _covered_share(footprint, parts, margin_m: float) -> float:
@@ -1149,4 +1156,4 @@ def _mostly_within(obstacle: dict, parts, margin_m: float) -> bool:
         footprint = (obstacle["nearest_m"], obstacle["nearest_m"], *obstacle["footprint_lateral_m"])
     else:
         return False
-    return _covered_share(footprint, parts, margin_m) >= 0.5
+    return _covered_share(footprint, parts, margin_m) >= _MOSTLY

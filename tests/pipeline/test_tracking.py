@@ -553,6 +553,33 @@ def test_a_track_under_the_legs_is_hidden_not_missed(covered):
     assert (len(tracker.tracks) == 1) == covered
 
 
+_LEG_OVER_PART = [0.85, 1.15, 0.10, 0.15]  # with the 5 cm margin it covers 3/7 of the footprint below
+_LEG_OVER_ALL = [0.85, 1.15, -0.15, 0.15]
+
+
+@pytest.mark.parametrize("measured, leg, kept", [
+    (False, _LEG_OVER_PART, False), (False, _LEG_OVER_ALL, True), (True, _LEG_OVER_PART, True)])
+def test_a_track_without_height_is_hidden_only_by_legs_over_most_of_it(measured, leg, kept):
+    """With positional memory, a track without height that a leg's shadow covers only in part is expected
+    in view and, not seen again, lost after max_missed_frames: a region of floor beside a swinging foot,
+    seen once, was kept for ever and stopped the user between the feet (seed 2026 trial 56). Covered for
+    the most part it is hidden, not missed; a measured track stays hidden by a partial cover."""
+    config = TrackingConfig(max_missed_frames=3, max_missed_s=10.0)
+    tracker = Tracker(config, pose_mode="legs")
+    footprint = {"id": 0, "is_obstacle": True, "in_path": True, "visible": True, "border": [],
+                 "distance_min_m": 0.9, "distance_max_m": 1.1, "lateral_min_m": -0.15, "lateral_max_m": 0.15,
+                 "width_m": 0.3, "nearest_m": 0.9, "footprint_lateral_m": [-0.15, 0.15], "height_unknown": True,
+                 "measurement": "footprint", "crossable": False}
+    tracker.update(_result([_box(near=0.9) if measured else footprint], 0.0), _frame(0.0))
+    assert len(tracker.tracks) == 1 and tracker.tracks[0].measured == measured
+    assert 0.0 < _covered_share((0.9, 1.1, -0.15, 0.15), [_LEG_OVER_PART], config.own_foot_margin_m) < 0.5
+    for k in range(1, 8):
+        frame = _frame(0.1 * k)
+        frame.extras = {"legs_m": [leg]}
+        tracker.update(_result([], 0.1 * k), frame)
+    assert (len(tracker.tracks) == 1) == kept
+
+
 def _far_edges(fars, config=TrackingConfig(class_switch_frames=3)):
     tracker = Tracker(config)
     out = []
