@@ -74,6 +74,7 @@ def _similarity_histograms_kernel(
     margin: float,
     min_margin: int,
     min_elevation: float,
+    sample_pixels: int,
     span: int,
     region_color_out: wp.array2d[wp.int32],
     region_orientation_out: wp.array2d[wp.int32],
@@ -98,6 +99,14 @@ def _similarity_histograms_kernel(
     if i < v0 - mv or i > v1 + mv:
         return
     g = ground[0]
+    # the ground of a large box is histogrammed on a grid of about sample_pixels pixels: the histograms
+    # are compared normalised, and a few thousand floor pixels fix its as well as all of them (the
+    # region keeps every pixel: a sparse region in a large box would be left with too few)
+    step = int(1)
+    if sample_pixels > 0:
+        area = float((u1 - u0 + 1 + 2 * mu) * (v1 - v0 + 1 + 2 * mv))
+        step = wp.max(int(wp.sqrt(area / float(sample_pixels))), 1)
+    on_grid_row = (i - (v0 - mv)) % step == 0
     first = span_first(t, span)
     j = wp.max(first, u0 - mu) - 1
     stop = wp.min(wp.min(first + span, region_labels.shape[1]), u1 + mu + 1)
@@ -108,6 +117,8 @@ def _similarity_histograms_kernel(
         in_region = r == s
         if not in_region and ((r >= 0 and r < slots) or g < 0 or plane_labels[i, j] != g):
             continue  # another candidate, or not ground
+        if not in_region and (not on_grid_row or (j - (u0 - mu)) % step != 0):
+            continue
         cb = int(-1)
         if with_color:
             cb = color_bins[wp.min(i / color_factor, color_bins.shape[0] - 1),
@@ -177,6 +188,7 @@ def similarity_histograms(
     margin: float = 0.5,
     min_margin: int = 8,
     min_elevation: float = 0.04,
+    sample_pixels: int = 0,
 ) -> SimilarityBuffers:
     """Histograms of each candidate region and of the ground sample around it, in one pass.
 
@@ -205,6 +217,10 @@ def similarity_histograms(
         min_margin: Least growth per side [px].
         min_elevation: A region pixel with valid depth farther than this from the ground plane [m]
             counts as standing off it.
+        sample_pixels: A ground sample box larger than this many pixels has its ground pixels
+            histogrammed on a grid of every k-th row and column from its corner, k =
+            floor(sqrt(box pixels / sample_pixels)); 0 takes every pixel. The region's own pixels
+            all count.
 
     Returns:
         ``buffers``, filled on the device (counts per slot and bin).
@@ -232,6 +248,6 @@ def similarity_histograms(
               inputs=[region_labels, plane_labels, points, plane_normals, plane_offsets, ground, bbox, region_count,
                       color_bins, color_slots, int(color_factor), side, centre, norm, int(gradient_stride),
                       float(min_gradient), buffers.orientation_edges, buffers.normal_edges, float(margin),
-                      int(min_margin), float(min_elevation), span],
+                      int(min_margin), float(min_elevation), int(sample_pixels), span],
               outputs=list(outputs), device=device)
     return buffers

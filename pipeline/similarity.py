@@ -95,6 +95,11 @@ class SimilarityConfig:
     """...and by at least this many pixels [px]."""
     min_samples: int = 30
     """Histograms with fewer pixels give no evidence [px]."""
+    sample_pixels: int = 4096
+    """The ground sample of a candidate whose box holds more pixels than this is histogrammed on a
+    grid of about this many (every k-th row and column; the candidate's own pixels all count); 0
+    takes every pixel. A normalised histogram of a few thousand floor pixels is as good as of all of
+    them, and the pass costs what it counts [px]."""
     corridor_width_m: float = 0.6
     """Width of the walking corridor for ``in_path``, centred on the walking direction [m]."""
     max_candidates: int = 64
@@ -121,6 +126,7 @@ class SimilarityConfig:
             ("ground_margin", self.ground_margin >= 0.0),
             ("ground_min_margin_px", self.ground_min_margin_px >= 1),
             ("min_samples", self.min_samples >= 1),
+            ("sample_pixels", self.sample_pixels == 0 or self.sample_pixels >= 64),
             ("corridor_width_m", self.corridor_width_m > 0.0),
             ("max_candidates", self.max_candidates >= 1),
         ]
@@ -275,7 +281,8 @@ class SimilarityStage:
                               self.histograms, color_factor=self.color_factor,
                               gradient_stride=c.gradient_stride_px or default_stride,
                               min_gradient=c.min_gradient_m_per_px, margin=c.ground_margin,
-                              min_margin=c.ground_min_margin_px, min_elevation=c.min_elevation_m)
+                              min_margin=c.ground_min_margin_px, min_elevation=c.min_elevation_m,
+                              sample_pixels=c.sample_pixels)
 
     def read(self, mirror: HostMirror) -> tuple[np.ndarray, ...]:
         """Copy the histogram arrays back through ``mirror`` (``SimilarityBuffers.all`` order)."""

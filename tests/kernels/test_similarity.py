@@ -36,7 +36,7 @@ def _ref_angle_bins(depth, stride, min_gradient, orientation_bins, normal_bins):
 
 
 def _ref_histograms(region, plane, points, normal, offset, ground, bbox, count, cbins, color_slots, f, obins, nbins,
-                    margin, min_margin, min_elev, slots, nc, no, nn):
+                    margin, min_margin, min_elev, slots, nc, no, nn, sample_pixels=0):
     h, w = region.shape
     out = {k: np.zeros((slots, n), np.int64) for k, n in
            [("rc", nc), ("ro", no), ("rn", nn), ("gc", nc), ("go", no), ("gn", nn), ("re", 2)]}
@@ -45,10 +45,6 @@ def _ref_histograms(region, plane, points, normal, offset, ground, bbox, count, 
     height = points @ normal + offset
     for s in range(min(count, slots)):
         sel = region == s
-        scb = cb if color_slots[s] else np.full_like(cb, -1)
-        for key, bins, n in (("rc", scb, nc), ("ro", obins, no), ("rn", nbins, nn)):
-            b = bins[sel]
-            out[key][s] += np.bincount(b[b >= 0], minlength=n)
         valid = sel & ~np.isnan(points[..., 2])
         out["re"][s, 1] = np.sum(np.abs(height[valid]) > min_elev)
         out["re"][s, 0] = valid.sum() - out["re"][s, 1]
@@ -56,7 +52,14 @@ def _ref_histograms(region, plane, points, normal, offset, ground, bbox, count, 
         if u1 < u0:
             continue
         mu, mv = max(int(margin * (u1 - u0 + 1)), min_margin), max(int(margin * (v1 - v0 + 1)), min_margin)
-        sample = (plane == ground) & ~((region >= 0) & (region < min(count, slots)))
+        area = (u1 - u0 + 1 + 2 * mu) * (v1 - v0 + 1 + 2 * mv)
+        step = max(int(np.sqrt(area / sample_pixels)), 1) if sample_pixels else 1
+        grid = ((v - (v0 - mv)) % step == 0) & ((u - (u0 - mu)) % step == 0)
+        scb = cb if color_slots[s] else np.full_like(cb, -1)
+        for key, bins, n in (("rc", scb, nc), ("ro", obins, no), ("rn", nbins, nn)):
+            b = bins[sel]
+            out[key][s] += np.bincount(b[b >= 0], minlength=n)
+        sample = (plane == ground) & ~((region >= 0) & (region < min(count, slots))) & grid
         sample &= (u >= u0 - mu) & (u <= u1 + mu) & (v >= v0 - mv) & (v <= v1 + mv)
         for key, bins, n in (("gc", scb, nc), ("go", obins, no), ("gn", nbins, nn)):
             b = bins[sample]
@@ -64,10 +67,11 @@ def _ref_histograms(region, plane, points, normal, offset, ground, bbox, count, 
     return out
 
 
-@pytest.mark.parametrize("stride", [1, 3])
-def test_histograms_match_numpy(device, stride):
+@pytest.mark.parametrize("stride, sample_pixels", [(1, 0), (3, 0), (1, 150)])
+def test_histograms_match_numpy(device, stride, sample_pixels):
     """Count region and ground-sample histograms of colour, depth-gradient orientation and normal
-    angle, and elevation, like the NumPy reference chain."""
+    angle, and elevation, like the NumPy reference chain; with ``sample_pixels`` the ground of the
+    large boxes on their grid."""
     rng = np.random.default_rng(20)
     h, w, slots = 60, 80, 4
     region = np.full((h, w), -1, np.int32)
@@ -97,10 +101,10 @@ def test_histograms_match_numpy(device, stride):
         wp.array([0], dtype=wp.int32, device=device), wp.array(bbox, device=device),
         wp.array([6], dtype=wp.int32, device=device), wp.array(cbins, device=device),
         wp.array(color_slots, device=device), b, color_factor=2, gradient_stride=stride, min_gradient=min_gradient,
-        margin=0.5, min_margin=4, min_elevation=0.04)
+        margin=0.5, min_margin=4, min_elevation=0.04, sample_pixels=sample_pixels)
     obins, nbins = _ref_angle_bins(points[..., 2].astype(np.float64), stride, min_gradient, 18, 36)
     want = _ref_histograms(region, plane, points.astype(np.float64), normal.astype(np.float64), 0.02, 0, bbox, 6,
-                           cbins, color_slots, 2, obins, nbins, 0.5, 4, 0.04, slots, 8, 18, 36)
+                           cbins, color_slots, 2, obins, nbins, 0.5, 4, 0.04, slots, 8, 18, 36, sample_pixels)
     assert want["go"].sum() > 100 and (want["ro"] > 0).sum() > 10  # the case exercises many bins
     for key, got in zip(("rc", "ro", "rn", "gc", "go", "gn", "re"), b.all()):
         np.testing.assert_array_equal(got.numpy(), want[key], err_msg=key)
