@@ -87,34 +87,38 @@ def channel_means(color: wp.array, *, out: wp.array | None = None, scratch: wp.a
 
 
 @wp.func
-def _normalized(color: wp.array3d[wp.uint8], i: int, j: int, mode: int, means: wp.array[float]) -> wp.vec3:
-    r = float(color[i, j, 0])
-    g = float(color[i, j, 1])
-    b = float(color[i, j, 2])
+def _normalized(color: wp.array3d[wp.uint8], i: int, j: int, mode: int, grey_scale: wp.vec3) -> wp.vec3:
+    rgb = wp.vec3(float(color[i, j, 0]), float(color[i, j, 1]), float(color[i, j, 2]))
     if mode == 2:
-        return wp.vec3(wp.min(r * 0.5 / wp.max(means[0], 1.0), 1.0), wp.min(g * 0.5 / wp.max(means[1], 1.0), 1.0),
-                       wp.min(b * 0.5 / wp.max(means[2], 1.0), 1.0))
-    scale = 1.0 / 255.0
+        return wp.min(wp.cw_mul(rgb, grey_scale), wp.vec3(1.0))
     if mode == 1:
-        total = r + g + b
+        total = rgb[0] + rgb[1] + rgb[2]
         if total < 1.0:  # black: no hue to recover
             return wp.vec3(1.0 / 3.0)
-        scale = 1.0 / total
-    return wp.vec3(r * scale, g * scale, b * scale)
+        return rgb / total
+    return rgb / 255.0
 
 
 @wp.kernel
-def _normalize_color_kernel(color: wp.array3d[wp.uint8], mode: int, means: wp.array[float], factor: int,
+def _normalize_color_kernel(color: wp.array3d[wp.uint8], mode: int, means: wp.array[float], factor: int, span: int,
                             color_out: wp.array3d[float]):
-    i, j = wp.tid()
-    acc = wp.vec3(0.0)
-    for di in range(factor):
-        for dj in range(factor):
-            acc += _normalized(color, i * factor + di, j * factor + dj, mode, means)
-    acc = acc / float(factor * factor)
-    color_out[i, j, 0] = acc[0]
-    color_out[i, j, 1] = acc[1]
-    color_out[i, j, 2] = acc[2]
+    i, s = wp.tid()
+    # grey world: each channel scaled so its image mean becomes 0.5 (a mean below 1 counts as 1)
+    grey_scale = wp.vec3(0.5 / wp.max(means[0], 1.0), 0.5 / wp.max(means[1], 1.0), 0.5 / wp.max(means[2], 1.0))
+    weight = 1.0 / float(factor * factor)
+    first = span_first(s, span)
+    stop = wp.min(first + span, color_out.shape[1])
+    j = first - 1
+    while j + 1 < stop:
+        j += 1
+        acc = wp.vec3(0.0)
+        for di in range(factor):
+            for dj in range(factor):
+                acc += _normalized(color, i * factor + di, j * factor + dj, mode, grey_scale)
+        acc = acc * weight
+        color_out[i, j, 0] = acc[0]
+        color_out[i, j, 1] = acc[1]
+        color_out[i, j, 2] = acc[2]
 
 
 def normalize_color(color: wp.array, *, mode: ColorNormalization = ColorNormalization.CHROMATICITY,
@@ -144,8 +148,9 @@ def normalize_color(color: wp.array, *, mode: ColorNormalization = ColorNormaliz
         means = channel_means(color) if mode == ColorNormalization.GREY_WORLD else wp.zeros(3, dtype=wp.float32,
                                                                                            device=color.device)
     check_array("means", means, shape=(3,), dtype=wp.float32, device=color.device)
-    wp.launch(_normalize_color_kernel, dim=shape[:2], inputs=[color, int(mode), means, int(factor)], outputs=[out],
-              device=color.device)
+    span = row_span(color.device, shape[1])
+    wp.launch(_normalize_color_kernel, dim=span_dim(shape[0], shape[1], span),
+              inputs=[color, int(mode), means, int(factor), span], outputs=[out], device=color.device)
     return out
 
 
