@@ -176,33 +176,22 @@ def _ground_height_row_sums_kernel(labels: wp.array2d[wp.int32], points: wp.arra
     if g >= 0:
         n = plane_normals[g]
         d = plane_offsets[g]
-    if span > 1:
-        # a whole row per thread (the CPU): slide the window, each pixel's height taken once
-        total = wp.vec2()
-        last = wp.min(j0 + radius, width - 1)
-        k = wp.max(j0 - radius, 0) - 1
-        while k + 1 <= last:
-            k += 1
-            total += _ground_height(labels, points, g, n, d, i, k)
-        j = j0 - 1
-        while j + 1 < j1:
-            j += 1
-            if j > j0:
-                if j + radius < width:
-                    total += _ground_height(labels, points, g, n, d, i, j + radius)
-                if j - radius - 1 >= 0:
-                    total -= _ground_height(labels, points, g, n, d, i, j - radius - 1)
-            sums_out[i, j] = total
-        return
+    # the window of the span's first pixel, then slid along the span: on the CPU (a row per thread)
+    # each pixel's height is taken once; on CUDA (a pixel per thread) it is that one window
+    total = wp.vec2()
+    last = wp.min(j0 + radius, width - 1)
+    k = wp.max(j0 - radius, 0) - 1
+    while k + 1 <= last:
+        k += 1
+        total += _ground_height(labels, points, g, n, d, i, k)
     j = j0 - 1
     while j + 1 < j1:
         j += 1
-        total = wp.vec2()
-        k = wp.max(j - radius, 0) - 1
-        last = wp.min(j + radius, width - 1)
-        while k + 1 <= last:
-            k += 1
-            total += _ground_height(labels, points, g, n, d, i, k)
+        if j > j0:
+            if j + radius < width:
+                total += _ground_height(labels, points, g, n, d, i, j + radius)
+            if j - radius - 1 >= 0:
+                total -= _ground_height(labels, points, g, n, d, i, j - radius - 1)
         sums_out[i, j] = total
 
 
