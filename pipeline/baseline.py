@@ -29,7 +29,7 @@ import time
 import cv2
 import numpy as np
 
-from .path import decide, is_crossable, merge_obstacles
+from .path import plan
 from .perception import PerceptionConfig
 from .results import PerceptionResult
 from .similarity import color_scale_for
@@ -565,18 +565,7 @@ class PerceptionBaseline:
                     candidates.append({**cand, **entry, "id": len(candidates), "split_from": cand["id"],
                                        "nearest_m": entry["distance_min_m"], "pixel_count": len(part),
                                        "_lateral": (y_lo, y_hi)})
-        # crossability, merging (eq. 1-2) and the decision, as Perception plans
-        for o in candidates:
-            if "distance_min_m" in o:
-                o["crossable"] = is_crossable(o, path_config)
-        corridor = [o for o in candidates if o.get("is_obstacle") and o.get("in_path") and "distance_min_m" in o]
-        for merged in merge_obstacles(corridor, path_config, next_id=len(candidates)):
-            merged["crossable"] = is_crossable(merged, path_config)
-            for o in candidates:
-                if o["id"] in merged["merged_from"]:
-                    o["merged_into"] = merged["id"]
-            candidates.append(merged)
         reach = float(np.nanmax(gait[..., 0][labels == g], initial=0.0))
-        path = decide(True, candidates, reach, path_config)
+        path = plan(True, candidates, reach, path_config)
         path["ground_reach_m"] = round(max(reach, 0.0), 4)
         return path

@@ -120,3 +120,20 @@ def decide(ground_detected: bool, obstacles: list[dict], ground_reach_m: float |
     crossable = nearest["crossable"] if len(group) == 1 else is_crossable(_combine(group, -1), config)
     decision = "cross" if crossable else "turn"
     return {"decision": decision, "free_length_m": round(max(nearest["distance_min_m"], 0.0), 4)}
+
+
+def plan(ground_detected: bool, obstacles: list[dict], ground_reach_m: float | None, config: PathConfig) -> dict:
+    """Crossability of each measured obstacle, merging (eq. 1-2) and the path decision (``decide``):
+    ``obstacles`` gains ``crossable``, ``merged_into`` and the merged entries, in place."""
+    # an obstacle placed without a height (too little depth) is merged and decided on, never crossable
+    for o in obstacles:
+        if "distance_min_m" in o:
+            o["crossable"] = is_crossable(o, config)
+    corridor = [o for o in obstacles if o.get("is_obstacle") and o.get("in_path") and "distance_min_m" in o]
+    for merged in merge_obstacles(corridor, config, next_id=len(obstacles)):
+        merged["crossable"] = is_crossable(merged, config)
+        for o in obstacles:
+            if o["id"] in merged["merged_from"]:
+                o["merged_into"] = merged["id"]
+        obstacles.append(merged)
+    return decide(ground_detected, obstacles, ground_reach_m, config)

@@ -16,7 +16,7 @@ from .faults import SensorFaultConfig, sensor_faults
 from .frame import Frame, Intrinsics
 from .ground import GroundConfig, GroundResult, GroundStage
 from .measure import MeasureConfig, MeasureStage
-from .path import PathConfig, decide, is_crossable, merge_obstacles
+from .path import PathConfig, plan
 from .replay import LaunchGraph
 from .results import PerceptionResult
 from .similarity import SimilarityConfig, SimilarityStage
@@ -237,25 +237,9 @@ class Perception:
         obstacles = [{**{k: v for k, v in c.items() if not k.startswith("_")},
                       "footprint_lateral_m": [round(c["_lateral"][0], 4), round(c["_lateral"][1], 4)]}
                      for c in ground.candidates]
-        path = self._plan(ground.ground is not None, obstacles, reach)
+        path = plan(ground.ground is not None, obstacles, reach, self.config.path)
         if reach is not None:
             path["ground_reach_m"] = round(max(reach, 0.0), 4)
         timing["total"] = (time.perf_counter() - start) * 1000.0
         return PerceptionResult(index=frame.index, t=frame.t, ground=ground.ground_json(), obstacles=obstacles,
                                 path=path, timing_ms=timing)
-
-    def _plan(self, ground_detected: bool, obstacles: list[dict], reach: float | None) -> dict:
-        """Crossability of each measured obstacle, merging (eq. 1-2) and the path decision, in place."""
-        config = self.config.path
-        # an obstacle placed without a height (too little depth) is merged and decided on, never crossable
-        for o in obstacles:
-            if "distance_min_m" in o:
-                o["crossable"] = is_crossable(o, config)
-        corridor = [o for o in obstacles if o.get("is_obstacle") and o.get("in_path") and "distance_min_m" in o]
-        for merged in merge_obstacles(corridor, config, next_id=len(obstacles)):
-            merged["crossable"] = is_crossable(merged, config)
-            for o in obstacles:
-                if o["id"] in merged["merged_from"]:
-                    o["merged_into"] = merged["id"]
-            obstacles.append(merged)
-        return decide(ground_detected, obstacles, reach, config)
