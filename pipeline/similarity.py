@@ -6,8 +6,8 @@ mean scaled to 0.5), reduced (``color_scale``), flattened by L0 gradient minimis
 histogrammed in ``color_bins_per_channel``^3 joint bins. Only windows around the candidates that
 can give colour evidence are normalised and smoothed (``color_extent``): the decision reads no
 other colour pixel, and L0 over the whole image cost most of the frame on a CPU. Shape: the depth
-image's Sobel gradients give each pixel a gradient orientation (18 bins over -90..90 deg) and a 2-D surface-normal angle
-(36 bins over -180..180 deg). Each candidate's three histograms are compared with those of its
+image's Sobel gradients give each pixel a gradient orientation (18 bins over -90..90 deg) and a
+2-D surface-normal angle (36 bins over -180..180 deg). Each candidate's three histograms are compared with those of its
 ground sample (ground inliers in its bounding box grown by ``ground_margin``) by the Euclidean
 distance of the normalised histograms; a candidate is an obstacle when its colour distance or
 either shape distance exceeds its threshold. A histogram with fewer than ``min_samples`` pixels
