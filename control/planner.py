@@ -47,6 +47,10 @@ class ApproachStep:
     """Eq. (3)'s hip scaling for that step."""
     predicted_gap_m: float | None = None
     """Toe-to-obstacle gap expected after the step [m]."""
+    latches: bool = False
+    """A "stop" that needs a person: the measured toe gap is under ``planner.safety_buffer_m`` itself, so
+    the foot may be at or on the obstacle. A stop with the toe outside the buffer (within the perception
+    error beyond it, or with no step that fits) resumes once a fresh query plans a step again."""
 
 
 def crossing_window(depth_m: float, config: ExoConfig, error_m: float) -> tuple[float, float]:
@@ -113,8 +117,9 @@ def plan_approach_step(gap_m: float, next_side: str, window_m: tuple[float, floa
                                                   f"[{low:.3f}, {high:.3f}] m")
     affected_next = next_side == crossing.affected_side
     if gap_m < low:
-        return ApproachStep(action="stop", reason=f"toe {gap_m:.3f} m before the obstacle, inside the safety "
-                                                  f"buffer plus perception error {low:.3f} m")
+        return ApproachStep(action="stop", latches=gap_m < planner.safety_buffer_m,
+                            reason=f"toe {gap_m:.3f} m before the obstacle, inside the safety buffer plus "
+                                   f"perception error {low:.3f} m")
     if affected_next and gap_m <= high:
         return ApproachStep(action="cross", reason=f"toe {gap_m:.3f} m before the obstacle, within "
                                                    f"[{low:.3f}, {high:.3f}] m")

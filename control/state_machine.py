@@ -193,10 +193,14 @@ TRANSITIONS: tuple[Transition, ...] = (
                and not f.free_ground),
     Transition(frozenset({_P.WALK}), _P.APPROACH, "obstacle ahead", lambda f: f.obstacle_ahead),
     Transition(frozenset({_P.APPROACH}), _P.WALK, "obstacle gone", lambda f: not f.obstacle_ahead),
-    # latched: the toe is at or past the obstacle, and a later frame (the foot now on the obstacle's
-    # near part, its far part looking like an obstacle ahead) must not walk on (a simulated trial did)
+    # latched: the toe is inside the buffer, perhaps at or past the obstacle, and a later frame (the foot
+    # now on the obstacle's near part, its far part looking like an obstacle ahead) must not walk on (a
+    # simulated trial did). Outside the buffer a fresh look may plan a step again: a toe measured 0.3 mm
+    # inside the perception error's band, and 2.8 mm outside it one frame later, stopped a trial for good.
+    Transition(frozenset({_P.APPROACH}), _P.STOP, "toe inside the safety buffer",
+               lambda f: _approach("stop")(f) and f.approach.latches, lambda f: f.approach.reason, latches=True),
     Transition(frozenset({_P.APPROACH}), _P.STOP, "no safe approach step", _approach("stop"),
-               lambda f: f.approach.reason, latches=True),
+               lambda f: f.approach.reason),
     Transition(frozenset({_P.APPROACH}), _P.TURN, "crossing window unreachable", _approach("turn"),
                lambda f: f.approach.reason),
     Transition(frozenset({_P.APPROACH}), _P.STOP, "no frame since the last heel strike",

@@ -15,10 +15,15 @@ from scipy.interpolate import CubicHermiteSpline
 
 from .config import GaitConfig, LegConfig
 from .joint_pid import leg_slice
-from .kinematics import angles_for_ankle, leg_points, terminal_pose
+from .kinematics import angles_for_ankle, ankle_ahead_of_hip, hip_for_ankle_ahead, leg_points, terminal_pose
 
 _LIFT_TIME = 0.35  # fractions of a normal step: the lift and reach poses of step_trajectory
 _REACH_TIME = 0.7
+# Descent poses between the reach and heel strike, evenly in time: the knee on its way to extension, the
+# hip where it keeps the ankle above its landing spot. A spline from the reach pose straight to heel strike
+# swung the foot up to 2 cm ahead of where it lands, and in simulation the toe of an approach step came
+# within 1.9 cm of the box it then landed 5.5 cm before.
+_DESCENT_POSES = 2
 _LEAVE_TIME = 0.15  # the extra pose of a step that leaves forward (step_trajectory's leave_forward)
 _LEAVE_HIP_SHARE, _LEAVE_KNEE_SHARE = 0.6, 0.4
 
@@ -90,7 +95,9 @@ def step_trajectory(start: np.ndarray, swing_side: str, mu: float, gait: GaitCon
 
     Lift (at 35 %): the knee folds to ``gait.swing_knee_flexion_rad`` with the hip at
     ``gait.swing_hip_flexion_rad``. Reach (at 70 %): the ankle ``gait.reach_lift_m`` above its
-    heel-strike position (``kinematics.angles_for_ankle``), so the foot comes straight down.
+    heel-strike position (``kinematics.angles_for_ankle``); two descent poses (at 80 and 90 %: the knee
+    on its way to extension, the hip keeping the ankle above that spot) bring the foot straight down,
+    never ahead of where it lands.
     The passive ankle holds the affected foot at right angles to the shank, so a knee folded while the
     thigh hangs points the toe at the floor; this order keeps the sole off the floor from a quarter of
     the step on, for every step length (tests/control/test_trajectory.py checks it with
@@ -114,15 +121,28 @@ def step_trajectory(start: np.ndarray, swing_side: str, mu: float, gait: GaitCon
     hip, knee = leg_slice(swing_side).start, leg_slice(swing_side).start + 1
     lift = start + _LIFT_TIME * (end - start)
     lift[hip], lift[knee] = gait.swing_hip_flexion_rad, gait.swing_knee_flexion_rad
-    reach = start + _REACH_TIME * (end - start)
     landing = leg_points(end[hip], end[knee], leg).ankle
+    reach = start + _REACH_TIME * (end - start)
     reach[hip], reach[knee] = angles_for_ankle(float(landing[0]), float(landing[1]) + gait.reach_lift_m, leg)
+    descent_times = np.linspace(_REACH_TIME, 1.0, _DESCENT_POSES + 2)[1:-1]
+    descent = []
+    for time in descent_times:
+        pose = start + time * (end - start)
+        share = (time - _REACH_TIME) / (1.0 - _REACH_TIME)
+        pose[knee] = reach[knee] + share * (end[knee] - reach[knee])
+        pose[hip] = hip_for_ankle_ahead(float(landing[0]), pose[knee], leg)
+        descent.append(pose)
+    times, poses = [0.0, _LIFT_TIME, _REACH_TIME, *descent_times, 1.0], [start, lift, reach, *descent, end]
+    if leave_forward:
+        leave = start + _LEAVE_TIME * (end - start)
+        leave[hip] = start[hip] + _LEAVE_HIP_SHARE * (lift[hip] - start[hip])
+        leave[knee] = start[knee] + _LEAVE_KNEE_SHARE * (lift[knee] - start[knee])
+        # nor ahead of where it lands: a shortest step from feet side by side swung the toe 4.5 cm past it
+        stance = leg_slice("right" if swing_side == "left" else "left")
+        hip_behind = float(ankle_ahead_of_hip(leave[stance.start], leave[stance.start + 1], leg)
+                           - ankle_ahead_of_hip(end[stance.start], end[stance.start + 1], leg))
+        leave[hip] = min(leave[hip], hip_for_ankle_ahead(float(landing[0]) + hip_behind, leave[knee], leg))
+        times.insert(1, _LEAVE_TIME)
+        poses.insert(1, leave)
     duration = gait.step_duration_s if duration_s is None else duration_s
-    if not leave_forward:
-        times = np.array([0.0, _LIFT_TIME, _REACH_TIME, 1.0]) * duration
-        return JointTrajectory(times, np.stack([start, lift, reach, end]))
-    leave = start + _LEAVE_TIME * (end - start)
-    leave[hip] = start[hip] + _LEAVE_HIP_SHARE * (lift[hip] - start[hip])
-    leave[knee] = start[knee] + _LEAVE_KNEE_SHARE * (lift[knee] - start[knee])
-    times = np.array([0.0, _LEAVE_TIME, _LIFT_TIME, _REACH_TIME, 1.0]) * duration
-    return JointTrajectory(times, np.stack([start, leave, lift, reach, end]))
+    return JointTrajectory(np.array(times) * duration, np.stack(poses))

@@ -195,6 +195,21 @@ def test_edge_inside_buffer_stops():
     assert plan.action == "stop" and "safety buffer" in plan.reason
 
 
+def test_only_a_toe_inside_the_buffer_itself_latches():
+    """A stop latches (needs a person) when the measured toe is nearer than ``safety_buffer_m`` itself, the
+    foot perhaps at the obstacle; within the perception error beyond the buffer it does not, so a fresh
+    measurement in the window may start the crossing."""
+    config = ExoConfig()
+    buffer, side = config.planner.safety_buffer_m, config.crossing.affected_side
+    window = crossing_window(0.1, config, 0.01)
+    in_band = plan_approach_step(buffer + 0.005, side, window, config)
+    inside = plan_approach_step(buffer - 0.001, side, window, config)
+    on_it = plan_approach_step(-0.05, side, window, config)
+    assert [p.action for p in (in_band, inside, on_it)] == ["stop"] * 3
+    assert [p.latches for p in (in_band, inside, on_it)] == [False, True, True]
+    assert not plan_approach_step(window[0] + 0.001, side, window, config).latches
+
+
 def _joints_after(config: ExoConfig, lead_side: str, step_m: float) -> JointReading:
     shortest, longest = step_length_range(config.leg, config.gait, config.limits)
     mu = mu_for_step_length(min(max(step_m, shortest), longest), config.leg, config.gait, config.limits)

@@ -86,7 +86,8 @@ def test_obstacle_between_the_feet_is_not_behind():
     box = Box(lead_ankle - 0.30, lead_ankle - 0.15, 0.05)  # between the trailing heel and the leading ankle
     command = controller.before_step(query((obstacle(box, 0.0),)), _joints(config, "left", 0.0), _IMU)
     assert command.phase == P.STOP and command.side is None
-    assert controller.machine.log[-1].reason.startswith("no safe approach step")
+    assert controller.machine.log[-1].reason.startswith("toe inside the safety buffer")
+    assert controller.machine.log[-1].latches
     # latched: the next frame sees only the obstacle's far part ahead (the foot on its near part), or
     # nothing at all, and still nothing moves until a person resets it
     far_part = Box(lead_ankle + 0.4, lead_ankle + 0.6, 0.05)

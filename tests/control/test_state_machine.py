@@ -35,6 +35,8 @@ _FIRING = {
     "no free ground ahead": dict(free_ground=False),
     "obstacle ahead": dict(obstacle_ahead=True, approach=_STEP),
     "obstacle gone": dict(obstacle_ahead=False),
+    "toe inside the safety buffer": dict(obstacle_ahead=True,
+                                         approach=ApproachStep(action="stop", reason="toe inside", latches=True)),
     "no safe approach step": dict(obstacle_ahead=True, approach=ApproachStep(action="stop", reason="toe inside")),
     "crossing window unreachable": dict(obstacle_ahead=True, approach=ApproachStep(action="turn", reason="no window")),
     "in the crossing window": dict(obstacle_ahead=True, approach=ApproachStep(action="cross", reason="toe 0.1 m")),
@@ -122,6 +124,21 @@ def test_stop_stays_while_the_toe_is_inside_the_buffer():
     """Not resume walking while the planner would stop the next step again."""
     machine = GaitStateMachine(phase=P.STOP)
     assert machine.update(StepFacts(t=0.0, **_FIRING["no safe approach step"])) == P.STOP and not machine.log
+
+
+def test_a_stop_in_the_error_band_resumes_into_the_crossing():
+    """A toe measured inside the perception error beyond the buffer stops, unlatched; the next fresh query
+    that measures it in the window resumes and starts the crossing in the same update. A toe inside the
+    buffer itself latches, and the same good query leaves it stopped."""
+    machine = GaitStateMachine(phase=P.APPROACH)
+    assert machine.update(StepFacts(t=0.0, **_FIRING["no safe approach step"])) == P.STOP
+    assert machine.update(StepFacts(t=1.0, **_FIRING["in the crossing window"])) == P.CROSS_AFFECTED
+    assert [r.reason.split(":")[0] for r in machine.log] == ["no safe approach step", "recovered", "obstacle ahead",
+                                                             "in the crossing window"]
+    latched = GaitStateMachine(phase=P.APPROACH)
+    assert latched.update(StepFacts(t=0.0, **_FIRING["toe inside the safety buffer"])) == P.STOP
+    assert latched.log[-1].latches
+    assert latched.update(StepFacts(t=1.0, latched=True, **_FIRING["in the crossing window"])) == P.STOP
 
 
 def test_never_cross_on_bad_perception():

@@ -105,3 +105,27 @@ def test_normal_step_sole_clears_the_floor(leave_forward):
                 reach, end = trajectory.sample(np.array([0.7, 1.0]))[0]
                 above = leg_points(*reach[swing_cols], leg).ankle - leg_points(*end[swing_cols], leg).ankle
                 np.testing.assert_allclose(above, [0.0, gait.reach_lift_m], atol=1e-9)
+
+
+@pytest.mark.parametrize("leave_forward", [False, True])
+def test_normal_step_toe_never_passes_its_landing_spot(leave_forward):
+    """The swing toe of a normal step (the hips riding on the flat stance foot) never gets more than 3 mm
+    ahead of where it is at heel strike: the last approach step lands the toe a few centimetres before a
+    box, and with only the reach pose between lift and heel strike the toe swung up to 2 cm past its
+    landing spot (a simulated approach step came within 1.9 cm of the box it then landed 5.5 cm before)."""
+    config = ExoConfig()
+    leg, gait = config.leg, config.gait
+    t = np.linspace(0.0, 1.0, 401) * gait.step_duration_s
+    worst = 0.0
+    for swing, stance in (("left", "right"), ("right", "left")):
+        swing_cols = slice(0, 2) if swing == "left" else slice(2, 4)
+        stance_cols = slice(2, 4) if swing == "left" else slice(0, 2)
+        for mu_before in (0.0, 0.5, 1.0, 1.5):
+            start = step_end_pose(np.zeros(4), stance, mu_before, gait)
+            for mu in (0.0, 0.3, 0.7, 1.0, 1.5):
+                q, _ = step_trajectory(start, swing, mu, gait, leg, leave_forward=leave_forward).sample(t)
+                hip_x = -leg_points(*q[:, stance_cols].T, leg).ankle[:, 0]
+                foot = leg_points(*q[:, swing_cols].T, leg, sole_level=swing != config.crossing.affected_side)
+                toe_x = hip_x + foot.toe[:, 0]
+                worst = max(worst, float(toe_x.max() - toe_x[-1]))
+    assert worst <= 0.003, worst
