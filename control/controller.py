@@ -422,10 +422,14 @@ class GaitController:
         event = next((e for e in reversed(self.state.events) if e.leg == side), None)
         if crossing is None or event is None:
             return None
-        # Both legs: the heel at least far_edge_margin_m beyond the far edge as measured. The plan adds
-        # the perception error on top, so a step short of its plan by less than that error is over.
+        # Both legs: the heel at least far_edge_margin_m beyond the far edge as measured, the affected leg
+        # less the exoskeleton's own step error. The plan adds the perception error on top, so a step short
+        # of its plan by less than both errors is over: a crossing step lands about 1 cm short of its plan
+        # in the simulator, and with a perception error of 1 cm one that landed 0.4 mm shorter than that
+        # (its heel 4.96 cm beyond) latched a stop as if the foot could be on the obstacle.
         if side == self.config.crossing.affected_side:
-            needed = crossing_step_length(crossing.near_m, crossing.depth_m, self.config, 0.0)
+            needed = (crossing_step_length(crossing.near_m, crossing.depth_m, self.config, 0.0)
+                      - self.config.planner.affected_step_error_m)
         else:  # measured from where the affected foot did land, not from its plan
             needed = self._abled_step_needed(self.state.affected_step_m)
         return event.step_length_m >= needed

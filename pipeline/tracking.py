@@ -837,7 +837,8 @@ class Tracker:
         """Fuse measured tracks whose footprints overlap by ``fuse_overlap`` of the smaller one: two
         boxes cannot share floor, so they are one obstacle that two frames cut differently (a low box's
         top splits into two regions in one frame, one in the next). The older track keeps its id and
-        takes the union of the footprints, the greater height and the larger variances; the obstacle
+        takes the union of the footprints and the greater height, each edge with the variance of the track it
+        came from; the obstacle
         class and crossability of either stay on the safe side (obstacle, not crossable). Pairs are taken
         in id order: each older track against all younger ones at once, again after each fusion grew it
         (younger tracks change only later, as the older of their own pairs). A track missed in view takes
@@ -870,14 +871,21 @@ class Tracker:
                 j += hits[0]
                 b, other = tracks[j], others[hits[0]]
                 # a footprint (no height) never widens a measured extent: the measured one is kept
+                taken = np.zeros(6, dtype=bool)  # the state entries that come from b
                 if b.measured and not a.measured:
-                    a.state[_EDGES] = other
+                    taken[_EDGES] = True
                 elif a.measured == b.measured:
-                    a.state[_EDGES] = [min(a.state[_NEAR], other[0]), max(a.state[_FAR], other[1]),
-                                       min(a.state[_RIGHT], other[2]), max(a.state[_LEFT], other[3])]
-                if b.measured and (not a.measured or b.state[_HEIGHT] > a.state[_HEIGHT]):
-                    a.state[_HEIGHT] = b.state[_HEIGHT]
-                a.covariance[np.diag_indices(6)] = np.maximum(np.diag(a.covariance), np.diag(b.covariance))
+                    taken[_EDGES] = [other[0] < a.state[_NEAR], other[1] > a.state[_FAR],
+                                     other[2] < a.state[_RIGHT], other[3] > a.state[_LEFT]]
+                taken[_HEIGHT] = b.measured and (not a.measured or b.state[_HEIGHT] > a.state[_HEIGHT])
+                a.state[_EDGES] = np.where(taken[_EDGES], other, a.state[_EDGES])
+                a.state[_HEIGHT] = b.state[_HEIGHT] if taken[_HEIGHT] else a.state[_HEIGHT]
+                # Each entry keeps the variance of the track it came from, uncorrelated with the rest: the
+                # larger of both, as before, held a box's near edge at a young fragment's sigma (1.4 cm
+                # instead of 0.6) as long as the box kept splitting, and that sigma closed its window.
+                for k in np.flatnonzero(taken):
+                    a.covariance[k, :] = a.covariance[:, k] = 0.0
+                    a.covariance[k, k] = b.covariance[k, k]
                 a.is_obstacle = a.is_obstacle or b.is_obstacle
                 a.crossable = a.crossable and b.crossable
                 a.far_side_seen = a.far_side_seen and b.far_side_seen

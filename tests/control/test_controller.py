@@ -329,11 +329,13 @@ def test_short_crossing_step_latches(events):
     assert controller.before_step(query(()), joints, _HEALTHY_IMU).phase == P.STOP  # latched
 
 
-@pytest.mark.parametrize("short_of_margin_m, phase", [(-0.002, P.CROSS_ABLED), (0.002, P.STOP)])
+@pytest.mark.parametrize("short_of_margin_m, phase", [(-0.002, P.CROSS_ABLED), (0.008, P.CROSS_ABLED),
+                                                     (0.012, P.STOP)])
 def test_crossing_step_judged_by_the_heel_beyond_the_far_edge(short_of_margin_m, phase):
-    """The affected leg is over when its heel landed ``far_edge_margin_m`` beyond the far edge as measured:
-    a step short of its plan by most of the perception error the plan added on top is over (a tall box's
-    swing lands about 1 cm short in the simulator), one that leaves less than the margin is not."""
+    """The affected leg is over when its heel landed ``far_edge_margin_m`` less ``affected_step_error_m``
+    (1 cm) beyond the far edge as measured: a step short of its plan by the perception error the plan
+    added on top and up to that step error is over (a tall box's swing lands about 1 cm short in the
+    simulator), one that leaves less is not."""
     config = ExoConfig()
     controller, command = _refusal(config)
     crossing = controller.state.crossing
