@@ -114,7 +114,8 @@ def step_trajectory(start: np.ndarray, swing_side: str, mu: float, gait: GaitCon
             pose, so the foot leaves forward: the first step after a crossing, whose trailing foot stands
             just beyond the obstacle. Knee first, as in a normal step, the shank swings back while the
             toe is still on the floor, and the heel rises backwards: in simulation it came within
-            0.8 cm of the far face of a 14.5 cm box it had landed 4 cm beyond.
+            0.8 cm of the far face of a 14.5 cm box it had landed 4 cm beyond. The hip is held back
+            where that pose would put the foot ahead of its landing spot (a shortest step).
     """
     start = np.asarray(start, dtype=float)
     end = step_end_pose(start, swing_side, mu, gait)
