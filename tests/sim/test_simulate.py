@@ -156,6 +156,40 @@ def test_summary_of_frames_with_a_toe_close():
     assert summarize([_crossed_trial_record(0)])["toe_close"] is None
 
 
+def test_a_run_split_with_first_trial_merges_into_the_whole_run(tmp_path, monkeypatch):
+    """bench/sim_merge.py: trials 0-1 and 2-4 of a seed, run apart, merge into the summary of trials 0-4 run
+    at once (every outcome key equal); parts of another seed, or a trial in two parts, are refused."""
+    import sys
+    from pathlib import Path
+
+    import exocross.sim.cli as sim_cli
+    sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
+    from sim_merge import merge_runs
+
+    def run_one(index, seed, *args):
+        record = _crossed_trial_record(index)
+        record["obstacles"][0]["min_clearance_m"] = 0.03 + 0.01 * index
+        return {**record, "frame_ms": 20.0 + index}, None, [20.0 + index]
+
+    monkeypatch.setattr(sim_cli, "_run_one", run_one)
+
+    def run(name, first, count, seed=4):
+        assert main(["simulate", "--trials", str(count), "--first-trial", str(first), "--seed", str(seed),
+                     "--report", str(tmp_path / name), "--quiet"]) == 0
+        return tmp_path / name
+
+    whole = json.loads((run("whole", 0, 5) / "summary.json").read_text())
+    merged, records = merge_runs([run("b", 2, 3), run("a", 0, 2)])
+    assert [r["index"] for r in records] == [0, 1, 2, 3, 4]
+    for key in ("trials", "success_rate", "min_clearance_m", "turn_correct_rate", "artifact_crossings",
+                "crossings_below_clearance_goal", "steps_mean", "frame_ms", "seed", "first_trial"):
+        assert merged[key] == whole[key], key
+    with pytest.raises(ValueError, match="seed differs"):
+        merge_runs([tmp_path / "a", run("other", 2, 3, seed=5)])
+    with pytest.raises(ValueError, match=r"more than one part: \[0, 1\]"):
+        merge_runs([tmp_path / "a", tmp_path / "whole"])
+
+
 def test_first_trial_runs_the_trials_from_that_index(tmp_path, monkeypatch):
     """--first-trial 5 --trials 3 runs trials 5, 6 and 7 of the seed (a long run split over machines)."""
     import exocross.sim.cli as sim_cli
