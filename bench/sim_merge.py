@@ -54,7 +54,8 @@ def merge_runs(directories: list[Path]) -> tuple[dict, list[dict]]:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("runs", nargs="+", type=Path, help="--report directories of the parts")
-    parser.add_argument("--out", type=Path, required=True, help="directory for the merged summary.json and trials.jsonl")
+    parser.add_argument("--out", type=Path, required=True,
+                        help="directory for the merged summary.json and trials.jsonl")
     args = parser.parse_args(argv)
     try:
         summary, records = merge_runs(args.runs)
