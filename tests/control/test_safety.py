@@ -443,3 +443,26 @@ def test_crossable_cache_is_bounded():
         box = Box(2.0, 2.1 + 0.001 * k, 0.05)
         controller.before_step(query((obstacle(box, 0.0),), t=float(k)), _joints(config, "left", float(k)), _IMU)
     assert len(controller._crossable_cache) == 64
+
+
+@pytest.mark.parametrize("gap_beyond_buffer_m, resumes", [(0.005, True), (-0.005, False)])
+def test_a_toe_measured_in_the_error_band_stops_and_resumes_into_the_crossing(gap_beyond_buffer_m, resumes):
+    """The abled toe measured within the perception error beyond the safety buffer: stop, not latched, and
+    the next fresh query that measures the toe in the window starts the crossing (a simulated trial
+    measured its toe 0.3 mm inside that band, then 2.8 mm outside it, and used to stop for good). Measured
+    inside the buffer itself: latched, and the same good query leaves it stopped."""
+    config = ExoConfig()
+    controller = GaitController(config)
+    leading = config.crossing.abled_side
+    pose = standing_pose(config, leading)
+    toe = config.leg.ankle_to_toe_m + ankle_ahead_of_hip(pose[2], pose[3], config.leg)
+    buffer = config.planner.safety_buffer_m
+    near = Box(toe + buffer + gap_beyond_buffer_m, toe + buffer + gap_beyond_buffer_m + 0.1, 0.05)
+    stopped = controller.before_step(query((obstacle(near, 0.0),)), _joints(config, leading, 0.0), _IMU)
+    assert stopped.phase == P.STOP and controller.machine.log[-1].latches == (not resumes)
+    in_window = Box(toe + 0.06, toe + 0.16, 0.05)
+    again = controller.before_step(query((obstacle(in_window, 0.0),), t=1.0), _joints(config, leading, 1.0), _IMU)
+    assert again.phase == (P.CROSS_AFFECTED if resumes else P.STOP)
+    if resumes:
+        assert [r.reason.split(":")[0] for r in controller.machine.log[-3:]] == [
+            "recovered", "obstacle ahead", "in the crossing window"]
