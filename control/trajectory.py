@@ -122,8 +122,8 @@ def step_trajectory(start: np.ndarray, swing_side: str, mu: float, gait: GaitCon
     hip, knee = leg_slice(swing_side).start, leg_slice(swing_side).start + 1
     lift = start + _LIFT_TIME * (end - start)
     lift[hip], lift[knee] = gait.swing_hip_flexion_rad, gait.swing_knee_flexion_rad
-    landing = leg_points(end[hip], end[knee], leg).ankle
     reach = start + _REACH_TIME * (end - start)
+    landing = leg_points(end[hip], end[knee], leg).ankle
     reach[hip], reach[knee] = angles_for_ankle(float(landing[0]), float(landing[1]) + gait.reach_lift_m, leg)
     descent_times = np.linspace(_REACH_TIME, 1.0, _DESCENT_POSES + 2)[1:-1]
     descent = []

@@ -837,9 +837,9 @@ class Tracker:
         """Fuse measured tracks whose footprints overlap by ``fuse_overlap`` of the smaller one: two
         boxes cannot share floor, so they are one obstacle that two frames cut differently (a low box's
         top splits into two regions in one frame, one in the next). The older track keeps its id and
-        takes the union of the footprints and the greater height, each edge with the variance of the track it
-        came from; the obstacle
-        class and crossability of either stay on the safe side (obstacle, not crossable). Pairs are taken
+        takes the union of the footprints and the greater height, each entry with the variance of the
+        track it came from; the obstacle class and crossability of either stay on the safe side
+        (obstacle, not crossable). Pairs are taken
         in id order: each older track against all younger ones at once, again after each fusion grew it
         (younger tracks change only later, as the older of their own pairs). A track missed in view takes
         part too: the box whose near part it was is now seen whole as a younger track, and the older id,
@@ -882,7 +882,7 @@ class Tracker:
                 a.state[_HEIGHT] = b.state[_HEIGHT] if taken[_HEIGHT] else a.state[_HEIGHT]
                 # Each entry keeps the variance of the track it came from, uncorrelated with the rest: the
                 # larger of both, as before, held a box's near edge at a young fragment's sigma (1.4 cm
-                # instead of 0.6) as long as the box kept splitting, and that sigma closed its window.
+                # instead of 0.4) as long as the box kept splitting, and that sigma closed its window.
                 for k in np.flatnonzero(taken):
                     a.covariance[k, :] = a.covariance[:, k] = 0.0
                     a.covariance[k, k] = b.covariance[k, k]
