@@ -128,6 +128,13 @@ class TrackingConfig:
     fuse_overlap: float = 0.3
     """Two measured tracks in view whose footprints share this fraction of the smaller one's area are
     one obstacle and are fused (two boxes cannot share floor)."""
+    fragment_gap_m: float = 0.30
+    """A measured track about to be lost in view is fused with a measured track seen this frame at its
+    distance (along the path they share ``fuse_overlap`` of the shorter extent) lying at most this far
+    beside it [m]: seen from afar, a low box's top splits across its width into parts with and without
+    height, and the part still seen is the same box. Lost instead, the track the controller was
+    approaching vanished and the approach stopped (simulated trial 606 of seed 2026: a box 57 cm wide
+    and 4 cm high, its right part missed for 0.5 s while its left part was measured 27 cm beside it)."""
 
     def __post_init__(self):
         check_ranges("tracking", self, [
@@ -143,7 +150,8 @@ class TrackingConfig:
             ("max_pose_gap_s", self.max_pose_gap_s >= 0.0), ("jump_m", self.jump_m > 0.0),
             ("min_pose_confidence", 0.0 <= self.min_pose_confidence <= 1.0), ("stale_s", self.stale_s > 0.0),
             ("view_margin_m", self.view_margin_m >= 0.0), ("own_foot_margin_m", self.own_foot_margin_m >= 0.0),
-            ("fuse_overlap", 0.0 < self.fuse_overlap <= 1.0), ("revive_s", self.revive_s >= 0.0)])
+            ("fuse_overlap", 0.0 < self.fuse_overlap <= 1.0), ("fragment_gap_m", self.fragment_gap_m >= 0.0),
+            ("revive_s", self.revive_s >= 0.0)])
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -461,8 +469,9 @@ class Tracker:
         view = (_ground_view(frame.intrinsics, up, height, self.view) if up is not None and ground.get("detected")
                 else None)
         matched = self._associate(detections, planar, frame.t)
-        missed_in_view = self._update_unmatched(matched, planar, view, frame.t, list(feet) + list(legs))
-        self._fuse_overlapping(missed_in_view)
+        missed_in_view, losing = self._update_unmatched(matched, planar, view, frame.t, list(feet) + list(legs))
+        self._fuse_overlapping(missed_in_view, losing)
+        self._drop_lost(losing)
         self._last_frame_t = frame.t
         self._ground_detected = bool(ground.get("detected"))
         obstacles, ahead = self._report(planar, frame.t)
@@ -788,13 +797,16 @@ class Tracker:
         track.seen_map_xy, track.seen_edges = _map_centre(det.edges, track.heading), det.edges.copy()
         track.cut_edges = ~det.seen[:4]
 
-    def _update_unmatched(self, matched: set[int], planar: PlanarPose, view, t: float, own_body: list) -> set[int]:
+    def _update_unmatched(self, matched: set[int], planar: PlanarPose, view, t: float,
+                          own_body: list) -> tuple[set[int], set[int]]:
         """Tracks not matched this frame: crossed, kept out of view, missed or lost. ``own_body``: the
         frame's feet and leg shadows (near, far, right, left) [m], which hide what lies under them.
-        Returns the ids of the tracks kept that this frame missed in view."""
+        Returns the ids of the tracks kept that this frame missed in view, and of those among them
+        missed too long: measured ones, kept for ``_fuse_overlapping`` to find the part of their
+        obstacle still seen (``fragment_gap_m``), then lost by ``_drop_lost``."""
         c = self.config
         kept = []
-        missed_in_view = set()
+        missed_in_view, losing = set(), set()
         for track in self.tracks:
             edges = self._edges_now(track, planar)
             trailing = c.trailing_foot_m
@@ -824,16 +836,29 @@ class Tracker:
             if track.missed_since_t is None:
                 track.missed_since_t = track.last_seen_t
             if track.missed_frames > c.max_missed_frames or t - track.missed_since_t > c.max_missed_s:
-                self.events.append(f"lost id {track.id}")
-                if self.pose_mode != "none" and track.extent_measured:
-                    self._lost.append(track)
-                continue
+                if not track.extent_measured:
+                    self.events.append(f"lost id {track.id}")
+                    continue
+                losing.add(track.id)
             missed_in_view.add(track.id)
             kept.append(track)
         self.tracks = kept
-        return missed_in_view
+        return missed_in_view, losing
 
-    def _fuse_overlapping(self, missed_in_view: set[int]) -> None:
+    def _drop_lost(self, losing: set[int]) -> None:
+        """Lose the tracks missed too long that no fusion brought back into view: with poses, kept a
+        while for ``_revive``."""
+        kept = []
+        for track in self.tracks:
+            if track.id in losing and not track.visible:
+                self.events.append(f"lost id {track.id}")
+                if self.pose_mode != "none":
+                    self._lost.append(track)
+                continue
+            kept.append(track)
+        self.tracks = kept
+
+    def _fuse_overlapping(self, missed_in_view: set[int], losing: set[int] = frozenset()) -> None:
         """Fuse measured tracks whose footprints overlap by ``fuse_overlap`` of the smaller one: two
         boxes cannot share floor, so they are one obstacle that two frames cut differently (a low box's
         top splits into two regions in one frame, one in the next). The older track keeps its id and
@@ -850,13 +875,16 @@ class Tracker:
         track seen this frame takes part with this frame's footprint, not its filtered one: a filtered
         near edge lags a detection that has just grown over the older track by centimetres (a simulated
         box's front face, tracked alone for a few frames, was lost beside the whole box and the approach
-        stopped)."""
+        stopped). A track in ``losing`` (missed in view too long) is fused only into a track seen this frame,
+        which keeps its id, and whenever the two lie side by side (``fragment_gap_m``)."""
         c = self.config
         taking_part = [tr for tr in self.tracks if tr.extent_measured and (tr.visible or tr.id in missed_in_view)]
         tracks = sorted(taking_part, key=lambda tr: tr.id)
         if len(tracks) < 2:
             return
         corners = np.stack([_corners(_fusion_footprint(tr), tr.heading) for tr in tracks])    # (N, 4, 2)
+        losing_flags = np.array([tr.id in losing for tr in tracks])
+        visible_flags = np.array([tr.visible for tr in tracks])
         fused: set[int] = set()
         for i, a in enumerate(tracks[:-1]):
             if a.id in fused:
@@ -864,45 +892,62 @@ class Tracker:
             j = i + 1
             while j < len(tracks):
                 others = _edges_along(corners[j:], np.array([a.heading]))[0]            # (N - j, 4)
-                shares = _overlap_shares(_fusion_footprint(a), others)
-                hits = [k for k in np.flatnonzero(shares >= c.fuse_overlap) if tracks[j + k].id not in fused]
+                footprint = _fusion_footprint(a)
+                # A track missed too long is fused only into one seen this frame, which keeps its id: two
+                # unseen ones would be lost together, and the older id taking over the one seen moved an id
+                # from one desk object to the next (TUM fr1/rpy: a track's map positions 23 cm apart).
+                with_losing = losing_flags[j:] | (a.id in losing)
+                beside_seen = np.where(a.id in losing, visible_flags[j:], a.visible) & _side_by_side(
+                    footprint, others, c.fuse_overlap, c.fragment_gap_m)
+                overlapping = np.where(with_losing, beside_seen, _overlap_shares(footprint, others) >= c.fuse_overlap)
+                hits = [k for k in np.flatnonzero(overlapping) if tracks[j + k].id not in fused]
                 if not hits:
                     break
                 j += hits[0]
-                b, other = tracks[j], others[hits[0]]
-                # a footprint (no height) never widens a measured extent: the measured one is kept
-                taken = np.zeros(6, dtype=bool)  # the state entries that come from b
-                if b.measured and not a.measured:
-                    taken[_EDGES] = True
-                elif a.measured == b.measured:
-                    taken[_EDGES] = [other[0] < a.state[_NEAR], other[1] > a.state[_FAR],
-                                     other[2] < a.state[_RIGHT], other[3] > a.state[_LEFT]]
-                taken[_HEIGHT] = b.measured and (not a.measured or b.state[_HEIGHT] > a.state[_HEIGHT])
-                a.state[_EDGES] = np.where(taken[_EDGES], other, a.state[_EDGES])
-                a.state[_HEIGHT] = b.state[_HEIGHT] if taken[_HEIGHT] else a.state[_HEIGHT]
-                # Each entry keeps the variance of the track it came from, uncorrelated with the rest: the
-                # larger of both, as before, held a box's near edge at a young fragment's sigma (1.4 cm
-                # instead of 0.4) as long as the box kept splitting, and that sigma closed its window.
-                for k in np.flatnonzero(taken):
-                    a.covariance[k, :] = a.covariance[:, k] = 0.0
-                    a.covariance[k, k] = b.covariance[k, k]
-                a.is_obstacle = a.is_obstacle or b.is_obstacle
-                a.crossable = a.crossable and b.crossable
-                a.far_side_seen = a.far_side_seen and b.far_side_seen
-                if b.far_pending_m is not None:  # b's unsettled far edge, moved onto a's axes
-                    a.far_pending_m = max(a.far_pending_m or -math.inf, other[1] + b.far_pending_m - b.state[_FAR])
-                a.far_growth_streak = max(a.far_growth_streak, b.far_growth_streak)
-                a.measured = a.measured or b.measured
-                a.class_judged = a.class_judged or b.class_judged
-                a.frames_seen += b.frames_seen
-                if b.visible and not a.visible:  # seen this frame as b
-                    a.visible, a.last_seen_t, a.last_obstacle = True, b.last_seen_t, b.last_obstacle
-                    a.seen_map_xy, a.missed_frames, a.missed_since_t = b.seen_map_xy, 0, None
-                a.former_ids = (*a.former_ids, b.id, *b.former_ids)
+                b = tracks[j]
+                if a.id in losing:
+                    # the part of the obstacle still seen carries it on: the unseen part's id and extent join it
+                    self._absorb(b, a, _edges_along(corners[i][None], np.array([b.heading]))[0, 0])
+                    fused.add(a.id)
+                    break
+                self._absorb(a, b, others[hits[0]])
                 fused.add(b.id)
-                self.events.append(f"fused id {b.id} into id {a.id}")
                 j += 1
         self.tracks = [track for track in self.tracks if track.id not in fused]
+
+    def _absorb(self, a: Track, b: Track, other: np.ndarray) -> None:
+        """Fuse track ``b`` into track ``a`` (``_fuse_overlapping``); ``other``: b's footprint [near, far,
+        right, left] along a's axes [m]."""
+        # a footprint (no height) never widens a measured extent: the measured one is kept
+        taken = np.zeros(6, dtype=bool)  # the state entries that come from b
+        if b.measured and not a.measured:
+            taken[_EDGES] = True
+        elif a.measured == b.measured:
+            taken[_EDGES] = [other[0] < a.state[_NEAR], other[1] > a.state[_FAR],
+                             other[2] < a.state[_RIGHT], other[3] > a.state[_LEFT]]
+        taken[_HEIGHT] = b.measured and (not a.measured or b.state[_HEIGHT] > a.state[_HEIGHT])
+        a.state[_EDGES] = np.where(taken[_EDGES], other, a.state[_EDGES])
+        a.state[_HEIGHT] = b.state[_HEIGHT] if taken[_HEIGHT] else a.state[_HEIGHT]
+        # Each entry keeps the variance of the track it came from, uncorrelated with the rest: the
+        # larger of both, as before, held a box's near edge at a young fragment's sigma (1.4 cm
+        # instead of 0.4) as long as the box kept splitting, and that sigma closed its window.
+        for k in np.flatnonzero(taken):
+            a.covariance[k, :] = a.covariance[:, k] = 0.0
+            a.covariance[k, k] = b.covariance[k, k]
+        a.is_obstacle = a.is_obstacle or b.is_obstacle
+        a.crossable = a.crossable and b.crossable
+        a.far_side_seen = a.far_side_seen and b.far_side_seen
+        if b.far_pending_m is not None:  # b's unsettled far edge, moved onto a's axes
+            a.far_pending_m = max(a.far_pending_m or -math.inf, other[1] + b.far_pending_m - b.state[_FAR])
+        a.far_growth_streak = max(a.far_growth_streak, b.far_growth_streak)
+        a.measured = a.measured or b.measured
+        a.class_judged = a.class_judged or b.class_judged
+        a.frames_seen += b.frames_seen
+        if b.visible and not a.visible:  # seen this frame as b
+            a.visible, a.last_seen_t, a.last_obstacle = True, b.last_seen_t, b.last_obstacle
+            a.seen_map_xy, a.missed_frames, a.missed_since_t = b.seen_map_xy, 0, None
+        a.former_ids = (*a.former_ids, b.id, *b.former_ids)
+        self.events.append(f"fused id {b.id} into id {a.id}")
 
     def _occlusion_shadows(self, planar: PlanarPose, camera_height: float | None) -> list[list[float]]:
         """The floor each measured obstacle track hides from the camera, (near, far, right, left) in the
@@ -1086,6 +1131,20 @@ def _overlap_shares(a: np.ndarray, others: np.ndarray, floor_m: float = 0.01) ->
     overlap = np.clip(np.minimum(a_hi, o_hi) - np.maximum(a_lo, o_lo), 0.0, None).prod(axis=-1)
     smaller = np.minimum((a_hi - a_lo).prod(axis=-1), (o_hi - o_lo).prod(axis=-1))
     return overlap / smaller
+
+
+def _side_by_side(a: np.ndarray, others: np.ndarray, along_share: float, max_gap_m: float,
+                  floor_m: float = 0.01) -> np.ndarray:
+    """Which of ``others`` (M, 4) lie beside footprint ``a`` [near, far, right, left] [m]: their
+    along-path extents share ``along_share`` of the shorter one (each at least ``floor_m`` deep) and
+    the lateral gap between them is at most ``max_gap_m`` [m], shape (M,) bool."""
+    def grown(near, far):
+        centre, half = 0.5 * (near + far), np.maximum(0.5 * (far - near), 0.5 * floor_m)
+        return centre - half, centre + half
+    (a_lo, a_hi), (o_lo, o_hi) = grown(a[0], a[1]), grown(others[:, 0], others[:, 1])
+    shared = np.clip(np.minimum(a_hi, o_hi) - np.maximum(a_lo, o_lo), 0.0, None)
+    gap = np.maximum(others[:, 2] - a[3], a[2] - others[:, 3])
+    return (shared >= along_share * np.minimum(a_hi - a_lo, o_hi - o_lo)) & (gap <= max_gap_m)
 
 
 def _map_centre(edges: np.ndarray, heading: float) -> tuple[float, float]:

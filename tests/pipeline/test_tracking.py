@@ -377,6 +377,43 @@ def test_fusion_compares_what_a_frame_saw():
     np.testing.assert_allclose(_fusion_footprint(track), [0.5, 0.6, -0.9, -0.8])
 
 
+@pytest.mark.parametrize("gap_m, near, fused", [(0.27, 1.0, True), (0.40, 1.0, False), (0.27, 1.3, False)])
+def test_a_track_missed_too_long_joins_the_part_of_its_obstacle_still_seen(gap_m, near, fused):
+    """A wide low box's right part (id 0) and left part (id 1), its top split between them; then only the
+    left part is seen. Missed too long, the right part is fused into the left one, which keeps its id (the
+    controller finds the old id in ``former_ids``) and takes the union of both; a part farther beside it
+    than ``fragment_gap_m`` (0.30 m), or at another distance, is lost instead."""
+    tracker = Tracker(TrackingConfig(max_missed_frames=2))
+    right = {**_box(near=near), "lateral_min_m": -0.24, "lateral_max_m": -0.10, "height_m": 0.04}
+    left_min = -0.10 + gap_m
+    left = {**_box(near=1.0), "id": 1, "lateral_min_m": left_min, "lateral_max_m": left_min + 0.08, "height_m": 0.04}
+    tracker.update(_result([right, left], 0.0), _frame(0.0))
+    assert len(tracker.tracks) == 2
+    events = []
+    for k in range(1, 4):
+        events += tracker.update(_result([left], 0.1 * k), _frame(0.1 * k)).tracking["events"]
+    (ahead,) = [o for o in tracker.query(0.3).obstacles if o.visible]
+    assert ahead.id == 1
+    assert (events == ["fused id 0 into id 1"]) == fused
+    assert (events == ["lost id 0"]) == (not fused)
+    assert ahead.former_ids == ((0,) if fused else ())
+    expected_right = -0.24 if fused else left_min
+    assert [ahead.lateral_min_m, ahead.lateral_max_m] == pytest.approx([expected_right, left_min + 0.08], abs=0.005)
+    assert [ahead.distance_min_m, ahead.distance_max_m] == pytest.approx([1.0, 1.2], abs=0.005)
+
+
+def test_tracks_missed_too_long_are_not_fused_with_each_other():
+    """Two parts of a box both missed too long are lost, not fused into one track that lives on unseen."""
+    tracker = Tracker(TrackingConfig(max_missed_frames=2))
+    right = {**_box(near=1.0), "lateral_min_m": -0.24, "lateral_max_m": -0.10}
+    left = {**_box(near=1.0), "id": 1, "lateral_min_m": 0.0, "lateral_max_m": 0.25}
+    tracker.update(_result([right, left], 0.0), _frame(0.0))
+    events = []
+    for k in range(1, 4):
+        events += tracker.update(_result([], 0.1 * k), _frame(0.1 * k)).tracking["events"]
+    assert events == ["lost id 0", "lost id 1"] and not tracker.tracks
+
+
 def test_overlapping_tracks_are_fused():
     """Two measured detections sharing floor (one box cut into two regions) become one track: the older
     id, the union of the footprints, the greater height, the other id in ``former_ids``; a box 2 cm
@@ -841,10 +878,11 @@ def _robust_spread(positions: np.ndarray) -> float:
 def test_tum_positional_world_positions_agree(realdata):
     """Mocap poses on TUM fr1/rpy (handheld, turning fast: the turn and pose-jump rules are off, as they
     are meant for walking): desk objects seen whole in 5 or more frames stay put on the map (Kinect v1 depth at
-    320x240, segmentation of desk clutter). Measured here: median 4.1 cm, upper quartile 7.8 cm, worst
-    17 cm over 23 tracks; 14 cm worst before a fused edge kept the variance of the track it came from
-    instead of the larger of both (one clutter track's tighter gate; the simulated boxes' near edges
-    stopped sitting at a fragment's sigma). Before edges a track never saw stopped widening its gate: 3.8 / 5.7 / 19 cm
+    320x240, segmentation of desk clutter). Measured here: median 3.7 cm, upper quartile 6.9 cm, worst
+    12 cm over 24 tracks; 4.1 / 7.8 / 17 cm over 23 before a track missed too long was fused into the
+    track seen beside it, which keeps its id; 14 cm worst before a fused edge kept the variance of the
+    track it came from instead of the larger of both (one clutter track's tighter gate; the simulated
+    boxes' near edges stopped sitting at a fragment's sigma). Before edges a track never saw stopped widening its gate: 3.8 / 5.7 / 19 cm
     over 19 (a track took detections of clutter 1.5 m apart; the stricter gate starts more tracks,
     which fusion then joins less cleanly); 3.5 / 7.7 cm over 17 before a look without evidence for its
     class stopped counting and tracks missed in view fused with the track seen over them."""
@@ -855,7 +893,7 @@ def test_tum_positional_world_positions_agree(realdata):
     assert len(spreads) >= 10
     assert np.median(spreads) < 0.045, spreads
     assert np.percentile(spreads, 75) < 0.08, spreads
-    assert max(spreads) < 0.19, spreads
+    assert max(spreads) < 0.15, spreads
 
 
 @pytest.mark.realdata
