@@ -34,6 +34,7 @@ from exocross.control import ObstacleAhead, StepQuery
 
 from .errors import ConfigError, check_ranges
 from .frame import Frame, Intrinsics
+from .geometry import matrix_from_quaternion_wxyz
 from .path import PathConfig, decide, is_crossable, merge_obstacles
 from .poses import MapFrame, PlanarPose, PoseSample, gait_axes, wrap_angle
 from .results import PerceptionResult
@@ -89,6 +90,15 @@ class TrackingConfig:
     within each step."""
     initial_speed_sigma_m_s: float = 0.8
     """Prior uncertainty of a new visual track's relative speed [m/s]."""
+    ground_jump_deg: float = 5.0
+    """With a pose, a frame's ground plane whose normal, turned into the world by the pose, lies more
+    than this from the last accepted frame's (less than ``max_pose_gap_s`` before) is another plane,
+    for up to ``class_switch_frames`` frames in a row; longer, it is the ground now (a ramp) [deg].
+    Such a frame is placed with the map's up, and its detections, measured against that plane, are not
+    used: it is blind, as without ground, and its step query untrustworthy. One frame that took a
+    patch 7 deg off the floor moved the gait frame by 11 cm and 7 deg, the constant-velocity
+    prediction turned on with it, every good pose after it read as a jump, and the extrapolated turn
+    cleared the memory of the box ahead (simulated trial 537 of seed 2026)."""
     map_level_deg: float = 10.0
     """The map lies on the first posed frame's ground plane when that is within this of the
     accelerometer's up, else level with the accelerometer's up [deg] (the accelerometer includes
@@ -145,6 +155,7 @@ class TrackingConfig:
             ("height_sigma_m", self.height_sigma_m > 0.0), ("drift_m2_per_s", self.drift_m2_per_s >= 0.0),
             ("speed_m2_per_s3", self.speed_m2_per_s3 >= 0.0),
             ("initial_speed_sigma_m_s", self.initial_speed_sigma_m_s >= 0.0),
+            ("ground_jump_deg", 0.0 < self.ground_jump_deg <= 180.0),
             ("map_level_deg", 0.0 <= self.map_level_deg <= 90.0), ("turn_deg", 0.0 < self.turn_deg <= 180.0),
             ("forget_behind_m", self.forget_behind_m >= 0.0),
             ("max_pose_gap_s", self.max_pose_gap_s >= 0.0), ("jump_m", self.jump_m > 0.0),
@@ -281,6 +292,11 @@ class Tracker:
         self._velocity_known = False                  # measured from two poses of the current map
         self._memory_heading: float | None = None
         self._last_height = None
+        self._ground_world: tuple[np.ndarray, float] | None = None
+        """The last accepted frame's ground normal in the world and that frame's time [s]."""
+        self._ground_jumps = 0
+        self._ground_rejected: str | None = None
+        """Why this frame's ground plane is not used (``ground_jump_deg``), else None."""
         self._last_frame_t: float | None = None
         self._ground_detected = False
         self._free_length = 0.0
@@ -328,7 +344,12 @@ class Tracker:
             sample = self.pose_source.sample(frame)
             result.timing_ms[sample.source] = sample.elapsed_ms
         usable = sample is not None and sample.pose is not None and sample.confidence >= self.config.min_pose_confidence
-        up, height = self._frame_ground(frame, result.ground or {}, sample.pose if usable else None)
+        ground = result.ground or {}
+        self._ground_rejected = None
+        if usable and self._map is not None and ground.get("detected"):
+            self._ground_rejected = self._ground_jumped(sample.pose, ground, t)
+            ground = {} if self._ground_rejected else ground
+        up, height = self._frame_ground(frame, ground, sample.pose if usable else None)
         if self.pose_mode == "none":
             return PlanarPose(0.0, 0.0, 0.0), None, up, height
         if up is None or height is None:
@@ -343,12 +364,14 @@ class Tracker:
             return self._planar, self._pose_json(self._planar, up, height, "legs"), up, height
         if usable and self._map is None:
             self._map = MapFrame.at(sample.pose, self._map_up(frame, result, up), height)
-            self._memory_heading = None
+            self._memory_heading, self._ground_world, self._ground_jumps = None, None, 0
         if not usable:
             reason = sample.reason or f"pose confidence {sample.confidence:.2f} below the minimum"
             self._last_visual = None
             return (*self._bridge(t, reason, legs=self.pose_mode == "fused"), up, height)
-        planar = self._map.planar(sample.pose, height, up if (result.ground or {}).get("detected") else None)
+        if ground.get("detected"):
+            self._ground_world = (matrix_from_quaternion_wxyz(sample.pose.orientation_wxyz) @ up, t)
+        planar = self._map.planar(sample.pose, height, up if ground.get("detected") else None)
         label = sample.source
         if self.pose_mode == "fused":
             planar, label = self._fuse(planar, t)
@@ -368,6 +391,24 @@ class Tracker:
             pose_json = {**sample.pose.to_json(), "source": label, "confidence": round(sample.confidence, 3)}
             return planar, pose_json, up, height
         return planar, self._pose_json(planar, up, height, label), up, height
+
+    def _ground_jumped(self, pose, ground: dict, t: float) -> str | None:
+        """Why this frame's ground plane is not the ground the last frames stood on
+        (``ground_jump_deg``), or None when it is."""
+        if self._ground_world is None or t - self._ground_world[1] > self.config.max_pose_gap_s:
+            return None
+        normal = np.asarray(ground["normal_camera"], np.float64)
+        normal = matrix_from_quaternion_wxyz(pose.orientation_wxyz) @ (normal / np.linalg.norm(normal))
+        angle = math.degrees(math.acos(float(np.clip(normal @ self._ground_world[0], -1.0, 1.0))))
+        if angle <= self.config.ground_jump_deg:
+            self._ground_jumps = 0
+            return None
+        self._ground_jumps += 1
+        if self._ground_jumps >= self.config.class_switch_frames:
+            self._ground_jumps = 0
+            self.events.append(f"ground changed by {angle:.1f} deg")
+            return None
+        return f"ground plane {angle:.1f} deg from the last frames'"
 
     def _map_up(self, frame: Frame, result: PerceptionResult, up: np.ndarray) -> np.ndarray:
         """The map's up in the optical frame of its first frame: the ground normal, unless it is
@@ -435,15 +476,16 @@ class Tracker:
         start = time.perf_counter()
         self.events = []
         self._rebuilding_frames = max(0, self._rebuilding_frames - 1)
-        ground = result.ground or {}
         planar, camera_pose, up, height = self._frame_pose(frame, result)
+        ground = {} if self._ground_rejected else result.ground or {}
         pose_known = planar is not None
         if pose_known and self.pose_mode != "none":
             self._check_turn(planar)
         extras = getattr(frame, "extras", {})
         feet, legs = extras.get("feet_m") or (), extras.get("legs_m") or ()
         legs_far = extras.get("legs_far_m") or ()
-        detections = [o for o in (result.obstacles or []) if "merged_from" not in o]
+        # measured against a plane that is not the ground, this frame's detections are not obstacles on it
+        detections = [] if self._ground_rejected else [o for o in (result.obstacles or []) if "merged_from" not in o]
         margin = self.config.own_foot_margin_m
         on_foot = [_mostly_within(o, feet, margin) for o in detections]
         on_leg = [not foot and _mostly_within(o, legs, margin) for o, foot in zip(detections, on_foot)]
@@ -499,6 +541,8 @@ class Tracker:
             result.tracking["shadows_ignored"] = shadowed
         if self._pose_problem is not None:
             result.tracking["pose_problem"] = self._pose_problem
+        if self._ground_rejected is not None:
+            result.tracking["ground_rejected"] = self._ground_rejected
         result.timing_ms["tracking"] = (time.perf_counter() - start) * 1000.0
         result.timing_ms["total"] = result.timing_ms.get("total", 0.0) + result.timing_ms["tracking"]
         return result

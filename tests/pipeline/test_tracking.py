@@ -750,6 +750,47 @@ def test_positional_memory_survives_frames_without_ground():
     assert near == pytest.approx(truth, abs=0.02)
 
 
+@pytest.mark.parametrize("tilted_frames", [1, 2, 3])
+def test_a_ground_plane_that_jumps_is_not_used(tilted_frames):
+    """Frames whose ground plane turned 7 deg and rose 4.6 cm against the last frame's (through the
+    recorded pose: a patch off the floor taken for the ground), with detections measured against it: up
+    to class_switch_frames - 1 (2) in a row are blind (their detections ignored, the pose placed with the
+    map's up, the query untrustworthy), and the recorded poses after them are no jumps; a third in a row
+    is the ground now (a ramp)."""
+    scene = _scene(frame_count=14)
+    tracker = _positional()
+    tilted = range(5, 5 + tilted_frames)
+    turn = math.radians(7.0)
+    c, s = math.cos(turn), math.sin(turn)
+    rotation = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
+    run = []
+    for frame, result in _perceived(scene):
+        result = copy.deepcopy(result)
+        if frame.index in tilted:
+            normal = rotation @ np.asarray(result.ground["normal_camera"])
+            result.ground = {**result.ground, "normal_camera": normal.tolist(),
+                             "camera_height_m": result.ground["camera_height_m"] + 0.046}
+            result.obstacles = [{**_box(near=1.0 + 0.1 * k), "id": k, "lateral_min_m": -0.6 + 0.3 * k,
+                                 "lateral_max_m": -0.5 + 0.3 * k} for k in range(4)]
+        run.append((tracker.update(result, frame).to_json(), tracker.query(frame.t)))
+    rejected = [k for k, (r, _) in enumerate(run) if "ground_rejected" in r["tracking"]]
+    # three in a row: the ground now, and the floor after it is a change back, rejected twice too
+    assert rejected == (list(tilted) if tilted_frames < 3 else [5, 6, 8, 9])
+    assert all("no ground" in q.reasons for k, (_, q) in enumerate(run) if k in rejected)
+    recorded = [r["camera_pose"]["source"] == "recorded" and "pose_problem" not in r["tracking"] for r, _ in run]
+    assert all(recorded[:7])
+    changed = [k for k, (r, _) in enumerate(run)
+               if any(e.startswith("ground changed") for e in r["tracking"]["events"])]
+    assert changed == ([7, 10] if tilted_frames == 3 else [])
+    ids = lambda r: {o["id"] for o in r["obstacles"] if "merged_from" not in o}  # noqa: E731
+    if tilted_frames < 3:   # the junk measured against the tilted planes never became a track
+        assert all(recorded)
+        assert ids(run[-1][0]) <= ids(run[4][0]) | {max(ids(run[4][0]), default=-1) + 1}
+        truth = scene.box_footprints(13)[0, 0]
+        near = min(o["distance_min_m"] for o in run[-1][0]["obstacles"] if o["is_obstacle"] and "distance_min_m" in o)
+        assert near == pytest.approx(truth, abs=0.02)
+
+
 def test_fused_mode_rejects_a_visual_jump():
     """Fused mode: a 30 cm jump of the visual pose between frames is replaced by the legs' step."""
     scene = _scene(frame_count=30)
@@ -876,19 +917,23 @@ def _robust_spread(positions: np.ndarray) -> float:
 
 @pytest.mark.realdata
 def test_tum_positional_world_positions_agree(realdata):
-    """Mocap poses on TUM fr1/rpy (handheld, turning fast: the turn and pose-jump rules are off, as they
-    are meant for walking): desk objects seen whole in 5 or more frames stay put on the map (Kinect v1 depth at
-    320x240, segmentation of desk clutter). Measured here: median 3.7 cm, upper quartile 6.9 cm, worst
-    12 cm over 24 tracks; 4.1 / 7.8 / 17 cm over 23 before a track missed too long was fused into the
-    track seen beside it, which keeps its id; 14 cm worst before a fused edge kept the variance of the
-    track it came from instead of the larger of both (one clutter track's tighter gate; the simulated
-    boxes' near edges stopped sitting at a fragment's sigma). Before edges a track never saw stopped widening its gate: 3.8 / 5.7 / 19 cm
-    over 19 (a track took detections of clutter 1.5 m apart; the stricter gate starts more tracks,
-    which fusion then joins less cleanly); 3.5 / 7.7 cm over 17 before a look without evidence for its
+    """Mocap poses on TUM fr1/rpy (handheld, turning fast: the turn, pose-jump and ground-jump rules are
+    off, as they are meant for walking): desk objects seen whole in 5 or more frames stay put on the map
+    (Kinect v1 depth at 320x240, segmentation of desk clutter). Measured here: median 3.7 cm, upper
+    quartile 6.9 cm, worst 12 cm over 24 tracks; 4.1 / 7.8 / 17 cm over 23 before a track missed too
+    long was fused into the track seen beside it, which keeps its id; 14 cm worst before a fused edge
+    kept the variance of the track it came from instead of the larger of both (one clutter track's
+    tighter gate; the simulated boxes' near edges stopped sitting at a fragment's sigma). Before edges a
+    track never saw stopped widening its gate: 3.8 / 5.7 / 19 cm over 19 (a track took detections of
+    clutter 1.5 m apart; the stricter gate starts more tracks, which fusion then joins less cleanly);
+    3.5 / 7.7 cm over 17 before a look without evidence for its
     class stopped counting and tracks missed in view fused with the track seen over them."""
-    # handheld, turning fast: the turn rule and the pose-jump rule are for walking (the rpy rotations move
-    # the camera's place on the map up to 1 m within 0.6 s, which walking never does)
-    seen = _map_positions(realdata / "recordings" / "tum_fr1_rpy_desk", turn_deg=180.0, jump_m=10.0)
+    # handheld, turning fast: the turn, pose-jump and ground-jump rules are for walking (the rpy rotations
+    # move the camera's place on the map up to 1 m within 0.6 s, and the ground's normal turned into the
+    # world by the poses 5-16 deg between frames, which walking never does; with the ground rule on, 6 of
+    # the 100 frames are blind and the spread is 4.3 / 7.3 / 19 cm over 21 tracks)
+    seen = _map_positions(realdata / "recordings" / "tum_fr1_rpy_desk", turn_deg=180.0, jump_m=10.0,
+                          ground_jump_deg=180.0)
     spreads = [_robust_spread(v) for v in seen.values() if len(v) >= 5]
     assert len(spreads) >= 10
     assert np.median(spreads) < 0.045, spreads
