@@ -188,9 +188,10 @@ def landed_pose(pose: np.ndarray, swing_side: str, config: ExoConfig) -> np.ndar
 def plan_abled_after(affected: CrossingPlan, near_m: float, depth_m: float, height_m: float, config: ExoConfig, *,
                      error_m: float = 0.0, height_error_m: float = 0.0) -> tuple[CrossingPlan | None, str]:
     """The abled leg's crossing swing from where ``affected``, the affected leg's crossing plan, lands
-    (``landed_pose``): asked before the affected leg sets off, so that no crossing starts that the second
-    leg cannot finish (deep, tall boxes let the affected leg over and then found no abled swing from the
-    landed pose: simulated users were left straddling them).
+    (``landed_pose``) with that step ``planner.affected_step_error_m`` long: asked before the affected leg
+    sets off, so that no crossing starts that the second leg cannot finish (deep, tall boxes let the
+    affected leg over and then found no abled swing from the landed pose: simulated users were left
+    straddling them).
 
     Args:
         affected: The affected leg's crossing plan (``plan_crossing``).
@@ -201,9 +202,12 @@ def plan_abled_after(affected: CrossingPlan, near_m: float, depth_m: float, heig
         (plan, "") when the abled leg can follow, else (None, the reason).
     """
     start = landed_pose(affected.trajectory.poses[-1], config.crossing.affected_side, config)
-    plan, why = plan_crossing(start, config.crossing.abled_side,
-                              near_m - affected.step_length_m, depth_m, height_m, config, error_m=error_m,
-                              height_error_m=height_error_m)
+    # The affected step landing long by its error (``planner.affected_step_error_m``) leaves the abled leg
+    # that much farther behind: asked with the planned landing, a 26 cm deep box let the affected leg
+    # over, which landed 4.5 mm long, and no abled swing was left (simulated trial 831 of seed 2026).
+    behind = affected.step_length_m + config.planner.affected_step_error_m
+    plan, why = plan_crossing(start, config.crossing.abled_side, near_m - behind, depth_m, height_m, config,
+                              error_m=error_m, height_error_m=height_error_m)
     return plan, "" if plan is not None else f"the abled leg's swing after the affected one: {why}"
 
 

@@ -99,6 +99,11 @@ class TrackingConfig:
     patch 7 deg off the floor moved the gait frame by 11 cm and 7 deg, the constant-velocity
     prediction turned on with it, every good pose after it read as a jump, and the extrapolated turn
     cleared the memory of the box ahead (simulated trial 537 of seed 2026)."""
+    ground_jump_m: float = 0.03
+    """... or whose camera height differs by more than this from the camera's height above the last
+    accepted frame's ground, where the pose puts the camera now [m]: a frame whose ground came out 6 cm
+    high gave a box's track a 27 cm depth and the approach turned away from a 5 cm deep box (simulated
+    trial 658 of seed 2026)."""
     map_level_deg: float = 10.0
     """The map lies on the first posed frame's ground plane when that is within this of the
     accelerometer's up, else level with the accelerometer's up [deg] (the accelerometer includes
@@ -155,7 +160,7 @@ class TrackingConfig:
             ("height_sigma_m", self.height_sigma_m > 0.0), ("drift_m2_per_s", self.drift_m2_per_s >= 0.0),
             ("speed_m2_per_s3", self.speed_m2_per_s3 >= 0.0),
             ("initial_speed_sigma_m_s", self.initial_speed_sigma_m_s >= 0.0),
-            ("ground_jump_deg", 0.0 < self.ground_jump_deg <= 180.0),
+            ("ground_jump_deg", 0.0 < self.ground_jump_deg <= 180.0), ("ground_jump_m", self.ground_jump_m > 0.0),
             ("map_level_deg", 0.0 <= self.map_level_deg <= 90.0), ("turn_deg", 0.0 < self.turn_deg <= 180.0),
             ("forget_behind_m", self.forget_behind_m >= 0.0),
             ("max_pose_gap_s", self.max_pose_gap_s >= 0.0), ("jump_m", self.jump_m > 0.0),
@@ -292,8 +297,9 @@ class Tracker:
         self._velocity_known = False                  # measured from two poses of the current map
         self._memory_heading: float | None = None
         self._last_height = None
-        self._ground_world: tuple[np.ndarray, float] | None = None
-        """The last accepted frame's ground normal in the world and that frame's time [s]."""
+        self._ground_world: tuple[np.ndarray, float, float] | None = None
+        """The last accepted frame's ground plane in the world, normal and offset (n . p = offset) [m],
+        and that frame's time [s]."""
         self._ground_jumps = 0
         self._ground_rejected: str | None = None
         """Why this frame's ground plane is not used (``ground_jump_deg``), else None."""
@@ -370,7 +376,8 @@ class Tracker:
             self._last_visual = None
             return (*self._bridge(t, reason, legs=self.pose_mode == "fused"), up, height)
         if ground.get("detected"):
-            self._ground_world = (matrix_from_quaternion_wxyz(sample.pose.orientation_wxyz) @ up, t)
+            normal = matrix_from_quaternion_wxyz(sample.pose.orientation_wxyz) @ up
+            self._ground_world = (normal, float(normal @ sample.pose.position) - height, t)
         planar = self._map.planar(sample.pose, height, up if ground.get("detected") else None)
         label = sample.source
         if self.pose_mode == "fused":
@@ -393,22 +400,26 @@ class Tracker:
         return planar, self._pose_json(planar, up, height, label), up, height
 
     def _ground_jumped(self, pose, ground: dict, t: float) -> str | None:
-        """Why this frame's ground plane is not the ground the last frames stood on
-        (``ground_jump_deg``), or None when it is."""
-        if self._ground_world is None or t - self._ground_world[1] > self.config.max_pose_gap_s:
+        """Why this frame's ground plane is not the ground the last frames stood on (``ground_jump_deg``,
+        ``ground_jump_m``), or None when it is."""
+        if self._ground_world is None or t - self._ground_world[2] > self.config.max_pose_gap_s:
             return None
+        reference, offset, _ = self._ground_world
         normal = np.asarray(ground["normal_camera"], np.float64)
         normal = matrix_from_quaternion_wxyz(pose.orientation_wxyz) @ (normal / np.linalg.norm(normal))
-        angle = math.degrees(math.acos(float(np.clip(normal @ self._ground_world[0], -1.0, 1.0))))
-        if angle <= self.config.ground_jump_deg:
+        angle = math.degrees(math.acos(float(np.clip(normal @ reference, -1.0, 1.0))))
+        # the camera's height above the last frames' ground, where the pose puts it now
+        rise = float(ground["camera_height_m"]) - (float(reference @ pose.position) - offset)
+        if angle <= self.config.ground_jump_deg and abs(rise) <= self.config.ground_jump_m:
             self._ground_jumps = 0
             return None
+        why = f"ground plane {angle:.1f} deg and {100.0 * rise:+.1f} cm from the last frames'"
         self._ground_jumps += 1
         if self._ground_jumps >= self.config.class_switch_frames:
             self._ground_jumps = 0
-            self.events.append(f"ground changed by {angle:.1f} deg")
+            self.events.append(f"ground changed: {why}")
             return None
-        return f"ground plane {angle:.1f} deg from the last frames'"
+        return why
 
     def _map_up(self, frame: Frame, result: PerceptionResult, up: np.ndarray) -> np.ndarray:
         """The map's up in the optical frame of its first frame: the ground normal, unless it is

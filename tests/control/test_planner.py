@@ -1,6 +1,7 @@
 """The approach planner over many randomised approaches, each step replanned from a fresh noisy measurement."""
 
 import math
+from dataclasses import replace
 import numpy as np
 import pytest
 
@@ -185,6 +186,34 @@ def test_a_deep_tall_box_the_abled_leg_cannot_follow_over_is_not_crossable():
     assert follow is None and "abled leg" in why
     verdict, reason = crossable_from_window(window, depth, height, config, error_m=error, height_error_m=error)
     assert not verdict and "abled leg" in reason
+
+
+@pytest.mark.parametrize("depth", [0.255, 0.26])
+def test_the_abled_swing_is_asked_with_the_affected_step_landing_long(depth):
+    """A 14 cm high box 25.5-26 cm deep, the toe 7.8 cm before it: the abled leg finds a swing from where
+    the affected leg's plan lands, but none once that step lands ``affected_step_error_m`` (1 cm) long, and
+    that is what ``plan_abled_after`` asks (a simulated affected step landed 4.5 mm long and left the user
+    straddling the box); with no step error allowed it is the planned landing's verdict."""
+    from exocross.control.crossing import landed_pose
+
+    config = ExoConfig()
+    error, height = 0.02, 0.14
+    start = step_end_pose(np.zeros(4), config.crossing.abled_side, 1.0, config.gait)
+    near = config.leg.ankle_to_toe_m + 0.078
+    affected, why = plan_crossing(start, config.crossing.affected_side, near, depth, height, config, error_m=error,
+                                  height_error_m=error)
+    assert affected is not None, why
+    landed = landed_pose(affected.trajectory.poses[-1], config.crossing.affected_side, config)
+
+    def abled_from(behind):
+        return plan_crossing(landed, config.crossing.abled_side, near - behind, depth, height, config,
+                             error_m=error, height_error_m=error)[0]
+    assert abled_from(affected.step_length_m) is not None
+    assert abled_from(affected.step_length_m + config.planner.affected_step_error_m) is None
+    follow, why = plan_abled_after(affected, near, depth, height, config, error_m=error, height_error_m=error)
+    assert follow is None and "abled leg" in why
+    exact = replace(config, planner=replace(config.planner, affected_step_error_m=0.0))
+    assert plan_abled_after(affected, near, depth, height, exact, error_m=error, height_error_m=error)[0] is not None
 
 
 def test_edge_inside_buffer_stops():

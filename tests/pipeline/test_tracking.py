@@ -750,17 +750,18 @@ def test_positional_memory_survives_frames_without_ground():
     assert near == pytest.approx(truth, abs=0.02)
 
 
+@pytest.mark.parametrize("tilt_deg, rise_m", [(7.0, 0.0), (2.0, 0.06)])
 @pytest.mark.parametrize("tilted_frames", [1, 2, 3])
-def test_a_ground_plane_that_jumps_is_not_used(tilted_frames):
-    """Frames whose ground plane turned 7 deg and rose 4.6 cm against the last frame's (through the
-    recorded pose: a patch off the floor taken for the ground), with detections measured against it: up
-    to class_switch_frames - 1 (2) in a row are blind (their detections ignored, the pose placed with the
+def test_a_ground_plane_that_jumps_is_not_used(tilted_frames, tilt_deg, rise_m):
+    """Frames whose ground plane turned 7 deg, or rose 6 cm, against the last frame's (through the recorded
+    pose: a patch off the floor taken for the ground), with detections measured against it: up to
+    class_switch_frames - 1 (2) in a row are blind (their detections ignored, the pose placed with the
     map's up, the query untrustworthy), and the recorded poses after them are no jumps; a third in a row
     is the ground now (a ramp)."""
     scene = _scene(frame_count=14)
     tracker = _positional()
     tilted = range(5, 5 + tilted_frames)
-    turn = math.radians(7.0)
+    turn = math.radians(tilt_deg)
     c, s = math.cos(turn), math.sin(turn)
     rotation = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]])
     run = []
@@ -769,7 +770,7 @@ def test_a_ground_plane_that_jumps_is_not_used(tilted_frames):
         if frame.index in tilted:
             normal = rotation @ np.asarray(result.ground["normal_camera"])
             result.ground = {**result.ground, "normal_camera": normal.tolist(),
-                             "camera_height_m": result.ground["camera_height_m"] + 0.046}
+                             "camera_height_m": result.ground["camera_height_m"] + rise_m}
             result.obstacles = [{**_box(near=1.0 + 0.1 * k), "id": k, "lateral_min_m": -0.6 + 0.3 * k,
                                  "lateral_max_m": -0.5 + 0.3 * k} for k in range(4)]
         run.append((tracker.update(result, frame).to_json(), tracker.query(frame.t)))
@@ -930,10 +931,11 @@ def test_tum_positional_world_positions_agree(realdata):
     class stopped counting and tracks missed in view fused with the track seen over them."""
     # handheld, turning fast: the turn, pose-jump and ground-jump rules are for walking (the rpy rotations
     # move the camera's place on the map up to 1 m within 0.6 s, and the ground's normal turned into the
-    # world by the poses 5-16 deg between frames, which walking never does; with the ground rule on, 6 of
-    # the 100 frames are blind and the spread is 4.3 / 7.3 / 19 cm over 21 tracks)
+    # world by the poses 5-16 deg between frames, which walking never does; with the ground rules on, 22
+    # of the 100 frames are blind, most as the plane taken for the ground switches between the desk and
+    # the floor 73 cm below, and the spread is 2.9 / 5.5 / 19 cm over 19 tracks)
     seen = _map_positions(realdata / "recordings" / "tum_fr1_rpy_desk", turn_deg=180.0, jump_m=10.0,
-                          ground_jump_deg=180.0)
+                          ground_jump_deg=180.0, ground_jump_m=10.0)
     spreads = [_robust_spread(v) for v in seen.values() if len(v) >= 5]
     assert len(spreads) >= 10
     assert np.median(spreads) < 0.045, spreads
