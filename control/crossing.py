@@ -15,7 +15,8 @@ import numpy as np
 from .config import ExoConfig
 from .errors import OutOfReachError
 from .joint_pid import leg_slice
-from .kinematics import angles_for_ankle, gait_step_length, hip_for_ankle_ahead, leg_points, mu_for_step_length
+from .kinematics import (angles_for_ankle, gait_step_length, hip_for_ankle_ahead, leg_points, mu_for_step_length,
+                         step_length_range)
 from .trajectory import JointTrajectory, step_end_pose
 
 # Candidate lift poses of the swing leg (fractions of the joint range) and when it is reached.
@@ -188,7 +189,7 @@ def landed_pose(pose: np.ndarray, swing_side: str, config: ExoConfig) -> np.ndar
 def plan_abled_after(affected: CrossingPlan, near_m: float, depth_m: float, height_m: float, config: ExoConfig, *,
                      error_m: float = 0.0, height_error_m: float = 0.0) -> tuple[CrossingPlan | None, str]:
     """The abled leg's crossing swing from where ``affected``, the affected leg's crossing plan, lands
-    (``landed_pose``) with that step ``planner.affected_step_error_m`` long: asked before the affected leg
+    (``landed_pose``), that step landing ``planner.affected_step_error_m`` long: asked before the affected leg
     sets off, so that no crossing starts that the second leg cannot finish (deep, tall boxes let the
     affected leg over and then found no abled swing from the landed pose: simulated users were left
     straddling them).
@@ -201,12 +202,16 @@ def plan_abled_after(affected: CrossingPlan, near_m: float, depth_m: float, heig
     Returns:
         (plan, "") when the abled leg can follow, else (None, the reason).
     """
-    start = landed_pose(affected.trajectory.poses[-1], config.crossing.affected_side, config)
-    # The affected step landing long by its error (``planner.affected_step_error_m``) leaves the abled leg
-    # that much farther behind: asked with the planned landing, a 26 cm deep box let the affected leg
-    # over, which landed 4.5 mm long, and no abled swing was left (simulated trial 831 of seed 2026).
-    behind = affected.step_length_m + config.planner.affected_step_error_m
-    plan, why = plan_crossing(start, config.crossing.abled_side, near_m - behind, depth_m, height_m, config,
+    # The affected step landing long by its error (``planner.affected_step_error_m``): the stance that much
+    # longer, the abled foot as far behind the box. Asked from the planned landing, a 26 cm deep box let the
+    # affected leg over, which landed 4.5 mm long, and no abled swing was left (simulated trial 831 of
+    # seed 2026). A step already the longest the joints allow cannot land longer.
+    side, leg, gait = config.crossing.affected_side, config.leg, config.gait
+    longest = step_length_range(leg, gait, config.limits)[1]
+    step = min(affected.step_length_m + config.planner.affected_step_error_m, max(longest, affected.step_length_m))
+    mu = affected.mu if step == affected.step_length_m else mu_for_step_length(step, leg, gait, config.limits)
+    start = landed_pose(step_end_pose(affected.trajectory.poses[0], side, mu, gait), side, config)
+    plan, why = plan_crossing(start, config.crossing.abled_side, near_m - step, depth_m, height_m, config,
                               error_m=error_m, height_error_m=height_error_m)
     return plan, "" if plan is not None else f"the abled leg's swing after the affected one: {why}"
 

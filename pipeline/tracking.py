@@ -54,6 +54,9 @@ _PIXEL_KEYS = ("mask_centroid_px", "bbox_px", "pixel_count", "similarity", "simi
 _EDGES = slice(_NEAR, _LEFT + 1)
 _UNSEEN_EDGE_SIGMA_M = 0.5
 """Doubt of an edge no frame has seen yet, placed at one it saw [m]."""
+_FRAGMENT_ALONG_SHARE = 0.5
+"""Share of the shorter along-path extent two side-by-side parts of one obstacle have in common
+(``Tracker._fuse_or_lose``): stricter than ``fuse_overlap``, as their union is the fused depth."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -92,8 +95,8 @@ class TrackingConfig:
     """Prior uncertainty of a new visual track's relative speed [m/s]."""
     ground_jump_deg: float = 5.0
     """With a pose, a frame's ground plane whose normal, turned into the world by the pose, lies more
-    than this from the last accepted frame's (less than ``max_pose_gap_s`` before) is another plane,
-    for up to ``class_switch_frames`` frames in a row; longer, it is the ground now (a ramp) [deg].
+    than this from the last accepted frame's (less than ``max_pose_gap_s`` before) is another plane
+    [deg]; the same other plane ``class_switch_frames`` frames in a row is the ground now (a ramp).
     Such a frame is placed with the map's up, and its detections, measured against that plane, are not
     used: it is blind, as without ground, and its step query untrustworthy. One frame that took a
     patch 7 deg off the floor moved the gait frame by 11 cm and 7 deg, the constant-velocity
@@ -144,10 +147,10 @@ class TrackingConfig:
     """Two measured tracks in view whose footprints share this fraction of the smaller one's area are
     one obstacle and are fused (two boxes cannot share floor)."""
     fragment_gap_m: float = 0.30
-    """A measured track about to be lost in view is fused with a measured track seen this frame at its
-    distance (along the path they share ``fuse_overlap`` of the shorter extent) lying at most this far
-    beside it [m]: seen from afar, a low box's top splits across its width into parts with and without
-    height, and the part still seen is the same box. Lost instead, the track the controller was
+    """A measured track about to be lost in view is fused into a measured track seen this frame at its
+    distance (along the path they share half the shorter extent) lying at most this far beside it [m]:
+    seen from afar, a low box's top splits across its width into parts with and without height, and the
+    part still seen is the same box. Lost instead, the track the controller was
     approaching vanished and the approach stopped (simulated trial 606 of seed 2026: a box 57 cm wide
     and 4 cm high, its right part missed for 0.5 s while its left part was measured 27 cm beside it)."""
 
@@ -301,8 +304,10 @@ class Tracker:
         """The last accepted frame's ground plane in the world, normal and offset (n . p = offset) [m],
         and that frame's time [s]."""
         self._ground_jumps = 0
+        self._ground_candidate: tuple[np.ndarray, float] | None = None
+        """The ground plane (normal, offset) [m] the frames rejected in a row agree on."""
         self._ground_rejected: str | None = None
-        """Why this frame's ground plane is not used (``ground_jump_deg``), else None."""
+        """Why this frame's ground plane is not used (``ground_jump_deg``, ``ground_jump_m``), else None."""
         self._last_frame_t: float | None = None
         self._ground_detected = False
         self._free_length = 0.0
@@ -355,6 +360,8 @@ class Tracker:
         if usable and self._map is not None and ground.get("detected"):
             self._ground_rejected = self._ground_jumped(sample.pose, ground, t)
             ground = {} if self._ground_rejected else ground
+        else:  # no frames in a row any more
+            self._ground_jumps, self._ground_candidate = 0, None
         up, height = self._frame_ground(frame, ground, sample.pose if usable else None)
         if self.pose_mode == "none":
             return PlanarPose(0.0, 0.0, 0.0), None, up, height
@@ -370,14 +377,11 @@ class Tracker:
             return self._planar, self._pose_json(self._planar, up, height, "legs"), up, height
         if usable and self._map is None:
             self._map = MapFrame.at(sample.pose, self._map_up(frame, result, up), height)
-            self._memory_heading, self._ground_world, self._ground_jumps = None, None, 0
+            self._memory_heading, self._ground_world = None, None
         if not usable:
             reason = sample.reason or f"pose confidence {sample.confidence:.2f} below the minimum"
             self._last_visual = None
             return (*self._bridge(t, reason, legs=self.pose_mode == "fused"), up, height)
-        if ground.get("detected"):
-            normal = matrix_from_quaternion_wxyz(sample.pose.orientation_wxyz) @ up
-            self._ground_world = (normal, float(normal @ sample.pose.position) - height, t)
         planar = self._map.planar(sample.pose, height, up if ground.get("detected") else None)
         label = sample.source
         if self.pose_mode == "fused":
@@ -392,6 +396,8 @@ class Tracker:
             if jump > self.config.jump_m:
                 return (*self._bridge(t, f"pose jumped {jump:.2f} m"), up, height)
         self._accept(planar, t)
+        if ground.get("detected") and label != "legs":   # the ground of a pose accepted
+            self._ground_world = (*_world_plane(sample.pose, up, height), t)
         self._pose_confidence, self._pose_label = sample.confidence, label
         self._pose_lost_since, self._pose_problem = None, None
         if label == sample.source:
@@ -401,22 +407,27 @@ class Tracker:
 
     def _ground_jumped(self, pose, ground: dict, t: float) -> str | None:
         """Why this frame's ground plane is not the ground the last frames stood on (``ground_jump_deg``,
-        ``ground_jump_m``), or None when it is."""
-        if self._ground_world is None or t - self._ground_world[2] > self.config.max_pose_gap_s:
+        ``ground_jump_m``), or None when it is: the same other plane ``class_switch_frames`` frames in a
+        row is the ground now."""
+        c = self.config
+        if self._ground_world is None or t - self._ground_world[2] > c.max_pose_gap_s:
+            self._ground_jumps, self._ground_candidate = 0, None
             return None
-        reference, offset, _ = self._ground_world
-        normal = np.asarray(ground["normal_camera"], np.float64)
-        normal = matrix_from_quaternion_wxyz(pose.orientation_wxyz) @ (normal / np.linalg.norm(normal))
-        angle = math.degrees(math.acos(float(np.clip(normal @ reference, -1.0, 1.0))))
-        # the camera's height above the last frames' ground, where the pose puts it now
-        rise = float(ground["camera_height_m"]) - (float(reference @ pose.position) - offset)
-        if angle <= self.config.ground_jump_deg and abs(rise) <= self.config.ground_jump_m:
-            self._ground_jumps = 0
+        plane = _world_plane(pose, np.asarray(ground["normal_camera"], np.float64), float(ground["camera_height_m"]))
+        angle, rise = _plane_change(pose, self._ground_world[:2], plane)
+        if angle <= c.ground_jump_deg and abs(rise) <= c.ground_jump_m:
+            self._ground_jumps, self._ground_candidate = 0, None
             return None
         why = f"ground plane {angle:.1f} deg and {100.0 * rise:+.1f} cm from the last frames'"
-        self._ground_jumps += 1
-        if self._ground_jumps >= self.config.class_switch_frames:
-            self._ground_jumps = 0
+        if self._ground_candidate is not None:
+            turned, moved = _plane_change(pose, self._ground_candidate, plane)
+            agrees = turned <= c.ground_jump_deg and abs(moved) <= c.ground_jump_m
+        else:
+            agrees = False
+        self._ground_jumps = self._ground_jumps + 1 if agrees else 1
+        self._ground_candidate = self._ground_candidate if agrees else plane
+        if self._ground_jumps >= c.class_switch_frames:  # the ground now, whatever becomes of the pose
+            self._ground_world, self._ground_jumps, self._ground_candidate = (*plane, t), 0, None
             self.events.append(f"ground changed: {why}")
             return None
         return why
@@ -523,8 +534,8 @@ class Tracker:
                 else None)
         matched = self._associate(detections, planar, frame.t)
         missed_in_view, losing = self._update_unmatched(matched, planar, view, frame.t, list(feet) + list(legs))
-        self._fuse_overlapping(missed_in_view, losing)
-        self._drop_lost(losing)
+        self._fuse_overlapping(missed_in_view)
+        self._fuse_or_lose(losing)
         self._last_frame_t = frame.t
         self._ground_detected = bool(ground.get("detected"))
         obstacles, ahead = self._report(planar, frame.t)
@@ -856,9 +867,8 @@ class Tracker:
                           own_body: list) -> tuple[set[int], set[int]]:
         """Tracks not matched this frame: crossed, kept out of view, missed or lost. ``own_body``: the
         frame's feet and leg shadows (near, far, right, left) [m], which hide what lies under them.
-        Returns the ids of the tracks kept that this frame missed in view, and of those among them
-        missed too long: measured ones, kept for ``_fuse_overlapping`` to find the part of their
-        obstacle still seen (``fragment_gap_m``), then lost by ``_drop_lost``."""
+        Returns the ids of the tracks kept that this frame missed in view, and of the measured tracks
+        kept that it missed too long, for ``_fuse_or_lose``."""
         c = self.config
         kept = []
         missed_in_view, losing = set(), set()
@@ -895,25 +905,13 @@ class Tracker:
                     self.events.append(f"lost id {track.id}")
                     continue
                 losing.add(track.id)
-            missed_in_view.add(track.id)
+            else:
+                missed_in_view.add(track.id)
             kept.append(track)
         self.tracks = kept
         return missed_in_view, losing
 
-    def _drop_lost(self, losing: set[int]) -> None:
-        """Lose the tracks missed too long that no fusion brought back into view: with poses, kept a
-        while for ``_revive``."""
-        kept = []
-        for track in self.tracks:
-            if track.id in losing and not track.visible:
-                self.events.append(f"lost id {track.id}")
-                if self.pose_mode != "none":
-                    self._lost.append(track)
-                continue
-            kept.append(track)
-        self.tracks = kept
-
-    def _fuse_overlapping(self, missed_in_view: set[int], losing: set[int] = frozenset()) -> None:
+    def _fuse_overlapping(self, missed_in_view: set[int]) -> None:
         """Fuse measured tracks whose footprints overlap by ``fuse_overlap`` of the smaller one: two
         boxes cannot share floor, so they are one obstacle that two frames cut differently (a low box's
         top splits into two regions in one frame, one in the next). The older track keeps its id and
@@ -930,16 +928,13 @@ class Tracker:
         track seen this frame takes part with this frame's footprint, not its filtered one: a filtered
         near edge lags a detection that has just grown over the older track by centimetres (a simulated
         box's front face, tracked alone for a few frames, was lost beside the whole box and the approach
-        stopped). A track in ``losing`` (missed in view too long) is fused only into a track seen this frame,
-        which keeps its id, and whenever the two lie side by side (``fragment_gap_m``)."""
+        stopped)."""
         c = self.config
         taking_part = [tr for tr in self.tracks if tr.extent_measured and (tr.visible or tr.id in missed_in_view)]
         tracks = sorted(taking_part, key=lambda tr: tr.id)
         if len(tracks) < 2:
             return
         corners = np.stack([_corners(_fusion_footprint(tr), tr.heading) for tr in tracks])    # (N, 4, 2)
-        losing_flags = np.array([tr.id in losing for tr in tracks])
-        visible_flags = np.array([tr.visible for tr in tracks])
         fused: set[int] = set()
         for i, a in enumerate(tracks[:-1]):
             if a.id in fused:
@@ -947,28 +942,40 @@ class Tracker:
             j = i + 1
             while j < len(tracks):
                 others = _edges_along(corners[j:], np.array([a.heading]))[0]            # (N - j, 4)
-                footprint = _fusion_footprint(a)
-                # A track missed too long is fused only into one seen this frame, which keeps its id: two
-                # unseen ones would be lost together, and the older id taking over the one seen moved an id
-                # from one desk object to the next (TUM fr1/rpy: a track's map positions 23 cm apart).
-                with_losing = losing_flags[j:] | (a.id in losing)
-                beside_seen = np.where(a.id in losing, visible_flags[j:], a.visible) & _side_by_side(
-                    footprint, others, c.fuse_overlap, c.fragment_gap_m)
-                overlapping = np.where(with_losing, beside_seen, _overlap_shares(footprint, others) >= c.fuse_overlap)
-                hits = [k for k in np.flatnonzero(overlapping) if tracks[j + k].id not in fused]
+                shares = _overlap_shares(_fusion_footprint(a), others)
+                hits = [k for k in np.flatnonzero(shares >= c.fuse_overlap) if tracks[j + k].id not in fused]
                 if not hits:
                     break
                 j += hits[0]
-                b = tracks[j]
-                if a.id in losing:
-                    # the part of the obstacle still seen carries it on: the unseen part's id and extent join it
-                    self._absorb(b, a, _edges_along(corners[i][None], np.array([b.heading]))[0, 0])
-                    fused.add(a.id)
-                    break
-                self._absorb(a, b, others[hits[0]])
-                fused.add(b.id)
+                self._absorb(a, tracks[j], others[hits[0]])
+                fused.add(tracks[j].id)
                 j += 1
         self.tracks = [track for track in self.tracks if track.id not in fused]
+
+    def _fuse_or_lose(self, losing: set[int]) -> None:
+        """Tracks in ``losing`` (measured, missed in view too long): each is fused into the first measured
+        track seen this frame, in id order, that lies beside it (``fragment_gap_m``; along the path they
+        share ``_FRAGMENT_ALONG_SHARE`` of the shorter extent), which keeps its id, else lost (with poses,
+        kept a while for ``_revive``). Only into a track seen: two unseen ones would be lost together, and
+        an older id taking over the track seen moved an id from one desk object to the next (TUM fr1/rpy:
+        a track's map positions 23 cm apart)."""
+        c = self.config
+        seen = sorted((tr for tr in self.tracks if tr.extent_measured and tr.visible), key=lambda tr: tr.id)
+        gone: set[int] = set()
+        for track in sorted((tr for tr in self.tracks if tr.id in losing), key=lambda tr: tr.id):
+            corners = _corners(_fusion_footprint(track), track.heading)
+            for keeper in seen:
+                edges = _edges_along(corners[None], np.array([keeper.heading]))[0, 0]   # along keeper's axes
+                if _side_by_side(_fusion_footprint(keeper), edges[None], _FRAGMENT_ALONG_SHARE, c.fragment_gap_m)[0]:
+                    # the part of the obstacle still seen carries it on: the unseen part's id and extent join it
+                    self._absorb(keeper, track, edges)
+                    break
+            else:
+                self.events.append(f"lost id {track.id}")
+                if self.pose_mode != "none":
+                    self._lost.append(track)
+            gone.add(track.id)
+        self.tracks = [track for track in self.tracks if track.id not in gone]
 
     def _absorb(self, a: Track, b: Track, other: np.ndarray) -> None:
         """Fuse track ``b`` into track ``a`` (``_fuse_overlapping``); ``other``: b's footprint [near, far,
@@ -1186,6 +1193,21 @@ def _overlap_shares(a: np.ndarray, others: np.ndarray, floor_m: float = 0.01) ->
     overlap = np.clip(np.minimum(a_hi, o_hi) - np.maximum(a_lo, o_lo), 0.0, None).prod(axis=-1)
     smaller = np.minimum((a_hi - a_lo).prod(axis=-1), (o_hi - o_lo).prod(axis=-1))
     return overlap / smaller
+
+
+def _world_plane(pose, up_camera: np.ndarray, camera_height: float) -> tuple[np.ndarray, float]:
+    """The ground plane of a camera at world_T_camera ``pose`` that sees it with normal ``up_camera``
+    (optical frame) ``camera_height`` [m] below: its world normal n and offset d (n . p = d) [m]."""
+    normal = matrix_from_quaternion_wxyz(pose.orientation_wxyz) @ (up_camera / np.linalg.norm(up_camera))
+    return normal, float(normal @ pose.position) - camera_height
+
+
+def _plane_change(pose, reference: tuple[np.ndarray, float], plane: tuple[np.ndarray, float]) -> tuple[float, float]:
+    """How far ``plane`` lies from ``reference`` (world normal, offset): the angle between their normals
+    [deg] and how much higher the camera at ``pose`` stands above ``plane`` than above ``reference`` [m]."""
+    (ref_normal, ref_offset), (normal, offset) = reference, plane
+    angle = math.degrees(math.acos(float(np.clip(normal @ ref_normal, -1.0, 1.0))))
+    return angle, float(normal @ pose.position - offset) - float(ref_normal @ pose.position - ref_offset)
 
 
 def _side_by_side(a: np.ndarray, others: np.ndarray, along_share: float, max_gap_m: float,

@@ -191,9 +191,10 @@ def test_a_deep_tall_box_the_abled_leg_cannot_follow_over_is_not_crossable():
 @pytest.mark.parametrize("depth", [0.255, 0.26])
 def test_the_abled_swing_is_asked_with_the_affected_step_landing_long(depth):
     """A 14 cm high box 25.5-26 cm deep, the toe 7.8 cm before it: the abled leg finds a swing from where
-    the affected leg's plan lands, but none once that step lands ``affected_step_error_m`` (1 cm) long, and
-    that is what ``plan_abled_after`` asks (a simulated affected step landed 4.5 mm long and left the user
-    straddling the box); with no step error allowed it is the planned landing's verdict."""
+    the affected leg's plan lands, but none once that step lands ``affected_step_error_m`` (1 cm) long (the
+    stance longer, the abled foot where it was), and that is what ``plan_abled_after`` asks (a simulated
+    affected step landed 4.5 mm long and left the user straddling the box); with no step error allowed it
+    is the planned landing's verdict."""
     from exocross.control.crossing import landed_pose
 
     config = ExoConfig()
@@ -203,10 +204,13 @@ def test_the_abled_swing_is_asked_with_the_affected_step_landing_long(depth):
     affected, why = plan_crossing(start, config.crossing.affected_side, near, depth, height, config, error_m=error,
                                   height_error_m=error)
     assert affected is not None, why
-    landed = landed_pose(affected.trajectory.poses[-1], config.crossing.affected_side, config)
 
-    def abled_from(behind):
-        return plan_crossing(landed, config.crossing.abled_side, near - behind, depth, height, config,
+    def abled_from(step):
+        """The abled swing once the affected step landed ``step`` long: its stance, the box behind it."""
+        mu = mu_for_step_length(step, config.leg, config.gait, config.limits)
+        end = step_end_pose(start, config.crossing.affected_side, mu, config.gait)
+        landed = landed_pose(end, config.crossing.affected_side, config)
+        return plan_crossing(landed, config.crossing.abled_side, near - step, depth, height, config,
                              error_m=error, height_error_m=error)[0]
     assert abled_from(affected.step_length_m) is not None
     assert abled_from(affected.step_length_m + config.planner.affected_step_error_m) is None

@@ -377,29 +377,50 @@ def test_fusion_compares_what_a_frame_saw():
     np.testing.assert_allclose(_fusion_footprint(track), [0.5, 0.6, -0.9, -0.8])
 
 
+@pytest.mark.parametrize("seen_first", [False, True])
 @pytest.mark.parametrize("gap_m, near, fused", [(0.27, 1.0, True), (0.40, 1.0, False), (0.27, 1.3, False)])
-def test_a_track_missed_too_long_joins_the_part_of_its_obstacle_still_seen(gap_m, near, fused):
-    """A wide low box's right part (id 0) and left part (id 1), its top split between them; then only the
-    left part is seen. Missed too long, the right part is fused into the left one, which keeps its id (the
-    controller finds the old id in ``former_ids``) and takes the union of both; a part farther beside it
-    than ``fragment_gap_m`` (0.30 m), or at another distance, is lost instead."""
+def test_a_track_missed_too_long_joins_the_part_of_its_obstacle_still_seen(gap_m, near, fused, seen_first):
+    """A wide low box's right part and left part, its top split between them; then only the left part is
+    seen. Missed too long, the right part is fused into the left one, which keeps its id whether it is the
+    older or the younger (the controller finds the other id in ``former_ids``) and takes the union of
+    both; a part farther beside it than ``fragment_gap_m`` (0.30 m), or at another distance, is lost."""
     tracker = Tracker(TrackingConfig(max_missed_frames=2))
     right = {**_box(near=near), "lateral_min_m": -0.24, "lateral_max_m": -0.10, "height_m": 0.04}
     left_min = -0.10 + gap_m
     left = {**_box(near=1.0), "id": 1, "lateral_min_m": left_min, "lateral_max_m": left_min + 0.08, "height_m": 0.04}
-    tracker.update(_result([right, left], 0.0), _frame(0.0))
+    tracker.update(_result([left, right] if seen_first else [right, left], 0.0), _frame(0.0))
     assert len(tracker.tracks) == 2
+    right_id, left_id = (1, 0) if seen_first else (0, 1)
     events = []
     for k in range(1, 4):
         events += tracker.update(_result([left], 0.1 * k), _frame(0.1 * k)).tracking["events"]
     (ahead,) = [o for o in tracker.query(0.3).obstacles if o.visible]
-    assert ahead.id == 1
-    assert (events == ["fused id 0 into id 1"]) == fused
-    assert (events == ["lost id 0"]) == (not fused)
-    assert ahead.former_ids == ((0,) if fused else ())
+    assert ahead.id == left_id
+    assert (events == [f"fused id {right_id} into id {left_id}"]) == fused
+    assert (events == [f"lost id {right_id}"]) == (not fused)
+    assert ahead.former_ids == ((right_id,) if fused else ())
     expected_right = -0.24 if fused else left_min
     assert [ahead.lateral_min_m, ahead.lateral_max_m] == pytest.approx([expected_right, left_min + 0.08], abs=0.005)
     assert [ahead.distance_min_m, ahead.distance_max_m] == pytest.approx([1.0, 1.2], abs=0.005)
+
+
+def test_a_track_missed_too_long_joins_a_track_that_fusion_brought_into_view():
+    """The box's near part (id 0, missed one frame), its right part (id 1, missed too long) and the box
+    seen whole for the first time (id 2, too unlike either to match): the near part takes the whole box
+    in (they overlap), and the right part, beside it, joins the near part's track instead of being lost,
+    whatever the id order."""
+    tracker = Tracker(TrackingConfig(max_missed_frames=2), pose_mode="legs")  # standing: no relative speed
+    near_part = {**_box(near=1.0), "distance_max_m": 1.1, "lateral_min_m": -0.05, "lateral_max_m": 0.1}
+    right = {**_box(near=1.0), "id": 1, "lateral_min_m": -0.3, "lateral_max_m": -0.2}
+    tracker.update(_result([near_part, right], 0.0), _frame(0.0))
+    for k in (1, 2):
+        tracker.update(_result([near_part], 0.1 * k), _frame(0.1 * k))
+    whole = {**_box(near=0.98), "id": 2, "distance_max_m": 1.7, "lateral_min_m": -0.15, "lateral_max_m": 0.25}
+    events = tracker.update(_result([whole], 0.3), _frame(0.3)).tracking["events"]
+    assert events == ["fused id 2 into id 0", "fused id 1 into id 0"]
+    (track,) = tracker.tracks
+    assert track.id == 0 and track.visible and set(track.former_ids) == {1, 2}
+    assert track.state[2] == pytest.approx(-0.3, abs=0.005)
 
 
 def test_tracks_missed_too_long_are_not_fused_with_each_other():
@@ -790,6 +811,30 @@ def test_a_ground_plane_that_jumps_is_not_used(tilted_frames, tilt_deg, rise_m):
         truth = scene.box_footprints(13)[0, 0]
         near = min(o["distance_min_m"] for o in run[-1][0]["obstacles"] if o["is_obstacle"] and "distance_min_m" in o)
         assert near == pytest.approx(truth, abs=0.02)
+
+
+@pytest.mark.parametrize("pattern, rejected", [
+    ({5: 7.0, 6: 14.0, 7: 21.0}, [5, 6, 7]),       # three other planes, each unlike the one before
+    ({5: 7.0, 6: None, 7: 7.0, 8: 7.0}, [5, 7, 8]),  # a frame without ground between: not in a row
+])
+def test_only_the_same_other_plane_in_frames_in_a_row_is_the_ground_now(pattern, rejected):
+    """Frames whose ground turned against the last accepted one by the tilts given (None: no ground found):
+    each is rejected unless class_switch_frames (3) in a row agree on one plane; planes that disagree with
+    each other, or a run broken by a frame without ground, never become the ground."""
+    scene = _scene(frame_count=12)
+    tracker = _positional()
+    run = []
+    for frame, result in _perceived(scene):
+        result = copy.deepcopy(result)
+        if frame.index in pattern and pattern[frame.index] is None:
+            result.ground, result.obstacles = {"detected": False, "reason": "no plane found"}, []
+        elif frame.index in pattern:
+            c, s = math.cos(math.radians(pattern[frame.index])), math.sin(math.radians(pattern[frame.index]))
+            normal = np.array([[1.0, 0.0, 0.0], [0.0, c, -s], [0.0, s, c]]) @ np.asarray(result.ground["normal_camera"])
+            result.ground = {**result.ground, "normal_camera": normal.tolist()}
+        run.append(tracker.update(result, frame).to_json())
+    assert [k for k, r in enumerate(run) if "ground_rejected" in r["tracking"]] == rejected
+    assert not any(e.startswith("ground changed") for r in run for e in r["tracking"]["events"])
 
 
 def test_fused_mode_rejects_a_visual_jump():
