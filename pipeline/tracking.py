@@ -95,8 +95,9 @@ class TrackingConfig:
     """Prior uncertainty of a new visual track's relative speed [m/s]."""
     ground_jump_deg: float = 5.0
     """With a pose, a frame's ground plane whose normal, turned into the world by the pose, lies more
-    than this from the last accepted frame's (less than ``max_pose_gap_s`` before) is another plane
-    [deg]; the same other plane ``class_switch_frames`` frames in a row is the ground now (a ramp).
+    than this from the last accepted frame's is another plane [deg] (when the last frame compared came
+    less than ``max_pose_gap_s`` before); the same other plane in the frames of ``ground_change_s`` in a
+    row is the ground now (a ramp).
     Such a frame is placed with the map's up, and its detections, measured against that plane, are not
     used: it is blind, as without ground, and its step query untrustworthy. One frame that took a
     patch 7 deg off the floor moved the gait frame by 11 cm and 7 deg, the constant-velocity
@@ -107,6 +108,11 @@ class TrackingConfig:
     accepted frame's ground, where the pose puts the camera now [m]: a frame whose ground came out 6 cm
     high gave a box's track a 27 cm depth and the approach turned away from a 5 cm deep box (simulated
     trial 658 of seed 2026)."""
+    ground_change_s: float = 1.0
+    """How long the frames in a row must agree on one other ground plane for it to be the ground now [s]:
+    a plane 6 cm above the floor, taken for the ground in three frames in a row, was the ground after
+    0.3 s, the gait frame jumped with it and the memory was dropped (simulated trial 52 of seed 2026).
+    Until then the user stands (the step query is untrustworthy)."""
     map_level_deg: float = 10.0
     """The map lies on the first posed frame's ground plane when that is within this of the
     accelerometer's up, else level with the accelerometer's up [deg] (the accelerometer includes
@@ -164,6 +170,7 @@ class TrackingConfig:
             ("speed_m2_per_s3", self.speed_m2_per_s3 >= 0.0),
             ("initial_speed_sigma_m_s", self.initial_speed_sigma_m_s >= 0.0),
             ("ground_jump_deg", 0.0 < self.ground_jump_deg <= 180.0), ("ground_jump_m", self.ground_jump_m > 0.0),
+            ("ground_change_s", self.ground_change_s >= 0.0),
             ("map_level_deg", 0.0 <= self.map_level_deg <= 90.0), ("turn_deg", 0.0 < self.turn_deg <= 180.0),
             ("forget_behind_m", self.forget_behind_m >= 0.0),
             ("max_pose_gap_s", self.max_pose_gap_s >= 0.0), ("jump_m", self.jump_m > 0.0),
@@ -303,9 +310,11 @@ class Tracker:
         self._ground_world: tuple[np.ndarray, float, float] | None = None
         """The last accepted frame's ground plane in the world, normal and offset (n . p = offset) [m],
         and that frame's time [s]."""
-        self._ground_jumps = 0
-        self._ground_candidate: tuple[np.ndarray, float] | None = None
-        """The ground plane (normal, offset) [m] the frames rejected in a row agree on."""
+        self._ground_checked_t: float | None = None
+        """Time of the newest frame whose ground was compared with ``_ground_world`` [s]."""
+        self._ground_candidate: tuple[np.ndarray, float, float] | None = None
+        """The ground plane (normal, offset) [m] the frames rejected in a row agree on, and the time of the
+        first of them [s]."""
         self._ground_rejected: str | None = None
         """Why this frame's ground plane is not used (``ground_jump_deg``, ``ground_jump_m``), else None."""
         self._last_frame_t: float | None = None
@@ -361,7 +370,7 @@ class Tracker:
             self._ground_rejected = self._ground_jumped(sample.pose, ground, t)
             ground = {} if self._ground_rejected else ground
         else:  # no frames in a row any more
-            self._ground_jumps, self._ground_candidate = 0, None
+            self._ground_candidate = None
         up, height = self._frame_ground(frame, ground, sample.pose if usable else None)
         if self.pose_mode == "none":
             return PlanarPose(0.0, 0.0, 0.0), None, up, height
@@ -377,7 +386,7 @@ class Tracker:
             return self._planar, self._pose_json(self._planar, up, height, "legs"), up, height
         if usable and self._map is None:
             self._map = MapFrame.at(sample.pose, self._map_up(frame, result, up), height)
-            self._memory_heading, self._ground_world = None, None
+            self._memory_heading, self._ground_world, self._ground_checked_t = None, None, None
         if not usable:
             reason = sample.reason or f"pose confidence {sample.confidence:.2f} below the minimum"
             self._last_visual = None
@@ -397,7 +406,7 @@ class Tracker:
                 return (*self._bridge(t, f"pose jumped {jump:.2f} m"), up, height)
         self._accept(planar, t)
         if ground.get("detected") and label != "legs":   # the ground of a pose accepted
-            self._ground_world = (*_world_plane(sample.pose, up, height), t)
+            self._ground_world, self._ground_checked_t = (*_world_plane(sample.pose, up, height), t), t
         self._pose_confidence, self._pose_label = sample.confidence, label
         self._pose_lost_since, self._pose_problem = None, None
         if label == sample.source:
@@ -407,27 +416,28 @@ class Tracker:
 
     def _ground_jumped(self, pose, ground: dict, t: float) -> str | None:
         """Why this frame's ground plane is not the ground the last frames stood on (``ground_jump_deg``,
-        ``ground_jump_m``), or None when it is: the same other plane ``class_switch_frames`` frames in a
-        row is the ground now."""
+        ``ground_jump_m``), or None when it is: the same other plane in the frames of ``ground_change_s``
+        in a row is the ground now."""
         c = self.config
-        if self._ground_world is None or t - self._ground_world[2] > c.max_pose_gap_s:
-            self._ground_jumps, self._ground_candidate = 0, None
+        # frames far apart (a recording of a few stills) have nothing to compare with
+        previous_t, self._ground_checked_t = self._ground_checked_t, t
+        if self._ground_world is None or previous_t is None or t - previous_t > c.max_pose_gap_s:
+            self._ground_candidate = None
             return None
         plane = _world_plane(pose, np.asarray(ground["normal_camera"], np.float64), float(ground["camera_height_m"]))
         angle, rise = _plane_change(pose, self._ground_world[:2], plane)
         if angle <= c.ground_jump_deg and abs(rise) <= c.ground_jump_m:
-            self._ground_jumps, self._ground_candidate = 0, None
+            self._ground_candidate = None
             return None
         why = f"ground plane {angle:.1f} deg and {100.0 * rise:+.1f} cm from the last frames'"
+        agrees = False
         if self._ground_candidate is not None:
-            turned, moved = _plane_change(pose, self._ground_candidate, plane)
+            turned, moved = _plane_change(pose, self._ground_candidate[:2], plane)
             agrees = turned <= c.ground_jump_deg and abs(moved) <= c.ground_jump_m
-        else:
-            agrees = False
-        self._ground_jumps = self._ground_jumps + 1 if agrees else 1
-        self._ground_candidate = self._ground_candidate if agrees else plane
-        if self._ground_jumps >= c.class_switch_frames:  # the ground now, whatever becomes of the pose
-            self._ground_world, self._ground_jumps, self._ground_candidate = (*plane, t), 0, None
+        if not agrees:
+            self._ground_candidate = (*plane, t)
+        if t - self._ground_candidate[2] >= c.ground_change_s:  # the ground now, whatever becomes of the pose
+            self._ground_world, self._ground_candidate = (*plane, t), None
             self.events.append(f"ground changed: {why}")
             return None
         return why

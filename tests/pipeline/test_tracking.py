@@ -772,15 +772,17 @@ def test_positional_memory_survives_frames_without_ground():
 
 
 @pytest.mark.parametrize("tilt_deg, rise_m", [(7.0, 0.0), (2.0, 0.06)])
-@pytest.mark.parametrize("tilted_frames", [1, 2, 3])
-def test_a_ground_plane_that_jumps_is_not_used(tilted_frames, tilt_deg, rise_m):
+@pytest.mark.parametrize("tilted_frames, change_s, rejected, changed", [
+    (1, 1.0, [5], []), (3, 1.0, [5, 6, 7], []),
+    (3, 0.1, [5, 6, 8, 9], [7, 10]),   # the ground after 0.13 s, and the floor after it a change back
+])
+def test_a_ground_plane_that_jumps_is_not_used(tilted_frames, change_s, rejected, changed, tilt_deg, rise_m):
     """Frames whose ground plane turned 7 deg, or rose 6 cm, against the last frame's (through the recorded
-    pose: a patch off the floor taken for the ground), with detections measured against it: up to
-    class_switch_frames - 1 (2) in a row are blind (their detections ignored, the pose placed with the
-    map's up, the query untrustworthy), and the recorded poses after them are no jumps; a third in a row
-    is the ground now (a ramp)."""
+    pose: a patch off the floor taken for the ground), with detections measured against it (15 frames a
+    second): blind (their detections ignored, the pose placed with the map's up, the query untrustworthy),
+    and the recorded poses after them are no jumps; the same plane for ground_change_s is the ground now."""
     scene = _scene(frame_count=14)
-    tracker = _positional()
+    tracker = _positional(ground_change_s=change_s)
     tilted = range(5, 5 + tilted_frames)
     turn = math.radians(tilt_deg)
     c, s = math.cos(turn), math.sin(turn)
@@ -795,17 +797,14 @@ def test_a_ground_plane_that_jumps_is_not_used(tilted_frames, tilt_deg, rise_m):
             result.obstacles = [{**_box(near=1.0 + 0.1 * k), "id": k, "lateral_min_m": -0.6 + 0.3 * k,
                                  "lateral_max_m": -0.5 + 0.3 * k} for k in range(4)]
         run.append((tracker.update(result, frame).to_json(), tracker.query(frame.t)))
-    rejected = [k for k, (r, _) in enumerate(run) if "ground_rejected" in r["tracking"]]
-    # three in a row: the ground now, and the floor after it is a change back, rejected twice too
-    assert rejected == (list(tilted) if tilted_frames < 3 else [5, 6, 8, 9])
+    assert [k for k, (r, _) in enumerate(run) if "ground_rejected" in r["tracking"]] == rejected
     assert all("no ground" in q.reasons for k, (_, q) in enumerate(run) if k in rejected)
     recorded = [r["camera_pose"]["source"] == "recorded" and "pose_problem" not in r["tracking"] for r, _ in run]
     assert all(recorded[:7])
-    changed = [k for k, (r, _) in enumerate(run)
-               if any(e.startswith("ground changed") for e in r["tracking"]["events"])]
-    assert changed == ([7, 10] if tilted_frames == 3 else [])
+    assert [k for k, (r, _) in enumerate(run)
+            if any(e.startswith("ground changed") for e in r["tracking"]["events"])] == changed
     ids = lambda r: {o["id"] for o in r["obstacles"] if "merged_from" not in o}  # noqa: E731
-    if tilted_frames < 3:   # the junk measured against the tilted planes never became a track
+    if not changed:   # the junk measured against the tilted planes never became a track
         assert all(recorded)
         assert ids(run[-1][0]) <= ids(run[4][0]) | {max(ids(run[4][0]), default=-1) + 1}
         truth = scene.box_footprints(13)[0, 0]
@@ -818,11 +817,11 @@ def test_a_ground_plane_that_jumps_is_not_used(tilted_frames, tilt_deg, rise_m):
     ({5: 7.0, 6: None, 7: 7.0, 8: 7.0}, [5, 7, 8]),  # a frame without ground between: not in a row
 ])
 def test_only_the_same_other_plane_in_frames_in_a_row_is_the_ground_now(pattern, rejected):
-    """Frames whose ground turned against the last accepted one by the tilts given (None: no ground found):
-    each is rejected unless class_switch_frames (3) in a row agree on one plane; planes that disagree with
-    each other, or a run broken by a frame without ground, never become the ground."""
+    """Frames whose ground turned against the last accepted one by the tilts given (None: no ground found),
+    ground_change_s 0.1 s at 15 frames a second: planes that disagree with each other, or frames in a row
+    too short for it once a frame without ground broke the run, never become the ground."""
     scene = _scene(frame_count=12)
-    tracker = _positional()
+    tracker = _positional(ground_change_s=0.1)
     run = []
     for frame, result in _perceived(scene):
         result = copy.deepcopy(result)
