@@ -205,11 +205,11 @@ def plan_abled_after(affected: CrossingPlan, near_m: float, depth_m: float, heig
     # The affected step landing long by its error (``planner.affected_step_error_m``): the stance that much
     # longer, the abled foot as far behind the box. Asked from the planned landing, a 26 cm deep box let the
     # affected leg over, which landed 4.5 mm long, and no abled swing was left (simulated trial 831 of
-    # seed 2026). A step already the longest the joints allow cannot land longer.
+    # seed 2026). Past the longest step planned (``gait.max_step_length_m``) the stance is that step's,
+    # the box still the whole error farther behind.
     side, leg, gait = config.crossing.affected_side, config.leg, config.gait
-    longest = step_length_range(leg, gait, config.limits)[1]
-    step = min(affected.step_length_m + config.planner.affected_step_error_m, max(longest, affected.step_length_m))
-    mu = affected.mu if step == affected.step_length_m else mu_for_step_length(step, leg, gait, config.limits)
+    step = affected.step_length_m + config.planner.affected_step_error_m
+    mu = mu_for_step_length(min(step, step_length_range(leg, gait, config.limits)[1]), leg, gait, config.limits)
     start = landed_pose(step_end_pose(affected.trajectory.poses[0], side, mu, gait), side, config)
     plan, why = plan_crossing(start, config.crossing.abled_side, near_m - step, depth_m, height_m, config,
                               error_m=error_m, height_error_m=height_error_m)

@@ -56,7 +56,7 @@ _UNSEEN_EDGE_SIGMA_M = 0.5
 """Doubt of an edge no frame has seen yet, placed at one it saw [m]."""
 _FRAGMENT_ALONG_SHARE = 0.5
 """Share of the shorter along-path extent two side-by-side parts of one obstacle have in common
-(``Tracker._fuse_or_lose``): stricter than ``fuse_overlap``, as their union is the fused depth."""
+(``Tracker._fuse_or_lose``): their union is the fused depth."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -170,7 +170,7 @@ class TrackingConfig:
             ("speed_m2_per_s3", self.speed_m2_per_s3 >= 0.0),
             ("initial_speed_sigma_m_s", self.initial_speed_sigma_m_s >= 0.0),
             ("ground_jump_deg", 0.0 < self.ground_jump_deg <= 180.0), ("ground_jump_m", self.ground_jump_m > 0.0),
-            ("ground_change_s", self.ground_change_s >= 0.0),
+            ("ground_change_s", self.ground_change_s > 0.0),
             ("map_level_deg", 0.0 <= self.map_level_deg <= 90.0), ("turn_deg", 0.0 < self.turn_deg <= 180.0),
             ("forget_behind_m", self.forget_behind_m >= 0.0),
             ("max_pose_gap_s", self.max_pose_gap_s >= 0.0), ("jump_m", self.jump_m > 0.0),
@@ -307,14 +307,12 @@ class Tracker:
         self._velocity_known = False                  # measured from two poses of the current map
         self._memory_heading: float | None = None
         self._last_height = None
-        self._ground_world: tuple[np.ndarray, float, float] | None = None
-        """The last accepted frame's ground plane in the world, normal and offset (n . p = offset) [m],
-        and that frame's time [s]."""
-        self._ground_checked_t: float | None = None
-        """Time of the newest frame whose ground was compared with ``_ground_world`` [s]."""
-        self._ground_candidate: tuple[np.ndarray, float, float] | None = None
-        """The ground plane (normal, offset) [m] the frames rejected in a row agree on, and the time of the
-        first of them [s]."""
+        self._ground_world: tuple[np.ndarray, float] | None = None
+        """The ground plane in the world, normal and offset (n . p = offset) [m]: the newest accepted
+        pose's, or the plane that became the ground (``ground_change_s``)."""
+        self._ground_candidate: tuple[np.ndarray, float, float, float] | None = None
+        """The other ground plane (normal, offset) [m] the rejected frames agree on, the time of the first
+        and of the newest of them [s]."""
         self._ground_rejected: str | None = None
         """Why this frame's ground plane is not used (``ground_jump_deg``, ``ground_jump_m``), else None."""
         self._last_frame_t: float | None = None
@@ -369,8 +367,6 @@ class Tracker:
         if usable and self._map is not None and ground.get("detected"):
             self._ground_rejected = self._ground_jumped(sample.pose, ground, t)
             ground = {} if self._ground_rejected else ground
-        else:  # no frames in a row any more
-            self._ground_candidate = None
         up, height = self._frame_ground(frame, ground, sample.pose if usable else None)
         if self.pose_mode == "none":
             return PlanarPose(0.0, 0.0, 0.0), None, up, height
@@ -386,7 +382,7 @@ class Tracker:
             return self._planar, self._pose_json(self._planar, up, height, "legs"), up, height
         if usable and self._map is None:
             self._map = MapFrame.at(sample.pose, self._map_up(frame, result, up), height)
-            self._memory_heading, self._ground_world, self._ground_checked_t = None, None, None
+            self._memory_heading, self._ground_world, self._ground_candidate = None, None, None
         if not usable:
             reason = sample.reason or f"pose confidence {sample.confidence:.2f} below the minimum"
             self._last_visual = None
@@ -406,7 +402,7 @@ class Tracker:
                 return (*self._bridge(t, f"pose jumped {jump:.2f} m"), up, height)
         self._accept(planar, t)
         if ground.get("detected") and label != "legs":   # the ground of a pose accepted
-            self._ground_world, self._ground_checked_t = (*_world_plane(sample.pose, up, height), t), t
+            self._ground_world = _world_plane(sample.pose, up, height)
         self._pose_confidence, self._pose_label = sample.confidence, label
         self._pose_lost_since, self._pose_problem = None, None
         if label == sample.source:
@@ -416,28 +412,29 @@ class Tracker:
 
     def _ground_jumped(self, pose, ground: dict, t: float) -> str | None:
         """Why this frame's ground plane is not the ground the last frames stood on (``ground_jump_deg``,
-        ``ground_jump_m``), or None when it is: the same other plane in the frames of ``ground_change_s``
-        in a row is the ground now."""
+        ``ground_jump_m``), or None when it is: the same other plane for ``ground_change_s`` is the ground
+        now. Frames without a ground or a pose in between pause that time; a pause longer than
+        ``max_pose_gap_s``, or a plane unlike it, starts it again."""
         c = self.config
         # frames far apart (a recording of a few stills) have nothing to compare with
-        previous_t, self._ground_checked_t = self._ground_checked_t, t
-        if self._ground_world is None or previous_t is None or t - previous_t > c.max_pose_gap_s:
+        if self._ground_world is None or self._last_frame_t is None or t - self._last_frame_t > c.max_pose_gap_s:
             self._ground_candidate = None
             return None
         plane = _world_plane(pose, np.asarray(ground["normal_camera"], np.float64), float(ground["camera_height_m"]))
-        angle, rise = _plane_change(pose, self._ground_world[:2], plane)
+        angle, rise = _plane_change(pose, self._ground_world, plane)
         if angle <= c.ground_jump_deg and abs(rise) <= c.ground_jump_m:
             self._ground_candidate = None
             return None
         why = f"ground plane {angle:.1f} deg and {100.0 * rise:+.1f} cm from the last frames'"
-        agrees = False
-        if self._ground_candidate is not None:
-            turned, moved = _plane_change(pose, self._ground_candidate[:2], plane)
-            agrees = turned <= c.ground_jump_deg and abs(moved) <= c.ground_jump_m
-        if not agrees:
-            self._ground_candidate = (*plane, t)
-        if t - self._ground_candidate[2] >= c.ground_change_s:  # the ground now, whatever becomes of the pose
-            self._ground_world, self._ground_candidate = (*plane, t), None
+        candidate = self._ground_candidate
+        if candidate is not None:
+            turned, moved = _plane_change(pose, candidate[:2], plane)
+            if turned > c.ground_jump_deg or abs(moved) > c.ground_jump_m or t - candidate[3] > c.max_pose_gap_s:
+                candidate = None
+        self._ground_candidate = (*plane, t if candidate is None else candidate[2], t)
+        # the ground now, whatever becomes of the pose (the margin: frame times summed in floating point)
+        if t - self._ground_candidate[2] >= c.ground_change_s - 1e-9:
+            self._ground_world, self._ground_candidate = plane, None
             self.events.append(f"ground changed: {why}")
             return None
         return why
@@ -1018,6 +1015,7 @@ class Tracker:
         if b.visible and not a.visible:  # seen this frame as b
             a.visible, a.last_seen_t, a.last_obstacle = True, b.last_seen_t, b.last_obstacle
             a.seen_map_xy, a.missed_frames, a.missed_since_t = b.seen_map_xy, 0, None
+            a.seen_edges, a.cut_edges = other.copy(), b.cut_edges
         a.former_ids = (*a.former_ids, b.id, *b.former_ids)
         self.events.append(f"fused id {b.id} into id {a.id}")
 

@@ -388,13 +388,13 @@ def test_unmeasured_obstacle_is_approached_on_its_footprint_but_never_crossed(to
 
 def test_no_crossing_starts_that_the_abled_leg_cannot_finish():
     """Just beyond a deep box's narrow window (within the perception error beyond its far end, from where a
-    crossing may start) the affected leg's swing clears a 30 cm deep, 10 cm high box, yet the abled leg, left that far
+    crossing may start) the affected leg's swing clears a 30 cm deep, 10.5 cm high box, yet the abled leg, left that far
     behind, finds no swing from where the affected foot lands: the controller turns instead of starting a
     crossing that would leave the user straddling the box (simulated trials did). An 11 cm high one is
     not crossable from the window either once the affected step may land its error long."""
     config = ExoConfig()
     controller, joints, toe = _standing_affected_next(config)
-    error, depth, height = 0.02, 0.30, 0.10  # a track of sigma 6.7 mm: 3 sigma is the planner's error
+    error, depth, height = 0.02, 0.30, 0.105  # a track of sigma 6.7 mm: 3 sigma is the planner's error
     low, high = crossing_window(depth, config, error)
     gap = high + 0.75 * error
     assert crossable_from_window((low, high), depth, height, config, error_m=error, height_error_m=error)[0]

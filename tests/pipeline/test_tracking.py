@@ -812,15 +812,18 @@ def test_a_ground_plane_that_jumps_is_not_used(tilted_frames, change_s, rejected
         assert near == pytest.approx(truth, abs=0.02)
 
 
-@pytest.mark.parametrize("pattern, rejected", [
-    ({5: 7.0, 6: 14.0, 7: 21.0}, [5, 6, 7]),       # three other planes, each unlike the one before
-    ({5: 7.0, 6: None, 7: 7.0, 8: 7.0}, [5, 7, 8]),  # a frame without ground between: not in a row
+@pytest.mark.parametrize("pattern, rejected, changed", [
+    ({5: 7.0, 6: 14.0, 7: 21.0}, [5, 6, 7], []),           # three other planes, each unlike the one before
+    ({5: 7.0, 6: None, 7: 7.0, 8: 7.0}, [5, 9, 10], [7, 11]),  # a frame without ground pauses the time
+    ({**dict.fromkeys(range(5, 14)), 14: 7.0}, [14], []),  # 0.6 s without ground: still compared
 ])
-def test_only_the_same_other_plane_in_frames_in_a_row_is_the_ground_now(pattern, rejected):
+def test_only_the_same_other_plane_for_a_while_is_the_ground_now(pattern, rejected, changed):
     """Frames whose ground turned against the last accepted one by the tilts given (None: no ground found),
-    ground_change_s 0.1 s at 15 frames a second: planes that disagree with each other, or frames in a row
-    too short for it once a frame without ground broke the run, never become the ground."""
-    scene = _scene(frame_count=12)
+    ground_change_s 0.1 s at 15 frames a second: planes that disagree with each other never become the
+    ground; frames without ground pause the time the same plane has been seen, and after them the ground
+    is still compared with the last frames' (the pose is continuous); the floor after a change is a
+    change back."""
+    scene = _scene(frame_count=16)
     tracker = _positional(ground_change_s=0.1)
     run = []
     for frame, result in _perceived(scene):
@@ -833,7 +836,8 @@ def test_only_the_same_other_plane_in_frames_in_a_row_is_the_ground_now(pattern,
             result.ground = {**result.ground, "normal_camera": normal.tolist()}
         run.append(tracker.update(result, frame).to_json())
     assert [k for k, r in enumerate(run) if "ground_rejected" in r["tracking"]] == rejected
-    assert not any(e.startswith("ground changed") for r in run for e in r["tracking"]["events"])
+    assert [k for k, r in enumerate(run) if any(e.startswith("ground changed") for e in r["tracking"]["events"])] \
+        == changed
 
 
 def test_fused_mode_rejects_a_visual_jump():
