@@ -77,6 +77,7 @@ def normals_from_points(points: wp.array, *, stride: int = 1, sample_stride: int
     Args:
         points: Points [m] in the optical frame, shape (H, W), vec3; NaN marks invalid.
         stride: Neighbour distance [px] (>= 1); larger strides average over RealSense's ~1 cm noise.
+            One past the image's size is taken as its size (no neighbour on that side).
         sample_stride: Give the normals of every n-th pixel along each axis only (>= 1). A normal
             spans 2 * ``stride`` + 1 pixels, so sampling it every ``stride`` pixels or finer keeps
             what it resolves at a fraction of the work.
@@ -90,6 +91,9 @@ def normals_from_points(points: wp.array, *, stride: int = 1, sample_stride: int
     check_array("points", points, shape=("H", "W"), dtype=wp.vec3)
     if stride < 1 or sample_stride < 1:
         raise KernelError(f"stride, sample_stride: expected >= 1, got {stride}, {sample_stride}")
+    # no neighbour lies farther than the image: a larger stride (from a focal length of 1e30 px, say) gives
+    # the same NaNs, and past 2**31 it would wrap around in the kernel's int and read outside the image
+    stride = min(int(stride), max(points.shape))
     shape = sampled_shape(points.shape, sample_stride)
     out = output_array("out", out, shape, wp.vec3, points.device)
     span = row_span(points.device, shape[1])

@@ -78,6 +78,19 @@ def test_matches_numpy(device, stride):
     np.testing.assert_allclose(out, want, atol=2e-4, equal_nan=True)
 
 
+@pytest.mark.parametrize("stride", [80, 2**31 + 5, 2**40, 10**300])
+def test_a_stride_past_the_image_has_no_neighbours(device, stride):
+    """A stride as long as the image or longer, however long (the perception's round(fx / 85) of a focal
+    length of 1e30 px overflowed the kernel's int and read outside the image), leaves no neighbour: NaN
+    everywhere, as the NumPy reference gives for a stride as long as the image's height."""
+    p = _plane_points((60, 80), np.array([0.0, -0.8, -0.6]), 0.8)
+    out = normals_from_points(wp.array(p, dtype=wp.vec3, device=device), stride=stride,
+                              out=_poisoned(p.shape[:2], device)).numpy()
+    want = _ref_normals_from_points(p, 60)
+    assert np.isnan(want).all()
+    np.testing.assert_array_equal(np.isnan(out), np.isnan(want))
+
+
 @pytest.mark.parametrize("sample_stride", [2, 3])
 def test_sampled_grid_matches_full(device, sample_stride):
     """Give on the sample grid exactly the normals of the sampled pixels (odd sizes included)."""
