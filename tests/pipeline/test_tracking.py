@@ -968,8 +968,8 @@ def _robust_spread(positions: np.ndarray) -> float:
 def test_tum_positional_world_positions_agree(realdata):
     """Mocap poses on TUM fr1/rpy (handheld, turning fast: the turn, pose-jump and ground-jump rules are
     off, as they are meant for walking): desk objects seen whole in 5 or more frames stay put on the map
-    (Kinect v1 depth at 320x240, segmentation of desk clutter). Measured here: median 3.7 cm, upper
-    quartile 6.9 cm, worst 12 cm over 24 tracks; 4.1 / 7.8 / 17 cm over 23 before a track missed too
+    (Kinect v1 depth at 320x240, segmentation of desk clutter). Measured here: median 4.1 cm, upper
+    quartile 6.0 cm, worst 12 cm over 23 tracks; 4.1 / 7.8 / 17 cm over 23 before a track missed too
     long was fused into the track seen beside it, which keeps its id; 14 cm worst before a fused edge
     kept the variance of the track it came from instead of the larger of both (one clutter track's
     tighter gate; the simulated boxes' near edges stopped sitting at a fragment's sigma). Before edges a
@@ -979,9 +979,9 @@ def test_tum_positional_world_positions_agree(realdata):
     class stopped counting and tracks missed in view fused with the track seen over them."""
     # handheld, turning fast: the turn, pose-jump and ground-jump rules are for walking (the rpy rotations
     # move the camera's place on the map up to 1 m within 0.6 s, and the ground's normal turned into the
-    # world by the poses 5-16 deg between frames, which walking never does; with the ground rules on, 22
-    # of the 100 frames are blind, most as the plane taken for the ground switches between the desk and
-    # the floor 73 cm below, and the spread is 2.9 / 5.5 / 19 cm over 19 tracks)
+    # world by the poses 5-16 deg between frames, which walking never does; with the ground rules on, the
+    # plane taken for the ground switches between the desk and the floor 73 cm below so often that only 9
+    # tracks are seen whole 5 times, spread 1.9 / 2.7 / 4.7 cm)
     seen = _map_positions(realdata / "recordings" / "tum_fr1_rpy_desk", turn_deg=180.0, jump_m=10.0,
                           ground_jump_deg=180.0, ground_jump_m=10.0)
     spreads = [_robust_spread(v) for v in seen.values() if len(v) >= 5]
