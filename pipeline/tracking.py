@@ -973,7 +973,7 @@ class Tracker:
             corners = _corners(_fusion_footprint(track), track.heading)
             for keeper in seen:
                 edges = _edges_along(corners[None], np.array([keeper.heading]))[0, 0]   # along keeper's axes
-                if _side_by_side(_fusion_footprint(keeper), edges[None], _FRAGMENT_ALONG_SHARE, c.fragment_gap_m)[0]:
+                if _side_by_side(_fusion_footprint(keeper), edges, _FRAGMENT_ALONG_SHARE, c.fragment_gap_m):
                     # the part of the obstacle still seen carries it on: the unseen part's id and extent join it
                     self._absorb(keeper, track, edges)
                     break
@@ -1194,9 +1194,7 @@ def _overlap_shares(a: np.ndarray, others: np.ndarray, floor_m: float = 0.01) ->
     smaller one's, shape (M,); each side taken as at least ``floor_m`` (a footprint measured from one
     row of pixels has no depth)."""
     def grown(e):
-        centre = 0.5 * (e[..., [0, 2]] + e[..., [1, 3]])
-        half = np.maximum(0.5 * (e[..., [1, 3]] - e[..., [0, 2]]), 0.5 * floor_m)
-        return centre - half, centre + half                     # (..., 2) lower and upper (x, y)
+        return _grown(e[..., [0, 2]], e[..., [1, 3]], floor_m)   # (..., 2) lower and upper (x, y)
     (a_lo, a_hi), (o_lo, o_hi) = grown(np.asarray(a)), grown(others)
     overlap = np.clip(np.minimum(a_hi, o_hi) - np.maximum(a_lo, o_lo), 0.0, None).prod(axis=-1)
     smaller = np.minimum((a_hi - a_lo).prod(axis=-1), (o_hi - o_lo).prod(axis=-1))
@@ -1218,18 +1216,21 @@ def _plane_change(pose, reference: tuple[np.ndarray, float], plane: tuple[np.nda
     return angle, float(normal @ pose.position - offset) - float(ref_normal @ pose.position - ref_offset)
 
 
-def _side_by_side(a: np.ndarray, others: np.ndarray, along_share: float, max_gap_m: float,
-                  floor_m: float = 0.01) -> np.ndarray:
-    """Which of ``others`` (M, 4) lie beside footprint ``a`` [near, far, right, left] [m]: their
-    along-path extents share ``along_share`` of the shorter one (each at least ``floor_m`` deep) and
-    the lateral gap between them is at most ``max_gap_m`` [m], shape (M,) bool."""
-    def grown(near, far):
-        centre, half = 0.5 * (near + far), np.maximum(0.5 * (far - near), 0.5 * floor_m)
-        return centre - half, centre + half
-    (a_lo, a_hi), (o_lo, o_hi) = grown(a[0], a[1]), grown(others[:, 0], others[:, 1])
-    shared = np.clip(np.minimum(a_hi, o_hi) - np.maximum(a_lo, o_lo), 0.0, None)
-    gap = np.maximum(others[:, 2] - a[3], a[2] - others[:, 3])
-    return (shared >= along_share * np.minimum(a_hi - a_lo, o_hi - o_lo)) & (gap <= max_gap_m)
+def _grown(lo, hi, floor_m: float):
+    """Intervals [lo, hi] widened about their centres to at least ``floor_m`` [m] (arrays broadcast)."""
+    centre, half = 0.5 * (lo + hi), np.maximum(0.5 * (hi - lo), 0.5 * floor_m)
+    return centre - half, centre + half
+
+
+def _side_by_side(a: np.ndarray, b: np.ndarray, along_share: float, max_gap_m: float,
+                  floor_m: float = 0.01) -> bool:
+    """Whether footprints ``a`` and ``b`` [near, far, right, left] [m] lie side by side: their along-path
+    extents share ``along_share`` of the shorter one (each at least ``floor_m`` deep) and the lateral gap
+    between them is at most ``max_gap_m`` [m]."""
+    (a_lo, a_hi), (b_lo, b_hi) = _grown(a[0], a[1], floor_m), _grown(b[0], b[1], floor_m)
+    shared = max(min(a_hi, b_hi) - max(a_lo, b_lo), 0.0)
+    gap = max(b[2] - a[3], a[2] - b[3])
+    return bool(shared >= along_share * min(a_hi - a_lo, b_hi - b_lo) and gap <= max_gap_m)
 
 
 def _map_centre(edges: np.ndarray, heading: float) -> tuple[float, float]:
