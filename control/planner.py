@@ -76,7 +76,8 @@ def approach_target_gap(window_m: tuple[float, float], config: ExoConfig) -> flo
 
 
 def crossable_from_window(window_m: tuple[float, float], depth_m: float, height_m: float, config: ExoConfig, *,
-                          error_m: float, height_error_m: float, overshoot_m: float = 0.0) -> tuple[bool, str]:
+                          error_m: float, height_error_m: float, overshoot_m: float = 0.0,
+                          spacing_m: float = 0.0) -> tuple[bool, str]:
     """Whether an obstacle can be crossed at all, decided in advance for a non-empty ``crossing_window``:
     after a nominal abled step, the affected leg's swing and then the abled leg's from where it lands
     (``plan_crossing_pair``) clear it from both ends of the starts an approach makes: the nearest,
@@ -87,13 +88,21 @@ def crossable_from_window(window_m: tuple[float, float], depth_m: float, height_
     abled leg is left farther behind a deep one from the farthest (simulated users crossed with the
     affected leg from there and found no abled swing).
 
+    ``spacing_m`` > 0 also asks every start between the two at most that far apart: the swings are searched
+    on a grid of lifts, so a box near the joint limits can be crossed from both ends and not in between (a
+    15 x 25 cm one from 4.9 and 9.9 cm but from none of 6.5-9.8 cm). The controller asks the two ends (its
+    own verdict on the real swing comes from the measured pose); the simulator's courses ask them all.
+
     Returns:
         (True, "") or (False, the reason of the swing that fails).
     """
     low, high = window_m
     nearest = max(low, high - config.planner.abled_step_error_m - overshoot_m)
+    gaps = [nearest, high]
+    if spacing_m > 0.0 and high > nearest:
+        gaps += np.linspace(nearest, high, int(math.ceil((high - nearest) / spacing_m)) + 1)[1:-1].tolist()
     start = step_end_pose(np.zeros(JOINT_COUNT), config.crossing.abled_side, 1.0, config.gait)
-    for gap in dict.fromkeys((nearest, high)):
+    for gap in dict.fromkeys(gaps):
         plan, why = plan_crossing_pair(start, config.leg.ankle_to_toe_m + gap, depth_m, height_m, config,
                                        error_m=error_m, height_error_m=height_error_m)
         if plan is None:

@@ -10,9 +10,9 @@ Each trial draws one scenario from ``CourseConfig``:
 
 The sizes that are meant to be crossed and those that are not are kept apart by a gap (e.g. crossable
 up to 20 cm high, not crossable from 30 cm), so that the intent is never a coin toss; a box meant to
-be crossed is also redrawn until this exoskeleton can cross it, with its planner's perception error,
-from 2 cm nearer than the gap its approach aims at, and the abled leg's last step can land in its crossing
-window (``crossable_for``: a tall and deep box, 16 x 29 cm say, needs more hip flexion than the joint
+be crossed is also redrawn until this exoskeleton can cross it, with its planner's perception error and
+measured 5 mm taller and deeper, from every start between 2 cm nearer than the gap its approach aims at
+and its crossing window's far end, and the abled leg's last step can land in that window (``crossable_for``: a tall and deep box, 16 x 29 cm say, needs more hip flexion than the joint
 limits give, and a 30 cm deep one leaves a window of 1 cm). Boxes crossable only from the ideal start
 are thus not drawn at all. Every trial also
 draws its camera mount (height and pitch), accelerometer noise, the user's abled-leg step error and
@@ -32,6 +32,9 @@ from .model import CourseBox
 
 SCENARIOS = ("cross", "pair", "too_high", "too_long")
 _SPARE_OVERSHOOT_M = 0.02  # a box meant to be crossed is crossable with the toe this much beyond its target
+# ... and measured this much taller and deeper (the tracked depth was 3-4 mm long on a 25 cm deep box)
+_SPARE_SIZE_M = 0.005
+_GAP_SPACING_M = 0.005  # the starts asked between the window's ends (``crossable_from_window``'s spacing_m)
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -115,15 +118,21 @@ def _box(rng: np.random.Generator, config: CourseConfig, near: float, height: fl
                      width=_uniform(rng, config.width_m), height=height, color=color)
 
 
-def crossable_for(exo: ExoConfig, height_m: float, depth_m: float, overshoot_m: float = 0.0) -> bool:
-    """Whether the exoskeleton can step over a box of this height and depth, with its planner's
-    perception error: the crossing window is at least ``abled_step_error_m`` wide (the abled leg's last
-    step can land in it) and ``planner.crossable_from_window``, the controller's own advance check,
-    passes with the toe ending ``overshoot_m`` nearer the obstacle than the approach's target."""
+def crossable_for(exo: ExoConfig, height_m: float, depth_m: float, overshoot_m: float = 0.0,
+                  size_spare_m: float = 0.0) -> bool:
+    """Whether the exoskeleton can step over a box of this height and depth grown by ``size_spare_m`` (a
+    measurement that much too large), with its planner's perception error: the crossing window is at least
+    ``abled_step_error_m`` wide (the abled leg's last step can land in it), the controller's own advance
+    check (``planner.crossable_from_window``) passes, and so does every start from ``overshoot_m`` nearer
+    the obstacle than the approach's target to the window's far end, 5 mm apart."""
     error = exo.planner.perception_error_m
-    window = crossing_window(depth_m, exo, error)
-    return window[1] - window[0] >= exo.planner.abled_step_error_m and crossable_from_window(
-        window, depth_m, height_m, exo, error_m=error, height_error_m=error, overshoot_m=overshoot_m)[0]
+    height, depth = height_m + size_spare_m, depth_m + size_spare_m
+    window = crossing_window(depth, exo, error)
+    if window[1] - window[0] < exo.planner.abled_step_error_m:
+        return False
+    return all(crossable_from_window(window, depth, height, exo, error_m=error, height_error_m=error,
+                                     overshoot_m=overshoot, spacing_m=spacing)[0]
+               for overshoot, spacing in ((0.0, 0.0), (overshoot_m, _GAP_SPACING_M)))
 
 
 def _crossable_size(rng: np.random.Generator, config: CourseConfig, exo: ExoConfig) -> tuple[float, float]:
@@ -131,7 +140,7 @@ def _crossable_size(rng: np.random.Generator, config: CourseConfig, exo: ExoConf
     it could cross only from its ideal start are not drawn (neither crossable nor too high)."""
     for _ in range(100):
         height, depth = _uniform(rng, config.height_m), _uniform(rng, config.depth_m)
-        if crossable_for(exo, height, depth, _SPARE_OVERSHOOT_M):
+        if crossable_for(exo, height, depth, _SPARE_OVERSHOOT_M, _SPARE_SIZE_M):
             return height, depth
     raise SimConfigError(f"courses: no box within height {config.height_m} and depth {config.depth_m} m that "
                          f"this exoskeleton can cross")

@@ -170,6 +170,29 @@ def test_advance_verdict_is_both_swings_from_both_ends_of_the_approach():
                                and _crosses(config, window[1], depth, height, error))
 
 
+def test_spacing_asks_the_starts_between_the_window_ends():
+    """A 14.7 x 25.2 cm box with 2 cm of perception error (simulated trial 367's second box): the swings
+    clear it from the nearest start with 2 cm of overshoot and from the window's far end, not from starts
+    in between (the swing search is a grid); with ``spacing_m`` the check asks those too, and its verdict
+    is that of every start on a 5 mm grid."""
+    config = ExoConfig()
+    error, depth, height = 0.02, 0.2516, 0.1471
+    window = crossing_window(depth, config, error)
+    nearest = max(window[0], approach_target_gap(window, config) - 0.02)
+    assert _crosses(config, nearest, depth, height, error) and _crosses(config, window[1], depth, height, error)
+    between = np.linspace(nearest, window[1], 12)[1:-1]
+    assert not all(_crosses(config, gap, depth, height, error) for gap in between)
+    assert crossable_from_window(window, depth, height, config, error_m=error, height_error_m=error,
+                                 overshoot_m=0.02)[0]
+    verdict, reason = crossable_from_window(window, depth, height, config, error_m=error, height_error_m=error,
+                                            overshoot_m=0.02, spacing_m=0.005)
+    assert not verdict and "abled leg" in reason
+    low = 0.05  # a low box of the same depth is crossed from every start
+    assert crossable_from_window(window, depth, low, config, error_m=error, height_error_m=error, overshoot_m=0.02,
+                                 spacing_m=0.005)[0]
+    assert all(_crosses(config, gap, depth, low, error) for gap in between)
+
+
 def test_a_deep_tall_box_the_abled_leg_cannot_follow_over_is_not_crossable():
     """From the window's far end the affected leg clears a 27 cm deep, 14 cm high box (with 2 cm of
     perception error), but the abled leg, left that much farther behind, finds no swing from where the

@@ -10,6 +10,7 @@ pytest.importorskip("matplotlib")
 from exocross.pipeline.cli import main  # noqa: E402
 from exocross.pipeline.recording import FrameSourceRecording  # noqa: E402
 from exocross.sim.cli import base_trial_config  # noqa: E402
+from exocross.control.planner import crossable_from_window, crossing_window  # noqa: E402
 from exocross.sim.courses import CourseConfig, crossable_for, random_trial  # noqa: E402
 from exocross.sim.errors import SimConfigError  # noqa: E402
 from exocross.sim.metrics import summarize  # noqa: E402
@@ -34,7 +35,7 @@ def test_trials_are_reproducible_and_within_the_ranges():
             assert config.width_m[0] <= box.width <= config.width_m[1]
             if trial.scenario in ("cross", "pair"):
                 assert 0.02 <= box.height <= 0.20 and 0.03 <= box.length <= 0.30
-                assert crossable_for(BASE.exo, box.height, box.length, 0.02)
+                assert crossable_for(BASE.exo, box.height, box.length, 0.02, 0.005)
         if trial.scenario == "too_high":
             assert boxes[0].height >= 0.30
         if trial.scenario == "too_long":
@@ -254,3 +255,15 @@ def test_crossable_for_matches_the_geometry():
     assert crossable_for(exo, 0.05, 0.10, 0.02)
     assert not crossable_for(exo, exo.crossing.max_clearance_m, 0.10, 0.0)
     assert not crossable_for(exo, 0.05, exo.gait.max_step_length_m, 0.0)
+
+
+def test_a_box_crossable_only_from_some_starts_is_not_drawn_to_be_crossed():
+    """Simulated trial 367's second box, 14.7 x 25.2 cm: the swings clear it from the two ends of its
+    approach but from no start 6.5-9.8 cm before it, and measured 3 mm deeper (as the tracker did) the
+    controller's own check fails: a course does not call it crossable (the controller turned before it)."""
+    exo = BASE.exo
+    assert crossable_from_window(crossing_window(0.2516, exo, 0.02), 0.2516, 0.1471, exo, error_m=0.02,
+                                 height_error_m=0.02, overshoot_m=0.02)[0]
+    assert not crossable_for(exo, 0.1471, 0.2516, 0.02)
+    assert not crossable_for(exo, 0.1471, 0.2486, 0.0, 0.005)
+    assert crossable_for(exo, 0.10, 0.23, 0.02, 0.005)  # the pair's first box, crossed
