@@ -12,11 +12,11 @@ The sizes that are meant to be crossed and those that are not are kept apart by 
 up to 20 cm high, not crossable from 30 cm), so that the intent is never a coin toss; a box meant to
 be crossed is also redrawn until this exoskeleton can cross it, with its planner's perception error and
 measured 5 mm taller and deeper, from every start between 2 cm nearer than the gap its approach aims at
-and its crossing window's far end, and the abled leg's last step can land in that window (``crossable_for``: a tall and deep box, 16 x 29 cm say, needs more hip flexion than the joint
-limits give, and a 30 cm deep one leaves a window of 1 cm). Boxes crossable only from the ideal start
-are thus not drawn at all. Every trial also
-draws its camera mount (height and pitch), accelerometer noise, the user's abled-leg step error and
-the frame-drop rate. A trial is fully determined by (base seed, trial index).
+and its crossing window's far end, and the abled leg's last step can land in that window
+(``crossable_for``: a tall and deep box, 16 x 29 cm say, needs more hip flexion than the joint limits
+give, and a 30 cm deep one leaves a window of 1 cm). Boxes crossable only from the ideal start are thus
+not drawn at all. Every trial also draws its camera mount (height and pitch), accelerometer noise, the
+user's abled-leg step error and the frame-drop rate. A trial is fully determined by (base seed, trial index).
 """
 
 from dataclasses import dataclass, field, replace
