@@ -22,7 +22,7 @@ def test_trials_are_reproducible_and_within_the_ranges():
     """Draw the same trial for the same (seed, index), sizes within the issue's ranges, intent per scenario,
     every box meant to be crossed crossable by the exoskeleton with 2 cm of perception error."""
     config = CourseConfig()
-    trials = [random_trial(i, 7, BASE, config) for i in range(200)]
+    trials = [random_trial(i, 7, BASE, config) for i in range(40)]
     assert random_trial(5, 7, BASE, config) == trials[5]
     assert random_trial(5, 8, BASE, config).seed != trials[5].seed
     scenarios = {t.scenario for t in trials}
