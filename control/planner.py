@@ -88,8 +88,9 @@ def crossable_from_window(window_m: tuple[float, float], depth_m: float, height_
     abled leg is left farther behind a deep one from the farthest (simulated users crossed with the
     affected leg from there and found no abled swing).
 
-    ``spacing_m`` > 0 also asks every start between the two at most that far apart: the swings are searched
-    on a grid of lifts, so a box near the joint limits can be crossed from both ends and not in between (a
+    ``spacing_m`` > 0 also asks the nearest start without the overshoot (the controller's own check) and
+    every start between the nearest and the far end at most that far apart: the swings are searched on a
+    grid of lifts, so a box near the joint limits can be crossed from both ends and not in between (a
     15 x 25 cm one from 4.9 and 9.9 cm but from none of 6.5-9.8 cm). The controller asks the two ends (its
     own verdict on the real swing comes from the measured pose); the simulator's courses ask them all.
 
@@ -99,8 +100,10 @@ def crossable_from_window(window_m: tuple[float, float], depth_m: float, height_
     low, high = window_m
     nearest = max(low, high - config.planner.abled_step_error_m - overshoot_m)
     gaps = [nearest, high]
-    if spacing_m > 0.0 and high > nearest:
-        gaps += np.linspace(nearest, high, int(math.ceil((high - nearest) / spacing_m)) + 1)[1:-1].tolist()
+    if spacing_m > 0.0:
+        gaps.append(max(low, high - config.planner.abled_step_error_m))
+        if high > nearest:
+            gaps += np.linspace(nearest, high, int(math.ceil((high - nearest) / spacing_m)) + 1)[1:-1].tolist()
     start = step_end_pose(np.zeros(JOINT_COUNT), config.crossing.abled_side, 1.0, config.gait)
     for gap in dict.fromkeys(gaps):
         plan, why = plan_crossing_pair(start, config.leg.ankle_to_toe_m + gap, depth_m, height_m, config,

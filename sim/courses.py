@@ -130,9 +130,8 @@ def crossable_for(exo: ExoConfig, height_m: float, depth_m: float, overshoot_m: 
     window = crossing_window(depth, exo, error)
     if window[1] - window[0] < exo.planner.abled_step_error_m:
         return False
-    return all(crossable_from_window(window, depth, height, exo, error_m=error, height_error_m=error,
-                                     overshoot_m=overshoot, spacing_m=spacing)[0]
-               for overshoot, spacing in ((0.0, 0.0), (overshoot_m, _GAP_SPACING_M)))
+    return crossable_from_window(window, depth, height, exo, error_m=error, height_error_m=error,
+                                 overshoot_m=overshoot_m, spacing_m=_GAP_SPACING_M)[0]
 
 
 def _crossable_size(rng: np.random.Generator, config: CourseConfig, exo: ExoConfig) -> tuple[float, float]:
