@@ -164,9 +164,11 @@ def _kept(s: wp.array2d[wp.vec3], i: int, j: int, i_next: int, j_next: int, thre
 
 
 @wp.kernel
-def _l0_divergence_kernel(s: wp.array2d[wp.vec3], threshold: float, span: int, div_out: wp.array2d[wp.vec3]):
-    # D^T (h, v) of the thresholded circular forward differences (h, v) of S, in one pass: h of the
-    # left neighbour is carried along the span, v of the upper one recomputed, none of them stored
+def _l0_rhs_kernel(s: wp.array2d[wp.vec3], image: wp.array2d[wp.vec3], threshold: float, beta: float, span: int,
+                   rhs_out: wp.array2d[wp.vec3]):
+    # I + beta D^T (h, v), with (h, v) the thresholded circular forward differences of S, in one pass:
+    # h of the left neighbour is carried along the span, v of the upper one recomputed, none stored.
+    # Since F is linear, F(I + beta D^T (h, v)) is the numerator of the solve in one transform.
     i, t = wp.tid()
     rows = s.shape[0]
     cols = s.shape[1]
@@ -194,7 +196,7 @@ def _l0_divergence_kernel(s: wp.array2d[wp.vec3], threshold: float, span: int, d
         v_up = zero
         if _kept(s, i_prev, j, i, j_next, threshold):
             v_up = p - s[i_prev, j]
-        div_out[i, j] = (h_left - h) + (v_up - v)
+        rhs_out[i, j] = image[i, j] + beta * ((h_left - h) + (v_up - v))
         h_left = h
 
 
@@ -205,7 +207,7 @@ def _pixels(image: wp.array) -> wp.array:
 
 class _FFT:
     """rfft2/irfft2 over the two image axes of (H, W, 3) float32 Warp arrays: scipy.fft on the CPU,
-    torch.fft on CUDA."""
+    torch.fft on CUDA; and the solve's spectral filters 1 / (1 + beta |F(D)|^2), made once per beta."""
 
     def __init__(self, like: wp.array):
         self.torch = None
@@ -215,14 +217,25 @@ class _FFT:
             except ImportError:
                 raise KernelError("l0_smooth: CUDA arrays need torch for the FFT (install exocross[torch])") from None
             self.torch = torch
+            self.torch_device = wp.device_to_torch(like.device)
         rows, cols = like.shape[0], like.shape[1]
         ky = 2.0 * np.pi * np.fft.fftfreq(rows)[:, None]
         kx = 2.0 * np.pi * np.fft.rfftfreq(cols)[None, :]
         # |F(forward difference)|^2 along each axis: 2 - 2 cos(omega)
-        grad_energy = ((2.0 - 2.0 * np.cos(kx)) + (2.0 - 2.0 * np.cos(ky)))[..., None].astype(np.float32)
-        self.grad_energy = (self.torch.from_numpy(grad_energy).to(wp.device_to_torch(like.device)) if self.torch
-                            else grad_energy)
+        self.grad_energy = (2.0 - 2.0 * np.cos(kx)) + (2.0 - 2.0 * np.cos(ky))
+        self.channels = like.shape[2]
         self.size = (rows, cols)
+        self._filters: dict[float, object] = {}
+
+    def filter(self, beta: float):
+        """1 / (1 + beta |F(D)|^2) as a complex64 array of the spectrum's full shape: multiplying a
+        spectrum by an array of its own shape and type is several times faster than broadcasting a
+        real one over the channels (NumPy casts it element by element)."""
+        if beta not in self._filters:
+            values = np.repeat((1.0 / (1.0 + beta * self.grad_energy))[..., None], self.channels, axis=2)
+            values = values.astype(np.complex64)
+            self._filters[beta] = self.torch.from_numpy(values).to(self.torch_device) if self.torch else values
+        return self._filters[beta]
 
     def view(self, arr: wp.array):
         return wp.to_torch(arr) if self.torch else arr.numpy()
@@ -244,7 +257,8 @@ class _FFT:
 
 
 class L0Buffers:
-    """Work buffers and FFT setup of ``l0_smooth`` for one image shape, reused across frames.
+    """Work buffers, FFT setup and spectral filters of ``l0_smooth`` for one image shape, reused
+    across frames (the filters take 8 bytes per pixel and channel for each beta of the schedule).
 
     Args:
         like: An array of the image shape (H, W, C), float32, on the target device.
@@ -253,7 +267,7 @@ class L0Buffers:
     def __init__(self, like: wp.array):
         self.shape = like.shape
         self.device = like.device
-        self.div = wp.empty(like.shape[:2], dtype=wp.vec3, device=like.device)
+        self.rhs = wp.empty(like.shape, dtype=wp.float32, device=like.device)
         self.fft = _FFT(like)
 
 
@@ -275,7 +289,8 @@ def l0_smooth(
     forward difference.
 
     Args:
-        image: Colour image, shape (H, W, 3), float32, values about [0, 1] (``normalize_color``'s output).
+        image: Contiguous colour image, shape (H, W, 3), float32, values about [0, 1] (``normalize_color``'s
+            output).
         lam: Smoothing weight lambda; larger gives fewer, larger regions.
         kappa: Growth factor of beta (> 1).
         beta_max: Last beta.
@@ -293,27 +308,24 @@ def l0_smooth(
     out = output_array("out", out, image.shape, wp.float32, device)
     if out.ptr == image.ptr:
         raise KernelError("out: must not alias image")
-    if not out.is_contiguous:
-        raise KernelError("out: must be contiguous (the FFT works in place on it)")
+    if not (out.is_contiguous and image.is_contiguous):
+        raise KernelError("image, out: must be contiguous (the kernels read them as pixels of 3 floats)")
     if buffers is None:
         buffers = L0Buffers(image)
     if buffers.shape != image.shape or buffers.device != device:
         raise KernelError(f"buffers: expected shape {image.shape} on {device}, got {buffers.shape} on {buffers.device}")
-    fft, div = buffers.fft, buffers.div
+    fft = buffers.fft
     wp.copy(out, image)
-    spectrum_i = fft.forward(fft.view(image))
-    s_view = fft.view(out)
-    pixels = _pixels(out)
+    s_view, rhs_view = fft.view(out), fft.view(buffers.rhs)
+    pixels, rhs, image_pixels = _pixels(out), _pixels(buffers.rhs), _pixels(image)
     span = row_span(device, image.shape[1])
     dim = span_dim(image.shape[0], image.shape[1], span)
     beta = 2.0 * lam
     while beta < beta_max:
-        wp.launch(_l0_divergence_kernel, dim=dim, inputs=[pixels, lam / beta, span], outputs=[div], device=device)
-        spectrum = fft.forward(fft.view(div))
-        # (F(I) + beta F(div)) / (1 + beta |F(D)|^2) in place: the spectra are the size of the image
-        spectrum *= beta
-        spectrum += spectrum_i
-        spectrum /= 1.0 + beta * fft.grad_energy
+        wp.launch(_l0_rhs_kernel, dim=dim, inputs=[pixels, image_pixels, lam / beta, beta, span], outputs=[rhs],
+                  device=device)
+        spectrum = fft.forward(rhs_view)
+        spectrum *= fft.filter(beta)
         fft.assign(s_view, fft.inverse(spectrum))
         beta *= kappa
     return out
