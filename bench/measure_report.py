@@ -127,15 +127,17 @@ def realdata_table(root: Path, device: str) -> list[str]:
         result = perception.process(frame).to_json()
         labels = perception.ground_stage.candidates.labels.numpy()
         gait = perception.measure_stage.gait.numpy()
+        step_cut = {o["id"] for o in result["obstacles"] if o.get("merged_by") == "step"}
         for cand, o in zip(perception.last_ground.candidates, result["obstacles"]):
-            if "distance_min_m" not in o:
-                continue
+            if "distance_min_m" not in o or o.get("merged_into") in step_cut:
+                continue  # a part cut at a step: its candidate's mask is the whole's, listed
             off = (labels == cand["_region"]) & (np.abs(np.nan_to_num(gait[..., 2])) >= 0.015)
             x = np.sort(gait[off][:, 0])
             truth = (f"{x[0]:7.3f}  {x[min(2, len(x) - 1)]:11.3f}  {(o['distance_min_m'] - x[min(2, len(x) - 1)]) * 100:+8.1f}"
                      if len(x) else "      -            -         -")
+            parts = f"  cut at a step into {o['merged_from']}" if o["id"] in step_cut else ""
             lines.append(f"{frame.index:5d} {o['id']:3d} {o['pixel_count']:7d}  {o.get('measurement', '-'):11s} "
-                         f"{o['distance_min_m']:8.3f}  {truth}")
+                         f"{o['distance_min_m']:8.3f}  {truth}{parts}")
     return lines
 
 

@@ -23,6 +23,13 @@ that eq. 1-2 (``pipeline/path.py``) merge them explicitly and the controller see
 the first and the far edge of the last. The nearest part keeps the candidate's entry; every other
 part is a new entry with ``split_from`` (the candidate's id).
 
+A low box whose top runs into a taller, wider box's face leaves no gap: there (and in each part cut at
+gaps) a step of the top up by ``split_step_height_m`` onto something ``split_step_width_m`` wider cuts
+it too. Such a cut comes and goes between frames on clutter, so the obstacle keeps its entry and its
+measurement as one object, marked ``merged_by: "step"`` with ``merged_from`` its parts, which follow
+as obstacles of their own with ``merged_into``: the result shows each object's width, and the path
+decision and the tracker take the whole, which is stepped over (or not) as one.
+
 An obstacle with fewer than ``min_points`` such points (black, shiny or transparent: little valid
 depth) is placed by its footprint instead: where the rays of its pixels meet the ground, the first
 of them being where the ground ends in front of it. It gets distances and lateral extent, no
@@ -94,6 +101,18 @@ class MeasureConfig:
     """Growth of that gap with the squared distance of its start [1/m]: the rows of a level surface
     lie farther apart along the ground with distance (about 2 cm at 2 m at 424x240), so a surface
     far away is not cut between its rows."""
+    split_step_height_m: float = 0.05
+    """An obstacle is also cut where, along the walking direction, its top rises by more than this and
+    its lateral extent grows by more than ``split_step_width_m`` on a side, both against the
+    ``split_step_window_m`` before and held over the window after (exact method) [m]: a low box whose
+    top runs into a larger, taller box's face leaves no gap to cut. The parts are reported after the
+    obstacle, which stays whole for the path decision and the tracker (``merged_by: "step"``). 0 turns
+    it off."""
+    split_step_width_m: float = 0.05
+    """The lateral growth of that cut [m]: a box's own top, a stacked narrower box or a bin's far rim
+    rise without growing sideways."""
+    split_step_window_m: float = 0.02
+    """Length of the windows before and after a step [m]."""
 
     def __post_init__(self):
         checks = [("method", self.method in ("exact", "band")), ("band_count", self.band_count >= 1),
@@ -105,7 +124,10 @@ class MeasureConfig:
                   ("support_neighbours", 0 <= self.support_neighbours <= 8),
                   ("support_distance_m", self.support_distance_m > 0.0),
                   ("support_distance_per_m2", self.support_distance_per_m2 >= 0.0),
-                  ("split_gap_m", self.split_gap_m > 0.0), ("split_gap_per_m2", self.split_gap_per_m2 >= 0.0)]
+                  ("split_gap_m", self.split_gap_m > 0.0), ("split_gap_per_m2", self.split_gap_per_m2 >= 0.0),
+                  ("split_step_height_m", self.split_step_height_m >= 0.0),
+                  ("split_step_width_m", self.split_step_width_m >= 0.0),
+                  ("split_step_window_m", self.split_step_window_m > 0.0)]
         check_ranges("measure", self, checks)
 
 
@@ -209,6 +231,7 @@ class MeasureStage:
         and the footprint's distances and extent to obstacles too short of depth to measure; append
         the farther parts of split candidates to ``candidates``."""
         c = self.config
+        steps: list[tuple[dict, tuple[int, int], int]] = []
         for cand in list(candidates):
             r = cand["_region"]
             if r >= self.slots:
@@ -231,6 +254,8 @@ class MeasureStage:
                 parts = self._parts(reduced["x"][3][r], float(reduced["x"][1][r]), float(reduced["x"][2][r]))
                 if len(parts) > 1:
                     self._annotate_parts(cand, candidates, parts, reduced, r)
+                    entries = [cand, *(p for p in candidates if p.get("split_from") == cand["id"])]
+                    steps += [(entry, part, r) for entry, part in zip(entries, parts)]
                     continue
             y_lo, y_hi = trimmed("y", c.side_trim_points), trimmed("y", c.side_trim_points, from_far=True)
             along = "x" if c.method == "exact" else "band_d"
@@ -243,6 +268,13 @@ class MeasureStage:
                          "lateral_min_m": round(y_lo, 4), "lateral_max_m": round(y_hi, 4),
                          "width_m": round(y_hi - y_lo, 4), "height_m": round(height, 4),
                          "measurement": c.method})
+            if c.method == "exact":
+                occupied = np.flatnonzero(reduced["x"][3][r])
+                if occupied.size:
+                    steps.append((cand, (int(occupied[0]), int(occupied[-1])), r))
+        # after every candidate and its gap parts, so that their ids do not depend on the step cuts
+        for entry, span, r in steps:
+            self._cut_steps(entry, candidates, span, reduced, r)
 
     def _trim(self, points_at_reference: int) -> float:
         """A ``*_trim_points`` count for this frame's image size [px]."""
@@ -263,39 +295,92 @@ class MeasureStage:
         cuts = np.flatnonzero((np.diff(occupied) - 1) * width >= c.split_gap_m + c.split_gap_per_m2 * gap_start ** 2)
         parts = [(int(a), int(b)) for a, b in zip(np.r_[occupied[0], occupied[cuts + 1]],
                                                    np.r_[occupied[cuts], occupied[-1]])]
+        return self._join_small(counts, parts)
+
+    def _join_small(self, counts: np.ndarray, parts: list[tuple[int, int]]) -> list[tuple[int, int]]:
+        """Parts with fewer than ``min_points`` points joined to their neighbour."""
         merged: list[tuple[int, int]] = []
         for part in parts:
-            if merged and (counts[merged[-1][0]:merged[-1][1] + 1].sum() < c.min_points
-                           or counts[part[0]:part[1] + 1].sum() < c.min_points):
+            if merged and (counts[merged[-1][0]:merged[-1][1] + 1].sum() < self.config.min_points
+                           or counts[part[0]:part[1] + 1].sum() < self.config.min_points):
                 merged[-1] = (merged[-1][0], part[1])
             else:
                 merged.append(part)
         return merged
 
-    def _annotate_parts(self, cand: dict, candidates: list[dict], parts: list[tuple[int, int]], reduced: dict,
-                        r: int) -> None:
-        """Measure each part of a split candidate from its distance bins: trimmed near and far edges,
-        lateral extent and the median of its bins' top heights."""
+    def _step_starts(self, occupied: np.ndarray, width: float, lateral_min: np.ndarray, lateral_max: np.ndarray,
+                     height_max: np.ndarray) -> list[int]:
+        """The occupied bins where a new part starts on a step up onto something wider.
+
+        A step at bin b: b and the ``split_step_window_m`` after it stand more than ``split_step_height_m``
+        above the window before and reach more than ``split_step_width_m`` beyond it on a side (medians
+        of the bins' top heights and lateral extremes, which a few noisy bins do not move). The start
+        moves back over the bins just before b that reach as far sideways (the depth noise of the wider
+        object's face spreads its lowest points nearer than the step). What the step rises from must be
+        a level top (80 % of its other bins within ``top_band_m``, over the whole part before the step) at
+        least two windows long: a tall face rising over several windows, wider with distance as more of it
+        enters the view, is not cut into slivers.
+        """
+        c = self.config
+        if c.split_step_height_m <= 0.0:
+            return []
+        window = max(1, int(round(c.split_step_window_m / width)))
+        rise, grow = c.split_step_height_m, c.split_step_width_m
+        starts: list[int] = []
+        for k, b in enumerate(occupied):
+            previous = starts[-1] if starts else int(occupied[0])
+            before = occupied[(occupied >= b - window) & (occupied < b)]
+            after = occupied[(occupied >= b) & (occupied < b + window)]
+            if before.size == 0 or b - previous < 2 * window:
+                continue
+            base = float(np.median(height_max[before]))
+            if not (height_max[b] > base + rise and np.median(height_max[after]) > base + rise):
+                continue
+            # ... and what it steps onto stays up: the rest of the part, not only its first window
+            # (a desk object's rim or a monitor's foot rises for a window or two, then drops back)
+            if not np.median(height_max[occupied[k:]]) > base + rise:
+                continue
+            side_lo, side_hi = float(np.median(lateral_min[before])), float(np.median(lateral_max[before]))
+            if not (np.median(lateral_min[after]) < side_lo - grow or np.median(lateral_max[after]) > side_hi + grow):
+                continue
+            sticks_out = (lateral_min < side_lo - grow) | (lateral_max > side_hi + grow)
+            start = k
+            while start > 0 and b - occupied[start - 1] <= window and sticks_out[occupied[start - 1]]:
+                start -= 1
+            # the whole part before the step, not only its last window: clutter whose top wanders
+            # (desk objects, a monitor's foot) has a level stretch just before many of its rises
+            near = occupied[(occupied >= previous) & (occupied < b)]
+            top = near[~sticks_out[near]]
+            if top.size and np.subtract(*np.percentile(height_max[top], [90, 10])) <= c.top_band_m:
+                starts.append(int(occupied[start]))
+        return starts
+
+    def _bin_entry(self, first: int, last: int, reduced: dict, r: int) -> dict:
+        """A part of candidate ``r`` measured from its distance bins ``first``..``last``: trimmed near and
+        far edges, lateral extent and the median of its bins' top heights (``_points``: its point count)."""
         c = self.config
         count, lo, hi, hist = reduced["x"]
-        lo_r, hi_r = float(lo[r]), float(hi[r])
         lateral_min, lateral_max, height_max = (a[r] for a in reduced["bin_extents"])
-        entries = []
-        for first, last in parts:
-            counts = np.zeros_like(hist[r])
-            counts[first:last + 1] = hist[r][first:last + 1]
-            n = int(counts.sum())
-            q = min(self._trim(c.near_trim_points) / n, 0.5)
-            near = quantile_from_histogram(counts, lo_r, hi_r, q)
-            far = quantile_from_histogram(counts, lo_r, hi_r, 1.0 - q)
-            bins = slice(first, last + 1)
-            occupied = counts[bins] > 0
-            y_lo, y_hi = float(lateral_min[bins][occupied].min()), float(lateral_max[bins][occupied].max())
-            height = float(np.median(height_max[bins][occupied]))
-            entries.append({"distance_min_m": round(near, 4), "distance_max_m": round(far, 4),
-                            "lateral_min_m": round(y_lo, 4), "lateral_max_m": round(y_hi, 4),
-                            "width_m": round(y_hi - y_lo, 4), "height_m": round(height, 4), "measurement": c.method,
-                            "_lateral": (y_lo, y_hi), "_points": n})
+        counts = np.zeros_like(hist[r])
+        counts[first:last + 1] = hist[r][first:last + 1]
+        n = int(counts.sum())
+        q = min(self._trim(c.near_trim_points) / n, 0.5)
+        near = quantile_from_histogram(counts, float(lo[r]), float(hi[r]), q)
+        far = quantile_from_histogram(counts, float(lo[r]), float(hi[r]), 1.0 - q)
+        bins = slice(first, last + 1)
+        occupied = counts[bins] > 0
+        y_lo, y_hi = float(lateral_min[bins][occupied].min()), float(lateral_max[bins][occupied].max())
+        height = float(np.median(height_max[bins][occupied]))
+        return {"distance_min_m": round(near, 4), "distance_max_m": round(far, 4),
+                "lateral_min_m": round(y_lo, 4), "lateral_max_m": round(y_hi, 4),
+                "width_m": round(y_hi - y_lo, 4), "height_m": round(height, 4), "measurement": c.method,
+                "_lateral": (y_lo, y_hi), "_points": n}
+
+    def _annotate_parts(self, cand: dict, candidates: list[dict], parts: list[tuple[int, int]], reduced: dict,
+                        r: int) -> None:
+        """Measure each part of a candidate split at gaps (``_bin_entry``); the nearest keeps the
+        candidate's entry, the others are appended with ``split_from``."""
+        entries = [self._bin_entry(first, last, reduced, r) for first, last in parts]
         border = cand["border"]
         for k, entry in enumerate(entries):
             if k == 0:
@@ -309,6 +394,43 @@ class MeasureStage:
             # the first part keeps the candidate's footprint (``footprint_lateral_m``), the others get their own
             part.update({key: value for key, value in entry.items() if key != "_points" and (k > 0 or key != "_lateral")})
         cand["split_into"] = [p["id"] for p in candidates if p.get("split_from") == cand["id"]]
+
+    def _cut_steps(self, whole: dict, candidates: list[dict], span: tuple[int, int], reduced: dict, r: int) -> None:
+        """Cut a measured obstacle (candidate ``r``'s distance bins ``span``) where its top steps up onto
+        something wider (``_step_starts``). The parts are appended as obstacles of their own, measured
+        from their bins (``_bin_entry``), with ``merged_into`` the whole's id; the whole keeps its entry
+        and its measurement as one object, and gains ``merged_from`` (the parts) and ``merged_by:
+        "step"``: the path decision and the tracker take the whole, what touches is stepped over
+        together, and a cut that comes and goes between frames does not change what is tracked."""
+        first, last = span
+        hist = reduced["x"][3][r]
+        counts = np.zeros_like(hist)
+        counts[first:last + 1] = hist[first:last + 1]
+        occupied = np.flatnonzero(counts)
+        width = (float(reduced["x"][2][r]) - float(reduced["x"][1][r])) / len(counts)
+        if width <= 0.0 or occupied.size < 2:
+            return
+        starts = sorted({b for b in self._step_starts(occupied, width, *(a[r] for a in reduced["bin_extents"]))
+                         if b > first})
+        if not starts:
+            return
+        lasts = [int(occupied[occupied < b][-1]) for b in starts] + [last]
+        ranges = self._join_small(counts, list(zip([first, *starts], lasts)))
+        if len(ranges) < 2:
+            return
+        base = {k: v for k, v in whole.items() if k not in ("split_from", "split_into", "merged_into")}
+        border = whole["border"]
+        ids = []
+        for k, (a, b) in enumerate(ranges):
+            entry = self._bin_entry(a, b, reduced, r)
+            part = {**base, "id": len(candidates), "merged_into": whole["id"], "nearest_m": entry["distance_min_m"],
+                    "pixel_count": entry.pop("_points")}
+            part.update(entry)
+            part["border"] = [e for e in border if not (e == "far" and k < len(ranges) - 1 or e == "near" and k > 0)]
+            candidates.append(part)
+            ids.append(part["id"])
+        whole["merged_from"] = ids
+        whole["merged_by"] = "step"
 
     @staticmethod
     def _annotate_footprint(cand: dict, near: float, far: float) -> None:

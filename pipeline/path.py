@@ -129,7 +129,9 @@ def plan(ground_detected: bool, obstacles: list[dict], ground_reach_m: float | N
     for o in obstacles:
         if "distance_min_m" in o:
             o["crossable"] = is_crossable(o, config)
-    corridor = [o for o in obstacles if o.get("is_obstacle") and o.get("in_path") and "distance_min_m" in o]
+    # the parts of an obstacle cut at a step (``merged_into`` it already) are decided on as that whole
+    corridor = [o for o in obstacles if o.get("is_obstacle") and o.get("in_path") and "distance_min_m" in o
+                and "merged_into" not in o]
     for merged in merge_obstacles(corridor, config, next_id=len(obstacles)):
         merged["crossable"] = is_crossable(merged, config)
         for o in obstacles:

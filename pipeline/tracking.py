@@ -514,7 +514,7 @@ class Tracker:
         feet, legs = extras.get("feet_m") or (), extras.get("legs_m") or ()
         legs_far = extras.get("legs_far_m") or ()
         # measured against a plane that is not the ground, this frame's detections are not obstacles on it
-        detections = [] if self._ground_rejected else [o for o in (result.obstacles or []) if "merged_from" not in o]
+        detections = [] if self._ground_rejected else _detections(result.obstacles or [])
         margin = self.config.own_foot_margin_m
         on_foot = [_mostly_within(o, feet, margin) for o in detections]
         on_leg = [not foot and _mostly_within(o, legs, margin) for o, foot in zip(detections, on_foot)]
@@ -1281,6 +1281,21 @@ def _in_view(point: np.ndarray, polygon: np.ndarray, view: ViewGeometry, margin:
 
 _COVER_SAMPLES = 7  # per side of the grid that measures how much of a footprint some rectangles cover
 _MOSTLY = 0.5  # the share of a footprint some rectangles must cover for it to lie mostly within them
+
+
+def _detections(obstacles: list[dict]) -> list[dict]:
+    """A frame's obstacles as the tracker takes them: not the merged entries (eq. 1-2 merges the tracks
+    again), and an obstacle cut at a step (``merged_by: "step"``) whole, in place of its parts: the cut
+    comes and goes between frames, and a track flipping between a whole and its parts would be lost
+    and born again."""
+    wholes = {o["id"] for o in obstacles if o.get("merged_by") == "step"}
+    out = []
+    for o in obstacles:
+        if o["id"] in wholes:
+            out.append({k: v for k, v in o.items() if k not in ("merged_from", "merged_by")})
+        elif "merged_from" not in o and o.get("merged_into") not in wholes:
+            out.append(o)
+    return out
 
 
 def _covered_share(footprint, parts, margin_m: float) -> float:

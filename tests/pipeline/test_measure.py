@@ -198,6 +198,40 @@ def test_shadowed_pair_splits(device):
         assert abs(parts[0]["height_m"] - low.height) <= 0.01
 
 
+def test_small_box_against_a_large_one_splits(device):
+    """A low box whose top runs into a larger, taller box's face (no gap along the walking direction):
+    cut into two obstacles on the step up onto the wider box, the low one's near edge, far edge and width
+    within 1 cm (one obstacle as wide as the large box with the step cut off, ``split_step_height_m``
+    0). The whole stays, with ``merged_by: "step"``, measured exactly as without the cut, and is what
+    the path decision takes: no landing between the two."""
+    from dataclasses import replace
+
+    cases = [c for c in make_hard_cases(15, kinds=("small_in_front",))
+             if c.config.boxes[1].x - c.config.boxes[1].length / 2 - (c.target.x + c.target.length / 2) < 0.015]
+    assert len(cases) >= 2
+    perception = Perception(device=device)
+    config = PerceptionConfig()
+    no_step = Perception(replace(config, measure=replace(config.measure, split_step_height_m=0.0)), device=device)
+    for case in cases[:2]:
+        small, large = case.config.boxes
+        frame = case.frame()
+        result = perception.process(frame).to_json()
+        (whole,) = [o for o in result["obstacles"] if o.get("merged_by") == "step"]
+        parts = [o for o in result["obstacles"] if o["id"] in whole["merged_from"]]
+        assert len(parts) == 2 and all(p["merged_into"] == whole["id"] for p in parts), result["obstacles"]
+        near, far = sorted(parts, key=lambda o: o["distance_min_m"])
+        assert abs(near["distance_min_m"] - (small.x - small.length / 2)) <= 0.01
+        assert abs(near["distance_max_m"] - (small.x + small.length / 2)) <= 0.01
+        assert abs(near["width_m"] - small.width) <= 0.01
+        assert far["width_m"] > large.width - 0.05 and far["height_m"] > small.height + 0.1  # top: out of view
+        assert result["path"]["decision"] == "turn"  # no landing between the two
+        uncut = no_step.process(frame).to_json()
+        (same,) = [o for o in uncut["obstacles"] if o["id"] == whole["id"]]
+        assert {k: v for k, v in whole.items() if k not in ("merged_from", "merged_by")} == same
+        assert same["width_m"] > large.width - 0.05
+        assert uncut["path"] == result["path"]
+
+
 def test_merge_unknown_height():
     """Merge an obstacle of unknown height into a whole of unknown height that is never crossable."""
     o1 = _obstacle(0, 0.30, 0.35, height=0.05)
@@ -225,16 +259,17 @@ def test_realdata_polylidar_near_edges(realdata):
         result = perception.process(frame).to_json()
         labels = perception.ground_stage.candidates.labels.numpy()
         gait = perception.measure_stage.gait.numpy()
+        step_cut = {o["id"] for o in result["obstacles"] if o.get("merged_by") == "step"}
         for cand, o in zip(perception.last_ground.candidates, result["obstacles"]):
-            if o.get("measurement") != "exact" or "split_from" in o:
-                continue
+            if o.get("measurement") != "exact" or "split_from" in o or o.get("merged_into") in step_cut:
+                continue  # a part: the nearest points of its candidate's region are another part's
             x = np.sort(gait[(labels == cand["_region"]) & (np.abs(np.nan_to_num(gait[..., 2])) >= 0.015)][:, 0])
             assert abs(o["distance_min_m"] - x[2]) <= 0.03, (frame.index, o["id"], o["distance_min_m"], x[:5])
         if frame.index == 3:
             u, v = BIN_INDEX3_PX
             region = labels[v, u]
             (o,) = [o for c, o in zip(perception.last_ground.candidates, result["obstacles"])
-                    if c["_region"] == region and "split_from" not in o]
+                    if c["_region"] == region and "split_from" not in o and o.get("merged_into") not in step_cut]
             assert o["pixel_count"] > 40000 and 1.14 <= o["distance_min_m"] <= 1.19
 
 

@@ -910,6 +910,43 @@ def test_a_slow_camera_walking_fast_is_no_pose_jump():
     assert all(r["camera_pose"]["source"] == "recorded" for _, r, _ in run)
 
 
+def test_a_step_cut_does_not_change_what_is_tracked():
+    """A low box whose top runs into a taller, wider box: perception cuts it at the step in some frames
+    (the parts follow the whole, ``merged_by: "step"``); the tracker takes the whole, so every tracked
+    frame is what it is with the step cut off."""
+    from dataclasses import replace
+
+    from exocross.pipeline import DemoBox
+
+    small = DemoBox(x=1.2, y=0.0, length=0.10, width=0.16, height=0.05, color=(200.0, 60.0, 40.0))
+    large = DemoBox(x=1.45, y=0.0, length=0.40, width=0.60, height=0.30, color=(40.0, 90.0, 200.0))
+    scene = _scene(boxes=(small, large), frame_count=30)
+    config = PerceptionConfig()
+    uncut = replace(config, measure=replace(config.measure, split_step_height_m=0.0))
+    runs, cuts = [], 0  # the frames cut within 0.8 m in the run with the step cut
+    for perception_config in (config, uncut):
+        perception, tracker = Perception(perception_config), _positional()
+        tracked = []
+        for frame in FrameSourceDemo(scene, device="cpu"):
+            result = perception.process(frame)
+            for whole in (o for o in result.obstacles if o.get("merged_by") == "step"):
+                near, far = sorted((o for o in result.obstacles if o["id"] in whole["merged_from"]),
+                                   key=lambda o: o["distance_min_m"])
+                # the whole as wide as the pair; at 0.25-0.8 m (issue 14's range) each part as wide as its box
+                assert whole["width_m"] > large.width - 0.02
+                if near["distance_min_m"] <= 0.8:
+                    # 2.1 cm worst in this walk (one frame at 0.38 m); 1.2 cm on the still hard cases
+                    assert abs(near["width_m"] - small.width) <= 0.025 and far["width_m"] > large.width - 0.02
+                    cuts += 1
+            tracked.append(tracker.update(result, frame).to_json())
+        runs.append(tracked)
+    assert cuts >= 10
+    for with_cut, without in zip(*runs):
+        with_cut.pop("timing_ms", None)
+        without.pop("timing_ms", None)
+        assert with_cut == without
+
+
 def test_bad_detections_are_ignored():
     """A candidate with NaN extents starts no track and breaks nothing."""
     tracker = Tracker()
