@@ -5,7 +5,7 @@ argument and accepts preallocated outputs, so a stage can allocate once and reus
 Invalid pixels travel as NaN (points, depth, angles) or -1 (labels, bins).
 """
 
-from .candidates import CandidateBuffers, candidate_regions, raised_ground, select_ground
+from .candidates import CandidateBuffers, candidate_regions, raised_ground, select_ground, valid_depth_extents
 from .color import ColorNormalization, L0Buffers, channel_means, l0_smooth, normalize_color
 from .errors import DeviceError, KernelError, ShapeError
 from .gradients import GradientKernel, depth_from_points, depth_gradients, gradient_angles
@@ -72,5 +72,6 @@ __all__ = [
     "sampled_shape",
     "smooth_normals",
     "split_vec3",
+    "valid_depth_extents",
     "supported_labels",
 ]

@@ -20,7 +20,7 @@ from ._launch import row_span, span_dim, span_first
 from .errors import KernelError
 from .gravity import gait_rotation
 from .planes import PlaneCoverage, pixel_ray, run_area
-from .regions import border_bits, label_regions
+from .regions import BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_TOP, border_bits, label_regions
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
 
@@ -440,6 +440,80 @@ class CandidateBuffers:
         self.min_forward = wp.zeros(max_regions, dtype=wp.float32, device=device)
         self.lateral_range = wp.zeros((max_regions, 2), dtype=wp.float32, device=device)
         self.border = wp.zeros(max_regions, dtype=wp.int32, device=device)
+        self.row_extent = wp.zeros((h, 2), dtype=wp.int32, device=device)
+        self.column_extent = wp.zeros((w, 2), dtype=wp.int32, device=device)
+
+
+DEPTH_EDGE_MARGIN_PX = 2
+"""A region within this many pixels of where valid depth ends in its row or column is cut there
+(``valid_depth_extents``) [px]: sparse valid pixels at the end of the depth leave a gap that wide."""
+
+
+@wp.kernel
+def _row_extents_kernel(points: wp.array2d[wp.vec3], extent_out: wp.array2d[wp.int32]):
+    i = wp.tid()
+    first = int(-1)
+    last = int(-1)
+    for j in range(points.shape[1]):
+        if not is_nan(points[i, j][2]):
+            if first < 0:
+                first = j
+            last = j
+    extent_out[i, 0] = first
+    extent_out[i, 1] = last
+
+
+@wp.kernel
+def _column_extents_kernel(points: wp.array2d[wp.vec3], extent_out: wp.array2d[wp.int32]):
+    j = wp.tid()
+    first = int(-1)
+    last = int(-1)
+    for i in range(points.shape[0]):
+        if not is_nan(points[i, j][2]):
+            if first < 0:
+                first = i
+            last = i
+    extent_out[j, 0] = first
+    extent_out[j, 1] = last
+
+
+def valid_depth_extents(points: wp.array, *, rows_out: wp.array | None = None,
+                        columns_out: wp.array | None = None) -> tuple[wp.array, wp.array]:
+    """Where valid depth begins and ends in each row and column of the image: a registered depth
+    image has no depth in bands along its borders (a Kinect's registration margin, a D4xx's left
+    band), and range cuts end it before the far border; a region that reaches that end is cut by
+    the view there as by the image's own border.
+
+    Args:
+        points: Points [m], shape (H, W), vec3; NaN marks invalid.
+        rows_out: Buffer, shape (H, 2), int32.
+        columns_out: Buffer, shape (W, 2), int32.
+
+    Returns:
+        (first, last) column with valid depth per row, shape (H, 2), and (first, last) row per
+        column, shape (W, 2), int32, -1 where a row or column has none.
+    """
+    dims: dict[str, int] = {}
+    check_array("points", points, shape=("H", "W"), dtype=wp.vec3, bindings=dims)
+    device = points.device
+    rows_out = output_array("rows_out", rows_out, (dims["H"], 2), wp.int32, device)
+    columns_out = output_array("columns_out", columns_out, (dims["W"], 2), wp.int32, device)
+    wp.launch(_row_extents_kernel, dim=dims["H"], inputs=[points], outputs=[rows_out], device=device)
+    wp.launch(_column_extents_kernel, dim=dims["W"], inputs=[points], outputs=[columns_out], device=device)
+    return rows_out, columns_out
+
+
+@wp.func
+def _cut_before(index: int, first: int) -> bool:
+    """Whether a region reaching ``index`` is cut by valid depth beginning at ``first`` (> 0: inside the
+    image; at the image border only the border row or column itself counts, as before)."""
+    return first > 0 and index <= first + DEPTH_EDGE_MARGIN_PX
+
+
+@wp.func
+def _cut_after(index: int, last: int, size: int) -> bool:
+    """Whether a region reaching ``index`` is cut by valid depth ending at ``last`` (< size - 1)."""
+    return last >= 0 and last < size - 1 and index >= last - DEPTH_EDGE_MARGIN_PX
 
 
 @wp.kernel
@@ -462,10 +536,12 @@ def _init_region_props_kernel(pixel_count: wp.array[wp.int32], bbox: wp.array2d[
 
 @wp.func
 def _add_region_run(r: int, i: int, first: int, last: int, forward_min: float, lateral_min: float,
-                    lateral_max: float, area_sum: float, width: int, height: int, pixel_count: wp.array[wp.int32],
+                    lateral_max: float, area_sum: float, cut_bits: int, width: int, height: int,
+                    pixel_count: wp.array[wp.int32],
                     bbox: wp.array2d[wp.int32], centroid_sum: wp.array[wp.vec2], area: wp.array[float],
                     min_forward: wp.array[float], lateral_range: wp.array2d[float], border: wp.array[wp.int32]):
-    """Fold a run of region r's pixels, columns first..last of row i, into the region's properties."""
+    """Fold a run of region r's pixels, columns first..last of row i, into the region's properties
+    (``cut_bits``: the ``BORDER_*`` sides where the run reaches the end of valid depth)."""
     if r < 0 or r >= pixel_count.shape[0]:
         return
     n = last - first + 1
@@ -479,7 +555,7 @@ def _add_region_run(r: int, i: int, first: int, last: int, forward_min: float, l
     wp.atomic_min(min_forward, r, forward_min)
     wp.atomic_min(lateral_range, r, 0, lateral_min)
     wp.atomic_max(lateral_range, r, 1, lateral_max)
-    bits = border_bits(i, first, height, width) | border_bits(i, last, height, width)
+    bits = border_bits(i, first, height, width) | border_bits(i, last, height, width) | cut_bits
     if bits != 0:
         wp.atomic_or(border, r, bits)
 
@@ -508,7 +584,8 @@ def _ground_run_area(up0: float, up_step: float, first: int, last: int, d: float
 def _region_labels_props_kernel(cells: wp.array2d[wp.int32], forward: wp.array2d[float], lateral: wp.array2d[float],
                                 ground: wp.array[wp.int32], plane_offsets: wp.array[float],
                                 axes: wp.array[wp.vec3], k: wp.vec4, max_range: float,
-                                grid_labels: wp.array[wp.int32], span: int, labels_out: wp.array2d[wp.int32],
+                                grid_labels: wp.array[wp.int32], row_extent: wp.array2d[wp.int32],
+                                column_extent: wp.array2d[wp.int32], span: int, labels_out: wp.array2d[wp.int32],
                                 pixel_count: wp.array[wp.int32], bbox: wp.array2d[wp.int32],
                                 centroid_sum: wp.array[wp.vec2], area: wp.array[float], min_forward: wp.array[float],
                                 lateral_range: wp.array2d[float], border: wp.array[wp.int32]):
@@ -528,8 +605,11 @@ def _region_labels_props_kernel(cells: wp.array2d[wp.int32], forward: wp.array2d
         up_step = up[0] / k[0]
     # runs of one region along the row are reduced in registers: one set of atomics per run, and
     # the run's ground area in closed form
+    row_first = row_extent[i, 0]
+    row_last = row_extent[i, 1]
     run = int(-1)
     run_first = j0
+    run_cut = int(0)
     forward_min = float(INF)
     lateral_min = float(INF)
     lateral_max = float(-INF)
@@ -543,11 +623,16 @@ def _region_labels_props_kernel(cells: wp.array2d[wp.int32], forward: wp.array2d
         labels_out[i, j] = r
         if r != run:
             if run >= 0:
+                if _cut_after(j - 1, row_last, w):
+                    run_cut = run_cut | BORDER_RIGHT
                 _add_region_run(run, i, run_first, j - 1, forward_min, lateral_min, lateral_max,
-                                _ground_run_area(up0, up_step, run_first, j - 1, d, max_range, k), w, h,
+                                _ground_run_area(up0, up_step, run_first, j - 1, d, max_range, k), run_cut, w, h,
                                 pixel_count, bbox, centroid_sum, area, min_forward, lateral_range, border)
             run = r
             run_first = j
+            run_cut = int(0)
+            if _cut_before(j, row_first):
+                run_cut = BORDER_LEFT
             forward_min = INF
             lateral_min = INF
             lateral_max = -INF
@@ -555,9 +640,15 @@ def _region_labels_props_kernel(cells: wp.array2d[wp.int32], forward: wp.array2d
             forward_min = wp.min(forward_min, forward[i, j])
             lateral_min = wp.min(lateral_min, lateral[i, j])
             lateral_max = wp.max(lateral_max, lateral[i, j])
+            if _cut_before(i, column_extent[j, 0]):
+                run_cut = run_cut | BORDER_TOP
+            if _cut_after(i, column_extent[j, 1], h):
+                run_cut = run_cut | BORDER_BOTTOM
     if run >= 0:
+        if _cut_after(j1 - 1, row_last, w):
+            run_cut = run_cut | BORDER_RIGHT
         _add_region_run(run, i, run_first, j1 - 1, forward_min, lateral_min, lateral_max,
-                        _ground_run_area(up0, up_step, run_first, j1 - 1, d, max_range, k), w, h,
+                        _ground_run_area(up0, up_step, run_first, j1 - 1, d, max_range, k), run_cut, w, h,
                         pixel_count, bbox, centroid_sum, area, min_forward, lateral_range, border)
 
 
@@ -606,7 +697,9 @@ def candidate_regions(
         and for the first ``max_regions`` regions ``pixel_count``, ``bbox`` (u0, v0, u1, v1) [px],
         ``centroid_sum`` [px], ``area`` (the ground their rays cover, where they meet it within
         ``max_range`` [m^2]), ``min_forward`` [m], ``lateral_range`` (min, max lateral position
-        [m]) and ``border`` bits.
+        [m]) and ``border`` bits: the sides where a region reaches the image's border or, within
+        ``DEPTH_EDGE_MARGIN_PX``, the end of valid depth in its row or column (``valid_depth_extents``,
+        into ``row_extent`` / ``column_extent``).
     """
     dims: dict[str, int] = {}
     check_array("plane_labels", plane_labels, shape=("H", "W"), dtype=wp.int32, bindings=dims)
@@ -640,9 +733,10 @@ def candidate_regions(
     wp.launch(_init_region_props_kernel, dim=b.max_regions, inputs=[],
               outputs=[b.pixel_count, b.bbox, b.centroid_sum, b.area, b.min_forward, b.lateral_range, b.border],
               device=device)
+    valid_depth_extents(points, rows_out=b.row_extent, columns_out=b.column_extent)
     wp.launch(_region_labels_props_kernel, dim=dim,
               inputs=[b.cells, b.forward, b.lateral, ground, plane_offsets, b.axes, k, float(max_range),
-                      b.grid_labels.flatten(), span],
+                      b.grid_labels.flatten(), b.row_extent, b.column_extent, span],
               outputs=[b.labels, b.pixel_count, b.bbox, b.centroid_sum, b.area, b.min_forward, b.lateral_range,
                        b.border], device=device)
     return b

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import warp as wp
 
-from exocross.kernels import (BORDER_TOP, CandidateBuffers, KernelError, PlaneBuffers, candidate_regions,
-                              detect_planes, points_from_depth, normals_from_points,
-                              render_floor_boxes, select_ground)
+from exocross.kernels import (BORDER_LEFT, BORDER_RIGHT, BORDER_TOP, CandidateBuffers, KernelError, PlaneBuffers,
+                              candidate_regions, detect_planes, points_from_depth, normals_from_points,
+                              render_floor_boxes, select_ground, valid_depth_extents)
 from exocross.pipeline.geometry import world_from_camera
 
 K = (200.0, 200.0, 159.5, 119.5)
@@ -250,6 +250,62 @@ def test_edge_far_border_and_no_ground(device):
                       planes.offsets, planes.coverage, wp.vec4(*K), b,
                       self_zone=0.2, max_range=4.0, cell_size=0.025, min_cell_pixels=3)
     assert (b.cells.numpy() < 0).all() and int(b.count.numpy()[0]) == 0
+
+
+def _ref_extents(valid: np.ndarray) -> np.ndarray:
+    """(first, last) True index along axis 1 of each row of ``valid``, -1 where none."""
+    any_ = valid.any(axis=1)
+    first = np.where(any_, valid.argmax(axis=1), -1)
+    last = np.where(any_, valid.shape[1] - 1 - valid[:, ::-1].argmax(axis=1), -1)
+    return np.stack([first, last], axis=1)
+
+
+def test_valid_depth_extents_match_numpy(device):
+    """Where valid depth begins and ends in every row and column, against NumPy, with rows and columns
+    that have none and a band without depth along the right border."""
+    rng = np.random.default_rng(3)
+    points = rng.uniform(0.5, 2.0, (*SHAPE, 3)).astype(np.float32)
+    points[rng.random(SHAPE) < 0.3] = np.nan
+    points[:, 300:] = np.nan
+    points[17] = np.nan
+    points[:, 5] = np.nan
+    rows, columns = valid_depth_extents(wp.array(points, dtype=wp.vec3, device=device))
+    valid = ~np.isnan(points[..., 2])
+    np.testing.assert_array_equal(rows.numpy(), _ref_extents(valid))
+    np.testing.assert_array_equal(columns.numpy(), _ref_extents(valid.T))
+
+
+def _box_region(device, points: np.ndarray, planes, ground) -> tuple[int, np.ndarray]:
+    """Border bits and bbox (u0, v0, u1, v1) of the largest candidate region in ``points`` (the box)."""
+    b = candidate_regions(planes.labels, wp.array(points, dtype=wp.vec3, device=device), ground, planes.normals,
+                          planes.offsets, planes.coverage, wp.vec4(*K), CandidateBuffers(SHAPE, device),
+                          self_zone=0.2, max_range=4.0, cell_size=0.025, min_cell_pixels=3)
+    labels = b.labels.numpy()
+    box = max(range(int(b.count.numpy()[0])), key=lambda r: (labels == r).sum())
+    return int(b.border.numpy()[box]), b.bbox.numpy()[box]
+
+
+def test_a_region_cut_by_the_end_of_valid_depth_has_that_border(device):
+    """A box whose right part and far part lie in bands without depth (a registration margin, a range
+    cut) is flagged on those sides like a box running off the image; a dropout beside it inside the
+    image, where depth goes on beyond, is no border."""
+    points_wp, normals, rot = _scene(device, [((0.9, -0.1, 0.0), (1.2, 0.25, 0.15))])
+    planes = _detect(points_wp, normals, PlaneBuffers(SHAPE, device))
+    up = rot.T @ np.array([0.0, 0.0, 1.0])
+    ground = select_ground(planes.normals, planes.offsets, planes.support, planes.count,
+                           wp.array([up], dtype=wp.vec3, device=device), max_angle=math.radians(30),
+                           tie_angle=math.radians(5))
+    points = points_wp.numpy()
+    whole, (u0, v0, u1, v1) = _box_region(device, points, planes, ground)
+    assert whole & int(BORDER_RIGHT | BORDER_TOP | BORDER_LEFT) == 0
+    cut = points.copy()
+    cut[:, (u0 + u1) // 2:] = np.nan              # no depth right of the box's middle
+    cut[:(v0 + v1) // 2] = np.nan                 # nor above its middle row
+    bits, _ = _box_region(device, cut, planes, ground)
+    assert bits & int(BORDER_RIGHT) and bits & int(BORDER_TOP) and not bits & int(BORDER_LEFT)
+    hole = points.copy()
+    hole[v0:v1 + 1, u1 + 1:u1 + 12] = np.nan      # a dropout beside it, depth beyond
+    assert _box_region(device, hole, planes, ground)[0] & int(BORDER_RIGHT | BORDER_TOP) == 0
 
 
 def test_exception():

@@ -980,7 +980,8 @@ def test_config_validation():
 
 def _map_positions(recording, **tracking):
     """Positional tracking with the recording's poses: per track id, the map position of every
-    frame's own footprint centre, for the frames that saw the whole footprint (no image border)."""
+    frame's own footprint centre, for the frames that saw the whole footprint (no ``border``: neither the
+    image's nor where the depth ends)."""
     source = open_source(recording)
     perception = Perception()
     tracker = make_tracker("positional", PerceptionConfig.from_dict({"tracking": tracking}))
@@ -1004,25 +1005,23 @@ def _robust_spread(positions: np.ndarray) -> float:
 @pytest.mark.realdata
 def test_tum_positional_world_positions_agree(realdata):
     """Mocap poses on TUM fr1/rpy (handheld, turning fast: the turn, pose-jump and ground-jump rules are
-    off, as they are meant for walking): desk objects seen whole in 5 or more frames stay put on the map
-    (Kinect v1 depth at 320x240, segmentation of desk clutter). Measured here: median 4.1 cm, upper
-    quartile 6.0 cm, worst 12 cm over 23 tracks; 4.1 / 7.8 / 17 cm over 23 before a track missed too
-    long was fused into the track seen beside it, which keeps its id; 14 cm worst before a fused edge
-    kept the variance of the track it came from instead of the larger of both (one clutter track's
-    tighter gate; the simulated boxes' near edges stopped sitting at a fragment's sigma). Before edges a
-    track never saw stopped widening its gate: 3.8 / 5.7 / 19 cm over 19 (a track took detections of
-    clutter 1.5 m apart; the stricter gate starts more tracks, which fusion then joins less cleanly);
-    3.5 / 7.7 cm over 17 before a look without evidence for its
-    class stopped counting and tracks missed in view fused with the track seen over them."""
+    off, as they are meant for walking): desk objects seen whole in 3 or more frames stay put on the map
+    (Kinect v1 depth at 320x240, segmentation of desk clutter). Measured here: median 2.4 cm, upper
+    quartile 4.5 cm, worst 4.9 cm over 7 tracks. "Whole" excludes a look that reaches where the
+    registered depth ends (no depth in rows 1-16 and columns 303-319): that look's footprint centre
+    moves with the view, not with the object. Before such looks were flagged (``border``), the test
+    counted 23 tracks seen whole 5 times, spread 4.1 / 6.0 / 12 cm, and its worst track was a cut
+    fragment beside the right depth edge whose spread any small change of measurement moved to 17-20
+    cm."""
     # handheld, turning fast: the turn, pose-jump and ground-jump rules are for walking (the rpy rotations
     # move the camera's place on the map up to 1 m within 0.6 s, and the ground's normal turned into the
     # world by the poses 5-16 deg between frames, which walking never does; with the ground rules on, the
     # plane taken for the ground switches between the desk and the floor 73 cm below so often that only 9
-    # tracks are seen whole 5 times, spread 1.9 / 2.7 / 4.7 cm)
+    # tracks were seen whole 5 times, spread 1.9 / 2.7 / 4.7 cm, before cut looks were flagged)
     seen = _map_positions(realdata / "recordings" / "tum_fr1_rpy_desk", turn_deg=180.0, jump_m=10.0,
                           ground_jump_deg=180.0, ground_jump_m=10.0)
-    spreads = [_robust_spread(v) for v in seen.values() if len(v) >= 5]
-    assert len(spreads) >= 10
+    spreads = [_robust_spread(v) for v in seen.values() if len(v) >= 3]
+    assert len(spreads) >= 5
     assert np.median(spreads) < 0.045, spreads
     assert np.percentile(spreads, 75) < 0.08, spreads
     assert max(spreads) < 0.15, spreads
