@@ -78,6 +78,11 @@ class MeasureConfig:
     footprint_trim_points: int = 3
     """Pixels ignored at each end of the footprint of an obstacle without depth, at 424x240 [px]:
     their ground positions carry no depth noise, so a few speckle pixels are all there is to trim."""
+    max_trim_share: float = 0.01
+    """Every ``*_trim_points`` count trims at most this share of an obstacle's points at each end: the
+    counts scale with the image's pixel count (45 near points at 640x480), which is much of a small
+    obstacle's near face (a 563-pixel one in the polylidar basement's frame 0 came out 3.5 cm beyond its
+    3rd nearest point; 1.9 cm with this share). Large regions keep the count, whatever their size."""
     top_band_m: float = 0.02
     """The top surface: points within this below the 98th-percentile height [m]."""
     bins: int = 256
@@ -119,6 +124,7 @@ class MeasureConfig:
                   ("band_step_deg", self.band_step_deg is None or 0.0 <= self.band_step_deg < 30.0),
                   ("near_trim_points", self.near_trim_points >= 0), ("side_trim_points", self.side_trim_points >= 0),
                   ("footprint_trim_points", self.footprint_trim_points >= 0),
+                  ("max_trim_share", 0.0 <= self.max_trim_share <= 0.5),
                   ("top_band_m", self.top_band_m >= 0.0), ("bins", self.bins >= 8), ("min_points", self.min_points >= 1),
                   ("min_height_m", self.min_height_m >= 0.0),
                   ("support_neighbours", 0 <= self.support_neighbours <= 8),
@@ -242,7 +248,7 @@ class MeasureStage:
                 far end)."""
                 count, lo, hi, hist = reduced[name]
                 n = int(count[r])
-                q = min(self._trim(points_before) / n, 0.5) if n else 0.0
+                q = min(self._trim(points_before) / n, c.max_trim_share, 0.5) if n else 0.0
                 return quantile_from_histogram(hist[r], float(lo[r]), float(hi[r]), 1.0 - q if from_far else q)
 
             if reduced["x"][0][r] < c.min_points:
@@ -364,7 +370,7 @@ class MeasureStage:
         counts = np.zeros_like(hist[r])
         counts[first:last + 1] = hist[r][first:last + 1]
         n = int(counts.sum())
-        q = min(self._trim(c.near_trim_points) / n, 0.5)
+        q = min(self._trim(c.near_trim_points) / n, c.max_trim_share, 0.5)
         near = quantile_from_histogram(counts, float(lo[r]), float(hi[r]), q)
         far = quantile_from_histogram(counts, float(lo[r]), float(hi[r]), 1.0 - q)
         bins = slice(first, last + 1)

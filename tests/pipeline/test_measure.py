@@ -251,11 +251,12 @@ BIN_INDEX3_PX = (294, 172)
 def test_realdata_polylidar_near_edges(realdata):
     """Report each measured obstacle's near edge within 3 cm of its 3rd nearest point standing 1.5 cm
     off (above or below) the ground, and the bin-and-boxes region of index 3 at the bin (hand-read
-    about 1.16-1.18 m; a 2 % quantile put it at 1.27 m). Frame 0, nearly level, has no floor plane
-    within 5 deg of its up vector and is left out as in test_ground."""
+    about 1.16-1.18 m; a 2 % quantile put it at 1.27 m). Frame 0 too, which has no floor plane within 5
+    deg of its up vector (test_ground leaves it out): its 563-pixel obstacle was 3.5 cm beyond before
+    the trim was capped at ``max_trim_share`` of its points."""
     perception = Perception()
     source = FrameSourceRecording(realdata / "recordings" / "polylidar_d435_basement")
-    for frame in list(source)[1:]:
+    for frame in source:
         result = perception.process(frame).to_json()
         labels = perception.ground_stage.candidates.labels.numpy()
         gait = perception.measure_stage.gait.numpy()
