@@ -73,8 +73,11 @@ class MeasureConfig:
     30). Every ``*_trim_points`` scales with the image's pixel count (at least 1 point), so the same
     floor is trimmed at any resolution: 15 points at 212x120 are a whole row of a low box's top 1 m
     ahead, and its far edge came out 2-3 cm short."""
-    side_trim_points: int = 3
-    """Points ignored at each end across it, at 424x240 [px]."""
+    side_trim_points: int = 5
+    """Points ignored at each end across it, at 424x240 [px]. Three left a box 3.2 cm too wide where a
+    few speckle points beside it stood just off the floor and supported each other (bench/hard_cases.py
+    ``noise_touching``, 1 of 15); five take them off (0.18 cm worst) and narrow clean boxes by at most
+    0.12 cm."""
     footprint_trim_points: int = 3
     """Pixels ignored at each end of the footprint of an obstacle without depth, at 424x240 [px]:
     their ground positions carry no depth noise, so a few speckle pixels are all there is to trim."""
