@@ -1006,8 +1006,8 @@ def _robust_spread(positions: np.ndarray) -> float:
 def test_tum_positional_world_positions_agree(realdata):
     """Mocap poses on TUM fr1/rpy (handheld, turning fast: the turn, pose-jump and ground-jump rules are
     off, as they are meant for walking): desk objects seen whole in 3 or more frames stay put on the map
-    (Kinect v1 depth at 320x240, segmentation of desk clutter). Measured here: median 2.4 cm, upper
-    quartile 4.5 cm, worst 4.9 cm over 7 tracks. "Whole" excludes a look that reaches where the
+    (Kinect v1 depth at 320x240, segmentation of desk clutter). Measured here: median 2.1 cm, upper
+    quartile 3.3 cm, worst 4.5 cm over 7 tracks (2.4 / 4.5 / 4.9 before the trims of 9e5c76b). "Whole" excludes a look that reaches where the
     registered depth ends (no depth in rows 1-16 and columns 303-319): that look's footprint centre
     moves with the view, not with the object. Before such looks were flagged (``border``), the test
     counted 23 tracks seen whole 5 times, spread 4.1 / 6.0 / 12 cm, and its worst track was a cut
