@@ -40,6 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
+from numpy.lib.stride_tricks import sliding_window_view
 
 from exocross.kernels import (band_compensation, depth_from_points, gait_from_plane, label_bin_extents,
                               label_range_histograms, label_stats, split_vec3, supported_labels)
@@ -151,6 +152,17 @@ def quantile_from_histogram(counts: np.ndarray, lo: float, hi: float, q: float) 
     frac = (target - before) / counts[b] if counts[b] else 0.0
     width = (hi - lo) / len(counts)
     return float(lo + (b + frac) * width)
+
+
+def _nan_medians(rows: np.ndarray) -> np.ndarray:
+    """The median of each row's values that are not NaN (NaN for a row without any), as ``np.median``
+    of them gives: sorted, NaN last, the middle one or the mean of the middle two. ``np.nanmedian``
+    along an axis of short rows costs milliseconds."""
+    ordered = np.sort(rows, axis=1)
+    valid = rows.shape[1] - np.isnan(rows).sum(axis=1)
+    index = np.arange(len(rows))
+    low, high = ordered[index, np.maximum(valid - 1, 0) // 2], ordered[index, valid // 2]
+    return np.where(valid > 0, (low + high) / 2, np.nan)
 
 
 class MeasureStage:
@@ -335,16 +347,39 @@ class MeasureStage:
             return []
         window = max(1, int(round(c.split_step_window_m / width)))
         rise, grow = c.split_step_height_m, c.split_step_width_m
+        # a step grows sideways: without lateral extremes that spread that far along the part, none
+        if np.ptp(lateral_min[occupied]) <= grow and np.ptp(lateral_max[occupied]) <= grow:
+            return []
+        # only bins two windows past the part's start that stand a step above a top before them can
+        # start one (a window's median is no lower than its lowest top), first against every top
+        # before, then against the window's; their windows' median top heights at once (NaN where a
+        # window has no points): a loop over every bin in Python cost milliseconds per candidate
+        tops = np.full(len(height_max), np.nan, dtype=height_max.dtype)
+        tops[occupied] = height_max[occupied]
+        lowest_before = np.fmin.accumulate(np.concatenate([[np.nan], tops[:-1]]))
+        maybe = np.flatnonzero((height_max[occupied] > lowest_before[occupied].astype(np.float64) + rise)
+                               & (occupied - occupied[0] >= 2 * window))
+        if not maybe.size:
+            return []
+        pad = np.full(window, np.nan, dtype=height_max.dtype)
+        windows_before = sliding_window_view(np.concatenate([pad, tops]), window)[occupied[maybe]]
+        above = height_max[occupied[maybe]] > np.fmin.reduce(windows_before, axis=1).astype(np.float64) + rise
+        maybe, windows_before = maybe[above], windows_before[above]
+        before_median = np.full(len(occupied), np.nan, dtype=height_max.dtype)
+        after_median = before_median.copy()
+        before_median[maybe] = _nan_medians(windows_before)
+        after_median[maybe] = _nan_medians(sliding_window_view(np.concatenate([tops, pad]), window)[occupied[maybe]])
+        base_at = before_median.astype(np.float64) + rise
+        rising = (height_max[occupied] > base_at) & (after_median > base_at)
         starts: list[int] = []
-        for k, b in enumerate(occupied):
+        for k in np.flatnonzero(rising):
+            b = occupied[k]
             previous = starts[-1] if starts else int(occupied[0])
+            if b - previous < 2 * window:
+                continue
+            base = float(before_median[k])
             before = occupied[(occupied >= b - window) & (occupied < b)]
             after = occupied[(occupied >= b) & (occupied < b + window)]
-            if before.size == 0 or b - previous < 2 * window:
-                continue
-            base = float(np.median(height_max[before]))
-            if not (height_max[b] > base + rise and np.median(height_max[after]) > base + rise):
-                continue
             # ... and what it steps onto stays up: the rest of the part, not only its first window
             # (a desk object's rim or a monitor's foot rises for a window or two, then drops back)
             if not np.median(height_max[occupied[k:]]) > base + rise:
