@@ -225,12 +225,17 @@ class _FFT:
         self.grad_energy = (2.0 - 2.0 * np.cos(kx)) + (2.0 - 2.0 * np.cos(ky))
         self.channels = like.shape[2]
         self.size = (rows, cols)
+        self._schedule: tuple[float, float, float] | None = None
         self._filters: dict[float, object] = {}
 
-    def filter(self, beta: float):
+    def filter(self, beta: float, schedule: tuple[float, float, float]):
         """1 / (1 + beta |F(D)|^2) as a complex64 array of the spectrum's full shape: multiplying a
         spectrum by an array of its own shape and type is several times faster than broadcasting a
-        real one over the channels (NumPy casts it element by element)."""
+        real one over the channels (NumPy casts it element by element). Those of one beta schedule
+        (lam, kappa, beta_max) are kept; another schedule replaces them."""
+        if schedule != self._schedule:
+            self._schedule = schedule
+            self._filters = {}
         if beta not in self._filters:
             values = np.repeat((1.0 / (1.0 + beta * self.grad_energy))[..., None], self.channels, axis=2)
             values = values.astype(np.complex64)
@@ -258,7 +263,8 @@ class _FFT:
 
 class L0Buffers:
     """Work buffers, FFT setup and spectral filters of ``l0_smooth`` for one image shape, reused
-    across frames (the filters take 8 bytes per pixel and channel for each beta of the schedule).
+    across frames (the filters of one beta schedule take about 4 bytes per pixel and channel for each
+    of its betas: 11 with kappa 4).
 
     Args:
         like: An array of the image shape (H, W, C), float32, on the target device.
@@ -325,7 +331,7 @@ def l0_smooth(
         wp.launch(_l0_rhs_kernel, dim=dim, inputs=[pixels, image_pixels, lam / beta, beta, span], outputs=[rhs],
                   device=device)
         spectrum = fft.forward(rhs_view)
-        spectrum *= fft.filter(beta)
+        spectrum *= fft.filter(beta, (lam, kappa, beta_max))
         fft.assign(s_view, fft.inverse(spectrum))
         beta *= kappa
     return out

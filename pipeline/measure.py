@@ -298,7 +298,9 @@ class MeasureStage:
             self._cut_steps(entry, candidates, span, reduced, r)
 
     def _trim(self, points_at_reference: int) -> float:
-        """A ``*_trim_points`` count for this frame's image size [px]."""
+        """A ``*_trim_points`` count for this frame's image size [px], at least 1 point; ``max_trim_share``
+        takes an obstacle of fewer than 1 / share points below one (down to its extreme point: its
+        near edge nearer, its far and side edges farther out, the safe side)."""
         if points_at_reference <= 0:
             return 0.0
         return max(1.0, round(points_at_reference * self._shape[0] * self._shape[1] / TRIM_REFERENCE_PIXELS))
@@ -369,7 +371,8 @@ class MeasureStage:
         after_median = before_median.copy()
         before_median[maybe] = _nan_medians(windows_before)
         after_median[maybe] = _nan_medians(sliding_window_view(np.concatenate([tops, pad]), window)[occupied[maybe]])
-        base_at = before_median.astype(np.float64) + rise
+        # compared in float32, as the tops are
+        base_at = (before_median.astype(np.float64) + rise).astype(height_max.dtype)
         rising = (height_max[occupied] > base_at) & (after_median > base_at)
         starts: list[int] = []
         for k in np.flatnonzero(rising):

@@ -77,6 +77,20 @@ def test_l0_matches_reference(device, shape, lam):
     assert np.abs(got - want).mean() < 2e-3
 
 
+def test_l0_buffers_follow_a_new_schedule(device):
+    """Kept buffers give what fresh ones give when lambda and kappa change between calls, and keep the
+    spectral filters of one beta schedule only (memory stays bounded across schedules)."""
+    from exocross.kernels import L0Buffers
+
+    img = wp.array(_piecewise_image((24, 40), np.random.default_rng(21)), device=device)
+    kept = L0Buffers(img)
+    for lam, kappa in ((2e-2, 4.0), (5e-3, 2.0), (2e-2, 4.0)):
+        np.testing.assert_array_equal(l0_smooth(img, lam=lam, kappa=kappa, buffers=kept).numpy(),
+                                      l0_smooth(img, lam=lam, kappa=kappa).numpy())
+    # ... and only the last schedule's filters are kept: 2 lam * 4^k below 1e5 for k = 0..10
+    assert len(kept.fft._filters) == 11
+
+
 def test_l0_flattens_noise(device):
     """Remove the noise inside regions while keeping the step between them."""
     img = _piecewise_image((40, 60), np.random.default_rng(18))
