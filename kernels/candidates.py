@@ -450,7 +450,8 @@ DEPTH_EDGE_MARGIN_PX = 2
 
 
 @wp.kernel
-def _row_extents_kernel(points: wp.array2d[wp.vec3], extent_out: wp.array2d[wp.int32]):
+def _extents_kernel(points: wp.array2d[wp.vec3], extent_out: wp.array2d[wp.int32]):
+    # first and last valid index along the second axis of each row (columns: a transposed view)
     i = wp.tid()
     first = int(-1)
     last = int(-1)
@@ -461,20 +462,6 @@ def _row_extents_kernel(points: wp.array2d[wp.vec3], extent_out: wp.array2d[wp.i
             last = j
     extent_out[i, 0] = first
     extent_out[i, 1] = last
-
-
-@wp.kernel
-def _column_extents_kernel(points: wp.array2d[wp.vec3], extent_out: wp.array2d[wp.int32]):
-    j = wp.tid()
-    first = int(-1)
-    last = int(-1)
-    for i in range(points.shape[0]):
-        if not is_nan(points[i, j][2]):
-            if first < 0:
-                first = i
-            last = i
-    extent_out[j, 0] = first
-    extent_out[j, 1] = last
 
 
 def valid_depth_extents(points: wp.array, *, rows_out: wp.array | None = None,
@@ -498,8 +485,8 @@ def valid_depth_extents(points: wp.array, *, rows_out: wp.array | None = None,
     device = points.device
     rows_out = output_array("rows_out", rows_out, (dims["H"], 2), wp.int32, device)
     columns_out = output_array("columns_out", columns_out, (dims["W"], 2), wp.int32, device)
-    wp.launch(_row_extents_kernel, dim=dims["H"], inputs=[points], outputs=[rows_out], device=device)
-    wp.launch(_column_extents_kernel, dim=dims["W"], inputs=[points], outputs=[columns_out], device=device)
+    wp.launch(_extents_kernel, dim=dims["H"], inputs=[points], outputs=[rows_out], device=device)
+    wp.launch(_extents_kernel, dim=dims["W"], inputs=[points.transpose()], outputs=[columns_out], device=device)
     return rows_out, columns_out
 
 

@@ -457,8 +457,8 @@ class MeasureStage:
         width = (float(reduced["x"][2][r]) - float(reduced["x"][1][r])) / len(counts)
         if width <= 0.0 or occupied.size < 2:
             return
-        starts = sorted({b for b in self._step_starts(occupied, width, *(a[r] for a in reduced["bin_extents"]))
-                         if b > first})
+        # increasing and past ``first``: a start lies within a window before a step two windows on
+        starts = self._step_starts(occupied, width, *(a[r] for a in reduced["bin_extents"]))
         if not starts:
             return
         lasts = [int(occupied[occupied < b][-1]) for b in starts] + [last]
