@@ -439,6 +439,7 @@ class CandidateBuffers:
         self.area = wp.zeros(max_regions, dtype=wp.float32, device=device)
         self.min_forward = wp.zeros(max_regions, dtype=wp.float32, device=device)
         self.lateral_range = wp.zeros((max_regions, 2), dtype=wp.float32, device=device)
+        self.bearing_range = wp.zeros((max_regions, 2), dtype=wp.float32, device=device)
         self.border = wp.zeros(max_regions, dtype=wp.int32, device=device)
         self.row_extent = wp.zeros((h, 2), dtype=wp.int32, device=device)
         self.column_extent = wp.zeros((w, 2), dtype=wp.int32, device=device)
@@ -506,7 +507,8 @@ def _cut_after(index: int, last: int, size: int) -> bool:
 @wp.kernel
 def _init_region_props_kernel(pixel_count: wp.array[wp.int32], bbox: wp.array2d[wp.int32],
                               centroid_sum: wp.array[wp.vec2], area: wp.array[float], min_forward: wp.array[float],
-                              lateral_range: wp.array2d[float], border: wp.array[wp.int32]):
+                              lateral_range: wp.array2d[float], bearing_range: wp.array2d[float],
+                              border: wp.array[wp.int32]):
     r = wp.tid()
     pixel_count[r] = 0
     bbox[r, 0] = 1 << 30
@@ -518,17 +520,21 @@ def _init_region_props_kernel(pixel_count: wp.array[wp.int32], bbox: wp.array2d[
     min_forward[r] = INF
     lateral_range[r, 0] = INF
     lateral_range[r, 1] = -INF
+    bearing_range[r, 0] = INF
+    bearing_range[r, 1] = -INF
     border[r] = 0
 
 
 @wp.func
 def _add_region_run(r: int, i: int, first: int, last: int, forward_min: float, lateral_min: float,
-                    lateral_max: float, area_sum: float, cut_bits: int, width: int, height: int,
-                    pixel_count: wp.array[wp.int32],
+                    lateral_max: float, bearing_min: float, bearing_max: float, area_sum: float, cut_bits: int,
+                    width: int, height: int, pixel_count: wp.array[wp.int32],
                     bbox: wp.array2d[wp.int32], centroid_sum: wp.array[wp.vec2], area: wp.array[float],
-                    min_forward: wp.array[float], lateral_range: wp.array2d[float], border: wp.array[wp.int32]):
+                    min_forward: wp.array[float], lateral_range: wp.array2d[float],
+                    bearing_range: wp.array2d[float], border: wp.array[wp.int32]):
     """Fold a run of region r's pixels, columns first..last of row i, into the region's properties
-    (``cut_bits``: the ``BORDER_*`` sides where the run reaches the end of valid depth)."""
+    (``cut_bits``: the ``BORDER_*`` sides where the run reaches the end of valid depth; ``bearing_*``
+    the range of its pixels' lateral / forward positions)."""
     if r < 0 or r >= pixel_count.shape[0]:
         return
     n = last - first + 1
@@ -542,6 +548,9 @@ def _add_region_run(r: int, i: int, first: int, last: int, forward_min: float, l
     wp.atomic_min(min_forward, r, forward_min)
     wp.atomic_min(lateral_range, r, 0, lateral_min)
     wp.atomic_max(lateral_range, r, 1, lateral_max)
+    if bearing_min <= bearing_max:
+        wp.atomic_min(bearing_range, r, 0, bearing_min)
+        wp.atomic_max(bearing_range, r, 1, bearing_max)
     bits = border_bits(i, first, height, width) | border_bits(i, last, height, width) | cut_bits
     if bits != 0:
         wp.atomic_or(border, r, bits)
@@ -575,7 +584,8 @@ def _region_labels_props_kernel(cells: wp.array2d[wp.int32], forward: wp.array2d
                                 column_extent: wp.array2d[wp.int32], span: int, labels_out: wp.array2d[wp.int32],
                                 pixel_count: wp.array[wp.int32], bbox: wp.array2d[wp.int32],
                                 centroid_sum: wp.array[wp.vec2], area: wp.array[float], min_forward: wp.array[float],
-                                lateral_range: wp.array2d[float], border: wp.array[wp.int32]):
+                                lateral_range: wp.array2d[float], bearing_range: wp.array2d[float],
+                                border: wp.array[wp.int32]):
     i, s = wp.tid()
     h = cells.shape[0]
     w = cells.shape[1]
@@ -600,6 +610,8 @@ def _region_labels_props_kernel(cells: wp.array2d[wp.int32], forward: wp.array2d
     forward_min = float(INF)
     lateral_min = float(INF)
     lateral_max = float(-INF)
+    bearing_min = float(INF)
+    bearing_max = float(-INF)
     j = j0 - 1
     while j + 1 < j1:
         j += 1
@@ -612,9 +624,10 @@ def _region_labels_props_kernel(cells: wp.array2d[wp.int32], forward: wp.array2d
             if run >= 0:
                 if _cut_after(j - 1, row_last, w):
                     run_cut = run_cut | BORDER_RIGHT
-                _add_region_run(run, i, run_first, j - 1, forward_min, lateral_min, lateral_max,
-                                _ground_run_area(up0, up_step, run_first, j - 1, d, max_range, k), run_cut, w, h,
-                                pixel_count, bbox, centroid_sum, area, min_forward, lateral_range, border)
+                _add_region_run(run, i, run_first, j - 1, forward_min, lateral_min, lateral_max, bearing_min,
+                                bearing_max, _ground_run_area(up0, up_step, run_first, j - 1, d, max_range, k),
+                                run_cut, w, h, pixel_count, bbox, centroid_sum, area, min_forward, lateral_range,
+                                bearing_range, border)
             run = r
             run_first = j
             run_cut = int(0)
@@ -623,10 +636,16 @@ def _region_labels_props_kernel(cells: wp.array2d[wp.int32], forward: wp.array2d
             forward_min = INF
             lateral_min = INF
             lateral_max = -INF
+            bearing_min = INF
+            bearing_max = -INF
         if r >= 0:
             forward_min = wp.min(forward_min, forward[i, j])
             lateral_min = wp.min(lateral_min, lateral[i, j])
             lateral_max = wp.max(lateral_max, lateral[i, j])
+            if forward[i, j] > 0.0:
+                bearing = lateral[i, j] / forward[i, j]
+                bearing_min = wp.min(bearing_min, bearing)
+                bearing_max = wp.max(bearing_max, bearing)
             if _cut_before(i, column_extent[j, 0]):
                 run_cut = run_cut | BORDER_TOP
             if _cut_after(i, column_extent[j, 1], h):
@@ -634,9 +653,9 @@ def _region_labels_props_kernel(cells: wp.array2d[wp.int32], forward: wp.array2d
     if run >= 0:
         if _cut_after(j1 - 1, row_last, w):
             run_cut = run_cut | BORDER_RIGHT
-        _add_region_run(run, i, run_first, j1 - 1, forward_min, lateral_min, lateral_max,
+        _add_region_run(run, i, run_first, j1 - 1, forward_min, lateral_min, lateral_max, bearing_min, bearing_max,
                         _ground_run_area(up0, up_step, run_first, j1 - 1, d, max_range, k), run_cut, w, h,
-                        pixel_count, bbox, centroid_sum, area, min_forward, lateral_range, border)
+                        pixel_count, bbox, centroid_sum, area, min_forward, lateral_range, bearing_range, border)
 
 
 def candidate_regions(
@@ -684,7 +703,9 @@ def candidate_regions(
         and for the first ``max_regions`` regions ``pixel_count``, ``bbox`` (u0, v0, u1, v1) [px],
         ``centroid_sum`` [px], ``area`` (the ground their rays cover, where they meet it within
         ``max_range`` [m^2]), ``min_forward`` [m], ``lateral_range`` (min, max lateral position
-        [m]) and ``border`` bits: the sides where a region reaches the image's border or, within
+        [m]), ``bearing_range`` (min, max of lateral / forward over its pixels ahead of the camera:
+        the same along a pixel's ray, so it is known without depth; +inf, -inf where none) and
+        ``border`` bits: the sides where a region reaches the image's border or, within
         ``DEPTH_EDGE_MARGIN_PX``, the end of valid depth in its row or column (``valid_depth_extents``,
         into ``row_extent`` / ``column_extent``).
     """
@@ -718,12 +739,12 @@ def candidate_regions(
               outputs=[b.grid_occupied], device=device)
     label_regions(b.grid_occupied, connectivity=8, out=b.grid_labels, count_out=b.count, scratch=b.scratch)
     wp.launch(_init_region_props_kernel, dim=b.max_regions, inputs=[],
-              outputs=[b.pixel_count, b.bbox, b.centroid_sum, b.area, b.min_forward, b.lateral_range, b.border],
-              device=device)
+              outputs=[b.pixel_count, b.bbox, b.centroid_sum, b.area, b.min_forward, b.lateral_range,
+                       b.bearing_range, b.border], device=device)
     valid_depth_extents(points, rows_out=b.row_extent, columns_out=b.column_extent)
     wp.launch(_region_labels_props_kernel, dim=dim,
               inputs=[b.cells, b.forward, b.lateral, ground, plane_offsets, b.axes, k, float(max_range),
                       b.grid_labels.flatten(), b.row_extent, b.column_extent, span],
               outputs=[b.labels, b.pixel_count, b.bbox, b.centroid_sum, b.area, b.min_forward, b.lateral_range,
-                       b.border], device=device)
+                       b.bearing_range, b.border], device=device)
     return b

@@ -302,10 +302,10 @@ class GroundStage:
         b = self.planes
         cb = self.candidates
         (count, normals, offsets, support, areas, ground, ambiguous, region_count, pixel_count, bbox, centroid, area,
-         min_forward, lateral, border) = mirror.fetch(
+         min_forward, lateral, bearing, border) = mirror.fetch(
             [b.count, b.normals, b.offsets, b.coverage.counts, b.coverage.areas, cb.ground, cb.ground_ambiguous,
              cb.count, cb.pixel_count, cb.bbox, cb.centroid_sum, cb.area, cb.min_forward, cb.lateral_range,
-             cb.border])
+             cb.bearing_range, cb.border])
         count = int(count[0])
         planes = [Plane(normal=normals[i].astype(np.float64), offset=float(offsets[i]), pixel_count=int(support[i]),
                         area=float(areas[i]), index=i) for i in range(count)]
@@ -339,6 +339,7 @@ class GroundStage:
                 "visible": True,
                 "_region": r,
                 "_lateral": (float(lateral[r, 0]), float(lateral[r, 1])),
+                "_bearing": (float(bearing[r, 0]), float(bearing[r, 1])),
             })
         return GroundResult(planes=planes, ground=planes[g], up=up, candidates=candidates,
                             ambiguous=bool(ambiguous[0]) or jumped)

@@ -32,7 +32,8 @@ decision and the tracker take the whole, which is stepped over (or not) as one.
 
 An obstacle with fewer than ``min_points`` such points (black, shiny or transparent: little valid
 depth) is placed by its footprint instead: where the rays of its pixels meet the ground, the first
-of them being where the ground ends in front of it. It gets distances and lateral extent, no
+of them being where the ground ends in front of it, its sides where its outermost rays pass that
+near edge. It gets distances and lateral extent, no
 ``height_m`` and ``height_unknown: true``, and is never crossable.
 """
 
@@ -481,8 +482,13 @@ class MeasureStage:
 
     @staticmethod
     def _annotate_footprint(cand: dict, near: float, far: float) -> None:
-        """Place an obstacle without enough depth by the ground its pixels cover, height unknown."""
-        lo, hi = cand["_lateral"]
+        """Place an obstacle without enough depth by the ground its pixels cover, height unknown. Its
+        sides are where its outermost rays (lateral / forward is constant along a ray) pass the near
+        edge: the rays of its upper pixels meet the ground beyond it, the higher the wider, and an
+        object widest at its near face (a box, a bin) has its sides there. The ground footprint stays
+        in ``footprint_lateral_m`` and decides ``in_path``."""
+        lo, hi = cand.get("_bearing", (np.inf, -np.inf))
+        lo, hi = (lo * near, hi * near) if lo <= hi else cand["_lateral"]
         cand.update({"distance_min_m": round(near, 4), "distance_max_m": round(max(far, near), 4),
                      "lateral_min_m": round(lo, 4), "lateral_max_m": round(hi, 4), "width_m": round(hi - lo, 4),
                      "height_unknown": True, "measurement": "footprint"})

@@ -218,7 +218,8 @@ def _ref_footprint(axes, d, max_range):
 
 
 def test_candidate_regions_box_and_dropout(device):
-    """Make one region per box and one for the dropout, with NumPy-equal pixel counts and boxes."""
+    """Make one region per box and one for the dropout, with NumPy-equal pixel counts, boxes, footprint
+    areas and lateral / bearing ranges."""
     boxes = [((0.6, -0.15, 0.0), (0.8, 0.15, 0.1)), ((1.0, 0.1, 0.0), (1.15, 0.3, 0.2))]
     planes, b, g = _candidates(device, boxes, dropout=(0.45, -0.25, 0.05))
     labels = b.labels.numpy()
@@ -237,6 +238,10 @@ def test_candidate_regions_box_and_dropout(device):
         footprint = _ref_footprint(b.axes.numpy(), float(planes.offsets.numpy()[g]), 4.0)
         np.testing.assert_allclose(b.area.numpy()[r], footprint[sel].sum(), rtol=1e-4)
         np.testing.assert_allclose(b.min_forward.numpy()[r], np.nanmin(forward[sel]), rtol=1e-6)
+        lateral = b.lateral.numpy()[sel]
+        np.testing.assert_allclose(b.lateral_range.numpy()[r], [lateral.min(), lateral.max()], rtol=1e-6)
+        bearing = lateral / forward[sel]
+        np.testing.assert_allclose(b.bearing_range.numpy()[r], [bearing.min(), bearing.max()], rtol=1e-5)
 
 
 def test_edge_far_border_and_no_ground(device):

@@ -154,14 +154,15 @@ def test_demo_path_json():
 @pytest.mark.parametrize("kind", ["small_in_front", "noise_touching", "no_depth", "tall_close"])
 def test_hard_cases(device, kind):
     """Keep the near edge within 1 cm (never farther) of a small box before a large one, of a box with
-    depth spikes beside it (width within 2 cm), of a box without depth (height unknown, never crossable),
+    depth spikes beside it (width within 2 cm), of a box without depth (width within 2 cm: its rays'
+    ground points spread wider the higher they hit it; height unknown, never crossable),
     and of a tall box whose top outsizes the floor (the camera height read off the floor)."""
     perception = Perception(device=device)
     for case in make_hard_cases(2, seed=40, kinds=(kind,)):
         row = evaluate_hard(perception, case)
         assert abs(row["camera_height_err"]) < 0.01, row
         assert row["found"] and -0.01 <= row["near_err"] <= 0.01, row
-        if kind == "noise_touching":
+        if kind in ("noise_touching", "no_depth"):
             assert abs(row["width_err"]) <= 0.02, row
         assert row["height_unknown"] is (kind == "no_depth"), row
         if kind == "no_depth":
