@@ -18,7 +18,8 @@ histograms; the height is the median of the top surface, the points within ``top
 
 Objects that touch in the image (a low box in front of a tall one, a low box in the tall one's
 occlusion shadow) share a candidate; with the exact method a gap of ``split_gap_m`` or more along x
-without supported points cuts it into separate obstacles, each with its own extremes and height, so
+without supported points (or with fewer than ``min_points`` sparse ones, ``split_gap_sparse_share``:
+the noisy edges of a foot 3 cm before a box) cuts it into separate obstacles, each with its own extremes and height, so
 that eq. 1-2 (``pipeline/path.py``) merge them explicitly and the controller sees the near edge of
 the first and the far edge of the last. The nearest part keeps the candidate's entry; every other
 part is a new entry with ``split_from`` (the candidate's id).
@@ -104,13 +105,19 @@ class MeasureConfig:
     """Neighbours nearer than this in space support a point, at zero depth [m]."""
     support_distance_per_m2: float = 0.01
     """Growth of that bound with the squared depth [1/m] (D4xx noise is about 0.004 z^2)."""
-    split_gap_m: float = 0.015
+    split_gap_m: float = 0.01
     """A gap this long along the walking direction without supported points cuts a candidate into
-    separate obstacles (exact method), at zero distance [m]."""
+    separate obstacles (exact method), at zero distance [m]: 1.4 cm at 0.6 m with the growth below,
+    so a foot 3 cm before a box, whose facing edges' noise takes about 1 cm of the gap, is cut off."""
     split_gap_per_m2: float = 0.015
     """Growth of that gap with the squared distance of its start [1/m]: the rows of a level surface
     lie farther apart along the ground with distance (about 2 cm at 2 m at 424x240), so a surface
     far away is not cut between its rows."""
+    split_gap_sparse_share: float = 0.2
+    """Bins along the walking direction with fewer points than this share of the candidate's median
+    bin do not close a gap when all of them in it together are fewer than ``min_points`` (exact
+    method): the few mixed and noisy points at two objects' facing edges (a foot 3 cm before a box)
+    fill most of the gap between them otherwise. 0: any point closes it."""
     split_step_height_m: float = 0.05
     """An obstacle is also cut where, along the walking direction, its top rises by more than this and
     its lateral extent grows by more than ``split_step_width_m`` on a side, both against the
@@ -130,6 +137,7 @@ class MeasureConfig:
                   ("near_trim_points", self.near_trim_points >= 0), ("side_trim_points", self.side_trim_points >= 0),
                   ("footprint_trim_points", self.footprint_trim_points >= 0),
                   ("max_trim_share", 0.0 <= self.max_trim_share <= 0.5),
+                  ("split_gap_sparse_share", 0.0 <= self.split_gap_sparse_share <= 1.0),
                   ("top_band_m", self.top_band_m >= 0.0), ("bins", self.bins >= 8), ("min_points", self.min_points >= 1),
                   ("min_height_m", self.min_height_m >= 0.0),
                   ("support_neighbours", 0 <= self.support_neighbours <= 8),
@@ -315,10 +323,20 @@ class MeasureStage:
         occupied = np.flatnonzero(counts)
         if width <= 0.0 or occupied.size < 2:
             return [(0, len(counts) - 1)]
-        gap_start = lo + (occupied[:-1] + 1) * width
-        cuts = np.flatnonzero((np.diff(occupied) - 1) * width >= c.split_gap_m + c.split_gap_per_m2 * gap_start ** 2)
-        parts = [(int(a), int(b)) for a, b in zip(np.r_[occupied[0], occupied[cuts + 1]],
-                                                   np.r_[occupied[cuts], occupied[-1]])]
+
+        def gaps(bins: np.ndarray) -> np.ndarray:
+            """Indices k of ``bins`` followed by a gap long enough to cut before bins[k + 1]."""
+            gap_start = lo + (bins[:-1] + 1) * width
+            return np.flatnonzero((np.diff(bins) - 1) * width >= c.split_gap_m + c.split_gap_per_m2 * gap_start ** 2)
+
+        # a gap also cuts where only a few sparse points (fewer than a part needs) lie in it
+        dense = occupied[counts[occupied] >= c.split_gap_sparse_share * np.median(counts[occupied])]
+        filled = np.cumsum(counts)
+        bridged = [k for k in gaps(dense) if filled[dense[k + 1] - 1] - filled[dense[k]] < c.min_points]
+        ends = np.union1d(occupied[gaps(occupied)], dense[bridged]).astype(int)
+        # the sparse points in a bridged gap go with the part after it, whose near edge they may be
+        starts = occupied[np.searchsorted(occupied, ends, side="right")]
+        parts = [(int(a), int(b)) for a, b in zip(np.r_[occupied[0], starts], np.r_[ends, occupied[-1]])]
         return self._join_small(counts, parts)
 
     def _join_small(self, counts: np.ndarray, parts: list[tuple[int, int]]) -> list[tuple[int, int]]:

@@ -169,15 +169,52 @@ def test_hard_cases(device, kind):
             assert not row["crossable"] and row["decision"] != "cross", row
 
 
-def test_foot_close_never_farther(device):
-    """A shoe-sized box standing 3 cm before an obstacle (the paper's failure): the obstacle's near edge is
-    never reported more than 1 cm farther than it is (taken together with the foot it comes out nearer,
-    the safe side; bench/measure_report.md)."""
+def test_foot_close_keeps_its_near_edge(device):
+    """A shoe-sized box standing 3 cm before an obstacle (the paper's failure): the obstacle keeps its
+    own near edge within 1 cm. The noisy and mixed points at the two facing edges fill most of the 3 cm
+    gap; with a gap of 1.5 cm and any point closing it (``split_gap_sparse_share`` 0) the foot and the
+    obstacle come out as one obstacle in 4 of these 8 cases, 29 cm nearer."""
+    from dataclasses import replace
+
+    cases = make_hard_cases(8, seed=42, kinds=("foot_close",))
     perception = Perception(device=device)
-    for case in make_hard_cases(3, seed=42, kinds=("foot_close",)):
+    config = PerceptionConfig()
+    before = Perception(replace(config, measure=replace(config.measure, split_gap_m=0.015, split_gap_sparse_share=0.0)),
+                        device=device)
+    joined = 0
+    for case in cases:
         row = evaluate_hard(perception, case)
-        assert row["found"] and row["near_err"] <= 0.01, row
+        assert row["found"] and abs(row["near_err"]) <= 0.01, row
         assert abs(row["camera_height_err"]) < 0.01, row
+        joined += evaluate_hard(before, case)["near_err"] < -0.2
+    assert joined >= 3
+
+
+def test_gap_sparse_points_do_not_join_parts():
+    """Along the walking direction (1 mm bins from 0.5 m, gaps of 1.4-1.5 cm cut there), a few sparse
+    points inside a gap do not join the parts on either side and go with the part after the gap; with
+    ``split_gap_sparse_share`` 0 one point does. A sparse group with ``min_points`` points of its own is a
+    part where real gaps lie around it, and closes the gap where none do."""
+    from exocross.pipeline.measure import MeasureStage
+
+    def parts(counts, **config):
+        stage = MeasureStage.__new__(MeasureStage)
+        stage.config = MeasureConfig(**config)
+        return stage._parts(counts, 0.5, 0.6)
+
+    counts = np.zeros(100, np.int64)
+    counts[10:40] = 15
+    counts[60:90] = 15
+    counts[[46, 52]] = 2  # 4 noise points in the 2 cm gap, less than 0.7 cm from each other and the parts
+    assert parts(counts) == [(10, 39), (46, 89)]
+    assert parts(counts, split_gap_sparse_share=0.0) == [(10, 89)]
+    counts[44:56] = 2  # 24 sparse points filling the gap
+    assert parts(counts) == [(10, 89)]
+    counts[:] = 0
+    counts[10:40] = 15
+    counts[80:100] = 15
+    counts[55:65] = 2  # 20 sparse points with 1.5 cm gaps to both sides
+    assert parts(counts) == [(10, 39), (55, 64), (80, 99)]
 
 
 def test_shadowed_pair_splits(device):
