@@ -452,15 +452,20 @@ DEPTH_EDGE_MARGIN_PX = 2
 
 @wp.kernel
 def _extents_kernel(points: wp.array2d[wp.vec3], extent_out: wp.array2d[wp.int32]):
-    # first and last valid index along the second axis of each row (columns: a transposed view)
+    # first and last valid index along the second axis of each row (columns: a transposed view),
+    # each scanned for from its end: only the invalid pixels at the ends are read, so the columns'
+    # strided reads stay few
     i = wp.tid()
-    first = int(-1)
-    last = int(-1)
-    for j in range(points.shape[1]):
-        if not is_nan(points[i, j][2]):
-            if first < 0:
-                first = j
-            last = j
+    n = points.shape[1]
+    first = int(0)
+    while first < n and is_nan(points[i, first][2]):
+        first += 1
+    last = n - 1
+    while last > first and is_nan(points[i, last][2]):
+        last -= 1
+    if first == n:
+        first = -1
+        last = -1
     extent_out[i, 0] = first
     extent_out[i, 1] = last
 
