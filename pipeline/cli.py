@@ -293,6 +293,8 @@ def build_parser() -> argparse.ArgumentParser:
     simulate.add_argument("--camera", default="212x120",
                           help="simulated depth image WIDTHxHEIGHT, a D435's field of view (default: 212x120)")
     simulate.add_argument("--rate", type=float, default=10.0, help="camera frames per second (default: 10)")
+    simulate.add_argument("--scenarios", help="comma-separated scenarios to draw from, equally often (cross, pair, "
+                          "too_high, too_long, shadowed; default: the first four at 55/15/15/15 %%)")
     simulate.add_argument("--config", help="TOML (or JSON) settings file; its perception settings replace the "
                           "simulator's, its [exo] table the simulated exoskeleton's")
     simulate.set_defaults(handler=_cmd_simulate)

@@ -15,7 +15,7 @@ from exocross.pipeline.device import start_warp
 from exocross.pipeline.perception import PerceptionConfig
 
 from .camera import SimCameraConfig
-from .courses import CourseConfig, random_trial
+from .courses import SCENARIOS, CourseConfig, random_trial
 from .errors import SimConfigError
 from .loop import TrialConfig, run_trial
 from .metrics import format_table, summarize, trial_record
@@ -59,6 +59,17 @@ def base_trial_config(device: str, camera: str, rate_hz: float, perception: Perc
                        exo=exo, perception=perception, device=device, max_steps=40, max_holds=6)
 
 
+def course_config(scenarios: str | None) -> CourseConfig:
+    """The courses of ``--scenarios`` ("cross,shadowed": those, equally often); None: the default mix."""
+    if scenarios is None:
+        return CourseConfig()
+    names = [name.strip() for name in scenarios.split(",") if name.strip()]
+    unknown = sorted(set(names) - set(SCENARIOS))
+    if unknown or not names:
+        raise SimConfigError(f"--scenarios: expected names among {', '.join(SCENARIOS)}, got {scenarios!r}")
+    return CourseConfig(scenario_weights=tuple(float(name in names) for name in SCENARIOS))
+
+
 def _quiet_worker() -> None:
     import warp as wp
 
@@ -94,7 +105,7 @@ def simulate(args: argparse.Namespace, perception: PerceptionConfig | None = Non
                              f"{args.workers} and {args.first_trial}")
     indices = range(args.first_trial, args.first_trial + args.trials)
     base = base_trial_config(args.device, args.camera, args.rate, perception, exo)
-    courses = CourseConfig()
+    courses = course_config(getattr(args, "scenarios", None))
     records, foot_paths, frame_times = [], {}, []
     started = time.perf_counter()
     # Each record is on disk as soon as its trial ends (completion order), so a run cut short keeps

@@ -6,7 +6,11 @@ Each trial draws one scenario from ``CourseConfig``:
   (2-20 cm, 3-30 cm, 10-60 cm), sometimes the floor's colour;
 - **pair**: two such boxes in a row, far enough apart for both feet to land between them;
 - **too high** / **too long**: one box the exoskeleton must not cross (taller than the swing can clear
-  with its margins, or longer than the longest step lands beyond) and has to turn or stop before.
+  with its margins, or longer than the longest step lands beyond) and has to turn or stop before;
+- **shadowed** (drawn only when asked for: ``scenario_weights``' last entry, ``simulate --scenarios``):
+  a box 10-20 cm high and, 2-6 cm behind it, a low box (2-5 cm high, 5-12 cm deep) in its occlusion
+  shadow: no foot lands between them, so the step must carry the foot over both, and the second is
+  hidden at the start (``draws["shadow_hidden_share"]``) until the approach brings it into view.
 
 The sizes that are meant to be crossed and those that are not are kept apart by a gap (e.g. crossable
 up to 20 cm high, not crossable from 30 cm), so that the intent is never a coin toss; a box meant to
@@ -30,7 +34,7 @@ from .errors import SimConfigError
 from .loop import Course, TrialConfig
 from .model import CourseBox
 
-SCENARIOS = ("cross", "pair", "too_high", "too_long")
+SCENARIOS = ("cross", "pair", "too_high", "too_long", "shadowed")
 _SPARE_OVERSHOOT_M = 0.02  # a box meant to be crossed is crossable with the toe this much beyond its target
 # ... and measured this much taller and deeper (the tracked depth was 3-4 mm long on a 25 cm deep box)
 _SPARE_SIZE_M = 0.005
@@ -41,8 +45,8 @@ _GAP_SPACING_M = 0.005  # the starts asked between the window's ends (``crossabl
 class CourseConfig:
     """Ranges of the randomised courses; each (low, high) pair is drawn uniformly."""
 
-    scenario_weights: tuple[float, float, float, float] = (0.55, 0.15, 0.15, 0.15)
-    """Relative frequency of the ``SCENARIOS`` (cross, pair, too_high, too_long)."""
+    scenario_weights: tuple[float, ...] = (0.55, 0.15, 0.15, 0.15, 0.0)
+    """Relative frequency of the ``SCENARIOS`` (cross, pair, too_high, too_long, shadowed)."""
     height_m: tuple[float, float] = (0.02, 0.20)
     """Height of a box meant to be crossed [m]."""
     depth_m: tuple[float, float] = (0.03, 0.30)
@@ -60,6 +64,10 @@ class CourseConfig:
     """The box's centre to the left of the walking line [m]."""
     pair_gap_m: tuple[float, float] = (0.9, 1.3)
     """Free floor between the two boxes of a pair [m]: room to land, walk and approach again."""
+    shadowed_gap_m: tuple[float, float] = (0.02, 0.06)
+    """Floor between the two boxes of the shadowed scenario [m]: no foot lands there."""
+    shadowed_height_m: tuple[float, float] = (0.02, 0.05)
+    """Height of the shadowed scenario's low box [m]."""
     floor_colored_probability: float = 0.1
     """Chance that a box has nearly the floor's colour (found by its shape alone)."""
     camera_height_m: tuple[float, float] = (0.80, 0.90)
@@ -79,7 +87,7 @@ class CourseConfig:
             raise SimConfigError(f"courses.scenario_weights: expected {len(SCENARIOS)} weights >= 0, not all 0, "
                                  f"got {self.scenario_weights!r}")
         for name in ("height_m", "depth_m", "width_m", "too_high_m", "too_long_m", "near_edge_m", "lateral_offset_m",
-                     "pair_gap_m", "camera_height_m", "camera_pitch_deg", "accel_noise_m_s2",
+                     "pair_gap_m", "shadowed_gap_m", "shadowed_height_m", "camera_height_m", "camera_pitch_deg", "accel_noise_m_s2",
                      "abled_step_error_sd_m", "frame_drop_probability"):
             low, high = getattr(self, name)
             if not low <= high:
@@ -145,6 +153,34 @@ def _crossable_size(rng: np.random.Generator, config: CourseConfig, exo: ExoConf
                          f"this exoskeleton can cross")
 
 
+def _shadowed_pair(rng: np.random.Generator, config: CourseConfig, near: float, exo: ExoConfig,
+                   floor: tuple[float, float, float]) -> tuple[CourseBox, CourseBox]:
+    """The shadowed scenario's boxes: a first one 10-20 cm high, and a low one 5-12 cm deep
+    ``shadowed_gap_m`` behind it, the two together crossable in one step with the same spares as any
+    box meant to be crossed (``crossable_for``)."""
+    for _ in range(100):
+        height, depth = _uniform(rng, (0.10, config.height_m[1])), _uniform(rng, (config.depth_m[0], 0.20))
+        gap, low, low_depth = (_uniform(rng, config.shadowed_gap_m), _uniform(rng, config.shadowed_height_m),
+                               _uniform(rng, (0.05, 0.12)))
+        if crossable_for(exo, max(height, low), depth + gap + low_depth, _SPARE_OVERSHOOT_M, _SPARE_SIZE_M):
+            first = _box(rng, config, near, height, depth, floor)
+            second = _box(rng, config, near + depth + gap, low, low_depth, floor)
+            return first, replace(second, y=first.y)
+    raise SimConfigError("courses: no shadowed pair within the ranges that this exoskeleton can cross")
+
+
+def shadow_hidden_share(first: CourseBox, second: CourseBox, camera_x: float, camera_height: float) -> float:
+    """Share of ``second``'s top, along the walking direction, that ``first`` hides from a camera at
+    ``camera_x`` [m] along the walking line, ``camera_height`` [m] above the floor."""
+    far = first.x + 0.5 * first.length - camera_x
+    if camera_height <= first.height or far <= 0.0:
+        return 0.0
+    # the ray over the first box's far top edge comes down to the second box's top height this far behind it
+    hidden = far * (first.height - second.height) / (camera_height - first.height)
+    start = second.x - 0.5 * second.length - (first.x + 0.5 * first.length)
+    return float(np.clip((hidden - start) / second.length, 0.0, 1.0))
+
+
 def random_trial(index: int, base_seed: int, base: TrialConfig, config: CourseConfig | None = None) -> Trial:
     """Draw trial ``index`` of the run seeded ``base_seed`` (the same pair always gives the same trial).
 
@@ -165,18 +201,23 @@ def random_trial(index: int, base_seed: int, base: TrialConfig, config: CourseCo
         boxes = (_box(rng, config, near, _uniform(rng, config.too_high_m), _uniform(rng, config.depth_m), floor),)
     elif scenario == "too_long":
         boxes = (_box(rng, config, near, _uniform(rng, config.height_m), _uniform(rng, config.too_long_m), floor),)
+    elif scenario == "shadowed":
+        boxes = _shadowed_pair(rng, config, near, base.exo, floor)
     else:
         boxes = (_box(rng, config, near, *_crossable_size(rng, config, base.exo), floor),)
         if scenario == "pair":
             second = boxes[0].x + 0.5 * boxes[0].length + _uniform(rng, config.pair_gap_m)
             boxes += (_box(rng, config, second, *_crossable_size(rng, config, base.exo), floor),)
-    crossable = scenario in ("cross", "pair")
+    crossable = scenario in ("cross", "pair", "shadowed")
     course = Course(boxes=boxes, crossable=(crossable,) * len(boxes))
     draws = {"camera_height_m": _uniform(rng, config.camera_height_m),
              "camera_pitch_deg": _uniform(rng, config.camera_pitch_deg),
              "accel_noise_m_s2": _uniform(rng, config.accel_noise_m_s2),
              "abled_step_error_sd_m": _uniform(rng, config.abled_step_error_sd_m),
              "frame_drop_probability": _uniform(rng, config.frame_drop_probability)}
+    if scenario == "shadowed":
+        draws["shadow_hidden_share"] = shadow_hidden_share(*boxes, base.body.camera_ahead_of_hip_m,
+                                                           draws["camera_height_m"])
     ground = base.perception.ground
     trial_config = replace(
         base, body=replace(base.body, camera_height_m=draws["camera_height_m"],

@@ -56,3 +56,23 @@ def test_box_too_high_ends_in_turn_or_stop():
     assert not any(p in CROSSING_PHASES for p in result.phases)
     assert not result.obstacles[0].contact and not result.obstacles[0].crossed
     assert result.obstacles[0].success
+
+
+def test_crosses_a_box_and_the_low_box_hidden_behind_it():
+    """A 12 cm box and, 4 cm behind it, a 3.5 cm box wholly in its occlusion shadow at the start (no
+    single frame from there sees it): the approach brings the low box into view before the crossing, so
+    the step carries the foot over both, and neither is touched."""
+    from exocross.sim.courses import shadow_hidden_share
+    from exocross.sim.model import SimModelConfig
+
+    first = CourseBox(x=1.45, y=0.0, length=0.10, width=0.5, height=0.12)
+    low = CourseBox(x=1.45 + 0.05 + 0.04 + 0.035, y=0.0, length=0.07, width=0.3, height=0.035)
+    body = SimModelConfig()
+    assert shadow_hidden_share(first, low, body.camera_ahead_of_hip_m, body.camera_height_m) == 1.0
+    result = run_trial(Course(boxes=(first, low), crossable=(True, True)), CONFIG, seed=5)
+    assert result.success, result.transitions
+    for outcome in result.obstacles:
+        assert outcome.crossed and not outcome.contact and outcome.min_clearance_m >= 0.02
+    assert result.obstacles[1].detection_distance_m is not None
+    assert result.artifact_crossings == 0
+

@@ -44,6 +44,43 @@ def test_trials_are_reproducible_and_within_the_ranges():
         assert 45.0 <= trial.config.body.camera_pitch_deg <= 60.0
 
 
+def test_the_shadowed_scenario_is_drawn_only_when_asked():
+    """The default mix never draws ``shadowed`` (and its trials are those of the mix without it);
+    ``--scenarios shadowed`` draws a box 10-20 cm high with a low box 2-6 cm behind it, the two crossable
+    in one step, the low one mostly hidden at the start."""
+    from exocross.sim.cli import course_config
+    from exocross.sim.courses import SCENARIOS, shadow_hidden_share
+
+    assert {random_trial(i, 2026, BASE).scenario for i in range(60)} == set(SCENARIOS) - {"shadowed"}
+    config = course_config("shadowed")
+    trials = [random_trial(i, 2026, BASE, config) for i in range(12)]
+    hidden = []
+    for trial in trials:
+        first, low = trial.course.boxes
+        assert trial.scenario == "shadowed" and trial.course.crossable == (True, True)
+        assert 0.10 <= first.height <= 0.20 and 0.02 <= low.height <= 0.05 and low.y == first.y
+        gap = (low.x - low.length / 2) - (first.x + first.length / 2)
+        assert 0.02 <= gap <= 0.06
+        assert crossable_for(BASE.exo, first.height, (low.x + low.length / 2) - (first.x - first.length / 2),
+                             0.02, 0.005)
+        hidden.append(trial.draws["shadow_hidden_share"])
+    assert sum(h == 1.0 for h in hidden) >= 8
+    assert course_config("cross,pair").scenario_weights == (1.0, 1.0, 0.0, 0.0, 0.0)
+
+
+def test_shadow_hidden_share_matches_the_geometry():
+    """A 20 cm box whose far edge is 1 m ahead of a camera 0.9 m up hides the floor for 1 x 0.2 / 0.7 =
+    28.6 cm behind it, and the top of a 5 cm box for 1 x 0.15 / 0.7 = 21.4 cm."""
+    from exocross.sim.courses import shadow_hidden_share
+    from exocross.sim.model import CourseBox
+
+    first = CourseBox(x=0.95, y=0.0, length=0.1, width=0.3, height=0.2)
+    for start, length, share in ((0.05, 0.1, 1.0), (0.15 / 0.7 - 0.05, 0.1, 0.5), (0.25, 0.1, 0.0)):
+        low = CourseBox(x=1.0 + start + length / 2, y=0.0, length=length, width=0.3, height=0.05)
+        assert shadow_hidden_share(first, low, 0.0, 0.9) == pytest.approx(share, abs=1e-3)
+    assert shadow_hidden_share(first, low, 0.0, 0.15) == 0.0  # a camera below the top sees no shadow
+
+
 def test_summary_counts_obstacles():
     """success_rate over crossable obstacles, turn_correct_rate over the others, the smallest crossing clearance."""
     def obstacle(crossable, crossed, contact, clearance):
@@ -245,6 +282,8 @@ def test_exception_bad_arguments(capsys):
     assert "--camera" in capsys.readouterr().err
     assert main(["simulate", "--first-trial", "-1"]) == 2
     assert "--first-trial" in capsys.readouterr().err
+    assert main(["simulate", "--scenarios", "cross,stairs"]) == 2
+    assert "--scenarios" in capsys.readouterr().err
     with pytest.raises(SimConfigError):
         CourseConfig(height_m=(0.3, 0.1))
 
