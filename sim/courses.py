@@ -87,7 +87,8 @@ class CourseConfig:
             raise SimConfigError(f"courses.scenario_weights: expected {len(SCENARIOS)} weights >= 0, not all 0, "
                                  f"got {self.scenario_weights!r}")
         for name in ("height_m", "depth_m", "width_m", "too_high_m", "too_long_m", "near_edge_m", "lateral_offset_m",
-                     "pair_gap_m", "shadowed_gap_m", "shadowed_height_m", "camera_height_m", "camera_pitch_deg", "accel_noise_m_s2",
+                     "pair_gap_m", "shadowed_gap_m", "shadowed_height_m", "camera_height_m", "camera_pitch_deg",
+                     "accel_noise_m_s2",
                      "abled_step_error_sd_m", "frame_drop_probability"):
             low, high = getattr(self, name)
             if not low <= high:

@@ -49,7 +49,7 @@ def test_the_shadowed_scenario_is_drawn_only_when_asked():
     ``--scenarios shadowed`` draws a box 10-20 cm high with a low box 2-6 cm behind it, the two crossable
     in one step, the low one mostly hidden at the start."""
     from exocross.sim.cli import course_config
-    from exocross.sim.courses import SCENARIOS, shadow_hidden_share
+    from exocross.sim.courses import SCENARIOS
 
     assert {random_trial(i, 2026, BASE).scenario for i in range(60)} == set(SCENARIOS) - {"shadowed"}
     config = course_config("shadowed")
