@@ -33,6 +33,7 @@ _CONTACT_M = 1e-3  # MuJoCo reports a contact from zero distance on; allow its s
 _SHADOW_PIECES = 8  # a leg segment's shadow as this many rectangles (one would cover a fan of free floor)
 _SHADOW_TOP = 0.8  # leg pieces reaching above this share of the camera's height shadow far out (leg_shadows_m)
 _MATCH_M = 0.2  # a tracked near edge this close to a true one is that obstacle (detection, artefact checks)
+_MATCH_LATERAL_M = 0.05  # ... where its lateral extent comes this close to the box's (first track)
 TOE_CLOSE_M = 0.03  # the paper's failures came with the foot this close to the obstacle
 
 
@@ -359,13 +360,17 @@ class _Loop:
         return feet
 
     def _note_detections(self, obstacles: list[dict]) -> None:
-        camera_x = self.sim.camera_position()[0]
+        camera = self.sim.camera_position()
         for k, box in enumerate(self.course.boxes):
             if self.first_track[k] is not None:
                 continue
-            near = box.x - 0.5 * box.length - camera_x
+            near = box.x - 0.5 * box.length - camera[0]
+            # beside the box too: a near edge at the box's distance off to the side is something else
+            right, left = box.y - 0.5 * box.width - camera[1], box.y + 0.5 * box.width - camera[1]
             matches = [o for o in obstacles if o.get("is_obstacle") and "distance_min_m" in o
-                       and abs(o["distance_min_m"] - near) < _MATCH_M]
+                       and abs(o["distance_min_m"] - near) < _MATCH_M
+                       and o["lateral_min_m"] < left + _MATCH_LATERAL_M
+                       and o["lateral_max_m"] > right - _MATCH_LATERAL_M]
             if matches and self.detection[k] is None:
                 self.detection[k] = near
             # a merged entry's id is the frame's, not a track's

@@ -76,3 +76,28 @@ def test_crosses_a_box_and_the_low_box_hidden_behind_it():
     assert result.obstacles[1].detection_distance_m is not None
     assert result.artifact_crossings == 0
 
+
+def test_a_box_is_first_detected_by_an_obstacle_beside_it_not_off_to_the_side():
+    """The metrics' first detection of a box: a reported obstacle at its near edge's distance whose lateral
+    extent reaches the box's, not one at the same distance 20 cm or more off to the side (a footprint far
+    to the right took a 2 cm box's first track in trial 66 of seed 2026, so its toe-close frame counted a
+    lost track)."""
+    import numpy as np
+
+    from exocross.sim.loop import _Loop
+
+    class Body:
+        def camera_position(self):
+            return np.array([0.2, 0.0, 0.85])
+
+    loop = _Loop.__new__(_Loop)
+    loop.sim = Body()
+    loop.course = Course(boxes=(CourseBox(x=1.6, y=0.0, length=0.2, width=0.5, height=0.05),), crossable=(True,))
+    loop.first_track, loop.detection = [None], [None]
+    beside = {"id": 7, "is_obstacle": True, "distance_min_m": 1.3, "lateral_min_m": 0.45, "lateral_max_m": 1.2}
+    loop._note_detections([beside])
+    assert loop.first_track == [None] and loop.detection == [None]
+    on_it = {"id": 9, "is_obstacle": True, "distance_min_m": 1.31, "lateral_min_m": -0.2, "lateral_max_m": 0.26}
+    loop._note_detections([beside, on_it])
+    assert loop.first_track == [9] and loop.detection[0] == pytest.approx(1.3)
+
