@@ -532,10 +532,14 @@ class PerceptionBaseline:
             box = (slice(v0, v1 + 1), slice(u0, u1 + 1))
             x, y, z = gait[box][measured[box] == r].T
             if len(x) < c.min_points:
-                footprint = self._gait[box][region[box] == r][:, 0]
+                ground = self._gait[box][region[box] == r]
+                footprint = ground[:, 0]
                 if cand.get("is_obstacle") and len(footprint):
                     near, far = _trimmed(footprint, trim(c.footprint_trim_points))
-                    lo, hi = cand["_lateral"]
+                    # its sides where its outermost rays pass the near edge (lateral / forward along a ray)
+                    ahead = ground[ground[:, 0] > 0.0]
+                    bearing = ahead[:, 1] / ahead[:, 0]
+                    lo, hi = (float(bearing.min()) * near, float(bearing.max()) * near) if len(ahead) else cand["_lateral"]
                     cand.update(distance_min_m=round(near, 4), distance_max_m=round(max(far, near), 4),
                                 lateral_min_m=round(lo, 4), lateral_max_m=round(hi, 4), width_m=round(hi - lo, 4),
                                 height_unknown=True, measurement="footprint")
