@@ -75,6 +75,9 @@ def test_crosses_a_box_and_the_low_box_hidden_behind_it():
         assert outcome.crossed and not outcome.contact and outcome.min_clearance_m >= 0.02
     assert result.obstacles[1].detection_distance_m is not None
     assert result.artifact_crossings == 0
+    # the crossing was planned on the pair: its depth and height against the pair's, within 2 cm
+    (near, depth, height), = result.crossing_errors_m
+    assert abs(near) <= 0.02 and abs(depth) <= 0.02 and abs(height) <= 0.01
 
 
 def test_a_box_is_first_detected_by_an_obstacle_beside_it_not_off_to_the_side():
