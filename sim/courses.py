@@ -46,7 +46,8 @@ class CourseConfig:
     """Ranges of the randomised courses; each (low, high) pair is drawn uniformly."""
 
     scenario_weights: tuple[float, ...] = (0.55, 0.15, 0.15, 0.15, 0.0)
-    """Relative frequency of the ``SCENARIOS`` (cross, pair, too_high, too_long, shadowed)."""
+    """Relative frequency of the ``SCENARIOS`` (cross, pair, too_high, too_long, shadowed); four weights
+    (as before shadowed existed) leave shadowed out."""
     height_m: tuple[float, float] = (0.02, 0.20)
     """Height of a box meant to be crossed [m]."""
     depth_m: tuple[float, float] = (0.03, 0.30)
@@ -82,6 +83,8 @@ class CourseConfig:
     """Share of camera frames lost."""
 
     def __post_init__(self):
+        if len(self.scenario_weights) == len(SCENARIOS) - 1:  # given before "shadowed" existed: never drawn
+            object.__setattr__(self, "scenario_weights", (*self.scenario_weights, 0.0))
         if len(self.scenario_weights) != len(SCENARIOS) or min(self.scenario_weights) < 0.0 \
                 or sum(self.scenario_weights) <= 0.0:
             raise SimConfigError(f"courses.scenario_weights: expected {len(SCENARIOS)} weights >= 0, not all 0, "

@@ -66,6 +66,7 @@ def test_the_shadowed_scenario_is_drawn_only_when_asked():
         hidden.append(trial.draws["shadow_hidden_share"])
     assert sum(h == 1.0 for h in hidden) >= 8
     assert course_config("cross,pair").scenario_weights == (1.0, 1.0, 0.0, 0.0, 0.0)
+    assert CourseConfig(scenario_weights=(0.5, 0.5, 0.0, 0.0)).scenario_weights == (0.5, 0.5, 0.0, 0.0, 0.0)
 
 
 def test_shadow_hidden_share_matches_the_geometry():
