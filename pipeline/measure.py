@@ -19,9 +19,9 @@ histograms; the height is the median of the top surface, the points within ``top
 Objects that touch in the image (a low box in front of a tall one, a low box in the tall one's
 occlusion shadow) share a candidate; with the exact method a gap of ``split_gap_m`` or more along x
 without supported points (or with fewer than ``min_points`` sparse ones, ``split_gap_sparse_share``:
-the noisy edges of a foot 3 cm before a box) cuts it into separate obstacles, each with its own extremes and height, so
-that eq. 1-2 (``pipeline/path.py``) merge them explicitly and the controller sees the near edge of
-the first and the far edge of the last. The nearest part keeps the candidate's entry; every other
+the noisy edges of a foot 3 cm before a box) cuts it into separate obstacles, each with its own
+extremes and height, so that eq. 1-2 (``pipeline/path.py``) merge them explicitly and the controller
+sees the near edge of the first and the far edge of the last. The nearest part keeps the candidate's entry; every other
 part is a new entry with ``split_from`` (the candidate's id).
 
 A low box whose top runs into a taller, wider box's face leaves no gap: there (and in each part cut at
@@ -34,8 +34,8 @@ decision and the tracker take the whole, which is stepped over (or not) as one.
 An obstacle with fewer than ``min_points`` such points (black, shiny or transparent: little valid
 depth) is placed by its footprint instead: where the rays of its pixels meet the ground, the first
 of them being where the ground ends in front of it, its sides where its outermost rays pass that
-near edge. It gets distances and lateral extent, no
-``height_m`` and ``height_unknown: true``, and is never crossable.
+near edge. It gets distances and lateral extent, no ``height_m`` and ``height_unknown: true``, and
+is never crossable.
 """
 
 from dataclasses import dataclass
