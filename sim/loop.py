@@ -180,7 +180,8 @@ class TrialResult:
     side (``SIDES`` order), point (heel, toe), (x, z); one sample every ``foot_sample_period_s``."""
     crossing_errors_m: tuple[tuple[float, float, float], ...] = ()
     """Per crossing started on a course box: the errors of what it was planned on, (near edge, depth,
-    height) measured minus true [m]."""
+    height) measured minus true [m], the truth being the box and those following it closer than eq. 1's
+    gap (what one step carries the foot over)."""
     kept_frames: tuple = ()
     """The processed frames (``pipeline.frame.Frame``) when ``TrialConfig.keep_frames``, else empty."""
 
