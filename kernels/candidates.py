@@ -456,12 +456,18 @@ def _extents_kernel(points: wp.array2d[wp.vec3], extent_out: wp.array2d[wp.int32
     # each scanned for from its end: only the invalid pixels at the ends are read, so the columns'
     # strided reads stay few
     i = wp.tid()
+    # (the index tests come first in their own loop condition: Warp before 1.13 evaluates both sides
+    # of an ``and``, which would read one past the row)
     n = points.shape[1]
     first = int(0)
-    while first < n and is_nan(points[i, first][2]):
+    while first < n:
+        if not is_nan(points[i, first][2]):
+            break
         first += 1
     last = n - 1
-    while last > first and is_nan(points[i, last][2]):
+    while last > first:
+        if not is_nan(points[i, last][2]):
+            break
         last -= 1
     if first == n:
         first = -1

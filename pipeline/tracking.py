@@ -636,6 +636,12 @@ class Tracker:
         if measured:
             edges = np.array([obstacle["distance_min_m"], obstacle["distance_max_m"],
                               obstacle["lateral_min_m"], obstacle["lateral_max_m"]], np.float64)
+            if obstacle.get("measurement") == "footprint" and "footprint_lateral_m" in obstacle:
+                # without depth its sides at the near edge are exact only for what is widest there (a
+                # box); the ground its rays cover bounds anything that widens behind it: in_path and
+                # the controller take that
+                edges[2] = min(edges[2], obstacle["footprint_lateral_m"][0])
+                edges[3] = max(edges[3], obstacle["footprint_lateral_m"][1])
             seen = np.array(["near" not in border, "far" not in border, "right" not in border, "left" not in border,
                              "far" not in border and "height_m" in obstacle])
         elif "nearest_m" in obstacle and "footprint_lateral_m" in obstacle:

@@ -96,6 +96,9 @@ class CourseConfig:
             low, high = getattr(self, name)
             if not low <= high:
                 raise SimConfigError(f"courses.{name}: expected (low, high) with low <= high, got {(low, high)!r}")
+        if self.scenario_weights[SCENARIOS.index("shadowed")] > 0.0 and self.height_m[1] < 0.10:
+            raise SimConfigError(f"courses.height_m: the shadowed scenario's first box is 10 cm or higher, so "
+                                 f"height_m must reach 0.10, got {self.height_m!r}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -159,8 +162,8 @@ def _crossable_size(rng: np.random.Generator, config: CourseConfig, exo: ExoConf
 
 def _shadowed_pair(rng: np.random.Generator, config: CourseConfig, near: float, exo: ExoConfig,
                    floor: tuple[float, float, float]) -> tuple[CourseBox, CourseBox]:
-    """The shadowed scenario's boxes: a first one 10-20 cm high, and a low one 5-12 cm deep
-    ``shadowed_gap_m`` behind it, the two together crossable in one step with the same spares as any
+    """The shadowed scenario's boxes: a first one 10-20 cm high, and a low one 5-12 cm deep and no
+    wider ``shadowed_gap_m`` behind it, the two together crossable in one step with the same spares as any
     box meant to be crossed (``crossable_for``)."""
     for _ in range(100):
         height, depth = _uniform(rng, (0.10, config.height_m[1])), _uniform(rng, (config.depth_m[0], 0.20))
@@ -169,7 +172,8 @@ def _shadowed_pair(rng: np.random.Generator, config: CourseConfig, near: float, 
         if crossable_for(exo, max(height, low), depth + gap + low_depth, _SPARE_OVERSHOOT_M, _SPARE_SIZE_M):
             first = _box(rng, config, near, height, depth, floor)
             second = _box(rng, config, near + depth + gap, low, low_depth, floor)
-            return first, replace(second, y=first.y)
+            # behind the first box's middle and no wider: hidden sideways as well as along
+            return first, replace(second, y=first.y, width=min(second.width, first.width))
     raise SimConfigError("courses: no shadowed pair within the ranges that this exoskeleton can cross")
 
 

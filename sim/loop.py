@@ -362,14 +362,18 @@ class _Loop:
 
     def _note_detections(self, obstacles: list[dict]) -> None:
         camera = self.sim.camera_position()
+        nears = [box.x - 0.5 * box.length - camera[0] for box in self.course.boxes]
         for k, box in enumerate(self.course.boxes):
             if self.first_track[k] is not None:
                 continue
-            near = box.x - 0.5 * box.length - camera[0]
-            # beside the box too: a near edge at the box's distance off to the side is something else
+            near = nears[k]
+            # beside the box too: a near edge at the box's distance off to the side is something else;
+            # and nearest to this box's near edge of all boxes (a box hidden close behind another is
+            # not detected by the other's track)
             right, left = box.y - 0.5 * box.width - camera[1], box.y + 0.5 * box.width - camera[1]
             matches = [o for o in obstacles if o.get("is_obstacle") and "distance_min_m" in o
                        and abs(o["distance_min_m"] - near) < _MATCH_M
+                       and min(range(len(nears)), key=lambda b: abs(o["distance_min_m"] - nears[b])) == k
                        and o["lateral_min_m"] < left + _MATCH_LATERAL_M
                        and o["lateral_max_m"] > right - _MATCH_LATERAL_M]
             if matches and self.detection[k] is None:

@@ -226,6 +226,22 @@ def _box(is_obstacle=True, near=1.0):
             "width_m": 0.2, "height_m": 0.1, "crossable": True}
 
 
+def test_an_obstacle_without_depth_is_tracked_on_its_ground_footprint():
+    """An obstacle without depth has its sides where its outermost rays pass its near edge (exact for a
+    box); the tracker, and through it in_path and the controller, takes the wider ground its rays cover,
+    which bounds one that widens behind its near face: here a 16 cm wide near face beside the corridor
+    (half width 0.3 m) whose ground footprint reaches 5 cm into it."""
+    tracker = Tracker(TrackingConfig())
+    beside = {"id": 0, "is_obstacle": True, "in_path": True, "visible": True, "border": [],
+              "distance_min_m": 0.9, "distance_max_m": 1.1, "lateral_min_m": 0.32, "lateral_max_m": 0.48,
+              "width_m": 0.16, "nearest_m": 0.9, "footprint_lateral_m": [0.25, 0.52], "height_unknown": True,
+              "measurement": "footprint", "crossable": False}
+    result = tracker.update(_result([beside], 0.0), _frame(0.0))
+    (o,) = result.obstacles
+    assert o["lateral_min_m"] == pytest.approx(0.25) and o["lateral_max_m"] == pytest.approx(0.52)
+    assert o["in_path"] and tracker.query(0.0).obstacles[0].in_path
+
+
 def test_class_changes_only_on_repeated_evidence():
     """One frame saying "artefact" does not flip an obstacle; class_switch_frames in a row do."""
     tracker = Tracker(TrackingConfig(class_switch_frames=3))
