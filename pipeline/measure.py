@@ -107,7 +107,7 @@ class MeasureConfig:
     """Growth of that bound with the squared depth [1/m] (D4xx noise is about 0.004 z^2)."""
     split_gap_m: float = 0.01
     """A gap this long along the walking direction without supported points cuts a candidate into
-    separate obstacles (exact method), at zero distance [m]: 1.4 cm at 0.6 m with the growth below,
+    separate obstacles (exact method), at zero distance [m]: 1.5 cm at 0.6 m with the growth below,
     so a foot 3 cm before a box, whose facing edges' noise takes about 1 cm of the gap, is cut off."""
     split_gap_per_m2: float = 0.015
     """Growth of that gap with the squared distance of its start [1/m]: the rows of a level surface
@@ -316,8 +316,9 @@ class MeasureStage:
 
     def _parts(self, counts: np.ndarray, lo: float, hi: float) -> list[tuple[int, int]]:
         """Bin ranges (first, last) of a candidate's parts along x: runs of bins with points between gaps
-        of at least ``split_gap_m`` (growing with distance); a part with fewer than ``min_points``
-        points joins its neighbour."""
+        of at least ``split_gap_m`` (growing with distance), a gap holding only sparse bins with fewer
+        than ``min_points`` points together counting as one (``split_gap_sparse_share``); a part with
+        fewer than ``min_points`` points joins its neighbour."""
         c = self.config
         width = (hi - lo) / len(counts)
         occupied = np.flatnonzero(counts)
@@ -334,7 +335,8 @@ class MeasureStage:
         filled = np.cumsum(counts)
         bridged = [k for k in gaps(dense) if filled[dense[k + 1] - 1] - filled[dense[k]] < c.min_points]
         ends = np.union1d(occupied[gaps(occupied)], dense[bridged]).astype(int)
-        # the sparse points in a bridged gap go with the part after it, whose near edge they may be
+        # the sparse points in a bridged gap start the part after it, whose near edge they may be (a part
+        # left with fewer than min_points joins its neighbour below)
         starts = occupied[np.searchsorted(occupied, ends, side="right")]
         parts = [(int(a), int(b)) for a, b in zip(np.r_[occupied[0], starts], np.r_[ends, occupied[-1]])]
         return self._join_small(counts, parts)

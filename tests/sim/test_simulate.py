@@ -52,13 +52,16 @@ def test_the_shadowed_scenario_is_drawn_only_when_asked():
     from exocross.sim.courses import SCENARIOS
 
     assert {random_trial(i, 2026, BASE).scenario for i in range(60)} == set(SCENARIOS) - {"shadowed"}
+    four = CourseConfig(scenario_weights=(0.55, 0.15, 0.15, 0.15))
+    assert all(random_trial(i, 2026, BASE) == random_trial(i, 2026, BASE, four) for i in range(10))
     config = course_config("shadowed")
     trials = [random_trial(i, 2026, BASE, config) for i in range(12)]
     hidden = []
     for trial in trials:
         first, low = trial.course.boxes
         assert trial.scenario == "shadowed" and trial.course.crossable == (True, True)
-        assert 0.10 <= first.height <= 0.20 and 0.02 <= low.height <= 0.05 and low.y == first.y
+        assert 0.10 <= first.height <= 0.20 and 0.02 <= low.height <= 0.05
+        assert low.y == first.y and low.width <= first.width
         gap = (low.x - low.length / 2) - (first.x + first.length / 2)
         assert 0.02 <= gap <= 0.06
         assert crossable_for(BASE.exo, first.height, (low.x + low.length / 2) - (first.x - first.length / 2),
@@ -287,6 +290,8 @@ def test_exception_bad_arguments(capsys):
     assert "--scenarios" in capsys.readouterr().err
     with pytest.raises(SimConfigError):
         CourseConfig(height_m=(0.3, 0.1))
+    with pytest.raises(SimConfigError):
+        CourseConfig(height_m=(0.02, 0.08), scenario_weights=(1.0, 0.0, 0.0, 0.0, 1.0))
 
 
 def test_crossable_for_matches_the_geometry():
