@@ -454,10 +454,9 @@ DEPTH_EDGE_MARGIN_PX = 2
 def _extents_kernel(points: wp.array2d[wp.vec3], extent_out: wp.array2d[wp.int32]):
     # first and last valid index along the second axis of each row (columns: a transposed view),
     # each scanned for from its end: only the invalid pixels at the ends are read, so the columns'
-    # strided reads stay few
+    # strided reads stay few. The index test is the loop condition alone: Warp before 1.13 evaluates
+    # both sides of an ``and``, which would read one past the row.
     i = wp.tid()
-    # (the index tests come first in their own loop condition: Warp before 1.13 evaluates both sides
-    # of an ``and``, which would read one past the row)
     n = points.shape[1]
     first = int(0)
     while first < n:

@@ -538,9 +538,9 @@ class PerceptionBaseline:
                     near, far = _trimmed(footprint, trim(c.footprint_trim_points))
                     # its sides where its outermost rays pass the near edge (lateral / forward along a ray)
                     ahead = ground[ground[:, 0] > 0.0]
-                    bearing = ahead[:, 1] / ahead[:, 0]
                     lo, hi = cand["_lateral"]
                     if len(ahead):
+                        bearing = ahead[:, 1] / ahead[:, 0]
                         lo, hi = float(bearing.min()) * near, float(bearing.max()) * near
                     cand.update(distance_min_m=round(near, 4), distance_max_m=round(max(far, near), 4),
                                 lateral_min_m=round(lo, 4), lateral_max_m=round(hi, 4), width_m=round(hi - lo, 4),

@@ -506,7 +506,8 @@ class MeasureStage:
         sides are where its outermost rays (lateral / forward is constant along a ray) pass the near
         edge: the rays of its upper pixels meet the ground beyond it, the higher the wider, and an
         object widest at its near face (a box, a bin) has its sides there. The ground footprint stays
-        in ``footprint_lateral_m`` and decides ``in_path``."""
+        in ``footprint_lateral_m``: ``in_path`` and the tracker take it, the safe side for one that
+        widens behind its near face."""
         lo, hi = cand.get("_bearing", (np.inf, -np.inf))
         lo, hi = (lo * near, hi * near) if lo <= hi else cand["_lateral"]
         cand.update({"distance_min_m": round(near, 4), "distance_max_m": round(max(far, near), 4),

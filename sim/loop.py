@@ -18,6 +18,7 @@ from exocross.control.controller import StepCommand
 from exocross.control.joint_pid import leg_slice
 from exocross.control.kinematics import ankle_ahead_of_hip, leg_points
 from exocross.control.trajectory import step_end_pose
+from exocross.pipeline.path import landing_group
 from exocross.pipeline.perception import Perception, PerceptionConfig
 from exocross.pipeline.poses import RecordedPoses
 from exocross.pipeline.tracking import Tracker, ViewGeometry
@@ -453,17 +454,6 @@ def _standing_hip_z(angles: np.ndarray, exo: ExoConfig) -> float:
     return exo.leg.ankle_height_m - lowest
 
 
-def _landing_group(first: CourseBox, boxes: tuple[CourseBox, ...], gap_m: float) -> list[CourseBox]:
-    """``first`` and the boxes that follow it with less than ``gap_m`` of floor before each (no foot
-    lands between them), in order along the walking direction."""
-    group = [first]
-    for box in sorted(boxes, key=lambda b: b.x - 0.5 * b.length):
-        far = max(b.x + 0.5 * b.length for b in group)
-        if box is not first and box.x - 0.5 * box.length >= first.x and box.x - 0.5 * box.length - far < gap_m:
-            group.append(box)
-    return group
-
-
 def run_trial(course: Course, config: TrialConfig | None = None, seed: int = 0) -> TrialResult:
     """Walk ``course`` in closed loop and report what happened.
 
@@ -502,12 +492,13 @@ def run_trial(course: Course, config: TrialConfig | None = None, seed: int = 0) 
                 artifact_crossings += 1
             else:  # what the crossing was planned on, against the truth: the box and those following it
                 crossing = controller.state.crossing  # closer than eq. 1's gap, which one step crosses
-                group = _landing_group(box, course.boxes, config.exo.planner.merge_foot_lengths
-                                       * config.exo.leg.foot_length_m)
                 near = box.x - 0.5 * box.length
-                depth = max(b.x + 0.5 * b.length for b in group) - near
+                group = landing_group([{"distance_min_m": b.x - 0.5 * b.length, "distance_max_m": b.x + 0.5 * b.length,
+                                        "height_m": b.height} for b in course.boxes if b.x - 0.5 * b.length >= near],
+                                      loop.perception.config.path)
+                depth = max(g["distance_max_m"] for g in group) - near
                 crossing_errors.append((target - near, crossing.depth_m - depth,
-                                        crossing.height_m - max(b.height for b in group)))
+                                        crossing.height_m - max(g["height_m"] for g in group)))
         if command.phase in _HOLD_PHASES:
             holds += 1
             if holds >= config.max_holds:
