@@ -101,8 +101,13 @@ class _Crossing:
     """Perception error allowed for its distances [m]."""
     height_error_m: float
     """Perception error allowed for its height [m]."""
+    hidden_m: float
+    """Floor beyond its far edge that both heels land beyond [m] (``plan_crossing``'s ``hidden_m``; 0 when
+    no crossing could reach beyond the floor hidden there)."""
     plan: CrossingPlan
     """The affected leg's crossing step."""
+    landing_note: str = ""
+    """Where the heels land when the floor hidden behind the obstacle decided it, for the command's reason."""
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -301,14 +306,38 @@ class GaitController:
         if approach is not None and approach.action == "cross":
             # Plan the real swing from the measured pose: its verdict is final.
             near = leg.ankle_to_toe_m + gap
-            plan, why = plan_crossing_pair(q, near, depth, obstacle.height_m, config, error_m=error,
-                                           height_error_m=height_error)
+            plan, hidden, why = self._plan_crossing_pair(q, near, depth, obstacle, error, height_error)
             crossable = plan is not None
             if plan is not None:
                 candidate = _Crossing(near_m=near, depth_m=depth, height_m=obstacle.height_m, error_m=error,
-                                      height_error_m=height_error, plan=plan)
+                                      height_error_m=height_error, hidden_m=hidden, plan=plan,
+                                      landing_note=why)
+                why = ""
         return StepFacts(**facts, crossable=crossable, crossable_reason=why, approach=approach,
                          landing_free=self._landing_free(query, obstacle, members, error)), candidate, obstacle
+
+    def _plan_crossing_pair(self, q: np.ndarray, near: float, depth: float, obstacle: ObstacleAhead, error: float,
+                            height_error: float) -> tuple[CrossingPlan | None, float, str]:
+        """The crossing pair (``plan_crossing_pair``) with both heels beyond the floor the obstacle hides
+        from the camera where the steps reach that far, else landing as the paper does,
+        ``far_edge_margin_m`` beyond it: no frame before the step can see the floor just behind a tall
+        box, and a low box there took a simulated heel. Returns (plan, the ``hidden_m`` planned, and why
+        it is not crossable or, with a plan, where its heels land when the hidden floor decided it)."""
+        # the step's own error on top: a low box can end just where the hidden floor does
+        hidden = obstacle.hidden_beyond_m + self.config.crossing.far_edge_margin_m
+        margin = self.config.crossing.far_edge_margin_m
+        if hidden > margin:
+            plan, _ = plan_crossing_pair(q, near, depth, obstacle.height_m, self.config, error_m=error,
+                                         height_error_m=height_error, hidden_m=hidden)
+            if plan is not None:
+                return plan, hidden, (f"heels land beyond the {obstacle.hidden_beyond_m:.3f} m of floor it hides "
+                                      f"from the camera")
+        plan, why = plan_crossing_pair(q, near, depth, obstacle.height_m, self.config, error_m=error,
+                                       height_error_m=height_error)
+        if plan is not None and hidden > margin:
+            why = (f"heels land {margin:.3f} m beyond it, on floor not seen: the {obstacle.hidden_beyond_m:.3f} m "
+                   f"it hides from the camera are out of the steps' reach")
+        return plan, 0.0, why
 
     def _crossable_confirmed(self, query: StepQuery | None, facts: StepFacts) -> bool:
         """Count, in TURN, the new queries in a row on which the obstacle ahead could be crossed; any other
@@ -478,15 +507,21 @@ class GaitController:
             return StepCommand(phase=phase, side=None, mu=None, step_length_m=None, trajectory=hold,
                                feedback_scale=hold_scale, reason=reason)
         if phase == GaitPhase.CROSS_AFFECTED:
-            plan = self.state.crossing.plan
+            crossing = self.state.crossing
+            plan = crossing.plan
+            told = "; ".join(filter(None, (reason or facts.approach.reason, crossing.landing_note)))
             return StepCommand(phase=phase, side=config.crossing.affected_side, mu=plan.mu,
                                step_length_m=plan.step_length_m, trajectory=plan.trajectory, feedback_scale=scale,
-                               reason=reason or facts.approach.reason, landing=landing(config.crossing.affected_side))
+                               reason=told, landing=landing(config.crossing.affected_side))
         if phase == GaitPhase.CROSS_ABLED:
             crossing = self.state.crossing
-            plan, why = plan_crossing(q, abled, self._abled_near_m(self.state.affected_step_m), crossing.depth_m,
-                                      crossing.height_m, config, error_m=crossing.error_m,
-                                      height_error_m=crossing.height_error_m)
+            near = self._abled_near_m(self.state.affected_step_m)
+            plan, why = plan_crossing(q, abled, near, crossing.depth_m, crossing.height_m, config,
+                                      error_m=crossing.error_m, height_error_m=crossing.height_error_m,
+                                      hidden_m=crossing.hidden_m)
+            if plan is None and crossing.hidden_m > 0.0:  # from where the affected foot landed, it cannot
+                plan, why = plan_crossing(q, abled, near, crossing.depth_m, crossing.height_m, config,
+                                          error_m=crossing.error_m, height_error_m=crossing.height_error_m)
             trajectory = plan.trajectory if plan is not None else hold
             told = reason if plan is not None else "; ".join(filter(None, (reason, why)))
             return StepCommand(phase=phase, side=abled, mu=plan.mu if plan else None,
@@ -599,4 +634,6 @@ def _merged_ahead(ahead: list[ObstacleAhead], config: ExoConfig) -> tuple[Obstac
         measured=measured, crossable=all(g.crossable for g in group),
         far_side_seen=all(g.far_side_seen for g in group), visible=any(g.visible for g in group),
         last_seen_s=max(g.last_seen_s for g in group),
+        hidden_beyond_m=max(0.0, max(g.distance_max_m + g.hidden_beyond_m for g in group)
+                            - max(g.distance_max_m for g in group)),
         former_ids=tuple(sorted({i for g in group for i in (g.id, *g.former_ids)} - {first.id}))), members

@@ -5,7 +5,7 @@ stance sole flat. The obstacle is a box from ``near`` to ``far`` along x, ``heig
 follows the stance leg; every point of the swing foot's sole (at right angles to the shank for the
 affected leg's passive ankle, level for the abled leg's own ankle) keeps ``clearance_margin_m`` from
 the box (so at least that much above its top), and the heel lands ``far_edge_margin_m`` beyond the
-far edge.
+far edge, or beyond the floor the box hides from the camera (``hidden_m``) when that reaches farther.
 """
 
 from dataclasses import dataclass
@@ -45,10 +45,14 @@ class CrossingPlan:
     """Least distance of the sole from the box over the whole swing [m]."""
 
 
-def crossing_step_length(near_m: float, depth_m: float, config: ExoConfig, error_m: float) -> float:
+def crossing_step_length(near_m: float, depth_m: float, config: ExoConfig, error_m: float,
+                         hidden_m: float = 0.0) -> float:
     """Step length [m] that lands the heel ``far_edge_margin_m`` (plus the perception error) beyond the far
-    edge of an obstacle ``depth_m`` long whose near edge lies ``near_m`` ahead of the stance ankle."""
-    return near_m + depth_m + config.crossing.far_edge_margin_m + error_m + config.leg.ankle_to_heel_m
+    edge of an obstacle ``depth_m`` long whose near edge lies ``near_m`` ahead of the stance ankle, or
+    ``hidden_m`` (plus that error) beyond it when that is more: the floor behind the far edge that no
+    camera frame has seen (``ObstacleAhead.hidden_beyond_m``), where a low obstacle may lie unseen."""
+    beyond = max(config.crossing.far_edge_margin_m, hidden_m)
+    return near_m + depth_m + beyond + error_m + config.leg.ankle_to_heel_m
 
 
 def _foot_heights(trajectory: JointTrajectory, swing_side: str, config: ExoConfig):
@@ -80,8 +84,8 @@ def _foot_heights(trajectory: JointTrajectory, swing_side: str, config: ExoConfi
 
 
 def plan_crossing(start: np.ndarray, swing_side: str, near_m: float, depth_m: float, height_m: float,
-                  config: ExoConfig, *, error_m: float = 0.0,
-                  height_error_m: float = 0.0) -> tuple[CrossingPlan | None, str]:
+                  config: ExoConfig, *, error_m: float = 0.0, height_error_m: float = 0.0,
+                  hidden_m: float = 0.0) -> tuple[CrossingPlan | None, str]:
     """Choose the crossing step and the gentlest swing (least lift) that clears the obstacle.
 
     Args:
@@ -96,6 +100,8 @@ def plan_crossing(start: np.ndarray, swing_side: str, near_m: float, depth_m: fl
         error_m: Perception error of the obstacle's distances, added to the far-edge margin and to the
             clearance before and beyond the box [m].
         height_error_m: Perception error of its height, added to the clearance above it [m].
+        hidden_m: Floor beyond the far edge that the camera has not seen [m]: the heel lands beyond it
+            when that is farther than ``far_edge_margin_m`` (``crossing_step_length``).
 
     Returns:
         (plan, "") when crossable, else (None, the reason).
@@ -105,7 +111,7 @@ def plan_crossing(start: np.ndarray, swing_side: str, near_m: float, depth_m: fl
     if top > crossing.max_clearance_m:
         return None, f"too high: needs {top:.3f} m of clearance, at most {crossing.max_clearance_m:.3f} m"
     shortest_step = float(gait_step_length(config.gait.mu_min, config.leg, config.gait))
-    step = max(crossing_step_length(near_m, depth_m, config, error_m), shortest_step)
+    step = max(crossing_step_length(near_m, depth_m, config, error_m, hidden_m), shortest_step)
     try:
         mu = mu_for_step_length(step, config.leg, config.gait, limits)
     except OutOfReachError as error:
@@ -187,7 +193,8 @@ def landed_pose(pose: np.ndarray, swing_side: str, config: ExoConfig) -> np.ndar
 
 
 def plan_abled_after(affected: CrossingPlan, near_m: float, depth_m: float, height_m: float, config: ExoConfig, *,
-                     error_m: float = 0.0, height_error_m: float = 0.0) -> tuple[CrossingPlan | None, str]:
+                     error_m: float = 0.0, height_error_m: float = 0.0,
+                     hidden_m: float = 0.0) -> tuple[CrossingPlan | None, str]:
     """The abled leg's crossing swing from where ``affected``, the affected leg's crossing plan, lands
     (``landed_pose``), that step landing ``planner.affected_step_error_m`` long: asked before the affected leg
     sets off, so that no crossing starts that the second leg cannot finish (deep, tall boxes let the
@@ -197,7 +204,7 @@ def plan_abled_after(affected: CrossingPlan, near_m: float, depth_m: float, heig
     Args:
         affected: The affected leg's crossing plan (``plan_crossing``).
         near_m: The obstacle's near edge ahead of the abled (stance) ankle at the start of ``affected`` [m].
-        depth_m, height_m, config, error_m, height_error_m: As for ``plan_crossing``.
+        depth_m, height_m, config, error_m, height_error_m, hidden_m: As for ``plan_crossing``.
 
     Returns:
         (plan, "") when the abled leg can follow, else (None, the reason).
@@ -212,22 +219,24 @@ def plan_abled_after(affected: CrossingPlan, near_m: float, depth_m: float, heig
     mu = mu_for_step_length(min(step, step_length_range(leg, gait, config.limits)[1]), leg, gait, config.limits)
     start = landed_pose(step_end_pose(affected.trajectory.poses[0], side, mu, gait), side, config)
     plan, why = plan_crossing(start, config.crossing.abled_side, near_m - step, depth_m, height_m, config,
-                              error_m=error_m, height_error_m=height_error_m)
+                              error_m=error_m, height_error_m=height_error_m, hidden_m=hidden_m)
     return plan, "" if plan is not None else f"the abled leg's swing after the affected one: {why}"
 
 
 def plan_crossing_pair(start: np.ndarray, near_m: float, depth_m: float, height_m: float, config: ExoConfig, *,
-                       error_m: float = 0.0, height_error_m: float = 0.0) -> tuple[CrossingPlan | None, str]:
+                       error_m: float = 0.0, height_error_m: float = 0.0,
+                       hidden_m: float = 0.0) -> tuple[CrossingPlan | None, str]:
     """The affected leg's crossing plan from ``start`` (``plan_crossing``, ``near_m`` ahead of the abled
-    stance ankle) when the abled leg can follow it (``plan_abled_after``).
+    stance ankle) when the abled leg can follow it (``plan_abled_after``), both heels landing beyond
+    ``hidden_m`` too.
 
     Returns:
         (the affected leg's plan, "") or (None, the reason of the swing that fails).
     """
     plan, why = plan_crossing(start, config.crossing.affected_side, near_m, depth_m, height_m, config,
-                              error_m=error_m, height_error_m=height_error_m)
+                              error_m=error_m, height_error_m=height_error_m, hidden_m=hidden_m)
     if plan is None:
         return None, why
     follow, why = plan_abled_after(plan, near_m, depth_m, height_m, config, error_m=error_m,
-                                   height_error_m=height_error_m)
+                                   height_error_m=height_error_m, hidden_m=hidden_m)
     return (plan, "") if follow is not None else (None, why)

@@ -51,6 +51,10 @@ class ObstacleAhead:
     former_ids: tuple[int, ...] = ()
     """Ids of tracks the tracker found to be this obstacle and fused into it: an obstacle approached
     under one of them is this one, not lost."""
+    hidden_beyond_m: float = 0.0
+    """Floor beyond the far edge that no frame has seen [m]: the occlusion shadow of the obstacle's top
+    at the nearest look so far (a hip camera never sees the floor just behind a tall box; a low
+    obstacle can lie there unseen). 0 for an obstacle not measured; inf when its top is above the camera."""
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -7,6 +7,7 @@ import pytest
 
 from exocross.control import (ExoConfig, ExoInterface, ExoInterfaceSim, GaitController, GaitPhase, ImuReading,
                               JointReading, StepEvent, execute_step, leg_points)
+from exocross.control.controller import _merged_ahead
 from exocross.control.joint_pid import leg_slice
 from exocross.control.kinematics import ankle_ahead_of_hip
 from exocross.control.planner import crossable_from_window, crossing_window
@@ -16,15 +17,17 @@ from .world import Box, hip_x, obstacle, query, standing_pose
 P = GaitPhase
 
 
-def _walk(config: ExoConfig, box: Box, *, steps: int = 14, stop_after_crossing: bool = True):
-    """Walk the simulated exoskeleton at ``box``; returns (controller, commands, sole points per crossing step)."""
+def _walk(config: ExoConfig, box: Box, *, steps: int = 14, stop_after_crossing: bool = True, hidden_m: float = 0.0):
+    """Walk the simulated exoskeleton at ``box`` (hiding ``hidden_m`` of floor behind it); returns (controller,
+    commands, sole points per crossing step)."""
     exo = ExoInterfaceSim(config.leg, standing_pose(config, config.crossing.affected_side))
     controller = GaitController(config)
     lead_ankle, events, commands, soles = 0.0, (), [], {}
     for _ in range(steps):
         joints = exo.read_joints()
         # The camera's newest frame is taken now, after the heel strike.
-        command = controller.before_step(query((obstacle(box, hip_x(lead_ankle, joints.angles_rad, config)),),
+        camera_x = hip_x(lead_ankle, joints.angles_rad, config)
+        command = controller.before_step(query((obstacle(box, camera_x, hidden_m=hidden_m),),
                                                t=exo.t, age_s=0.0), joints, exo.read_imu(), events)
         commands.append(command)
         if command.side is None or (stop_after_crossing and command.phase == P.WALK and len(commands) > 1
@@ -89,6 +92,34 @@ def test_crosses_an_obstacle_end_to_end():
     assert heel_landing > box.far_m + config.crossing.far_edge_margin_m - 0.01
 
 
+@pytest.mark.parametrize("hidden_m, beyond_hidden", [(0.07, True), (0.60, False)])
+def test_heels_land_beyond_the_floor_the_obstacle_hides(hidden_m, beyond_hidden):
+    """A tall box hides the floor just behind it from a hip camera (``hidden_beyond_m``), and a low box
+    lying there unseen took a simulated heel. Where the steps reach, both heels land the far-edge margin
+    beyond that floor (7 cm of it: both steps 7 cm longer than with none hidden); where they do not
+    (60 cm: the step would pass the longest), the margin beyond the far edge, as the paper does, and the
+    crossing command says the feet land on floor not seen."""
+    config = ExoConfig()
+    box = Box(1.6, 1.70, 0.15)
+    _, plain_commands, plain_soles = _walk(config, box)
+    _, commands, soles = _walk(config, box, hidden_m=hidden_m)
+    farther = hidden_m if beyond_hidden else 0.0
+    for phase in (P.CROSS_AFFECTED, P.CROSS_ABLED):
+        # the executed step within a centimetre of its plan, which adds the perception error (1 cm)
+        heel = soles[phase][-1, 0, 0]
+        assert heel > box.far_m + farther + config.crossing.far_edge_margin_m - 0.01, phase
+        assert heel == pytest.approx(plain_soles[phase][-1, 0, 0] + farther, abs=0.01), phase
+        assert _distance_to_box(soles[phase], box) > config.crossing.clearance_margin_m - 0.02, phase
+    crossing = next(c for c in commands if c.phase == P.CROSS_AFFECTED)
+    plain = next(c for c in plain_commands if c.phase == P.CROSS_AFFECTED)
+    assert crossing.step_length_m == pytest.approx(plain.step_length_m + farther, abs=1e-9)
+    assert "hides from the camera" not in plain.reason
+    if beyond_hidden:
+        assert "heels land beyond the 0.070 m of floor it hides from the camera" in crossing.reason
+    else:
+        assert "on floor not seen" in crossing.reason
+
+
 def test_turn_when_too_high():
     """Turn, without a step, before an obstacle too high for the swing."""
     config = ExoConfig()
@@ -138,6 +169,18 @@ def test_obstacles_closer_than_a_foot_are_crossed_as_one(second, phase, reason):
         joints = JointReading(t=1.0, angles_rad=standing_pose(config, "right"), rates_rad_s=np.zeros(4))
         command = controller.before_step(query((obstacle(second, 0.0, id=2),), t=1.0), joints, _HEALTHY_IMU)
         assert command.phase == P.APPROACH
+
+
+def test_merged_obstacles_hide_the_floor_their_farthest_shadow_does():
+    """Merged (eq. 1-2), the floor hidden beyond the group's far edge is where the farthest of its parts'
+    hidden floors ends: a 15 cm box hiding 20 cm, a low one 5 cm behind it hiding 2 cm, end 1.30 m."""
+    tall = replace(obstacle(Box(1.0, 1.1, 0.15), 0.0, id=1), hidden_beyond_m=0.20)
+    low = replace(obstacle(Box(1.15, 1.2, 0.03), 0.0, id=2), hidden_beyond_m=0.02)
+    merged, members = _merged_ahead([tall, low], ExoConfig())
+    assert members == {1, 2} and merged.distance_max_m == pytest.approx(1.2)
+    assert merged.hidden_beyond_m == pytest.approx(0.10)
+    low = replace(low, hidden_beyond_m=0.15)
+    assert _merged_ahead([tall, low], ExoConfig())[0].hidden_beyond_m == pytest.approx(0.15)
 
 
 _HEALTHY_IMU = ImuReading(t=0.0, yaw_rad=0.0, pitch_rad=0.0, roll_rad=0.0)

@@ -22,13 +22,14 @@ class Box:
 
 
 def obstacle(box: Box, camera_x_m: float, *, id: int = 1, noise_m: float = 0.0, sigma_m: float = 0.003,
-             is_obstacle: bool = True) -> ObstacleAhead:
-    """The tracker's record of ``box`` seen from a camera at world x ``camera_x_m``."""
+             is_obstacle: bool = True, hidden_m: float = 0.0) -> ObstacleAhead:
+    """The tracker's record of ``box`` seen from a camera at world x ``camera_x_m``, hiding ``hidden_m``
+    of floor beyond its far edge."""
     return ObstacleAhead(id=id, is_obstacle=is_obstacle, distance_min_m=box.near_m - camera_x_m + noise_m,
                          distance_max_m=box.far_m - camera_x_m + noise_m, lateral_min_m=-0.3, lateral_max_m=0.3,
                          height_m=box.height_m, distance_sigma_m=sigma_m, height_sigma_m=0.003,
                          measured=box.measured, in_path=True, crossable=box.crossable, visible=True,
-                         crossed=box.far_m < camera_x_m - 0.05, last_seen_s=0.0)
+                         crossed=box.far_m < camera_x_m - 0.05, last_seen_s=0.0, hidden_beyond_m=hidden_m)
 
 
 def query(obstacles: tuple[ObstacleAhead, ...], *, t: float = 0.0, age_s: float = 0.05, ground: bool = True,

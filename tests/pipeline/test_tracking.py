@@ -637,6 +637,29 @@ def test_a_tall_box_hides_the_floor_behind_it():
     assert result.tracking["shadows_ignored"] == 1
 
 
+def test_the_floor_a_box_hides_is_its_shortest_shadow_so_far():
+    """The floor a box hides beyond its far edge from a camera H = 0.85 m up is far x h / (H - h) (the
+    ray over its top far edge meets the floor there). As the camera nears a 10 cm box the shadow shrinks,
+    and the step query keeps the shortest one seen: from 1.2 m, 16 cm; from 0.8 m, 10.7 cm. A box
+    reaching above the camera hides all the floor behind it (inf, left out of the result JSON)."""
+    tracker = Tracker(TrackingConfig())
+    t = 0.0
+    for near in np.arange(1.0, 0.59, -0.05):
+        result = tracker.update(_result([_box(near=float(near))], t), _frame(t))
+        t += 0.1
+    for near in (0.65, 0.7):  # farther again: the floor seen from nearer stays seen
+        result = tracker.update(_result([_box(near=near)], t), _frame(t))
+        t += 0.1
+    (ahead,) = tracker.query(t).obstacles
+    assert ahead.hidden_beyond_m == pytest.approx(0.8 * 0.1 / 0.75, abs=0.005)
+    (entry,) = result.obstacles
+    assert entry["track"]["hidden_beyond_m"] == pytest.approx(0.8 * 0.1 / 0.75, abs=0.005)
+    tall = Tracker(TrackingConfig())
+    result = tall.update(_result([{**_box(), "height_m": 0.9, "crossable": False}], 0.0), _frame(0.0))
+    assert tall.query(0.0).obstacles[0].hidden_beyond_m == math.inf
+    assert "hidden_beyond_m" not in result.obstacles[0]["track"]
+
+
 @pytest.mark.parametrize("covered", [True, False])
 def test_a_track_under_the_legs_is_hidden_not_missed(covered):
     """With positional memory (leg odometry here), a track that a leg's shadow covers is not expected in
