@@ -102,8 +102,8 @@ class _Crossing:
     height_error_m: float
     """Perception error allowed for its height [m]."""
     hidden_m: float
-    """Floor beyond its far edge that both heels land beyond [m] (``plan_crossing``'s ``hidden_m``; 0 when
-    no crossing could reach beyond the floor hidden there)."""
+    """Unseen floor beyond its far edge that both heels land beyond [m] (``plan_crossing``'s ``hidden_m``;
+    0 when the crossing lands as the paper's, the margin beyond the far edge)."""
     plan: CrossingPlan
     """The affected leg's crossing step."""
     landing_note: str = ""
@@ -306,7 +306,9 @@ class GaitController:
         if approach is not None and approach.action == "cross":
             # Plan the real swing from the measured pose: its verdict is final.
             near = leg.ankle_to_toe_m + gap
-            plan, hidden, why = self._plan_crossing_pair(q, near, depth, obstacle, error, height_error)
+            plan, hidden, why = self._plan_crossing_pair(q, near, depth, obstacle, error, height_error,
+                                                         lambda beyond: self._landing_free(query, obstacle, members,
+                                                                                           error, beyond))
             crossable = plan is not None
             if plan is not None:
                 candidate = _Crossing(near_m=near, depth_m=depth, height_m=obstacle.height_m, error_m=error,
@@ -317,26 +319,30 @@ class GaitController:
                          landing_free=self._landing_free(query, obstacle, members, error)), candidate, obstacle
 
     def _plan_crossing_pair(self, q: np.ndarray, near: float, depth: float, obstacle: ObstacleAhead, error: float,
-                            height_error: float) -> tuple[CrossingPlan | None, float, str]:
-        """The crossing pair (``plan_crossing_pair``) with both heels beyond the floor the obstacle hides
-        from the camera where the steps reach that far, else landing as the paper does,
-        ``far_edge_margin_m`` beyond it: no frame before the step can see the floor just behind a tall
-        box, and a low box there took a simulated heel. Returns (plan, the ``hidden_m`` planned, and why
-        it is not crossable or, with a plan, where its heels land when the hidden floor decided it)."""
-        # the step's own error on top: a low box can end just where the hidden floor does
-        hidden = obstacle.hidden_beyond_m + self.config.crossing.far_edge_margin_m
+                            height_error: float, landing_free: Callable[[float], bool],
+                            ) -> tuple[CrossingPlan | None, float, str]:
+        """The crossing pair (``plan_crossing_pair``) with both heels ``far_edge_margin_m`` beyond the floor
+        the obstacle hides from the camera where the steps reach that far and no other obstacle lies where
+        the feet then land (``landing_free(beyond_m)``), else landing as the paper does, that margin
+        beyond the far edge: no frame before the step can see the floor just behind a tall box, and a low
+        box there took a simulated heel. Returns (plan, the ``hidden_m`` planned, and why it is not
+        crossable or, with a plan, where its heels land when the hidden floor decided it)."""
         margin = self.config.crossing.far_edge_margin_m
-        if hidden > margin:
-            plan, _ = plan_crossing_pair(q, near, depth, obstacle.height_m, self.config, error_m=error,
-                                         height_error_m=height_error, hidden_m=hidden)
-            if plan is not None:
-                return plan, hidden, (f"heels land beyond the {obstacle.hidden_beyond_m:.3f} m of floor it hides "
-                                      f"from the camera")
+        hidden = obstacle.hidden_beyond_m
+        blocked = ""
+        if hidden > 0.0:
+            blocked = "beyond the steps' reach"
+            if not landing_free(hidden + margin):
+                blocked = "where another obstacle lies"
+            else:
+                plan, _ = plan_crossing_pair(q, near, depth, obstacle.height_m, self.config, error_m=error,
+                                             height_error_m=height_error, hidden_m=hidden)
+                if plan is not None:
+                    return plan, hidden, f"heels land beyond the {hidden:.3f} m of floor it hides from the camera"
         plan, why = plan_crossing_pair(q, near, depth, obstacle.height_m, self.config, error_m=error,
                                        height_error_m=height_error)
-        if plan is not None and hidden > margin:
-            why = (f"heels land {margin:.3f} m beyond it, on floor not seen: the {obstacle.hidden_beyond_m:.3f} m "
-                   f"it hides from the camera are out of the steps' reach")
+        if plan is not None and blocked:
+            why = _on_floor_not_seen(margin, f"landing beyond the {hidden:.3f} m it hides from the camera is {blocked}")
         return plan, 0.0, why
 
     def _crossable_confirmed(self, query: StepQuery | None, facts: StepFacts) -> bool:
@@ -415,11 +421,15 @@ class GaitController:
             self._crossable_cache.popitem(last=False)
         return self._crossable_cache[key]
 
-    def _landing_free(self, query: StepQuery, obstacle: ObstacleAhead, members: set[int], error: float) -> bool:
+    def _landing_free(self, query: StepQuery, obstacle: ObstacleAhead, members: set[int], error: float,
+                      beyond_m: float | None = None) -> bool:
         """No other obstacle where the crossing feet land: a foot length plus margins beyond the far edge
-        (``members``: the ids merged into ``obstacle``)."""
+        (``members``: the ids merged into ``obstacle``); with ``beyond_m``, the heels that far beyond it
+        instead of ``far_edge_margin_m`` (``plan_crossing``'s ``hidden_m``)."""
         crossing = self.config.crossing
-        landing_end = obstacle.distance_max_m + 2 * crossing.far_edge_margin_m + error + self.config.leg.foot_length_m
+        beyond = crossing.far_edge_margin_m if beyond_m is None else max(crossing.far_edge_margin_m, beyond_m)
+        landing_end = (obstacle.distance_max_m + beyond + crossing.far_edge_margin_m + error
+                       + self.config.leg.foot_length_m)
         return not any(o.id not in members and o.is_obstacle and o.in_path and not o.crossed
                        and o.distance_min_m < landing_end and o.distance_max_m > obstacle.distance_max_m
                        for o in query.obstacles)
@@ -519,11 +529,14 @@ class GaitController:
             plan, why = plan_crossing(q, abled, near, crossing.depth_m, crossing.height_m, config,
                                       error_m=crossing.error_m, height_error_m=crossing.height_error_m,
                                       hidden_m=crossing.hidden_m)
-            if plan is None and crossing.hidden_m > 0.0:  # from where the affected foot landed, it cannot
+            if plan is None and crossing.hidden_m > 0.0:  # none beyond it from where the affected foot landed
                 plan, why = plan_crossing(q, abled, near, crossing.depth_m, crossing.height_m, config,
                                           error_m=crossing.error_m, height_error_m=crossing.height_error_m)
+                if plan is not None:
+                    why = _on_floor_not_seen(config.crossing.far_edge_margin_m,
+                                             "no abled swing reaches beyond the floor hidden there from here")
             trajectory = plan.trajectory if plan is not None else hold
-            told = reason if plan is not None else "; ".join(filter(None, (reason, why)))
+            told = "; ".join(filter(None, (reason, why)))
             return StepCommand(phase=phase, side=abled, mu=plan.mu if plan else None,
                                step_length_m=plan.step_length_m if plan else None, trajectory=trajectory,
                                feedback_scale=scale, reason=told, landing=landing(abled) if plan else None)
@@ -603,6 +616,12 @@ def execute_step(exo: ExoInterface, pid: JointPID, command: StepCommand, wait: C
         if t >= command.trajectory.duration_s and any(e.leg == command.side for e in events):
             break
     return StepResult(events=tuple(events), ended_s=t)
+
+
+def _on_floor_not_seen(margin_m: float, why: str) -> str:
+    """The reason of a crossing step whose heel lands the paper's margin beyond the far edge, on floor that
+    the obstacle hides from the camera."""
+    return f"heels land {margin_m:.3f} m beyond it, on floor not seen: {why}"
 
 
 def _merged_ahead(ahead: list[ObstacleAhead], config: ExoConfig) -> tuple[ObstacleAhead | None, set[int]]:

@@ -5,7 +5,7 @@ stance sole flat. The obstacle is a box from ``near`` to ``far`` along x, ``heig
 follows the stance leg; every point of the swing foot's sole (at right angles to the shank for the
 affected leg's passive ankle, level for the abled leg's own ankle) keeps ``clearance_margin_m`` from
 the box (so at least that much above its top), and the heel lands ``far_edge_margin_m`` beyond the
-far edge, or beyond the floor the box hides from the camera (``hidden_m``) when that reaches farther.
+far edge, or that margin beyond the floor behind it that the camera has not seen (``hidden_m``).
 """
 
 from dataclasses import dataclass
@@ -48,11 +48,11 @@ class CrossingPlan:
 def crossing_step_length(near_m: float, depth_m: float, config: ExoConfig, error_m: float,
                          hidden_m: float = 0.0) -> float:
     """Step length [m] that lands the heel ``far_edge_margin_m`` (plus the perception error) beyond the far
-    edge of an obstacle ``depth_m`` long whose near edge lies ``near_m`` ahead of the stance ankle, or
-    ``hidden_m`` (plus that error) beyond it when that is more: the floor behind the far edge that no
-    camera frame has seen (``ObstacleAhead.hidden_beyond_m``), where a low obstacle may lie unseen."""
-    beyond = max(config.crossing.far_edge_margin_m, hidden_m)
-    return near_m + depth_m + beyond + error_m + config.leg.ankle_to_heel_m
+    edge of an obstacle ``depth_m`` long whose near edge lies ``near_m`` ahead of the stance ankle, and
+    beyond ``hidden_m`` of floor behind that edge that no camera frame has seen
+    (``ObstacleAhead.hidden_beyond_m``), where a low obstacle may lie unseen: its end gets the margin a
+    far edge gets."""
+    return near_m + depth_m + hidden_m + config.crossing.far_edge_margin_m + error_m + config.leg.ankle_to_heel_m
 
 
 def _foot_heights(trajectory: JointTrajectory, swing_side: str, config: ExoConfig):
@@ -100,8 +100,8 @@ def plan_crossing(start: np.ndarray, swing_side: str, near_m: float, depth_m: fl
         error_m: Perception error of the obstacle's distances, added to the far-edge margin and to the
             clearance before and beyond the box [m].
         height_error_m: Perception error of its height, added to the clearance above it [m].
-        hidden_m: Floor beyond the far edge that the camera has not seen [m]: the heel lands beyond it
-            when that is farther than ``far_edge_margin_m`` (``crossing_step_length``).
+        hidden_m: Floor beyond the far edge that the camera has not seen [m]: the heel lands
+            ``far_edge_margin_m`` beyond it (``crossing_step_length``).
 
     Returns:
         (plan, "") when crossable, else (None, the reason).

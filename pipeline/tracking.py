@@ -271,9 +271,10 @@ class Track:
     (4,), bool: there the obstacle reaches at least as far out as ``seen_edges``."""
     former_ids: tuple[int, ...] = ()
     """Ids of the tracks fused into this one (``Tracker._fuse_overlapping``)."""
-    hidden_beyond_m: float | None = None
-    """Floor beyond its far edge that it hides from the camera [m]: the shortest of its looks' occlusion
-    shadows so far (``Tracker._note_hidden_floor``); None before a whole, measured look."""
+    shadow_look: tuple[float, float] | None = None
+    """(far edge ahead of the point below the camera [m], camera height [m]) of the look whose occlusion
+    shadow was the shortest so far (``Tracker._note_hidden_floor``); None before a whole, measured look.
+    The floor it hides (``_hidden_beyond``) follows the filtered height from there."""
 
 
 class Tracker:
@@ -543,11 +544,11 @@ class Tracker:
         view = (_ground_view(frame.intrinsics, up, height, self.view) if up is not None and ground.get("detected")
                 else None)
         matched = self._associate(detections, planar, frame.t)
-        if pose_known and height:
-            self._note_hidden_floor(matched, planar, height)
         missed_in_view, losing = self._update_unmatched(matched, planar, view, frame.t, list(feet) + list(legs))
         self._fuse_overlapping(missed_in_view)
         self._fuse_or_lose(losing)
+        if pose_known and height is not None and math.isfinite(height) and height > 0.0:
+            self._note_hidden_floor(planar, height)
         self._last_frame_t = frame.t
         self._ground_detected = bool(ground.get("detected"))
         obstacles, ahead = self._report(planar, frame.t)
@@ -821,7 +822,7 @@ class Tracker:
                 track.covariance[_FAR, :] = track.covariance[:, _FAR] = 0.0
                 track.covariance[_FAR, _FAR] = _UNSEEN_EDGE_SIGMA_M ** 2
                 # the floor seen hidden behind the old far edge says nothing of that behind the new one
-                track.far_growth_streak, track.far_pending_m, track.hidden_beyond_m = 0, None, None
+                track.far_growth_streak, track.far_pending_m, track.shadow_look = 0, None, None
             elif beyond:
                 seen = seen.copy()
                 seen[_FAR] = False
@@ -999,9 +1000,6 @@ class Tracker:
     def _absorb(self, a: Track, b: Track, other: np.ndarray) -> None:
         """Fuse track ``b`` into track ``a`` (``_fuse_overlapping``); ``other``: b's footprint [near, far,
         right, left] along a's axes [m]."""
-        # the hidden floor ends where the farther of the two ends, along a's axes
-        hidden_ends = [far + hidden for far, hidden in ((a.state[_FAR], a.hidden_beyond_m),
-                                                       (other[1], b.hidden_beyond_m)) if hidden is not None]
         # a footprint (no height) never widens a measured extent: the measured one is kept
         taken = np.zeros(6, dtype=bool)  # the state entries that come from b
         if b.measured and not a.measured:
@@ -1012,7 +1010,9 @@ class Tracker:
         taken[_HEIGHT] = b.measured and (not a.measured or b.state[_HEIGHT] > a.state[_HEIGHT])
         a.state[_EDGES] = np.where(taken[_EDGES], other, a.state[_EDGES])
         a.state[_HEIGHT] = b.state[_HEIGHT] if taken[_HEIGHT] else a.state[_HEIGHT]
-        a.hidden_beyond_m = max(0.0, max(hidden_ends) - a.state[_FAR]) if hidden_ends else None
+        # the shadow behind the far edge is that of the track the far edge came from (None: the next
+        # whole look, in this very frame if it sees a whole, tells)
+        a.shadow_look = b.shadow_look if taken[_FAR] else a.shadow_look
         # Each entry keeps the variance of the track it came from, uncorrelated with the rest: the
         # larger of both, as before, held a box's near edge at a young fragment's sigma (1.4 cm
         # instead of 0.4) as long as the box kept splitting, and that sigma closed its window.
@@ -1035,20 +1035,23 @@ class Tracker:
         a.former_ids = (*a.former_ids, b.id, *b.former_ids)
         self.events.append(f"fused id {b.id} into id {a.id}")
 
-    def _note_hidden_floor(self, seen_ids: set[int], planar: PlanarPose, camera_height: float) -> None:
-        """The floor each track seen whole this frame hides behind its far edge: the ray over its top far
-        edge meets the floor far x top / (H - top) beyond it (far from the point below the camera, H the
-        camera's height). The camera nears an obstacle as the user walks, so the shortest such shadow so
-        far is the most of that floor any frame has seen."""
+    def _note_hidden_floor(self, planar: PlanarPose, camera_height: float) -> None:
+        """Keep, for each measured track seen whole this frame (its far edge in view, not in doubt), the
+        look with the shortest occlusion shadow: the ray over its top far edge meets the floor far x top /
+        (H - top) beyond it (far from the point below the camera, H the camera's height). The camera nears
+        an obstacle as the user walks, so that look saw the most of the floor behind it. The far edge is
+        taken along gait x and the shadow laid along the track's axes: the two differ by the cosine of
+        the heading between them, which the turn rule keeps small."""
         for track in self.tracks:
-            if track.id not in seen_ids or not track.measured or not track.far_side_seen or track.far_growth_streak:
+            if not (track.visible and track.measured and track.far_side_seen and not track.far_growth_streak
+                    and "far" not in track.last_obstacle.get("border", ())):
                 continue
-            top = track.state[_HEIGHT]
-            far = self._edges_now(track, planar)[1]
+            far = float(self._edges_now(track, planar)[1])
             if far <= 0.0:
                 continue
-            hidden = far * top / (camera_height - top) if top < camera_height else math.inf
-            track.hidden_beyond_m = hidden if track.hidden_beyond_m is None else min(track.hidden_beyond_m, hidden)
+            look = (far, camera_height)
+            if track.shadow_look is None or _shadow(look, track) < _shadow(track.shadow_look, track):
+                track.shadow_look = look
 
     def _occlusion_shadows(self, planar: PlanarPose, camera_height: float | None) -> list[list[float]]:
         """The floor each measured obstacle track hides from the camera, (near, far, right, left) in the
@@ -1114,8 +1117,9 @@ class Tracker:
                               "last_seen_t": track.last_seen_t, "missed_frames": track.missed_frames,
                               "distance_sigma_m": round(float(sigma[_NEAR]), 4),
                               "height_sigma_m": round(float(sigma[_HEIGHT]), 4)}
-            if track.hidden_beyond_m is not None and math.isfinite(track.hidden_beyond_m):
-                entry["track"]["hidden_beyond_m"] = round(track.hidden_beyond_m, 4)
+            hidden = _hidden_beyond(track)
+            if track.shadow_look is not None and math.isfinite(hidden):
+                entry["track"]["hidden_beyond_m"] = round(hidden, 4)
             if self.pose_mode == "none":
                 entry["track"]["speed_m_s"] = round(float(track.state[_SPEED]), 4)
             else:
@@ -1170,11 +1174,9 @@ class Tracker:
         ahead = []
         for track in self.tracks:
             far_in_doubt = track.far_growth_streak > 0
-            far_along = track.state[_FAR]
             if far_in_doubt and not track.visible:
                 # out of view no frame can settle the far edge: the farthest one seen, conservatively
-                far_along = max(track.far_pending_m, track.state[_FAR])
-                edges, far_in_doubt = self._edges_now(track, planar, far_along), False
+                edges, far_in_doubt = self._edges_now(track, planar, max(track.far_pending_m, track.state[_FAR])), False
             else:
                 edges = self._edges_now(track, planar, widen_cut=True)
             if self.pose_mode == "none":
@@ -1192,7 +1194,7 @@ class Tracker:
                 far_side_seen=track.far_side_seen and not far_in_doubt, visible=track.visible,
                 crossed=track.crossed or bool(edges[1] < trailing),
                 last_seen_s=track.last_seen_t, former_ids=track.former_ids,
-                hidden_beyond_m=_hidden_beyond(track, far_along)))
+                hidden_beyond_m=_hidden_beyond(track)))
         ahead.sort(key=lambda o: o.distance_min_m)
         return StepQuery(t=t, obstacles=tuple(ahead), ground_detected=self._ground_detected,
                          free_length_m=float(self._free_length), newest_observation_age_s=age,
@@ -1200,12 +1202,18 @@ class Tracker:
                          trustworthy=not reasons, reasons=tuple(reasons))
 
 
-def _hidden_beyond(track: Track, far_along: float) -> float:
-    """Floor beyond the far edge ``far_along`` (along the track axes) [m] that no frame has seen; 0 before
-    a whole, measured look."""
-    if track.hidden_beyond_m is None:
-        return 0.0
-    return max(0.0, track.state[_FAR] + track.hidden_beyond_m - far_along)
+def _shadow(look: tuple[float, float], track: Track) -> float:
+    """The floor [m] the track's top (its filtered height) hides beyond its far edge from ``look`` (far
+    edge ahead of the point below the camera, camera height) [m]; inf when the top reaches the camera."""
+    far, camera_height = look
+    top = max(0.0, float(track.state[_HEIGHT]))
+    return far * top / (camera_height - top) if top < camera_height else math.inf
+
+
+def _hidden_beyond(track: Track) -> float:
+    """Floor beyond the track's far edge that no frame has seen [m] (``ObstacleAhead.hidden_beyond_m``);
+    0 before a whole, measured look."""
+    return 0.0 if track.shadow_look is None or not track.measured else _shadow(track.shadow_look, track)
 
 
 def _edges_along(corners: np.ndarray, headings: np.ndarray) -> np.ndarray:

@@ -17,9 +17,11 @@ from .world import Box, hip_x, obstacle, query, standing_pose
 P = GaitPhase
 
 
-def _walk(config: ExoConfig, box: Box, *, steps: int = 14, stop_after_crossing: bool = True, hidden_m: float = 0.0):
-    """Walk the simulated exoskeleton at ``box`` (hiding ``hidden_m`` of floor behind it); returns (controller,
-    commands, sole points per crossing step)."""
+def _walk(config: ExoConfig, box: Box, *, steps: int = 14, stop_after_crossing: bool = True, hidden_m: float = 0.0,
+          after_command=None):
+    """Walk the simulated exoskeleton at ``box`` (hiding ``hidden_m`` of floor behind it; ``after_command``
+    (controller, command) is called before each command runs); returns (controller, commands, sole points
+    per crossing step)."""
     exo = ExoInterfaceSim(config.leg, standing_pose(config, config.crossing.affected_side))
     controller = GaitController(config)
     lead_ankle, events, commands, soles = 0.0, (), [], {}
@@ -30,6 +32,8 @@ def _walk(config: ExoConfig, box: Box, *, steps: int = 14, stop_after_crossing: 
         command = controller.before_step(query((obstacle(box, camera_x, hidden_m=hidden_m),),
                                                t=exo.t, age_s=0.0), joints, exo.read_imu(), events)
         commands.append(command)
+        if after_command is not None:
+            after_command(controller, command)
         if command.side is None or (stop_after_crossing and command.phase == P.WALK and len(commands) > 1
                                     and commands[-2].phase == P.CROSS_ABLED):
             break
@@ -169,6 +173,43 @@ def test_obstacles_closer_than_a_foot_are_crossed_as_one(second, phase, reason):
         joints = JointReading(t=1.0, angles_rad=standing_pose(config, "right"), rates_rad_s=np.zeros(4))
         command = controller.before_step(query((obstacle(second, 0.0, id=2),), t=1.0), joints, _HEALTHY_IMU)
         assert command.phase == P.APPROACH
+
+
+def test_the_abled_heel_lands_as_the_paper_does_when_no_swing_reaches_beyond_the_hidden_floor():
+    """An affected step that landed beyond 7 cm of hidden floor, but a crossing asking the abled leg for
+    1 m of it: no abled swing reaches so far (the longest step is 0.70 m), so it lands the margin beyond
+    the far edge, and its command says on floor not seen (it is not left straddling the box)."""
+    config = ExoConfig()
+    box = Box(1.6, 1.70, 0.15)
+
+    def ask_too_much(controller, command):
+        if command.phase == P.CROSS_AFFECTED:
+            controller.state.crossing = replace(controller.state.crossing, hidden_m=1.0)
+
+    _, commands, soles = _walk(config, box, hidden_m=0.07, after_command=ask_too_much)
+    abled = next(c for c in commands if c.phase == P.CROSS_ABLED)
+    assert abled.side == config.crossing.abled_side and abled.step_length_m is not None
+    assert "on floor not seen: no abled swing reaches beyond the floor hidden there" in abled.reason
+    assert soles[P.CROSS_ABLED][-1, 0, 0] > box.far_m + config.crossing.far_edge_margin_m - 0.01
+    assert commands[-1].phase == P.WALK
+
+
+def test_heels_land_short_of_another_obstacle_beyond_the_hidden_floor():
+    """Beyond the merge gap (0.39 m) and the paper's landing zone (0.37 m), a second box 0.40 m behind
+    the first lies where feet landing beyond 7 cm of hidden floor would (to 0.44 m): the crossing lands
+    as the paper does, and says why."""
+    config = ExoConfig()
+    controller, joints, toe = _standing_affected_next(config)
+    first = Box(toe + 0.08, toe + 0.18, 0.15)
+    second = Box(first.far_m + 0.40, first.far_m + 0.50, 0.05)
+    command = controller.before_step(query((obstacle(first, 0.0, id=1, hidden_m=0.07), obstacle(second, 0.0, id=2))),
+                                     joints, _HEALTHY_IMU)
+    assert command.phase == P.CROSS_AFFECTED
+    assert "landing beyond the 0.070 m it hides from the camera is where another obstacle lies" in command.reason
+    plain, joints, _ = _standing_affected_next(config)
+    expected = plain.before_step(query((obstacle(first, 0.0, id=1), obstacle(second, 0.0, id=2))), joints,
+                                 _HEALTHY_IMU)
+    assert command.step_length_m == expected.step_length_m
 
 
 def test_merged_obstacles_hide_the_floor_their_farthest_shadow_does():

@@ -660,6 +660,23 @@ def test_the_floor_a_box_hides_is_its_shortest_shadow_so_far():
     assert "hidden_beyond_m" not in result.obstacles[0]["track"]
 
 
+def test_the_floor_hidden_behind_a_far_edge_that_restarts_is_measured_again():
+    """Looks whose far edge was 15 cm short (a low box's top merging with the floor from afar) hid less
+    floor behind it than the true far edge does: once the far edge restarts there (class_switch_frames
+    looks in a row), the hidden floor is the new edge's, 1.0 x 0.1 / 0.75 m, not the short edge's
+    0.85 x 0.1 / 0.75 m. A look cut by the image's far border shows no floor behind and counts nothing."""
+    tracker = Tracker(TrackingConfig(class_switch_frames=3))
+    t = 0.0
+    for far in [0.85] * 10 + [1.0] * 4:
+        tracker.update(_result([{**_box(near=0.8), "distance_max_m": far}], t), _frame(t))
+        t += 0.1
+    assert tracker.query(t).obstacles[0].hidden_beyond_m == pytest.approx(1.0 * 0.1 / 0.75, abs=0.005)
+    cut = Tracker(TrackingConfig())
+    cut.update(_result([{**_box(near=0.8), "distance_max_m": 1.0}], 0.0), _frame(0.0))
+    cut.update(_result([{**_box(near=0.6), "distance_max_m": 0.8, "border": ["far"]}], 0.1), _frame(0.1))
+    assert cut.query(0.1).obstacles[0].hidden_beyond_m == pytest.approx(1.0 * 0.1 / 0.75, abs=0.005)
+
+
 @pytest.mark.parametrize("covered", [True, False])
 def test_a_track_under_the_legs_is_hidden_not_missed(covered):
     """With positional memory (leg odometry here), a track that a leg's shadow covers is not expected in
