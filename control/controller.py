@@ -338,7 +338,7 @@ class GaitController:
                 plan, _ = plan_crossing_pair(q, near, depth, obstacle.height_m, self.config, error_m=error,
                                              height_error_m=height_error, hidden_m=hidden)
                 if plan is not None:
-                    return plan, hidden, f"heels land beyond the {hidden:.3f} m of floor it hides from the camera"
+                    return plan, hidden, f"heels land beyond the {hidden:.3f} m {BEYOND_HIDDEN_FLOOR}"
         plan, why = plan_crossing_pair(q, near, depth, obstacle.height_m, self.config, error_m=error,
                                        height_error_m=height_error)
         if plan is not None and blocked:
@@ -618,10 +618,15 @@ def execute_step(exo: ExoInterface, pid: JointPID, command: StepCommand, wait: C
     return StepResult(events=tuple(events), ended_s=t)
 
 
+ON_FLOOR_NOT_SEEN = "on floor not seen"
+"""In the reason of a crossing step whose heels land the paper's margin beyond the far edge, on floor the
+obstacle hides from the camera."""
+BEYOND_HIDDEN_FLOOR = "of floor it hides from the camera"
+"""In the reason of a crossing step whose heels land beyond the floor the obstacle hides."""
+
+
 def _on_floor_not_seen(margin_m: float, why: str) -> str:
-    """The reason of a crossing step whose heel lands the paper's margin beyond the far edge, on floor that
-    the obstacle hides from the camera."""
-    return f"heels land {margin_m:.3f} m beyond it, on floor not seen: {why}"
+    return f"heels land {margin_m:.3f} m beyond it, {ON_FLOOR_NOT_SEEN}: {why}"
 
 
 def _merged_ahead(ahead: list[ObstacleAhead], config: ExoConfig) -> tuple[ObstacleAhead | None, set[int]]:

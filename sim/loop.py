@@ -152,6 +152,9 @@ class TrialResult:
     """The phase of every ``before_step`` decision, in order."""
     transitions: tuple[str, ...]
     """The controller's transition log, one line each: ``t source -> target (reason)``."""
+    crossing_reasons: tuple[str, ...] = ()
+    """The command reason of every crossing step (affected, then abled), in order: it says where the
+    heels land when the floor behind the obstacle was hidden from the camera."""
     turned: bool
     """The controller entered TURN."""
     stopped: bool
@@ -473,6 +476,7 @@ def run_trial(course: Course, config: TrialConfig | None = None, seed: int = 0) 
     events: tuple[StepEvent, ...] = ()
     fault = None
     phases: list[str] = []
+    crossing_reasons: list[str] = []
     steps = holds = artifact_crossings = 0
     crossing_errors: list[tuple[float, float, float]] = []
     end_reason = "max steps"
@@ -485,6 +489,8 @@ def run_trial(course: Course, config: TrialConfig | None = None, seed: int = 0) 
         query = tracker.query(sim.t, trailing_foot_m=loop.trailing_heel_m())
         command = controller.before_step(query, sim.read_joints(), sim.read_imu(), events, step_fault=fault)
         phases.append(command.phase.name)
+        if command.phase in (GaitPhase.CROSS_AFFECTED, GaitPhase.CROSS_ABLED) and command.side is not None:
+            crossing_reasons.append(command.reason)
         if command.phase == GaitPhase.CROSS_AFFECTED and phases[-2:-1] != ["CROSS_AFFECTED"]:
             target = loop.crossing_target_x()
             box = min(course.boxes, key=lambda b: abs(b.x - 0.5 * b.length - target), default=None)
@@ -529,6 +535,7 @@ def run_trial(course: Course, config: TrialConfig | None = None, seed: int = 0) 
         success=all(o.success for o in outcomes) and artifact_crossings == 0, obstacles=outcomes, steps=steps,
         phases=tuple(phases),
         transitions=tuple(f"{r.t:.3f} {r.source.name} -> {r.target.name} ({r.reason})" for r in log),
+        crossing_reasons=tuple(crossing_reasons),
         turned=any(r.target == GaitPhase.TURN for r in log), stopped=any(r.target == GaitPhase.STOP for r in log),
         final_phase=phases[-1] if phases else GaitPhase.NONE.name, artifact_crossings=artifact_crossings,
         frames=loop.frames, sim_time_s=sim.t, frame_ms=1e3 * float(np.median(loop.frame_s)),

@@ -4,6 +4,7 @@ import math
 
 import numpy as np
 
+from exocross.control.controller import BEYOND_HIDDEN_FLOOR, ON_FLOOR_NOT_SEEN
 from .courses import SCENARIOS, Trial
 from .loop import TrialResult
 
@@ -32,6 +33,7 @@ def trial_record(trial: Trial, result: TrialResult) -> dict:
         "wall_s": result.wall_s,
         "crossing_errors_m": [list(e) for e in result.crossing_errors_m],
         "phases": list(result.phases), "transitions": list(result.transitions),
+        "crossing_reasons": list(result.crossing_reasons),
     }
 
 
@@ -84,7 +86,16 @@ def summarize(records: list[dict], frame_times_ms: list[float] | None = None) ->
         "sim_time_s_mean": float(np.mean([r["sim_time_s"] for r in records])) if records else None,
         "by_scenario": by_scenario,
         "end_reasons": _count(_reason_kind(r["end_reason"]) for r in records if not r["success"]),
+        "crossing_landings": _landing_counts([c for r in records for c in r.get("crossing_reasons", [])]),
     }
+
+
+def _landing_counts(reasons: list[str]) -> dict:
+    """Crossing steps by where their heels landed: beyond the floor the obstacle hid from the camera, on
+    that floor (the steps could not reach beyond it), or with nothing hidden beyond the margin."""
+    beyond = sum(BEYOND_HIDDEN_FLOOR in r for r in reasons)
+    unseen = sum(ON_FLOOR_NOT_SEEN in r for r in reasons)
+    return {"steps": len(reasons), "beyond_hidden_floor": beyond, "on_unseen_floor": unseen}
 
 
 def _toe_close_stats(obstacles: list[dict]) -> dict | None:
@@ -139,6 +150,7 @@ def format_table(summary: dict) -> str:
             (f"crossings under {100 * CLEARANCE_GOAL_M:.0f} cm clearance",
              show(summary["crossings_below_clearance_goal"])),
             ("foot-obstacle contacts", show(summary["contacts"])),
+            ("crossing steps: beyond hidden floor / on unseen floor", _show_landings(summary.get("crossing_landings"))),
             ("detection distance (median)", show((summary["detection_distance_m"] or {}).get("median"), " m")),
             ("toe within 3 cm: same track / near edge |err| max", _show_toe_close(summary.get("toe_close"))),
             ("frame time median / p99", "-" if summary["frame_ms"] is None else
@@ -148,6 +160,12 @@ def format_table(summary: dict) -> str:
              for name, s in summary["by_scenario"].items()]
     width = max(len(name) for name, _ in rows)
     return "\n".join(f"{name:<{width}}  {value}" for name, value in rows)
+
+
+def _show_landings(landings: dict | None) -> str:
+    if not landings:
+        return "-"
+    return f"{landings['beyond_hidden_floor']} / {landings['on_unseen_floor']} of {landings['steps']}"
 
 
 def _show_toe_close(stats: dict | None) -> str:

@@ -80,6 +80,25 @@ def test_crosses_a_box_and_the_low_box_hidden_behind_it():
     assert abs(near) <= 0.02 and abs(depth) <= 0.02 and abs(height) <= 0.01
 
 
+def test_heels_land_beyond_a_low_box_still_hidden_at_the_crossing():
+    """A 15 cm box, 11 cm deep, and 4.5 cm behind it a 2.5 cm box that no frame before the crossing sees
+    (simulated trial 7 of ``--scenarios shadowed``, seed 2026): the crossing is planned over the first box
+    alone (its depth 9 cm short of the pair's), and with the paper's landing, 5 cm beyond the far edge,
+    the heel came down on the low box (every seed tried). The heels now land beyond the 12 cm of floor
+    the first box hides from the camera, clear of the low box."""
+    from exocross.control.controller import BEYOND_HIDDEN_FLOOR
+
+    first = CourseBox(x=1.53, y=0.0, length=0.11, width=0.5, height=0.15)
+    low = CourseBox(x=1.53 + 0.055 + 0.045 + 0.026, y=0.0, length=0.052, width=0.39, height=0.025)
+    result = run_trial(Course(boxes=(first, low), crossable=(True, True)), CONFIG, seed=1)
+    (near, depth, height), = result.crossing_errors_m
+    assert depth < -0.08  # planned on the first box alone: the low one was still hidden
+    assert result.success, result.transitions
+    for outcome in result.obstacles:
+        assert outcome.crossed and not outcome.contact and outcome.min_clearance_m >= 0.02
+    assert BEYOND_HIDDEN_FLOOR in result.crossing_reasons[0]
+
+
 def test_a_box_is_first_detected_by_an_obstacle_beside_it_not_off_to_the_side():
     """The metrics' first detection of a box: a reported obstacle at its near edge's distance whose lateral
     extent reaches the box's, not one at the same distance 20 cm or more off to the side (a footprint far

@@ -180,6 +180,19 @@ def test_an_interrupted_run_reports_the_trials_it_finished(tmp_path, monkeypatch
     assert "interrupted after 2 of 4 trials" in capsys.readouterr().err
 
 
+def test_summary_counts_where_crossing_heels_landed():
+    """crossing_landings: crossing steps whose heels landed beyond the floor the obstacle hid from the
+    camera, and those that landed on it (the controller's own words in each step's reason)."""
+    from exocross.control.controller import BEYOND_HIDDEN_FLOOR, ON_FLOOR_NOT_SEEN
+
+    reasons = [[f"in the crossing window; heels land beyond the 0.100 m {BEYOND_HIDDEN_FLOOR}", "affected leg over"],
+               [f"in the crossing window; heels land 0.050 m beyond it, {ON_FLOOR_NOT_SEEN}: ...",
+                f"affected leg over; heels land 0.050 m beyond it, {ON_FLOOR_NOT_SEEN}: ..."], []]
+    records = [{**_crossed_trial_record(k), "crossing_reasons": r} for k, r in enumerate(reasons)]
+    assert summarize(records)["crossing_landings"] == {"steps": 4, "beyond_hidden_floor": 1, "on_unseen_floor": 2}
+    assert summarize([_crossed_trial_record(0)])["crossing_landings"]["steps"] == 0
+
+
 def test_summary_of_frames_with_a_toe_close():
     """toe_close: the share of frames with a toe within 3 cm that still reported the obstacle's first
     track, over all obstacles, and the median and largest of their worst near edge errors."""
