@@ -529,7 +529,9 @@ class GaitController:
             plan, why = plan_crossing(q, abled, near, crossing.depth_m, crossing.height_m, config,
                                       error_m=crossing.error_m, height_error_m=crossing.height_error_m,
                                       hidden_m=crossing.hidden_m)
-            if plan is None and crossing.hidden_m > 0.0:  # none beyond it from where the affected foot landed
+            if plan is not None:  # lands where the affected heel was planned to: the same note
+                why = "; ".join(filter(None, (why, crossing.landing_note)))
+            elif crossing.hidden_m > 0.0:  # none beyond it from where the affected foot landed
                 plan, why = plan_crossing(q, abled, near, crossing.depth_m, crossing.height_m, config,
                                           error_m=crossing.error_m, height_error_m=crossing.height_error_m)
                 if plan is not None:

@@ -118,10 +118,12 @@ def test_heels_land_beyond_the_floor_the_obstacle_hides(hidden_m, beyond_hidden)
     plain = next(c for c in plain_commands if c.phase == P.CROSS_AFFECTED)
     assert crossing.step_length_m == pytest.approx(plain.step_length_m + farther, abs=1e-9)
     assert "hides from the camera" not in plain.reason
-    if beyond_hidden:
-        assert "heels land beyond the 0.070 m of floor it hides from the camera" in crossing.reason
-    else:
-        assert "on floor not seen" in crossing.reason
+    abled = next(c for c in commands if c.phase == P.CROSS_ABLED)
+    for command in (crossing, abled):  # each crossing step says where its heel lands
+        if beyond_hidden:
+            assert "heels land beyond the 0.070 m of floor it hides from the camera" in command.reason, command.phase
+        else:
+            assert "on floor not seen" in command.reason, command.phase
 
 
 def test_turn_when_too_high():
