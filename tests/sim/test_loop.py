@@ -37,13 +37,23 @@ def test_crosses_a_box():
 def test_trailing_foot_leaves_a_box_forward():
     """A 12 cm high, 15 cm deep box: after the crossing, the affected foot's next step (its toe still on the
     floor as the knee folds) keeps 2 cm from the box's far face; a knee-first lift there brought the
-    rising heel within 1.4 cm of it (seed 2026's trials came within 0.8 cm). With a toe within 3 cm of
-    its near face the box is still its first track, its near edge within 2 cm (the paper's failure)."""
+    rising heel within 1.4 cm of it (seed 2026's trials came within 0.8 cm)."""
     course = Course(boxes=(CourseBox(x=1.5, y=0.0, length=0.15, width=0.4, height=0.12),), crossable=(True,))
     result = run_trial(course, CONFIG, seed=3)
     outcome = result.obstacles[0]
     assert result.success, result.transitions
     assert outcome.crossed and not outcome.contact and outcome.min_clearance_m >= 0.02
+
+
+def test_a_box_keeps_its_track_and_near_edge_with_a_toe_close_to_it():
+    """The paper's main failure: a 12.8 cm high, 18.3 cm deep box (default trial 181's) whose approach
+    brings a toe within 3 cm of its near face. In that frame the box is still its first track and its
+    near edge within 2 cm of the truth, and it is crossed."""
+    course = Course(boxes=(CourseBox(x=1.46, y=0.0, length=0.183, width=0.6, height=0.128),), crossable=(True,))
+    result = run_trial(course, CONFIG, seed=3)
+    outcome = result.obstacles[0]
+    assert result.success, result.transitions
+    assert outcome.crossed and not outcome.contact
     assert outcome.toe_close_frames >= 1 and outcome.toe_close_same_track == outcome.toe_close_frames
     assert outcome.toe_close_near_error_m <= 0.02
 
