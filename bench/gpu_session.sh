@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# Issue 15 and 17 on the GPU machine in one call: CUDA benchmark per resolution, the CUDA tests (the
+# CPU-vs-CUDA determinism test among them) and the L0 FFT capture probe; results under $OUT.
+#
+# The GPU machine has no registry and takes 64 MiB a call, so three calls, back to back (warm ~30 s):
+#   here:   PYTHON=.venv/bin/python ../shared/device/pack-warp      # .devcarry/warp.tar.xz.00 / .01
+#           python -m pip download -q --only-binary=:all: --python-version 3.12 --no-deps \
+#             --platform manylinux_2_17_x86_64 --platform any -d .whl tqdm kornia kornia_rs \
+#             pytest-benchmark py-cpuinfo2 hypothesis sortedcontainers attrs
+#   call 1: carry .devcarry/warp.tar.xz.00:  mkdir -p ~/wc && cp .devcarry/warp.tar.xz.00 ~/wc/
+#   call 2: carry .whl:                      mkdir -p ~/wc/whl && cp .whl/*.whl ~/wc/whl/
+#   call 3: carry .devcarry/warp.tar.xz.01:  bash bench/gpu_session.sh
+# Time limits per part (seconds) through FIRST_S, NEXT_S, TEST_S; the whole stays under a call's 10 min.
+set -u
+out=${OUT:?set by the device machine}
+mkdir -p ~/ws && cat ~/wc/warp.tar.xz.00 .devcarry/warp.tar.xz.01 | tar -xJ -C ~/ws
+export PYTHONPATH=~/ws
+{ pip install -q --no-deps --no-index ~/wc/whl/*.whl && pip install -q --no-deps --no-build-isolation -e .; } \
+  > /tmp/pip.txt 2>&1 || tail -5 /tmp/pip.txt
+{ nvidia-smi --query-gpu=name,driver_version,clocks.max.sm --format=csv; date -u +%FT%TZ
+  python -c "import warp as wp; wp.init(); print('warp', wp.__version__, wp.get_cuda_devices())" 2>&1 | tail -1
+  timeout 60 python bench/fft_capture_probe.py 2>&1 | tail -3; } | tee "$out/gpu.txt"
+for resolution in 640x480 1024x768 424x240; do  # the first pays for compiling the kernels
+  limit=${NEXT_S:-70}; [ "$resolution" = 640x480 ] && limit=${FIRST_S:-170}
+  timeout "$limit" exocross bench --device cuda:0 --resolutions "$resolution" --frame-stats --frames 5 --repeats 4 \
+    --json "$out/gpu_$resolution.json" > "/tmp/bench_$resolution.txt" 2>&1
+  echo "bench $resolution: exit $?" >> "/tmp/bench_$resolution.txt"
+  grep -v "frame/s" "/tmp/bench_$resolution.txt" | tail -9 | tee -a "$out/bench.txt"
+done
+timeout "${TEST_S:-170}" python -m pytest -q -p no:cacheprovider -m cuda --ignore=tests/sim \
+  --continue-on-collection-errors tests > "$out/pytest_cuda.txt" 2>&1
+echo "pytest: exit $?" >> "$out/pytest_cuda.txt"
+tail -25 "$out/pytest_cuda.txt"
