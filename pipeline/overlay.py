@@ -23,7 +23,9 @@ RED = (0, 0, 230)
 GREY = (170, 170, 170)
 WHITE = (255, 255, 255)
 CORRIDOR = (255, 200, 0)
-"""BGR colours of the ground, candidates, obstacles, artefacts, text and the corridor."""
+HIDDEN_FLOOR = (120, 60, 150)
+"""BGR colours of the ground, candidates, obstacles, artefacts, text, the corridor and the floor an
+obstacle hides from the camera."""
 DECISION_COLORS = {"walk": GREEN, "cross": ORANGE, "turn": RED, "stop": RED}
 
 
@@ -169,7 +171,8 @@ def _corridor(image: np.ndarray, ground: dict, intrinsics, width_m: float, scale
 
 def _inset(result: dict, height: int, corridor_width_m: float, config: OverlayConfig) -> np.ndarray:
     """Top view of the tracked obstacles in the gait frame: forward up, left to the left; the camera at
-    the bottom centre; obstacles out of view dashed."""
+    the bottom centre; obstacles out of view dashed; beyond an obstacle, the floor it hides from the
+    camera (``track.hidden_beyond_m``: where the crossing heels land beyond), filled."""
     side = config.inset_px
     panel = np.full((height, side, 3), 30, np.uint8)
     camera_row = height - 40  # room below for what the feet passed
@@ -186,6 +189,10 @@ def _inset(result: dict, height: int, corridor_width_m: float, config: OverlayCo
             continue
         color = RED if o["is_obstacle"] else GREY
         corners = [px(o["distance_min_m"], o["lateral_max_m"]), px(o["distance_max_m"], o["lateral_min_m"])]
+        hidden = o.get("track", {}).get("hidden_beyond_m", 0.0)
+        if o["is_obstacle"] and hidden > 0.0:
+            far = o["distance_max_m"]
+            cv2.rectangle(panel, px(far + hidden, o["lateral_max_m"]), px(far, o["lateral_min_m"]), HIDDEN_FLOOR, -1)
         if o.get("visible", True):
             cv2.rectangle(panel, corners[0], corners[1], color, 2 if o["is_obstacle"] else 1)
         else:
