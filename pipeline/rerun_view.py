@@ -30,6 +30,10 @@ the ``time`` timeline (a duration [s]). Entity paths, all lengths in metres:
   width long; labelled "unmeasured". Colours: obstacle ``OBSTACLE_COLOR``, artefact
   ``ARTEFACT_COLOR``, and for tracks kept out of view (``visible`` false) ``HIDDEN_OBSTACLE_COLOR``
   / ``HIDDEN_ARTEFACT_COLOR`` with "out of view" in the label. None on frames without ground.
+- ``world/camera/gait/hidden_floor``: ``Boxes3D``, flat on the ground in ``HIDDEN_FLOOR_COLOR``: beyond
+  each tracked obstacle's far edge, over its width, the floor it hides from the camera
+  (``track.hidden_beyond_m``, where the crossing heels land beyond), labelled ``#id``. None on frames
+  without ground.
 - ``world/trajectory``: ``LineStrips3D``, the camera positions of the last ``trajectory_length``
   posed frames, world frame.
 - ``gait/decision``: ``TextLog``, the path decision: walk, cross, turn or stop.
@@ -60,6 +64,8 @@ ARTEFACT_COLOR = (170, 170, 170)
 HIDDEN_OBSTACLE_COLOR = (160, 60, 220)
 HIDDEN_ARTEFACT_COLOR = (90, 90, 90)
 """RGB colours of the obstacle boxes: in view, then kept out of view by tracking."""
+HIDDEN_FLOOR_COLOR = (150, 60, 120)
+"""RGB colour of the floor an obstacle hides from the camera."""
 OUTLINE_COLOR = (0, 255, 0)
 TRAJECTORY_COLOR = (255, 200, 0)
 
@@ -272,17 +278,34 @@ class RerunView:
 
     def _log_obstacles(self, obstacles: list[dict], ground: dict | None) -> None:
         rr, rec = self._rr, self._recording
-        boxes = []
+        boxes, hidden = [], []
         if ground is not None:
             up = np.asarray(ground["normal_camera"], np.float64)
             axes = gait_axes(up)  # rows: gait x, y, z in the optical frame
             rec.log("world/camera/gait", rr.Transform3D(translation=-ground["camera_height_m"] * axes[2],
                                                         mat3x3=axes.T))
             boxes = [(o, box) for o in obstacles if "merged_from" not in o and (box := obstacle_box(o)) is not None]
+            hidden = [(o, box) for o in obstacles
+                      if "merged_from" not in o and (box := hidden_floor_box(o)) is not None]
         rec.log("world/camera/gait/obstacles", rr.Boxes3D(mins=np.reshape([b[0] for _, b in boxes], (-1, 3)),
                                                           sizes=np.reshape([b[1] for _, b in boxes], (-1, 3)),
                                                           labels=[_box_label(o) for o, _ in boxes],
                                                           colors=[_box_color(o) for o, _ in boxes]))
+        rec.log("world/camera/gait/hidden_floor", rr.Boxes3D(mins=np.reshape([b[0] for _, b in hidden], (-1, 3)),
+                                                             sizes=np.reshape([b[1] for _, b in hidden], (-1, 3)),
+                                                             labels=[f"#{o['id']}" for o, _ in hidden],
+                                                             colors=[HIDDEN_FLOOR_COLOR] * len(hidden)))
+
+
+def hidden_floor_box(obstacle: dict) -> tuple[tuple[float, float, float], tuple[float, float, float]] | None:
+    """The floor a tracked obstacle hides from the camera as a flat gait-frame box beyond its far edge:
+    corner of least coordinates and size [m], as ``obstacle_box``; None when nothing is hidden (or
+    not known: untracked results, artefacts, unmeasured obstacles)."""
+    o = obstacle
+    hidden = o.get("track", {}).get("hidden_beyond_m", 0.0)
+    if not o.get("is_obstacle") or hidden <= 0.0 or "distance_max_m" not in o or "lateral_min_m" not in o:
+        return None
+    return (o["distance_max_m"], o["lateral_min_m"], 0.0), (hidden, o["lateral_max_m"] - o["lateral_min_m"], 0.0)
 
 
 def obstacle_box(obstacle: dict) -> tuple[tuple[float, float, float], tuple[float, float, float]] | None:

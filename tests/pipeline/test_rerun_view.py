@@ -15,7 +15,8 @@ from exocross.pipeline import (ConfigError, DemoSceneConfig, Frame, FrameSourceD
 from exocross.pipeline.cli import main  # noqa: E402
 from exocross.pipeline.geometry import matrix_from_quaternion_wxyz  # noqa: E402
 from exocross.pipeline.rerun_view import (ARTEFACT_COLOR, GROUND_COLOR, HIDDEN_ARTEFACT_COLOR,  # noqa: E402
-                                          HIDDEN_OBSTACLE_COLOR, OBSTACLE_COLOR, PLANE_COLORS, UNLABELLED_COLOR,
+                                          HIDDEN_FLOOR_COLOR, HIDDEN_OBSTACLE_COLOR, OBSTACLE_COLOR, PLANE_COLORS,
+                                          UNLABELLED_COLOR,
                                           CloudLayers, RerunView, RerunViewConfig, sink_from_destination)
 
 WALK = DemoSceneConfig(width=160, height=120, fx=96.25, fy=96.25, frame_count=6, fps=3.0, speed=0.6, seed=5)
@@ -23,7 +24,8 @@ WALK = DemoSceneConfig(width=160, height=120, fx=96.25, fy=96.25, frame_count=6,
 frame 4, so positional tracking keeps it out of view."""
 
 PER_FRAME = ["/world/camera", "/world/camera/image", "/world/camera/image/rgb", "/world/camera/image/depth",
-             "/world/camera/points", "/world/camera/ground", "/world/camera/gait/obstacles", "/world/trajectory",
+             "/world/camera/points", "/world/camera/ground", "/world/camera/gait/obstacles",
+             "/world/camera/gait/hidden_floor", "/world/trajectory",
              "/gait/decision", "/gait/free_length_m"]
 """Entities logged on every frame of the walk (every frame has colour, a pose and a ground)."""
 
@@ -200,6 +202,27 @@ def test_boxes_are_the_results_obstacles(walk):
             kinds.add((o["is_obstacle"], visible, "distance_min_m" in o))
     # the walk shows measured obstacles in and out of view and unmeasured artefacts
     assert {(True, True, True), (True, False, True), (False, True, False)} <= kinds
+
+
+def test_the_floor_each_obstacle_hides_lies_flat_beyond_its_far_edge(walk):
+    """Log, per tracked obstacle with ``track.hidden_beyond_m``, a flat box from its far edge that long,
+    over its width; the walk's boxes hide some floor in every frame."""
+    _, _, results, rows = walk
+    for result, boxes in zip(results, rows["/world/camera/gait/hidden_floor"]):
+        hiding = {o["id"]: o for o in result["obstacles"] if "merged_from" not in o and o["is_obstacle"]
+                  and o.get("track", {}).get("hidden_beyond_m", 0.0) > 0.0 and "distance_max_m" in o}
+        assert hiding, result["index"]
+        labels = boxes["Boxes3D:labels"]
+        assert sorted(int(label[1:]) for label in labels) == sorted(hiding)
+        np.testing.assert_array_equal(_rgb(boxes["Boxes3D:colors"]), [HIDDEN_FLOOR_COLOR] * len(labels))
+        for label, centre, half in zip(labels, boxes["Boxes3D:centers"], boxes["Boxes3D:half_sizes"]):
+            o = hiding[int(label[1:])]
+            centre, half = np.asarray(centre), np.asarray(half)
+            far = o["distance_max_m"]
+            np.testing.assert_allclose(
+                [centre[0] - half[0], centre[0] + half[0], centre[1] - half[1], centre[1] + half[1]],
+                [far, far + o["track"]["hidden_beyond_m"], o["lateral_min_m"], o["lateral_max_m"]], atol=1e-5)
+            assert centre[2] == half[2] == 0.0
 
 
 def test_camera_pose_and_trajectory(walk):
