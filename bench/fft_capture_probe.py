@@ -4,7 +4,13 @@ Issue 15 needs the whole frame, L0 smoothing included, as one graph. This checks
 not a Warp kernel: an rfft2 / filter / irfft2 round trip over an (H, W, 3) float32 Warp array, run on
 Warp's stream, eager once (the reference and the cuFFT plan), then captured with ``wp.ScopedCapture``
 and replayed. Prints whether capture worked, the replay's largest difference from the eager result and
-the time per round trip both ways. CUDA only; run on the GPU machine (bench/gpu_session.sh)."""
+the time per round trip both ways. CUDA only; run on the GPU machine (bench/gpu_session.sh).
+
+What a pass does not yet show for the pipeline: the graph keeps the addresses of torch's temporaries
+(the spectra), which return to torch's pool after capture; this probe allocates nothing between
+replays, the pipeline would have to keep them (or capture through ``torch.cuda.graph`` with Warp's
+capture on the same stream). And L0's spectral filters are made lazily with a host-to-device copy,
+which a capture forbids: they would have to exist before it."""
 
 import argparse
 import time

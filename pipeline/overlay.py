@@ -184,15 +184,16 @@ def _inset(result: dict, height: int, corridor_width_m: float, config: OverlayCo
     for y in (-0.5 * corridor_width_m, 0.5 * corridor_width_m):
         cv2.line(panel, px(0.0, y), px(config.inset_range_m, y), CORRIDOR, 1)
     cv2.circle(panel, px(0.0, 0.0), 4, WHITE, -1)
-    for o in result["obstacles"]:
-        if "distance_min_m" not in o or "merged_from" in o or o.get("crossed"):
-            continue
-        color = RED if o["is_obstacle"] else GREY
-        corners = [px(o["distance_min_m"], o["lateral_max_m"]), px(o["distance_max_m"], o["lateral_min_m"])]
+    shown = [o for o in result["obstacles"]
+             if "distance_min_m" in o and "merged_from" not in o and not o.get("crossed")]
+    for o in shown:  # first, so that no band covers another obstacle's outline (a low box in a shadow)
         hidden = o.get("track", {}).get("hidden_beyond_m", 0.0)
         if o["is_obstacle"] and hidden > 0.0:
             far = o["distance_max_m"]
             cv2.rectangle(panel, px(far + hidden, o["lateral_max_m"]), px(far, o["lateral_min_m"]), HIDDEN_FLOOR, -1)
+    for o in shown:
+        color = RED if o["is_obstacle"] else GREY
+        corners = [px(o["distance_min_m"], o["lateral_max_m"]), px(o["distance_max_m"], o["lateral_min_m"])]
         if o.get("visible", True):
             cv2.rectangle(panel, corners[0], corners[1], color, 2 if o["is_obstacle"] else 1)
         else:

@@ -32,8 +32,8 @@ the ``time`` timeline (a duration [s]). Entity paths, all lengths in metres:
   / ``HIDDEN_ARTEFACT_COLOR`` with "out of view" in the label. None on frames without ground.
 - ``world/camera/gait/hidden_floor``: ``Boxes3D``, flat on the ground in ``HIDDEN_FLOOR_COLOR``: beyond
   each tracked obstacle's far edge, over its width, the floor it hides from the camera
-  (``track.hidden_beyond_m``, where the crossing heels land beyond), labelled ``#id``. None on frames
-  without ground.
+  (``track.hidden_beyond_m``, where the crossing heels land beyond), labelled ``#id``; none once the
+  obstacle is crossed, nor on frames without ground.
 - ``world/trajectory``: ``LineStrips3D``, the camera positions of the last ``trajectory_length``
   posed frames, world frame.
 - ``gait/decision``: ``TextLog``, the path decision: walk, cross, turn or stop.
@@ -300,10 +300,11 @@ class RerunView:
 def hidden_floor_box(obstacle: dict) -> tuple[tuple[float, float, float], tuple[float, float, float]] | None:
     """The floor a tracked obstacle hides from the camera as a flat gait-frame box beyond its far edge:
     corner of least coordinates and size [m], as ``obstacle_box``; None when nothing is hidden (or
-    not known: untracked results, artefacts, unmeasured obstacles)."""
+    not known: untracked results, artefacts, unmeasured obstacles; or no longer of use: crossed ones)."""
     o = obstacle
     hidden = o.get("track", {}).get("hidden_beyond_m", 0.0)
-    if not o.get("is_obstacle") or hidden <= 0.0 or "distance_max_m" not in o or "lateral_min_m" not in o:
+    if not o.get("is_obstacle") or o.get("crossed") or hidden <= 0.0 or "distance_max_m" not in o \
+            or "lateral_min_m" not in o:
         return None
     return (o["distance_max_m"], o["lateral_min_m"], 0.0), (hidden, o["lateral_max_m"] - o["lateral_min_m"], 0.0)
 

@@ -83,23 +83,28 @@ def test_inset_shows_an_obstacle_out_of_view():
 def test_inset_fills_the_floor_an_obstacle_hides_beyond_it():
     """Beyond a tracked obstacle's far edge the top view fills the floor it hides from the camera
     (``track.hidden_beyond_m``), over the obstacle's width: rows between the far edge and the hidden
-    floor's end at the inset's scale, nothing where none is hidden."""
+    floor's end at the inset's scale, nothing where none is hidden; a box lying in that floor keeps its
+    outline."""
     _, frame, result, layers = _demo_frame()
     box = {"id": 9, "is_obstacle": True, "visible": True, "crossed": False, "distance_min_m": 0.8,
            "distance_max_m": 1.0, "lateral_min_m": -0.2, "lateral_max_m": 0.2, "height_m": 0.15}
     config = OverlayConfig()
     width = math.ceil(config.min_width_px / frame.intrinsics.width) * frame.intrinsics.width
     plain = draw_overlay(frame, {**result, "obstacles": [box]}, layers, 0.6, config)[:, width:]
-    hiding = {**box, "track": {"id": 9, "hidden_beyond_m": 0.4}}
+    hiding = {**box, "track": {"id": 9, "hidden_beyond_m": 0.3}}
     inset = draw_overlay(frame, {**result, "obstacles": [hiding]}, layers, 0.6, config)[:, width:]
     camera_row = inset.shape[0] - 40
     metres = (camera_row - 20) / config.inset_range_m
     rows = np.flatnonzero((inset == np.array(HIDDEN_FLOOR, np.uint8)).all(axis=-1).any(axis=1))
     assert not _has(plain, HIDDEN_FLOOR)
-    assert rows.min() == pytest.approx(camera_row - 1.4 * metres, abs=1.0)  # far edge + hidden
+    assert rows.min() == pytest.approx(camera_row - 1.3 * metres, abs=1.0)  # far edge + hidden
     assert rows.max() == pytest.approx(camera_row - 1.0 * metres, abs=3.0)  # the box's outline covers its edge
     columns = np.flatnonzero((inset == np.array(HIDDEN_FLOOR, np.uint8)).all(axis=-1).any(axis=0))
     assert columns.max() - columns.min() == pytest.approx(0.4 * metres, abs=4.0)
+    low = {**box, "id": 10, "distance_min_m": 1.05, "distance_max_m": 1.15, "height_m": 0.03}
+    both = draw_overlay(frame, {**result, "obstacles": [low, hiding]}, layers, 0.6, config)[:, width:]
+    far_side = both[int(round(camera_row - 1.15 * metres)), both.shape[1] // 2]  # the low box's, straight ahead
+    np.testing.assert_array_equal(far_side, RED)
 
 
 def test_writers_make_pngs_and_a_video(tmp_path):

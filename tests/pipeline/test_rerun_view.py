@@ -205,12 +205,13 @@ def test_boxes_are_the_results_obstacles(walk):
 
 
 def test_the_floor_each_obstacle_hides_lies_flat_beyond_its_far_edge(walk):
-    """Log, per tracked obstacle with ``track.hidden_beyond_m``, a flat box from its far edge that long,
-    over its width; the walk's boxes hide some floor in every frame."""
+    """Log, per tracked obstacle not yet crossed with ``track.hidden_beyond_m``, a flat box from its far
+    edge that long, over its width; the walk's boxes hide some floor in every frame."""
     _, _, results, rows = walk
     for result, boxes in zip(results, rows["/world/camera/gait/hidden_floor"]):
         hiding = {o["id"]: o for o in result["obstacles"] if "merged_from" not in o and o["is_obstacle"]
-                  and o.get("track", {}).get("hidden_beyond_m", 0.0) > 0.0 and "distance_max_m" in o}
+                  and not o.get("crossed") and o.get("track", {}).get("hidden_beyond_m", 0.0) > 0.0
+                  and "distance_max_m" in o}
         assert hiding, result["index"]
         labels = boxes["Boxes3D:labels"]
         assert sorted(int(label[1:]) for label in labels) == sorted(hiding)
