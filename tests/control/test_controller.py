@@ -192,6 +192,7 @@ def test_the_abled_heel_lands_as_the_paper_does_when_no_swing_reaches_beyond_the
     abled = next(c for c in commands if c.phase == P.CROSS_ABLED)
     assert abled.side == config.crossing.abled_side and abled.step_length_m is not None
     assert "on floor not seen: no abled swing reaches beyond the floor hidden there" in abled.reason
+    assert "hides from the camera" not in abled.reason  # not the affected step's note: it lands short of it
     assert soles[P.CROSS_ABLED][-1, 0, 0] > box.far_m + config.crossing.far_edge_margin_m - 0.01
     assert commands[-1].phase == P.WALK
 
