@@ -10,13 +10,14 @@
 #   call 1: carry .devcarry/warp.tar.xz.00:  mkdir -p ~/wc && cp .devcarry/warp.tar.xz.00 ~/wc/
 #   call 2: carry .whl:                      mkdir -p ~/wc/whl && cp .whl/*.whl ~/wc/whl/
 #   call 3: carry .devcarry/warp.tar.xz.01:  bash bench/gpu_session.sh
-# Wheels go to /tmp/site, and only those whose module the machine's Python lacks. Time limits per
+# Wheels (from ~/wc/whl, or the folder WHEELS names) go to /tmp/site, only those whose module the
+# machine's Python lacks. Time limits per
 # part [s]: FIRST_S, NEXT_S, TEST_S (default 150 + 2 x 60 + 150, inside a call's 600 s with the set-up).
 set -u
 out=${OUT:?set by the device machine}
 mkdir -p ~/ws /tmp/site && cat ~/wc/warp.tar.xz.00 .devcarry/warp.tar.xz.01 | tar -xJ -C ~/ws
 export PYTHONPATH=~/ws:/tmp/site
-for wheel in ~/wc/whl/*.whl; do
+for wheel in ${WHEELS:-~/wc/whl}/*.whl; do
   module=$(basename "$wheel" | cut -d- -f1)  # these wheels are named as their modules
   python -c "import $module" 2>/dev/null || pip install -q --no-deps --no-index --target /tmp/site "$wheel"
 done
