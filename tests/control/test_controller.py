@@ -155,6 +155,22 @@ def test_turn_when_landing_is_not_free():
     assert command.phase == P.TURN and controller.machine.log[-1].reason == "not enough free ground beyond the obstacle"
 
 
+def test_turn_says_when_only_the_obstacles_uncertainty_closes_the_crossing_window():
+    """A 20 cm deep box whose near edge was never measured well (sigma 0.5 m: first tracked inside the
+    self zone, simulated trial 805) has no crossing window at 3 sigma: the turn says its position is too
+    uncertain, not that it is too long; measured to 3 mm it is approached."""
+    config = ExoConfig()
+    box = Box(1.0, 1.2, 0.05)
+    assert crossing_window(0.2, config, config.planner.perception_error_m)[0] < \
+        crossing_window(0.2, config, config.planner.perception_error_m)[1]
+    for sigma, phase, reason in ((0.5, P.TURN, "not crossable: position too uncertain"),
+                                 (0.003, P.APPROACH, "obstacle ahead")):
+        controller = GaitController(config)
+        joints = JointReading(t=0.0, angles_rad=standing_pose(config, "left"), rates_rad_s=np.zeros(4))
+        command = controller.before_step(query((obstacle(box, 0.0, sigma_m=sigma),)), joints, _HEALTHY_IMU)
+        assert command.phase == phase and controller.machine.log[-1].reason.startswith(reason), sigma
+
+
 @pytest.mark.parametrize("second, phase, reason", [
     (Box(1.12, 1.15, 0.06), P.APPROACH, "obstacle ahead"),
     (Box(1.25, 1.4, 0.05), P.TURN, "not crossable: too long")])
