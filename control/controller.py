@@ -406,15 +406,14 @@ class GaitController:
                    height_error: float) -> tuple[bool, str]:
         if not obstacle.crossable:
             return False, "perception says not crossable"
+        depth = obstacle.distance_max_m - obstacle.distance_min_m
         if window[1] < window[0]:
-            depth = obstacle.distance_max_m - obstacle.distance_min_m
             floor_error = self.config.planner.perception_error_m
             certain = crossing_window(depth, self.config, floor_error)
             if error > floor_error and certain[1] >= certain[0]:  # the obstacle's own uncertainty closes it
                 return False, (f"position too uncertain: no crossing window ({window[0]:.3f} > {window[1]:.3f} m) "
                                f"with {error:.3f} m of error (3 sigma), one with {floor_error:.3f} m")
             return False, f"too long: no crossing window ({window[0]:.3f} > {window[1]:.3f} m)"
-        depth = obstacle.distance_max_m - obstacle.distance_min_m
         # Noisy sizes make many keys, hence the bound (newest used kept); the mm rounding lets one
         # obstacle's jitter share them.
         key = (round(depth, 3), round(obstacle.height_m, 3), round(error, 3), round(height_error, 3))

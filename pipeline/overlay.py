@@ -16,6 +16,7 @@ import numpy as np
 
 from .errors import ConfigError
 from .poses import gait_axes
+from .results import hidden_floor_box
 
 GREEN = (0, 200, 0)
 ORANGE = (0, 140, 255)
@@ -187,10 +188,9 @@ def _inset(result: dict, height: int, corridor_width_m: float, config: OverlayCo
     shown = [o for o in result["obstacles"]
              if "distance_min_m" in o and "merged_from" not in o and not o.get("crossed")]
     for o in shown:  # first, so that no band covers another obstacle's outline (a low box in a shadow)
-        hidden = o.get("track", {}).get("hidden_beyond_m", 0.0)
-        if o["is_obstacle"] and hidden > 0.0:
-            far = o["distance_max_m"]
-            cv2.rectangle(panel, px(far + hidden, o["lateral_max_m"]), px(far, o["lateral_min_m"]), HIDDEN_FLOOR, -1)
+        if (band := hidden_floor_box(o)) is not None:
+            (far, right, _), (hidden, width, _) = band
+            cv2.rectangle(panel, px(far + hidden, right + width), px(far, right), HIDDEN_FLOOR, -1)
     for o in shown:
         color = RED if o["is_obstacle"] else GREY
         corners = [px(o["distance_min_m"], o["lateral_max_m"]), px(o["distance_max_m"], o["lateral_min_m"])]

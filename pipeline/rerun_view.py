@@ -53,6 +53,7 @@ from .frame import Frame
 from .geometry import matrix_from_quaternion_wxyz
 from .ground import Plane
 from .poses import gait_axes
+from .results import hidden_floor_box
 
 GROUND_COLOR = (0, 200, 0)
 UNLABELLED_COLOR = (150, 150, 150)
@@ -295,18 +296,6 @@ class RerunView:
                                                              sizes=np.reshape([b[1] for _, b in hidden], (-1, 3)),
                                                              labels=[f"#{o['id']}" for o, _ in hidden],
                                                              colors=[HIDDEN_FLOOR_COLOR] * len(hidden)))
-
-
-def hidden_floor_box(obstacle: dict) -> tuple[tuple[float, float, float], tuple[float, float, float]] | None:
-    """The floor a tracked obstacle hides from the camera as a flat gait-frame box beyond its far edge:
-    corner of least coordinates and size [m], as ``obstacle_box``; None when nothing is hidden (or
-    not known: untracked results, artefacts, unmeasured obstacles; or no longer of use: crossed ones)."""
-    o = obstacle
-    hidden = o.get("track", {}).get("hidden_beyond_m", 0.0)
-    if not o.get("is_obstacle") or o.get("crossed") or hidden <= 0.0 or "distance_max_m" not in o \
-            or "lateral_min_m" not in o:
-        return None
-    return (o["distance_max_m"], o["lateral_min_m"], 0.0), (hidden, o["lateral_max_m"] - o["lateral_min_m"], 0.0)
 
 
 def obstacle_box(obstacle: dict) -> tuple[tuple[float, float, float], tuple[float, float, float]] | None:

@@ -87,6 +87,18 @@ class ResultWriter:
             self._stream.close()
 
 
+def hidden_floor_box(obstacle: dict) -> tuple[tuple[float, float, float], tuple[float, float, float]] | None:
+    """The floor a tracked obstacle hides from the camera as a flat gait-frame box beyond its far edge:
+    corner of least coordinates and size [m] (along x forward, y left, z up); None when nothing is hidden (or
+    not known: untracked results, artefacts, unmeasured obstacles; or no longer of use: crossed ones)."""
+    o = obstacle
+    hidden = o.get("track", {}).get("hidden_beyond_m", 0.0)
+    if not o.get("is_obstacle") or o.get("crossed") or hidden <= 0.0 or "distance_max_m" not in o \
+            or "lateral_min_m" not in o:
+        return None
+    return (o["distance_max_m"], o["lateral_min_m"], 0.0), (hidden, o["lateral_max_m"] - o["lateral_min_m"], 0.0)
+
+
 def _json_default(value):
     # NumPy scalars and arrays that reach the writer
     if hasattr(value, "tolist"):
