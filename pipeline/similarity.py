@@ -216,6 +216,10 @@ class SimilarityStage:
     def _allocate(self, shape: tuple[int, int]) -> None:
         self.color_factor = f = color_scale_for(self.config, shape[1])
         self.color_u8 = wp.empty((*shape, 3), dtype=wp.uint8, device=self.device)
+        # the frame's colour is written straight into the CPU buffer, or into a pinned staging copy (a
+        # new host array per frame cost about 1.5 ms at 640x480 on the CPU, most of it allocation)
+        self._color_host = (self.color_u8 if self.device.is_cpu else
+                            wp.empty((*shape, 3), dtype=wp.uint8, device="cpu", pinned=True))
         self.color_bins = wp.full((shape[0] // f, shape[1] // f), -1, dtype=wp.int32, device=self.device)
         self._windows.clear()
         self._shape = shape
@@ -262,7 +266,9 @@ class SimilarityStage:
         self.color_windows = []
         slots = np.zeros(c.max_candidates, np.int32)
         if color is not None:
-            wp.copy(self.color_u8, wp.array(np.ascontiguousarray(color), dtype=wp.uint8, device="cpu"))
+            self._color_host.numpy()[...] = color
+            if self._color_host is not self.color_u8:
+                wp.copy(self.color_u8, self._color_host)  # asynchronous from pinned memory
             mode = ColorNormalization[c.color_normalization.upper()]
             if mode == ColorNormalization.GREY_WORLD:
                 channel_means(self.color_u8, out=self.color_means, scratch=self._color_sums)
