@@ -13,7 +13,7 @@ from .interface import ExoInterface, ImuReading, JointReading, StepEvent
 from .joint_pid import JOINT_COUNT, JointPID, leg_slice
 from .kinematics import (ankle_ahead_of_hip, gait_step_length, hip_for_ankle_ahead, mu_for_step_length,
                          step_length_range, toe_ahead_of_hip)
-from .planner import crossable_from_window, crossing_window, plan_approach_step
+from .planner import ApproachStep, crossable_from_window, crossing_window, plan_approach_step
 from .query import ObstacleAhead, StepQuery
 from .state_machine import GaitPhase, GaitStateMachine, StepFacts
 from .trajectory import JointTrajectory, step_trajectory
@@ -284,6 +284,15 @@ class GaitController:
         error, height_error = self._error(obstacle), self._height_error(obstacle)
         depth = obstacle.distance_max_m - obstacle.distance_min_m
         window = crossing_window(depth, config, error)
+        uncertain = self._uncertain_window(depth, window, error)
+        if obstacle.measured and uncertain is not None:
+            # Only the track's own uncertainty closes the window (a track one frame old, a near edge that
+            # jumped between two pieces of a box top): wait for a surer look, a stop that clears by itself,
+            # rather than turn. A turn holds until a crossable verdict, which a box whose far edge lies at
+            # the image's border from where the user stands never gives (simulated trial 215 of seed 2026
+            # turned on its first query, 4.5 cm of error; the next had 2 cm and a window).
+            return StepFacts(**facts, crossable=True, crossable_reason="", crossable_verdict=False,
+                             approach=ApproachStep(action="stop", reason=uncertain), landing_free=True), None, obstacle
         if not obstacle.measured:
             # A box at the image's far border can stay too few pixels to measure from where the user
             # stands: approach its footprint while a step fits before the crossing window; the state
@@ -408,11 +417,6 @@ class GaitController:
             return False, "perception says not crossable"
         depth = obstacle.distance_max_m - obstacle.distance_min_m
         if window[1] < window[0]:
-            floor_error = self.config.planner.perception_error_m
-            certain = crossing_window(depth, self.config, floor_error)
-            if error > floor_error and certain[1] >= certain[0]:  # the obstacle's own uncertainty closes it
-                return False, (f"position too uncertain: no crossing window ({window[0]:.3f} > {window[1]:.3f} m) "
-                               f"with {error:.3f} m of error (3 sigma), one with {floor_error:.3f} m")
             return False, f"too long: no crossing window ({window[0]:.3f} > {window[1]:.3f} m)"
         # Noisy sizes make many keys, hence the bound (newest used kept); the mm rounding lets one
         # obstacle's jitter share them.
@@ -425,6 +429,18 @@ class GaitController:
         if len(self._crossable_cache) > _CROSSABLE_CACHE_SIZE:
             self._crossable_cache.popitem(last=False)
         return self._crossable_cache[key]
+
+    def _uncertain_window(self, depth: float, window: tuple[float, float], error: float) -> str | None:
+        """Why there is no crossing ``window`` at ``error`` when the planner's own ``perception_error_m``
+        leaves one (the obstacle's 3-sigma error closes it); None when there is a window or none at all."""
+        floor_error = self.config.planner.perception_error_m
+        if window[1] >= window[0] or not error > floor_error:
+            return None
+        certain = crossing_window(depth, self.config, floor_error)
+        if certain[1] < certain[0]:
+            return None
+        return (f"position too uncertain: no crossing window ({window[0]:.3f} > {window[1]:.3f} m) with "
+                f"{error:.3f} m of error (3 sigma), one with {floor_error:.3f} m: waiting for a surer look")
 
     def _landing_free(self, query: StepQuery, obstacle: ObstacleAhead, members: set[int], error: float,
                       beyond_m: float | None = None) -> bool:

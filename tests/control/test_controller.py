@@ -155,20 +155,33 @@ def test_turn_when_landing_is_not_free():
     assert command.phase == P.TURN and controller.machine.log[-1].reason == "not enough free ground beyond the obstacle"
 
 
-def test_turn_says_when_only_the_obstacles_uncertainty_closes_the_crossing_window():
-    """A 20 cm deep box whose near edge was never measured well (sigma 0.5 m: first tracked inside the
-    self zone, simulated trial 805) has no crossing window at 3 sigma: the turn says its position is too
-    uncertain, not that it is too long; measured to 3 mm it is approached."""
+def test_a_window_only_the_obstacles_uncertainty_closes_waits_for_a_surer_look():
+    """A 20 cm deep box whose near edge is uncertain (sigma 0.5 m: first tracked inside the self zone,
+    simulated trial 805; or a track one frame old) has no crossing window at 3 sigma, but one at the
+    planner's perception error: a stop that clears by itself, saying the position is too uncertain, not
+    a turn (a turn holds until a crossable verdict, which a box whose far edge lies at the image's
+    border from where the user stands never gives: trial 215). Measured to 3 mm on the next query, it is
+    approached; a box too long at any error still turns."""
     config = ExoConfig()
+    error = config.planner.perception_error_m
     box = Box(1.0, 1.2, 0.05)
-    assert crossing_window(0.2, config, config.planner.perception_error_m)[0] < \
-        crossing_window(0.2, config, config.planner.perception_error_m)[1]
-    for sigma, phase, reason in ((0.5, P.TURN, "not crossable: position too uncertain"),
-                                 (0.003, P.APPROACH, "obstacle ahead")):
+    window = crossing_window(0.2, config, error)
+    assert window[0] < window[1] and crossing_window(0.2, config, 1.5)[0] > crossing_window(0.2, config, 1.5)[1]
+    for far_side_seen in (True, False):
         controller = GaitController(config)
         joints = JointReading(t=0.0, angles_rad=standing_pose(config, "left"), rates_rad_s=np.zeros(4))
-        command = controller.before_step(query((obstacle(box, 0.0, sigma_m=sigma),)), joints, _HEALTHY_IMU)
-        assert command.phase == phase and controller.machine.log[-1].reason.startswith(reason), sigma
+        uncertain = replace(obstacle(box, 0.0, sigma_m=0.5), far_side_seen=far_side_seen)
+        command = controller.before_step(query((uncertain,)), joints, _HEALTHY_IMU)
+        assert command.phase == P.STOP and not controller.state.latched, far_side_seen
+        assert controller.machine.log[-1].reason.startswith("no safe approach step: position too uncertain")
+        joints = JointReading(t=1.0, angles_rad=standing_pose(config, "left"), rates_rad_s=np.zeros(4))
+        sure = replace(obstacle(box, 0.0, sigma_m=0.003), far_side_seen=far_side_seen)
+        command = controller.before_step(query((sure,), t=1.0), joints, _HEALTHY_IMU)
+        assert command.phase == P.APPROACH, far_side_seen
+    controller = GaitController(config)
+    joints = JointReading(t=0.0, angles_rad=standing_pose(config, "left"), rates_rad_s=np.zeros(4))
+    command = controller.before_step(query((obstacle(Box(1.0, 1.4, 0.05), 0.0, sigma_m=0.5),)), joints, _HEALTHY_IMU)
+    assert command.phase == P.TURN and controller.machine.log[-1].reason.startswith("not crossable: too long")
 
 
 @pytest.mark.parametrize("second, phase, reason", [
