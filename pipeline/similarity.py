@@ -154,17 +154,25 @@ _REDUCED_COLOR_WIDTH_PX = 212
 _WINDOW_SIZES_KEPT = 16
 """Colour window sizes whose buffers and FFT set-up are kept between frames."""
 
-_WINDOW_QUANTUM_PX = 8
-"""Colour window sides are rounded up to a multiple of this [px of the reduced image], so a candidate
-moving by a pixel keeps its window size (and its buffers), and FFT lengths have small factors."""
+def _fast_side(needed: int, limit: int) -> int:
+    """A colour window's side [px of the reduced image]: the smallest even length from ``needed`` whose
+    prime factors are 2, 3 and 5, so the FFT has only fast radices (sides of 8 x 17 and 8 x 19 px, the
+    multiples of 8 used before, took 1.4-1.8x as long as the next such length) and a candidate moving by
+    a pixel mostly keeps its window size and buffers; ``limit`` (the image's side) when none fits."""
+    for side in range(needed + needed % 2, limit + 1, 2):
+        rest = side
+        for prime in (2, 3, 5):
+            while rest % prime == 0:
+                rest //= prime
+        if rest == 1:
+            return side
+    return limit
 
 
 def _snap(window: tuple[int, int, int, int], rows: int, cols: int) -> tuple[int, int, int, int]:
-    """Grow a window (v0, u0, v1, u1) to sides of a multiple of ``_WINDOW_QUANTUM_PX``, inside the image."""
+    """Grow a window (v0, u0, v1, u1) to sides of ``_fast_side`` lengths, inside the image."""
     v0, u0, v1, u1 = window
-    q = _WINDOW_QUANTUM_PX
-    height = min(-(-(v1 - v0) // q) * q, rows)
-    width = min(-(-(u1 - u0) // q) * q, cols)
+    height, width = _fast_side(v1 - v0, rows), _fast_side(u1 - u0, cols)
     v0, u0 = min(v0, rows - height), min(u0, cols - width)
     return v0, u0, v0 + height, u0 + width
 
