@@ -21,7 +21,8 @@ Class rule: a track keeps the class of its first measured observation (one with 
 from points off the ground; before it, of its first observation) until
 ``class_switch_frames`` consecutive observations say otherwise, so one noisy frame cannot turn an
 artefact into an obstacle or back. Unmeasured footprints (speckle-sized regions, which have too few
-pixels for any histogram and so always read as noise) are no evidence against a measured obstacle.
+pixels for any histogram and so always read as noise) are no evidence against a measured obstacle,
+nor is a look whose near edge the self zone or the image's near border cuts off against an obstacle.
 """
 
 import math
@@ -853,6 +854,11 @@ class Tracker:
             track.class_streak = 0
         elif track.measured and not measured and not says_obstacle:
             pass  # ... and such footprints are no evidence against a measured obstacle
+        elif track.is_obstacle and not says_obstacle and not det.seen[_NEAR]:
+            # Nor is a look whose near edge the self zone or the image's border cut off: only the part
+            # beside the feet is left, too little for the cues (a simulated 12 cm high box flipped to an
+            # artefact 0.4 m ahead and was walked into: trial 400 of seed 2026 with one-pixel grid cells).
+            pass
         else:
             track.class_streak += 1
             if track.class_streak >= self.config.class_switch_frames:

@@ -255,6 +255,19 @@ def test_class_changes_only_on_repeated_evidence():
     assert len({t.id for t in tracker.tracks}) == 1
 
 
+def test_a_look_cut_at_its_near_edge_does_not_make_an_obstacle_an_artefact():
+    """Looks whose near edge the image's near border (or the self zone) cuts off show only the part
+    beside the feet: any number of them saying "artefact" leave an obstacle one (a simulated 12 cm box
+    flipped 0.4 m ahead and was walked into), while whole looks still flip it after class_switch_frames,
+    and cut looks still turn an artefact into an obstacle."""
+    cut = dict(_box(False), border=["near"])
+    for first, looks, final in ((True, [cut] * 6, True), (True, [_box(False)] * 3, False),
+                                (False, [dict(cut, is_obstacle=True)] * 3, True)):
+        tracker = Tracker(TrackingConfig(class_switch_frames=3))
+        for k, look in enumerate([_box(first), *looks]):
+            (o,) = tracker.update(_result([look], 0.1 * k), _frame(0.1 * k)).obstacles
+        assert o["is_obstacle"] == final and len({t.id for t in tracker.tracks}) == 1, (first, final)
+
 def _speckle(is_obstacle=False, near=1.02):
     """A detection too small to measure: placed by its footprint only, no histogram, so "noise"."""
     return {"id": 5, "is_obstacle": is_obstacle, "in_path": True, "visible": True, "border": [],
