@@ -103,12 +103,10 @@ class GroundConfig:
     """Top-view grid cell in which candidate pixels are grouped into objects [m]."""
     min_cell_pixels: int = 3
     """A grid cell needs this many candidate pixels to count, so stray edge points do not bridge
-    two objects, at 424x240 and larger images [px]. Smaller images need fewer (``cell_pixels``), but
-    never fewer than 2: at 212x120 a pixel of a box top 1.5 m ahead covers about 1.3 x 3 cm of it, so a
-    2.5 cm cell holds one or two, and with 3 the top fell apart into sparse cells, its far part a second
-    obstacle or none (simulated trial 719 of seed 2026: a 26 cm deep box tracked 17-27 cm deep while the
-    user stood). With 1, four of 1000 simulated trials failed that cross with 2, one of them touching a
-    12 cm high box that perception came to class as an artefact 0.4 m ahead (trial 400)."""
+    two objects, at 424x240 and larger images [px]. Smaller images need fewer (``cell_pixels``): at
+    212x120 a pixel of a box top 1.5 m ahead covers about 1.3 x 3 cm of it, so a 2.5 cm cell holds one
+    or two, and with 3 the top fell apart into sparse cells, its far part a second obstacle or none
+    (simulated trial 719 of seed 2026: a 26 cm deep box tracked 17-27 cm deep while the user stood)."""
     grid_length_m: float = 3.0
     """Forward extent of the top-view grid [m]."""
     grid_width_m: float = 4.0
@@ -122,9 +120,9 @@ class GroundConfig:
 
     def cell_pixels(self, shape: tuple[int, int]) -> int:
         """``min_cell_pixels`` for an image of ``shape`` (H, W): scaled down with the pixel count below
-        424x240, at least 2 (or ``min_cell_pixels`` if that is less)."""
+        424x240, at least 1."""
         share = shape[0] * shape[1] / CELL_REFERENCE_PIXELS
-        return max(min(self.min_cell_pixels, 2), round(self.min_cell_pixels * min(1.0, share)))
+        return max(1, round(self.min_cell_pixels * min(1.0, share)))
 
     def __post_init__(self):
         checks = [

@@ -268,11 +268,10 @@ def test_ground_jump_is_ambiguous():
 
 def test_cell_pixels_scale_down_below_the_reference_image():
     """``min_cell_pixels`` holds at 424x240 and larger images and shrinks with the pixel count below,
-    never under 2 pixels (unless set lower)."""
+    never under one pixel."""
     config = GroundConfig(min_cell_pixels=3)
     assert config.cell_pixels((240, 424)) == 3
     assert config.cell_pixels((480, 640)) == 3
-    assert config.cell_pixels((120, 212)) == 2
-    assert config.cell_pixels((10, 10)) == 2
-    assert GroundConfig(min_cell_pixels=16).cell_pixels((120, 212)) == 4
-    assert GroundConfig(min_cell_pixels=1).cell_pixels((120, 212)) == 1
+    assert config.cell_pixels((120, 212)) == 1
+    assert GroundConfig(min_cell_pixels=8).cell_pixels((120, 212)) == 2
+    assert config.cell_pixels((10, 10)) == 1
