@@ -399,7 +399,7 @@ class PerceptionBaseline:
                                    borderType=cv2.BORDER_CONSTANT) - 1
         cells = np.where((raw >= 0) & (neighbours >= c.min_neighbours), raw, -1)
         grid = np.bincount(cells[cells >= 0], minlength=grid_rows * grid_cols).reshape(grid_rows, grid_cols)
-        count, grid_labels = cv2.connectedComponents((grid >= c.cell_pixels(points.shape[:2])).astype(np.uint8), connectivity=8)
+        count, grid_labels = cv2.connectedComponents((grid >= c.min_cell_pixels).astype(np.uint8), connectivity=8)
         first = np.unique(grid_labels.ravel(), return_index=True)[1][1:]  # number regions in raster order
         order = np.r_[-1, np.argsort(np.argsort(first))].astype(np.int32)
         region = np.where(cells >= 0, order[grid_labels.ravel()[np.maximum(cells, 0)]], -1)

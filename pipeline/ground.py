@@ -17,9 +17,6 @@ from .geometry import world_from_camera
 from .replay import LaunchGraph
 from .transfer import HostMirror
 
-CELL_REFERENCE_PIXELS = 424 * 240
-"""The image size ``GroundConfig.min_cell_pixels`` is given for, and the most it is scaled to [px]."""
-
 
 @dataclass(frozen=True, kw_only=True)
 class GroundConfig:
@@ -103,10 +100,7 @@ class GroundConfig:
     """Top-view grid cell in which candidate pixels are grouped into objects [m]."""
     min_cell_pixels: int = 3
     """A grid cell needs this many candidate pixels to count, so stray edge points do not bridge
-    two objects, at 424x240 and larger images [px]. Smaller images need fewer (``cell_pixels``): at
-    212x120 a pixel of a box top 1.5 m ahead covers about 1.3 x 3 cm of it, so a 2.5 cm cell holds one
-    or two, and with 3 the top fell apart into sparse cells, its far part a second obstacle or none
-    (simulated trial 719 of seed 2026: a 26 cm deep box tracked 17-27 cm deep while the user stood)."""
+    two objects."""
     grid_length_m: float = 3.0
     """Forward extent of the top-view grid [m]."""
     grid_width_m: float = 4.0
@@ -117,12 +111,6 @@ class GroundConfig:
     """Candidates whose nearest point is farther ahead than this are dropped [m]."""
     max_regions: int = 1024
     """Capacity of the candidate-region list per frame (speckle beyond it is ignored)."""
-
-    def cell_pixels(self, shape: tuple[int, int]) -> int:
-        """``min_cell_pixels`` for an image of ``shape`` (H, W): scaled down with the pixel count below
-        424x240, at least 1."""
-        share = shape[0] * shape[1] / CELL_REFERENCE_PIXELS
-        return max(1, round(self.min_cell_pixels * min(1.0, share)))
 
     def __post_init__(self):
         checks = [
@@ -306,7 +294,7 @@ class GroundStage:
                           sums=self._height_sums, out=b.labels)
         candidate_regions(b.labels, points, ground, b.normals, b.offsets, b.coverage, k, self.candidates,
                           self_zone=c.self_zone_m, max_range=max_range, cell_size=c.cell_size_m,
-                          min_cell_pixels=c.cell_pixels(points.shape), min_neighbours=c.min_neighbours)
+                          min_cell_pixels=c.min_cell_pixels, min_neighbours=c.min_neighbours)
 
     def read(self, up: np.ndarray | None, mirror: HostMirror) -> GroundResult:
         """Copy the stage's small outputs back (through ``mirror``) and build the host result."""

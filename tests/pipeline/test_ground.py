@@ -264,14 +264,3 @@ def test_ground_jump_is_ambiguous():
     assert ground["ambiguous"] is True
     assert abs(ground["camera_height_m"] - source.config.camera_height - 0.2) < 0.02
     assert perception.ground_stage.previous_height(second.t + 5.0) is None  # beyond ground_memory_s
-
-
-def test_cell_pixels_scale_down_below_the_reference_image():
-    """``min_cell_pixels`` holds at 424x240 and larger images and shrinks with the pixel count below,
-    never under one pixel."""
-    config = GroundConfig(min_cell_pixels=3)
-    assert config.cell_pixels((240, 424)) == 3
-    assert config.cell_pixels((480, 640)) == 3
-    assert config.cell_pixels((120, 212)) == 1
-    assert GroundConfig(min_cell_pixels=8).cell_pixels((120, 212)) == 2
-    assert config.cell_pixels((10, 10)) == 1

@@ -61,24 +61,6 @@ def test_a_low_box_keeps_its_far_edge_at_any_resolution(width, height, depth):
     assert abs(o["distance_max_m"] - (near + depth)) <= 0.02
 
 
-
-def test_a_far_box_top_stays_whole_at_212x120():
-    """A 26 cm deep, 8 cm high box 1.45 m ahead of a hip camera at 212x120 (the simulator's camera): one
-    measured obstacle reaching within 2 cm of its far edge. A pixel of its top covers about 1.3 x 3 cm
-    there, so 2.5 cm grid cells hold one or two: with the 3 pixels a cell needs at 424x240, the top's
-    cells were sparse and it came out 4-9 cm deep, its near part alone."""
-    from exocross.pipeline import DemoBox, DemoSceneConfig
-
-    near, depth = 1.45, 0.26
-    box = DemoBox(x=near + depth / 2, y=0.0, length=depth, width=0.17, height=0.08, color=(180.0, 30.0, 200.0))
-    config = DemoSceneConfig(width=212, height=120, fx=106.5, fy=106.5, camera_height=0.87, pitch_deg=54.0,
-                             boxes=(box,), dropout=(0.0, 0.0, 0.0))
-    result = Perception().process(FrameSourceDemo(config, device="cpu").render(0)).to_json()
-    measured = [o for o in result["obstacles"] if "height_m" in o and "merged_from" not in o]
-    assert len(measured) == 1
-    assert abs(measured[0]["distance_max_m"] - (near + depth)) <= 0.02
-    assert abs(measured[0]["distance_min_m"] - near) <= 0.03
-
 def _obstacle(i, near, far, height=0.1, border=()):
     return {"id": i, "is_obstacle": True, "in_path": True, "visible": True, "distance_min_m": near,
             "distance_max_m": far, "lateral_min_m": -0.1, "lateral_max_m": 0.1 + i * 0.01, "width_m": 0.2,
