@@ -100,7 +100,10 @@ class GroundConfig:
     """Top-view grid cell in which candidate pixels are grouped into objects [m]."""
     min_cell_pixels: int = 3
     """A grid cell needs this many candidate pixels to count, so stray edge points do not bridge
-    two objects."""
+    two objects. The same count at every resolution: at 212x120 a box top 1.2-1.5 m ahead holds one to
+    three pixels a 2.5 cm cell and comes out in pieces there (whole once nearer), but fewer pixels a
+    cell there traded that for other failures (1000 simulated trials, seed 2026: with 1, four turned or
+    stopped before crossable boxes and one touched a box; with 2, two of the first 450 stopped)."""
     grid_length_m: float = 3.0
     """Forward extent of the top-view grid [m]."""
     grid_width_m: float = 4.0
