@@ -309,7 +309,7 @@ class GaitController:
                 return StepFacts(**facts), None, obstacle
             return StepFacts(**facts, crossable=True, crossable_reason="", crossable_verdict=False, approach=approach,
                              landing_free=True), None, obstacle
-        crossable, why = self._crossable(obstacle, window, error, height_error)
+        crossable, why = self._crossable(obstacle, depth, window, error, height_error)
         approach = plan_approach_step(gap, next_side, window, config) if crossable else None
         candidate = None
         if approach is not None and approach.action == "cross":
@@ -411,11 +411,10 @@ class GaitController:
             return ("right" if last == "left" else "left"), last
         return ("right", "left") if ahead["left"] >= ahead["right"] else ("left", "right")
 
-    def _crossable(self, obstacle: ObstacleAhead, window: tuple[float, float], error: float,
+    def _crossable(self, obstacle: ObstacleAhead, depth: float, window: tuple[float, float], error: float,
                    height_error: float) -> tuple[bool, str]:
         if not obstacle.crossable:
             return False, "perception says not crossable"
-        depth = obstacle.distance_max_m - obstacle.distance_min_m
         if window[1] < window[0]:
             return False, f"too long: no crossing window ({window[0]:.3f} > {window[1]:.3f} m)"
         # Noisy sizes make many keys, hence the bound (newest used kept); the mm rounding lets one

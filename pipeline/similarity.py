@@ -225,7 +225,8 @@ class SimilarityStage:
         self.color_factor = f = color_scale_for(self.config, shape[1])
         self.color_u8 = wp.empty((*shape, 3), dtype=wp.uint8, device=self.device)
         # the frame's colour is written straight into the CPU buffer, or into a pinned staging copy (a
-        # new host array per frame cost about 1.5 ms at 640x480 on the CPU, most of it allocation)
+        # new host array per frame took 3 ms of a 640x480 frame in a profile on the loaded 2-core VM,
+        # most of it allocation)
         self._color_host = (self.color_u8 if self.device.is_cpu else
                             wp.empty((*shape, 3), dtype=wp.uint8, device="cpu", pinned=True))
         self.color_bins = wp.full((shape[0] // f, shape[1] // f), -1, dtype=wp.int32, device=self.device)

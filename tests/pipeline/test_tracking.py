@@ -268,6 +268,7 @@ def test_a_look_cut_at_its_near_edge_does_not_make_an_obstacle_an_artefact():
             (o,) = tracker.update(_result([look], 0.1 * k), _frame(0.1 * k)).obstacles
         assert o["is_obstacle"] == final and len({t.id for t in tracker.tracks}) == 1, (first, final)
 
+
 def _speckle(is_obstacle=False, near=1.02):
     """A detection too small to measure: placed by its footprint only, no histogram, so "noise"."""
     return {"id": 5, "is_obstacle": is_obstacle, "in_path": True, "visible": True, "border": [],
