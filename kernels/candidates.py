@@ -19,6 +19,7 @@ from ._floats import is_nan
 from ._launch import row_span, span_dim, span_first
 from .errors import KernelError
 from .gravity import gait_rotation
+from ._fixed import AREA_SCALE, from_fixed, to_fixed
 from .planes import PlaneCoverage, pixel_ray, run_area
 from .regions import BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_TOP, border_bits, label_regions
 
@@ -437,6 +438,9 @@ class CandidateBuffers:
         self.bbox = wp.zeros((max_regions, 4), dtype=wp.int32, device=device)
         self.centroid_sum = wp.zeros(max_regions, dtype=wp.vec2, device=device)
         self.area = wp.zeros(max_regions, dtype=wp.float32, device=device)
+        # summed as integers, the same in every run: twice the columns, the rows, fixed-point areas (AREA_SCALE)
+        self.centroid_steps = wp.zeros((max_regions, 2), dtype=wp.int64, device=device)
+        self.area_steps = wp.zeros(max_regions, dtype=wp.int64, device=device)
         self.min_forward = wp.zeros(max_regions, dtype=wp.float32, device=device)
         self.lateral_range = wp.zeros((max_regions, 2), dtype=wp.float32, device=device)
         self.bearing_range = wp.zeros((max_regions, 2), dtype=wp.float32, device=device)
@@ -516,17 +520,18 @@ def _cut_after(index: int, last: int, size: int) -> bool:
 
 @wp.kernel
 def _init_region_props_kernel(pixel_count: wp.array[wp.int32], bbox: wp.array2d[wp.int32],
-                              centroid_sum: wp.array[wp.vec2], area: wp.array[float], min_forward: wp.array[float],
-                              lateral_range: wp.array2d[float], bearing_range: wp.array2d[float],
-                              border: wp.array[wp.int32]):
+                              centroid_steps: wp.array2d[wp.int64], area_steps: wp.array[wp.int64],
+                              min_forward: wp.array[float], lateral_range: wp.array2d[float],
+                              bearing_range: wp.array2d[float], border: wp.array[wp.int32]):
     r = wp.tid()
     pixel_count[r] = 0
     bbox[r, 0] = 1 << 30
     bbox[r, 1] = 1 << 30
     bbox[r, 2] = -1
     bbox[r, 3] = -1
-    centroid_sum[r] = wp.vec2(0.0, 0.0)
-    area[r] = 0.0
+    centroid_steps[r, 0] = wp.int64(0)
+    centroid_steps[r, 1] = wp.int64(0)
+    area_steps[r] = wp.int64(0)
     min_forward[r] = INF
     lateral_range[r, 0] = INF
     lateral_range[r, 1] = -INF
@@ -539,7 +544,8 @@ def _init_region_props_kernel(pixel_count: wp.array[wp.int32], bbox: wp.array2d[
 def _add_region_run(r: int, i: int, first: int, last: int, forward_min: float, lateral_min: float,
                     lateral_max: float, bearing_min: float, bearing_max: float, area_sum: float, cut_bits: int,
                     width: int, height: int, pixel_count: wp.array[wp.int32],
-                    bbox: wp.array2d[wp.int32], centroid_sum: wp.array[wp.vec2], area: wp.array[float],
+                    bbox: wp.array2d[wp.int32], centroid_steps: wp.array2d[wp.int64],
+                    area_steps: wp.array[wp.int64],
                     min_forward: wp.array[float], lateral_range: wp.array2d[float],
                     bearing_range: wp.array2d[float], border: wp.array[wp.int32]):
     """Fold a run of region r's pixels, columns first..last of row i, into the region's properties
@@ -553,8 +559,9 @@ def _add_region_run(r: int, i: int, first: int, last: int, forward_min: float, l
     wp.atomic_min(bbox, r, 1, i)
     wp.atomic_max(bbox, r, 2, last)
     wp.atomic_max(bbox, r, 3, i)
-    wp.atomic_add(centroid_sum, r, wp.vec2(0.5 * float(first + last) * float(n), float(i) * float(n)))
-    wp.atomic_add(area, r, area_sum)
+    wp.atomic_add(centroid_steps, r, 0, wp.int64(first + last) * wp.int64(n))
+    wp.atomic_add(centroid_steps, r, 1, wp.int64(i) * wp.int64(n))
+    wp.atomic_add(area_steps, r, to_fixed(area_sum, AREA_SCALE))
     wp.atomic_min(min_forward, r, forward_min)
     wp.atomic_min(lateral_range, r, 0, lateral_min)
     wp.atomic_max(lateral_range, r, 1, lateral_max)
@@ -564,6 +571,14 @@ def _add_region_run(r: int, i: int, first: int, last: int, forward_min: float, l
     bits = border_bits(i, first, height, width) | border_bits(i, last, height, width) | cut_bits
     if bits != 0:
         wp.atomic_or(border, r, bits)
+
+
+@wp.kernel
+def _region_sums_from_steps_kernel(centroid_steps: wp.array2d[wp.int64], area_steps: wp.array[wp.int64],
+                                   centroid_sum_out: wp.array[wp.vec2], area_out: wp.array[float]):
+    r = wp.tid()
+    centroid_sum_out[r] = wp.vec2(0.5 * float(centroid_steps[r, 0]), float(centroid_steps[r, 1]))
+    area_out[r] = float(from_fixed(area_steps[r], AREA_SCALE))
 
 
 @wp.func
@@ -593,9 +608,9 @@ def _region_labels_props_kernel(cells: wp.array2d[wp.int32], forward: wp.array2d
                                 grid_labels: wp.array[wp.int32], row_extent: wp.array2d[wp.int32],
                                 column_extent: wp.array2d[wp.int32], span: int, labels_out: wp.array2d[wp.int32],
                                 pixel_count: wp.array[wp.int32], bbox: wp.array2d[wp.int32],
-                                centroid_sum: wp.array[wp.vec2], area: wp.array[float], min_forward: wp.array[float],
-                                lateral_range: wp.array2d[float], bearing_range: wp.array2d[float],
-                                border: wp.array[wp.int32]):
+                                centroid_steps: wp.array2d[wp.int64], area_steps: wp.array[wp.int64],
+                                min_forward: wp.array[float], lateral_range: wp.array2d[float],
+                                bearing_range: wp.array2d[float], border: wp.array[wp.int32]):
     i, s = wp.tid()
     h = cells.shape[0]
     w = cells.shape[1]
@@ -636,8 +651,8 @@ def _region_labels_props_kernel(cells: wp.array2d[wp.int32], forward: wp.array2d
                     run_cut = run_cut | BORDER_RIGHT
                 _add_region_run(run, i, run_first, j - 1, forward_min, lateral_min, lateral_max, bearing_min,
                                 bearing_max, _ground_run_area(up0, up_step, run_first, j - 1, d, max_range, k),
-                                run_cut, w, h, pixel_count, bbox, centroid_sum, area, min_forward, lateral_range,
-                                bearing_range, border)
+                                run_cut, w, h, pixel_count, bbox, centroid_steps, area_steps, min_forward,
+                                lateral_range, bearing_range, border)
             run = r
             run_first = j
             run_cut = int(0)
@@ -665,7 +680,8 @@ def _region_labels_props_kernel(cells: wp.array2d[wp.int32], forward: wp.array2d
             run_cut = run_cut | BORDER_RIGHT
         _add_region_run(run, i, run_first, j1 - 1, forward_min, lateral_min, lateral_max, bearing_min, bearing_max,
                         _ground_run_area(up0, up_step, run_first, j1 - 1, d, max_range, k), run_cut, w, h,
-                        pixel_count, bbox, centroid_sum, area, min_forward, lateral_range, bearing_range, border)
+                        pixel_count, bbox, centroid_steps, area_steps, min_forward, lateral_range, bearing_range,
+                        border)
 
 
 def candidate_regions(
@@ -749,12 +765,14 @@ def candidate_regions(
               outputs=[b.grid_occupied], device=device)
     label_regions(b.grid_occupied, connectivity=8, out=b.grid_labels, count_out=b.count, scratch=b.scratch)
     wp.launch(_init_region_props_kernel, dim=b.max_regions, inputs=[],
-              outputs=[b.pixel_count, b.bbox, b.centroid_sum, b.area, b.min_forward, b.lateral_range,
+              outputs=[b.pixel_count, b.bbox, b.centroid_steps, b.area_steps, b.min_forward, b.lateral_range,
                        b.bearing_range, b.border], device=device)
     valid_depth_extents(points, rows_out=b.row_extent, columns_out=b.column_extent)
     wp.launch(_region_labels_props_kernel, dim=dim,
               inputs=[b.cells, b.forward, b.lateral, ground, plane_offsets, b.axes, k, float(max_range),
                       b.grid_labels.flatten(), b.row_extent, b.column_extent, span],
-              outputs=[b.labels, b.pixel_count, b.bbox, b.centroid_sum, b.area, b.min_forward, b.lateral_range,
-                       b.bearing_range, b.border], device=device)
+              outputs=[b.labels, b.pixel_count, b.bbox, b.centroid_steps, b.area_steps, b.min_forward,
+                       b.lateral_range, b.bearing_range, b.border], device=device)
+    wp.launch(_region_sums_from_steps_kernel, dim=b.max_regions, inputs=[b.centroid_steps, b.area_steps],
+              outputs=[b.centroid_sum, b.area], device=device)
     return b

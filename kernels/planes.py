@@ -5,6 +5,7 @@ import math
 import warp as wp
 
 from ._checks import check_array, output_array
+from ._fixed import AREA_SCALE, from_fixed, to_fixed
 from ._launch import row_span, span_dim, span_first
 from .errors import KernelError
 from .normals import sampled_shape
@@ -54,7 +55,8 @@ class PlaneCoverage:
 
     Attributes:
         counts: Inlier pixels of each plane [px], shape (P,), int32.
-        areas: Inlier area of each plane, measured on the plane [m^2], shape (P,), float32.
+        areas: Inlier area of each plane, measured on the plane [m^2], shape (P,), float32; summed as
+            ``area_steps``, fixed point (``AREA_SCALE``), so it is the same in every run.
         row_first, row_last: First and last inlier column of each plane in every row [px], shape
             (P, H), int32; ``NO_COLUMN`` and -1 in rows without inliers.
         column_last: Last inlier row of each plane in every column [px], shape (P, W), int32; -1 in
@@ -66,6 +68,7 @@ class PlaneCoverage:
         self.device = wp.get_device(device)
         self.counts = wp.zeros(planes, dtype=wp.int32, device=device)
         self.areas = wp.zeros(planes, dtype=wp.float32, device=device)
+        self.area_steps = wp.zeros(planes, dtype=wp.int64, device=device)
         self.row_first = wp.zeros((planes, shape[0]), dtype=wp.int32, device=device)
         self.row_last = wp.zeros((planes, shape[0]), dtype=wp.int32, device=device)
         self.column_last = wp.zeros((planes, shape[1]), dtype=wp.int32, device=device)
@@ -73,7 +76,7 @@ class PlaneCoverage:
     def reset(self) -> None:
         """Empty every statistic (queued on the device)."""
         self.counts.zero_()
-        self.areas.zero_()
+        self.area_steps.zero_()
         self.row_first.fill_(NO_COLUMN)
         self.row_last.fill_(-1)
         self.column_last.fill_(-1)
@@ -103,7 +106,7 @@ def run_area(c0: float, c1: float, length: float, d: float, k: wp.vec4) -> float
 
 @wp.func
 def _add_run(plane: int, row: int, first: int, last: int, plane_normals: wp.array[wp.vec3],
-             plane_offsets: wp.array[float], k: wp.vec4, counts: wp.array[wp.int32], areas: wp.array[float],
+             plane_offsets: wp.array[float], k: wp.vec4, counts: wp.array[wp.int32], areas: wp.array[wp.int64],
              row_first: wp.array2d[wp.int32], row_last: wp.array2d[wp.int32]):
     """Fold a run of one plane's pixels, columns first..last of a row, into the plane's statistics."""
     if plane < 0:
@@ -114,7 +117,8 @@ def _add_run(plane: int, row: int, first: int, last: int, plane_normals: wp.arra
     n = plane_normals[plane]
     c0 = wp.abs(wp.dot(n, pixel_ray(k, row, float(first) - 0.5)))
     c1 = wp.abs(wp.dot(n, pixel_ray(k, row, float(last) + 0.5)))
-    wp.atomic_add(areas, plane, run_area(c0, c1, float(last - first + 1), plane_offsets[plane], k))
+    wp.atomic_add(areas, plane, to_fixed(run_area(c0, c1, float(last - first + 1), plane_offsets[plane], k),
+                                         AREA_SCALE))
 
 
 @wp.kernel
@@ -122,7 +126,7 @@ def _label_planes_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec
                          plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float],
                          plane_count: wp.array[wp.int32], max_distance: float, distance_per_sq_range: float,
                          min_cos: float, normal_stride: int, k: wp.vec4, cover: int, span: int,
-                         labels_out: wp.array2d[wp.int32], counts: wp.array[wp.int32], areas: wp.array[float],
+                         labels_out: wp.array2d[wp.int32], counts: wp.array[wp.int32], areas: wp.array[wp.int64],
                          row_first: wp.array2d[wp.int32], row_last: wp.array2d[wp.int32],
                          column_last: wp.array2d[wp.int32]):
     i, s = wp.tid()
@@ -157,6 +161,12 @@ def _label_planes_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec
             wp.atomic_max(column_last, label, j, i)
     if cover != 0:
         _add_run(run, i, run_first, j1 - 1, plane_normals, plane_offsets, k, counts, areas, row_first, row_last)
+
+
+@wp.kernel
+def _areas_from_steps_kernel(steps: wp.array[wp.int64], areas_out: wp.array[float]):
+    p = wp.tid()
+    areas_out[p] = float(from_fixed(steps[p], AREA_SCALE))
 
 
 def label_planes(
@@ -236,6 +246,9 @@ def label_planes(
     wp.launch(_label_planes_kernel, dim=span_dim(*points.shape, span),
               inputs=[points, normals, plane_normals, plane_offsets, plane_count, float(max_distance),
                       float(distance_per_sq_range), math.cos(max_angle), int(normal_stride), k, cover, span],
-              outputs=[out, stats.counts, stats.areas, stats.row_first, stats.row_last, stats.column_last],
+              outputs=[out, stats.counts, stats.area_steps, stats.row_first, stats.row_last, stats.column_last],
               device=device)
+    if cover:
+        wp.launch(_areas_from_steps_kernel, dim=stats.areas.shape, inputs=[stats.area_steps], outputs=[stats.areas],
+                  device=device)
     return out

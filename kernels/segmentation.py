@@ -13,7 +13,9 @@ Steps, each a kernel over pixels or over histogram bins:
    depth variance, so the accurate near floor sets the plane;
 5. every pixel is labelled with the plane it fits (``label_planes``).
 
-Every list is fixed-capacity and lives on the device; nothing returns to the host mid-frame.
+Every list is fixed-capacity and lives on the device; nothing returns to the host mid-frame. The
+sums behind the refined normals and the fits are fixed-point integers (``_fixed``): the same planes
+to the last bit in every run, whatever order CUDA's threads add in.
 """
 
 import math
@@ -21,6 +23,7 @@ import math
 import warp as wp
 
 from ._checks import check_array
+from ._fixed import MOMENT_SCALE, UNIT_SCALE, from_fixed, to_fixed
 from ._floats import is_nan
 from ._launch import row_span, span_dim, span_first
 from .errors import KernelError
@@ -131,7 +134,7 @@ def _normal_peaks_kernel(smooth: wp.array2d[wp.int32], min_count: int, peak_norm
 @wp.kernel
 def _peak_normal_sums_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3], fit_range: float,
                              stride: int, span: int, peak_normals: wp.array[wp.vec3], peak_count: wp.array[wp.int32],
-                             min_cos: float, sums_out: wp.array[wp.vec3]):
+                             min_cos: float, sums_out: wp.array2d[wp.int64]):
     si, s = wp.tid()
     i = si * stride
     count = wp.min(peak_count[0], peak_normals.shape[0])
@@ -153,15 +156,18 @@ def _peak_normal_sums_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp
                 best = k
                 best_cos = c
         if best >= 0:
-            wp.atomic_add(sums_out, best, n)
+            for axis in range(3):
+                wp.atomic_add(sums_out, best, axis, to_fixed(n[axis], UNIT_SCALE))
 
 
 @wp.kernel
-def _normalize_peaks_kernel(sums: wp.array[wp.vec3], peak_count: wp.array[wp.int32],
+def _normalize_peaks_kernel(sums: wp.array2d[wp.int64], peak_count: wp.array[wp.int32],
                             peak_normals: wp.array[wp.vec3]):
     k = wp.tid()
-    if k < peak_count[0] and wp.length(sums[k]) > 0.0:
-        peak_normals[k] = wp.normalize(sums[k])
+    total = wp.vec3(float(from_fixed(sums[k, 0], UNIT_SCALE)), float(from_fixed(sums[k, 1], UNIT_SCALE)),
+                    float(from_fixed(sums[k, 2], UNIT_SCALE)))
+    if k < peak_count[0] and wp.length(total) > 0.0:
+        peak_normals[k] = wp.normalize(total)
 
 
 @wp.kernel
@@ -290,8 +296,8 @@ def _sort_planes_kernel(plane_normals: wp.array[wp.vec3], plane_offsets: wp.arra
 def _plane_moments_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3], fit_range: float,
                           stride: int, span: int, plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float],
                           plane_count: wp.array[wp.int32], max_distance: float, distance_per_sq_range: float,
-                          min_cos: float, count_out: wp.array[wp.int32], weight_out: wp.array[float],
-                          sum_out: wp.array[wp.vec3], outer_out: wp.array[wp.mat33]):
+                          min_cos: float, count_out: wp.array[wp.int32], weight_out: wp.array[wp.int64],
+                          sum_out: wp.array2d[wp.int64], outer_out: wp.array2d[wp.int64]):
     si, s = wp.tid()
     i = si * stride
     sj0 = span_first(s, span)
@@ -314,14 +320,20 @@ def _plane_moments_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.ve
         # centre on the plane's foot point so float32 sums keep their precision
         q = p + plane_normals[k] * plane_offsets[k]
         wp.atomic_add(count_out, k, 1)
-        wp.atomic_add(weight_out, k, w)
-        wp.atomic_add(sum_out, k, q * w)
-        wp.atomic_add(outer_out, k, wp.outer(q, q) * w)
+        wp.atomic_add(weight_out, k, to_fixed(w, MOMENT_SCALE))
+        for a in range(3):
+            wp.atomic_add(sum_out, k, a, to_fixed(q[a] * w, MOMENT_SCALE))
+        # the upper triangle of q q^T, row by row: (0 0), (0 1), (0 2), (1 1), (1 2), (2 2)
+        m = int(0)
+        for a in range(3):
+            for b in range(a, 3):
+                wp.atomic_add(outer_out, k, m, to_fixed(q[a] * q[b] * w, MOMENT_SCALE))
+                m += 1
 
 
 @wp.kernel
-def _refit_planes_kernel(count: wp.array[wp.int32], weight: wp.array[float], sums: wp.array[wp.vec3],
-                         outer: wp.array[wp.mat33], sample_area: int, plane_count: wp.array[wp.int32],
+def _refit_planes_kernel(count: wp.array[wp.int32], weight: wp.array[wp.int64], sums: wp.array2d[wp.int64],
+                         outer: wp.array2d[wp.int64], sample_area: int, plane_count: wp.array[wp.int32],
                          plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float],
                          plane_support: wp.array[wp.int32]):
     k = wp.tid()
@@ -330,9 +342,19 @@ def _refit_planes_kernel(count: wp.array[wp.int32], weight: wp.array[float], sum
     plane_support[k] = count[k] * sample_area
     if count[k] < 3:
         return
-    inv = 1.0 / weight[k]
-    mean = sums[k] * inv
-    cov = outer[k] * inv - wp.outer(mean, mean)
+    # the covariance in float64: the moments are exact, and E[q q^T] - E[q] E[q]^T cancels digits
+    total = from_fixed(weight[k], MOMENT_SCALE)
+    mx = from_fixed(sums[k, 0], MOMENT_SCALE) / total
+    my = from_fixed(sums[k, 1], MOMENT_SCALE) / total
+    mz = from_fixed(sums[k, 2], MOMENT_SCALE) / total
+    xx = float(from_fixed(outer[k, 0], MOMENT_SCALE) / total - mx * mx)
+    xy = float(from_fixed(outer[k, 1], MOMENT_SCALE) / total - mx * my)
+    xz = float(from_fixed(outer[k, 2], MOMENT_SCALE) / total - mx * mz)
+    yy = float(from_fixed(outer[k, 3], MOMENT_SCALE) / total - my * my)
+    yz = float(from_fixed(outer[k, 4], MOMENT_SCALE) / total - my * mz)
+    zz = float(from_fixed(outer[k, 5], MOMENT_SCALE) / total - mz * mz)
+    cov = wp.mat33(xx, xy, xz, xy, yy, yz, xz, yz, zz)
+    mean = wp.vec3(float(mx), float(my), float(mz))
     q, d = wp.eig3(cov)
     smallest = int(0)
     if d[1] < d[smallest]:
@@ -372,16 +394,17 @@ class PlaneBuffers:
         self.peak_normals = wp.zeros(max_normals, dtype=wp.vec3, device=device)
         self.peak_support = wp.zeros(max_normals, dtype=wp.int32, device=device)
         self.peak_count = wp.zeros(1, dtype=wp.int32, device=device)
-        self.peak_sums = wp.zeros(max_normals, dtype=wp.vec3, device=device)
+        self.peak_sums = wp.zeros((max_normals, 3), dtype=wp.int64, device=device)  # fixed point, UNIT_SCALE
         self.offset_hist = wp.zeros((max_normals, offset_bins), dtype=wp.int32, device=device)
         self.normals = wp.zeros(cap, dtype=wp.vec3, device=device)
         self.offsets = wp.zeros(cap, dtype=wp.float32, device=device)
         self.support = wp.zeros(cap, dtype=wp.int32, device=device)
         self.count = wp.zeros(1, dtype=wp.int32, device=device)
         self.moment_count = wp.zeros(cap, dtype=wp.int32, device=device)
-        self.moment_weight = wp.zeros(cap, dtype=wp.float32, device=device)
-        self.moment_sum = wp.zeros(cap, dtype=wp.vec3, device=device)
-        self.moment_outer = wp.zeros(cap, dtype=wp.mat33, device=device)
+        # fixed point (MOMENT_SCALE): the weights, the weighted sums and the upper triangle of the outer products
+        self.moment_weight = wp.zeros(cap, dtype=wp.int64, device=device)
+        self.moment_sum = wp.zeros((cap, 3), dtype=wp.int64, device=device)
+        self.moment_outer = wp.zeros((cap, 6), dtype=wp.int64, device=device)
         self.labels = wp.zeros(shape, dtype=wp.int32, device=device)
         self.coverage = PlaneCoverage(shape, cap, device)
 

@@ -19,10 +19,11 @@ def _run(source, out, *extra) -> bytes:
 
 
 @pytest.mark.parametrize("tracking", ["visual", "positional"])
-def test_same_input_same_bytes(tmp_path, demo_fixture, tracking):
-    """The fixture recording twice through fresh runs: the same bytes, and no timing in them."""
-    first = _run(demo_fixture, tmp_path / "a.jsonl", "--tracking", tracking)
-    second = _run(demo_fixture, tmp_path / "b.jsonl", "--tracking", tracking)
+def test_same_input_same_bytes(tmp_path, demo_fixture, tracking, device):
+    """The fixture recording twice through fresh runs on one device: the same bytes, and no timing in
+    them. On CUDA, sums whose order the threads decide must not change a digit."""
+    first = _run(demo_fixture, tmp_path / "a.jsonl", "--tracking", tracking, "--device", device)
+    second = _run(demo_fixture, tmp_path / "b.jsonl", "--tracking", tracking, "--device", device)
     assert first == second
     results = [json.loads(line) for line in first.splitlines()]
     assert results and all("timing_ms" not in r for r in results)

@@ -1,0 +1,40 @@
+"""Sums that come out the same in any order: float quantities added as int64 fixed-point numbers.
+
+CUDA threads that ``wp.atomic_add`` into one slot do so in whatever order they arrive, and float
+addition rounds differently in each order: a float sum changes in its last bits from run to run, and a
+plane fitted from such sums in its fifth digit. Integer addition is exact, so a sum of values first
+rounded to a fixed grid is the same in any order and on any device: each value is added as
+round(value * scale) to an int64 slot, and the slot read as slot / scale.
+
+Each scale is a power of two chosen per quantity: the largest sum an accepted frame can produce stays
+below 2^63, and the grid 1 / scale is far finer than the float32 rounding of the sums it replaced.
+"""
+
+import warp as wp
+
+AREA_SCALE = 2.0**36
+"""Grid steps per square metre of area sums (planes' inliers, regions' ground). The grid is 1.5e-11
+m^2, against 1e-7 m^2 for one D435 pixel at 0.3 m. Sums stay exact up to 2^27 m^2. The worst frame
+(1024x768 pixels, each at most max_range^3 / (d fx fy) for a plane at distance d = 1e-4 m) stays below
+that by 100x."""
+
+UNIT_SCALE = 2.0**32
+"""Grid steps per unit of sums of unit vectors (normals): exact up to 2^31 summands."""
+
+MOMENT_SCALE = 2.0**29
+"""Grid steps per unit of the plane fit's weighted moments: the weight w = 1 / max(z^2, 0.01)^2 [1/m^4],
+w q and w q q^T for q within 3.4 z of the plane's foot point [m]. Each stays below 1e4 per sample, so a
+sum of 786 432 samples (1024x768, every pixel) stays below 2^63 by 2x. The grid, 1.9e-9, lies five
+orders below a far sample's weight (1/81 at 3 m)."""
+
+
+@wp.func
+def to_fixed(value: float, scale: float) -> wp.int64:
+    """``value`` rounded to the grid 1 / ``scale``, as a count of grid steps."""
+    return wp.int64(wp.round(wp.float64(value) * wp.float64(scale)))
+
+
+@wp.func
+def from_fixed(steps: wp.int64, scale: float) -> wp.float64:
+    """The value of ``steps`` grid steps of 1 / ``scale``."""
+    return wp.float64(steps) / wp.float64(scale)
