@@ -2,7 +2,8 @@
 # Issue 15 and 17 on the GPU machine in one call: CUDA benchmark per resolution, the CUDA tests (the
 # CPU-vs-CUDA determinism test among them), the L0 FFT capture probe and a profile of the frame
 # (bench/profile_frame.py); results under $OUT. PARTS picks some of "bench tests profile" (default
-# all three), TESTS the pytest paths (default tests).
+# all three), TESTS the pytest paths (default tests), RESOLUTIONS the bench's; BASELINE_TREE (below)
+# benchmarks older code beside the current.
 #
 # The GPU machine has no registry and takes 64 MiB a call, so three calls, back to back (warm ~30 s):
 #   here:   PYTHON=.venv/bin/python ../shared/device/pack-warp      # .devcarry/warp.tar.xz.00 / .01
@@ -33,13 +34,28 @@ fi
   python -c "import warp as wp; wp.init(); print('warp', wp.__version__, wp.get_cuda_devices())" 2>&1 | tail -1
   timeout 60 python bench/fft_capture_probe.py 2>&1 | tail -3; } | tee "$out/gpu.txt"
 parts=" ${PARTS:-bench tests profile} "
-for resolution in 640x480 1024x768 424x240; do
-  [[ $parts == *" bench "* ]] || break  # the first pays for compiling the kernels
-  limit=${NEXT_S:-60}; [ "$resolution" = 640x480 ] && limit=${FIRST_S:-150}
-  timeout "$limit" "${exocross[@]}" bench --device cuda:0 --resolutions "$resolution" --frame-stats --frames 5 \
-    --repeats 4 --json "$out/gpu_$resolution.json" > "/tmp/bench_$resolution.txt" 2>&1
-  echo "bench $resolution: exit $?" >> "/tmp/bench_$resolution.txt"
-  grep -v "frame/s" "/tmp/bench_$resolution.txt" | tail -9 | tee -a "$out/bench.txt"
+# BASELINE_TREE: a source tree of older code (git archive), benchmarked before the current code at the
+# resolutions in BASELINE_RESOLUTIONS on the same card, so the two can be compared
+trees=(current)
+if [[ -n ${BASELINE_TREE:-} ]]; then
+  mkdir -p /tmp/baseline/exocross
+  for package in kernels pipeline control sim; do
+    ln -sfn "$(realpath "$BASELINE_TREE/$package")" "/tmp/baseline/exocross/$package"
+  done
+  trees=(baseline current)
+fi
+for resolution in ${RESOLUTIONS:-640x480 1024x768 424x240}; do
+  [[ $parts == *" bench "* ]] || break
+  for tree in "${trees[@]}"; do
+    [[ $tree == baseline && " ${BASELINE_RESOLUTIONS:-424x240 640x480} " != *" $resolution "* ]] && continue
+    path=$PYTHONPATH; [[ $tree == baseline ]] && path=/tmp/baseline:$PYTHONPATH
+    limit=${NEXT_S:-60}; [[ ! -f /tmp/compiled_$tree ]] && limit=${FIRST_S:-150}  # the first compiles the kernels
+    PYTHONPATH=$path timeout "$limit" "${exocross[@]}" bench --device cuda:0 --resolutions "$resolution" \
+      --frame-stats --frames 5 --repeats 4 --json "$out/gpu_${tree}_$resolution.json" > /tmp/bench.txt 2>&1
+    code=$?; touch "/tmp/compiled_$tree"
+    PYTHONPATH=$path python -c "import exocross.kernels as k; print('code:', k.__file__)" >> /tmp/bench.txt 2>&1
+    { echo "bench $tree $resolution: exit $code"; grep -v "frame/s" /tmp/bench.txt | tail -8; } | tee -a "$out/bench.txt"
+  done
 done
 if [[ $parts == *" tests "* ]]; then
   # shellcheck disable=SC2086  # TESTS is a list of paths

@@ -4,7 +4,7 @@ import warp as wp
 
 from ._checks import check_array, output_array
 from ._floats import is_nan
-from ._launch import row_span, span_dim, span_first
+from ._launch import row_span, run_span, span_dim, span_first
 from .errors import KernelError
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
@@ -130,13 +130,28 @@ def _init_stats_kernel(count_out: wp.array[wp.int32], min_out: wp.array[float], 
     sum_out[k] = 0.0
 
 
+@wp.func
+def _add_stats_run(label: int, count: int, vmin: float, vmax: float, vsum: float, count_out: wp.array[wp.int32],
+                   min_out: wp.array[float], max_out: wp.array[float], sum_out: wp.array[float]):
+    wp.atomic_add(count_out, label, count)
+    wp.atomic_min(min_out, label, vmin)
+    wp.atomic_max(max_out, label, vmax)
+    wp.atomic_add(sum_out, label, vsum)
+
+
 @wp.kernel
 def _accumulate_stats_kernel(labels: wp.array2d[wp.int32], values: wp.array2d[float], span: int,
                              count_out: wp.array[wp.int32], min_out: wp.array[float],
                              max_out: wp.array[float], sum_out: wp.array[float]):
+    # a run of one label along the span is summed here and added to its slot once
     i, s = wp.tid()
     first = span_first(s, span)
     stop = wp.min(first + span, labels.shape[1])
+    run = int(-1)
+    run_count = int(0)
+    run_min = float(0.0)
+    run_max = float(0.0)
+    run_sum = float(0.0)
     j = first - 1
     while j + 1 < stop:
         j += 1
@@ -144,10 +159,20 @@ def _accumulate_stats_kernel(labels: wp.array2d[wp.int32], values: wp.array2d[fl
         v = values[i, j]
         if label < 0 or label >= count_out.shape[0] or is_nan(v):
             continue
-        wp.atomic_add(count_out, label, 1)
-        wp.atomic_min(min_out, label, v)
-        wp.atomic_max(max_out, label, v)
-        wp.atomic_add(sum_out, label, v)
+        if label != run:
+            if run_count > 0:
+                _add_stats_run(run, run_count, run_min, run_max, run_sum, count_out, min_out, max_out, sum_out)
+            run = label
+            run_count = 0
+            run_min = v
+            run_max = v
+            run_sum = 0.0
+        run_count += 1
+        run_min = wp.min(run_min, v)
+        run_max = wp.max(run_max, v)
+        run_sum += v
+    if run_count > 0:
+        _add_stats_run(run, run_count, run_min, run_max, run_sum, count_out, min_out, max_out, sum_out)
 
 
 @wp.kernel
@@ -171,7 +196,9 @@ def label_stats(labels: wp.array, values: wp.array, *, label_count: int,
 
     Returns:
         (count, min, max, sum, mean), each shape (L,), on ``labels.device``; a region with no valid value
-        has count 0, min +inf, max -inf, sum 0 and mean NaN. Allocates only when ``out`` is None.
+        has count 0, min +inf, max -inf, sum 0 and mean NaN. Count, min and max are the same in every
+        run; sum and mean are float sums, whose last bits on CUDA follow the threads' order. Allocates
+        only when ``out`` is None.
     """
     dims: dict[str, int] = {}
     device = labels.device
@@ -187,7 +214,7 @@ def label_stats(labels: wp.array, values: wp.array, *, label_count: int,
     if label_count == 0:
         return out
     wp.launch(_init_stats_kernel, dim=label_count, inputs=[], outputs=[count, vmin, vmax, vsum], device=device)
-    span = row_span(device, labels.shape[1])
+    span = run_span(device, labels.shape[1])
     wp.launch(_accumulate_stats_kernel, dim=span_dim(*labels.shape, span), inputs=[labels, values, span],
               outputs=[count, vmin, vmax, vsum], device=device)
     wp.launch(_mean_kernel, dim=label_count, inputs=[count, vsum], outputs=[vmean], device=device)

@@ -25,7 +25,7 @@ import warp as wp
 from ._checks import check_array
 from ._fixed import MOMENT_SCALE, UNIT_SCALE, from_fixed, to_fixed
 from ._floats import is_nan
-from ._launch import row_span, span_dim, span_first
+from ._launch import row_span, run_span, span_dim, span_first
 from .errors import KernelError
 from .normals import sampled_shape
 from .planes import MAX_PLANES, PlaneCoverage, best_plane, label_planes
@@ -292,14 +292,47 @@ def _sort_planes_kernel(plane_normals: wp.array[wp.vec3], plane_offsets: wp.arra
     plane_count[0] = kept
 
 
+@wp.func
+def _add_moments(k: int, count: int, w: wp.int64, qw_x: wp.int64, qw_y: wp.int64, qw_z: wp.int64,
+                 qqw_xx: wp.int64, qqw_xy: wp.int64, qqw_xz: wp.int64, qqw_yy: wp.int64, qqw_yz: wp.int64,
+                 qqw_zz: wp.int64, count_out: wp.array[wp.int32], weight_out: wp.array[wp.int64],
+                 sum_out: wp.array2d[wp.int64], outer_out: wp.array2d[wp.int64]):
+    """Add a run's moments to plane k's slots (``outer_out``: the upper triangle of sum w q q^T, row by row)."""
+    wp.atomic_add(count_out, k, count)
+    wp.atomic_add(weight_out, k, w)
+    wp.atomic_add(sum_out, k, 0, qw_x)
+    wp.atomic_add(sum_out, k, 1, qw_y)
+    wp.atomic_add(sum_out, k, 2, qw_z)
+    wp.atomic_add(outer_out, k, 0, qqw_xx)
+    wp.atomic_add(outer_out, k, 1, qqw_xy)
+    wp.atomic_add(outer_out, k, 2, qqw_xz)
+    wp.atomic_add(outer_out, k, 3, qqw_yy)
+    wp.atomic_add(outer_out, k, 4, qqw_yz)
+    wp.atomic_add(outer_out, k, 5, qqw_zz)
+
+
 @wp.kernel
 def _plane_moments_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3], fit_range: float,
                           stride: int, span: int, plane_normals: wp.array[wp.vec3], plane_offsets: wp.array[float],
                           plane_count: wp.array[wp.int32], max_distance: float, distance_per_sq_range: float,
                           min_cos: float, count_out: wp.array[wp.int32], weight_out: wp.array[wp.int64],
                           sum_out: wp.array2d[wp.int64], outer_out: wp.array2d[wp.int64]):
+    # a run of samples on one plane along the span is summed here (exactly: fixed-point integers) and
+    # added to the plane's slots once
     si, s = wp.tid()
     i = si * stride
+    run = int(-1)
+    count = int(0)
+    w_sum = wp.int64(0)
+    qw_x = wp.int64(0)
+    qw_y = wp.int64(0)
+    qw_z = wp.int64(0)
+    qqw_xx = wp.int64(0)
+    qqw_xy = wp.int64(0)
+    qqw_xz = wp.int64(0)
+    qqw_yy = wp.int64(0)
+    qqw_yz = wp.int64(0)
+    qqw_zz = wp.int64(0)
     sj0 = span_first(s, span)
     sj = sj0 - 1
     while sj + 1 < wp.min(sj0 + span, normals.shape[1]):
@@ -314,21 +347,41 @@ def _plane_moments_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.ve
                        distance_per_sq_range, min_cos)
         if k < 0:
             continue
+        if k != run:
+            if count > 0:
+                _add_moments(run, count, w_sum, qw_x, qw_y, qw_z, qqw_xx, qqw_xy, qqw_xz, qqw_yy, qqw_yz, qqw_zz,
+                             count_out, weight_out, sum_out, outer_out)
+            run = k
+            count = 0
+            w_sum = wp.int64(0)
+            qw_x = wp.int64(0)
+            qw_y = wp.int64(0)
+            qw_z = wp.int64(0)
+            qqw_xx = wp.int64(0)
+            qqw_xy = wp.int64(0)
+            qqw_xz = wp.int64(0)
+            qqw_yy = wp.int64(0)
+            qqw_yz = wp.int64(0)
+            qqw_zz = wp.int64(0)
         # D4xx depth noise grows with z^2, so its variance with z^4: weight points by 1 / z^4
         z2 = wp.max(p[2] * p[2], 0.01)
         w = 1.0 / (z2 * z2)
-        # centre on the plane's foot point so float32 sums keep their precision
+        # centre on the plane's foot point so the moments keep their precision
         q = p + plane_normals[k] * plane_offsets[k]
-        wp.atomic_add(count_out, k, 1)
-        wp.atomic_add(weight_out, k, to_fixed(w, MOMENT_SCALE))
-        for a in range(3):
-            wp.atomic_add(sum_out, k, a, to_fixed(q[a] * w, MOMENT_SCALE))
-        # the upper triangle of q q^T, row by row: (0 0), (0 1), (0 2), (1 1), (1 2), (2 2)
-        m = int(0)
-        for a in range(3):
-            for b in range(a, 3):
-                wp.atomic_add(outer_out, k, m, to_fixed(q[a] * q[b] * w, MOMENT_SCALE))
-                m += 1
+        count += 1
+        w_sum += to_fixed(w, MOMENT_SCALE)
+        qw_x += to_fixed(q[0] * w, MOMENT_SCALE)
+        qw_y += to_fixed(q[1] * w, MOMENT_SCALE)
+        qw_z += to_fixed(q[2] * w, MOMENT_SCALE)
+        qqw_xx += to_fixed(q[0] * q[0] * w, MOMENT_SCALE)
+        qqw_xy += to_fixed(q[0] * q[1] * w, MOMENT_SCALE)
+        qqw_xz += to_fixed(q[0] * q[2] * w, MOMENT_SCALE)
+        qqw_yy += to_fixed(q[1] * q[1] * w, MOMENT_SCALE)
+        qqw_yz += to_fixed(q[1] * q[2] * w, MOMENT_SCALE)
+        qqw_zz += to_fixed(q[2] * q[2] * w, MOMENT_SCALE)
+    if count > 0:
+        _add_moments(run, count, w_sum, qw_x, qw_y, qw_z, qqw_xx, qqw_xy, qqw_xz, qqw_yy, qqw_yz, qqw_zz,
+                     count_out, weight_out, sum_out, outer_out)
 
 
 @wp.kernel
@@ -500,11 +553,12 @@ def detect_planes(
               inputs=[b.normals, b.offsets, b.support, b.count, b.max_planes, min_cos, float(merge_distance)],
               outputs=[], device=device)
     inlier_cos = math.cos(inlier_angle)
+    moment_span = run_span(device, normals.shape[1])
     for _ in range(refit_iterations):
         for arr in (b.moment_count, b.moment_weight, b.moment_sum, b.moment_outer):
             arr.zero_()
-        wp.launch(_plane_moments_kernel, dim=sampled,
-                  inputs=[points, normals, fit_range, sample_stride, span, b.normals, b.offsets, b.count,
+        wp.launch(_plane_moments_kernel, dim=span_dim(*normals.shape, moment_span),
+                  inputs=[points, normals, fit_range, sample_stride, moment_span, b.normals, b.offsets, b.count,
                           float(inlier_distance), float(inlier_distance_per_sq_range), inlier_cos],
                   outputs=[b.moment_count, b.moment_weight, b.moment_sum, b.moment_outer], device=device)
         wp.launch(_refit_planes_kernel, dim=b.normals.shape[0],
