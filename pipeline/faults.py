@@ -3,7 +3,8 @@
 A fault is this frame's, not the run's: the frame's result lists it (``faults``), perception puts
 the frame in the safe state (no ground, no obstacles, decision ``stop``) and the run goes on; the next
 good frame recovers. Broken input (missing or truncated files, unreadable meta, wrong image sizes,
-bad intrinsics, an accelerometer entry that is not three numbers) stays the SPEC's one-line error,
+bad intrinsics, an accelerometer entry that is not three numbers, a finite quaternion that is not
+of unit length) stays the SPEC's one-line error,
 exit code 2. SAFETY.md has the table of both.
 
 Codes:
@@ -13,6 +14,8 @@ Codes:
 - ``accel_implausible``: a sample whose magnitude is far from 1 g (``SensorFaultConfig``).
 - ``depth_empty``: too few pixels with depth inside the range for any plane (a covered, saturated
   or blinded camera; all-zero depth).
+- ``pose_lost``: a pose tracker's sample with NaN or infinity, or an all-zero quaternion: the tracker
+  had no pose (set by the source through ``pose_reading``; the pose is dropped).
 - ``color_missing``: no colour in a frame of a source that gave colour before: the appearance cue
   would silently go (an obstacle the colour of nothing else but shaped like the floor reads as noise).
 - ``camera_disconnected``: no frame at all: the live camera stopped delivering (unplugged, USB reset) and

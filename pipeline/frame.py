@@ -92,6 +92,18 @@ class Pose:
         return {"position": self.position.tolist(), "orientation_wxyz": self.orientation_wxyz.tolist()}
 
 
+def pose_reading(position, orientation_wxyz) -> Pose | None:
+    """A pose tracker's sample as a ``Pose``, or None where the tracker had no pose to give: NaN or
+    infinite numbers, or an all-zero quaternion (what a tracker that lost itself reports). That is the
+    sensor fault ``pose_lost`` of one frame. Anything but 3 and 4 numbers, or a finite quaternion that
+    is not of unit length, is broken input (``FrameError``)."""
+    position = _vector("pose.position", position, 3)
+    quat = _vector("pose.orientation_wxyz", orientation_wxyz, 4)
+    if not (np.all(np.isfinite(position)) and np.all(np.isfinite(quat))) or not np.any(quat):
+        return None
+    return Pose(position=position, orientation_wxyz=quat)
+
+
 @dataclass(frozen=True, kw_only=True, eq=False)
 class Frame:
     """One RGB-D(-IMU) frame, validated on construction.

@@ -18,7 +18,7 @@ import numpy as np
 
 from .errors import SourceError
 from .faults import disconnected_frame
-from .frame import Frame, Intrinsics, Pose
+from .frame import Frame, Intrinsics, Pose, pose_reading
 from .geometry import matrix_from_quaternion_wxyz, quaternion_wxyz_from_matrix
 
 # T265 pose axes: x right, y up, z backward. H maps them onto the optical convention (x right,
@@ -54,12 +54,15 @@ def _intrinsics_from_profile(rs, profile) -> Intrinsics:
                       model=models.get(intr.model, "none"), coeffs=tuple(float(c) for c in intr.coeffs))
 
 
-def _pose_from_rs(pose_data) -> Pose:
-    """world_T_camera in optical axes from a T265 pose (its quaternion is stored x, y, z, w)."""
+def _pose_from_rs(pose_data) -> Pose | None:
+    """world_T_camera in optical axes from a T265 pose (its quaternion is stored x, y, z, w); None
+    where the tracker gave NaN or a zero quaternion (``pose_reading``: the frame's fault ``pose_lost``)."""
     q = pose_data.rotation
+    t = pose_data.translation
+    if pose_reading([t.x, t.y, t.z], [q.w, q.x, q.y, q.z]) is None:
+        return None
     rot = matrix_from_quaternion_wxyz([q.w, q.x, q.y, q.z])
     rot = _T265_TO_OPTICAL @ rot @ _T265_TO_OPTICAL
-    t = pose_data.translation
     position = _T265_TO_OPTICAL @ np.array([t.x, t.y, t.z])
     return Pose(position=position, orientation_wxyz=quaternion_wxyz_from_matrix(rot))
 
@@ -140,6 +143,7 @@ class _FrameSourceRS:
             if frameset is None:
                 return
             depth_frame = None
+            pose_lost = False
             for f in frameset:
                 stream = f.profile.stream_type()
                 if stream == rs.stream.accel:
@@ -149,6 +153,7 @@ class _FrameSourceRS:
                         accel, accel_stamp, renewed = np.array([d.x, d.y, d.z]), stamp, True
                 elif stream == rs.stream.pose:
                     pose = _pose_from_rs(f.as_pose_frame().get_pose_data())
+                    pose_lost = pose is None
                 elif stream == rs.stream.depth:
                     depth_frame = f
             if self._pose_pipeline is not None:
@@ -159,6 +164,7 @@ class _FrameSourceRS:
                 # a 200 Hz T265 always has a pose queued by the next frame: none means it is gone or stalled,
                 # and its last pose again would hold the camera still; None is bridged, then reported lost
                 pose = _pose_from_rs(pose_set.get_pose_frame().get_pose_data()) if ok else None
+                pose_lost = ok and pose is None
             if depth_frame is None:
                 continue
             t = depth_frame.get_timestamp() / 1000.0
@@ -175,7 +181,8 @@ class _FrameSourceRS:
                 if color_frame.profile.format() == rs.format.bgr8:
                     color = color[..., ::-1].copy()
             yield Frame(index=index, t=t, depth=depth, depth_scale=self.depth_scale, intrinsics=self.intrinsics,
-                        color=color, accel=accel if fresh else None, pose=pose)
+                        color=color, accel=accel if fresh else None, pose=pose,
+                        faults=("pose_lost",) if pose_lost else ())
             index += 1
 
 

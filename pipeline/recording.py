@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 
 from .errors import FrameError, SourceError
-from .frame import Frame, Intrinsics, Pose
+from .frame import Frame, Intrinsics, pose_reading
 
 FORMAT = "exocross-recording"
 VERSION = 1
@@ -83,9 +83,10 @@ class FrameSourceRecording:
                     raise SourceError(f"{color_path}: expected a {expected[1]}x{expected[0]} colour image "
                                       f"like depth, got {bgr.shape[1]}x{bgr.shape[0]}")
                 color = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
-            pose = None
+            pose, faults = None, ()
             if entry.get("pose") is not None:
-                pose = Pose(position=entry["pose"]["position"], orientation_wxyz=entry["pose"]["orientation_wxyz"])
+                pose = pose_reading(entry["pose"]["position"], entry["pose"]["orientation_wxyz"])
+                faults = () if pose is not None else ("pose_lost",)
             extras = {k: v for k, v in entry.items() if k not in _FRAME_KEYS}
             for key in _RECTANGLE_EXTRAS:
                 if extras.get(key) is not None:
@@ -93,6 +94,7 @@ class FrameSourceRecording:
             return Frame(
                 index=int(entry["index"]), t=float(entry["t"]), depth=depth, depth_scale=self.depth_scale,
                 intrinsics=self.intrinsics, color=color, accel=entry.get("accel"), pose=pose, extras=extras,
+                faults=faults,
             )
         except SourceError:
             raise

@@ -135,3 +135,32 @@ def test_overlay_of_a_faulted_frame(tmp_path, frames):
     assert (layers.plane_labels == -1).all() and layers.ground_index is None and not layers.candidate_regions
     image = draw_overlay(frame, result, layers, PerceptionConfig().similarity.corridor_width_m)
     assert image.ndim == 3 and image.dtype == np.uint8
+
+
+def test_run_goes_on_over_a_lost_pose_line(tmp_path, frames):
+    """A pose tracker that lost itself (NaN numbers, or an all-zero quaternion) is that frame's fault
+    ``pose_lost``: the frame in the safe state, the run and its tracks go on. A finite quaternion that is
+    not of unit length is still broken input."""
+    recording = tmp_path / "rec"
+    with RecordingWriter(recording, frames[0].intrinsics, frames[0].depth_scale) as writer:
+        for f in frames:
+            writer.write(f)
+    entries = [json.loads(line) for line in (recording / "frames.jsonl").read_text().splitlines()]
+    assert all(e.get("pose") for e in entries)
+    entries[2]["pose"]["position"] = [float("nan")] * 3
+    entries[3]["pose"]["orientation_wxyz"] = [0.0, 0.0, 0.0, 0.0]
+    (recording / "frames.jsonl").write_text("".join(json.dumps(e) + "\n" for e in entries))
+    out = tmp_path / "results.jsonl"
+    assert main(["run", str(recording), "--out", str(out), "--device", "cpu", "-q", "--tracking", "positional"]) == 0
+    results = [json.loads(line) for line in out.read_text().splitlines()]
+    assert [r.get("faults", []) for r in results] == [[], [], ["pose_lost"], ["pose_lost"], [], []]
+    assert all(r["path"]["decision"] == "stop" and not r["ground"]["detected"] for r in results[2:4])
+    assert all(r["ground"]["detected"] for r in results[:2] + results[4:])
+    # the obstacles seen before the lost poses keep their ids after them
+    ids_before = {o["id"] for o in results[1]["obstacles"] if o["is_obstacle"]}
+    assert ids_before and ids_before <= {o["id"] for o in results[4]["obstacles"]}
+
+    entries[1]["pose"]["orientation_wxyz"] = [0.5, 0.0, 0.0, 0.0]
+    (recording / "frames.jsonl").write_text("".join(json.dumps(e) + "\n" for e in entries))
+    assert main(["run", str(recording), "--out", str(out), "--device", "cpu", "-q"]) == 2
+    assert len(out.read_text().splitlines()) == 1

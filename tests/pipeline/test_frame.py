@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from exocross.pipeline import Frame, FrameError, Intrinsics, Pose
+from exocross.pipeline.frame import pose_reading
 
 INTR = Intrinsics(width=4, height=3, fx=2.0, fy=2.0, ppx=1.5, ppy=1.0)
 
@@ -47,6 +48,23 @@ def test_a_bad_accelerometer_sample_is_a_fault_not_an_error(accel, fault):
     frame = _frame(accel=accel)
     assert frame.accel is None and frame.faults == (fault,)
     assert _frame(accel=[0.0, -9.81, 0.0]).faults == ()
+
+
+@pytest.mark.parametrize("position, quaternion", [([float("nan"), 0.0, 0.0], [1.0, 0.0, 0.0, 0.0]),
+                                                  ([0.0, 0.0, 0.0], [float("inf"), 0.0, 0.0, 0.0]),
+                                                  ([0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0])])
+def test_a_pose_tracker_without_a_pose_gives_none(position, quaternion):
+    """NaN, infinity or a zero quaternion: the tracker had no pose (the frame's fault ``pose_lost``)."""
+    assert pose_reading(position, quaternion) is None
+    pose = pose_reading([0.1, 0.2, 0.3], [0.0, 1.0, 0.0, 0.0])
+    np.testing.assert_array_equal(pose.position, [0.1, 0.2, 0.3])
+
+
+@pytest.mark.parametrize("position, quaternion", [([0.0, 0.0], [1.0, 0.0, 0.0, 0.0]),
+                                                  ([0.0, 0.0, 0.0], [0.5, 0.0, 0.0, 0.0])])
+def test_a_pose_that_no_tracker_gives_is_broken_input(position, quaternion):
+    with pytest.raises(FrameError):
+        pose_reading(position, quaternion)
 
 
 @pytest.mark.parametrize("kwargs, match", [

@@ -79,3 +79,11 @@ def test_t265_pose_to_optical_axes():
     # about the optical y (down) axis the same physical yaw is -30 deg
     c, s = np.cos(-angle), np.sin(-angle)
     np.testing.assert_allclose(rot, [[c, 0, s], [0, 1, 0], [-s, 0, c]], atol=1e-12)
+
+
+def test_t265_pose_without_tracking_is_none():
+    """A T265 that lost tracking gives NaN (or a zero quaternion): no pose, the frame's ``pose_lost``."""
+    lost = _Vec(rotation=_Vec(x=0.0, y=0.0, z=0.0, w=0.0), translation=_Vec(x=0.1, y=0.2, z=-0.3))
+    assert _pose_from_rs(lost) is None
+    nan = _Vec(rotation=_Vec(x=0.0, y=0.0, z=0.0, w=1.0), translation=_Vec(x=float("nan"), y=0.2, z=-0.3))
+    assert _pose_from_rs(nan) is None
