@@ -152,7 +152,8 @@ class TrackingConfig:
     miss is still the box the controller is approaching, not a new obstacle."""
     fuse_overlap: float = 0.3
     """Two measured tracks in view whose footprints share this fraction of the smaller one's area are
-    one obstacle and are fused (two boxes cannot share floor)."""
+    one obstacle and are fused (two boxes cannot share floor); so are one kept out of view by
+    positional memory and one seen with its near edge cut (the part of the box beyond the feet)."""
     fragment_gap_m: float = 0.30
     """A measured track about to be lost in view is fused into a measured track seen this frame at its
     distance (along the path they share half the shorter extent) lying at most this far beside it [m]:
@@ -546,7 +547,7 @@ class Tracker:
                 else None)
         matched = self._associate(detections, planar, frame.t)
         missed_in_view, losing = self._update_unmatched(matched, planar, view, frame.t, list(feet) + list(legs))
-        self._fuse_overlapping(missed_in_view)
+        self._fuse_overlapping(missed_in_view, losing)
         self._fuse_or_lose(losing)
         if pose_known and height is not None and math.isfinite(height) and height > 0.0:
             self._note_hidden_floor(planar, height)
@@ -797,7 +798,7 @@ class Tracker:
                       class_judged=measured and det.obstacle.get("similarity_evidence", True),
                       crossable=whole and bool(det.obstacle.get("crossable", False)), far_side_seen=whole,
                       last_update_t=t, last_obstacle=det.obstacle, seen_map_xy=_map_centre(det.edges, heading),
-                      seen_edges=det.edges.copy())
+                      seen_edges=det.edges.copy(), cut_edges=~det.seen[:4])
         self._next_id += 1
         self.tracks.append(track)
         return track
@@ -937,7 +938,7 @@ class Tracker:
         self.tracks = kept
         return missed_in_view, losing
 
-    def _fuse_overlapping(self, missed_in_view: set[int]) -> None:
+    def _fuse_overlapping(self, missed_in_view: set[int], losing: set[int]) -> None:
         """Fuse measured tracks whose footprints overlap by ``fuse_overlap`` of the smaller one: two
         boxes cannot share floor, so they are one obstacle that two frames cut differently (a low box's
         top splits into two regions in one frame, one in the next). The older track keeps its id and
@@ -954,12 +955,24 @@ class Tracker:
         track seen this frame takes part with this frame's footprint, not its filtered one: a filtered
         near edge lags a detection that has just grown over the older track by centimetres (a simulated
         box's front face, tracked alone for a few frames, was lost beside the whole box and the approach
-        stopped)."""
+        stopped). A track kept out of view by positional memory (not one missed too long, ``losing``: those
+        join a neighbour in ``_fuse_or_lose``) takes part only against a track seen in
+        this frame with its near edge cut (by the self zone or the image's border): the box whose near
+        part the feet now hide, seen beyond them as a younger track, is the same box (simulated trial 805
+        of seed 2026: the two alternated in being seen, and the young one's unmeasured near edge held the
+        user for good). Against any track seen, memory took one desk object's id to the next on TUM
+        fr1/rpy."""
         c = self.config
-        taking_part = [tr for tr in self.tracks if tr.extent_measured and (tr.visible or tr.id in missed_in_view)]
-        tracks = sorted(taking_part, key=lambda tr: tr.id)
+        tracks = sorted((tr for tr in self.tracks if tr.extent_measured), key=lambda tr: tr.id)
         if len(tracks) < 2:
             return
+        current = [tr.visible or tr.id in missed_in_view for tr in tracks]
+        memory = [not now and tr.id not in losing for tr, now in zip(tracks, current)]
+        cut_near = [tr.visible and tr.cut_edges is not None and bool(tr.cut_edges[_NEAR]) for tr in tracks]
+
+        def may_fuse(i: int, j: int) -> bool:
+            return (current[i] and current[j]) or (cut_near[i] and memory[j]) or (cut_near[j] and memory[i])
+
         corners = np.stack([_corners(_fusion_footprint(tr), tr.heading) for tr in tracks])    # (N, 4, 2)
         fused: set[int] = set()
         for i, a in enumerate(tracks[:-1]):
@@ -969,7 +982,8 @@ class Tracker:
             while j < len(tracks):
                 others = _edges_along(corners[j:], np.array([a.heading]))[0]            # (N - j, 4)
                 shares = _overlap_shares(_fusion_footprint(a), others)
-                hits = [k for k in np.flatnonzero(shares >= c.fuse_overlap) if tracks[j + k].id not in fused]
+                hits = [k for k in np.flatnonzero(shares >= c.fuse_overlap)
+                        if tracks[j + k].id not in fused and may_fuse(i, j + k)]
                 if not hits:
                     break
                 j += hits[0]

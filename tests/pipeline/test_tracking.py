@@ -328,6 +328,26 @@ def test_a_track_missed_in_view_fuses_with_the_track_seen_over_it():
     assert [ahead.distance_min_m, ahead.distance_max_m] == pytest.approx([0.95, 1.4], abs=0.06)
 
 
+def test_a_track_kept_out_of_view_fuses_with_the_track_seen_over_it():
+    """A measured box the feet now cover in part is kept out of view by positional memory; beyond the
+    feet a detection cut at its near edge, too long to join it, starts a track on the same floor. The
+    two are one obstacle: fused into the older id with its measured near edge, not a second obstacle
+    whose near edge has a metre of doubt (simulated trial 805 of seed 2026 waited for good on it)."""
+    tracker = Tracker(TrackingConfig(), pose_mode="legs")
+    box = {**_box(near=0.42), "distance_max_m": 0.47}
+    for k in range(5):
+        tracker.update(_result([box], 0.1 * k), _frame(0.1 * k))
+    frame = _frame(0.5)
+    frame.extras = {"feet_m": [[0.30, 0.40, -0.3, 0.3]]}
+    cut = {**_box(near=0.44), "distance_max_m": 1.05, "border": ["near"]}
+    result = tracker.update(_result([cut], 0.5), frame)
+    assert "fused id 1 into id 0" in result.tracking["events"]
+    (ahead,) = [o for o in tracker.query(0.5).obstacles if o.is_obstacle]
+    assert (ahead.id, ahead.former_ids) == (0, (1,))
+    assert [ahead.distance_min_m, ahead.distance_max_m] == pytest.approx([0.42, 1.05], abs=0.005)
+    assert ahead.distance_sigma_m < 0.02
+
+
 def test_a_track_fuses_with_the_detection_that_grew_over_it():
     """A tall box's front face (id 0, the one the controller approaches) and its top (id 1) are two tracks
     with floor between them; the next frame sees the box whole and matches it to the top, whose filtered
