@@ -48,6 +48,7 @@ from exocross.kernels import (band_compensation, depth_from_points, gait_from_pl
                               label_range_histograms, label_stats, split_vec3, supported_labels)
 
 from .errors import check_ranges
+from .replay import LaunchGraph
 from .transfer import HostMirror
 
 QUANTITIES = ("x", "y", "z", "band_d", "band_h")
@@ -181,13 +182,19 @@ class MeasureStage:
         config: Stage settings.
         device: Warp device.
         slots: Candidates measured per frame (those numbered past it are not measured).
+        graph: On CUDA, replay the stage's launches as a CUDA graph from the second frame of a size on
+            (method ``exact``: the band method's pitch changes every frame, and a graph keeps its
+            capture's arguments). Not on the CPU, where the stage runs on a second thread beside the
+            similarity stage and a capture would record that stage's launches too.
     """
 
-    def __init__(self, config: MeasureConfig, *, device: wp.DeviceLike = None, slots: int = 64):
+    def __init__(self, config: MeasureConfig, *, device: wp.DeviceLike = None, slots: int = 64,
+                 graph: bool = True):
         self.config = config
         self.device = wp.get_device(device)
         self.slots = slots
         self._shape: tuple[int, int] | None = None
+        self._graph = LaunchGraph(self.device, enabled=graph and self.device.is_cuda and config.method == "exact")
 
     def _allocate(self, shape):
         d, s, b = self.device, self.slots, self.config.bins
@@ -212,9 +219,20 @@ class MeasureStage:
         """Queue the reductions (``footprint_forward``: the candidate pixels' ground positions along
         the walking direction, ``CandidateBuffers.forward``; ``planes``: ``PlaneBuffers``; ``pitch``:
         IMU inclination of the optical axis below the horizon [rad]; ``band_step`` [rad])."""
-        c = self.config
         if points.shape != self._shape:
             self._allocate(points.shape)
+        plane_count = planes.normals.shape[0]
+        if self._reach is None or self._reach[0].shape[0] != plane_count:
+            self._reach = (wp.empty(plane_count, dtype=wp.int32, device=self.device),
+                           *(wp.empty(plane_count, dtype=wp.float32, device=self.device) for _ in range(4)))
+        key = (points.ptr, region_labels.ptr, footprint_forward.ptr, planes.normals.ptr, planes.offsets.ptr,
+               planes.labels.ptr, ground.ptr, points.shape, self._reach[0].ptr)
+        self._graph.run(key, lambda: self._queue(points, region_labels, footprint_forward, planes, ground, pitch,
+                                                 band_step))
+
+    def _queue(self, points, region_labels, footprint_forward, planes, ground, pitch: float,
+               band_step: float) -> None:
+        c = self.config
         v = self.values
         gait_from_plane(points, planes.normals, planes.offsets, ground, out=self.gait)
         split_vec3(self.gait, out=(v["x"], v["y"], v["z"]))
@@ -237,11 +255,7 @@ class MeasureStage:
         label_range_histograms(region_labels, footprint_forward, vmin, vmax, bin_count=c.bins,
                                out=self.hist[FOOTPRINT])
         # how far each plane reaches ahead: the ground's is the free length of a clear path
-        plane_count = planes.normals.shape[0]
-        if self._reach is None or self._reach[0].shape[0] != plane_count:
-            self._reach = (wp.empty(plane_count, dtype=wp.int32, device=self.device),
-                           *(wp.empty(plane_count, dtype=wp.float32, device=self.device) for _ in range(4)))
-        label_stats(planes.labels, v["x"], label_count=plane_count, out=self._reach)
+        label_stats(planes.labels, v["x"], label_count=planes.normals.shape[0], out=self._reach)
 
     def read(self, mirror: HostMirror) -> dict:
         """Copy the reductions back through ``mirror``: {quantity: (count, min, max, histograms)}, and

@@ -48,8 +48,9 @@ class PerceptionConfig:
     kernels are loaded one thread at a time; CUDA queues both on one stream either way."""
     graphs: bool = True
     """Replay the geometry and ground stages' launches as captured graphs (CUDA graphs, or Warp's
-    recorded operation stream on the CPU) from the second frame of a size on: each of their ~45
-    launches costs tens of microseconds of Python otherwise. False launches every kernel each frame."""
+    recorded operation stream on the CPU) from the second frame of a size on, and on CUDA the measure
+    stage's too (``MeasureStage``): each of their ~70 launches costs tens of microseconds of Python
+    otherwise. False launches every kernel each frame."""
     ground: GroundConfig = field(default_factory=GroundConfig)
     """Planes, ground selection and obstacle candidates."""
     similarity: SimilarityConfig = field(default_factory=SimilarityConfig)
@@ -105,7 +106,7 @@ class Perception:
         self._geometry_graph = LaunchGraph(self.device, enabled=self.config.graphs)
         self.similarity_stage = SimilarityStage(self.config.similarity, device=self.device)
         self.measure_stage = MeasureStage(self.config.measure, device=self.device,
-                                          slots=self.config.similarity.max_candidates)
+                                          slots=self.config.similarity.max_candidates, graph=self.config.graphs)
         self._intrinsics: Intrinsics | None = None
         self._mirror = HostMirror()
         self._measure_thread: ThreadPoolExecutor | None = None

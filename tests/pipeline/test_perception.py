@@ -50,21 +50,17 @@ def _scene_frames():
 
 def test_graph_replay_matches_direct_launches(device):
     """Give, frame after frame, the results of launching every kernel when the stages replay graphs,
-    though the up vector changes and one frame has none: the same results on the CPU, which runs
-    threads in order; on CUDA, whose float atomics add in any order, the same ground."""
+    though the up vector changes and one frame has none: the same results, on CUDA too, whose threads
+    add in any order (the sums they share are integers)."""
     replayed = Perception(PerceptionConfig(graphs=True), device=device)
     direct = Perception(PerceptionConfig(graphs=False), device=device)
     frames = _scene_frames()
     for frame in frames + frames:
         got, want = replayed.process(frame).to_json(), direct.process(frame).to_json()
-        if replayed.device.is_cpu:
-            assert {k: got[k] for k in ("ground", "obstacles", "path")} == \
-                {k: want[k] for k in ("ground", "obstacles", "path")}
-        assert got["ground"]["detected"] == want["ground"]["detected"]
-        if want["ground"]["detected"]:
-            np.testing.assert_allclose(got["ground"]["normal_camera"], want["ground"]["normal_camera"], atol=1e-3)
-            assert abs(got["ground"]["camera_height_m"] - want["ground"]["camera_height_m"]) < 1e-3
+        assert {k: got[k] for k in ("ground", "obstacles", "path")} == \
+            {k: want[k] for k in ("ground", "obstacles", "path")}
     assert replayed.ground_stage._graph._graph is not None  # it did replay
+    assert (replayed.measure_stage._graph._graph is not None) == replayed.device.is_cuda
 
 
 def test_every_candidate_is_measured(device):
