@@ -960,7 +960,7 @@ class Tracker:
         this frame with its near edge cut (by the self zone or the image's border): the box whose near
         part the feet now hide, seen beyond them as a younger track, is the same box (simulated trial 805
         of seed 2026: the two alternated in being seen, and the young one's unmeasured near edge held the
-        user for good). Against any track seen, memory took one desk object's id to the next on TUM
+        user for good). Against any track seen, memory fused the tracks of different desk objects on TUM
         fr1/rpy."""
         c = self.config
         tracks = sorted((tr for tr in self.tracks if tr.extent_measured), key=lambda tr: tr.id)
