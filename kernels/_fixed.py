@@ -12,11 +12,16 @@ below 2^63, and the grid 1 / scale is far finer than the float32 rounding of the
 
 import warp as wp
 
-AREA_SCALE = 2.0**36
-"""Grid steps per square metre of area sums (planes' inliers, regions' ground). The grid is 1.5e-11
-m^2, against 1e-7 m^2 for one D435 pixel at 0.3 m. Sums stay exact up to 2^27 m^2. The worst frame
-(1024x768 pixels, each at most max_range^3 / (d fx fy) for a plane at distance d = 1e-4 m) stays below
-that by 100x."""
+AREA_SCALE = 2.0**30
+"""Grid steps per square metre of area sums (planes' inliers, regions' ground): a grid of 9.3e-10
+m^2, against 1e-7 m^2 for one D435 pixel at 0.3 m. Sums stay exact up to 2^33 m^2 (8.6e9). With
+each run's area at most ``MAX_RUN_AREA_M2`` (``area_to_fixed``), no frame of up to 1024x768 pixels
+can pass that, even with a run per pixel."""
+
+MAX_RUN_AREA_M2 = 1.0e4
+"""The most one run of pixels adds to an area sum [m^2]. A pixel covers d^2 / (fx fy c^3) of a plane
+at distance d whose normal makes c with its ray, so only a plane seen almost edge-on gives a run that
+much: the bound keeps such a run from overflowing the sum and clips no floor a camera sees."""
 
 UNIT_SCALE = 2.0**32
 """Grid steps per unit of sums of unit vectors (normals): exact up to 2^31 summands."""
@@ -24,14 +29,20 @@ UNIT_SCALE = 2.0**32
 MOMENT_SCALE = 2.0**29
 """Grid steps per unit of the plane fit's weighted moments: the weight w = 1 / max(z^2, 0.01)^2 [1/m^4],
 w q and w q q^T for q within 3.4 z of the plane's foot point [m]. Each stays below 1e4 per sample, so a
-sum of 786 432 samples (1024x768, every pixel) stays below 2^63 by 2x. The grid, 1.9e-9, lies five
-orders below a far sample's weight (1/81 at 3 m)."""
+sum of 786 432 samples (1024x768, every pixel) stays below 2^63 by 2x. The grid, 1.9e-9, lies
+six orders below a far sample's weight (1/81 at 3 m)."""
 
 
 @wp.func
 def to_fixed(value: float, scale: float) -> wp.int64:
     """``value`` rounded to the grid 1 / ``scale``, as a count of grid steps."""
     return wp.int64(wp.round(wp.float64(value) * wp.float64(scale)))
+
+
+@wp.func
+def area_to_fixed(area: float) -> wp.int64:
+    """An area [m^2] on the ``AREA_SCALE`` grid, at most ``MAX_RUN_AREA_M2``."""
+    return to_fixed(wp.min(area, MAX_RUN_AREA_M2), AREA_SCALE)
 
 
 @wp.func

@@ -19,7 +19,7 @@ from ._floats import is_nan
 from ._launch import row_span, span_dim, span_first
 from .errors import KernelError
 from .gravity import gait_rotation
-from ._fixed import AREA_SCALE, from_fixed, to_fixed
+from ._fixed import AREA_SCALE, area_to_fixed, from_fixed
 from .planes import PlaneCoverage, pixel_ray, run_area
 from .regions import BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_TOP, border_bits, label_regions
 
@@ -561,7 +561,7 @@ def _add_region_run(r: int, i: int, first: int, last: int, forward_min: float, l
     wp.atomic_max(bbox, r, 3, i)
     wp.atomic_add(centroid_steps, r, 0, wp.int64(first + last) * wp.int64(n))
     wp.atomic_add(centroid_steps, r, 1, wp.int64(i) * wp.int64(n))
-    wp.atomic_add(area_steps, r, to_fixed(area_sum, AREA_SCALE))
+    wp.atomic_add(area_steps, r, area_to_fixed(area_sum))
     wp.atomic_min(min_forward, r, forward_min)
     wp.atomic_min(lateral_range, r, 0, lateral_min)
     wp.atomic_max(lateral_range, r, 1, lateral_max)

@@ -5,7 +5,7 @@ import math
 import warp as wp
 
 from ._checks import check_array, output_array
-from ._fixed import AREA_SCALE, from_fixed, to_fixed
+from ._fixed import AREA_SCALE, area_to_fixed, from_fixed
 from ._launch import row_span, span_dim, span_first
 from .errors import KernelError
 from .normals import sampled_shape
@@ -117,8 +117,7 @@ def _add_run(plane: int, row: int, first: int, last: int, plane_normals: wp.arra
     n = plane_normals[plane]
     c0 = wp.abs(wp.dot(n, pixel_ray(k, row, float(first) - 0.5)))
     c1 = wp.abs(wp.dot(n, pixel_ray(k, row, float(last) + 0.5)))
-    wp.atomic_add(areas, plane, to_fixed(run_area(c0, c1, float(last - first + 1), plane_offsets[plane], k),
-                                         AREA_SCALE))
+    wp.atomic_add(areas, plane, area_to_fixed(run_area(c0, c1, float(last - first + 1), plane_offsets[plane], k)))
 
 
 @wp.kernel
