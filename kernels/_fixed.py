@@ -4,7 +4,10 @@ CUDA threads that ``wp.atomic_add`` into one slot do so in whatever order they a
 addition rounds differently in each order: a float sum changes in its last bits from run to run, and a
 plane fitted from such sums in its fifth digit. Integer addition is exact, so a sum of values first
 rounded to a fixed grid is the same in any order and on any device: each value is added as
-round(value * scale) to an int64 slot, and the slot read as slot / scale.
+round(value * scale) to an int64 slot, and the slot read as slot / scale. Kernels that sum runs
+of pixels in registers first (``run_span``) sum each run in float64 in the thread's fixed order and
+add the run as one rounded value: the same in every run on one device, and only the run's boundaries
+differ between the CPU (whole rows) and CUDA (32 pixels).
 
 Each scale is a power of two chosen per quantity: the largest sum an accepted frame can produce stays
 below 2^63, and the grid 1 / scale is far finer than the float32 rounding of the sums it replaced.
@@ -37,6 +40,12 @@ six orders below a far sample's weight (1/81 at 3 m)."""
 def to_fixed(value: float, scale: float) -> wp.int64:
     """``value`` rounded to the grid 1 / ``scale``, as a count of grid steps."""
     return wp.int64(wp.round(wp.float64(value) * wp.float64(scale)))
+
+
+@wp.func
+def to_fixed64(value: wp.float64, scale: float) -> wp.int64:
+    """A float64 ``value`` (a run's sum, summed in a thread's fixed order) rounded to the grid 1 / ``scale``."""
+    return wp.int64(wp.round(value * wp.float64(scale)))
 
 
 @wp.func

@@ -23,7 +23,7 @@ import math
 import warp as wp
 
 from ._checks import check_array
-from ._fixed import MOMENT_SCALE, UNIT_SCALE, from_fixed, to_fixed
+from ._fixed import MOMENT_SCALE, UNIT_SCALE, from_fixed, to_fixed64
 from ._floats import is_nan
 from ._launch import row_span, run_span, span_dim, span_first
 from .errors import KernelError
@@ -135,9 +135,13 @@ def _normal_peaks_kernel(smooth: wp.array2d[wp.int32], min_count: int, peak_norm
 def _peak_normal_sums_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.vec3], fit_range: float,
                              stride: int, span: int, peak_normals: wp.array[wp.vec3], peak_count: wp.array[wp.int32],
                              min_cos: float, sums_out: wp.array2d[wp.int64]):
+    # a run of samples nearest one peak along the span is summed in float64, in the span's order, and
+    # added to the peak's slots once as fixed-point integers (as the plane moments)
     si, s = wp.tid()
     i = si * stride
     count = wp.min(peak_count[0], peak_normals.shape[0])
+    run = int(-1)
+    run_sum = wp.vec3d()
     sj0 = span_first(s, span)
     sj = sj0 - 1
     while sj + 1 < wp.min(sj0 + span, normals.shape[1]):
@@ -155,9 +159,22 @@ def _peak_normal_sums_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp
             if c >= best_cos:
                 best = k
                 best_cos = c
-        if best >= 0:
-            for axis in range(3):
-                wp.atomic_add(sums_out, best, axis, to_fixed(n[axis], UNIT_SCALE))
+        if best < 0:
+            continue
+        if best != run:
+            if run >= 0:
+                _add_unit_sum(run, run_sum, sums_out)
+            run = best
+            run_sum = wp.vec3d()
+        run_sum += wp.vec3d(n)
+    if run >= 0:
+        _add_unit_sum(run, run_sum, sums_out)
+
+
+@wp.func
+def _add_unit_sum(k: int, total: wp.vec3d, sums_out: wp.array2d[wp.int64]):
+    for axis in range(3):
+        wp.atomic_add(sums_out, k, axis, to_fixed64(total[axis], UNIT_SCALE))
 
 
 @wp.kernel
@@ -293,22 +310,22 @@ def _sort_planes_kernel(plane_normals: wp.array[wp.vec3], plane_offsets: wp.arra
 
 
 @wp.func
-def _add_moments(k: int, count: int, w: wp.int64, qw_x: wp.int64, qw_y: wp.int64, qw_z: wp.int64,
-                 qqw_xx: wp.int64, qqw_xy: wp.int64, qqw_xz: wp.int64, qqw_yy: wp.int64, qqw_yz: wp.int64,
-                 qqw_zz: wp.int64, count_out: wp.array[wp.int32], weight_out: wp.array[wp.int64],
-                 sum_out: wp.array2d[wp.int64], outer_out: wp.array2d[wp.int64]):
-    """Add a run's moments to plane k's slots (``outer_out``: the upper triangle of sum w q q^T, row by row)."""
+def _add_moments(k: int, count: int, w: wp.float64, qw: wp.vec3d, qqw_xx: wp.float64, qqw_xy: wp.float64,
+                 qqw_xz: wp.float64, qqw_yy: wp.float64, qqw_yz: wp.float64, qqw_zz: wp.float64,
+                 count_out: wp.array[wp.int32], weight_out: wp.array[wp.int64], sum_out: wp.array2d[wp.int64],
+                 outer_out: wp.array2d[wp.int64]):
+    """Add a run's moments to plane k's slots as fixed-point integers (``MOMENT_SCALE``; ``outer_out``:
+    the upper triangle of sum w q q^T, row by row)."""
     wp.atomic_add(count_out, k, count)
-    wp.atomic_add(weight_out, k, w)
-    wp.atomic_add(sum_out, k, 0, qw_x)
-    wp.atomic_add(sum_out, k, 1, qw_y)
-    wp.atomic_add(sum_out, k, 2, qw_z)
-    wp.atomic_add(outer_out, k, 0, qqw_xx)
-    wp.atomic_add(outer_out, k, 1, qqw_xy)
-    wp.atomic_add(outer_out, k, 2, qqw_xz)
-    wp.atomic_add(outer_out, k, 3, qqw_yy)
-    wp.atomic_add(outer_out, k, 4, qqw_yz)
-    wp.atomic_add(outer_out, k, 5, qqw_zz)
+    wp.atomic_add(weight_out, k, to_fixed64(w, MOMENT_SCALE))
+    for a in range(3):
+        wp.atomic_add(sum_out, k, a, to_fixed64(qw[a], MOMENT_SCALE))
+    wp.atomic_add(outer_out, k, 0, to_fixed64(qqw_xx, MOMENT_SCALE))
+    wp.atomic_add(outer_out, k, 1, to_fixed64(qqw_xy, MOMENT_SCALE))
+    wp.atomic_add(outer_out, k, 2, to_fixed64(qqw_xz, MOMENT_SCALE))
+    wp.atomic_add(outer_out, k, 3, to_fixed64(qqw_yy, MOMENT_SCALE))
+    wp.atomic_add(outer_out, k, 4, to_fixed64(qqw_yz, MOMENT_SCALE))
+    wp.atomic_add(outer_out, k, 5, to_fixed64(qqw_zz, MOMENT_SCALE))
 
 
 @wp.kernel
@@ -317,22 +334,20 @@ def _plane_moments_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.ve
                           plane_count: wp.array[wp.int32], max_distance: float, distance_per_sq_range: float,
                           min_cos: float, count_out: wp.array[wp.int32], weight_out: wp.array[wp.int64],
                           sum_out: wp.array2d[wp.int64], outer_out: wp.array2d[wp.int64]):
-    # a run of samples on one plane along the span is summed here (exactly: fixed-point integers) and
-    # added to the plane's slots once
+    # a run of samples on one plane along the span is summed here, in float64 and in the span's fixed
+    # order, and added to the plane's slots once as fixed-point integers: the same sums in every run
     si, s = wp.tid()
     i = si * stride
     run = int(-1)
     count = int(0)
-    w_sum = wp.int64(0)
-    qw_x = wp.int64(0)
-    qw_y = wp.int64(0)
-    qw_z = wp.int64(0)
-    qqw_xx = wp.int64(0)
-    qqw_xy = wp.int64(0)
-    qqw_xz = wp.int64(0)
-    qqw_yy = wp.int64(0)
-    qqw_yz = wp.int64(0)
-    qqw_zz = wp.int64(0)
+    w_sum = wp.float64(0.0)
+    qw = wp.vec3d()
+    qqw_xx = wp.float64(0.0)
+    qqw_xy = wp.float64(0.0)
+    qqw_xz = wp.float64(0.0)
+    qqw_yy = wp.float64(0.0)
+    qqw_yz = wp.float64(0.0)
+    qqw_zz = wp.float64(0.0)
     sj0 = span_first(s, span)
     sj = sj0 - 1
     while sj + 1 < wp.min(sj0 + span, normals.shape[1]):
@@ -349,38 +364,34 @@ def _plane_moments_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.ve
             continue
         if k != run:
             if count > 0:
-                _add_moments(run, count, w_sum, qw_x, qw_y, qw_z, qqw_xx, qqw_xy, qqw_xz, qqw_yy, qqw_yz, qqw_zz,
+                _add_moments(run, count, w_sum, qw, qqw_xx, qqw_xy, qqw_xz, qqw_yy, qqw_yz, qqw_zz,
                              count_out, weight_out, sum_out, outer_out)
             run = k
             count = 0
-            w_sum = wp.int64(0)
-            qw_x = wp.int64(0)
-            qw_y = wp.int64(0)
-            qw_z = wp.int64(0)
-            qqw_xx = wp.int64(0)
-            qqw_xy = wp.int64(0)
-            qqw_xz = wp.int64(0)
-            qqw_yy = wp.int64(0)
-            qqw_yz = wp.int64(0)
-            qqw_zz = wp.int64(0)
+            w_sum = wp.float64(0.0)
+            qw = wp.vec3d()
+            qqw_xx = wp.float64(0.0)
+            qqw_xy = wp.float64(0.0)
+            qqw_xz = wp.float64(0.0)
+            qqw_yy = wp.float64(0.0)
+            qqw_yz = wp.float64(0.0)
+            qqw_zz = wp.float64(0.0)
         # D4xx depth noise grows with z^2, so its variance with z^4: weight points by 1 / z^4
         z2 = wp.max(p[2] * p[2], 0.01)
-        w = 1.0 / (z2 * z2)
+        w = wp.float64(1.0 / (z2 * z2))
         # centre on the plane's foot point so the moments keep their precision
-        q = p + plane_normals[k] * plane_offsets[k]
+        q = wp.vec3d(p + plane_normals[k] * plane_offsets[k])
         count += 1
-        w_sum += to_fixed(w, MOMENT_SCALE)
-        qw_x += to_fixed(q[0] * w, MOMENT_SCALE)
-        qw_y += to_fixed(q[1] * w, MOMENT_SCALE)
-        qw_z += to_fixed(q[2] * w, MOMENT_SCALE)
-        qqw_xx += to_fixed(q[0] * q[0] * w, MOMENT_SCALE)
-        qqw_xy += to_fixed(q[0] * q[1] * w, MOMENT_SCALE)
-        qqw_xz += to_fixed(q[0] * q[2] * w, MOMENT_SCALE)
-        qqw_yy += to_fixed(q[1] * q[1] * w, MOMENT_SCALE)
-        qqw_yz += to_fixed(q[1] * q[2] * w, MOMENT_SCALE)
-        qqw_zz += to_fixed(q[2] * q[2] * w, MOMENT_SCALE)
+        w_sum += w
+        qw += q * w
+        qqw_xx += q[0] * q[0] * w
+        qqw_xy += q[0] * q[1] * w
+        qqw_xz += q[0] * q[2] * w
+        qqw_yy += q[1] * q[1] * w
+        qqw_yz += q[1] * q[2] * w
+        qqw_zz += q[2] * q[2] * w
     if count > 0:
-        _add_moments(run, count, w_sum, qw_x, qw_y, qw_z, qqw_xx, qqw_xy, qqw_xz, qqw_yy, qqw_yz, qqw_zz,
+        _add_moments(run, count, w_sum, qw, qqw_xx, qqw_xy, qqw_xz, qqw_yy, qqw_yz, qqw_zz,
                      count_out, weight_out, sum_out, outer_out)
 
 
@@ -532,13 +543,14 @@ def detect_planes(
     span = row_span(device, normals.shape[1])
     sampled = span_dim(*normals.shape, span)
     min_samples = max(1, min_plane_pixels // (sample_stride * sample_stride))
+    moment_span = run_span(device, normals.shape[1])  # the kernels that sum into a few slots per plane
     wp.launch(_normal_histogram_kernel, dim=sampled, inputs=[points, normals, fit_range, sample_stride, span, bins],
               outputs=[b.normal_hist], device=device)
     wp.launch(_smooth3_kernel, dim=b.normal_hist.shape, inputs=[b.normal_hist], outputs=[b.normal_smooth], device=device)
     wp.launch(_normal_peaks_kernel, dim=b.normal_hist.shape, inputs=[b.normal_smooth, min_samples],
               outputs=[b.peak_normals, b.peak_support, b.peak_count], device=device)
-    wp.launch(_peak_normal_sums_kernel, dim=sampled,
-              inputs=[points, normals, fit_range, sample_stride, span, b.peak_normals, b.peak_count, min_cos],
+    wp.launch(_peak_normal_sums_kernel, dim=span_dim(*normals.shape, moment_span),
+              inputs=[points, normals, fit_range, sample_stride, moment_span, b.peak_normals, b.peak_count, min_cos],
               outputs=[b.peak_sums], device=device)
     wp.launch(_normalize_peaks_kernel, dim=b.peak_normals.shape[0], inputs=[b.peak_sums, b.peak_count],
               outputs=[b.peak_normals], device=device)
@@ -553,7 +565,6 @@ def detect_planes(
               inputs=[b.normals, b.offsets, b.support, b.count, b.max_planes, min_cos, float(merge_distance)],
               outputs=[], device=device)
     inlier_cos = math.cos(inlier_angle)
-    moment_span = run_span(device, normals.shape[1])
     for _ in range(refit_iterations):
         for arr in (b.moment_count, b.moment_weight, b.moment_sum, b.moment_outer):
             arr.zero_()
