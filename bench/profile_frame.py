@@ -85,7 +85,6 @@ def main() -> None:
         _print_device_activities(frames, args.device, args.top)
     again = Perception(device=args.device)
     first = [json.loads(json.dumps(r.to_json())) for r in results]
-    second = []
     for frame in frames[:3] * 2:
         again.process(frame)
     second = [json.loads(json.dumps(again.process(frame).to_json())) for frame in frames]

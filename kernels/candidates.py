@@ -15,11 +15,11 @@ import math
 import warp as wp
 
 from ._checks import check_array, output_array
+from ._fixed import AREA_SCALE, area_to_fixed, from_fixed
 from ._floats import is_nan
 from ._launch import row_span, span_dim, span_first
 from .errors import KernelError
 from .gravity import gait_rotation
-from ._fixed import AREA_SCALE, area_to_fixed, from_fixed
 from .planes import PlaneCoverage, pixel_ray, run_area
 from .regions import BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_TOP, border_bits, label_regions
 

@@ -310,22 +310,18 @@ def _sort_planes_kernel(plane_normals: wp.array[wp.vec3], plane_offsets: wp.arra
 
 
 @wp.func
-def _add_moments(k: int, count: int, w: wp.float64, qw: wp.vec3d, qqw_xx: wp.float64, qqw_xy: wp.float64,
-                 qqw_xz: wp.float64, qqw_yy: wp.float64, qqw_yz: wp.float64, qqw_zz: wp.float64,
-                 count_out: wp.array[wp.int32], weight_out: wp.array[wp.int64], sum_out: wp.array2d[wp.int64],
-                 outer_out: wp.array2d[wp.int64]):
+def _add_moments(k: int, count: int, w: wp.float64, qw: wp.vec3d, qqw: wp.mat33d, count_out: wp.array[wp.int32],
+                 weight_out: wp.array[wp.int64], sum_out: wp.array2d[wp.int64], outer_out: wp.array2d[wp.int64]):
     """Add a run's moments to plane k's slots as fixed-point integers (``MOMENT_SCALE``; ``outer_out``:
     the upper triangle of sum w q q^T, row by row)."""
     wp.atomic_add(count_out, k, count)
     wp.atomic_add(weight_out, k, to_fixed64(w, MOMENT_SCALE))
+    m = int(0)
     for a in range(3):
         wp.atomic_add(sum_out, k, a, to_fixed64(qw[a], MOMENT_SCALE))
-    wp.atomic_add(outer_out, k, 0, to_fixed64(qqw_xx, MOMENT_SCALE))
-    wp.atomic_add(outer_out, k, 1, to_fixed64(qqw_xy, MOMENT_SCALE))
-    wp.atomic_add(outer_out, k, 2, to_fixed64(qqw_xz, MOMENT_SCALE))
-    wp.atomic_add(outer_out, k, 3, to_fixed64(qqw_yy, MOMENT_SCALE))
-    wp.atomic_add(outer_out, k, 4, to_fixed64(qqw_yz, MOMENT_SCALE))
-    wp.atomic_add(outer_out, k, 5, to_fixed64(qqw_zz, MOMENT_SCALE))
+        for b in range(a, 3):
+            wp.atomic_add(outer_out, k, m, to_fixed64(qqw[a, b], MOMENT_SCALE))
+            m += 1
 
 
 @wp.kernel
@@ -342,12 +338,7 @@ def _plane_moments_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.ve
     count = int(0)
     w_sum = wp.float64(0.0)
     qw = wp.vec3d()
-    qqw_xx = wp.float64(0.0)
-    qqw_xy = wp.float64(0.0)
-    qqw_xz = wp.float64(0.0)
-    qqw_yy = wp.float64(0.0)
-    qqw_yz = wp.float64(0.0)
-    qqw_zz = wp.float64(0.0)
+    qqw = wp.mat33d()
     sj0 = span_first(s, span)
     sj = sj0 - 1
     while sj + 1 < wp.min(sj0 + span, normals.shape[1]):
@@ -364,18 +355,12 @@ def _plane_moments_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.ve
             continue
         if k != run:
             if count > 0:
-                _add_moments(run, count, w_sum, qw, qqw_xx, qqw_xy, qqw_xz, qqw_yy, qqw_yz, qqw_zz,
-                             count_out, weight_out, sum_out, outer_out)
+                _add_moments(run, count, w_sum, qw, qqw, count_out, weight_out, sum_out, outer_out)
             run = k
             count = 0
             w_sum = wp.float64(0.0)
             qw = wp.vec3d()
-            qqw_xx = wp.float64(0.0)
-            qqw_xy = wp.float64(0.0)
-            qqw_xz = wp.float64(0.0)
-            qqw_yy = wp.float64(0.0)
-            qqw_yz = wp.float64(0.0)
-            qqw_zz = wp.float64(0.0)
+            qqw = wp.mat33d()
         # D4xx depth noise grows with z^2, so its variance with z^4: weight points by 1 / z^4
         z2 = wp.max(p[2] * p[2], 0.01)
         w = wp.float64(1.0 / (z2 * z2))
@@ -384,15 +369,9 @@ def _plane_moments_kernel(points: wp.array2d[wp.vec3], normals: wp.array2d[wp.ve
         count += 1
         w_sum += w
         qw += q * w
-        qqw_xx += q[0] * q[0] * w
-        qqw_xy += q[0] * q[1] * w
-        qqw_xz += q[0] * q[2] * w
-        qqw_yy += q[1] * q[1] * w
-        qqw_yz += q[1] * q[2] * w
-        qqw_zz += q[2] * q[2] * w
+        qqw += wp.outer(q, q) * w
     if count > 0:
-        _add_moments(run, count, w_sum, qw, qqw_xx, qqw_xy, qqw_xz, qqw_yy, qqw_yz, qqw_zz,
-                     count_out, weight_out, sum_out, outer_out)
+        _add_moments(run, count, w_sum, qw, qqw, count_out, weight_out, sum_out, outer_out)
 
 
 @wp.kernel
