@@ -10,6 +10,7 @@ optional ``torch`` extra, and CUDA arrays raise without it), on the CPU through 
 2-core machine, and NumPy's FFT over the two outer axes of an (H, W, 3) array about 5x slower).
 """
 
+import contextlib
 from enum import IntEnum
 
 import numpy as np
@@ -218,6 +219,9 @@ class _FFT:
                 raise KernelError("l0_smooth: CUDA arrays need torch for the FFT (install exocross[torch])") from None
             self.torch = torch
             self.torch_device = wp.device_to_torch(like.device)
+            # Warp's stream, so the transforms queue between the Warp kernels in order (and a capture
+            # records both)
+            self.stream = wp.stream_to_torch(like.device)
         rows, cols = like.shape[0], like.shape[1]
         ky = 2.0 * np.pi * np.fft.fftfreq(rows)[:, None]
         kx = 2.0 * np.pi * np.fft.rfftfreq(cols)[None, :]
@@ -241,6 +245,10 @@ class _FFT:
             values = values.astype(np.complex64)
             self._filters[beta] = self.torch.from_numpy(values).to(self.torch_device) if self.torch else values
         return self._filters[beta]
+
+    def on_stream(self):
+        """A context in which torch queues on Warp's stream (nothing to do for scipy)."""
+        return self.torch.cuda.stream(self.stream) if self.torch else contextlib.nullcontext()
 
     def view(self, arr: wp.array):
         return wp.to_torch(arr) if self.torch else arr.numpy()
@@ -268,13 +276,23 @@ class L0Buffers:
 
     Args:
         like: An array of the image shape (H, W, C), float32, on the target device.
+        graph: On CUDA, replay the whole smoothing as one CUDA graph once it has run eagerly for the
+            same image, output and schedule: its 11 Warp launches and 33 torch calls (kappa 4) cost
+            about a millisecond of Python a call. The graph is captured through ``torch.cuda.CUDAGraph``,
+            whose private memory pool keeps the transforms' temporaries (spectra, cuFFT work areas)
+            reserved for the replays; a capture through Warp alone would leave them to torch's pool,
+            which hands them out again. Ignored on the CPU.
     """
 
-    def __init__(self, like: wp.array):
+    def __init__(self, like: wp.array, *, graph: bool = False):
         self.shape = like.shape
         self.device = like.device
         self.rhs = wp.empty(like.shape, dtype=wp.float32, device=like.device)
         self.fft = _FFT(like)
+        self.graph_enabled = graph and like.device.is_cuda
+        self._graph = None
+        self._graph_key: tuple | None = None
+        self._eager_key: tuple | None = None
 
 
 def l0_smooth(
@@ -320,7 +338,35 @@ def l0_smooth(
         buffers = L0Buffers(image)
     if buffers.shape != image.shape or buffers.device != device:
         raise KernelError(f"buffers: expected shape {image.shape} on {device}, got {buffers.shape} on {buffers.device}")
-    fft = buffers.fft
+    if not buffers.graph_enabled:
+        _solve(image, out, buffers, lam, kappa, beta_max)
+        return out
+    torch, stream = buffers.fft.torch, buffers.fft.stream
+    key = (image.ptr, out.ptr, lam, kappa, beta_max)
+    if key != buffers._graph_key:
+        if key != buffers._eager_key:
+            # the eager run makes the cuFFT plans and the spectral filters, which a capture must find
+            buffers._eager_key, buffers._graph, buffers._graph_key = key, None, None
+            _solve(image, out, buffers, lam, kappa, beta_max)
+            return out
+        # capture_begin / capture_end rather than torch.cuda.graph(), whose synchronisation, garbage
+        # collection and cache flush would stall the frame that meets a new window size
+        graph = torch.cuda.CUDAGraph()
+        with torch.cuda.stream(stream):
+            graph.capture_begin(capture_error_mode="thread_local")
+            try:
+                _solve(image, out, buffers, lam, kappa, beta_max)
+            finally:
+                graph.capture_end()
+        buffers._graph, buffers._graph_key = graph, key
+    with torch.cuda.stream(stream):
+        buffers._graph.replay()
+    return out
+
+
+def _solve(image: wp.array, out: wp.array, buffers: L0Buffers, lam: float, kappa: float, beta_max: float) -> None:
+    """Queue ``l0_smooth``'s iterations on the device's current stream (validated arguments)."""
+    fft, device = buffers.fft, image.device
     wp.copy(out, image)
     s_view, rhs_view = fft.view(out), fft.view(buffers.rhs)
     pixels, rhs, image_pixels = _pixels(out), _pixels(buffers.rhs), _pixels(image)
@@ -330,8 +376,8 @@ def l0_smooth(
     while beta < beta_max:
         wp.launch(_l0_rhs_kernel, dim=dim, inputs=[pixels, image_pixels, lam / beta, beta, span], outputs=[rhs],
                   device=device)
-        spectrum = fft.forward(rhs_view)
-        spectrum *= fft.filter(beta, (lam, kappa, beta_max))
-        fft.assign(s_view, fft.inverse(spectrum))
+        with fft.on_stream():
+            spectrum = fft.forward(rhs_view)
+            spectrum *= fft.filter(beta, (lam, kappa, beta_max))
+            fft.assign(s_view, fft.inverse(spectrum))
         beta *= kappa
-    return out

@@ -15,7 +15,6 @@ from exocross.kernels import (BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_T
 from .errors import check_ranges
 from .geometry import world_from_camera
 from .replay import LaunchGraph
-from .transfer import HostMirror
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -299,16 +298,20 @@ class GroundStage:
                           self_zone=c.self_zone_m, max_range=max_range, cell_size=c.cell_size_m,
                           min_cell_pixels=c.min_cell_pixels, min_neighbours=c.min_neighbours)
 
-    def read(self, up: np.ndarray | None, mirror: HostMirror) -> GroundResult:
-        """Copy the stage's small outputs back (through ``mirror``) and build the host result."""
+    @property
+    def readback(self) -> list[wp.array]:
+        """The stage's small outputs that ``read`` takes, in its order, to copy back with the frame's others."""
+        b, cb = self.planes, self.candidates
+        return [b.count, b.normals, b.offsets, b.coverage.counts, b.coverage.areas, cb.ground, cb.ground_ambiguous,
+                cb.count, cb.pixel_count, cb.bbox, cb.centroid_sum, cb.area, cb.min_forward, cb.lateral_range,
+                cb.bearing_range, cb.border]
+
+    def read(self, up: np.ndarray | None, host: list[np.ndarray]) -> GroundResult:
+        """Build the host result from the host copies of ``readback``."""
         c = self.config
-        b = self.planes
         cb = self.candidates
         (count, normals, offsets, support, areas, ground, ambiguous, region_count, pixel_count, bbox, centroid, area,
-         min_forward, lateral, bearing, border) = mirror.fetch(
-            [b.count, b.normals, b.offsets, b.coverage.counts, b.coverage.areas, cb.ground, cb.ground_ambiguous,
-             cb.count, cb.pixel_count, cb.bbox, cb.centroid_sum, cb.area, cb.min_forward, cb.lateral_range,
-             cb.bearing_range, cb.border])
+         min_forward, lateral, bearing, border) = host
         count = int(count[0])
         planes = [Plane(normal=normals[i].astype(np.float64), offset=float(offsets[i]), pixel_count=int(support[i]),
                         area=float(areas[i]), index=i) for i in range(count)]

@@ -49,7 +49,6 @@ from exocross.kernels import (band_compensation, depth_from_points, gait_from_pl
 
 from .errors import check_ranges
 from .replay import LaunchGraph
-from .transfer import HostMirror
 
 QUANTITIES = ("x", "y", "z", "band_d", "band_h")
 TRIM_REFERENCE_PIXELS = 424 * 240
@@ -257,14 +256,19 @@ class MeasureStage:
         # how far each plane reaches ahead: the ground's is the free length of a clear path
         label_stats(planes.labels, v["x"], label_count=planes.normals.shape[0], out=self._reach)
 
-    def read(self, mirror: HostMirror) -> dict:
-        """Copy the reductions back through ``mirror``: {quantity: (count, min, max, histograms)}, and
-        ``reach``: the farthest point ahead of each plane [m]."""
+    @property
+    def readback(self) -> list[wp.array]:
+        """The reductions that ``read`` takes, in its order, to copy back with the frame's others."""
         quantities = (*self._quantities, FOOTPRINT)
         arrays = [a for q in quantities for a in (*self.stats[q][:3], self.hist[q])] + [self._reach[2]]
         if self.config.method == "exact":
             arrays += list(self.bin_extents)
-        host = mirror.fetch(arrays)
+        return arrays
+
+    def read(self, host: list[np.ndarray]) -> dict:
+        """The reductions from the host copies of ``readback``: {quantity: (count, min, max,
+        histograms)}, and ``reach``: the farthest point ahead of each plane [m]."""
+        quantities = (*self._quantities, FOOTPRINT)
         out = {q: tuple(host[4 * k:4 * k + 4]) for k, q in enumerate(quantities)}
         out["reach"] = host[4 * len(quantities)]
         out["bin_extents"] = tuple(host[4 * len(quantities) + 1:])

@@ -49,8 +49,9 @@ class PerceptionConfig:
     graphs: bool = True
     """Replay the geometry and ground stages' launches as captured graphs (CUDA graphs, or Warp's
     recorded operation stream on the CPU) from the second frame of a size on, and on CUDA the measure
-    stage's too (``MeasureStage``): each of their ~70 launches costs tens of microseconds of Python
-    otherwise. False launches every kernel each frame."""
+    stage's too (``MeasureStage``) and each colour window size's L0 smoothing (``L0Buffers``): each of
+    their ~110 launches costs tens of microseconds of Python otherwise. False launches every kernel
+    each frame."""
     ground: GroundConfig = field(default_factory=GroundConfig)
     """Planes, ground selection and obstacle candidates."""
     similarity: SimilarityConfig = field(default_factory=SimilarityConfig)
@@ -104,11 +105,11 @@ class Perception:
         self.device = wp.get_device(device)
         self.ground_stage = GroundStage(self.config.ground, device=self.device, graph=self.config.graphs)
         self._geometry_graph = LaunchGraph(self.device, enabled=self.config.graphs)
-        self.similarity_stage = SimilarityStage(self.config.similarity, device=self.device)
+        self.similarity_stage = SimilarityStage(self.config.similarity, device=self.device, graph=self.config.graphs)
         self.measure_stage = MeasureStage(self.config.measure, device=self.device,
                                           slots=self.config.similarity.max_candidates, graph=self.config.graphs)
         self._intrinsics: Intrinsics | None = None
-        self._mirror = HostMirror()
+        self._mirror = HostMirror(graph=self.config.graphs)
         self._measure_thread: ThreadPoolExecutor | None = None
         self._warm_shape: tuple[int, int] | None = None   # a frame of this size ran every stage once
         self.last_ground: GroundResult | None = None
@@ -226,11 +227,16 @@ class Perception:
             timing["measure"] = measure_ms
             stage_start = time.perf_counter()
         self._warm_shape = frame.shape
-        ground = self.ground_stage.read(up, self._mirror)
-        self.similarity_stage.annotate(ground.candidates, self.similarity_stage.read(self._mirror))
+        # every stage's outputs in one transfer: the measure stage's only when it ran
+        ground_arrays, similarity_arrays = self.ground_stage.readback, self.similarity_stage.readback
+        host = self._mirror.fetch(ground_arrays + similarity_arrays
+                                  + (self.measure_stage.readback if up is not None else []))
+        similarity_end = len(ground_arrays) + len(similarity_arrays)
+        ground = self.ground_stage.read(up, host[:len(ground_arrays)])
+        self.similarity_stage.annotate(ground.candidates, tuple(host[len(ground_arrays):similarity_end]))
         reach = None
         if ground.ground is not None:
-            reduced = self.measure_stage.read(self._mirror)
+            reduced = self.measure_stage.read(host[similarity_end:])
             self.measure_stage.annotate(ground.candidates, reduced, ground.ground.offset)
             reach = float(reduced["reach"][ground.ground.index])
         self.last_ground = ground

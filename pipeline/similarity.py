@@ -204,11 +204,15 @@ class SimilarityStage:
     Args:
         config: Stage settings.
         device: Warp device.
+        graph: On CUDA, replay each colour window size's L0 smoothing as a CUDA graph from its second
+            frame on (``L0Buffers``).
     """
 
-    def __init__(self, config: SimilarityConfig, *, device: wp.DeviceLike = None):
+    def __init__(self, config: SimilarityConfig, *, device: wp.DeviceLike = None, graph: bool = True):
         self.config = config
         self.device = wp.get_device(device)
+        self._graph = graph
+        self._plan_mirror = HostMirror(graph=graph)  # the candidates' boxes, read back mid-frame
         self._shape: tuple[int, int] | None = None
         c = config
         self.histograms = SimilarityBuffers(self.device, slots=c.max_candidates,
@@ -239,7 +243,7 @@ class SimilarityStage:
             self._windows.move_to_end(shape)
             return self._windows[shape]
         image = wp.empty((*shape, 3), dtype=wp.float32, device=self.device)
-        entry = (image, wp.empty_like(image), L0Buffers(image))
+        entry = (image, wp.empty_like(image), L0Buffers(image, graph=self._graph))
         self._windows[shape] = entry
         if len(self._windows) > _WINDOW_SIZES_KEPT:
             self._windows.popitem(last=False)
@@ -253,12 +257,12 @@ class SimilarityStage:
         if c.color_extent == "image":
             slots[:] = 1
             return [(0, 0, rows, cols)], slots
-        count = min(int(candidates.count.numpy()[0]), c.max_candidates)
+        count, pixel_count, bbox = self._plan_mirror.fetch([candidates.count, candidates.pixel_count, candidates.bbox])
+        count = min(int(count[0]), c.max_candidates)
         # a region with fewer pixels than a histogram needs gives no colour evidence: no window for it
-        used = np.flatnonzero(candidates.pixel_count.numpy()[:count] >= c.min_samples)
+        used = np.flatnonzero(pixel_count[:count] >= c.min_samples)
         slots[used] = 1
-        boxes = ground_sample_boxes(candidates.bbox.numpy()[used], margin=c.ground_margin,
-                                    min_margin=c.ground_min_margin_px)
+        boxes = ground_sample_boxes(bbox[used], margin=c.ground_margin, min_margin=c.ground_min_margin_px)
         f, pad = self.color_factor, c.color_window_pad_px
         windows = [_snap((max(v0 // f - pad, 0), max(u0 // f - pad, 0), min(v1 // f + 1 + pad, rows),
                           min(u1 // f + 1 + pad, cols)), rows, cols) for u0, v0, u1, v1 in boxes]
@@ -299,9 +303,10 @@ class SimilarityStage:
                               min_margin=c.ground_min_margin_px, min_elevation=c.min_elevation_m,
                               sample_pixels=c.sample_pixels)
 
-    def read(self, mirror: HostMirror) -> tuple[np.ndarray, ...]:
-        """Copy the histogram arrays back through ``mirror`` (``SimilarityBuffers.all`` order)."""
-        return tuple(mirror.fetch(list(self.histograms.all())))
+    @property
+    def readback(self) -> list[wp.array]:
+        """The histogram arrays that ``annotate`` takes (``SimilarityBuffers.all`` order)."""
+        return list(self.histograms.all())
 
     def annotate(self, candidates: list[dict], histograms: tuple[np.ndarray, ...]) -> None:
         """Add ``similarity``, ``is_obstacle`` and ``in_path`` to each candidate dict (in place)."""

@@ -1,35 +1,88 @@
-"""The frame's read-back: device arrays copied to the host with one synchronisation."""
+"""The frame's read-back: device arrays copied to the host in one transfer and one synchronisation."""
 
+from collections import OrderedDict
 from collections.abc import Sequence
 
 import numpy as np
 import warp as wp
 
+_ALIGNMENT = 16
+"""Byte alignment of each array in a packed buffer (a vec4 of float32)."""
+
+_PACKS_KEPT = 8
+"""Array lists whose packed buffers (and graphs) are kept: one per frame size and read-back."""
+
+
+class _Pack:
+    """One device buffer holding a list of arrays back to back, its pinned host copy and the host
+    views of each array in that copy. ``copy`` gathers the arrays into the buffer (one device-to-device
+    copy each) and sends the buffer to the host in one transfer; with ``graph`` those copies replay as
+    one CUDA graph from the second call on, instead of a Python call per array."""
+
+    def __init__(self, arrays: Sequence[wp.array], graph: bool):
+        self.device = arrays[0].device
+        offsets, total = [], 0
+        for a in arrays:
+            offsets.append(total)
+            total += -(-a.size * wp.types.type_size_in_bytes(a.dtype) // _ALIGNMENT) * _ALIGNMENT
+        self._device_buffer = wp.empty(max(total, 1), dtype=wp.uint8, device=self.device)
+        self._host_buffer = wp.empty(max(total, 1), dtype=wp.uint8, device="cpu", pinned=True)
+        self._arrays = list(arrays)
+        self._slots = [wp.array(ptr=self._device_buffer.ptr + offset, dtype=a.dtype, shape=a.shape,
+                                device=self.device, copy=False) for a, offset in zip(arrays, offsets)]
+        self.host_views = [wp.array(ptr=self._host_buffer.ptr + offset, dtype=a.dtype, shape=a.shape,
+                                    device="cpu", copy=False).numpy() for a, offset in zip(arrays, offsets)]
+        self._graph_enabled = graph
+        self._graph = None
+        self._calls = 0
+
+    def _queue(self) -> None:
+        for slot, a in zip(self._slots, self._arrays):
+            wp.copy(slot, a)
+        wp.copy(self._host_buffer, self._device_buffer)
+
+    def copy(self) -> None:
+        """Queue this frame's transfer of the arrays into ``host_views``."""
+        self._calls += 1
+        if not self._graph_enabled or self._calls == 1:
+            self._queue()
+            return
+        if self._graph is None:
+            with wp.ScopedCapture(device=self.device) as capture:
+                self._queue()
+            self._graph = capture.graph
+        wp.capture_launch(self._graph)
+
 
 class HostMirror:
-    """Pinned host copies of device arrays, refreshed by asynchronous copies and a single
-    synchronisation, instead of one blocking copy per array. On the CPU the arrays are read in place.
+    """Host copies of device arrays, refreshed by one gathered transfer and a single synchronisation
+    per ``fetch``, instead of one copy per array (46 a frame, each tens of microseconds of Python). On
+    the CPU the arrays are read in place.
 
-    The returned NumPy arrays are views of the mirrors (or, on the CPU, of the arrays themselves):
-    they are valid until the next ``fetch`` of the same arrays.
+    The returned NumPy arrays are views of pinned host memory (or, on the CPU, of the arrays
+    themselves): they are valid until the next ``fetch`` of the same arrays.
+
+    Args:
+        graph: On CUDA, replay a list's gathering copies as one CUDA graph from its second fetch on.
     """
 
-    def __init__(self):
-        self._mirrors: dict[tuple, wp.array] = {}
+    def __init__(self, graph: bool = True):
+        self.graph = graph
+        self._packs: OrderedDict[tuple, _Pack] = OrderedDict()
 
     def fetch(self, arrays: Sequence[wp.array]) -> list[np.ndarray]:
         """Host views of ``arrays`` (all on one device), current as of this call."""
         if not arrays or arrays[0].device.is_cpu:
             wp.synchronize()
             return [a.numpy() for a in arrays]
-        device = arrays[0].device
-        mirrors = []
-        for a in arrays:
-            key = (a.ptr, a.shape, a.dtype)
-            mirror = self._mirrors.get(key)
-            if mirror is None:
-                mirror = self._mirrors[key] = wp.empty(a.shape, dtype=a.dtype, device="cpu", pinned=True)
-            wp.copy(mirror, a)
-            mirrors.append(mirror)
-        wp.synchronize_device(device)
-        return [m.numpy() for m in mirrors]
+        key = tuple((a.ptr, a.shape, a.strides, a.dtype) for a in arrays)
+        pack = self._packs.get(key)
+        if pack is None:
+            pack = self._packs[key] = _Pack(arrays, self.graph)
+            if len(self._packs) > _PACKS_KEPT:
+                self._packs.popitem(last=False)
+        else:
+            self._packs.move_to_end(key)
+        pack.copy()
+        wp.synchronize_device(pack.device)
+        return list(pack.host_views)

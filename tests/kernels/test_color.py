@@ -91,6 +91,29 @@ def test_l0_buffers_follow_a_new_schedule(device):
     assert len(kept.fft._filters) == 11
 
 
+@pytest.mark.cuda
+@pytest.mark.skipif(not wp.get_cuda_device_count(), reason="needs a CUDA device")
+def test_l0_graph_replay_matches_direct_launches():
+    """A replayed L0 graph gives what direct launches give, bit for bit, for new image contents in the
+    same buffers, while other shapes' smoothing between the replays takes and frees torch memory (the
+    graph's temporaries must not be handed out again)."""
+    pytest.importorskip("torch")
+    from exocross.kernels import L0Buffers
+
+    rng = np.random.default_rng(23)
+    image = wp.empty((30, 48, 3), dtype=wp.float32, device="cuda:0")
+    out = wp.empty_like(image)
+    graphed = L0Buffers(image, graph=True)
+    for k in range(4):
+        image.assign(np.ascontiguousarray(_piecewise_image((30, 48), rng)[::-1 if k % 2 else 1]))
+        got = l0_smooth(image, lam=2e-2, kappa=4.0, out=out, buffers=graphed).numpy()
+        assert (graphed._graph is not None) == (k > 0)  # eager first, captured on the second call
+        want = l0_smooth(image, lam=2e-2, kappa=4.0, buffers=L0Buffers(image)).numpy()
+        np.testing.assert_array_equal(got, want)
+        other = wp.array(_piecewise_image((40, 36), rng), device="cuda:0")
+        assert np.isfinite(l0_smooth(other, lam=2e-2, kappa=4.0).numpy()).all()
+
+
 def test_l0_flattens_noise(device):
     """Remove the noise inside regions while keeping the step between them."""
     img = _piecewise_image((40, 60), np.random.default_rng(18))
