@@ -7,10 +7,11 @@ positions after aligning the first frame (truth[0] @ estimate[0]^-1 @ estimate[k
 0-39 and 40-99 and with the per-frame position errors' median / p90 / max, the ATE RMSE after the
 best rigid (SE(3), Horn / Umeyama without scale) alignment of the whole trajectory, per-frame
 relative translation and rotation errors, and the time per frame, for ``FrameOdometry``, for it
-without the keyframe adjustment (``window_keyframes=0``), for it with the ROS default Kinect
-intrinsics that TUM's own tools use instead of the recording's (a calibration sensitivity check,
-not a result) and, as the baseline measured in the same run, cv2.Odometry depth-only ICP
-(``OdometryAlgoType_COMMON``) chained frame to frame. A check that needs no ground truth comes with it: the median depth disagreement
+without the keyframe adjustment (``window_keyframes=0``), without the adjustment's photometric
+terms (``window_photometric_weight=0``), for it with the ROS default Kinect intrinsics that TUM's own
+tools use instead of the recording's (a calibration sensitivity check, not a result) and, as the
+baseline measured in the same run, cv2.Odometry depth-only ICP (``OdometryAlgoType_COMMON``) chained
+frame to frame. A check that needs no ground truth comes with it: the median depth disagreement
 |dz| when each frame's depth is warped into the frame 10 later with the poses under test (with the
 mocap poses too, which shows how far the reference itself can be trusted). Speed: ms per frame on
 the demo walk at 424x240 and 640x480 (synthetic; the demo floor has only a faint weave).
@@ -150,8 +151,12 @@ def tum_rows(realdata: Path) -> list[dict]:
     truth = [_matrix(f.pose) for f in frames]
     ros = dataclasses.replace(frames[0].intrinsics, **ROS_DEFAULT_INTRINSICS_320)
     methods = (("FrameOdometry", frames, track_odometry),
-               ("FrameOdometry, no kf adjustment", frames, lambda f: track_odometry(f, OdometryConfig(window_keyframes=0))),
-               ("FrameOdometry, ROS intrinsics (*)", [dataclasses.replace(f, intrinsics=ros) for f in frames], track_odometry),
+               ("FrameOdometry, no kf adjustment", frames,
+                lambda f: track_odometry(f, OdometryConfig(window_keyframes=0))),
+               ("FrameOdometry, no photometric terms", frames,
+                lambda f: track_odometry(f, OdometryConfig(window_photometric_weight=0.0))),
+               ("FrameOdometry, ROS intrinsics (*)", [dataclasses.replace(f, intrinsics=ros) for f in frames],
+                track_odometry),
                ("cv2.Odometry depth COMMON f2f", frames, track_cv_icp))
     rows = []
     for method, inputs, track in methods:
@@ -212,18 +217,19 @@ def main() -> None:
         report["tum"] = tum_rows(args.realdata)
         print("\nTUM fr1/rpy, 100 frames 320x240 at 10 Hz (errors against the mocap; ATE cm: first-frame "
               "aligned, then over frames 0-39 / 40-99, then SE(3)-aligned)")
-        print(f"{'method':34s} {'ATE':>5s} {'0-39/40-99':>11s} {'SE3':>5s} {'pos err cm med/p90/max':>22s} "
+        print(f"{'method':36s} {'ATE':>5s} {'0-39/40-99':>11s} {'SE3':>5s} {'pos err cm med/p90/max':>22s} "
               f"{'rel t mm med/p90/max':>21s} {'rel r deg med/p90/max':>21s} {'ms med/p90':>11s} {'cpu ms':>6s} "
               f"{'fail':>4s} {'|dz| mm':>7s}")
         for row in report["tum"]:
             if "ate_rmse_m" in row:
-                t, r, ms, e, split = row["rel_t_mm"], row["rel_r_deg"], row["ms"], row["position_error_m"], row["ate_split_m"]
-                print(f"{row['method']:34s} {row['ate_rmse_m'] * 100:5.2f} {split[0] * 100:5.2f}/{split[1] * 100:5.2f} "
+                t, r, ms = row["rel_t_mm"], row["rel_r_deg"], row["ms"]
+                e, split = row["position_error_m"], row["ate_split_m"]
+                print(f"{row['method']:36s} {row['ate_rmse_m'] * 100:5.2f} {split[0] * 100:5.2f}/{split[1] * 100:5.2f} "
                       f"{row['ate_rmse_se3_m'] * 100:5.2f} {e[0] * 100:8.2f}/{e[1] * 100:5.2f}/{e[2] * 100:6.2f} "
-                      f"{t[0]:6.1f}/{t[1]:6.1f}/{t[2]:6.1f} {r[0]:6.2f}/{r[1]:6.2f}/{r[2]:6.2f} {ms[0]:5.1f}/{ms[1]:5.1f} "
-                      f"{row['cpu_ms']:6.1f} {row['failures']:4d} {row['depth_dz_mm']:7.1f}")
+                      f"{t[0]:6.1f}/{t[1]:6.1f}/{t[2]:6.1f} {r[0]:6.2f}/{r[1]:6.2f}/{r[2]:6.2f} "
+                      f"{ms[0]:5.1f}/{ms[1]:5.1f} {row['cpu_ms']:6.1f} {row['failures']:4d} {row['depth_dz_mm']:7.1f}")
             else:
-                print(f"{row['method']:34s} {'':>5s} {'':>11s} {'':>5s} {'':>22s} {'':>21s} {'':>21s} {'':>11s} "
+                print(f"{row['method']:36s} {'':>5s} {'':>11s} {'':>5s} {'':>22s} {'':>21s} {'':>21s} {'':>11s} "
                       f"{'':>6s} {'':>4s} {row['depth_dz_mm']:7.1f}")
         print("(*) not the recording's intrinsics: how much the calibration alone moves the result")
     else:

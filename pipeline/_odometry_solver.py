@@ -15,6 +15,8 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from ._odometry_photometric import IntensityLevel, IntensityPoints, photometric_terms
+
 
 @dataclass
 class DepthGrid:
@@ -60,6 +62,11 @@ class Keyframe:
     """Measured unit up (accelerometer) in this keyframe's optical frame, or None."""
     edges: list[Edge] = field(default_factory=list)
     """Matches to older keyframes."""
+    intensity: IntensityPoints | None = None
+    """Strong-gradient pixels for the photometric terms, or None (no colour, or the terms are off)."""
+    level: IntensityLevel | None = None
+    """The keyframe's own grey image for the photometric terms of the adjustment; kept only while
+    the keyframe can be in the window (about 400 kB at 160x120)."""
     points_world: np.ndarray = field(init=False)
     """``points_camera`` in the world frame [m], shape (M, 3), kept in step with the pose."""
 
@@ -87,6 +94,8 @@ class NoiseModel:
     inlier_px: float
     """Matches reprojecting farther than this [px] (in either direction) are left out, re-decided
     every iteration."""
+    photometric_weight: float = 0.0
+    """Weight of each photometric residual (in robust sigmas of the grey values); 0: none."""
 
 
 def skew(vector: np.ndarray) -> np.ndarray:
@@ -160,6 +169,19 @@ def _icp_terms(a: Keyframe, b: Keyframe, noise: NoiseModel, k: np.ndarray):
             distance / sigma[:, 0])
 
 
+def _photometric_terms(a: Keyframe, b: Keyframe, noise: NoiseModel):
+    """Whitened photometric residuals of b's strong-gradient points against a's grey image and
+    their Jacobians with respect to a's and b's poses, (R, 6), (R, 6), (R,)."""
+    a_T_b = np.linalg.inv(a.world_T_camera) @ b.world_T_camera
+    visible, p, d_grey, residual, sigma = photometric_terms(a_T_b, b.intensity, a.level, noise.icp_max_distance_m)
+    # _point_jacobians' rows contracted with g = d residual / d p in closed form: for a, g^T [-[p]x, I]
+    # = (p x g, g); for b, g^T [R [q]x, -R] = (h x q, -h) with h = R^T g.
+    h = d_grey @ a_T_b[:3, :3]
+    scale = np.sqrt(noise.photometric_weight) / sigma
+    return (np.hstack([np.cross(p, d_grey), d_grey]) * scale,
+            np.hstack([np.cross(h, b.intensity.points_camera[visible]), -h]) * scale, residual * scale)
+
+
 def grid_pairs(points: np.ndarray, target_T_source: np.ndarray, target: DepthGrid, k: np.ndarray,
                max_distance_m: float) -> tuple[np.ndarray, ...]:
     """Projective association: ``points`` (N, 3) of a source camera, moved into the ``target``
@@ -217,8 +239,12 @@ def adjust_window(free: list[Keyframe], up_world: np.ndarray | None, k: np.ndarr
             add(edge.other, kf, *(term[rows] for term in backward[:3]))
             # Depth terms against the best-matched older keyframe only: the others overlap it
             # and would count the same depth errors again, at several times the cost.
-            if noise.icp_weight > 0.0 and edge is max(kf.edges, key=lambda e: len(e.mine)):
+            best_edge = edge is max(kf.edges, key=lambda e: len(e.mine))
+            if noise.icp_weight > 0.0 and best_edge:
                 add(kf, edge.other, *_icp_terms(kf, edge.other, noise, k))
+            if noise.photometric_weight > 0.0 and best_edge and kf.level is not None \
+                    and edge.other.intensity is not None:
+                add(kf, edge.other, *_photometric_terms(kf, edge.other, noise))
         if up_world is not None:
             for i, kf in enumerate(free):
                 if kf.up_camera is None:

@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from ._odometry_photometric import IntensityLevel, intensity_level, pyramid_level, select_points
 from ._odometry_solver import DepthGrid, Edge, Keyframe, NoiseModel, adjust_window, exp_se3, grid_pairs, skew
 from .errors import check_ranges
 from .frame import Frame, Pose
@@ -119,6 +120,20 @@ class OdometryConfig:
     adjustment."""
     window_iterations: int = 3
     """Gauss-Newton iterations of that adjustment."""
+    window_photometric_weight: float = 0.1
+    """Weight of each photometric residual of the keyframe adjustment (grey values of a keyframe's
+    best-matched older keyframe's points against its own image, in robust sigmas) against a feature
+    residual (0: none). Neighbouring pixels of a pyramid level share their blur and interpolation
+    errors, so like the ICP residuals (``icp_weight``) they count a tenth."""
+    photometric_columns: int = 160
+    """Width [px] that the photometric terms' pyramid level keeps at least (the image is halved
+    while it stays this wide): coarse enough that blur and a pixel of misregistration between
+    colour and depth stay within a level pixel, fine enough to keep the texture."""
+    photometric_min_gradient: float = 8.0
+    """Keyframe pixels with a weaker intensity gradient than this [grey levels per level pixel] are
+    not used: on flat shading the residual says nothing about the motion but still carries noise."""
+    photometric_max_points: int = 3000
+    """Most keyframe pixels used by the photometric terms (thinned evenly beyond it), for speed."""
     keyframe_min_confidence: float = 0.2
     """Frames less confident than this become keyframes only when the map is about to be lost
     (fewer than twice ``min_inliers`` to every keyframe): a badly placed keyframe passes its error
@@ -166,6 +181,11 @@ class OdometryConfig:
             ("window_keyframes", isinstance(self.window_keyframes, int) and self.window_keyframes >= 0),
             ("loop_keyframe_count", isinstance(self.loop_keyframe_count, int) and self.loop_keyframe_count >= 0),
             ("window_iterations", isinstance(self.window_iterations, int) and self.window_iterations >= 1),
+            ("window_photometric_weight", self.window_photometric_weight >= 0.0),
+            ("photometric_columns", isinstance(self.photometric_columns, int) and self.photometric_columns >= 16),
+            ("photometric_min_gradient", self.photometric_min_gradient > 0.0),
+            ("photometric_max_points", isinstance(self.photometric_max_points, int)
+             and self.photometric_max_points >= 8),
         ])
 
 
@@ -233,6 +253,8 @@ class FrameOdometry:
         self._orb = cv2.ORB_create(nfeatures=self.config.feature_count, scaleFactor=1.2, nlevels=6,
                                    edgeThreshold=15, patchSize=15, fastThreshold=self.config.fast_threshold)
         self._matcher = cv2.BFMatcher(cv2.NORM_HAMMING)
+        self._undistortion_maps: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        """cv2.remap maps from distorted to pinhole images, per intrinsics."""
         self.reset()
 
     def reset(self) -> None:
@@ -258,13 +280,14 @@ class FrameOdometry:
             return _lost("no valid depth in the frame")
         k = _camera_matrix(frame)
         grid = self._depth_grid(depth_m, k, frame.intrinsics)
-        if frame.color is None:
+        grey = None if frame.color is None else cv2.cvtColor(frame.color, cv2.COLOR_RGB2GRAY)
+        if grey is None:
             features, why_no_features = _no_features(), "no colour image"
         else:
-            features = self._features(frame.color, depth_m, k, frame.intrinsics)
+            features = self._features(grey, depth_m, k, frame.intrinsics)
             why_no_features = f"only {len(features.pixels)} features (too little texture)"
         if not self._keyframes:
-            return self._start(features, grid, frame)
+            return self._start(features, grid, grey, depth_m, frame)
         dt = max(frame.t - self._last_t, 1e-3)
         if self._velocity is None:
             predicted, translation_sigma = self._last_world_T_camera, cfg.speed_sigma_m_s * dt
@@ -295,8 +318,7 @@ class FrameOdometry:
         world_T_camera = np.linalg.inv(solution.camera_T_world)
         keyframe = gravity_agrees and self._wants_keyframe(world_T_camera, solution, confidence, depth_only)
         if keyframe:
-            world_T_camera = self._add_keyframe(features, grid, world_T_camera, _camera_matrix(frame),
-                                                frame.accel, solution)
+            world_T_camera = self._add_keyframe(features, grid, grey, depth_m, world_T_camera, frame, solution)
         if gravity_agrees:
             self._accumulate_up(world_T_camera, frame.accel)
         # A doubtful pose makes a doubtful velocity: the next frame then assumes standing still.
@@ -307,11 +329,12 @@ class FrameOdometry:
         return OdometryEstimate(pose=_pose(world_T_camera), confidence=float(confidence), lost=False,
                                 reason="; ".join(reasons) or None, inliers=solution.feature_inliers, keyframe=keyframe)
 
-    def _start(self, features: _Features, grid: DepthGrid, frame: Frame) -> OdometryEstimate:
+    def _start(self, features: _Features, grid: DepthGrid, grey: np.ndarray | None, depth_m: np.ndarray,
+               frame: Frame) -> OdometryEstimate:
         """First frame: it becomes the world frame and the first keyframe."""
         if np.count_nonzero(np.isfinite(grid.points[..., 2])) < self.config.icp_min_points:
             return _lost("too little depth to start the map")
-        self._add_keyframe(features, grid, np.eye(4), _camera_matrix(frame), frame.accel, None)
+        self._add_keyframe(features, grid, grey, depth_m, np.eye(4), frame, None)
         self._accumulate_up(np.eye(4), frame.accel)
         self._last_world_T_camera = np.eye(4)
         self._last_t = frame.t
@@ -321,9 +344,9 @@ class FrameOdometry:
         return OdometryEstimate(pose=_pose(np.eye(4)), confidence=1.0, lost=False, reason=reason,
                                 inliers=with_depth, keyframe=True)
 
-    def _features(self, color: np.ndarray, depth_m: np.ndarray, k: np.ndarray, intrinsics) -> _Features:
-        """ORB features with pinhole (undistorted) pixel positions and their 3-D points."""
-        grey = cv2.cvtColor(color, cv2.COLOR_RGB2GRAY)
+    def _features(self, grey: np.ndarray, depth_m: np.ndarray, k: np.ndarray, intrinsics) -> _Features:
+        """ORB features of the grey image (H, W) uint8 with pinhole (undistorted) pixel positions and
+        their 3-D points."""
         self._orb.setFastThreshold(self.config.fast_threshold)
         keypoints, descriptors = self._orb.detectAndCompute(grey, None)
         if len(keypoints) < self.config.feature_count // 4:
@@ -354,6 +377,21 @@ class FrameOdometry:
         spread = patch.max(axis=1) - patch.min(axis=1)
         z[(patch.min(axis=1) <= 0.0) | (spread > self.config.depth_edge_share * z)] = np.nan
         return np.column_stack([(pixels[:, 0] - k[0, 2]) * z / k[0, 0], (pixels[:, 1] - k[1, 2]) * z / k[1, 1], z])
+
+    def _intensity_level(self, grey: np.ndarray, depth_m: np.ndarray, k: np.ndarray, intrinsics) -> IntensityLevel:
+        """The photometric terms' pyramid level of the frame, from images made pinhole first when the
+        intrinsics carry distortion (the terms project with the pinhole model)."""
+        if intrinsics.has_distortion:
+            key = (intrinsics.width, intrinsics.height, intrinsics.coeffs, tuple(k.ravel()))
+            if key not in self._undistortion_maps:
+                self._undistortion_maps[key] = cv2.initUndistortRectifyMap(
+                    k, np.array(intrinsics.coeffs), None, k, (intrinsics.width, intrinsics.height), cv2.CV_32FC1)
+            map_u, map_v = self._undistortion_maps[key]
+            grey = cv2.remap(grey, map_u, map_v, cv2.INTER_LINEAR)
+            # Depth is not interpolated: across an edge that would invent surfaces in between.
+            depth_m = cv2.remap(depth_m, map_u, map_v, cv2.INTER_NEAREST)
+        level = pyramid_level(self.config.photometric_columns, intrinsics.width)
+        return intensity_level(grey, depth_m, k, level)
 
     def _depth_grid(self, depth_m: np.ndarray, k: np.ndarray, intrinsics) -> DepthGrid:
         """Points and normals of every ``stride``-th pixel; normals from the neighbouring nodes,
@@ -630,15 +668,21 @@ class FrameOdometry:
             return True
         return (poses[:, :3, 2] @ world_T_camera[:3, 2]).max() < np.cos(np.radians(cfg.keyframe_rotation_deg))
 
-    def _add_keyframe(self, features: _Features, grid: DepthGrid, world_T_camera: np.ndarray, k: np.ndarray,
-                      accel: np.ndarray | None, solution: _Solution | None) -> np.ndarray:
-        """Add the frame to the map, tie it to the keyframes it matched and re-optimise the newest
-        keyframes' poses (``window_keyframes``); returns the frame's adjusted world_T_camera."""
+    def _add_keyframe(self, features: _Features, grid: DepthGrid, grey: np.ndarray | None, depth_m: np.ndarray,
+                      world_T_camera: np.ndarray, frame: Frame, solution: _Solution | None) -> np.ndarray:
+        """Add the frame (its grey image (H, W) uint8 or None, depth [m] (H, W)) to the map, tie it to
+        the keyframes it matched and re-optimise the newest keyframes' poses (``window_keyframes``);
+        returns the frame's adjusted world_T_camera."""
         cfg = self.config
+        k, accel = _camera_matrix(frame), frame.accel
         has_depth = np.isfinite(features.points_camera[:, 2])
         up = None if accel is None else accel / np.linalg.norm(accel)
         keyframe = Keyframe(world_T_camera.copy(), features.descriptors[has_depth], features.pixels[has_depth],
                             features.sigmas_px[has_depth], features.points_camera[has_depth], grid, up)
+        if grey is not None and cfg.window_photometric_weight > 0.0 and cfg.window_keyframes > 0:
+            keyframe.level = self._intensity_level(grey, depth_m, k, frame.intrinsics)
+            keyframe.intensity = select_points(keyframe.level, cfg.photometric_min_gradient,
+                                               cfg.photometric_max_points, cfg.depth_edge_share)
         if solution is not None and solution.matches is not None:
             current, kf_ids, theirs = solution.matches
             mine = np.cumsum(has_depth) - 1
@@ -656,6 +700,8 @@ class FrameOdometry:
                 if edge is not None:
                     keyframe.edges.append(edge)
         self._keyframes.append(keyframe)
+        if len(self._keyframes) > cfg.window_keyframes:
+            self._keyframes[-1 - cfg.window_keyframes].level = None  # it has left the window for good
         if len(self._keyframes) > cfg.keyframe_limit:
             dropped = self._keyframes.pop(0)
             for kf in self._keyframes:
@@ -664,7 +710,8 @@ class FrameOdometry:
             # The oldest keyframe (the first, until the limit drops it) holds the world frame still.
             free = self._keyframes[max(1, len(self._keyframes) - cfg.window_keyframes):]
             noise = NoiseModel(cfg.depth_noise_per_m2, cfg.huber_sigmas, cfg.icp_weight, cfg.icp_max_distance_m,
-                               np.sin(np.radians(cfg.gravity_sigma_deg)), cfg.ransac_reprojection_px)
+                               np.sin(np.radians(cfg.gravity_sigma_deg)), cfg.ransac_reprojection_px,
+                               cfg.window_photometric_weight)
             norm = np.linalg.norm(self._up_sum)
             adjust_window(free, self._up_sum / norm if norm > 0.0 else None, k, noise, cfg.window_iterations)
         return keyframe.world_T_camera.copy()

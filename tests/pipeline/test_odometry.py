@@ -7,6 +7,7 @@ import pytest
 
 from exocross.pipeline import (ConfigError, DemoSceneConfig, Frame, FrameSourceDemo, FrameSourceRecording, Intrinsics,
                                Pose)
+from exocross.pipeline._odometry_photometric import photometric_terms, select_points
 from exocross.pipeline._odometry_solver import NoiseModel, adjust_window, exp_se3
 from exocross.pipeline.geometry import matrix_from_quaternion_wxyz, quaternion_wxyz_from_matrix, world_from_camera
 from exocross.pipeline.odometry import FrameOdometry, OdometryConfig
@@ -211,8 +212,8 @@ def test_reset():
 
 @pytest.mark.realdata
 def test_tum_fr1_rpy_ate(realdata):
-    """Keep the ATE RMSE on the real TUM fr1/rpy frames below 5.5 cm after aligning the first frame
-    and below 4.2 cm after the best rigid alignment (measured 4.7 and 3.5: docs/odometry.md)."""
+    """Keep the ATE RMSE on the real TUM fr1/rpy frames below 4.0 cm after aligning the first frame
+    and below 2.5 cm after the best rigid alignment (measured 3.84 and 2.38: docs/odometry.md)."""
     frames = list(FrameSourceRecording(realdata / "recordings" / "tum_fr1_rpy_desk"))
     estimates = _track_all(frames)
     assert sum(e.lost for e in estimates) <= 2
@@ -221,5 +222,28 @@ def test_tum_fr1_rpy_ate(realdata):
         last = _matrix(e.pose) if e.pose is not None else last
         truth.append(_matrix(frame.pose))
         estimate.append(last)
-    assert _ate_rmse(truth, estimate) < 0.055
-    assert _ate_rmse_se3(truth, estimate) < 0.042
+    assert _ate_rmse(truth, estimate) < 0.040
+    assert _ate_rmse_se3(truth, estimate) < 0.025
+
+
+def test_photometric_terms_align_two_views():
+    """Bring a pose knocked 1 cm and 0.9 deg off back within 1 mm and 0.05 deg on the grey values
+    of two textured views alone (their Jacobian and sign), with the gain and offset of an exposure change."""
+    frames = _walk(3)
+    odometry = FrameOdometry()
+    k = np.array([[_INTRINSICS.fx, 0.0, _INTRINSICS.ppx], [0.0, _INTRINSICS.fy, _INTRINSICS.ppy], [0.0, 0.0, 1.0]])
+    levels = []
+    for frame, gain in ((frames[0], 1.0), (frames[2], 0.8)):
+        grey = np.clip(frame.color[..., 0] * gain + 10.0, 0, 255).astype(np.uint8)
+        levels.append(odometry._intensity_level(grey, frame.depth * np.float32(frame.depth_scale), k, _INTRINSICS))
+    reference = select_points(levels[0], 8.0, 3000, 0.03)
+    truth = np.linalg.inv(_matrix(frames[2].pose)) @ _matrix(frames[0].pose)
+    pose = exp_se3(np.array([0.01, -0.01, 0.005, 0.01, 0.0, -0.005])) @ truth
+    for _ in range(10):
+        _, p, d_grey, residual, sigma = photometric_terms(pose, reference, levels[1], 0.05)
+        jac = np.hstack([np.cross(p, d_grey), d_grey])
+        weight = np.minimum(1.0, 2.0 * sigma / np.maximum(np.abs(residual), 1e-12))
+        pose = exp_se3(np.linalg.solve(jac.T @ (jac * weight[:, None]), -jac.T @ (weight * residual))) @ pose
+    error = np.linalg.inv(truth) @ pose
+    angle = np.degrees(np.arccos(np.clip((np.trace(error[:3, :3]) - 1.0) / 2.0, -1.0, 1.0)))
+    assert len(residual) > 1000 and np.linalg.norm(error[:3, 3]) < 0.001 and angle < 0.05, (error[:3, 3], angle)
