@@ -110,6 +110,7 @@ class Perception:
                                           slots=self.config.similarity.max_candidates, graph=self.config.graphs)
         self._intrinsics: Intrinsics | None = None
         self._mirror = HostMirror(graph=self.config.graphs)
+        self._stage_marks: list[wp.Event] = []
         self._measure_thread: ThreadPoolExecutor | None = None
         self._warm_shape: tuple[int, int] | None = None   # a frame of this size ran every stage once
         self.last_ground: GroundResult | None = None
@@ -118,6 +119,12 @@ class Perception:
         """Sensor faults of the last frame: when any, no stage ran on it and no buffer holds it."""
         self.last_shape: tuple[int, int] | None = None
         """(H, W) of the last frame [px]."""
+
+    def _stage_mark(self, k: int) -> wp.Event:
+        """The k-th timing event of a frame on CUDA (0: its start), made once."""
+        while len(self._stage_marks) <= k:
+            self._stage_marks.append(wp.Event(self.device, enable_timing=True))
+        return self._stage_marks[k]
 
     @property
     def points(self) -> wp.array:
@@ -174,9 +181,16 @@ class Perception:
         """Run every implemented stage on one frame and return its result (SPEC section 3)."""
         timing: dict[str, float] = {}
         start = stage_start = time.perf_counter()
+        marks: list[tuple[str, wp.Event]] = []
 
         def lap(name: str) -> None:
+            """End a stage: on the CPU its wall time; on CUDA a mark on the device's stream, whose span
+            from the last mark is read after the frame's one synchronisation, so the host queues the
+            next stage while the device works (a synchronisation per stage cost the overlap)."""
             nonlocal stage_start
+            if self.device.is_cuda:
+                marks.append((name, wp.record_event(self._stage_mark(len(marks) + 1))))
+                return
             wp.synchronize_device(self.device)
             now = time.perf_counter()
             timing[name] = (now - stage_start) * 1000.0
@@ -191,6 +205,8 @@ class Perception:
             return PerceptionResult(index=frame.index, t=frame.t, faults=faults, obstacles=[], timing_ms=timing,
                                     ground={"detected": False, "reason": "sensor fault: " + ", ".join(faults)},
                                     path={"decision": "stop", "free_length_m": 0.0})
+        if self.device.is_cuda:
+            wp.record_event(self._stage_mark(0))
         self.upload(frame)
         lap("upload")
         self.launch_geometry(frame)
@@ -229,8 +245,12 @@ class Perception:
         self._warm_shape = frame.shape
         # every stage's outputs in one transfer: the measure stage's only when it ran
         ground_arrays, similarity_arrays = self.ground_stage.readback, self.similarity_stage.readback
-        host = self._mirror.fetch(ground_arrays + similarity_arrays
+        host = self._mirror.queue(ground_arrays + similarity_arrays
                                   + (self.measure_stage.readback if up is not None else []))
+        if self.device.is_cuda:
+            lap("readback")  # the transfer's end; the host's annotation below is added to it
+        wp.synchronize_device(self.device)
+        annotate_start = time.perf_counter()
         similarity_end = len(ground_arrays) + len(similarity_arrays)
         ground = self.ground_stage.read(up, host[:len(ground_arrays)])
         self.similarity_stage.annotate(ground.candidates, tuple(host[len(ground_arrays):similarity_end]))
@@ -240,7 +260,14 @@ class Perception:
             self.measure_stage.annotate(ground.candidates, reduced, ground.ground.offset)
             reach = float(reduced["reach"][ground.ground.index])
         self.last_ground = ground
-        lap("readback")
+        if self.device.is_cuda:
+            previous = self._stage_marks[0]
+            for name, mark in marks:
+                timing[name] = wp.get_event_elapsed_time(previous, mark, synchronize=False)
+                previous = mark
+            timing["readback"] += (time.perf_counter() - annotate_start) * 1000.0
+        else:
+            lap("readback")
         obstacles = [{**{k: v for k, v in c.items() if not k.startswith("_")},
                       "footprint_lateral_m": [round(c["_lateral"][0], 4), round(c["_lateral"][1], 4)]}
                      for c in ground.candidates]

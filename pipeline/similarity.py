@@ -30,6 +30,7 @@ from exocross.kernels import (ColorNormalization, L0Buffers, SimilarityBuffers, 
                               ground_sample_boxes, l0_smooth, normalize_color, similarity_histograms)
 
 from .errors import check_ranges
+from .replay import LaunchGraph
 from .transfer import HostMirror
 
 METRICS = ("color", "orientation", "normal")
@@ -205,7 +206,7 @@ class SimilarityStage:
         config: Stage settings.
         device: Warp device.
         graph: On CUDA, replay each colour window size's L0 smoothing as a CUDA graph from its second
-            frame on (``L0Buffers``).
+            frame on (``L0Buffers``), and the colour's upload and the histogram pass.
     """
 
     def __init__(self, config: SimilarityConfig, *, device: wp.DeviceLike = None, graph: bool = True):
@@ -221,6 +222,13 @@ class SimilarityStage:
         self.color_means = wp.zeros(3, dtype=wp.float32, device=self.device)
         self._color_sums = wp.zeros(3, dtype=wp.int32, device=self.device)
         self.color_slots = wp.zeros(c.max_candidates, dtype=wp.int32, device=self.device)
+        self._slots_host = (self.color_slots if self.device.is_cpu else
+                            wp.zeros(c.max_candidates, dtype=wp.int32, device="cpu", pinned=True))
+        # on CUDA the colour's upload and grey-world means, and the histogram pass (its buffers'
+        # clearing included), replay as graphs: their arguments stay the same from frame to frame. Not
+        # on the CPU, where a capture would also record the measure stage's launches on its thread.
+        self._color_graph = LaunchGraph(self.device, enabled=graph and self.device.is_cuda)
+        self._histogram_graph = LaunchGraph(self.device, enabled=graph and self.device.is_cuda)
         self._windows: OrderedDict[tuple[int, int], tuple[wp.array, wp.array, L0Buffers]] = OrderedDict()
         self.color_windows: list[tuple[int, int, int, int]] = []
         """The last frame's colour windows (v0, u0, v1, u1) [px of the reduced image, ends exclusive]."""
@@ -280,11 +288,15 @@ class SimilarityStage:
         slots = np.zeros(c.max_candidates, np.int32)
         if color is not None:
             self._color_host.numpy()[...] = color
-            if self._color_host is not self.color_u8:
-                wp.copy(self.color_u8, self._color_host)  # asynchronous from pinned memory
             mode = ColorNormalization[c.color_normalization.upper()]
-            if mode == ColorNormalization.GREY_WORLD:
-                channel_means(self.color_u8, out=self.color_means, scratch=self._color_sums)
+
+            def prepare_color():
+                if self._color_host is not self.color_u8:
+                    wp.copy(self.color_u8, self._color_host)  # asynchronous from pinned memory
+                if mode == ColorNormalization.GREY_WORLD:
+                    channel_means(self.color_u8, out=self.color_means, scratch=self._color_sums)
+
+            self._color_graph.run((self.color_u8.ptr, self.color_u8.shape, mode), prepare_color)
             self.color_windows, slots = self._plan_color_windows(candidates)
             f = self.color_factor
             for v0, u0, v1, u1 in self.color_windows:
@@ -294,14 +306,22 @@ class SimilarityStage:
                 l0_smooth(reduced, lam=c.l0_lambda, kappa=c.l0_kappa, out=smoothed, buffers=l0)
                 color_bin_indices(smoothed, bins_per_channel=c.color_bins_per_channel,
                                   out=self.color_bins[v0:v1, u0:u1])
-        self.color_slots.assign(slots)
-        similarity_histograms(candidates.labels, plane_labels, points, plane_normals, plane_offsets,
-                              candidates.ground, candidates.bbox, candidates.count, self.color_bins, self.color_slots,
-                              self.histograms, color_factor=self.color_factor,
-                              gradient_stride=c.gradient_stride_px or default_stride,
-                              min_gradient=c.min_gradient_m_per_px, margin=c.ground_margin,
-                              min_margin=c.ground_min_margin_px, min_elevation=c.min_elevation_m,
-                              sample_pixels=c.sample_pixels)
+        self._slots_host.numpy()[...] = slots
+
+        def histograms():
+            if self._slots_host is not self.color_slots:
+                wp.copy(self.color_slots, self._slots_host)
+            similarity_histograms(candidates.labels, plane_labels, points, plane_normals, plane_offsets,
+                                  candidates.ground, candidates.bbox, candidates.count, self.color_bins,
+                                  self.color_slots, self.histograms, color_factor=self.color_factor,
+                                  gradient_stride=c.gradient_stride_px or default_stride,
+                                  min_gradient=c.min_gradient_m_per_px, margin=c.ground_margin,
+                                  min_margin=c.ground_min_margin_px, min_elevation=c.min_elevation_m,
+                                  sample_pixels=c.sample_pixels)
+
+        key = (points.ptr, points.shape, plane_labels.ptr, plane_normals.ptr, plane_offsets.ptr, candidates.labels.ptr,
+               self.color_bins.ptr, default_stride)
+        self._histogram_graph.run(key, histograms)
 
     @property
     def readback(self) -> list[wp.array]:

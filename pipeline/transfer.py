@@ -72,8 +72,15 @@ class HostMirror:
 
     def fetch(self, arrays: Sequence[wp.array]) -> list[np.ndarray]:
         """Host views of ``arrays`` (all on one device), current as of this call."""
+        views = self.queue(arrays)
+        if arrays:
+            wp.synchronize_device(arrays[0].device)
+        return views
+
+    def queue(self, arrays: Sequence[wp.array]) -> list[np.ndarray]:
+        """Queue the transfer of ``arrays`` (all on one device) and return their host views, current once
+        the device is synchronised (on the CPU at once)."""
         if not arrays or arrays[0].device.is_cpu:
-            wp.synchronize()
             return [a.numpy() for a in arrays]
         key = tuple((a.ptr, a.shape, a.strides, a.dtype) for a in arrays)
         pack = self._packs.get(key)
@@ -84,5 +91,4 @@ class HostMirror:
         else:
             self._packs.move_to_end(key)
         pack.copy()
-        wp.synchronize_device(pack.device)
         return list(pack.host_views)
