@@ -276,23 +276,28 @@ class L0Buffers:
 
     Args:
         like: An array of the image shape (H, W, C), float32, on the target device.
-        graph: On CUDA, replay the whole smoothing as one CUDA graph once it has run eagerly for the
-            same image, output and schedule: its 11 Warp launches and 33 torch calls (kappa 4) cost
-            about a millisecond of Python a call. The graph is captured through ``torch.cuda.CUDAGraph``,
-            whose private memory pool keeps the transforms' temporaries (spectra, cuFFT work areas)
-            reserved for the replays; a capture through Warp alone would leave them to torch's pool,
-            which hands them out again. Ignored on the CPU.
+        graph_after: On CUDA, once the smoothing has run this many times in a row for the same image,
+            output and schedule, capture it as one CUDA graph and replay that from then on (0: never):
+            its 11 Warp launches and 33 torch calls (kappa 4) cost about a millisecond of Python a
+            call, a capture several. The first run makes the cuFFT plans and spectral filters, which a
+            capture must find. The graph is captured through ``torch.cuda.CUDAGraph``, whose private
+            memory pool keeps the transforms' temporaries (spectra, cuFFT work areas) reserved for the
+            replays; a capture through Warp alone would leave them to torch's pool, which hands them out
+            again. Ignored on the CPU.
     """
 
-    def __init__(self, like: wp.array, *, graph: bool = False):
+    def __init__(self, like: wp.array, *, graph_after: int = 0):
+        if graph_after < 0:
+            raise KernelError(f"graph_after: expected >= 0, got {graph_after}")
         self.shape = like.shape
         self.device = like.device
         self.rhs = wp.empty(like.shape, dtype=wp.float32, device=like.device)
         self.fft = _FFT(like)
-        self.graph_enabled = graph and like.device.is_cuda
+        self.graph_after = graph_after if like.device.is_cuda else 0
         self._graph = None
         self._graph_key: tuple | None = None
         self._eager_key: tuple | None = None
+        self._eager_runs = 0
 
 
 def l0_smooth(
@@ -338,15 +343,16 @@ def l0_smooth(
         buffers = L0Buffers(image)
     if buffers.shape != image.shape or buffers.device != device:
         raise KernelError(f"buffers: expected shape {image.shape} on {device}, got {buffers.shape} on {buffers.device}")
-    if not buffers.graph_enabled:
+    if not buffers.graph_after:
         _solve(image, out, buffers, lam, kappa, beta_max)
         return out
     torch, stream = buffers.fft.torch, buffers.fft.stream
     key = (image.ptr, out.ptr, lam, kappa, beta_max)
     if key != buffers._graph_key:
         if key != buffers._eager_key:
-            # the eager run makes the cuFFT plans and the spectral filters, which a capture must find
-            buffers._eager_key, buffers._graph, buffers._graph_key = key, None, None
+            buffers._eager_key, buffers._eager_runs, buffers._graph, buffers._graph_key = key, 0, None, None
+        if buffers._eager_runs < buffers.graph_after:
+            buffers._eager_runs += 1
             _solve(image, out, buffers, lam, kappa, beta_max)
             return out
         # capture_begin / capture_end rather than torch.cuda.graph(), whose synchronisation, garbage

@@ -152,6 +152,11 @@ def histogram_distance(a: np.ndarray, b: np.ndarray) -> float:
 _REDUCED_COLOR_WIDTH_PX = 212
 """Width of the reduced colour image that ``color_scale`` None aims at [px]."""
 
+L0_GRAPH_AFTER = 2
+"""On CUDA a colour window size's L0 smoothing is captured as a graph after this many direct runs
+(``L0Buffers``): on the demo walk most window sizes come up only one to three times, so a capture at
+the second run would often cost more than its replays save."""
+
 _WINDOW_SIZES_KEPT = 16
 """Colour window sizes whose buffers and FFT set-up are kept between frames."""
 
@@ -205,8 +210,8 @@ class SimilarityStage:
     Args:
         config: Stage settings.
         device: Warp device.
-        graph: On CUDA, replay each colour window size's L0 smoothing as a CUDA graph from its second
-            frame on (``L0Buffers``), and the colour's upload and the histogram pass.
+        graph: On CUDA, replay each colour window size's L0 smoothing as a CUDA graph once it has come up
+            ``L0_GRAPH_AFTER`` times (``L0Buffers``), and the colour's upload and the histogram pass.
     """
 
     def __init__(self, config: SimilarityConfig, *, device: wp.DeviceLike = None, graph: bool = True):
@@ -251,7 +256,7 @@ class SimilarityStage:
             self._windows.move_to_end(shape)
             return self._windows[shape]
         image = wp.empty((*shape, 3), dtype=wp.float32, device=self.device)
-        entry = (image, wp.empty_like(image), L0Buffers(image, graph=self._graph))
+        entry = (image, wp.empty_like(image), L0Buffers(image, graph_after=L0_GRAPH_AFTER if self._graph else 0))
         self._windows[shape] = entry
         if len(self._windows) > _WINDOW_SIZES_KEPT:
             self._windows.popitem(last=False)

@@ -103,15 +103,25 @@ def test_l0_graph_replay_matches_direct_launches():
     rng = np.random.default_rng(23)
     image = wp.empty((30, 48, 3), dtype=wp.float32, device="cuda:0")
     out = wp.empty_like(image)
-    graphed = L0Buffers(image, graph=True)
-    for k in range(4):
+    graphed = L0Buffers(image, graph_after=2)
+    for k in range(5):
         image.assign(np.ascontiguousarray(_piecewise_image((30, 48), rng)[::-1 if k % 2 else 1]))
         got = l0_smooth(image, lam=2e-2, kappa=4.0, out=out, buffers=graphed).numpy()
-        assert (graphed._graph is not None) == (k > 0)  # eager first, captured on the second call
+        assert (graphed._graph is not None) == (k > 1)  # eager twice, captured on the third call
         want = l0_smooth(image, lam=2e-2, kappa=4.0, buffers=L0Buffers(image)).numpy()
         np.testing.assert_array_equal(got, want)
         other = wp.array(_piecewise_image((40, 36), rng), device="cuda:0")
         assert np.isfinite(l0_smooth(other, lam=2e-2, kappa=4.0).numpy()).all()
+
+
+def test_l0_graph_needs_a_cuda_device_and_a_count():
+    """On the CPU there is nothing to capture; a negative count is refused."""
+    from exocross.kernels import L0Buffers
+
+    image = wp.zeros((8, 8, 3), dtype=wp.float32, device="cpu")
+    assert L0Buffers(image, graph_after=2).graph_after == 0
+    with pytest.raises(KernelError, match="graph_after"):
+        L0Buffers(image, graph_after=-1)
 
 
 def test_l0_flattens_noise(device):
