@@ -4,13 +4,14 @@ Issue 15 needs the whole frame, L0 smoothing included, as one graph. This checks
 not a Warp kernel: an rfft2 / filter / irfft2 round trip over an (H, W, 3) float32 Warp array, run on
 Warp's stream, eager once (the reference and the cuFFT plan), then captured with ``wp.ScopedCapture``
 and replayed. Prints whether capture worked, the replay's largest difference from the eager result and
-the time per round trip both ways. CUDA only; run on the GPU machine (bench/gpu_session.sh).
+the time per round trip both ways; then what ``l0_smooth`` costs on a colour window size's first use.
+CUDA only; run on the GPU machine (bench/gpu_session.sh).
 
-What a pass does not yet show for the pipeline: the graph keeps the addresses of torch's temporaries
-(the spectra), which return to torch's pool after capture; this probe allocates nothing between
-replays, the pipeline would have to keep them (or capture through ``torch.cuda.graph`` with Warp's
-capture on the same stream). And L0's spectral filters are made lazily with a host-to-device copy,
-which a capture forbids: they would have to exist before it."""
+What a pass does not show: the graph keeps the addresses of torch's temporaries (the spectra), which
+return to torch's pool after a Warp capture; this probe allocates nothing between replays, a pipeline
+does. So ``L0Buffers(graph_after=)`` captures through ``torch.cuda.CUDAGraph``, whose private pool keeps
+them, and only after direct runs have made the cuFFT plans and the spectral filters (made lazily with
+a host-to-device copy, which a capture forbids)."""
 
 import argparse
 import time
@@ -18,6 +19,30 @@ import time
 import numpy as np
 import torch
 import warp as wp
+
+
+def _first_use(device, shapes) -> None:
+    """What a colour window size costs the first time: ``l0_smooth`` on a fresh shape (cuFFT plans,
+    spectral filters), then once more on the same buffers, then the bare FFT round trip on another
+    fresh shape (its plans alone) [ms]."""
+    from exocross.kernels import L0Buffers, l0_smooth
+
+    for rows, cols in shapes:
+        image = wp.array(np.random.default_rng(rows).random((rows, cols, 3), dtype=np.float32), device=device)
+        buffers, out = L0Buffers(image), wp.empty_like(image)
+        times = []
+        for _ in range(2):
+            start = time.perf_counter()
+            l0_smooth(image, lam=2e-2, kappa=4.0, out=out, buffers=buffers)
+            wp.synchronize_device(device)
+            times.append(1e3 * (time.perf_counter() - start))
+        fresh = torch.rand((rows + 2, cols + 2, 3), device=wp.device_to_torch(device))
+        start = time.perf_counter()
+        torch.fft.irfft2(torch.fft.rfft2(fresh, dim=(0, 1)), s=fresh.shape[:2], dim=(0, 1))
+        torch.cuda.synchronize()
+        plan_ms = 1e3 * (time.perf_counter() - start)
+        print(f"l0_smooth {rows}x{cols}: first {times[0]:.2f} ms, second {times[1]:.2f} ms; "
+              f"a bare FFT round trip on a fresh {rows + 2}x{cols + 2}: {plan_ms:.2f} ms")
 
 
 def main() -> None:
@@ -63,6 +88,7 @@ def main() -> None:
     wp.synchronize_device(device)
     replay_us = 1e6 * (time.perf_counter() - start) / args.repeats
     print(f"captured: replay differs by {difference:.2e} at most, {replay_us:.1f} us a replay")
+    _first_use(device, [(120, 144), (120, 150), (108, 180), (144, 160)])
 
 
 if __name__ == "__main__":
