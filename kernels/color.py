@@ -1,16 +1,13 @@
 """Colour normalisation and L0 gradient minimisation (Xu, Lu, Xu, Jia: "Image Smoothing via L0
 Gradient Minimization", SIGGRAPH Asia 2011).
 
-FFT route: the L0 solve needs a full-image 2-D FFT per iteration. Warp's tile FFT works on tiles
-that fit one block's shared memory, so an image-sized transform would need hand-written
-row/column passes and transposes. The per-pixel steps stay Warp kernels and only the transforms
-leave Warp, on the same memory without a copy: on CUDA through torch.fft (cuFFT; torch is the
-optional ``torch`` extra, and CUDA arrays raise without it), on the CPU through scipy.fft
-(pocketfft, one thread: torch's CPU FFT with its thread pool ran several times slower on a loaded
-2-core machine, and NumPy's FFT over the two outer axes of an (H, W, 3) array about 5x slower).
+Solve route: each L0 iteration solves (1 + beta D^T D) S = rhs with circular differences, which the
+Fourier basis diagonalises. On CUDA it runs as matrix products in the real Fourier basis of each axis
+(Warp kernels: graph-capturable, no FFT plan per image size); Warp's tile FFT works on tiles that fit
+one block's shared memory, too small for the colour windows. On the CPU it runs through scipy.fft
+(pocketfft), on the same memory without a copy: faster there than the products.
 """
 
-import contextlib
 from enum import IntEnum
 
 import numpy as np
@@ -206,22 +203,132 @@ def _pixels(image: wp.array) -> wp.array:
     return wp.array(ptr=image.ptr, dtype=wp.vec3, shape=image.shape[:2], device=image.device, copy=False)
 
 
-class _FFT:
-    """rfft2/irfft2 over the two image axes of (H, W, 3) float32 Warp arrays: scipy.fft on the CPU,
-    torch.fft on CUDA; and the solve's spectral filters 1 / (1 + beta |F(D)|^2), made once per beta."""
+@wp.kernel
+def _left_multiply_kernel(a: wp.array2d[float], x: wp.array2d[wp.vec3], out: wp.array2d[wp.vec3]):
+    """out = a @ x over the rows, each pixel's three channels at once."""
+    i, j = wp.tid()
+    acc = wp.vec3(0.0)
+    for k in range(x.shape[0]):
+        acc += a[i, k] * x[k, j]
+    out[i, j] = acc
+
+
+@wp.kernel
+def _right_multiply_kernel(x: wp.array2d[wp.vec3], b: wp.array2d[float], row_eigenvalues: wp.array[float],
+                           column_eigenvalues: wp.array[float], beta: float, constant: wp.array[wp.vec3],
+                           out: wp.array2d[wp.vec3]):
+    """out = (x @ b) / (1 + beta (row_eigenvalues[i] + column_eigenvalues[j])) over the columns (beta 0:
+    the product itself, divided by exactly 1); with beta > 0, the constant mode (0, 0) is ``constant[0]``."""
+    i, j = wp.tid()
+    if beta > 0.0 and i == 0 and j == 0:
+        out[i, j] = constant[0]
+        return
+    acc = wp.vec3(0.0)
+    for k in range(x.shape[1]):
+        acc += x[i, k] * b[k, j]
+    out[i, j] = acc / (1.0 + beta * (row_eigenvalues[i] + column_eigenvalues[j]))
+
+
+@wp.kernel
+def _row_sums_kernel(image: wp.array2d[wp.vec3], sums: wp.array[wp.vec3d]):
+    i = wp.tid()
+    acc = wp.vec3d(0.0)
+    for j in range(image.shape[1]):
+        acc += wp.vec3d(image[i, j])
+    sums[i] = acc
+
+
+@wp.kernel
+def _constant_mode_kernel(row_sums: wp.array[wp.vec3d], scale: float, constant: wp.array[wp.vec3]):
+    acc = wp.vec3d(0.0)
+    for i in range(row_sums.shape[0]):
+        acc += row_sums[i]
+    constant[0] = wp.vec3(acc * wp.float64(scale))
+
+
+def fourier_basis(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The real orthonormal Fourier basis of length ``n`` and the eigenvalues of the circular
+    forward difference's D^T D on it, which that basis diagonalises.
+
+    Columns: the constant; for k = 1 .. (n - 1) // 2 the pair sqrt(2 / n) cos(2 pi k t / n),
+    sqrt(2 / n) sin(2 pi k t / n); for even n the alternating (-1)^t / sqrt(n). Eigenvalue of a
+    column of frequency k: 2 - 2 cos(2 pi k / n), |F(D)|^2 as the FFT solve has it.
+
+    Returns:
+        (Q, eigenvalues): Q of shape (n, n), Q^T Q = I, float64; eigenvalues of shape (n,), float64.
+    """
+    t = np.arange(n)[:, None]
+    pairs = np.arange(1, (n - 1) // 2 + 1)
+    columns = [np.full((n, 1), 1.0 / np.sqrt(n))]
+    frequencies = [np.zeros(1)]
+    if pairs.size:
+        angle = 2.0 * np.pi * t * pairs[None, :] / n
+        trig = np.empty((n, 2 * pairs.size))
+        trig[:, 0::2], trig[:, 1::2] = np.cos(angle), np.sin(angle)
+        columns.append(np.sqrt(2.0 / n) * trig)
+        frequencies.append(np.repeat(pairs, 2))
+    if n % 2 == 0:
+        columns.append(np.where(t % 2 == 0, 1.0, -1.0) / np.sqrt(n))
+        frequencies.append(np.array([n // 2]))
+    k = np.concatenate(frequencies)
+    return np.concatenate(columns, axis=1), 2.0 - 2.0 * np.cos(2.0 * np.pi * k / n)
+
+
+class _FourierBasisSolve:
+    """The L0 solve S = (1 + beta D^T D)^-1 rhs (circular D over both axes) as four matrix products in
+    the real Fourier basis of each axis, Q_H [(Q_H^T rhs Q_W) / (1 + beta (l_H (+) l_W))] Q_W^T: the
+    FFT solve's operator, in Warp kernels only, so it captures into a CUDA graph and needs no FFT plan
+    per image size (cuFFT took 0.1-0.3 s the first time it met a colour window size on an H200, and a
+    walk meets a new size every few frames). About 2 (H + W) multiply-adds per pixel and channel, which
+    a GPU does in microseconds at the colour windows' sizes (100-200 px a side).
+
+    The constant mode is the image's own (the circular divergence beta D^T (h, v) sums to zero): taken
+    from the products, its float32 sums of terms up to beta |h| (10^4) that cancel left the smoothed
+    image about 1e-4 off in every pixel, since no eigenvalue damps that mode; it is summed once per
+    smoothing, in float64, in a fixed order (each row, then the rows: the same bytes every run)."""
 
     def __init__(self, like: wp.array):
-        self.torch = None
-        if like.device.is_cuda:
-            try:
-                import torch
-            except ImportError:
-                raise KernelError("l0_smooth: CUDA arrays need torch for the FFT (install exocross[torch])") from None
-            self.torch = torch
-            self.torch_device = wp.device_to_torch(like.device)
-            # Warp's stream, so the transforms queue between the Warp kernels in order (and a capture
-            # records both)
-            self.stream = wp.stream_to_torch(like.device)
+        rows, cols = like.shape[0], like.shape[1]
+        device = like.device
+        (q_rows, l_rows), (q_cols, l_cols) = fourier_basis(rows), fourier_basis(cols)
+
+        def upload(a: np.ndarray) -> wp.array:
+            return wp.array(np.ascontiguousarray(a, dtype=np.float32), dtype=float, device=device)
+
+        self.q_rows, self.q_rows_t = upload(q_rows), upload(q_rows.T)
+        self.q_cols, self.q_cols_t = upload(q_cols), upload(q_cols.T)
+        self.row_eigenvalues, self.column_eigenvalues = upload(l_rows), upload(l_cols)
+        self._work = (wp.empty((rows, cols), dtype=wp.vec3, device=device),
+                      wp.empty((rows, cols), dtype=wp.vec3, device=device))
+        self._row_sums = wp.empty(rows, dtype=wp.vec3d, device=device)
+        self._constant = wp.empty(1, dtype=wp.vec3, device=device)
+        self._scale = 1.0 / np.sqrt(rows * cols)
+        self.device = device
+
+    def begin(self, image: wp.array) -> None:
+        """Queue the constant mode of ``image`` ((H, W) vec3), which every solve of this smoothing keeps."""
+        wp.launch(_row_sums_kernel, dim=image.shape[0], inputs=[image], outputs=[self._row_sums], device=self.device)
+        wp.launch(_constant_mode_kernel, dim=1, inputs=[self._row_sums, self._scale], outputs=[self._constant],
+                  device=self.device)
+
+    def solve(self, rhs: wp.array, out: wp.array, beta: float, schedule: tuple[float, float, float]) -> None:
+        """Queue out = (1 + beta D^T D)^-1 rhs; ``rhs``, ``out``: (H, W) vec3 views."""
+        a, b = self._work
+        shape, device = rhs.shape, self.device
+        eigenvalues = [self.row_eigenvalues, self.column_eigenvalues]
+        wp.launch(_left_multiply_kernel, dim=shape, inputs=[self.q_rows_t, rhs], outputs=[a], device=device)
+        wp.launch(_right_multiply_kernel, dim=shape, inputs=[a, self.q_cols, *eigenvalues, beta, self._constant],
+                  outputs=[b], device=device)
+        wp.launch(_left_multiply_kernel, dim=shape, inputs=[self.q_rows, b], outputs=[a], device=device)
+        wp.launch(_right_multiply_kernel, dim=shape, inputs=[a, self.q_cols_t, *eigenvalues, 0.0, self._constant],
+                  outputs=[out], device=device)
+
+
+class _FFTSolve:
+    """The L0 solve through scipy.fft on the CPU, S = F^-1[F(rhs) / (1 + beta |F(D)|^2)], with the
+    spectral filters made once per beta of a schedule."""
+
+    def __init__(self, like: wp.array):
         rows, cols = like.shape[0], like.shape[1]
         ky = 2.0 * np.pi * np.fft.fftfreq(rows)[:, None]
         kx = 2.0 * np.pi * np.fft.rfftfreq(cols)[None, :]
@@ -230,9 +337,12 @@ class _FFT:
         self.channels = like.shape[2]
         self.size = (rows, cols)
         self._schedule: tuple[float, float, float] | None = None
-        self._filters: dict[float, object] = {}
+        self._filters: dict[float, np.ndarray] = {}
 
-    def filter(self, beta: float, schedule: tuple[float, float, float]):
+    def begin(self, image: wp.array) -> None:
+        """Nothing to prepare per smoothing."""
+
+    def filter(self, beta: float, schedule: tuple[float, float, float]) -> np.ndarray:
         """1 / (1 + beta |F(D)|^2) as a complex64 array of the spectrum's full shape: multiplying a
         spectrum by an array of its own shape and type is several times faster than broadcasting a
         real one over the channels (NumPy casts it element by element). Those of one beta schedule
@@ -242,57 +352,45 @@ class _FFT:
             self._filters = {}
         if beta not in self._filters:
             values = np.repeat((1.0 / (1.0 + beta * self.grad_energy))[..., None], self.channels, axis=2)
-            values = values.astype(np.complex64)
-            self._filters[beta] = self.torch.from_numpy(values).to(self.torch_device) if self.torch else values
+            self._filters[beta] = values.astype(np.complex64)
         return self._filters[beta]
 
-    def on_stream(self):
-        """A context in which torch queues on Warp's stream (nothing to do for scipy)."""
-        return self.torch.cuda.stream(self.stream) if self.torch else contextlib.nullcontext()
-
-    def view(self, arr: wp.array):
-        return wp.to_torch(arr) if self.torch else arr.numpy()
-
-    def forward(self, x):
-        return self.torch.fft.rfft2(x, dim=(0, 1)) if self.torch else scipy.fft.rfft2(x, axes=(0, 1))
-
-    def inverse(self, x):
-        if self.torch:
-            return self.torch.fft.irfft2(x, s=self.size, dim=(0, 1))
-        return scipy.fft.irfft2(x, s=self.size, axes=(0, 1))
-
-    @staticmethod
-    def assign(view, values) -> None:
-        if isinstance(view, np.ndarray):
-            np.copyto(view, values)
-        else:
-            view.copy_(values)
+    def solve(self, rhs: wp.array, out: wp.array, beta: float, schedule: tuple[float, float, float]) -> None:
+        """out = (1 + beta D^T D)^-1 rhs, at once; ``rhs``, ``out``: (H, W) vec3 views of CPU memory."""
+        spectrum = scipy.fft.rfft2(rhs.numpy(), axes=(0, 1))
+        spectrum *= self.filter(beta, schedule)
+        np.copyto(out.numpy(), scipy.fft.irfft2(spectrum, s=self.size, axes=(0, 1)))
 
 
 class L0Buffers:
-    """Work buffers, FFT setup and spectral filters of ``l0_smooth`` for one image shape, reused
-    across frames (the filters of one beta schedule take about 4 bytes per pixel and channel for each
-    of its betas: 11 with kappa 4).
+    """Work buffers and the solve's set-up of ``l0_smooth`` for one image shape, reused across frames.
+
+    The solve runs in the real Fourier basis of each axis (``fourier_basis``; Warp kernels, on any
+    device) or through scipy.fft (CPU only; its spectral filters take about 4 bytes per pixel and
+    channel for each beta of a schedule: 11 with kappa 4).
 
     Args:
         like: An array of the image shape (H, W, C), float32, on the target device.
+        transform: "basis", "fft", or None: "basis" on CUDA, "fft" on the CPU (pocketfft, one thread:
+            faster there than the basis' matrix products, and torch's CPU FFT with its thread pool ran
+            several times slower on a loaded 2-core machine).
         graph_after: On CUDA, once the smoothing has run this many times in a row for the same image,
             output and schedule, capture it as one CUDA graph and replay that from then on (0: never):
-            its 11 Warp launches and 33 torch calls (kappa 4) cost about a millisecond of Python a
-            call, a capture several. The first run makes the cuFFT plans and spectral filters, which a
-            capture must find. The graph is captured through ``torch.cuda.CUDAGraph``, whose private
-            memory pool keeps the transforms' temporaries (spectra, cuFFT work areas) reserved for the
-            replays; a capture through Warp alone would leave them to torch's pool, which hands them out
-            again. Ignored on the CPU.
+            its 55 launches (kappa 4) cost about a millisecond of Python a call, a capture several.
+            Ignored on the CPU.
     """
 
-    def __init__(self, like: wp.array, *, graph_after: int = 0):
+    def __init__(self, like: wp.array, *, transform: str | None = None, graph_after: int = 0):
         if graph_after < 0:
             raise KernelError(f"graph_after: expected >= 0, got {graph_after}")
+        transform = transform or ("basis" if like.device.is_cuda else "fft")
+        if transform not in ("basis", "fft") or (transform == "fft" and like.device.is_cuda):
+            raise KernelError(f"transform: expected 'basis', or 'fft' on the CPU, got {transform!r} on {like.device}")
         self.shape = like.shape
         self.device = like.device
+        self.transform = transform
         self.rhs = wp.empty(like.shape, dtype=wp.float32, device=like.device)
-        self.fft = _FFT(like)
+        self.solver = _FourierBasisSolve(like) if transform == "basis" else _FFTSolve(like)
         self.graph_after = graph_after if like.device.is_cuda else 0
         self._graph = None
         self._graph_key: tuple | None = None
@@ -346,44 +444,31 @@ def l0_smooth(
     if not buffers.graph_after:
         _solve(image, out, buffers, lam, kappa, beta_max)
         return out
-    torch, stream = buffers.fft.torch, buffers.fft.stream
     key = (image.ptr, out.ptr, lam, kappa, beta_max)
     if key != buffers._graph_key:
         if key != buffers._eager_key:
             buffers._eager_key, buffers._eager_runs, buffers._graph, buffers._graph_key = key, 0, None, None
         if buffers._eager_runs < buffers.graph_after:
-            buffers._eager_runs += 1
+            buffers._eager_runs += 1  # the first run also loads the kernels, which a capture must not
             _solve(image, out, buffers, lam, kappa, beta_max)
             return out
-        # capture_begin / capture_end rather than torch.cuda.graph(), whose synchronisation, garbage
-        # collection and cache flush would stall the frame that meets a new window size
-        graph = torch.cuda.CUDAGraph()
-        with torch.cuda.stream(stream):
-            graph.capture_begin(capture_error_mode="thread_local")
-            try:
-                _solve(image, out, buffers, lam, kappa, beta_max)
-            finally:
-                graph.capture_end()
-        buffers._graph, buffers._graph_key = graph, key
-    with torch.cuda.stream(stream):
-        buffers._graph.replay()
+        with wp.ScopedCapture(device=device) as capture:
+            _solve(image, out, buffers, lam, kappa, beta_max)
+        buffers._graph, buffers._graph_key = capture.graph, key
+    wp.capture_launch(buffers._graph)
     return out
 
-
 def _solve(image: wp.array, out: wp.array, buffers: L0Buffers, lam: float, kappa: float, beta_max: float) -> None:
-    """Queue ``l0_smooth``'s iterations on the device's current stream (validated arguments)."""
-    fft, device = buffers.fft, image.device
+    """Queue ``l0_smooth``'s iterations (validated arguments)."""
+    device = image.device
     wp.copy(out, image)
-    s_view, rhs_view = fft.view(out), fft.view(buffers.rhs)
     pixels, rhs, image_pixels = _pixels(out), _pixels(buffers.rhs), _pixels(image)
     span = row_span(device, image.shape[1])
     dim = span_dim(image.shape[0], image.shape[1], span)
+    buffers.solver.begin(image_pixels)
     beta = 2.0 * lam
     while beta < beta_max:
         wp.launch(_l0_rhs_kernel, dim=dim, inputs=[pixels, image_pixels, lam / beta, beta, span], outputs=[rhs],
                   device=device)
-        with fft.on_stream():
-            spectrum = fft.forward(rhs_view)
-            spectrum *= fft.filter(beta, (lam, kappa, beta_max))
-            fft.assign(s_view, fft.inverse(spectrum))
+        buffers.solver.solve(rhs, pixels, beta, (lam, kappa, beta_max))
         beta *= kappa

@@ -154,8 +154,8 @@ _REDUCED_COLOR_WIDTH_PX = 212
 
 L0_GRAPH_AFTER = 2
 """On CUDA a colour window size's L0 smoothing is captured as a graph after this many direct runs
-(``L0Buffers``): on the demo walk most window sizes come up only one to three times, so a capture at
-the second run would often cost more than its replays save."""
+(``L0Buffers``): a capture costs more than a direct run, and on the demo walk most window sizes come
+up only one to three times (25 sizes in 45 windows over 100 frames)."""
 
 _WINDOW_SIZES_KEPT = 16
 """Colour window sizes whose buffers and FFT set-up are kept between frames."""

@@ -87,17 +87,43 @@ def test_l0_buffers_follow_a_new_schedule(device):
     for lam, kappa in ((2e-2, 4.0), (5e-3, 2.0), (2e-2, 4.0)):
         np.testing.assert_array_equal(l0_smooth(img, lam=lam, kappa=kappa, buffers=kept).numpy(),
                                       l0_smooth(img, lam=lam, kappa=kappa).numpy())
-    # ... and only the last schedule's filters are kept: 2 lam * 4^k below 1e5 for k = 0..10
-    assert len(kept.fft._filters) == 11
+    if kept.transform == "fft":  # ... and only the last schedule's filters are kept: 2 lam * 4^k < 1e5, k = 0..10
+        assert len(kept.solver._filters) == 11
+
+
+def test_fourier_basis_diagonalises_the_circular_laplacian():
+    """Q is orthonormal and Q^T (D^T D) Q is diagonal with 2 - 2 cos(2 pi k / n), for odd and even n."""
+    from exocross.kernels.color import fourier_basis
+
+    for n in (1, 2, 7, 12, 45):
+        q, eigenvalues = fourier_basis(n)
+        difference = np.roll(np.eye(n), 1, axis=1) - np.eye(n)  # (D x)[t] = x[t + 1] - x[t]
+        np.testing.assert_allclose(q.T @ q, np.eye(n), atol=1e-12)
+        np.testing.assert_allclose(q.T @ difference.T @ difference @ q, np.diag(eigenvalues), atol=1e-12)
+
+
+@pytest.mark.parametrize("shape", [(32, 48), (45, 61)])
+def test_l0_basis_solve_matches_the_fft_solve(shape):
+    """The Fourier-basis solve (CUDA's, here on the CPU) smooths as the float64 reference does, closer
+    than the FFT solve (whose float32 constant mode drifts by about 3e-5), and agrees with it."""
+    from exocross.kernels import L0Buffers
+
+    image = _piecewise_image(shape, np.random.default_rng(25))
+    img = wp.array(image, device="cpu")
+    by_fft = l0_smooth(img, lam=2e-2, kappa=4.0, buffers=L0Buffers(img, transform="fft")).numpy()
+    by_basis = l0_smooth(img, lam=2e-2, kappa=4.0, buffers=L0Buffers(img, transform="basis")).numpy()
+    want = _ref_l0_smooth(image, 2e-2, 4.0, 1e5)
+    # the gradient threshold is a hard switch: a handful of pixels may flip on float32 rounding
+    assert (np.abs(by_basis - want) < 3e-5).mean() > 0.99
+    assert np.abs(by_basis - want).mean() <= np.abs(by_fft - want).mean()
+    assert (np.abs(by_basis - by_fft) < 1e-4).mean() > 0.99
 
 
 @pytest.mark.cuda
 @pytest.mark.skipif(not wp.get_cuda_device_count(), reason="needs a CUDA device")
 def test_l0_graph_replay_matches_direct_launches():
     """A replayed L0 graph gives what direct launches give, bit for bit, for new image contents in the
-    same buffers, while other shapes' smoothing between the replays takes and frees torch memory (the
-    graph's temporaries must not be handed out again)."""
-    pytest.importorskip("torch")
+    same buffers, with other shapes smoothed between the replays."""
     from exocross.kernels import L0Buffers
 
     rng = np.random.default_rng(23)
@@ -122,6 +148,8 @@ def test_l0_graph_needs_a_cuda_device_and_a_count():
     assert L0Buffers(image, graph_after=2).graph_after == 0
     with pytest.raises(KernelError, match="graph_after"):
         L0Buffers(image, graph_after=-1)
+    with pytest.raises(KernelError, match="transform"):
+        L0Buffers(image, transform="dct")
 
 
 def test_l0_flattens_noise(device):
@@ -130,25 +158,6 @@ def test_l0_flattens_noise(device):
     got = l0_smooth(wp.array(img, device=device)).numpy()
     assert got[:, :15].std(axis=(0, 1)).max() < 0.01 < img[:, :15].std(axis=(0, 1)).max()
     assert np.abs(got[5, 5] - got[5, 45]).max() > 0.3
-
-
-def test_l0_numpy_fallback_matches_torch(monkeypatch):
-    """Give the same result through NumPy's FFT when torch is not installed (CPU)."""
-    pytest.importorskip("torch")
-    img = _piecewise_image((24, 36), np.random.default_rng(19))
-    with_torch = l0_smooth(wp.array(img, device="cpu")).numpy()
-    import builtins
-
-    real_import = builtins.__import__
-
-    def no_torch(name, *args, **kwargs):
-        if name == "torch":
-            raise ImportError("no torch")
-        return real_import(name, *args, **kwargs)
-
-    monkeypatch.setattr(builtins, "__import__", no_torch)
-    without = l0_smooth(wp.array(img, device="cpu")).numpy()
-    np.testing.assert_allclose(without, with_torch, atol=1e-3)  # float64 NumPy FFT vs float32 torch
 
 
 def test_exception():
