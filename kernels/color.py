@@ -203,30 +203,66 @@ def _pixels(image: wp.array) -> wp.array:
     return wp.array(ptr=image.ptr, dtype=wp.vec3, shape=image.shape[:2], device=image.device, copy=False)
 
 
-@wp.kernel
-def _left_multiply_kernel(a: wp.array2d[float], x: wp.array2d[wp.vec3], out: wp.array2d[wp.vec3]):
-    """out = a @ x over the rows, each pixel's three channels at once."""
-    i, j = wp.tid()
-    acc = wp.vec3(0.0)
-    for k in range(x.shape[0]):
-        acc += a[i, k] * x[k, j]
-    out[i, j] = acc
+def _channels(pixels: wp.array) -> wp.array:
+    """A contiguous (H, W) vec3 array seen as (H, W, 3) float32, the same memory."""
+    return wp.array(ptr=pixels.ptr, dtype=float, shape=(*pixels.shape, 3), device=pixels.device, copy=False)
+
+
+# The products below keep four partial sums, each thread one channel of one pixel: a colour window's
+# few thousand pixels give a GPU only a few warps per SM, so each thread's chain of dependent loads,
+# not the arithmetic, set the time (a vec3 per thread and one sum took 17-32 us a product on an H200
+# at 120x150).
 
 
 @wp.kernel
-def _right_multiply_kernel(x: wp.array2d[wp.vec3], b: wp.array2d[float], row_eigenvalues: wp.array[float],
+def _left_multiply_kernel(a: wp.array2d[float], x: wp.array3d[float], out: wp.array3d[float]):
+    """out = a @ x over the rows, per channel."""
+    i, j, c = wp.tid()
+    n = x.shape[0]
+    acc0 = float(0.0)
+    acc1 = float(0.0)
+    acc2 = float(0.0)
+    acc3 = float(0.0)
+    k = int(0)
+    while k + 3 < n:
+        acc0 += a[i, k] * x[k, j, c]
+        acc1 += a[i, k + 1] * x[k + 1, j, c]
+        acc2 += a[i, k + 2] * x[k + 2, j, c]
+        acc3 += a[i, k + 3] * x[k + 3, j, c]
+        k += 4
+    while k < n:
+        acc0 += a[i, k] * x[k, j, c]
+        k += 1
+    out[i, j, c] = (acc0 + acc1) + (acc2 + acc3)
+
+
+@wp.kernel
+def _right_multiply_kernel(x: wp.array3d[float], b: wp.array2d[float], row_eigenvalues: wp.array[float],
                            column_eigenvalues: wp.array[float], beta: float, constant: wp.array[wp.vec3],
-                           out: wp.array2d[wp.vec3]):
-    """out = (x @ b) / (1 + beta (row_eigenvalues[i] + column_eigenvalues[j])) over the columns (beta 0:
-    the product itself, divided by exactly 1); with beta > 0, the constant mode (0, 0) is ``constant[0]``."""
-    i, j = wp.tid()
+                           out: wp.array3d[float]):
+    """out = (x @ b) / (1 + beta (row_eigenvalues[i] + column_eigenvalues[j])) over the columns, per
+    channel (beta 0: the product itself, divided by exactly 1); with beta > 0, the constant mode (0, 0)
+    is ``constant[0]``."""
+    i, j, c = wp.tid()
     if beta > 0.0 and i == 0 and j == 0:
-        out[i, j] = constant[0]
+        out[i, j, c] = constant[0][c]
         return
-    acc = wp.vec3(0.0)
-    for k in range(x.shape[1]):
-        acc += x[i, k] * b[k, j]
-    out[i, j] = acc / (1.0 + beta * (row_eigenvalues[i] + column_eigenvalues[j]))
+    n = x.shape[1]
+    acc0 = float(0.0)
+    acc1 = float(0.0)
+    acc2 = float(0.0)
+    acc3 = float(0.0)
+    k = int(0)
+    while k + 3 < n:
+        acc0 += x[i, k, c] * b[k, j]
+        acc1 += x[i, k + 1, c] * b[k + 1, j]
+        acc2 += x[i, k + 2, c] * b[k + 2, j]
+        acc3 += x[i, k + 3, c] * b[k + 3, j]
+        k += 4
+    while k < n:
+        acc0 += x[i, k, c] * b[k, j]
+        k += 1
+    out[i, j, c] = ((acc0 + acc1) + (acc2 + acc3)) / (1.0 + beta * (row_eigenvalues[i] + column_eigenvalues[j]))
 
 
 @wp.kernel
@@ -298,8 +334,8 @@ class _FourierBasisSolve:
         self.q_rows, self.q_rows_t = upload(q_rows), upload(q_rows.T)
         self.q_cols, self.q_cols_t = upload(q_cols), upload(q_cols.T)
         self.row_eigenvalues, self.column_eigenvalues = upload(l_rows), upload(l_cols)
-        self._work = (wp.empty((rows, cols), dtype=wp.vec3, device=device),
-                      wp.empty((rows, cols), dtype=wp.vec3, device=device))
+        self._work = (wp.empty((rows, cols, 3), dtype=float, device=device),
+                      wp.empty((rows, cols, 3), dtype=float, device=device))
         self._row_sums = wp.empty(rows, dtype=wp.vec3d, device=device)
         self._constant = wp.empty(1, dtype=wp.vec3, device=device)
         self._scale = 1.0 / np.sqrt(rows * cols)
@@ -314,7 +350,8 @@ class _FourierBasisSolve:
     def solve(self, rhs: wp.array, out: wp.array, beta: float, schedule: tuple[float, float, float]) -> None:
         """Queue out = (1 + beta D^T D)^-1 rhs; ``rhs``, ``out``: (H, W) vec3 views."""
         a, b = self._work
-        shape, device = rhs.shape, self.device
+        shape, device = a.shape, self.device
+        rhs, out = _channels(rhs), _channels(out)
         eigenvalues = [self.row_eigenvalues, self.column_eigenvalues]
         wp.launch(_left_multiply_kernel, dim=shape, inputs=[self.q_rows_t, rhs], outputs=[a], device=device)
         wp.launch(_right_multiply_kernel, dim=shape, inputs=[a, self.q_cols, *eigenvalues, beta, self._constant],
