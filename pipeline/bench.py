@@ -9,8 +9,9 @@ does not have: its host work is inside its stages). On a CUDA device ``cpu_ratio
 device's time / the device's time.
 
 With ``frame_stats`` every row also carries what one steady-state frame costs besides time (counted on
-an untimed frame after the warm-up): ``launches`` (Warp ``launch`` calls from Python), ``graph_launches``
-(captured graphs replayed, ``pipeline/replay.py``) and ``graph_kernels`` (the kernels inside them),
+an untimed frame after the warm-up, which takes every frame twice): ``launches`` (Warp ``launch`` calls
+from Python), ``graph_launches`` (captured graphs replayed, ``pipeline/replay.py`` and L0's) and
+``graph_kernels`` (the kernels inside them),
 ``kernels`` (both together), ``host_peak_rss_mb`` (the process's peak resident memory while the
 perception of that device and size was built and warmed up, from ``VmHWM`` reset through
 ``/proc/self/clear_refs``, else the process's lifetime peak from ``getrusage``) and on CUDA
@@ -129,11 +130,13 @@ def _device_mem_mb(device: wp.Device) -> float | None:
 
 
 def _prepare(runner, frames, counter: LaunchCounter, device: wp.Device | None) -> dict:
-    """Warm ``runner`` up on the frames, then count one more untimed frame's launches and memory."""
+    """Warm ``runner`` up on the frames (each twice: what a frame's colour window sizes capture on CUDA,
+    ``pipeline.similarity.L0_GRAPH_AFTER``, is then captured), then count one more untimed frame's
+    launches and memory."""
     reset = _reset_peak_rss()
     with counter:
-        for k in range(3):
-            runner.process(frames[k % len(frames)])
+        for frame in frames * 2:
+            runner.process(frame)
         counter.reset()
         runner.process(frames[3 % len(frames)])
     stats = {**counter.counts(), "host_peak_rss_mb": round(_peak_rss_mb(reset), 1)}

@@ -279,6 +279,16 @@ class Track:
     The floor it hides (``_hidden_beyond``) follows the filtered height from there."""
 
 
+
+def _accel_up(frame: Frame, result: PerceptionResult) -> np.ndarray | None:
+    """The accelerometer's up direction in the optical frame, or None without a plausible reading: none,
+    or one the perception's sensor checks called ``accel_implausible`` (a magnitude of 1e200 made the
+    up vector NaN and the extrapolated pose with it)."""
+    if frame.accel is None or "accel_implausible" in (result.faults or []):
+        return None
+    norm = float(np.linalg.norm(frame.accel))
+    return frame.accel / norm if math.isfinite(norm) and norm > 0.0 else None
+
 class Tracker:
     """Keeps obstacles over frames (see the module docstring) and answers the controller's step query.
 
@@ -373,7 +383,7 @@ class Tracker:
         if usable and self._map is not None and ground.get("detected"):
             self._ground_rejected = self._ground_jumped(sample.pose, ground, t)
             ground = {} if self._ground_rejected else ground
-        up, height = self._frame_ground(frame, ground, sample.pose if usable else None)
+        up, height = self._frame_ground(frame, result, ground, sample.pose if usable else None)
         if self.pose_mode == "none":
             return PlanarPose(0.0, 0.0, 0.0), None, up, height
         if up is None or height is None:
@@ -450,8 +460,9 @@ class Tracker:
         farther than ``map_level_deg`` from the accelerometer's up (a ramp or a table taken for
         the ground), then the accelerometer's."""
         tilt = (result.ground or {}).get("angle_to_gravity_deg")
-        if frame.accel is not None and (tilt is None or tilt > self.config.map_level_deg):
-            return frame.accel / np.linalg.norm(frame.accel)
+        accel_up = _accel_up(frame, result)
+        if accel_up is not None and (tilt is None or tilt > self.config.map_level_deg):
+            return accel_up
         return up
 
     def _fuse(self, visual: PlanarPose, t: float) -> tuple[PlanarPose, str]:
@@ -584,16 +595,18 @@ class Tracker:
         result.timing_ms["total"] = result.timing_ms.get("total", 0.0) + result.timing_ms["tracking"]
         return result
 
-    def _frame_ground(self, frame: Frame, ground: dict, pose) -> tuple[np.ndarray | None, float | None]:
+    def _frame_ground(self, frame: Frame, result: PerceptionResult, ground: dict,
+                      pose) -> tuple[np.ndarray | None, float | None]:
         """The frame's up vector in the optical frame and the camera height [m]: the ground plane's;
         without one, the map's up through this frame's pose (the accelerometer carries the walk's
         own accelerations, which is often why the ground was not found), else the accelerometer's."""
+        accel_up = _accel_up(frame, result)
         if ground.get("detected"):
             up, height = np.asarray(ground["normal_camera"], np.float64), float(ground["camera_height_m"])
         elif pose is not None and self._map is not None:
             up, height = self._map.up_in_camera(pose), self._last_height
-        elif frame.accel is not None:
-            up, height = frame.accel / np.linalg.norm(frame.accel), self._last_height
+        elif accel_up is not None:
+            up, height = accel_up, self._last_height
         else:
             up, height = None, self._last_height
         if height is not None:

@@ -421,6 +421,21 @@ def test_a_fuzzed_walk_stays_safe_through_the_tracker(case):
         check_result(tracked, after_tracker=True)
 
 
+def test_an_overflowing_accelerometer_keeps_the_tracker_finite():
+    """Found by the fuzzed walk: after a good frame, one without a pose or depth whose accelerometer
+    reads 1e200 m/s^2 (a fault frame) left the positional tracker's extrapolated pose NaN, since the
+    reading's norm overflowed and the up vector taken from it was NaN."""
+    scene = DemoSceneConfig(width=96, height=72, fx=58.0, fy=58.0, frame_count=1)
+    good = next(iter(FrameSourceDemo(scene, device="cpu")))
+    bad = replace(good, depth=np.zeros_like(good.depth), color=None, pose=None, accel=np.array([0.0, -1e200, 0.0]))
+    perception = Perception(PerceptionConfig(), device="cpu")
+    tracker = make_tracker("positional", PerceptionConfig())
+    for frame in (good, bad):
+        seen = perception.process(frame)
+        check_result(tracker.update(seen, frame).to_json(), after_tracker=True)
+    assert "accel_implausible" in seen.faults
+
+
 # ---------------------------------------------------------------------------------------------------
 # 2. Recordings
 
