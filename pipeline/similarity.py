@@ -158,7 +158,7 @@ L0_GRAPH_AFTER = 2
 up only one to three times (25 sizes in 45 windows over 100 frames)."""
 
 _WINDOW_SIZES_KEPT = 16
-"""Colour window sizes whose buffers and FFT set-up are kept between frames."""
+"""Colour window sizes whose buffers and L0 solve set-up (and graph) are kept between frames."""
 
 def _fast_side(needed: int, limit: int) -> int:
     """A colour window's side [px of the reduced image]: the smallest even length from ``needed`` whose
