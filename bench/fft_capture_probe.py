@@ -1,17 +1,16 @@
-"""Can L0's FFT step (torch.fft on Warp's CUDA stream) be captured in a Warp CUDA graph and replayed?
+"""L0's FFT through torch (cuFFT) on CUDA, as the pipeline ran it before session 23: can it be captured
+in a Warp CUDA graph, and what does a colour window size's first use cost?
 
-Issue 15 needs the whole frame, L0 smoothing included, as one graph. This checks the one piece that is
-not a Warp kernel: an rfft2 / filter / irfft2 round trip over an (H, W, 3) float32 Warp array, run on
-Warp's stream, eager once (the reference and the cuFFT plan), then captured with ``wp.ScopedCapture``
-and replayed. Prints whether capture worked, the replay's largest difference from the eager result and
-the time per round trip both ways; then what ``l0_smooth`` costs on a colour window size's first use.
-CUDA only; run on the GPU machine (bench/gpu_session.sh).
+First an rfft2 / filter / irfft2 round trip over an (H, W, 3) float32 Warp array on Warp's stream, eager
+once (the reference and the cuFFT plan), then captured with ``wp.ScopedCapture`` and replayed: whether
+capture worked, the replay's largest difference from the eager result, the time per round trip both
+ways. A pass does not make it safe in a pipeline: the graph keeps the addresses of torch's temporaries,
+which return to torch's pool after a Warp capture and are handed out again.
 
-What a pass does not show: the graph keeps the addresses of torch's temporaries (the spectra), which
-return to torch's pool after a Warp capture; this probe allocates nothing between replays, a pipeline
-does. So ``L0Buffers(graph_after=)`` captures through ``torch.cuda.CUDAGraph``, whose private pool keeps
-them, and only after direct runs have made the cuFFT plans and the spectral filters (made lazily with
-a host-to-device copy, which a capture forbids)."""
+Then the first use of a window size: ``l0_smooth`` (now the Warp Fourier-basis solve) on a fresh shape
+and again on the same buffers, against a bare cuFFT round trip on another fresh shape (its plans alone).
+cuFFT's first use of a size (0.1-0.3 s on an H200) is why the pipeline solves in Warp kernels now.
+CUDA only, with torch; run on the GPU machine (bench/gpu_session.sh)."""
 
 import argparse
 import time
@@ -22,9 +21,8 @@ import warp as wp
 
 
 def _first_use(device, shapes) -> None:
-    """What a colour window size costs the first time: ``l0_smooth`` on a fresh shape (cuFFT plans,
-    spectral filters), then once more on the same buffers, then the bare FFT round trip on another
-    fresh shape (its plans alone) [ms]."""
+    """What a colour window size costs the first time: ``l0_smooth`` on a fresh shape, then once more
+    on the same buffers, then a bare cuFFT round trip on another fresh shape (its plans alone) [ms]."""
     from exocross.kernels import L0Buffers, l0_smooth
 
     for rows, cols in shapes:
