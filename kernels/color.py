@@ -209,9 +209,9 @@ def _channels(pixels: wp.array) -> wp.array:
 
 
 # The products below keep four partial sums, each thread one channel of one pixel: a colour window's
-# few thousand pixels give a GPU only a few warps per SM, so each thread's chain of dependent loads,
-# not the arithmetic, set the time (a vec3 per thread and one sum took 17-32 us a product on an H200
-# at 120x150).
+# few thousand pixels give a GPU only a few warps per SM, so each thread's chain of loads, not the
+# arithmetic, sets the time. On an H200 at 120x150 a product took 17-32 us with a vec3 per thread
+# and one sum, 15-18 us this way; shared-memory tiles would be the next step.
 
 
 @wp.kernel
