@@ -26,7 +26,8 @@ class _Pack:
             offsets.append(total)
             total += -(-a.size * wp.types.type_size_in_bytes(a.dtype) // _ALIGNMENT) * _ALIGNMENT
         self._device_buffer = wp.empty(max(total, 1), dtype=wp.uint8, device=self.device)
-        self._host_buffer = wp.empty(max(total, 1), dtype=wp.uint8, device="cpu", pinned=True)
+        # pinned, so a CUDA device copies into it asynchronously (a CPU device's arrays need no pinning)
+        self._host_buffer = wp.empty(max(total, 1), dtype=wp.uint8, device="cpu", pinned=self.device.is_cuda)
         self._arrays = list(arrays)
         self._slots = [wp.array(ptr=self._device_buffer.ptr + offset, dtype=a.dtype, shape=a.shape,
                                 device=self.device, copy=False) for a, offset in zip(arrays, offsets)]
