@@ -410,16 +410,11 @@ class L0Buffers:
         like: An array of the image shape (H, W, C), float32, on the target device.
         transform: "basis", "fft", or None: "basis" on CUDA, "fft" on the CPU (pocketfft, one thread:
             faster there than the basis' matrix products, and torch's CPU FFT with its thread pool ran
-            several times slower on a loaded 2-core machine).
-        graph_after: On CUDA, once the smoothing has run this many times in a row for the same image,
-            output and schedule, capture it as one CUDA graph and replay that from then on (0: never):
-            its 55 launches (kappa 4) cost about a millisecond of Python a call, a capture several.
-            Ignored on the CPU.
+            several times slower on a loaded 2-core machine). With "basis" the smoothing is Warp
+            launches only (55 with kappa 4), so a caller can capture it as a CUDA graph.
     """
 
-    def __init__(self, like: wp.array, *, transform: str | None = None, graph_after: int = 0):
-        if graph_after < 0:
-            raise KernelError(f"graph_after: expected >= 0, got {graph_after}")
+    def __init__(self, like: wp.array, *, transform: str | None = None):
         transform = transform or ("basis" if like.device.is_cuda else "fft")
         if transform not in ("basis", "fft") or (transform == "fft" and like.device.is_cuda):
             raise KernelError(f"transform: expected 'basis', or 'fft' on the CPU, got {transform!r} on {like.device}")
@@ -428,11 +423,6 @@ class L0Buffers:
         self.transform = transform
         self.rhs = wp.empty(like.shape, dtype=wp.float32, device=like.device)
         self.solver = _FourierBasisSolve(like) if transform == "basis" else _FFTSolve(like)
-        self.graph_after = graph_after if like.device.is_cuda else 0
-        self._graph = None
-        self._graph_key: tuple | None = None
-        self._eager_key: tuple | None = None
-        self._eager_runs = 0
 
 
 def l0_smooth(
@@ -478,26 +468,6 @@ def l0_smooth(
         buffers = L0Buffers(image)
     if buffers.shape != image.shape or buffers.device != device:
         raise KernelError(f"buffers: expected shape {image.shape} on {device}, got {buffers.shape} on {buffers.device}")
-    if not buffers.graph_after:
-        _solve(image, out, buffers, lam, kappa, beta_max)
-        return out
-    key = (image.ptr, out.ptr, lam, kappa, beta_max)
-    if key != buffers._graph_key:
-        if key != buffers._eager_key:
-            buffers._eager_key, buffers._eager_runs, buffers._graph, buffers._graph_key = key, 0, None, None
-        if buffers._eager_runs < buffers.graph_after:
-            buffers._eager_runs += 1  # the first run also loads the kernels, which a capture must not
-            _solve(image, out, buffers, lam, kappa, beta_max)
-            return out
-        with wp.ScopedCapture(device=device) as capture:
-            _solve(image, out, buffers, lam, kappa, beta_max)
-        buffers._graph, buffers._graph_key = capture.graph, key
-    wp.capture_launch(buffers._graph)
-    return out
-
-def _solve(image: wp.array, out: wp.array, buffers: L0Buffers, lam: float, kappa: float, beta_max: float) -> None:
-    """Queue ``l0_smooth``'s iterations (validated arguments)."""
-    device = image.device
     wp.copy(out, image)
     pixels, rhs, image_pixels = _pixels(out), _pixels(buffers.rhs), _pixels(image)
     span = row_span(device, image.shape[1])
@@ -509,3 +479,4 @@ def _solve(image: wp.array, out: wp.array, buffers: L0Buffers, lam: float, kappa
                   device=device)
         buffers.solver.solve(rhs, pixels, beta, (lam, kappa, beta_max))
         beta *= kappa
+    return out

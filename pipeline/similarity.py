@@ -22,6 +22,7 @@ valid pixels, so neither reaches ``elevation_threshold``.
 
 from collections import OrderedDict
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 import warp as wp
@@ -154,8 +155,8 @@ _REDUCED_COLOR_WIDTH_PX = 212
 
 L0_GRAPH_AFTER = 2
 """On CUDA a colour window size's L0 smoothing is captured as a graph after this many direct runs
-(``L0Buffers``): a capture costs more than a direct run, and on the demo walk most window sizes come
-up only one to three times (25 sizes in 45 windows over 100 frames)."""
+(``LaunchGraph``; 0: never): a capture costs more than a direct run, and on the demo walk most window
+sizes come up only one to three times (25 sizes in 45 windows over 100 frames)."""
 
 _WINDOW_SIZES_KEPT = 16
 """Colour window sizes whose buffers and L0 solve set-up (and graph) are kept between frames."""
@@ -211,7 +212,7 @@ class SimilarityStage:
         config: Stage settings.
         device: Warp device.
         graph: On CUDA, replay each colour window size's L0 smoothing as a CUDA graph once it has come up
-            ``L0_GRAPH_AFTER`` times (``L0Buffers``), and the colour's upload and the histogram pass.
+            ``L0_GRAPH_AFTER`` times, and the colour's upload and the histogram pass.
     """
 
     def __init__(self, config: SimilarityConfig, *, device: wp.DeviceLike = None, graph: bool = True):
@@ -234,7 +235,7 @@ class SimilarityStage:
         # on the CPU, where a capture would also record the measure stage's launches on its thread.
         self._color_graph = LaunchGraph(self.device, enabled=graph and self.device.is_cuda)
         self._histogram_graph = LaunchGraph(self.device, enabled=graph and self.device.is_cuda)
-        self._windows: OrderedDict[tuple[int, int], tuple[wp.array, wp.array, L0Buffers]] = OrderedDict()
+        self._windows: OrderedDict[tuple[int, int], tuple[wp.array, wp.array, L0Buffers, LaunchGraph]] = OrderedDict()
         self.color_windows: list[tuple[int, int, int, int]] = []
         """The last frame's colour windows (v0, u0, v1, u1) [px of the reduced image, ends exclusive]."""
 
@@ -250,13 +251,16 @@ class SimilarityStage:
         self._windows.clear()
         self._shape = shape
 
-    def _window_buffers(self, shape: tuple[int, int]) -> tuple[wp.array, wp.array, L0Buffers]:
-        """Reduced-colour, smoothed and L0 work buffers for a window size, kept for the recent sizes."""
+    def _window_buffers(self, shape: tuple[int, int]) -> tuple[wp.array, wp.array, L0Buffers, LaunchGraph]:
+        """Reduced-colour, smoothed and L0 work buffers for a window size, and its L0 graph, kept for the
+        recent sizes."""
         if shape in self._windows:
             self._windows.move_to_end(shape)
             return self._windows[shape]
         image = wp.empty((*shape, 3), dtype=wp.float32, device=self.device)
-        entry = (image, wp.empty_like(image), L0Buffers(image, graph_after=L0_GRAPH_AFTER if self._graph else 0))
+        graph = LaunchGraph(self.device, enabled=self._graph and self.device.is_cuda and L0_GRAPH_AFTER > 0,
+                            direct_runs=max(L0_GRAPH_AFTER, 1))
+        entry = (image, wp.empty_like(image), L0Buffers(image), graph)
         self._windows[shape] = entry
         if len(self._windows) > _WINDOW_SIZES_KEPT:
             self._windows.popitem(last=False)
@@ -305,10 +309,11 @@ class SimilarityStage:
             self.color_windows, slots = self._plan_color_windows(candidates)
             f = self.color_factor
             for v0, u0, v1, u1 in self.color_windows:
-                reduced, smoothed, l0 = self._window_buffers((v1 - v0, u1 - u0))
+                reduced, smoothed, l0, l0_graph = self._window_buffers((v1 - v0, u1 - u0))
                 normalize_color(self.color_u8[v0 * f:v1 * f, u0 * f:u1 * f], mode=mode, factor=f,
                                 means=self.color_means, out=reduced)
-                l0_smooth(reduced, lam=c.l0_lambda, kappa=c.l0_kappa, out=smoothed, buffers=l0)
+                l0_graph.run((reduced.ptr, smoothed.ptr), partial(l0_smooth, reduced, lam=c.l0_lambda, kappa=c.l0_kappa,
+                                                                  out=smoothed, buffers=l0))
                 color_bin_indices(smoothed, bins_per_channel=c.color_bins_per_channel,
                                   out=self.color_bins[v0:v1, u0:u1])
         self._slots_host.numpy()[...] = slots

@@ -122,34 +122,37 @@ def test_l0_basis_solve_matches_the_fft_solve(shape):
 @pytest.mark.cuda
 @pytest.mark.skipif(not wp.get_cuda_device_count(), reason="needs a CUDA device")
 def test_l0_graph_replay_matches_direct_launches():
-    """A replayed L0 graph gives what direct launches give, bit for bit, for new image contents in the
-    same buffers, with other shapes smoothed between the replays."""
+    """The Fourier-basis smoothing captured as a graph (as the similarity stage replays it) gives what
+    direct launches give, bit for bit, for new image contents in the same buffers, with other shapes
+    smoothed between the replays."""
+    from functools import partial
+
     from exocross.kernels import L0Buffers
+    from exocross.pipeline.replay import LaunchGraph
 
     rng = np.random.default_rng(23)
     image = wp.empty((30, 48, 3), dtype=wp.float32, device="cuda:0")
     out = wp.empty_like(image)
-    graphed = L0Buffers(image, graph_after=2)
+    buffers, graph = L0Buffers(image), LaunchGraph("cuda:0", direct_runs=2)
     for k in range(5):
         image.assign(np.ascontiguousarray(_piecewise_image((30, 48), rng)[::-1 if k % 2 else 1]))
-        got = l0_smooth(image, lam=2e-2, kappa=4.0, out=out, buffers=graphed).numpy()
-        assert (graphed._graph is not None) == (k > 1)  # eager twice, captured on the third call
+        graph.run((image.ptr, out.ptr), partial(l0_smooth, image, lam=2e-2, kappa=4.0, out=out, buffers=buffers))
+        assert (graph._graph is not None) == (k > 1)  # direct twice, captured on the third call
         want = l0_smooth(image, lam=2e-2, kappa=4.0, buffers=L0Buffers(image)).numpy()
-        np.testing.assert_array_equal(got, want)
+        np.testing.assert_array_equal(out.numpy(), want)
         other = wp.array(_piecewise_image((40, 36), rng), device="cuda:0")
         assert np.isfinite(l0_smooth(other, lam=2e-2, kappa=4.0).numpy()).all()
 
 
-def test_l0_graph_needs_a_cuda_device_and_a_count():
-    """On the CPU there is nothing to capture; a negative count is refused."""
+def test_l0_buffers_refuse_an_unknown_or_cpu_only_transform():
+    """A transform other than "basis" / "fft" is refused, and "fft" on CUDA (scipy reads host memory)."""
     from exocross.kernels import L0Buffers
 
-    image = wp.zeros((8, 8, 3), dtype=wp.float32, device="cpu")
-    assert L0Buffers(image, graph_after=2).graph_after == 0
-    with pytest.raises(KernelError, match="graph_after"):
-        L0Buffers(image, graph_after=-1)
     with pytest.raises(KernelError, match="transform"):
-        L0Buffers(image, transform="dct")
+        L0Buffers(wp.zeros((8, 8, 3), dtype=wp.float32, device="cpu"), transform="dct")
+    if wp.get_cuda_device_count():
+        with pytest.raises(KernelError, match="transform"):
+            L0Buffers(wp.zeros((8, 8, 3), dtype=wp.float32, device="cuda:0"), transform="fft")
 
 
 def test_l0_flattens_noise(device):
