@@ -279,7 +279,6 @@ class Track:
     The floor it hides (``_hidden_beyond``) follows the filtered height from there."""
 
 
-
 def _accel_up(frame: Frame, result: PerceptionResult) -> np.ndarray | None:
     """The accelerometer's up direction in the optical frame, or None without a plausible reading: none,
     or one the perception's sensor checks called ``accel_implausible`` (a magnitude of 1e200 made the
@@ -288,6 +287,7 @@ def _accel_up(frame: Frame, result: PerceptionResult) -> np.ndarray | None:
         return None
     norm = float(np.linalg.norm(frame.accel))
     return frame.accel / norm if math.isfinite(norm) and norm > 0.0 else None
+
 
 class Tracker:
     """Keeps obstacles over frames (see the module docstring) and answers the controller's step query.

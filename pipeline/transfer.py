@@ -6,6 +6,8 @@ from collections.abc import Sequence
 import numpy as np
 import warp as wp
 
+from .replay import LaunchGraph
+
 _ALIGNMENT = 16
 """Byte alignment of each array in a packed buffer (a vec4 of float32)."""
 
@@ -17,7 +19,7 @@ class _Pack:
     """One device buffer holding a list of arrays back to back, its pinned host copy and the host
     views of each array in that copy. ``copy`` gathers the arrays into the buffer (one device-to-device
     copy each) and sends the buffer to the host in one transfer; with ``graph`` those copies replay as
-    one CUDA graph from the second call on, instead of a Python call per array."""
+    one graph from the second call on (``LaunchGraph``), instead of a Python call per array."""
 
     def __init__(self, arrays: Sequence[wp.array], graph: bool):
         self.device = arrays[0].device
@@ -33,9 +35,7 @@ class _Pack:
                                 device=self.device, copy=False) for a, offset in zip(arrays, offsets)]
         self.host_views = [wp.array(ptr=self._host_buffer.ptr + offset, dtype=a.dtype, shape=a.shape,
                                     device="cpu", copy=False).numpy() for a, offset in zip(arrays, offsets)]
-        self._graph_enabled = graph
-        self._graph = None
-        self._calls = 0
+        self._graph = LaunchGraph(self.device, enabled=graph)
 
     def _queue(self) -> None:
         for slot, a in zip(self._slots, self._arrays):
@@ -44,15 +44,7 @@ class _Pack:
 
     def copy(self) -> None:
         """Queue this frame's transfer of the arrays into ``host_views``."""
-        self._calls += 1
-        if not self._graph_enabled or self._calls == 1:
-            self._queue()
-            return
-        if self._graph is None:
-            with wp.ScopedCapture(device=self.device) as capture:
-                self._queue()
-            self._graph = capture.graph
-        wp.capture_launch(self._graph)
+        self._graph.run("the pack's arrays", self._queue)  # one key: the pack's buffers never change
 
 
 class HostMirror:
