@@ -8,6 +8,7 @@ Invalid pixels travel as NaN (points, depth, angles) or -1 (labels, bins).
 from .candidates import CandidateBuffers, candidate_regions, raised_ground, select_ground, valid_depth_extents
 from .color import ColorNormalization, L0Buffers, channel_means, l0_smooth, normalize_color
 from .errors import DeviceError, KernelError, ShapeError
+from .gather import GatherPlan, gather_plan, gather_words
 from .gradients import GradientKernel, depth_from_points, depth_gradients, gradient_angles
 from .gravity import band_compensation, elevated_labels, gait_from_plane, gait_from_points
 from .normals import normals_from_points, sampled_shape, smooth_normals
@@ -32,6 +33,7 @@ __all__ = [
     "MAX_PLANES",
     "DeviceError",
     "Distortion",
+    "GatherPlan",
     "GradientKernel",
     "PlaneBuffers",
     "PlaneCoverage",
@@ -51,6 +53,8 @@ __all__ = [
     "elevated_labels",
     "gait_from_plane",
     "gait_from_points",
+    "gather_plan",
+    "gather_words",
     "gradient_angles",
     "ground_sample_boxes",
     "hole_regions",

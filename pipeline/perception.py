@@ -28,6 +28,9 @@ _DISTORTION = {"none": Distortion.NONE, "brown_conrady": Distortion.BROWN_CONRAD
                "modified_brown_conrady": Distortion.BROWN_CONRADY,
                "inverse_brown_conrady": Distortion.INVERSE_BROWN_CONRADY}
 
+_STAGES = ("upload", "geometry", "ground", "similarity", "measure", "readback")
+"""The stages' ``timing_ms`` keys, in their order there."""
+
 
 @dataclass(frozen=True, kw_only=True)
 class PerceptionConfig:
@@ -111,6 +114,7 @@ class Perception:
         self._intrinsics: Intrinsics | None = None
         self._mirror = HostMirror(graph=self.config.graphs)
         self._stage_marks: list[wp.Event] = []
+        self._ground_ready = wp.Event(self.device) if self.device.is_cuda else None
         self._measure_thread: ThreadPoolExecutor | None = None
         self._warm_shape: tuple[int, int] | None = None   # a frame of this size ran every stage once
         self.last_ground: GroundResult | None = None
@@ -215,6 +219,11 @@ class Perception:
         lap("ground")
         planes = self.ground_stage.planes
         candidates = self.ground_stage.candidates
+        # the ground stage's outputs come back first, in a transfer of their own: they plan the colour
+        # windows, and on CUDA the host waits for them alone while the device measures, then reads them
+        # while the device smooths and histograms
+        ground_host = self._mirror.queue(self.ground_stage.readback)
+        ground_ready = wp.record_event(self._ground_ready) if self.device.is_cuda else None
 
         def launch_measure() -> float:
             measure_start = time.perf_counter()
@@ -225,46 +234,50 @@ class Perception:
             return (time.perf_counter() - measure_start) * 1000.0
 
         beside = None
-        if self.config.parallel_stages and self.device.is_cpu and self._warm_shape == frame.shape:
+        if self.device.is_cuda:
+            launch_measure()
+            lap("measure")
+            wp.synchronize_event(ground_ready)
+        elif self.config.parallel_stages and self._warm_shape == frame.shape:
             if self._measure_thread is None:
                 self._measure_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="exocross-measure")
             beside = self._measure_thread.submit(launch_measure)
         try:
             self.similarity_stage.launch(self._points, frame.color, planes.labels, planes.normals, planes.offsets,
-                                         candidates, self._normal_stride)
+                                         candidates, self._normal_stride, boxes=self.ground_stage.boxes(ground_host))
             lap("similarity")
         finally:
             # the measure stage's launches end before anything else touches the frame's buffers
             measure_ms = beside.result() if beside is not None else None
-        if measure_ms is None:
-            launch_measure()
-            lap("measure")
-        else:
+        if measure_ms is not None:
             timing["measure"] = measure_ms
             stage_start = time.perf_counter()
+        elif self.device.is_cpu:
+            launch_measure()
+            lap("measure")
         self._warm_shape = frame.shape
-        # every stage's outputs in one transfer: the measure stage's only when it ran
-        ground_arrays, similarity_arrays = self.ground_stage.readback, self.similarity_stage.readback
-        host = self._mirror.queue(ground_arrays + similarity_arrays
-                                  + (self.measure_stage.readback if up is not None else []))
+        # the other stages' outputs in one transfer: the measure stage's only when it ran
+        similarity_arrays = self.similarity_stage.readback
+        host = self._mirror.queue(similarity_arrays + (self.measure_stage.readback if up is not None else []))
         if self.device.is_cuda:
-            lap("readback")  # the transfer's end; the host's annotation below is added to it
+            lap("readback")  # the transfer's end; the host's annotation after it is added to it
+        ground = self.ground_stage.read(up, ground_host)
         wp.synchronize_device(self.device)
         annotate_start = time.perf_counter()
-        similarity_end = len(ground_arrays) + len(similarity_arrays)
-        ground = self.ground_stage.read(up, host[:len(ground_arrays)])
-        self.similarity_stage.annotate(ground.candidates, tuple(host[len(ground_arrays):similarity_end]))
+        self.similarity_stage.annotate(ground.candidates, tuple(host[:len(similarity_arrays)]))
         reach = None
         if ground.ground is not None:
-            reduced = self.measure_stage.read(host[similarity_end:])
+            reduced = self.measure_stage.read(host[len(similarity_arrays):])
             self.measure_stage.annotate(ground.candidates, reduced, ground.ground.offset)
             reach = float(reduced["reach"][ground.ground.index])
         self.last_ground = ground
         if self.device.is_cuda:
-            previous = self._stage_marks[0]
+            previous, spans = self._stage_marks[0], {}
             for name, mark in marks:
-                timing[name] = wp.get_event_elapsed_time(previous, mark, synchronize=False)
+                spans[name] = wp.get_event_elapsed_time(previous, mark, synchronize=False)
                 previous = mark
+            # in the CPU's order: the stages' keys stay where readers of timing_ms have them
+            timing.update({name: spans[name] for name in _STAGES})
             timing["readback"] += (time.perf_counter() - annotate_start) * 1000.0
         else:
             lap("readback")

@@ -266,15 +266,17 @@ class SimilarityStage:
             self._windows.popitem(last=False)
         return entry
 
-    def _plan_color_windows(self, candidates) -> tuple[list[tuple[int, int, int, int]], np.ndarray]:
-        """Windows of the reduced colour image to smooth, and the slots whose ground sample box they cover."""
+    def _plan_color_windows(self, candidates, boxes) -> tuple[list[tuple[int, int, int, int]], np.ndarray]:
+        """Windows of the reduced colour image to smooth, and the slots whose ground sample box they cover
+        (``boxes``: as ``launch`` takes them)."""
         c = self.config
         rows, cols = self.color_bins.shape
         slots = np.zeros(c.max_candidates, np.int32)
         if c.color_extent == "image":
             slots[:] = 1
             return [(0, 0, rows, cols)], slots
-        count, pixel_count, bbox = self._plan_mirror.fetch([candidates.count, candidates.pixel_count, candidates.bbox])
+        count, pixel_count, bbox = boxes or self._plan_mirror.fetch([candidates.count, candidates.pixel_count,
+                                                                     candidates.bbox])
         count = min(int(count[0]), c.max_candidates)
         # a region with fewer pixels than a histogram needs gives no colour evidence: no window for it
         used = np.flatnonzero(pixel_count[:count] >= c.min_samples)
@@ -286,9 +288,12 @@ class SimilarityStage:
         return _join_overlapping(windows, rows, cols), slots
 
     def launch(self, points: wp.array, color: np.ndarray | None, plane_labels: wp.array, plane_normals: wp.array,
-               plane_offsets: wp.array, candidates, default_stride: int) -> None:
+               plane_offsets: wp.array, candidates, default_stride: int,
+               boxes: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> None:
         """Queue the histograms of this frame's candidates (``candidates``: the ground stage's
-        ``CandidateBuffers``; ``default_stride``: the normal estimate's stride [px])."""
+        ``CandidateBuffers``; ``default_stride``: the normal estimate's stride [px]; ``boxes``: current
+        host copies of ``candidates``' count, pixel_count and bbox, which plan the colour windows; None
+        reads them back here, with a synchronisation)."""
         c = self.config
         if points.shape != self._shape:
             self._allocate(points.shape)
@@ -306,7 +311,7 @@ class SimilarityStage:
                     channel_means(self.color_u8, out=self.color_means, scratch=self._color_sums)
 
             self._color_graph.run((self.color_u8.ptr, self.color_u8.shape, mode), prepare_color)
-            self.color_windows, slots = self._plan_color_windows(candidates)
+            self.color_windows, slots = self._plan_color_windows(candidates, boxes)
             f = self.color_factor
             for v0, u0, v1, u1 in self.color_windows:
                 reduced, smoothed, l0, l0_graph = self._window_buffers((v1 - v0, u1 - u0))

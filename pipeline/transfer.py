@@ -6,6 +6,9 @@ from collections.abc import Sequence
 import numpy as np
 import warp as wp
 
+from exocross.kernels import gather_plan, gather_words
+from exocross.kernels.gather import WORD_BYTES
+
 from .replay import LaunchGraph
 
 _ALIGNMENT = 16
@@ -17,9 +20,10 @@ _PACKS_KEPT = 8
 
 class _Pack:
     """One device buffer holding a list of arrays back to back, its pinned host copy and the host
-    views of each array in that copy. ``copy`` gathers the arrays into the buffer (one device-to-device
-    copy each) and sends the buffer to the host in one transfer; with ``graph`` those copies replay as
-    one graph from the second call on (``LaunchGraph``), instead of a Python call per array."""
+    views of each array in that copy. ``copy`` gathers the arrays into the buffer (one launch of
+    ``gather_words`` for the contiguous ones, a device-to-device copy for any other) and sends the
+    buffer to the host in one transfer; with ``graph`` that replays as one graph from the second call
+    on (``LaunchGraph``)."""
 
     def __init__(self, arrays: Sequence[wp.array], graph: bool):
         self.device = arrays[0].device
@@ -30,15 +34,23 @@ class _Pack:
         self._device_buffer = wp.empty(max(total, 1), dtype=wp.uint8, device=self.device)
         # pinned, so a CUDA device copies into it asynchronously (a CPU device's arrays need no pinning)
         self._host_buffer = wp.empty(max(total, 1), dtype=wp.uint8, device="cpu", pinned=self.device.is_cuda)
-        self._arrays = list(arrays)
-        self._slots = [wp.array(ptr=self._device_buffer.ptr + offset, dtype=a.dtype, shape=a.shape,
-                                device=self.device, copy=False) for a, offset in zip(arrays, offsets)]
+        # 43 arrays a frame: one device copy each took 4-10 us of an H200's time (and of its graph)
+        words = [k for k, a in enumerate(arrays) if a.size and a.is_contiguous
+                 and a.size * wp.types.type_size_in_bytes(a.dtype) % WORD_BYTES == 0]
+        self._gather = gather_plan([arrays[k] for k in words], [offsets[k] for k in words]) if words else None
+        self._buffer_words = wp.array(ptr=self._device_buffer.ptr, dtype=wp.int32, shape=(total // WORD_BYTES,),
+                                      device=self.device, copy=False)
+        self._copied = [(wp.array(ptr=self._device_buffer.ptr + offsets[k], dtype=a.dtype, shape=a.shape,
+                                  device=self.device, copy=False), a)
+                        for k, a in enumerate(arrays) if a.size and k not in set(words)]
         self.host_views = [wp.array(ptr=self._host_buffer.ptr + offset, dtype=a.dtype, shape=a.shape,
                                     device="cpu", copy=False).numpy() for a, offset in zip(arrays, offsets)]
         self._graph = LaunchGraph(self.device, enabled=graph)
 
     def _queue(self) -> None:
-        for slot, a in zip(self._slots, self._arrays):
+        if self._gather is not None:
+            gather_words(self._gather, self._buffer_words)
+        for slot, a in self._copied:
             wp.copy(slot, a)
         wp.copy(self._host_buffer, self._device_buffer)
 
