@@ -15,7 +15,7 @@ import scipy.fft
 import warp as wp
 
 from ._checks import check_array, output_array
-from ._launch import row_span, span_dim, span_first
+from ._launch import row_span, run_span, span_dim, span_first
 from .errors import KernelError
 
 wp.set_module_options({"enable_backward": False})  # forward only: nothing here is differentiated
@@ -76,7 +76,8 @@ def channel_means(color: wp.array, *, out: wp.array | None = None, scratch: wp.a
     out = output_array("out", out, (3,), wp.float32, color.device)
     scratch = output_array("scratch", scratch, (3,), wp.int32, color.device)
     scratch.zero_()
-    span = row_span(color.device, color.shape[1])
+    # a run of pixels per CUDA thread: a thread per pixel queued 300 000 atomics on the same 3 sums
+    span = run_span(color.device, color.shape[1])
     wp.launch(_channel_sums_kernel, dim=span_dim(color.shape[0], color.shape[1], span), inputs=[color, span],
               outputs=[scratch], device=color.device)
     wp.launch(_means_kernel, dim=3, inputs=[scratch, float(max(color.shape[0] * color.shape[1], 1))],

@@ -6,7 +6,7 @@ import warp as wp
 
 from ._checks import check_array, output_array
 from ._fixed import AREA_SCALE, area_to_fixed, from_fixed
-from ._launch import row_span, span_dim, span_first
+from ._launch import row_span, run_span, span_dim, span_first
 from .errors import KernelError
 from .normals import sampled_shape
 
@@ -241,7 +241,9 @@ def label_planes(
         cover = 1
         stats = coverage
         stats.reset()
-    span = row_span(device, points.shape[1])
+    # with the coverage, a run of pixels per CUDA thread folds each run of one plane in once: a thread per
+    # pixel queued every pixel's atomics on the same few planes' sums (0.25 ms of an H200 at 640x480)
+    span = (run_span if cover else row_span)(device, points.shape[1])
     wp.launch(_label_planes_kernel, dim=span_dim(*points.shape, span),
               inputs=[points, normals, plane_normals, plane_offsets, plane_count, float(max_distance),
                       float(distance_per_sq_range), math.cos(max_angle), int(normal_stride), k, cover, span],

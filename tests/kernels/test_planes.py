@@ -90,7 +90,7 @@ def test_coverage_matches_numpy_and_geometry(device, normal_stride):
     assert (labels[:5] == -1).all() and (labels[right & (np.arange(shape[0]) >= 5)[:, None]] == 1).mean() > 0.99
     areas, rows, cols = _ref_coverage(labels, plane_n.astype(np.float64), plane_d.astype(np.float64))
     np.testing.assert_array_equal(coverage.counts.numpy(), [(labels == 0).sum(), (labels == 1).sum()])
-    np.testing.assert_allclose(coverage.areas.numpy(), areas, rtol=1e-3)  # float32 sums (per pixel on CUDA)
+    np.testing.assert_allclose(coverage.areas.numpy(), areas, rtol=1e-3)  # float32 sums per run (32 px on CUDA)
     for q in range(2):
         np.testing.assert_array_equal(coverage.row_first.numpy()[q], rows[q][0])
         np.testing.assert_array_equal(coverage.row_last.numpy()[q], rows[q][1])
