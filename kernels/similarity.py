@@ -151,15 +151,20 @@ class SimilarityBuffers:
                  normal_bins: int = 36):
         self.device = wp.get_device(device)
         self.slots = slots
-        self.region_color = wp.zeros((slots, color_bins), dtype=wp.int32, device=device)
-        self.region_orientation = wp.zeros((slots, orientation_bins), dtype=wp.int32, device=device)
-        self.region_normal = wp.zeros((slots, normal_bins), dtype=wp.int32, device=device)
-        self.ground_color = wp.zeros((slots, color_bins), dtype=wp.int32, device=device)
-        self.ground_orientation = wp.zeros((slots, orientation_bins), dtype=wp.int32, device=device)
-        self.ground_normal = wp.zeros((slots, normal_bins), dtype=wp.int32, device=device)
-        self.region_elevation = wp.zeros((slots, 2), dtype=wp.int32, device=device)
+        widths = (color_bins, orientation_bins, normal_bins) * 2 + (2,)
+        # the seven histograms are views of one buffer, which one memset clears each frame
+        self._storage = wp.zeros(slots * sum(widths), dtype=wp.int32, device=device)
+        offsets = np.concatenate([[0], np.cumsum(widths)]) * slots * 4
+        (self.region_color, self.region_orientation, self.region_normal, self.ground_color, self.ground_orientation,
+         self.ground_normal, self.region_elevation) = (
+            wp.array(ptr=self._storage.ptr + int(offset), dtype=wp.int32, shape=(slots, width), device=device,
+                     copy=False) for offset, width in zip(offsets, widths))
         self.orientation_edges = wp.array(angle_bin_edges(-np.pi / 2, orientation_bins), dtype=wp.vec3, device=device)
         self.normal_edges = wp.array(angle_bin_edges(-np.pi, normal_bins), dtype=wp.vec3, device=device)
+
+    def clear(self) -> None:
+        """Zero every histogram (queued on the device)."""
+        self._storage.zero_()
 
     def all(self) -> tuple[wp.array, ...]:
         """The seven histogram arrays: region colour, orientation, normal; ground colour,
@@ -239,8 +244,7 @@ def similarity_histograms(
     if gradient_stride < 1:
         raise KernelError(f"gradient_stride: expected >= 1, got {gradient_stride}")
     outputs = buffers.all()
-    for arr in outputs:
-        arr.zero_()
+    buffers.clear()
     h, w = region_labels.shape
     span = row_span(device, w)
     side, centre, norm = stencil_weights(gradient_kernel)
