@@ -7,6 +7,7 @@ import warp as wp
 from ._checks import check_array, output_array
 from ._fixed import AREA_SCALE, area_to_fixed, from_fixed
 from ._launch import row_span, run_span, span_dim, span_first
+from ._storage import ArrayGroup
 from .errors import KernelError
 from .normals import sampled_shape
 
@@ -66,20 +67,19 @@ class PlaneCoverage:
     def __init__(self, shape: tuple[int, int], planes: int, device):
         self.shape = shape
         self.device = wp.get_device(device)
-        self.counts = wp.zeros(planes, dtype=wp.int32, device=device)
         self.areas = wp.zeros(planes, dtype=wp.float32, device=device)
-        self.area_steps = wp.zeros(planes, dtype=wp.int64, device=device)
+        # grouped by the value they start from: three memsets a frame instead of five
+        self._sums = ArrayGroup(device, [((planes,), wp.int32), ((planes,), wp.int64)])
+        self.counts, self.area_steps = self._sums.arrays
         self.row_first = wp.zeros((planes, shape[0]), dtype=wp.int32, device=device)
-        self.row_last = wp.zeros((planes, shape[0]), dtype=wp.int32, device=device)
-        self.column_last = wp.zeros((planes, shape[1]), dtype=wp.int32, device=device)
+        self._lasts = ArrayGroup(device, [((planes, shape[0]), wp.int32), ((planes, shape[1]), wp.int32)])
+        self.row_last, self.column_last = self._lasts.arrays
 
     def reset(self) -> None:
         """Empty every statistic (queued on the device)."""
-        self.counts.zero_()
-        self.area_steps.zero_()
+        self._sums.zero_()
         self.row_first.fill_(NO_COLUMN)
-        self.row_last.fill_(-1)
-        self.column_last.fill_(-1)
+        self._lasts.fill_(-1)
 
 
 @wp.func

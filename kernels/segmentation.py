@@ -26,6 +26,7 @@ from ._checks import check_array
 from ._fixed import MOMENT_SCALE, UNIT_SCALE, from_fixed, to_fixed64
 from ._floats import is_nan
 from ._launch import row_span, run_span, span_dim, span_first
+from ._storage import ArrayGroup
 from .errors import KernelError
 from .normals import sampled_shape
 from .planes import MAX_PLANES, PlaneCoverage, best_plane, label_planes
@@ -432,22 +433,22 @@ class PlaneBuffers:
         self.device = wp.get_device(device)
         self.max_planes = max_planes
         cap = max(max_planes * max_normals, max_planes)
-        self.normal_hist = wp.zeros((normal_bins, normal_bins), dtype=wp.int32, device=device)
+        # what each frame starts from zero, cleared by one memset (peak_sums: fixed point, UNIT_SCALE)
+        self.sums = ArrayGroup(device, [((normal_bins, normal_bins), wp.int32), ((1,), wp.int32),
+                                        ((max_normals, 3), wp.int64), ((max_normals, offset_bins), wp.int32),
+                                        ((1,), wp.int32)])
+        self.normal_hist, self.peak_count, self.peak_sums, self.offset_hist, self.count = self.sums.arrays
         self.normal_smooth = wp.zeros_like(self.normal_hist)
         self.peak_normals = wp.zeros(max_normals, dtype=wp.vec3, device=device)
         self.peak_support = wp.zeros(max_normals, dtype=wp.int32, device=device)
-        self.peak_count = wp.zeros(1, dtype=wp.int32, device=device)
-        self.peak_sums = wp.zeros((max_normals, 3), dtype=wp.int64, device=device)  # fixed point, UNIT_SCALE
-        self.offset_hist = wp.zeros((max_normals, offset_bins), dtype=wp.int32, device=device)
         self.normals = wp.zeros(cap, dtype=wp.vec3, device=device)
         self.offsets = wp.zeros(cap, dtype=wp.float32, device=device)
         self.support = wp.zeros(cap, dtype=wp.int32, device=device)
-        self.count = wp.zeros(1, dtype=wp.int32, device=device)
-        self.moment_count = wp.zeros(cap, dtype=wp.int32, device=device)
-        # fixed point (MOMENT_SCALE): the weights, the weighted sums and the upper triangle of the outer products
-        self.moment_weight = wp.zeros(cap, dtype=wp.int64, device=device)
-        self.moment_sum = wp.zeros((cap, 3), dtype=wp.int64, device=device)
-        self.moment_outer = wp.zeros((cap, 6), dtype=wp.int64, device=device)
+        # what each refit starts from zero: the inlier counts and, fixed point (MOMENT_SCALE), the weights,
+        # the weighted sums and the upper triangle of the outer products
+        self.moments = ArrayGroup(device, [((cap,), wp.int32), ((cap,), wp.int64), ((cap, 3), wp.int64),
+                                           ((cap, 6), wp.int64)])
+        self.moment_count, self.moment_weight, self.moment_sum, self.moment_outer = self.moments.arrays
         self.labels = wp.zeros(shape, dtype=wp.int32, device=device)
         self.coverage = PlaneCoverage(shape, cap, device)
 
@@ -516,8 +517,7 @@ def detect_planes(
     b = buffers
     min_cos = math.cos(normal_angle)
     bins = b.normal_hist.shape[0]
-    for arr in (b.normal_hist, b.peak_count, b.peak_sums, b.offset_hist, b.count):
-        arr.zero_()
+    b.sums.zero_()
     fit_range = float(fit_range)
     span = row_span(device, normals.shape[1])
     sampled = span_dim(*normals.shape, span)
@@ -545,8 +545,7 @@ def detect_planes(
               outputs=[], device=device)
     inlier_cos = math.cos(inlier_angle)
     for _ in range(refit_iterations):
-        for arr in (b.moment_count, b.moment_weight, b.moment_sum, b.moment_outer):
-            arr.zero_()
+        b.moments.zero_()
         wp.launch(_plane_moments_kernel, dim=span_dim(*normals.shape, moment_span),
                   inputs=[points, normals, fit_range, sample_stride, moment_span, b.normals, b.offsets, b.count,
                           float(inlier_distance), float(inlier_distance_per_sq_range), inlier_cos],

@@ -17,6 +17,7 @@ import warp as wp
 from ._checks import check_array
 from ._floats import is_nan
 from ._launch import row_span, span_first
+from ._storage import ArrayGroup
 from .errors import KernelError, ShapeError
 from .gradients import GradientKernel, angle_bin_edges, gradient_angle_bins, sobel_gradient, stencil_weights
 
@@ -152,19 +153,15 @@ class SimilarityBuffers:
         self.device = wp.get_device(device)
         self.slots = slots
         widths = (color_bins, orientation_bins, normal_bins) * 2 + (2,)
-        # the seven histograms are views of one buffer, which one memset clears each frame
-        self._storage = wp.zeros(slots * sum(widths), dtype=wp.int32, device=device)
-        offsets = np.concatenate([[0], np.cumsum(widths)]) * slots * 4
+        self._histograms = ArrayGroup(device, [((slots, width), wp.int32) for width in widths])
         (self.region_color, self.region_orientation, self.region_normal, self.ground_color, self.ground_orientation,
-         self.ground_normal, self.region_elevation) = (
-            wp.array(ptr=self._storage.ptr + int(offset), dtype=wp.int32, shape=(slots, width), device=device,
-                     copy=False) for offset, width in zip(offsets, widths))
+         self.ground_normal, self.region_elevation) = self._histograms.arrays
         self.orientation_edges = wp.array(angle_bin_edges(-np.pi / 2, orientation_bins), dtype=wp.vec3, device=device)
         self.normal_edges = wp.array(angle_bin_edges(-np.pi, normal_bins), dtype=wp.vec3, device=device)
 
     def clear(self) -> None:
-        """Zero every histogram (queued on the device)."""
-        self._storage.zero_()
+        """Zero every histogram (queued on the device: one memset)."""
+        self._histograms.zero_()
 
     def all(self) -> tuple[wp.array, ...]:
         """The seven histogram arrays: region colour, orientation, normal; ground colour,

@@ -1,0 +1,42 @@
+"""Arrays that are cleared together, allocated as views of one buffer so that one memset clears them."""
+
+from collections.abc import Sequence
+
+import warp as wp
+
+_ALIGNMENT = 16
+"""Byte alignment of each view in the buffer (a vec4 of float32)."""
+
+
+class ArrayGroup:
+    """Arrays allocated back to back in one zeroed device buffer: ``zero_`` and ``fill_`` clear them all
+    with one memset, where a stage would queue one per array each frame (a node of its CUDA graph, a few
+    microseconds of the device each).
+
+    Args:
+        device: Warp device.
+        layout: (shape, dtype) of each array.
+
+    Attributes:
+        arrays: The arrays, in ``layout``'s order: contiguous views that the group keeps alive.
+    """
+
+    def __init__(self, device: wp.DeviceLike, layout: Sequence[tuple[tuple[int, ...], type]]):
+        offsets, total = [], 0
+        for shape, dtype in layout:
+            offsets.append(total)
+            size = wp.types.type_size_in_bytes(dtype)
+            for n in shape:
+                size *= n
+            total += -(-size // _ALIGNMENT) * _ALIGNMENT
+        self._buffer = wp.zeros(max(total // 4, 1), dtype=wp.int32, device=device)
+        self.arrays = tuple(wp.array(ptr=self._buffer.ptr + offset, dtype=dtype, shape=shape, device=device, copy=False)
+                            for (shape, dtype), offset in zip(layout, offsets))
+
+    def zero_(self) -> None:
+        """Zero every array (queued on the device)."""
+        self._buffer.zero_()
+
+    def fill_(self, value: int) -> None:
+        """Set every 4-byte word of every array to ``value`` (queued): for int32 arrays, that value."""
+        self._buffer.fill_(value)
