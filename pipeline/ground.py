@@ -319,9 +319,8 @@ class GroundStage:
         (count, normals, offsets, support, areas, ground, ambiguous, region_count, pixel_count, bbox, centroid, area,
          min_forward, lateral, bearing, border) = host
         count = int(count[0])
-        offsets, support, areas = offsets.tolist(), support.tolist(), areas.tolist()
-        planes = [Plane(normal=normals[i].astype(np.float64), offset=offsets[i], pixel_count=support[i], area=areas[i],
-                        index=i) for i in range(count)]
+        planes = [Plane(normal=normals[i].astype(np.float64), offset=float(offsets[i]), pixel_count=int(support[i]),
+                        area=float(areas[i]), index=i) for i in range(count)]
         if up is None:
             return GroundResult(planes=planes, ground=None, up=None,
                                 reason="no accelerometer and no mount orientation configured")
@@ -335,27 +334,24 @@ class GroundStage:
         jumped = previous is not None and abs(planes[g].offset - previous) > c.ground_height_tolerance_m
         if self._t is not None:
             self._last_ground = (self._t, planes[g].offset)
-        n = min(int(region_count[0]), cb.max_regions)
-        # the kept regions' values converted in one call each, not region by region (compared in float32, as
-        # the values are)
-        kept = np.flatnonzero(~(area[:n] < c.min_candidate_area_m2) & (min_forward[:n] <= c.max_candidate_distance_m))
-        columns = zip(kept.tolist(), (centroid[kept] / pixel_count[kept, None]).tolist(), bbox[kept].tolist(),
-                      pixel_count[kept].tolist(), area[kept].tolist(), min_forward[kept].tolist(),
-                      border[kept].tolist(), lateral[kept].tolist(), bearing[kept].tolist())
+        region_count = int(region_count[0])
+        n = min(region_count, cb.max_regions)
         candidates = []
-        for r, centre, box, pixels, ground_area, nearest, border_bits, lateral_range, bearing_range in columns:
+        for r in range(n):
+            if area[r] < c.min_candidate_area_m2 or not min_forward[r] <= c.max_candidate_distance_m:
+                continue
             candidates.append({
                 "id": len(candidates),
-                "mask_centroid_px": [round(x, 2) for x in centre],
-                "bbox_px": box,
-                "pixel_count": pixels,
-                "ground_area_m2": round(ground_area, 5),
-                "nearest_m": round(nearest, 4),
-                "border": _border_names(border_bits),
+                "mask_centroid_px": [round(float(x), 2) for x in centroid[r] / pixel_count[r]],
+                "bbox_px": [int(x) for x in bbox[r]],
+                "pixel_count": int(pixel_count[r]),
+                "ground_area_m2": round(float(area[r]), 5),
+                "nearest_m": round(float(min_forward[r]), 4),
+                "border": _border_names(int(border[r])),
                 "visible": True,
                 "_region": r,
-                "_lateral": tuple(lateral_range),
-                "_bearing": tuple(bearing_range),
+                "_lateral": (float(lateral[r, 0]), float(lateral[r, 1])),
+                "_bearing": (float(bearing[r, 0]), float(bearing[r, 1])),
             })
         return GroundResult(planes=planes, ground=planes[g], up=up, candidates=candidates,
                             ambiguous=bool(ambiguous[0]) or jumped)

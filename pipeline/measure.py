@@ -38,11 +38,11 @@ near edge. It gets distances and lateral extent, no ``height_m`` and ``height_un
 is never crossable.
 """
 
+from bisect import bisect_left, bisect_right
 from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
-from numpy.lib.stride_tricks import sliding_window_view
 
 from exocross.kernels import (band_compensation, depth_from_points, gait_from_plane, label_bin_extents,
                               label_range_histograms, label_stats, split_vec3, supported_labels)
@@ -151,16 +151,81 @@ class MeasureConfig:
 
 
 def quantile_from_histogram(counts: np.ndarray, lo: float, hi: float, q: float) -> float:
-    """Value below which a fraction q of the samples lie, interpolated within the bin."""
-    total = counts.sum()
-    cum = np.cumsum(counts)
-    target = q * total
-    b = int(np.searchsorted(cum, target, side="left"))
-    b = min(b, len(counts) - 1)
-    before = cum[b - 1] if b > 0 else 0
-    frac = (target - before) / counts[b] if counts[b] else 0.0
-    width = (hi - lo) / len(counts)
-    return float(lo + (b + frac) * width)
+    """Value below which a fraction q of the samples lie, interpolated within the bin (``counts``: a
+    histogram over [lo, hi], shape (bins,), integer)."""
+    return quantile_from_cumulative(np.cumsum(counts).tolist(), lo, hi, q)
+
+
+def quantile_from_cumulative(cumulative: list[int], lo: float, hi: float, q: float, first: int = 0,
+                             last: int | None = None) -> float:
+    """``quantile_from_histogram`` of a histogram's bins ``first``..``last`` alone (its other bins emptied),
+    from the cumulative counts of the whole histogram.
+
+    Args:
+        cumulative: Samples in each bin and all bins before it, shape (bins,) [count], Python ints: a
+            bisection of a list takes less time than any one NumPy call on a row this short.
+        lo: Start of the histogram's range [unit of the values].
+        hi: End of the histogram's range [unit of the values].
+        q: Fraction of the kept samples below the value, 0..1.
+        first: First bin kept.
+        last: Last bin kept; None: the last bin.
+
+    Returns:
+        The value [unit of the values], ``lo`` where the kept bins are empty.
+    """
+    last = len(cumulative) - 1 if last is None else last
+    base = cumulative[first - 1] if first > 0 else 0
+    target = q * (cumulative[last] - base)
+    # the first bin whose samples so far reach the target: one of the kept bins, as q <= 1, and bin 0 for a
+    # target of 0 (the bins before ``first`` hold none)
+    b = bisect_left(cumulative, target, first, last + 1, key=lambda c: c - base) if target > 0 else 0
+    before = cumulative[b - 1] - base if b > first else 0
+    in_bin = cumulative[b] - base - before if b >= first else 0
+    frac = (target - before) / in_bin if in_bin else 0.0
+    width = (hi - lo) / len(cumulative)
+    return lo + (b + frac) * width
+
+
+class _Histograms:
+    """One quantity's reductions (``MeasureStage.read``) of a frame's candidates as Python values, for
+    their quantiles: each candidate's count, range and cumulative histogram are read once.
+
+    Args:
+        reduced: The quantity's (count [px], minimum, maximum [unit of the quantity], histograms), each
+            per slot; the histograms are shape (slots, bins).
+        rows: The slots whose cumulative histograms are taken.
+    """
+
+    def __init__(self, reduced: tuple[np.ndarray, ...], rows: list[int]):
+        count, lo, hi, self.histograms = reduced
+        self.count, self.lo, self.hi = count.tolist(), lo.tolist(), hi.tolist()
+        # all rows in one NumPy call, each a list for bisection
+        self.cumulative = dict(zip(rows, np.cumsum(self.histograms[rows], axis=1).tolist()))
+
+    def quantile(self, r: int, q: float, first: int = 0, last: int | None = None) -> float:
+        """``quantile_from_cumulative`` of slot ``r``'s histogram [unit of the quantity]."""
+        return quantile_from_cumulative(self.cumulative[r], self.lo[r], self.hi[r], q, first, last)
+
+    def points(self, r: int, first: int, last: int) -> int:
+        """Samples in slot ``r``'s bins ``first``..``last``."""
+        cumulative = self.cumulative[r]
+        return cumulative[last] - (cumulative[first - 1] if first > 0 else 0)
+
+    def occupied_span(self, r: int) -> tuple[int, int] | None:
+        """The first and last bins of slot ``r`` holding samples (None: none does): where its cumulative
+        count leaves 0, and where it reaches the total."""
+        cumulative = self.cumulative[r]
+        if not cumulative[-1]:
+            return None
+        return bisect_right(cumulative, 0), bisect_left(cumulative, cumulative[-1])
+
+
+def _median(values: np.ndarray) -> float:
+    """``np.median`` of integers, shape (n,), n >= 1: the middle one or the mean of the middle two, without
+    its general machinery (several times the sort's cost on a few hundred values)."""
+    ordered = np.sort(values).tolist()
+    middle = len(ordered) // 2
+    return float(ordered[middle]) if len(ordered) % 2 else (ordered[middle - 1] + ordered[middle]) / 2
 
 
 def _nan_medians(rows: np.ndarray) -> np.ndarray:
@@ -279,50 +344,56 @@ class MeasureStage:
         and the footprint's distances and extent to obstacles too short of depth to measure; append
         the farther parts of split candidates to ``candidates``."""
         c = self.config
+        exact = c.method == "exact"
+        along, up = ("x", "z") if exact else ("band_d", "band_h")
+        points = reduced["x"][0].tolist()
+        rows = [cand["_region"] for cand in candidates if cand["_region"] < self.slots]
+        # the cumulative histograms of the candidates that take each quantity's quantiles, in one NumPy call
+        # a quantity: each quantile is then a bisection of a list, not a few NumPy calls
+        measured = [r for r in rows if points[r] >= c.min_points]
+        histograms = {q: _Histograms(reduced[q], measured) for q in dict.fromkeys(("y", along, up))}
+        footprint = _Histograms(reduced[FOOTPRINT], [r for r in rows if points[r] < c.min_points])
+        extents = reduced["bin_extents"]
         steps: list[tuple[dict, tuple[int, int], int]] = []
         for cand in list(candidates):
             r = cand["_region"]
             if r >= self.slots:
                 continue
-
-            def trimmed(name, points_before, from_far=False):
-                """The value with ``points_before`` (at 424x240) of the region's points before it (from the
-                far end)."""
-                count, lo, hi, hist = reduced[name]
-                n = int(count[r])
-                q = min(self._trim(points_before) / n, c.max_trim_share, 0.5) if n else 0.0
-                return quantile_from_histogram(hist[r], float(lo[r]), float(hi[r]), 1.0 - q if from_far else q)
-
-            if reduced["x"][0][r] < c.min_points:
-                if cand.get("is_obstacle") and reduced[FOOTPRINT][0][r] > 0:
-                    self._annotate_footprint(cand, trimmed(FOOTPRINT, c.footprint_trim_points),
-                                             trimmed(FOOTPRINT, c.footprint_trim_points, from_far=True))
+            if points[r] < c.min_points:
+                if cand.get("is_obstacle") and footprint.count[r] > 0:
+                    self._annotate_footprint(cand, self._trimmed(footprint, r, c.footprint_trim_points),
+                                             self._trimmed(footprint, r, c.footprint_trim_points, from_far=True))
                 continue
-            if c.method == "exact":
-                parts = self._parts(reduced["x"][3][r], float(reduced["x"][1][r]), float(reduced["x"][2][r]))
+            if exact:
+                parts = self._parts(histograms["x"], r)
                 if len(parts) > 1:
-                    self._annotate_parts(cand, candidates, parts, reduced, r)
+                    self._annotate_parts(cand, candidates, parts, histograms["x"], extents, r)
                     entries = [cand, *(p for p in candidates if p.get("split_from") == cand["id"])]
                     steps += [(entry, part, r) for entry, part in zip(entries, parts)]
                     continue
-            y_lo, y_hi = trimmed("y", c.side_trim_points), trimmed("y", c.side_trim_points, from_far=True)
-            along = "x" if c.method == "exact" else "band_d"
-            d_lo, d_hi = trimmed(along, c.near_trim_points), trimmed(along, c.near_trim_points, from_far=True)
-            if c.method == "exact":
-                height = self._top_height(reduced["z"], r)
-            else:
-                height = camera_height + self._top_height(reduced["band_h"], r)
+            y_lo = self._trimmed(histograms["y"], r, c.side_trim_points)
+            y_hi = self._trimmed(histograms["y"], r, c.side_trim_points, from_far=True)
+            d_lo = self._trimmed(histograms[along], r, c.near_trim_points)
+            d_hi = self._trimmed(histograms[along], r, c.near_trim_points, from_far=True)
+            height = self._top_height(histograms[up], r)
+            if not exact:
+                height = camera_height + height
             cand.update({"distance_min_m": round(d_lo, 4), "distance_max_m": round(d_hi, 4),
                          "lateral_min_m": round(y_lo, 4), "lateral_max_m": round(y_hi, 4),
                          "width_m": round(y_hi - y_lo, 4), "height_m": round(height, 4),
                          "measurement": c.method})
-            if c.method == "exact":
-                occupied = np.flatnonzero(reduced["x"][3][r])
-                if occupied.size:
-                    steps.append((cand, (int(occupied[0]), int(occupied[-1])), r))
+            if exact and (span := histograms["x"].occupied_span(r)) is not None:
+                steps.append((cand, span, r))
         # after every candidate and its gap parts, so that their ids do not depend on the step cuts
         for entry, span, r in steps:
-            self._cut_steps(entry, candidates, span, reduced, r)
+            self._cut_steps(entry, candidates, span, histograms["x"], extents, r)
+
+    def _trimmed(self, histograms: _Histograms, r: int, points_before: int, from_far: bool = False) -> float:
+        """Slot ``r``'s value with ``points_before`` (at 424x240) of its points before it (from the far end)
+        [unit of the quantity]."""
+        n = histograms.count[r]
+        q = min(self._trim(points_before) / n, self.config.max_trim_share, 0.5) if n else 0.0
+        return histograms.quantile(r, 1.0 - q if from_far else q)
 
     def _trim(self, points_at_reference: int) -> float:
         """A ``*_trim_points`` count for this frame's image size [px], at least 1 point; ``max_trim_share``
@@ -332,39 +403,50 @@ class MeasureStage:
             return 0.0
         return max(1.0, round(points_at_reference * self._shape[0] * self._shape[1] / TRIM_REFERENCE_PIXELS))
 
-    def _parts(self, counts: np.ndarray, lo: float, hi: float) -> list[tuple[int, int]]:
-        """Bin ranges (first, last) of a candidate's parts along x: runs of bins with points between gaps
-        of at least ``split_gap_m`` (growing with distance), a gap holding only sparse bins with fewer
-        than ``min_points`` points together counting as one (``split_gap_sparse_share``); a part with
-        fewer than ``min_points`` points joins its neighbour."""
+    def _parts(self, x: _Histograms, r: int) -> list[tuple[int, int]]:
+        """Bin ranges (first, last) of slot ``r``'s parts along x (``x``: its histograms): runs of bins with
+        points between gaps of at least ``split_gap_m`` (growing with distance), a gap holding only sparse
+        bins with fewer than ``min_points`` points together counting as one (``split_gap_sparse_share``); a
+        part with fewer than ``min_points`` points joins its neighbour."""
         c = self.config
+        counts, lo, hi = x.histograms[r], x.lo[r], x.hi[r]
         width = (hi - lo) / len(counts)
         occupied = np.flatnonzero(counts)
         if width <= 0.0 or occupied.size < 2:
             return [(0, len(counts) - 1)]
 
-        def gaps(bins: np.ndarray) -> np.ndarray:
-            """Indices k of ``bins`` followed by a gap long enough to cut before bins[k + 1]."""
-            gap_start = lo + (bins[:-1] + 1) * width
-            return np.flatnonzero((np.diff(bins) - 1) * width >= c.split_gap_m + c.split_gap_per_m2 * gap_start ** 2)
+        def gaps(bins: np.ndarray) -> list[int]:
+            """Indices k of ``bins`` followed by a gap long enough to cut before bins[k + 1]: tested in Python
+            on the few bins followed by any gap."""
+            ends = bins.tolist()
+            cuts = []
+            for k in np.flatnonzero(np.diff(bins) > 1).tolist():
+                gap_start = lo + (ends[k] + 1) * width
+                if (ends[k + 1] - ends[k] - 1) * width >= c.split_gap_m + c.split_gap_per_m2 * (gap_start * gap_start):
+                    cuts.append(k)
+            return cuts
 
         # a gap also cuts where only a few sparse points (fewer than a part needs) lie in it
-        dense = occupied[counts[occupied] >= c.split_gap_sparse_share * np.median(counts[occupied])]
-        filled = np.cumsum(counts)
+        occupied_counts = counts[occupied]
+        dense = occupied[occupied_counts >= c.split_gap_sparse_share * _median(occupied_counts)]
+        filled = x.cumulative[r]
         bridged = [k for k in gaps(dense) if filled[dense[k + 1] - 1] - filled[dense[k]] < c.min_points]
-        ends = np.union1d(occupied[gaps(occupied)], dense[bridged]).astype(int)
+        cuts = gaps(occupied)
+        if not cuts and not bridged:
+            return [(int(occupied[0]), int(occupied[-1]))]
+        ends = sorted({*occupied[cuts].tolist(), *dense[bridged].tolist()})
         # the sparse points in a bridged gap start the part after it, whose near edge they may be (a part
         # left with fewer than min_points joins its neighbour below)
-        starts = occupied[np.searchsorted(occupied, ends, side="right")]
-        parts = [(int(a), int(b)) for a, b in zip(np.r_[occupied[0], starts], np.r_[ends, occupied[-1]])]
-        return self._join_small(counts, parts)
+        starts = occupied[np.searchsorted(occupied, ends, side="right")].tolist()
+        parts = list(zip([int(occupied[0]), *starts], [*ends, int(occupied[-1])]))
+        return self._join_small(x, r, parts)
 
-    def _join_small(self, counts: np.ndarray, parts: list[tuple[int, int]]) -> list[tuple[int, int]]:
-        """Parts with fewer than ``min_points`` points joined to their neighbour."""
+    def _join_small(self, x: _Histograms, r: int, parts: list[tuple[int, int]]) -> list[tuple[int, int]]:
+        """Slot ``r``'s parts with fewer than ``min_points`` points joined to their neighbour."""
         merged: list[tuple[int, int]] = []
         for part in parts:
-            if merged and (counts[merged[-1][0]:merged[-1][1] + 1].sum() < self.config.min_points
-                           or counts[part[0]:part[1] + 1].sum() < self.config.min_points):
+            if merged and (x.points(r, *merged[-1]) < self.config.min_points
+                           or x.points(r, *part) < self.config.min_points):
                 merged[-1] = (merged[-1][0], part[1])
             else:
                 merged.append(part)
@@ -402,24 +484,25 @@ class MeasureStage:
                                & (occupied - occupied[0] >= 2 * window))
         if not maybe.size:
             return []
+        # each such bin's window before it: ``window`` tops, NaN beyond the bins; the one after it lies
+        # ``window`` on in ``padded``
         pad = np.full(window, np.nan, dtype=height_max.dtype)
-        windows_before = sliding_window_view(np.concatenate([pad, tops]), window)[occupied[maybe]]
-        above = height_max[occupied[maybe]] > np.fmin.reduce(windows_before, axis=1).astype(np.float64) + rise
-        maybe, windows_before = maybe[above], windows_before[above]
-        before_median = np.full(len(occupied), np.nan, dtype=height_max.dtype)
-        after_median = before_median.copy()
-        before_median[maybe] = _nan_medians(windows_before)
-        after_median[maybe] = _nan_medians(sliding_window_view(np.concatenate([tops, pad]), window)[occupied[maybe]])
+        padded = np.concatenate([pad, tops, pad])
+        windows = occupied[maybe][:, None] + np.arange(window)
+        above = height_max[occupied[maybe]] > np.fmin.reduce(padded[windows], axis=1).astype(np.float64) + rise
+        maybe, windows = maybe[above], windows[above]
+        # both windows' medians in one call
+        medians = _nan_medians(padded[np.concatenate([windows, windows + window])])
+        before_median, after_median = medians[:len(maybe)], medians[len(maybe):]
         # compared in float32, as the tops are
         base_at = (before_median.astype(np.float64) + rise).astype(height_max.dtype)
-        rising = (height_max[occupied] > base_at) & (after_median > base_at)
+        rising = (height_max[occupied[maybe]] > base_at) & (after_median > base_at)
         starts: list[int] = []
-        for k in np.flatnonzero(rising):
+        for k, base in zip(maybe[rising].tolist(), before_median[rising].tolist()):
             b = occupied[k]
             previous = starts[-1] if starts else int(occupied[0])
             if b - previous < 2 * window:
                 continue
-            base = float(before_median[k])
             before = occupied[(occupied >= b - window) & (occupied < b)]
             after = occupied[(occupied >= b) & (occupied < b + window)]
             # ... and what it steps onto stays up: the rest of the part, not only its first window
@@ -441,20 +524,18 @@ class MeasureStage:
                 starts.append(int(occupied[start]))
         return starts
 
-    def _bin_entry(self, first: int, last: int, reduced: dict, r: int) -> dict:
-        """A part of candidate ``r`` measured from its distance bins ``first``..``last``: trimmed near and
-        far edges, lateral extent and the median of its bins' top heights (``_points``: its point count)."""
+    def _bin_entry(self, first: int, last: int, x: _Histograms, extents: tuple[np.ndarray, ...], r: int) -> dict:
+        """A part of slot ``r`` measured from its distance bins ``first``..``last`` (``x``: the histograms
+        along x; ``extents``: ``read``'s ``bin_extents``): trimmed near and far edges, lateral extent and the
+        median of its bins' top heights (``_points``: its point count)."""
         c = self.config
-        count, lo, hi, hist = reduced["x"]
-        lateral_min, lateral_max, height_max = (a[r] for a in reduced["bin_extents"])
-        counts = np.zeros_like(hist[r])
-        counts[first:last + 1] = hist[r][first:last + 1]
-        n = int(counts.sum())
+        lateral_min, lateral_max, height_max = (a[r] for a in extents)
+        n = x.points(r, first, last)
         q = min(self._trim(c.near_trim_points) / n, c.max_trim_share, 0.5)
-        near = quantile_from_histogram(counts, float(lo[r]), float(hi[r]), q)
-        far = quantile_from_histogram(counts, float(lo[r]), float(hi[r]), 1.0 - q)
+        near = x.quantile(r, q, first, last)
+        far = x.quantile(r, 1.0 - q, first, last)
         bins = slice(first, last + 1)
-        occupied = counts[bins] > 0
+        occupied = x.histograms[r][bins] > 0
         y_lo, y_hi = float(lateral_min[bins][occupied].min()), float(lateral_max[bins][occupied].max())
         height = float(np.median(height_max[bins][occupied]))
         return {"distance_min_m": round(near, 4), "distance_max_m": round(far, 4),
@@ -462,11 +543,11 @@ class MeasureStage:
                 "width_m": round(y_hi - y_lo, 4), "height_m": round(height, 4), "measurement": c.method,
                 "_lateral": (y_lo, y_hi), "_points": n}
 
-    def _annotate_parts(self, cand: dict, candidates: list[dict], parts: list[tuple[int, int]], reduced: dict,
-                        r: int) -> None:
+    def _annotate_parts(self, cand: dict, candidates: list[dict], parts: list[tuple[int, int]], x: _Histograms,
+                        extents: tuple[np.ndarray, ...], r: int) -> None:
         """Measure each part of a candidate split at gaps (``_bin_entry``); the nearest keeps the
         candidate's entry, the others are appended with ``split_from``."""
-        entries = [self._bin_entry(first, last, reduced, r) for first, last in parts]
+        entries = [self._bin_entry(first, last, x, extents, r) for first, last in parts]
         border = cand["border"]
         for k, entry in enumerate(entries):
             if k == 0:
@@ -481,7 +562,8 @@ class MeasureStage:
             part.update({key: value for key, value in entry.items() if key != "_points" and (k > 0 or key != "_lateral")})
         cand["split_into"] = [p["id"] for p in candidates if p.get("split_from") == cand["id"]]
 
-    def _cut_steps(self, whole: dict, candidates: list[dict], span: tuple[int, int], reduced: dict, r: int) -> None:
+    def _cut_steps(self, whole: dict, candidates: list[dict], span: tuple[int, int], x: _Histograms,
+                   extents: tuple[np.ndarray, ...], r: int) -> None:
         """Cut a measured obstacle (candidate ``r``'s distance bins ``span``) where its top steps up onto
         something wider (``_step_starts``). The parts are appended as obstacles of their own, measured
         from their bins (``_bin_entry``), with ``merged_into`` the whole's id; the whole keeps its entry
@@ -489,26 +571,24 @@ class MeasureStage:
         "step"``: the path decision and the tracker take the whole, what touches is stepped over
         together, and a cut that comes and goes between frames does not change what is tracked."""
         first, last = span
-        hist = reduced["x"][3][r]
-        counts = np.zeros_like(hist)
-        counts[first:last + 1] = hist[first:last + 1]
-        occupied = np.flatnonzero(counts)
-        width = (float(reduced["x"][2][r]) - float(reduced["x"][1][r])) / len(counts)
+        counts = x.histograms[r]
+        occupied = first + np.flatnonzero(counts[first:last + 1])
+        width = (x.hi[r] - x.lo[r]) / len(counts)
         if width <= 0.0 or occupied.size < 2:
             return
         # increasing and past ``first``: a start lies within a window before a step two windows on
-        starts = self._step_starts(occupied, width, *(a[r] for a in reduced["bin_extents"]))
+        starts = self._step_starts(occupied, width, *(a[r] for a in extents))
         if not starts:
             return
         lasts = [int(occupied[occupied < b][-1]) for b in starts] + [last]
-        ranges = self._join_small(counts, list(zip([first, *starts], lasts)))
+        ranges = self._join_small(x, r, list(zip([first, *starts], lasts)))
         if len(ranges) < 2:
             return
         base = {k: v for k, v in whole.items() if k not in ("split_from", "split_into", "merged_into")}
         border = whole["border"]
         ids = []
         for k, (a, b) in enumerate(ranges):
-            entry = self._bin_entry(a, b, reduced, r)
+            entry = self._bin_entry(a, b, x, extents, r)
             part = {**base, "id": len(candidates), "merged_into": whole["id"], "nearest_m": entry["distance_min_m"],
                     "pixel_count": entry.pop("_points")}
             part.update(entry)
@@ -532,15 +612,22 @@ class MeasureStage:
                      "lateral_min_m": round(lo, 4), "lateral_max_m": round(hi, 4), "width_m": round(hi - lo, 4),
                      "height_unknown": True, "measurement": "footprint"})
 
-    def _top_height(self, reduced_q, r) -> float:
-        """Median of the points within ``top_band_m`` below the 98th-percentile height."""
-        count, lo, hi, hist = reduced_q
-        counts = hist[r]
-        lo_r, hi_r = float(lo[r]), float(hi[r])
-        span = hi_r - lo_r
+    def _top_height(self, heights: _Histograms, r: int) -> float:
+        """Median of slot ``r``'s points within ``top_band_m`` below the 98th-percentile height [m]."""
+        lo, hi = heights.lo[r], heights.hi[r]
+        span = hi - lo
         if span <= 0.0:
-            return lo_r
-        top = quantile_from_histogram(counts, lo_r, hi_r, 0.98)
-        centres = lo_r + (np.arange(len(counts)) + 0.5) * span / len(counts)
-        near_top = counts * ((centres >= top - self.config.top_band_m) & (centres <= top + span / len(counts)))
-        return quantile_from_histogram(near_top, lo_r, hi_r, 0.5) if near_top.sum() else top
+            return lo
+        top = heights.quantile(r, 0.98)
+        bins = len(heights.cumulative[r])
+
+        def centre(k: int) -> float:
+            return lo + (k + 0.5) * span / bins
+
+        # the bins whose centres lie from top_band_m below the top to a bin above it: a run of bins, as the
+        # centres grow with the bin
+        first = bisect_left(range(bins), top - self.config.top_band_m, key=centre)
+        last = bisect_right(range(bins), top + span / bins, key=centre) - 1
+        if first > last or not heights.points(r, first, last):
+            return top
+        return heights.quantile(r, 0.5, first, last)

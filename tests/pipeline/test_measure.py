@@ -195,12 +195,13 @@ def test_gap_sparse_points_do_not_join_parts():
     points inside a gap do not join the parts on either side and go with the part after the gap; with
     ``split_gap_sparse_share`` 0 one point does. A sparse group with ``min_points`` points of its own is a
     part where real gaps lie around it, and closes the gap where none do."""
-    from exocross.pipeline.measure import MeasureStage
+    from exocross.pipeline.measure import MeasureStage, _Histograms
 
     def parts(counts, **config):
         stage = MeasureStage.__new__(MeasureStage)
         stage.config = MeasureConfig(**config)
-        return stage._parts(counts, 0.5, 0.6)
+        histograms = _Histograms((np.array([counts.sum()]), np.array([0.5]), np.array([0.6]), counts[None]), [0])
+        return stage._parts(histograms, 0)
 
     counts = np.zeros(100, np.int64)
     counts[10:40] = 15
