@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Issue 15 and 17 on the GPU machine in one call: CUDA benchmark per resolution, the CUDA tests (the
 # CPU-vs-CUDA determinism test among them), the L0 FFT capture probe and a profile of the frame
-# (bench/profile_frame.py); results under $OUT. PARTS picks some of "bench tests profile" (default
-# all three), TESTS the pytest paths (default tests), RESOLUTIONS the bench's; BASELINE_TREE (below)
-# benchmarks older code beside the current.
+# (bench/profile_frame.py), and the demo walk's per-frame latency (bench/walk_frame.py); results under
+# $OUT (the bench's JSON files in one archive, bench_json.tgz: a call brings back a few files only).
+# PARTS picks some of "bench tests profile walk" (default all), TESTS the pytest paths (default tests),
+# RESOLUTIONS the bench's; BASELINE_TREE (below) benchmarks older code beside the current.
 #
 # The GPU machine has no registry and takes 64 MiB a call, so three calls, back to back (warm ~30 s):
 #   here:   PYTHON=.venv/bin/python ../shared/device/pack-warp      # .devcarry/warp.tar.xz.00 / .01
@@ -33,7 +34,7 @@ fi
 { nvidia-smi --query-gpu=name,driver_version,clocks.max.sm --format=csv; date -u +%FT%TZ
   python -c "import warp as wp; wp.init(); print('warp', wp.__version__, wp.get_cuda_devices())" 2>&1 | tail -1
   timeout 60 python bench/fft_capture_probe.py 2>&1 | tail -3; } | tee "$out/gpu.txt"
-parts=" ${PARTS:-bench tests profile} "
+parts=" ${PARTS:-bench tests profile walk} "
 # BASELINE_TREE: a source tree of older code (git archive), benchmarked before the current code at the
 # resolutions in BASELINE_RESOLUTIONS on the same card, so the two can be compared
 trees=(current)
@@ -44,6 +45,7 @@ if [[ -n ${BASELINE_TREE:-} ]]; then
   done
   trees=(baseline current)
 fi
+mkdir -p /tmp/bench_json
 for resolution in ${RESOLUTIONS:-640x480 1024x768 424x240}; do
   [[ $parts == *" bench "* ]] || break
   for tree in "${trees[@]}"; do
@@ -51,12 +53,13 @@ for resolution in ${RESOLUTIONS:-640x480 1024x768 424x240}; do
     path=$PYTHONPATH; [[ $tree == baseline ]] && path=/tmp/baseline:$PYTHONPATH
     limit=${NEXT_S:-60}; [[ ! -f /tmp/compiled_$tree ]] && limit=${FIRST_S:-150}  # the first compiles the kernels
     PYTHONPATH=$path timeout "$limit" "${exocross[@]}" bench --device cuda:0 --resolutions "$resolution" \
-      --frame-stats --frames 5 --repeats 4 --json "$out/gpu_${tree}_$resolution.json" > /tmp/bench.txt 2>&1
+      --frame-stats --frames 5 --repeats 4 --json "/tmp/bench_json/gpu_${tree}_$resolution.json" > /tmp/bench.txt 2>&1
     code=$?; touch "/tmp/compiled_$tree"
     PYTHONPATH=$path python -c "import exocross.kernels as k; print('code:', k.__file__)" >> /tmp/bench.txt 2>&1
     { echo "bench $tree $resolution: exit $code"; grep -v "frame/s" /tmp/bench.txt | tail -8; } | tee -a "$out/bench.txt"
   done
 done
+[[ $parts == *" bench "* ]] && tar -czf "$out/bench_json.tgz" -C /tmp/bench_json .
 if [[ $parts == *" tests "* ]]; then
   # shellcheck disable=SC2086  # TESTS is a list of paths
   timeout "${TEST_S:-150}" python -m pytest -q -p no:cacheprovider -m cuda --ignore=tests/sim \
@@ -70,5 +73,14 @@ if [[ $parts == *" profile "* ]]; then
       > "$out/profile_$resolution.txt" 2>&1
     echo "profile $resolution: exit $?" >> "$out/profile_$resolution.txt"
     head -1 "$out/profile_$resolution.txt"; tail -4 "$out/profile_$resolution.txt"
+  done
+fi
+if [[ $parts == *" walk "* ]]; then
+  for tree in "${trees[@]}"; do
+    path=$PYTHONPATH; [[ $tree == baseline ]] && path=/tmp/baseline:$PYTHONPATH
+    PYTHONPATH=$path timeout "${WALK_S:-90}" python bench/walk_frame.py --device cuda:0 --resolution 640x480 \
+      > "/tmp/walk_$tree.txt" 2>&1
+    echo "walk $tree: exit $?" >> "/tmp/walk_$tree.txt"
+    { echo "== $tree"; cat "/tmp/walk_$tree.txt"; } | tee -a "$out/walk.txt"
   done
 fi

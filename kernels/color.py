@@ -8,6 +8,8 @@ one block's shared memory, too small for the colour windows. On the CPU it runs 
 (pocketfft), on the same memory without a copy: faster there than the products.
 """
 
+import math
+from collections import OrderedDict
 from enum import IntEnum
 
 import numpy as np
@@ -162,18 +164,25 @@ def _kept(s: wp.array2d[wp.vec3], i: int, j: int, i_next: int, j_next: int, thre
     return wp.dot(dh, dh) + wp.dot(dv, dv) >= threshold
 
 
+# The L0 kernels below smooth the top-left size[0] x size[1] pixels of arrays that may be larger (the
+# largest colour window of a frame size), so one CUDA graph of them smooths a window of any size: the
+# size is read from a device array at each replay, and the threads past it return.
+
+
 @wp.kernel
-def _l0_rhs_kernel(s: wp.array2d[wp.vec3], image: wp.array2d[wp.vec3], threshold: float, beta: float, span: int,
-                   rhs_out: wp.array2d[wp.vec3]):
+def _l0_rhs_kernel(s: wp.array2d[wp.vec3], image: wp.array2d[wp.vec3], size: wp.array[wp.int32], threshold: float,
+                   beta: float, span: int, rhs_out: wp.array2d[wp.vec3]):
     # I + beta D^T (h, v), with (h, v) the thresholded circular forward differences of S, in one pass:
     # h of the left neighbour is carried along the span, v of the upper one recomputed, none stored.
     # Since F is linear, F(I + beta D^T (h, v)) is the numerator of the solve in one transform.
     i, t = wp.tid()
-    rows = s.shape[0]
-    cols = s.shape[1]
+    rows = size[0]
+    cols = size[1]
+    first = span_first(t, span)
+    if i >= rows or first >= cols:
+        return
     i_prev = wp.where(i > 0, i - 1, rows - 1)
     i_next = wp.where(i + 1 < rows, i + 1, 0)
-    first = span_first(t, span)
     stop = wp.min(first + span, cols)
     zero = wp.vec3(0.0)
     j_prev = wp.where(first > 0, first - 1, cols - 1)
@@ -209,17 +218,62 @@ def _channels(pixels: wp.array) -> wp.array:
     return wp.array(ptr=pixels.ptr, dtype=float, shape=(*pixels.shape, 3), device=pixels.device, copy=False)
 
 
-# The products below keep four partial sums, each thread one channel of one pixel: a colour window's
-# few thousand pixels give a GPU only a few warps per SM, so each thread's chain of loads, not the
-# arithmetic, sets the time. On an H200 at 120x150 a product took 17-32 us with a vec3 per thread
-# and one sum, 15-18 us this way; shared-memory tiles would be the next step.
+TWO_PI = wp.constant(wp.float64(2.0 * math.pi))
+"""2 pi in float64, as NumPy's reference takes it (a float literal in a kernel is float32)."""
 
 
 @wp.kernel
-def _left_multiply_kernel(a: wp.array2d[float], x: wp.array3d[float], out: wp.array3d[float]):
-    """out = a @ x over the rows, per channel."""
+def _fourier_basis_kernel(size: wp.array[wp.int32], axis: int, q: wp.array2d[float], q_t: wp.array2d[float],
+                          eigenvalues: wp.array[float]):
+    """The real orthonormal Fourier basis of length n = size[axis] in q's top-left n x n (column k its
+    k-th vector, ``fourier_basis`` in the tests' reference), its transpose in q_t, and in eigenvalues
+    the eigenvalue of the circular forward difference's D^T D on each column, 2 - 2 cos(2 pi f / n) for
+    the column's frequency f. Columns: the constant; for f = 1 .. (n - 1) // 2 the pair sqrt(2 / n)
+    cos(2 pi f t / n), sqrt(2 / n) sin(2 pi f t / n); for even n the alternating (-1)^t / sqrt(n).
+    Computed in float64 (the FFT solve's operator to float32 precision)."""
+    t, k = wp.tid()
+    n = size[axis]
+    if t >= n or k >= n:
+        return
+    pairs = (n - 1) // 2
+    frequency = (k + 1) // 2
+    value = wp.float64(1.0) / wp.sqrt(wp.float64(n))
+    if k == 0:
+        frequency = 0
+    elif k <= 2 * pairs:
+        angle = TWO_PI * wp.float64(t) * wp.float64(frequency) / wp.float64(n)
+        value = wp.sqrt(wp.float64(2.0) / wp.float64(n))
+        if k % 2 == 1:
+            value *= wp.cos(angle)
+        else:
+            value *= wp.sin(angle)
+    else:  # the last column of an even length
+        frequency = n // 2
+        if t % 2 == 1:
+            value = -value
+    q[t, k] = float(value)
+    q_t[k, t] = float(value)
+    if t == 0:
+        turn = TWO_PI * wp.float64(frequency) / wp.float64(n)
+        eigenvalues[k] = float(wp.float64(2.0) - wp.float64(2.0) * wp.cos(turn))
+
+
+# The products below keep four partial sums, each thread one channel of one pixel: a colour window's
+# few thousand pixels give a GPU only a few warps per SM, so each thread's chain of loads, not the
+# arithmetic, sets the time. On an H200 at 120x150 a product took 17-32 us with a vec3 per thread
+# and one sum, 15-18 us this way. Shared-memory tiles through wp.tile_matmul (cuBLASDx) were no
+# faster there (40-110 us for the four products of a solve against 43 us, at 16-64 px tiles) and
+# took about a minute to compile per tile size.
+
+
+@wp.kernel
+def _left_multiply_kernel(a: wp.array2d[float], x: wp.array3d[float], size: wp.array[wp.int32],
+                          out: wp.array3d[float]):
+    """out = a @ x over the rows, per channel, in the top-left size[0] x size[1]."""
     i, j, c = wp.tid()
-    n = x.shape[0]
+    n = size[0]
+    if i >= n or j >= size[1]:
+        return
     acc0 = float(0.0)
     acc1 = float(0.0)
     acc2 = float(0.0)
@@ -240,15 +294,17 @@ def _left_multiply_kernel(a: wp.array2d[float], x: wp.array3d[float], out: wp.ar
 @wp.kernel
 def _right_multiply_kernel(x: wp.array3d[float], b: wp.array2d[float], row_eigenvalues: wp.array[float],
                            column_eigenvalues: wp.array[float], beta: float, constant: wp.array[wp.vec3],
-                           out: wp.array3d[float]):
+                           size: wp.array[wp.int32], out: wp.array3d[float]):
     """out = (x @ b) / (1 + beta (row_eigenvalues[i] + column_eigenvalues[j])) over the columns, per
-    channel (beta 0: the product itself, divided by exactly 1); with beta > 0, the constant mode (0, 0)
-    is ``constant[0]``."""
+    channel, in the top-left size[0] x size[1] (beta 0: the product itself, divided by exactly 1); with
+    beta > 0, the constant mode (0, 0) is ``constant[0]``."""
     i, j, c = wp.tid()
+    n = size[1]
+    if i >= size[0] or j >= n:
+        return
     if beta > 0.0 and i == 0 and j == 0:
         out[i, j, c] = constant[0][c]
         return
-    n = x.shape[1]
     acc0 = float(0.0)
     acc1 = float(0.0)
     acc2 = float(0.0)
@@ -267,48 +323,25 @@ def _right_multiply_kernel(x: wp.array3d[float], b: wp.array2d[float], row_eigen
 
 
 @wp.kernel
-def _row_sums_kernel(image: wp.array2d[wp.vec3], sums: wp.array[wp.vec3d]):
+def _row_sums_kernel(image: wp.array2d[wp.vec3], size: wp.array[wp.int32], sums: wp.array[wp.vec3d]):
     i = wp.tid()
+    if i >= size[0]:
+        return
     acc = wp.vec3d(0.0)
-    for j in range(image.shape[1]):
+    for j in range(size[1]):
         acc += wp.vec3d(image[i, j])
     sums[i] = acc
 
 
 @wp.kernel
-def _constant_mode_kernel(row_sums: wp.array[wp.vec3d], scale: float, constant: wp.array[wp.vec3]):
+def _constant_mode_kernel(row_sums: wp.array[wp.vec3d], size: wp.array[wp.int32], constant: wp.array[wp.vec3]):
     acc = wp.vec3d(0.0)
-    for i in range(row_sums.shape[0]):
+    for i in range(size[0]):
         acc += row_sums[i]
+    # the basis' constant vector over both axes is 1 / sqrt(rows cols), taken to float32 as a launch
+    # argument took it before the size came from the device
+    scale = float(wp.float64(1.0) / wp.sqrt(wp.float64(size[0] * size[1])))
     constant[0] = wp.vec3(acc * wp.float64(scale))
-
-
-def fourier_basis(n: int) -> tuple[np.ndarray, np.ndarray]:
-    """The real orthonormal Fourier basis of length ``n`` and the eigenvalues of the circular
-    forward difference's D^T D on it, which that basis diagonalises.
-
-    Columns: the constant; for k = 1 .. (n - 1) // 2 the pair sqrt(2 / n) cos(2 pi k t / n),
-    sqrt(2 / n) sin(2 pi k t / n); for even n the alternating (-1)^t / sqrt(n). Eigenvalue of a
-    column of frequency k: 2 - 2 cos(2 pi k / n), |F(D)|^2 as the FFT solve has it.
-
-    Returns:
-        (Q, eigenvalues): Q of shape (n, n), Q^T Q = I, float64; eigenvalues of shape (n,), float64.
-    """
-    t = np.arange(n)[:, None]
-    pairs = np.arange(1, (n - 1) // 2 + 1)
-    columns = [np.full((n, 1), 1.0 / np.sqrt(n))]
-    frequencies = [np.zeros(1)]
-    if pairs.size:
-        angle = 2.0 * np.pi * t * pairs[None, :] / n
-        trig = np.empty((n, 2 * pairs.size))
-        trig[:, 0::2], trig[:, 1::2] = np.cos(angle), np.sin(angle)
-        columns.append(np.sqrt(2.0 / n) * trig)
-        frequencies.append(np.repeat(pairs, 2))
-    if n % 2 == 0:
-        columns.append(np.where(t % 2 == 0, 1.0, -1.0) / np.sqrt(n))
-        frequencies.append(np.array([n // 2]))
-    k = np.concatenate(frequencies)
-    return np.concatenate(columns, axis=1), 2.0 - 2.0 * np.cos(2.0 * np.pi * k / n)
 
 
 class _FourierBasisSolve:
@@ -317,102 +350,126 @@ class _FourierBasisSolve:
     FFT solve's operator, in Warp kernels only, so it captures into a CUDA graph and needs no FFT plan
     per image size (cuFFT took 0.1-0.3 s the first time it met a colour window size on an H200, and a
     walk meets a new size every few frames). About 2 (H + W) multiply-adds per pixel and channel, which
-    a GPU does in microseconds at the colour windows' sizes (100-200 px a side).
+    a GPU does in microseconds at the colour windows' sizes (100-200 px a side). The bases are made on
+    the device for the smoothing's size (``_fourier_basis_kernel``), so any size up to the buffers'
+    replays in one graph.
 
     The constant mode is the image's own (the circular divergence beta D^T (h, v) sums to zero): taken
     from the products, its float32 sums of terms up to beta |h| (10^4) that cancel left the smoothed
     image about 1e-4 off in every pixel, since no eigenvalue damps that mode; it is summed once per
     smoothing, in float64, in a fixed order (each row, then the rows: the same bytes every run)."""
 
-    def __init__(self, like: wp.array):
+    def __init__(self, like: wp.array, size: wp.array):
         rows, cols = like.shape[0], like.shape[1]
         device = like.device
-        (q_rows, l_rows), (q_cols, l_cols) = fourier_basis(rows), fourier_basis(cols)
-
-        def upload(a: np.ndarray) -> wp.array:
-            return wp.array(np.ascontiguousarray(a, dtype=np.float32), dtype=float, device=device)
-
-        self.q_rows, self.q_rows_t = upload(q_rows), upload(q_rows.T)
-        self.q_cols, self.q_cols_t = upload(q_cols), upload(q_cols.T)
-        self.row_eigenvalues, self.column_eigenvalues = upload(l_rows), upload(l_cols)
+        self.q_rows, self.q_rows_t = (wp.zeros((rows, rows), dtype=float, device=device) for _ in range(2))
+        self.q_cols, self.q_cols_t = (wp.zeros((cols, cols), dtype=float, device=device) for _ in range(2))
+        self.row_eigenvalues = wp.zeros(rows, dtype=float, device=device)
+        self.column_eigenvalues = wp.zeros(cols, dtype=float, device=device)
         self._work = (wp.empty((rows, cols, 3), dtype=float, device=device),
                       wp.empty((rows, cols, 3), dtype=float, device=device))
         self._row_sums = wp.empty(rows, dtype=wp.vec3d, device=device)
         self._constant = wp.empty(1, dtype=wp.vec3, device=device)
-        self._scale = 1.0 / np.sqrt(rows * cols)
+        self.size = size
         self.device = device
 
     def begin(self, image: wp.array) -> None:
-        """Queue the constant mode of ``image`` ((H, W) vec3), which every solve of this smoothing keeps."""
-        wp.launch(_row_sums_kernel, dim=image.shape[0], inputs=[image], outputs=[self._row_sums], device=self.device)
-        wp.launch(_constant_mode_kernel, dim=1, inputs=[self._row_sums, self._scale], outputs=[self._constant],
-                  device=self.device)
+        """Queue the bases of this smoothing's size and the constant mode of ``image`` ((H, W) vec3),
+        which every solve of the smoothing keeps."""
+        size, device = self.size, self.device
+        for axis, (q, q_t, eigenvalues) in enumerate([(self.q_rows, self.q_rows_t, self.row_eigenvalues),
+                                                       (self.q_cols, self.q_cols_t, self.column_eigenvalues)]):
+            wp.launch(_fourier_basis_kernel, dim=q.shape, inputs=[size, axis], outputs=[q, q_t, eigenvalues],
+                      device=device)
+        wp.launch(_row_sums_kernel, dim=image.shape[0], inputs=[image, size], outputs=[self._row_sums], device=device)
+        wp.launch(_constant_mode_kernel, dim=1, inputs=[self._row_sums, size], outputs=[self._constant], device=device)
 
     def solve(self, rhs: wp.array, out: wp.array, beta: float, schedule: tuple[float, float, float]) -> None:
         """Queue out = (1 + beta D^T D)^-1 rhs; ``rhs``, ``out``: (H, W) vec3 views."""
         a, b = self._work
-        shape, device = a.shape, self.device
+        shape, device, size = a.shape, self.device, self.size
         rhs, out = _channels(rhs), _channels(out)
         eigenvalues = [self.row_eigenvalues, self.column_eigenvalues]
-        wp.launch(_left_multiply_kernel, dim=shape, inputs=[self.q_rows_t, rhs], outputs=[a], device=device)
-        wp.launch(_right_multiply_kernel, dim=shape, inputs=[a, self.q_cols, *eigenvalues, beta, self._constant],
+        wp.launch(_left_multiply_kernel, dim=shape, inputs=[self.q_rows_t, rhs, size], outputs=[a], device=device)
+        wp.launch(_right_multiply_kernel, dim=shape, inputs=[a, self.q_cols, *eigenvalues, beta, self._constant, size],
                   outputs=[b], device=device)
-        wp.launch(_left_multiply_kernel, dim=shape, inputs=[self.q_rows, b], outputs=[a], device=device)
-        wp.launch(_right_multiply_kernel, dim=shape, inputs=[a, self.q_cols_t, *eigenvalues, 0.0, self._constant],
-                  outputs=[out], device=device)
+        wp.launch(_left_multiply_kernel, dim=shape, inputs=[self.q_rows, b, size], outputs=[a], device=device)
+        wp.launch(_right_multiply_kernel, dim=shape,
+                  inputs=[a, self.q_cols_t, *eigenvalues, 0.0, self._constant, size], outputs=[out], device=device)
+
+
+_FFT_SIZES_KEPT = 16
+"""Image sizes whose spectral filters ``_FFTSolve`` keeps (the similarity stage's colour windows)."""
 
 
 class _FFTSolve:
-    """The L0 solve through scipy.fft on the CPU, S = F^-1[F(rhs) / (1 + beta |F(D)|^2)], with the
-    spectral filters made once per beta of a schedule."""
+    """The L0 solve through scipy.fft on the CPU, S = F^-1[F(rhs) / (1 + beta |F(D)|^2)], on the
+    top-left ``size`` of the buffers, with the spectral filters made once per size and beta of a
+    schedule."""
 
-    def __init__(self, like: wp.array):
-        rows, cols = like.shape[0], like.shape[1]
-        ky = 2.0 * np.pi * np.fft.fftfreq(rows)[:, None]
-        kx = 2.0 * np.pi * np.fft.rfftfreq(cols)[None, :]
-        # |F(forward difference)|^2 along each axis: 2 - 2 cos(omega)
-        self.grad_energy = (2.0 - 2.0 * np.cos(kx)) + (2.0 - 2.0 * np.cos(ky))
+    def __init__(self, like: wp.array, size: wp.array):
         self.channels = like.shape[2]
-        self.size = (rows, cols)
+        self.size = size
         self._schedule: tuple[float, float, float] | None = None
-        self._filters: dict[float, np.ndarray] = {}
+        self._filters: OrderedDict[tuple[int, int], tuple[np.ndarray, dict[float, np.ndarray]]] = OrderedDict()
+        self._active: tuple[int, int] = (like.shape[0], like.shape[1])
 
     def begin(self, image: wp.array) -> None:
-        """Nothing to prepare per smoothing."""
+        """Take this smoothing's size (a CPU array: read at once)."""
+        rows, cols = (int(v) for v in self.size.numpy())
+        self._active = (rows, cols)
 
     def filter(self, beta: float, schedule: tuple[float, float, float]) -> np.ndarray:
-        """1 / (1 + beta |F(D)|^2) as a complex64 array of the spectrum's full shape: multiplying a
-        spectrum by an array of its own shape and type is several times faster than broadcasting a
-        real one over the channels (NumPy casts it element by element). Those of one beta schedule
-        (lam, kappa, beta_max) are kept; another schedule replaces them."""
+        """1 / (1 + beta |F(D)|^2) for the active size as a complex64 array of the spectrum's full shape:
+        multiplying a spectrum by an array of its own shape and type is several times faster than
+        broadcasting a real one over the channels (NumPy casts it element by element). Those of one beta
+        schedule (lam, kappa, beta_max) are kept for the recent sizes; another schedule replaces them."""
         if schedule != self._schedule:
             self._schedule = schedule
-            self._filters = {}
-        if beta not in self._filters:
-            values = np.repeat((1.0 / (1.0 + beta * self.grad_energy))[..., None], self.channels, axis=2)
-            self._filters[beta] = values.astype(np.complex64)
-        return self._filters[beta]
+            self._filters.clear()
+        if self._active not in self._filters:
+            rows, cols = self._active
+            ky = 2.0 * np.pi * np.fft.fftfreq(rows)[:, None]
+            kx = 2.0 * np.pi * np.fft.rfftfreq(cols)[None, :]
+            # |F(forward difference)|^2 along each axis: 2 - 2 cos(omega)
+            self._filters[self._active] = ((2.0 - 2.0 * np.cos(kx)) + (2.0 - 2.0 * np.cos(ky)), {})
+            if len(self._filters) > _FFT_SIZES_KEPT:
+                self._filters.popitem(last=False)
+        self._filters.move_to_end(self._active)
+        grad_energy, filters = self._filters[self._active]
+        if beta not in filters:
+            values = np.repeat((1.0 / (1.0 + beta * grad_energy))[..., None], self.channels, axis=2)
+            filters[beta] = values.astype(np.complex64)
+        return filters[beta]
 
     def solve(self, rhs: wp.array, out: wp.array, beta: float, schedule: tuple[float, float, float]) -> None:
         """out = (1 + beta D^T D)^-1 rhs, at once; ``rhs``, ``out``: (H, W) vec3 views of CPU memory."""
-        spectrum = scipy.fft.rfft2(rhs.numpy(), axes=(0, 1))
+        rows, cols = self._active
+        spectrum = scipy.fft.rfft2(rhs.numpy()[:rows, :cols], axes=(0, 1))
         spectrum *= self.filter(beta, schedule)
-        np.copyto(out.numpy(), scipy.fft.irfft2(spectrum, s=self.size, axes=(0, 1)))
+        np.copyto(out.numpy()[:rows, :cols], scipy.fft.irfft2(spectrum, s=self._active, axes=(0, 1)))
 
 
 class L0Buffers:
-    """Work buffers and the solve's set-up of ``l0_smooth`` for one image shape, reused across frames.
+    """Work buffers and the solve's set-up of ``l0_smooth`` for images up to one shape, reused across
+    frames and sizes.
 
-    The solve runs in the real Fourier basis of each axis (``fourier_basis``; Warp kernels, on any
-    device) or through scipy.fft (CPU only; its spectral filters take about 4 bytes per pixel and
-    channel for each beta of a schedule: 11 with kappa 4).
+    The solve runs in the real Fourier basis of each axis (``_fourier_basis_kernel``; Warp kernels, on
+    any device) or through scipy.fft (CPU only; its spectral filters take about 4 bytes per pixel and
+    channel for each beta of a schedule: 11 with kappa 4, kept for the recent sizes).
 
     Args:
-        like: An array of the image shape (H, W, C), float32, on the target device.
+        like: An array of the largest image shape (H, W, C), float32, on the target device.
         transform: "basis", "fft", or None: "basis" on CUDA, "fft" on the CPU (pocketfft, one thread:
             faster there than the basis' matrix products, and torch's CPU FFT with its thread pool ran
             several times slower on a loaded 2-core machine). With "basis" the smoothing is Warp
-            launches only (55 with kappa 4), so a caller can capture it as a CUDA graph.
+            launches only (59 with kappa 4) on the device's size, so a caller can capture it as one CUDA
+            graph that smooths images of any size up to ``like``'s.
+
+    Attributes:
+        size: The image size (rows, cols) that ``l0_smooth`` smooths, the top-left part of its arrays,
+            shape (2,), int32, on the device; ``like``'s until set (e.g. ``wp.copy`` from a pinned host
+            array before each smoothing, which a graph of it then reads).
     """
 
     def __init__(self, like: wp.array, *, transform: str | None = None):
@@ -422,8 +479,9 @@ class L0Buffers:
         self.shape = like.shape
         self.device = like.device
         self.transform = transform
+        self.size = wp.array(np.asarray(like.shape[:2], np.int32), dtype=wp.int32, device=like.device)
         self.rhs = wp.empty(like.shape, dtype=wp.float32, device=like.device)
-        self.solver = _FourierBasisSolve(like) if transform == "basis" else _FFTSolve(like)
+        self.solver = (_FourierBasisSolve if transform == "basis" else _FFTSolve)(like, self.size)
 
 
 def l0_smooth(
@@ -445,12 +503,13 @@ def l0_smooth(
 
     Args:
         image: Contiguous colour image, shape (H, W, 3), float32, values about [0, 1] (``normalize_color``'s
-            output).
+            output); with ``buffers``, its top-left ``buffers.size`` is the image smoothed.
         lam: Smoothing weight lambda; larger gives fewer, larger regions.
         kappa: Growth factor of beta (> 1).
         beta_max: Last beta.
-        out: Contiguous buffer, shape (H, W, 3), float32; may not alias ``image``.
-        buffers: ``L0Buffers`` for this shape; allocated per call when None.
+        out: Contiguous buffer, shape (H, W, 3), float32; may not alias ``image``. Its top-left
+            ``buffers.size`` receives the result; the rest holds a copy of ``image``.
+        buffers: ``L0Buffers`` of this shape; allocated per call when None (the whole image smoothed).
 
     Returns:
         Smoothed image, shape (H, W, 3), float32, on ``image.device``. Allocates the result when ``out``
@@ -476,8 +535,8 @@ def l0_smooth(
     buffers.solver.begin(image_pixels)
     beta = 2.0 * lam
     while beta < beta_max:
-        wp.launch(_l0_rhs_kernel, dim=dim, inputs=[pixels, image_pixels, lam / beta, beta, span], outputs=[rhs],
-                  device=device)
+        wp.launch(_l0_rhs_kernel, dim=dim, inputs=[pixels, image_pixels, buffers.size, lam / beta, beta, span],
+                  outputs=[rhs], device=device)
         buffers.solver.solve(rhs, pixels, beta, (lam, kappa, beta_max))
         beta *= kappa
     return out

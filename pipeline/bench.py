@@ -130,9 +130,8 @@ def _device_mem_mb(device: wp.Device) -> float | None:
 
 
 def _prepare(runner, frames, counter: LaunchCounter, device: wp.Device | None) -> dict:
-    """Warm ``runner`` up on the frames (each twice: what a frame's colour window sizes capture on CUDA,
-    ``pipeline.similarity.L0_GRAPH_AFTER``, is then captured), then count one more untimed frame's
-    launches and memory."""
+    """Warm ``runner`` up on the frames (each twice: every graph a frame replays on CUDA is then
+    captured), then count one more untimed frame's launches and memory."""
     reset = _reset_peak_rss()
     with counter:
         for frame in frames * 2:

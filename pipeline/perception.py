@@ -52,9 +52,9 @@ class PerceptionConfig:
     graphs: bool = True
     """Replay the geometry and ground stages' launches as captured graphs (CUDA graphs, or Warp's
     recorded operation stream on the CPU) from the second frame of a size on, and on CUDA the measure
-    stage's too (``MeasureStage``) and each colour window size's L0 smoothing (``L0Buffers``): each of
-    their ~110 launches costs tens of microseconds of Python otherwise. False launches every kernel
-    each frame."""
+    stage's too (``MeasureStage``) and the colour windows' L0 smoothing (one graph for every size,
+    ``L0Buffers``): each of their ~110 launches costs tens of microseconds of Python otherwise. False
+    launches every kernel each frame."""
     ground: GroundConfig = field(default_factory=GroundConfig)
     """Planes, ground selection and obstacle candidates."""
     similarity: SimilarityConfig = field(default_factory=SimilarityConfig)

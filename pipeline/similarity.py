@@ -20,7 +20,6 @@ histogram separates it; its height does. Depth dropouts have no valid depth and 
 valid pixels, so neither reaches ``elevation_threshold``.
 """
 
-from collections import OrderedDict
 from dataclasses import dataclass
 from functools import partial
 
@@ -153,19 +152,12 @@ def histogram_distance(a: np.ndarray, b: np.ndarray) -> float:
 _REDUCED_COLOR_WIDTH_PX = 212
 """Width of the reduced colour image that ``color_scale`` None aims at [px]."""
 
-L0_GRAPH_AFTER = 2
-"""On CUDA a colour window size's L0 smoothing is captured as a graph after this many direct runs
-(``LaunchGraph``; 0: never): a capture costs more than a direct run, and on the demo walk most window
-sizes come up only one to three times (25 sizes in 45 windows over 100 frames)."""
-
-_WINDOW_SIZES_KEPT = 16
-"""Colour window sizes whose buffers and L0 solve set-up (and graph) are kept between frames."""
 
 def _fast_side(needed: int, limit: int) -> int:
     """A colour window's side [px of the reduced image]: the smallest even length from ``needed`` whose
     prime factors are 2, 3 and 5, so the FFT has only fast radices (sides of 8 x 17 and 8 x 19 px, the
     multiples of 8 used before, took 1.4-1.8x as long as the next such length) and a candidate moving by
-    a pixel mostly keeps its window size and buffers; ``limit`` (the image's side) when none fits."""
+    a pixel mostly keeps its window size and spectral filters; ``limit`` (the image's side) when none fits."""
     for side in range(needed + needed % 2, limit + 1, 2):
         rest = side
         for prime in (2, 3, 5):
@@ -211,8 +203,9 @@ class SimilarityStage:
     Args:
         config: Stage settings.
         device: Warp device.
-        graph: On CUDA, replay each colour window size's L0 smoothing as a CUDA graph once it has come up
-            ``L0_GRAPH_AFTER`` times, and the colour's upload and the histogram pass.
+        graph: On CUDA, replay the L0 smoothing of every colour window as one CUDA graph (from the
+            second window of a frame size on, whatever the window's size), and the colour's upload and
+            the histogram pass.
     """
 
     def __init__(self, config: SimilarityConfig, *, device: wp.DeviceLike = None, graph: bool = True):
@@ -235,7 +228,6 @@ class SimilarityStage:
         # on the CPU, where a capture would also record the measure stage's launches on its thread.
         self._color_graph = LaunchGraph(self.device, enabled=graph and self.device.is_cuda)
         self._histogram_graph = LaunchGraph(self.device, enabled=graph and self.device.is_cuda)
-        self._windows: OrderedDict[tuple[int, int], tuple[wp.array, wp.array, L0Buffers, LaunchGraph]] = OrderedDict()
         self.color_windows: list[tuple[int, int, int, int]] = []
         """The last frame's colour windows (v0, u0, v1, u1) [px of the reduced image, ends exclusive]."""
 
@@ -248,23 +240,18 @@ class SimilarityStage:
         self._color_host = (self.color_u8 if self.device.is_cpu else
                             wp.empty((*shape, 3), dtype=wp.uint8, device="cpu", pinned=True))
         self.color_bins = wp.full((shape[0] // f, shape[1] // f), -1, dtype=wp.int32, device=self.device)
-        self._windows.clear()
+        # one set of window buffers of the reduced image's size: each window is reduced into their
+        # top-left and smoothed at its own size (``L0Buffers.size``), so one CUDA graph of the smoothing
+        # serves windows of every size (a graph per size was captured, or launched directly, whenever a
+        # walk met a new size: every few frames)
+        self._reduced = wp.empty((*self.color_bins.shape, 3), dtype=wp.float32, device=self.device)
+        self._smoothed = wp.empty_like(self._reduced)
+        self._l0 = L0Buffers(self._reduced)
+        self._l0_graph = LaunchGraph(self.device, enabled=self._graph and self.device.is_cuda)
+        # each window's size in a row of its own: the copies to the device run after the host moved on
+        self._window_sizes = wp.zeros((self.config.max_candidates, 2), dtype=wp.int32, device="cpu",
+                                      pinned=self.device.is_cuda)
         self._shape = shape
-
-    def _window_buffers(self, shape: tuple[int, int]) -> tuple[wp.array, wp.array, L0Buffers, LaunchGraph]:
-        """Reduced-colour, smoothed and L0 work buffers for a window size, and its L0 graph, kept for the
-        recent sizes."""
-        if shape in self._windows:
-            self._windows.move_to_end(shape)
-            return self._windows[shape]
-        image = wp.empty((*shape, 3), dtype=wp.float32, device=self.device)
-        graph = LaunchGraph(self.device, enabled=self._graph and self.device.is_cuda and L0_GRAPH_AFTER > 0,
-                            direct_runs=max(L0_GRAPH_AFTER, 1))
-        entry = (image, wp.empty_like(image), L0Buffers(image), graph)
-        self._windows[shape] = entry
-        if len(self._windows) > _WINDOW_SIZES_KEPT:
-            self._windows.popitem(last=False)
-        return entry
 
     def _plan_color_windows(self, candidates, boxes) -> tuple[list[tuple[int, int, int, int]], np.ndarray]:
         """Windows of the reduced colour image to smooth, and the slots whose ground sample box they cover
@@ -313,13 +300,17 @@ class SimilarityStage:
             self._color_graph.run((self.color_u8.ptr, self.color_u8.shape, mode), prepare_color)
             self.color_windows, slots = self._plan_color_windows(candidates, boxes)
             f = self.color_factor
-            for v0, u0, v1, u1 in self.color_windows:
-                reduced, smoothed, l0, l0_graph = self._window_buffers((v1 - v0, u1 - u0))
+            smooth = partial(l0_smooth, self._reduced, lam=c.l0_lambda, kappa=c.l0_kappa, out=self._smoothed,
+                             buffers=self._l0)
+            sizes = self._window_sizes.numpy()
+            for k, (v0, u0, v1, u1) in enumerate(self.color_windows):
+                rows, cols = v1 - v0, u1 - u0
+                sizes[k] = (rows, cols)
+                wp.copy(self._l0.size, self._window_sizes[k])
                 normalize_color(self.color_u8[v0 * f:v1 * f, u0 * f:u1 * f], mode=mode, factor=f,
-                                means=self.color_means, out=reduced)
-                l0_graph.run((reduced.ptr, smoothed.ptr), partial(l0_smooth, reduced, lam=c.l0_lambda, kappa=c.l0_kappa,
-                                                                  out=smoothed, buffers=l0))
-                color_bin_indices(smoothed, bins_per_channel=c.color_bins_per_channel,
+                                means=self.color_means, out=self._reduced[:rows, :cols])
+                self._l0_graph.run((self._reduced.ptr, self._smoothed.ptr), smooth)
+                color_bin_indices(self._smoothed[:rows, :cols], bins_per_channel=c.color_bins_per_channel,
                                   out=self.color_bins[v0:v1, u0:u1])
         self._slots_host.numpy()[...] = slots
 

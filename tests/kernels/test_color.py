@@ -88,18 +88,76 @@ def test_l0_buffers_follow_a_new_schedule(device):
         np.testing.assert_array_equal(l0_smooth(img, lam=lam, kappa=kappa, buffers=kept).numpy(),
                                       l0_smooth(img, lam=lam, kappa=kappa).numpy())
     if kept.transform == "fft":  # ... and only the last schedule's filters are kept: 2 lam * 4^k < 1e5, k = 0..10
-        assert len(kept.solver._filters) == 11
+        assert len(kept.solver._filters[(24, 40)][1]) == 11
 
 
-def test_fourier_basis_diagonalises_the_circular_laplacian():
+def _ref_fourier_basis(n: int) -> tuple[np.ndarray, np.ndarray]:
+    """The real orthonormal Fourier basis of length n (columns: the constant; for k = 1 .. (n - 1) // 2
+    the pair sqrt(2 / n) cos(2 pi k t / n), sqrt(2 / n) sin(2 pi k t / n); for even n the alternating
+    (-1)^t / sqrt(n)) and the eigenvalues 2 - 2 cos(2 pi k / n) of D^T D on it, float64."""
+    t = np.arange(n)[:, None]
+    pairs = np.arange(1, (n - 1) // 2 + 1)
+    columns, frequencies = [np.full((n, 1), 1.0 / np.sqrt(n))], [np.zeros(1)]
+    if pairs.size:
+        angle = 2.0 * np.pi * t * pairs[None, :] / n
+        trig = np.empty((n, 2 * pairs.size))
+        trig[:, 0::2], trig[:, 1::2] = np.cos(angle), np.sin(angle)
+        columns.append(np.sqrt(2.0 / n) * trig)
+        frequencies.append(np.repeat(pairs, 2))
+    if n % 2 == 0:
+        columns.append(np.where(t % 2 == 0, 1.0, -1.0) / np.sqrt(n))
+        frequencies.append(np.array([n // 2]))
+    k = np.concatenate(frequencies)
+    return np.concatenate(columns, axis=1), 2.0 - 2.0 * np.cos(2.0 * np.pi * k / n)
+
+
+def test_the_reference_basis_diagonalises_the_circular_laplacian():
     """Q is orthonormal and Q^T (D^T D) Q is diagonal with 2 - 2 cos(2 pi k / n), for odd and even n."""
-    from exocross.kernels.color import fourier_basis
-
     for n in (1, 2, 7, 12, 45):
-        q, eigenvalues = fourier_basis(n)
+        q, eigenvalues = _ref_fourier_basis(n)
         difference = np.roll(np.eye(n), 1, axis=1) - np.eye(n)  # (D x)[t] = x[t + 1] - x[t]
         np.testing.assert_allclose(q.T @ q, np.eye(n), atol=1e-12)
         np.testing.assert_allclose(q.T @ difference.T @ difference @ q, np.diag(eigenvalues), atol=1e-12)
+
+
+def test_the_basis_kernel_makes_the_reference_basis_of_the_devices_size(device):
+    """The kernel fills the top-left n x n of larger buffers with the reference basis in float32, its
+    transpose and the eigenvalues, for the length the size array gives on each axis; the rest stays."""
+    from exocross.kernels.color import _fourier_basis_kernel
+
+    for rows, cols in ((7, 12), (45, 2), (1, 30)):
+        size = wp.array(np.array([rows, cols], np.int32), device=device)
+        for axis, n in enumerate((rows, cols)):
+            q, q_t = (wp.full((48, 48), 9.0, dtype=float, device=device) for _ in range(2))
+            eigenvalues = wp.full(48, 9.0, dtype=float, device=device)
+            wp.launch(_fourier_basis_kernel, dim=q.shape, inputs=[size, axis], outputs=[q, q_t, eigenvalues],
+                      device=device)
+            want_q, want_eigenvalues = _ref_fourier_basis(n)
+            got = q.numpy()
+            np.testing.assert_allclose(got[:n, :n], want_q.astype(np.float32), rtol=0, atol=1e-7)
+            np.testing.assert_array_equal(q_t.numpy()[:n, :n], got[:n, :n].T)
+            np.testing.assert_allclose(eigenvalues.numpy()[:n], want_eigenvalues.astype(np.float32), rtol=0, atol=1e-6)
+            assert (got[n:, :] == 9.0).all() and (got[:, n:] == 9.0).all() and (eigenvalues.numpy()[n:] == 9.0).all()
+
+
+@pytest.mark.parametrize("transform", ["fft", "basis"])
+def test_l0_smooths_the_top_left_size_of_larger_buffers_as_an_image_of_that_size(transform):
+    """With buffers for a larger shape and their size set, the top-left part is smoothed bit for bit as
+    the same pixels alone, whatever the rest of the buffers holds, for sizes that come and go."""
+    from exocross.kernels import L0Buffers
+
+    rng = np.random.default_rng(27)
+    big = wp.array(rng.random((40, 64, 3)).astype(np.float32) * 9.0, device="cpu")  # garbage around the image
+    out = wp.empty_like(big)
+    buffers = L0Buffers(big, transform=transform)
+    for rows, cols in ((30, 48), (40, 64), (17, 25), (30, 48)):
+        image = _piecewise_image((rows, cols), rng)
+        big.numpy()[:rows, :cols] = image
+        buffers.size.assign(np.array([rows, cols], np.int32))
+        l0_smooth(big, lam=2e-2, kappa=4.0, out=out, buffers=buffers)
+        alone = wp.array(image, device="cpu")
+        want = l0_smooth(alone, lam=2e-2, kappa=4.0, buffers=L0Buffers(alone, transform=transform)).numpy()
+        np.testing.assert_array_equal(out.numpy()[:rows, :cols], want)
 
 
 @pytest.mark.parametrize("shape", [(32, 48), (45, 61)])
@@ -123,8 +181,8 @@ def test_l0_basis_solve_matches_the_fft_solve(shape):
 @pytest.mark.skipif(not wp.get_cuda_device_count(), reason="needs a CUDA device")
 def test_l0_graph_replay_matches_direct_launches():
     """The Fourier-basis smoothing captured as a graph (as the similarity stage replays it) gives what
-    direct launches give, bit for bit, for new image contents in the same buffers, with other shapes
-    smoothed between the replays."""
+    direct launches on the image alone give, bit for bit, for new contents and sizes in the same
+    buffers, with other shapes smoothed between the replays."""
     from functools import partial
 
     from exocross.kernels import L0Buffers
@@ -134,12 +192,18 @@ def test_l0_graph_replay_matches_direct_launches():
     image = wp.empty((30, 48, 3), dtype=wp.float32, device="cuda:0")
     out = wp.empty_like(image)
     buffers, graph = L0Buffers(image), LaunchGraph("cuda:0", direct_runs=2)
-    for k in range(5):
-        image.assign(np.ascontiguousarray(_piecewise_image((30, 48), rng)[::-1 if k % 2 else 1]))
+    # one graph for every size up to the buffers': the size is read on the device at each replay
+    for k, (rows, cols) in enumerate([(30, 48), (20, 36), (30, 48), (12, 48), (29, 17)]):
+        alone = np.ascontiguousarray(_piecewise_image((rows, cols), rng)[::-1 if k % 2 else 1])
+        host = image.numpy()
+        host[:rows, :cols] = alone
+        image.assign(host)
+        buffers.size.assign(np.array([rows, cols], np.int32))
         graph.run((image.ptr, out.ptr), partial(l0_smooth, image, lam=2e-2, kappa=4.0, out=out, buffers=buffers))
         assert (graph._graph is not None) == (k > 1)  # direct twice, captured on the third call
-        want = l0_smooth(image, lam=2e-2, kappa=4.0, buffers=L0Buffers(image)).numpy()
-        np.testing.assert_array_equal(out.numpy(), want)
+        alone_device = wp.array(alone, device="cuda:0")
+        want = l0_smooth(alone_device, lam=2e-2, kappa=4.0, buffers=L0Buffers(alone_device)).numpy()
+        np.testing.assert_array_equal(out.numpy()[:rows, :cols], want)
         other = wp.array(_piecewise_image((40, 36), rng), device="cuda:0")
         assert np.isfinite(l0_smooth(other, lam=2e-2, kappa=4.0).numpy()).all()
 
