@@ -220,8 +220,8 @@ class Perception:
         planes = self.ground_stage.planes
         candidates = self.ground_stage.candidates
         # the ground stage's outputs come back first, in a transfer of their own: they plan the colour
-        # windows, and on CUDA the host waits for them alone while the device measures, then reads them
-        # while the device smooths and histograms
+        # windows, and on CUDA the host waits for them alone (after queuing the measure stage and the
+        # colour's upload), then reads them while the device smooths and histograms
         ground_host = self._mirror.queue(self.ground_stage.readback)
         ground_ready = wp.record_event(self._ground_ready) if self.device.is_cuda else None
 
@@ -237,14 +237,14 @@ class Perception:
         if self.device.is_cuda:
             launch_measure()
             lap("measure")
-            wp.synchronize_event(ground_ready)
         elif self.config.parallel_stages and self._warm_shape == frame.shape:
             if self._measure_thread is None:
                 self._measure_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="exocross-measure")
             beside = self._measure_thread.submit(launch_measure)
         try:
             self.similarity_stage.launch(self._points, frame.color, planes.labels, planes.normals, planes.offsets,
-                                         candidates, self._normal_stride, boxes=self.ground_stage.boxes(ground_host))
+                                         candidates, self._normal_stride, boxes=self.ground_stage.boxes(ground_host),
+                                         boxes_ready=ground_ready)
             lap("similarity")
         finally:
             # the measure stage's launches end before anything else touches the frame's buffers
@@ -261,6 +261,8 @@ class Perception:
         host = self._mirror.queue(similarity_arrays + (self.measure_stage.readback if up is not None else []))
         if self.device.is_cuda:
             lap("readback")  # the transfer's end; the host's annotation after it is added to it
+        if ground_ready is not None:
+            wp.synchronize_event(ground_ready)  # done already where the similarity stage planned windows
         ground = self.ground_stage.read(up, ground_host)
         wp.synchronize_device(self.device)
         annotate_start = time.perf_counter()

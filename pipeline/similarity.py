@@ -276,11 +276,14 @@ class SimilarityStage:
 
     def launch(self, points: wp.array, color: np.ndarray | None, plane_labels: wp.array, plane_normals: wp.array,
                plane_offsets: wp.array, candidates, default_stride: int,
-               boxes: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> None:
+               boxes: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+               boxes_ready: wp.Event | None = None) -> None:
         """Queue the histograms of this frame's candidates (``candidates``: the ground stage's
         ``CandidateBuffers``; ``default_stride``: the normal estimate's stride [px]; ``boxes``: current
         host copies of ``candidates``' count, pixel_count and bbox, which plan the colour windows; None
-        reads them back here, with a synchronisation)."""
+        reads them back here, with a synchronisation; ``boxes_ready``: an event after which ``boxes``
+        hold this frame's values, waited for only when there are windows to plan, after the colour's
+        upload is queued)."""
         c = self.config
         if points.shape != self._shape:
             self._allocate(points.shape)
@@ -298,6 +301,8 @@ class SimilarityStage:
                     channel_means(self.color_u8, out=self.color_means, scratch=self._color_sums)
 
             self._color_graph.run((self.color_u8.ptr, self.color_u8.shape, mode), prepare_color)
+            if boxes_ready is not None and c.color_extent == "candidates":
+                wp.synchronize_event(boxes_ready)
             self.color_windows, slots = self._plan_color_windows(candidates, boxes)
             f = self.color_factor
             smooth = partial(l0_smooth, self._reduced, lam=c.l0_lambda, kappa=c.l0_kappa, out=self._smoothed,
