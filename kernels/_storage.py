@@ -18,7 +18,7 @@ class ArrayGroup:
         layout: (shape, dtype) of each array.
 
     Attributes:
-        arrays: The arrays, in ``layout``'s order: contiguous views that the group keeps alive.
+        arrays: The arrays, in ``layout``'s order: contiguous views, each holding the buffer alive.
     """
 
     def __init__(self, device: wp.DeviceLike, layout: Sequence[tuple[tuple[int, ...], type]]):
@@ -32,6 +32,8 @@ class ArrayGroup:
         self._buffer = wp.zeros(max(total // 4, 1), dtype=wp.int32, device=device)
         self.arrays = tuple(wp.array(ptr=self._buffer.ptr + offset, dtype=dtype, shape=shape, device=device, copy=False)
                             for (shape, dtype), offset in zip(layout, offsets))
+        for view in self.arrays:
+            view._ref = self._buffer  # Warp's reference from a view to its memory's owner
 
     def zero_(self) -> None:
         """Zero every array (queued on the device)."""

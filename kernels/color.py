@@ -226,7 +226,7 @@ TWO_PI = wp.constant(wp.float64(2.0 * math.pi))
 def _fourier_basis_kernel(size: wp.array[wp.int32], axis: int, q: wp.array2d[float], q_t: wp.array2d[float],
                           eigenvalues: wp.array[float]):
     """The real orthonormal Fourier basis of length n = size[axis] in q's top-left n x n (column k its
-    k-th vector, ``fourier_basis`` in the tests' reference), its transpose in q_t, and in eigenvalues
+    k-th vector, as the tests' NumPy reference has it), its transpose in q_t, and in eigenvalues
     the eigenvalue of the circular forward difference's D^T D on each column, 2 - 2 cos(2 pi f / n) for
     the column's frequency f. Columns: the constant; for f = 1 .. (n - 1) // 2 the pair sqrt(2 / n)
     cos(2 pi f t / n), sqrt(2 / n) sin(2 pi f t / n); for even n the alternating (-1)^t / sqrt(n).
@@ -417,6 +417,9 @@ class _FFTSolve:
     def begin(self, image: wp.array) -> None:
         """Take this smoothing's size (a CPU array: read at once)."""
         rows, cols = (int(v) for v in self.size.numpy())
+        if not (1 <= rows <= image.shape[0] and 1 <= cols <= image.shape[1]):
+            raise KernelError(f"buffers.size: expected 1..{image.shape[0]} rows and 1..{image.shape[1]} columns, "
+                              f"got {rows} x {cols}")
         self._active = (rows, cols)
 
     def filter(self, beta: float, schedule: tuple[float, float, float]) -> np.ndarray:
@@ -469,7 +472,9 @@ class L0Buffers:
     Attributes:
         size: The image size (rows, cols) that ``l0_smooth`` smooths, the top-left part of its arrays,
             shape (2,), int32, on the device; ``like``'s until set (e.g. ``wp.copy`` from a pinned host
-            array before each smoothing, which a graph of it then reads).
+            array before each smoothing, which a graph of it then reads). 1 <= rows <= H and 1 <= cols
+            <= W: checked on the CPU; on CUDA it is on the device, and a size out of that range reads
+            out of bounds.
     """
 
     def __init__(self, like: wp.array, *, transform: str | None = None):

@@ -57,7 +57,8 @@ def gather_plan(arrays: Sequence[wp.array], destination_bytes: Sequence[int]) ->
     """Plan the copy of ``arrays`` to the byte offsets ``destination_bytes`` of one output buffer.
 
     Args:
-        arrays: Contiguous arrays on one device, each a whole number of 4-byte words (``WORD_BYTES``).
+        arrays: Non-empty contiguous arrays on one device, each a whole number of 4-byte words
+            (``WORD_BYTES``) from a word-aligned address.
         destination_bytes: Where each array starts in the output [bytes], multiples of 4; the
             destinations must not overlap.
 
@@ -73,9 +74,13 @@ def gather_plan(arrays: Sequence[wp.array], destination_bytes: Sequence[int]) ->
         size = a.size * wp.types.type_size_in_bytes(a.dtype)
         if a.device != device:
             raise DeviceError(f"arrays[{k}]: expected device {device}, got {a.device}")
-        if not a.is_contiguous or size % WORD_BYTES or destination_bytes[k] % WORD_BYTES:
-            raise KernelError(f"arrays[{k}]: expected a contiguous array of whole 4-byte words at a word offset, got "
-                              f"shape {a.shape}, {size} bytes, strides {a.strides}, offset {destination_bytes[k]}")
+        # a word-aligned start too: a byte array's view may start anywhere, and a misaligned 4-byte load
+        # faults on CUDA
+        if not size or not a.is_contiguous or size % WORD_BYTES or a.ptr % WORD_BYTES \
+                or destination_bytes[k] % WORD_BYTES:
+            raise KernelError(f"arrays[{k}]: expected a non-empty contiguous array of whole 4-byte words, word-aligned, "
+                              f"to a word offset, got shape {a.shape}, {size} bytes, strides {a.strides}, "
+                              f"address {a.ptr}, offset {destination_bytes[k]}")
         sizes.append(size // WORD_BYTES)
     starts = np.concatenate([[0], np.cumsum(sizes)])
     if starts[-1] >= 2 ** 31:

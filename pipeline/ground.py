@@ -310,7 +310,8 @@ class GroundStage:
     def boxes(host: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """The candidates' count, pixel_count and bbox among the host copies of ``readback``: what
         ``SimilarityStage.launch`` plans its colour windows from."""
-        return host[7], host[8], host[9]
+        count, pixel_count, bbox = host[_BOXES]
+        return count, pixel_count, bbox
 
     def read(self, up: np.ndarray | None, host: list[np.ndarray]) -> GroundResult:
         """Build the host result from the host copies of ``readback``."""
@@ -355,6 +356,10 @@ class GroundStage:
             })
         return GroundResult(planes=planes, ground=planes[g], up=up, candidates=candidates,
                             ambiguous=bool(ambiguous[0]) or jumped)
+
+
+_BOXES = slice(7, 10)
+"""Where ``GroundStage.readback`` lists the candidates' count, pixel_count and bbox."""
 
 
 def _border_names(bits: int) -> list[str]:

@@ -31,6 +31,9 @@ _DISTORTION = {"none": Distortion.NONE, "brown_conrady": Distortion.BROWN_CONRAD
 _STAGES = ("upload", "geometry", "ground", "similarity", "measure", "readback")
 """The stages' ``timing_ms`` keys, in their order there."""
 
+_GROUND_READBACK = "ground readback"
+"""On CUDA, the span of the ground stage's own transfer, which ``readback`` includes."""
+
 
 @dataclass(frozen=True, kw_only=True)
 class PerceptionConfig:
@@ -114,7 +117,6 @@ class Perception:
         self._intrinsics: Intrinsics | None = None
         self._mirror = HostMirror(graph=self.config.graphs)
         self._stage_marks: list[wp.Event] = []
-        self._ground_ready = wp.Event(self.device) if self.device.is_cuda else None
         self._measure_thread: ThreadPoolExecutor | None = None
         self._warm_shape: tuple[int, int] | None = None   # a frame of this size ran every stage once
         self.last_ground: GroundResult | None = None
@@ -223,7 +225,10 @@ class Perception:
         # windows, and on CUDA the host waits for them alone (after queuing the measure stage and the
         # colour's upload), then reads them while the device smooths and histograms
         ground_host = self._mirror.queue(self.ground_stage.readback)
-        ground_ready = wp.record_event(self._ground_ready) if self.device.is_cuda else None
+        ground_ready = None
+        if self.device.is_cuda:
+            lap(_GROUND_READBACK)  # its span is the read-back's, and its mark tells the host the copy is done
+            ground_ready = marks[-1][1]
 
         def launch_measure() -> float:
             measure_start = time.perf_counter()
@@ -280,7 +285,7 @@ class Perception:
                 previous = mark
             # in the CPU's order: the stages' keys stay where readers of timing_ms have them
             timing.update({name: spans[name] for name in _STAGES})
-            timing["readback"] += (time.perf_counter() - annotate_start) * 1000.0
+            timing["readback"] += spans[_GROUND_READBACK] + (time.perf_counter() - annotate_start) * 1000.0
         else:
             lap("readback")
         obstacles = [{**{k: v for k, v in c.items() if not k.startswith("_")},

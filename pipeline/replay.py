@@ -4,14 +4,12 @@ from collections.abc import Callable, Hashable
 
 import warp as wp
 
-from .errors import PipelineError
-
 
 class LaunchGraph:
-    """Runs ``launch`` directly on the first ``direct_runs`` calls for a key, captures it into a graph
-    on the next and replays that graph from then on: a CUDA graph on CUDA, Warp's recorded operation
-    stream on the CPU. Each Warp launch costs tens of microseconds of Python; a stage of 40 launches
-    replays in one call.
+    """Runs ``launch`` directly on the first call for a key (which loads the kernels' modules, as a
+    capture must not), captures it into a graph on the next and replays that graph from then on: a CUDA
+    graph on CUDA, Warp's recorded operation stream on the CPU. Each Warp launch costs tens of
+    microseconds of Python; a stage of 40 launches replays in one call.
 
     ``launch`` must only queue device work on preallocated arrays: no allocation, no read back, and
     whatever changes from frame to frame must be in device arrays, since the graph keeps the launch
@@ -21,20 +19,14 @@ class LaunchGraph:
     Args:
         device: Warp device the launches run on.
         enabled: False runs ``launch`` directly every time (for debugging and comparison).
-        direct_runs: Direct calls for a key before its capture, at least 1 (the first loads the kernels'
-            modules, which a capture must not do): more where a capture pays only if a key comes back
-            often.
     """
 
-    def __init__(self, device: wp.DeviceLike, enabled: bool = True, direct_runs: int = 1):
-        if direct_runs < 1:
-            raise PipelineError(f"direct_runs: expected >= 1, got {direct_runs}")
+    def __init__(self, device: wp.DeviceLike, enabled: bool = True):
         self.device = wp.get_device(device)
         self.enabled = enabled
-        self.direct_runs = direct_runs
         self._key: Hashable = None
         self._graph = None
-        self._direct = 0
+        self._ran_directly = False
 
     def run(self, key: Hashable, launch: Callable[[], None]) -> None:
         """Queue ``launch``'s work for this frame."""
@@ -42,9 +34,9 @@ class LaunchGraph:
             launch()
             return
         if key != self._key:
-            self._key, self._graph, self._direct = key, None, 0
-        if self._graph is None and self._direct < self.direct_runs:
-            self._direct += 1
+            self._key, self._graph, self._ran_directly = key, None, False
+        if not self._ran_directly:
+            self._ran_directly = True
             launch()
             return
         if self._graph is None:

@@ -29,9 +29,8 @@ import warp as wp
 from exocross.kernels import (ColorNormalization, L0Buffers, SimilarityBuffers, channel_means, color_bin_indices,
                               ground_sample_boxes, l0_smooth, normalize_color, similarity_histograms)
 
-from .errors import check_ranges
+from .errors import PipelineError, check_ranges
 from .replay import LaunchGraph
-from .transfer import HostMirror
 
 METRICS = ("color", "orientation", "normal")
 """The paper's three histogram distances, in SPEC ``similarity``; ``elevation`` is added beside them."""
@@ -212,7 +211,6 @@ class SimilarityStage:
         self.config = config
         self.device = wp.get_device(device)
         self._graph = graph
-        self._plan_mirror = HostMirror(graph=graph)  # the candidates' boxes, read back mid-frame
         self._shape: tuple[int, int] | None = None
         c = config
         self.histograms = SimilarityBuffers(self.device, slots=c.max_candidates,
@@ -253,7 +251,7 @@ class SimilarityStage:
                                       pinned=self.device.is_cuda)
         self._shape = shape
 
-    def _plan_color_windows(self, candidates, boxes) -> tuple[list[tuple[int, int, int, int]], np.ndarray]:
+    def _plan_color_windows(self, boxes) -> tuple[list[tuple[int, int, int, int]], np.ndarray]:
         """Windows of the reduced colour image to smooth, and the slots whose ground sample box they cover
         (``boxes``: as ``launch`` takes them)."""
         c = self.config
@@ -262,28 +260,35 @@ class SimilarityStage:
         if c.color_extent == "image":
             slots[:] = 1
             return [(0, 0, rows, cols)], slots
-        count, pixel_count, bbox = boxes or self._plan_mirror.fetch([candidates.count, candidates.pixel_count,
-                                                                     candidates.bbox])
+        count, pixel_count, bbox = boxes
         count = min(int(count[0]), c.max_candidates)
         # a region with fewer pixels than a histogram needs gives no colour evidence: no window for it
         used = np.flatnonzero(pixel_count[:count] >= c.min_samples)
         slots[used] = 1
-        boxes = ground_sample_boxes(bbox[used], margin=c.ground_margin, min_margin=c.ground_min_margin_px)
+        samples = ground_sample_boxes(bbox[used], margin=c.ground_margin, min_margin=c.ground_min_margin_px)
         f, pad = self.color_factor, c.color_window_pad_px
         windows = [_snap((max(v0 // f - pad, 0), max(u0 // f - pad, 0), min(v1 // f + 1 + pad, rows),
-                          min(u1 // f + 1 + pad, cols)), rows, cols) for u0, v0, u1, v1 in boxes]
+                          min(u1 // f + 1 + pad, cols)), rows, cols) for u0, v0, u1, v1 in samples]
         return _join_overlapping(windows, rows, cols), slots
 
     def launch(self, points: wp.array, color: np.ndarray | None, plane_labels: wp.array, plane_normals: wp.array,
                plane_offsets: wp.array, candidates, default_stride: int,
-               boxes: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
-               boxes_ready: wp.Event | None = None) -> None:
-        """Queue the histograms of this frame's candidates (``candidates``: the ground stage's
-        ``CandidateBuffers``; ``default_stride``: the normal estimate's stride [px]; ``boxes``: current
-        host copies of ``candidates``' count, pixel_count and bbox, which plan the colour windows; None
-        reads them back here, with a synchronisation; ``boxes_ready``: an event after which ``boxes``
-        hold this frame's values, waited for only when there are windows to plan, after the colour's
-        upload is queued)."""
+               boxes: tuple[np.ndarray, np.ndarray, np.ndarray], boxes_ready: wp.Event | None) -> None:
+        """Queue the histograms of this frame's candidates.
+
+        Args:
+            points, plane_labels, plane_normals, plane_offsets: The frame's cloud and planes, on the device.
+            color: The frame's colour (H, W, 3) uint8 on the host, or None.
+            candidates: The ground stage's ``CandidateBuffers``.
+            default_stride: The normal estimate's stride [px].
+            boxes: Host copies of ``candidates``' count, pixel_count and bbox (``GroundStage.boxes``), which
+                plan the colour windows.
+            boxes_ready: On CUDA, the event after which ``boxes`` hold this frame's values (their transfer
+                is queued, not done): waited for only when there are windows to plan, after the colour's
+                upload is queued. None on the CPU, where they are current.
+        """
+        if self.device.is_cuda and boxes_ready is None:
+            raise PipelineError("similarity: on CUDA the boxes' transfer needs its event (boxes_ready)")
         c = self.config
         if points.shape != self._shape:
             self._allocate(points.shape)
@@ -303,7 +308,7 @@ class SimilarityStage:
             self._color_graph.run((self.color_u8.ptr, self.color_u8.shape, mode), prepare_color)
             if boxes_ready is not None and c.color_extent == "candidates":
                 wp.synchronize_event(boxes_ready)
-            self.color_windows, slots = self._plan_color_windows(candidates, boxes)
+            self.color_windows, slots = self._plan_color_windows(boxes)
             f = self.color_factor
             smooth = partial(l0_smooth, self._reduced, lam=c.l0_lambda, kappa=c.l0_kappa, out=self._smoothed,
                              buffers=self._l0)

@@ -35,14 +35,14 @@ class _Pack:
         # pinned, so a CUDA device copies into it asynchronously (a CPU device's arrays need no pinning)
         self._host_buffer = wp.empty(max(total, 1), dtype=wp.uint8, device="cpu", pinned=self.device.is_cuda)
         # 43 arrays a frame: one device copy each took 4-10 us of an H200's time (and of its graph)
-        words = [k for k, a in enumerate(arrays) if a.size and a.is_contiguous
-                 and a.size * wp.types.type_size_in_bytes(a.dtype) % WORD_BYTES == 0]
-        self._gather = gather_plan([arrays[k] for k in words], [offsets[k] for k in words]) if words else None
+        gathered = [k for k, a in enumerate(arrays) if a.size and a.is_contiguous and a.ptr % WORD_BYTES == 0
+                    and a.size * wp.types.type_size_in_bytes(a.dtype) % WORD_BYTES == 0]
+        self._gather = gather_plan([arrays[k] for k in gathered], [offsets[k] for k in gathered]) if gathered else None
         self._buffer_words = wp.array(ptr=self._device_buffer.ptr, dtype=wp.int32, shape=(total // WORD_BYTES,),
                                       device=self.device, copy=False)
-        self._copied = [(wp.array(ptr=self._device_buffer.ptr + offsets[k], dtype=a.dtype, shape=a.shape,
-                                  device=self.device, copy=False), a)
-                        for k, a in enumerate(arrays) if a.size and k not in set(words)]
+        copied = [k for k, a in enumerate(arrays) if a.size and k not in gathered]
+        self._copied = [(wp.array(ptr=self._device_buffer.ptr + offsets[k], dtype=arrays[k].dtype,
+                                  shape=arrays[k].shape, device=self.device, copy=False), arrays[k]) for k in copied]
         self.host_views = [wp.array(ptr=self._host_buffer.ptr + offset, dtype=a.dtype, shape=a.shape,
                                     device="cpu", copy=False).numpy() for a, offset in zip(arrays, offsets)]
         self._graph = LaunchGraph(self.device, enabled=graph)

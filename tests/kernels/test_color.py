@@ -191,7 +191,7 @@ def test_l0_graph_replay_matches_direct_launches():
     rng = np.random.default_rng(23)
     image = wp.empty((30, 48, 3), dtype=wp.float32, device="cuda:0")
     out = wp.empty_like(image)
-    buffers, graph = L0Buffers(image), LaunchGraph("cuda:0", direct_runs=2)
+    buffers, graph = L0Buffers(image), LaunchGraph("cuda:0")
     # one graph for every size up to the buffers': the size is read on the device at each replay
     for k, (rows, cols) in enumerate([(30, 48), (20, 36), (30, 48), (12, 48), (29, 17)]):
         alone = np.ascontiguousarray(_piecewise_image((rows, cols), rng)[::-1 if k % 2 else 1])
@@ -200,12 +200,24 @@ def test_l0_graph_replay_matches_direct_launches():
         image.assign(host)
         buffers.size.assign(np.array([rows, cols], np.int32))
         graph.run((image.ptr, out.ptr), partial(l0_smooth, image, lam=2e-2, kappa=4.0, out=out, buffers=buffers))
-        assert (graph._graph is not None) == (k > 1)  # direct twice, captured on the third call
+        assert (graph._graph is not None) == (k > 0)  # direct once, captured on the second call
         alone_device = wp.array(alone, device="cuda:0")
         want = l0_smooth(alone_device, lam=2e-2, kappa=4.0, buffers=L0Buffers(alone_device)).numpy()
         np.testing.assert_array_equal(out.numpy()[:rows, :cols], want)
         other = wp.array(_piecewise_image((40, 36), rng), device="cuda:0")
         assert np.isfinite(l0_smooth(other, lam=2e-2, kappa=4.0).numpy()).all()
+
+
+def test_l0_refuses_a_size_beyond_its_buffers_on_the_cpu():
+    """The FFT solve reads the size on the host: one past the buffers, or an empty one, is an error."""
+    from exocross.kernels import L0Buffers
+
+    image = wp.zeros((8, 12, 3), dtype=wp.float32, device="cpu")
+    buffers = L0Buffers(image)
+    for size in ((9, 12), (8, 13), (0, 12)):
+        buffers.size.assign(np.array(size, np.int32))
+        with pytest.raises(KernelError, match="buffers.size"):
+            l0_smooth(image, buffers=buffers)
 
 
 def test_l0_buffers_refuse_an_unknown_or_cpu_only_transform():

@@ -31,7 +31,7 @@ def test_gather_places_each_array_bit_for_bit_at_its_offset(device):
     rng = np.random.default_rng(11)
     host = _sources(rng)
     sizes = [a.nbytes for a in host]
-    # destinations in reverse order with gaps of one and three words
+    # destinations in reverse order, with gaps of 1, 3, 0, 1 and 2 words before them
     offsets, at = [], 0
     for size, gap in zip(reversed(sizes), [4, 12, 0, 4, 8]):
         at += gap
@@ -60,6 +60,11 @@ def test_gather_refuses_what_it_cannot_copy_as_words():
         gather_plan([wp.array(np.zeros(3, np.uint8), device="cpu")], [0])
     with pytest.raises(KernelError, match="4-byte"):
         gather_plan([table], [2])
+    bytes_ = wp.array(np.zeros(12, np.uint8), device="cpu")
+    with pytest.raises(KernelError, match="word-aligned"):
+        gather_plan([bytes_[1:9]], [0])  # 8 bytes from an odd address
+    with pytest.raises(KernelError, match="non-empty"):
+        gather_plan([wp.zeros(0, dtype=wp.int32, device="cpu")], [0])
     with pytest.raises(KernelError, match="one destination per array"):
         gather_plan([table], [0, 64])
     plan = gather_plan([table], [16])

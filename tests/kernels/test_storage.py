@@ -27,3 +27,16 @@ def test_group_views_are_aligned_independent_and_cleared_together():
     group.fill_(-1)
     np.testing.assert_array_equal(counts.numpy(), [-1, -1, -1])
     np.testing.assert_array_equal(sums.numpy(), np.full((2, 3), -1))  # every word -1: the int64 is -1 too
+
+
+def test_a_view_outlives_its_group():
+    """An array taken from a group stays valid when the group object is gone: it holds the buffer."""
+    import gc
+
+    group = ArrayGroup("cpu", [((1000,), wp.int32), ((4,), wp.float32)])
+    kept = group.arrays[0]
+    kept.fill_(7)
+    del group
+    gc.collect()
+    ArrayGroup("cpu", [((2000,), wp.int32)]).fill_(-5)  # memory a freed buffer would be handed to
+    np.testing.assert_array_equal(kept.numpy(), np.full(1000, 7))

@@ -79,6 +79,19 @@ def test_candidate_json_fields():
     assert result["path"]["decision"] in ("walk", "cross", "turn", "stop")
 
 
+def test_the_boxes_are_the_candidates_arrays_among_the_readback():
+    """``GroundStage.boxes`` picks the candidates' count, pixel counts and boxes out of the read-back
+    list by position: they must be those arrays (a reordered ``readback`` would plan colour windows from
+    the wrong ones)."""
+    _, frame = _scene(55, 0.85)
+    perception = Perception()
+    perception.process(frame)
+    stage = perception.ground_stage
+    cb = stage.candidates
+    picked = stage.boxes(stage.readback)
+    assert [a is b for a, b in zip(picked, (cb.count, cb.pixel_count, cb.bbox))] == [True] * 3
+
+
 def test_foot_touching_obstacle_keeps_obstacle():
     """Keep an obstacle the user's foot touches: the foot is cut away, the obstacle stays a candidate."""
     foot = DemoBox(x=0.14, y=-0.1, length=0.26, width=0.1, height=0.08, color=(60.0, 60.0, 60.0))

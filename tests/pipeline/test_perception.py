@@ -63,6 +63,24 @@ def test_graph_replay_matches_direct_launches(device):
     assert (replayed.measure_stage._graph._graph is not None) == replayed.device.is_cuda
 
 
+def test_one_l0_graph_smooths_windows_of_every_size(device):
+    """On a walk the colour windows change size from frame to frame: with graphs (on CUDA one L0 graph
+    for all of them, each window's size copied to the device before its replay) the results are those
+    of launching every kernel, frame by frame."""
+    config = DemoSceneConfig.walk(width=320, height=240, fx=192.0, fy=192.0, frame_count=24, seed=4)
+    frames = list(FrameSourceDemo(config, device="cpu"))
+    replayed = Perception(PerceptionConfig(graphs=True), device=device)
+    direct = Perception(PerceptionConfig(graphs=False), device=device)
+    sizes = set()
+    for frame in frames:
+        got, want = replayed.process(frame).to_json(), direct.process(frame).to_json()
+        assert {k: got[k] for k in ("ground", "obstacles", "path")} == \
+            {k: want[k] for k in ("ground", "obstacles", "path")}
+        sizes |= {(v1 - v0, u1 - u0) for v0, u0, v1, u1 in replayed.similarity_stage.color_windows}
+    assert len(sizes) >= 3, sizes
+    assert (replayed.similarity_stage._l0_graph._graph is not None) == replayed.device.is_cuda
+
+
 def test_every_candidate_is_measured(device):
     """Give every candidate of noisy 424x240 demo frames its similarity: depth speckle must not fill
     the grid, and so the noise metric's candidate slots, with regions that keep no pixel."""

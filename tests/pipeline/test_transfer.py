@@ -32,6 +32,23 @@ def test_a_pack_gives_each_array_back_aligned_and_refreshes_on_each_copy():
     assert not np.array_equal(pack.host_views[1], arrays[1].numpy())  # until the next copy
 
 
+def test_a_pack_copies_what_the_gathering_kernel_cannot_one_by_one():
+    """Arrays the one-launch gather refuses (an empty one, 7 bytes, a view from an odd address, a
+    strided column) come back by their own copies beside the gathered ones, each equal to its array."""
+    rng = np.random.default_rng(6)
+    table = wp.array(rng.integers(0, 100, (3, 4)).astype(np.int32), device="cpu")
+    raw = wp.array(rng.integers(0, 255, 16).astype(np.uint8), device="cpu")
+    arrays = [wp.zeros(0, dtype=wp.int32, device="cpu"),
+              wp.array(rng.integers(0, 255, 7).astype(np.uint8), device="cpu"), raw[1:9], table[:, 2],
+              wp.array(rng.integers(-2 ** 40, 2 ** 40, 5), dtype=wp.int64, device="cpu"),
+              wp.array(rng.random((2, 3)).astype(np.float32), dtype=wp.vec3, device="cpu")]
+    pack = _Pack(arrays, graph=False)
+    assert pack._gather is not None and len(pack._gather.sources) == 2  # the int64 and the vec3 rows
+    pack.copy()
+    for view, array in zip(pack.host_views, arrays):
+        np.testing.assert_array_equal(view, array.numpy())
+
+
 def test_the_mirror_reads_cpu_arrays_in_place():
     """On the CPU there is nothing to copy: the views are the arrays' own memory."""
     arrays = _arrays("cpu", np.random.default_rng(4))
