@@ -150,16 +150,10 @@ class MeasureConfig:
         check_ranges("measure", self, checks)
 
 
-def quantile_from_histogram(counts: np.ndarray, lo: float, hi: float, q: float) -> float:
-    """Value below which a fraction q of the samples lie, interpolated within the bin (``counts``: a
-    histogram over [lo, hi], shape (bins,), integer)."""
-    return quantile_from_cumulative(np.cumsum(counts).tolist(), lo, hi, q)
-
-
 def quantile_from_cumulative(cumulative: list[int], lo: float, hi: float, q: float, first: int = 0,
                              last: int | None = None) -> float:
-    """``quantile_from_histogram`` of a histogram's bins ``first``..``last`` alone (its other bins emptied),
-    from the cumulative counts of the whole histogram.
+    """Value below which a fraction q of the samples in a histogram's bins ``first``..``last`` lie (its
+    other bins emptied), interpolated within the bin, from the cumulative counts of the whole histogram.
 
     Args:
         cumulative: Samples in each bin and all bins before it, shape (bins,) [count], Python ints: a

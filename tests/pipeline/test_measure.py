@@ -8,7 +8,7 @@ import pytest
 
 from exocross.pipeline import ConfigError, FrameSourceRecording, Perception, PerceptionConfig
 from exocross.pipeline.demo import FrameSourceDemo
-from exocross.pipeline.measure import MeasureConfig, quantile_from_histogram
+from exocross.pipeline.measure import MeasureConfig, quantile_from_cumulative
 from exocross.pipeline.path import PathConfig, decide, is_crossable, merge_obstacles
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2] / "bench"))
@@ -17,12 +17,12 @@ from hard_cases import evaluate as evaluate_hard  # noqa: E402
 from measure_report import make_scenes  # noqa: E402
 
 
-def test_quantile_from_histogram():
+def test_quantile_from_cumulative():
     """Interpolate quantiles within bins like np.quantile on uniform data."""
     values = np.random.default_rng(40).uniform(0.2, 1.2, 20000)
     counts, _ = np.histogram(values, bins=256, range=(0.2, 1.2))
     for q in (0.02, 0.5, 0.98):
-        assert abs(quantile_from_histogram(counts, 0.2, 1.2, q) - np.quantile(values, q)) < 0.005
+        assert abs(quantile_from_cumulative(np.cumsum(counts).tolist(), 0.2, 1.2, q) - np.quantile(values, q)) < 0.005
 
 
 @pytest.mark.parametrize("method, d_tol, h_tol", [("exact", 0.01, 0.01), ("band", 0.10, 0.10)])
