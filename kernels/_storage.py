@@ -1,11 +1,22 @@
 """Arrays that are cleared together, allocated as views of one buffer so that one memset clears them."""
 
+import math
 from collections.abc import Sequence
 
 import warp as wp
 
 _ALIGNMENT = 16
-"""Byte alignment of each view in the buffer (a vec4 of float32)."""
+"""Byte alignment of each array in a packed buffer (a vec4 of float32)."""
+
+
+def packed_offsets(sizes: Sequence[int]) -> tuple[list[int], int]:
+    """Where arrays of ``sizes`` bytes start when packed back to back in one buffer, each 16-byte
+    aligned, and the buffer's size [bytes]."""
+    offsets, total = [], 0
+    for size in sizes:
+        offsets.append(total)
+        total += -(-size // _ALIGNMENT) * _ALIGNMENT
+    return offsets, total
 
 
 class ArrayGroup:
@@ -22,13 +33,8 @@ class ArrayGroup:
     """
 
     def __init__(self, device: wp.DeviceLike, layout: Sequence[tuple[tuple[int, ...], type]]):
-        offsets, total = [], 0
-        for shape, dtype in layout:
-            offsets.append(total)
-            size = wp.types.type_size_in_bytes(dtype)
-            for n in shape:
-                size *= n
-            total += -(-size // _ALIGNMENT) * _ALIGNMENT
+        offsets, total = packed_offsets([math.prod(shape) * wp.types.type_size_in_bytes(dtype)
+                                         for shape, dtype in layout])
         self._buffer = wp.zeros(max(total // 4, 1), dtype=wp.int32, device=device)
         self.arrays = tuple(wp.array(ptr=self._buffer.ptr + offset, dtype=dtype, shape=shape, device=device, copy=False)
                             for (shape, dtype), offset in zip(layout, offsets))

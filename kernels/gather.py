@@ -35,6 +35,14 @@ def _gather_words_kernel(addresses: wp.array[wp.uint64], source_starts: wp.array
     out[destination_starts[lo] + w - start] = source[w - start]
 
 
+def gatherable(a: wp.array) -> bool:
+    """Whether ``gather_words`` can copy ``a``: non-empty, contiguous, a whole number of 4-byte words from a
+    word-aligned address (a byte array's view may start anywhere, and a misaligned 4-byte load faults
+    on CUDA)."""
+    size = a.size * wp.types.type_size_in_bytes(a.dtype)
+    return bool(size) and a.is_contiguous and size % WORD_BYTES == 0 and a.ptr % WORD_BYTES == 0
+
+
 @dataclass(frozen=True)
 class GatherPlan:
     """Where each of a list of arrays lies in a gather's output, on their device (``gather_plan``)."""
@@ -57,8 +65,7 @@ def gather_plan(arrays: Sequence[wp.array], destination_bytes: Sequence[int]) ->
     """Plan the copy of ``arrays`` to the byte offsets ``destination_bytes`` of one output buffer.
 
     Args:
-        arrays: Non-empty contiguous arrays on one device, each a whole number of 4-byte words
-            (``WORD_BYTES``) from a word-aligned address.
+        arrays: Arrays on one device that are each ``gatherable``.
         destination_bytes: Where each array starts in the output [bytes], multiples of 4; the
             destinations must not overlap.
 
@@ -74,13 +81,10 @@ def gather_plan(arrays: Sequence[wp.array], destination_bytes: Sequence[int]) ->
         size = a.size * wp.types.type_size_in_bytes(a.dtype)
         if a.device != device:
             raise DeviceError(f"arrays[{k}]: expected device {device}, got {a.device}")
-        # a word-aligned start too: a byte array's view may start anywhere, and a misaligned 4-byte load
-        # faults on CUDA
-        if not size or not a.is_contiguous or size % WORD_BYTES or a.ptr % WORD_BYTES \
-                or destination_bytes[k] % WORD_BYTES:
-            raise KernelError(f"arrays[{k}]: expected a non-empty contiguous array of whole 4-byte words, word-aligned, "
-                              f"to a word offset, got shape {a.shape}, {size} bytes, strides {a.strides}, "
-                              f"address {a.ptr}, offset {destination_bytes[k]}")
+        if not gatherable(a) or destination_bytes[k] % WORD_BYTES:
+            raise KernelError(f"arrays[{k}]: expected a non-empty contiguous array of whole 4-byte words, "
+                              f"word-aligned, to a word offset, got shape {a.shape}, {size} bytes, strides "
+                              f"{a.strides}, address {a.ptr}, offset {destination_bytes[k]}")
         sizes.append(size // WORD_BYTES)
     starts = np.concatenate([[0], np.cumsum(sizes)])
     if starts[-1] >= 2 ** 31:

@@ -7,12 +7,10 @@ import numpy as np
 import warp as wp
 
 from exocross.kernels import gather_plan, gather_words
-from exocross.kernels.gather import WORD_BYTES
+from exocross.kernels._storage import packed_offsets
+from exocross.kernels.gather import WORD_BYTES, gatherable
 
 from .replay import LaunchGraph
-
-_ALIGNMENT = 16
-"""Byte alignment of each array in a packed buffer (a vec4 of float32)."""
 
 _PACKS_KEPT = 8
 """Array lists whose packed buffers (and graphs) are kept: one per frame size and read-back."""
@@ -27,16 +25,12 @@ class _Pack:
 
     def __init__(self, arrays: Sequence[wp.array], graph: bool):
         self.device = arrays[0].device
-        offsets, total = [], 0
-        for a in arrays:
-            offsets.append(total)
-            total += -(-a.size * wp.types.type_size_in_bytes(a.dtype) // _ALIGNMENT) * _ALIGNMENT
+        offsets, total = packed_offsets([a.size * wp.types.type_size_in_bytes(a.dtype) for a in arrays])
         self._device_buffer = wp.empty(max(total, 1), dtype=wp.uint8, device=self.device)
         # pinned, so a CUDA device copies into it asynchronously (a CPU device's arrays need no pinning)
         self._host_buffer = wp.empty(max(total, 1), dtype=wp.uint8, device="cpu", pinned=self.device.is_cuda)
         # 43 arrays a frame: one device copy each took 4-10 us of an H200's time (and of its graph)
-        gathered = [k for k, a in enumerate(arrays) if a.size and a.is_contiguous and a.ptr % WORD_BYTES == 0
-                    and a.size * wp.types.type_size_in_bytes(a.dtype) % WORD_BYTES == 0]
+        gathered = [k for k, a in enumerate(arrays) if gatherable(a)]
         self._gather = gather_plan([arrays[k] for k in gathered], [offsets[k] for k in gathered]) if gathered else None
         self._buffer_words = wp.array(ptr=self._device_buffer.ptr, dtype=wp.int32, shape=(total // WORD_BYTES,),
                                       device=self.device, copy=False)
