@@ -258,37 +258,70 @@ def _fourier_basis_kernel(size: wp.array[wp.int32], axis: int, q: wp.array2d[flo
         eigenvalues[k] = float(wp.float64(2.0) - wp.float64(2.0) * wp.cos(turn))
 
 
-# The products below keep four partial sums, each thread one channel of one pixel: a colour window's
-# few thousand pixels give a GPU only a few warps per SM, so each thread's chain of loads, not the
-# arithmetic, sets the time. On an H200 at 120x150 a product took 17-32 us with a vec3 per thread
-# and one sum, 15-18 us this way. Shared-memory tiles through wp.tile_matmul (cuBLASDx) were no
-# faster there (40-110 us for the four products of a solve against 43 us, at 16-64 px tiles) and
-# took about a minute to compile per tile size.
+# The products below keep four partial sums per output, and each thread computes one channel of one
+# column for PRODUCT_ROWS rows: a colour window's few thousand pixels give a GPU only a few warps per
+# SM, so each thread's chain of loads and index arithmetic, not the multiply-adds, sets the time, and
+# a row block shares each load of the other operand. On an H200 at 120x150 a product took 17-32 us
+# with a vec3 per thread and one sum, 15-18 us with a row per thread. Shared-memory tiles through
+# wp.tile_matmul (cuBLASDx) were no faster there (40-110 us for the four products of a solve against
+# 43 us, at 16-64 px tiles) and took about a minute to compile per tile size. Each output sums its
+# terms in the same order whatever the block, so the block changes no bit of the result.
+
+PRODUCT_ROWS = wp.constant(4)
+"""Output rows per thread of the basis products."""
+
+_RowSums = wp.types.vector(length=PRODUCT_ROWS, dtype=float)
+_RowIndices = wp.types.vector(length=PRODUCT_ROWS, dtype=int)
+
+
+def _product_dim(shape: tuple[int, ...]) -> tuple[int, int, int]:
+    """Launch shape of a basis product on (H, W, 3) buffers: a thread per block of PRODUCT_ROWS rows."""
+    return (shape[0] + PRODUCT_ROWS - 1) // PRODUCT_ROWS, shape[1], 3
+
+
+@wp.func
+def _block_rows(first: int, rows: int) -> _RowIndices:
+    """The rows first .. first + PRODUCT_ROWS - 1, those past the last row (rows - 1) read as the last."""
+    indices = _RowIndices()
+    for r in range(PRODUCT_ROWS):
+        indices[r] = wp.min(first + r, rows - 1)
+    return indices
 
 
 @wp.kernel
 def _left_multiply_kernel(a: wp.array2d[float], x: wp.array3d[float], size: wp.array[wp.int32],
                           out: wp.array3d[float]):
     """out = a @ x over the rows, per channel, in the top-left size[0] x size[1]."""
-    i, j, c = wp.tid()
+    block, j, c = wp.tid()
     n = size[0]
-    if i >= n or j >= size[1]:
+    first = block * PRODUCT_ROWS
+    if first >= n or j >= size[1]:
         return
-    acc0 = float(0.0)
-    acc1 = float(0.0)
-    acc2 = float(0.0)
-    acc3 = float(0.0)
+    rows = _block_rows(first, n)
+    acc0 = _RowSums()
+    acc1 = _RowSums()
+    acc2 = _RowSums()
+    acc3 = _RowSums()
     k = int(0)
     while k + 3 < n:
-        acc0 += a[i, k] * x[k, j, c]
-        acc1 += a[i, k + 1] * x[k + 1, j, c]
-        acc2 += a[i, k + 2] * x[k + 2, j, c]
-        acc3 += a[i, k + 3] * x[k + 3, j, c]
+        x0 = x[k, j, c]
+        x1 = x[k + 1, j, c]
+        x2 = x[k + 2, j, c]
+        x3 = x[k + 3, j, c]
+        for r in range(PRODUCT_ROWS):
+            acc0[r] += a[rows[r], k] * x0
+            acc1[r] += a[rows[r], k + 1] * x1
+            acc2[r] += a[rows[r], k + 2] * x2
+            acc3[r] += a[rows[r], k + 3] * x3
         k += 4
     while k < n:
-        acc0 += a[i, k] * x[k, j, c]
+        x0 = x[k, j, c]
+        for r in range(PRODUCT_ROWS):
+            acc0[r] += a[rows[r], k] * x0
         k += 1
-    out[i, j, c] = (acc0 + acc1) + (acc2 + acc3)
+    for r in range(PRODUCT_ROWS):
+        if first + r < n:
+            out[first + r, j, c] = (acc0[r] + acc1[r]) + (acc2[r] + acc3[r])
 
 
 @wp.kernel
@@ -298,28 +331,41 @@ def _right_multiply_kernel(x: wp.array3d[float], b: wp.array2d[float], row_eigen
     """out = (x @ b) / (1 + beta (row_eigenvalues[i] + column_eigenvalues[j])) over the columns, per
     channel, in the top-left size[0] x size[1] (beta 0: the product itself, divided by exactly 1); with
     beta > 0, the constant mode (0, 0) is ``constant[0]``."""
-    i, j, c = wp.tid()
+    block, j, c = wp.tid()
     n = size[1]
-    if i >= size[0] or j >= n:
+    first = block * PRODUCT_ROWS
+    if first >= size[0] or j >= n:
         return
-    if beta > 0.0 and i == 0 and j == 0:
-        out[i, j, c] = constant[0][c]
-        return
-    acc0 = float(0.0)
-    acc1 = float(0.0)
-    acc2 = float(0.0)
-    acc3 = float(0.0)
+    rows = _block_rows(first, size[0])
+    acc0 = _RowSums()
+    acc1 = _RowSums()
+    acc2 = _RowSums()
+    acc3 = _RowSums()
     k = int(0)
     while k + 3 < n:
-        acc0 += x[i, k, c] * b[k, j]
-        acc1 += x[i, k + 1, c] * b[k + 1, j]
-        acc2 += x[i, k + 2, c] * b[k + 2, j]
-        acc3 += x[i, k + 3, c] * b[k + 3, j]
+        b0 = b[k, j]
+        b1 = b[k + 1, j]
+        b2 = b[k + 2, j]
+        b3 = b[k + 3, j]
+        for r in range(PRODUCT_ROWS):
+            acc0[r] += x[rows[r], k, c] * b0
+            acc1[r] += x[rows[r], k + 1, c] * b1
+            acc2[r] += x[rows[r], k + 2, c] * b2
+            acc3[r] += x[rows[r], k + 3, c] * b3
         k += 4
     while k < n:
-        acc0 += x[i, k, c] * b[k, j]
+        b0 = b[k, j]
+        for r in range(PRODUCT_ROWS):
+            acc0[r] += x[rows[r], k, c] * b0
         k += 1
-    out[i, j, c] = ((acc0 + acc1) + (acc2 + acc3)) / (1.0 + beta * (row_eigenvalues[i] + column_eigenvalues[j]))
+    for r in range(PRODUCT_ROWS):
+        i = first + r
+        if i < size[0]:
+            if beta > 0.0 and i == 0 and j == 0:
+                out[i, j, c] = constant[0][c]
+            else:
+                out[i, j, c] = ((acc0[r] + acc1[r]) + (acc2[r] + acc3[r])) / (
+                    1.0 + beta * (row_eigenvalues[i] + column_eigenvalues[j]))
 
 
 @wp.kernel
@@ -387,7 +433,7 @@ class _FourierBasisSolve:
     def solve(self, rhs: wp.array, out: wp.array, beta: float, schedule: tuple[float, float, float]) -> None:
         """Queue out = (1 + beta D^T D)^-1 rhs; ``rhs``, ``out``: (H, W) vec3 views."""
         a, b = self._work
-        shape, device, size = a.shape, self.device, self.size
+        shape, device, size = _product_dim(a.shape), self.device, self.size
         rhs, out = _channels(rhs), _channels(out)
         eigenvalues = [self.row_eigenvalues, self.column_eigenvalues]
         wp.launch(_left_multiply_kernel, dim=shape, inputs=[self.q_rows_t, rhs, size], outputs=[a], device=device)

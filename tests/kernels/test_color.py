@@ -140,6 +140,33 @@ def test_the_basis_kernel_makes_the_reference_basis_of_the_devices_size(device):
             assert (got[n:, :] == 9.0).all() and (got[:, n:] == 9.0).all() and (eigenvalues.numpy()[n:] == 9.0).all()
 
 
+def test_the_basis_solve_is_the_reference_basis_products_in_the_top_left(device):
+    """One solve of the basis transform, Q_H [(Q_H^T R Q_W) / (1 + beta (l_H (+) l_W))] Q_W^T with the
+    image's own constant mode, against float64 NumPy on the top-left size of larger buffers, for sizes
+    whose rows fill no whole block of a thread's rows (and fewer than one); the rest of ``out`` stays."""
+    from exocross.kernels.color import _FourierBasisSolve, _pixels
+
+    rng = np.random.default_rng(31)
+    beta = 0.37
+    for rows, cols in ((17, 25), (23, 30), (2, 9), (21, 1)):
+        image, rhs = (rng.random((23, 30, 3)).astype(np.float32) for _ in range(2))
+        size = wp.array(np.array([rows, cols], np.int32), device=device)
+        image_device, rhs_device = wp.array(image, device=device), wp.array(rhs, device=device)
+        out = wp.full((23, 30, 3), 9.0, dtype=wp.float32, device=device)
+        solver = _FourierBasisSolve(image_device, size)
+        solver.begin(_pixels(image_device))
+        solver.solve(_pixels(rhs_device), _pixels(out), beta, (2e-2, 4.0, 1e5))
+        q_rows, l_rows = _ref_fourier_basis(rows)
+        q_cols, l_cols = _ref_fourier_basis(cols)
+        spectrum = np.einsum("ti,tsc,sj->ijc", q_rows, rhs[:rows, :cols].astype(np.float64), q_cols)
+        spectrum /= 1.0 + beta * (l_rows[:, None, None] + l_cols[None, :, None])
+        spectrum[0, 0] = image[:rows, :cols].astype(np.float64).sum(axis=(0, 1)) / np.sqrt(rows * cols)
+        want = np.einsum("ti,ijc,sj->tsc", q_rows, spectrum, q_cols)
+        got = out.numpy()
+        np.testing.assert_allclose(got[:rows, :cols], want, rtol=0, atol=2e-6)
+        assert (got[rows:] == 9.0).all() and (got[:, cols:] == 9.0).all()
+
+
 @pytest.mark.parametrize("transform", ["fft", "basis"])
 def test_l0_smooths_the_top_left_size_of_larger_buffers_as_an_image_of_that_size(transform):
     """With buffers for a larger shape and their size set, the top-left part is smoothed bit for bit as
