@@ -240,10 +240,13 @@ class MeasureStage:
         config: Stage settings.
         device: Warp device.
         slots: Candidates measured per frame (those numbered past it are not measured).
-        graph: On CUDA, replay the stage's launches as a CUDA graph from the second frame of a size on
-            (method ``exact``: the band method's pitch changes every frame, and a graph keeps its
-            capture's arguments). Not on the CPU, where the stage runs on a second thread beside the
-            similarity stage and a capture would record that stage's launches too.
+        graph: Replay the stage's launches as a captured graph (a CUDA graph, or Warp's recorded
+            operation stream on the CPU) from the second frame of a size on (method ``exact``: the band
+            method's pitch changes every frame, and a graph keeps its capture's arguments). On the CPU,
+            where the stage runs on a second thread beside the similarity stage, the replay is one call
+            that releases Python's GIL instead of ~17 launches that each take it: their Python held up
+            the similarity stage's thread. A capture would record the other thread's launches too, so
+            the caller runs the launch that captures (``captures_next``) alone.
     """
 
     def __init__(self, config: MeasureConfig, *, device: wp.DeviceLike = None, slots: int = 64,
@@ -252,7 +255,7 @@ class MeasureStage:
         self.device = wp.get_device(device)
         self.slots = slots
         self._shape: tuple[int, int] | None = None
-        self._graph = LaunchGraph(self.device, enabled=graph and self.device.is_cuda and config.method == "exact")
+        self._graph = LaunchGraph(self.device, enabled=graph and config.method == "exact")
 
     def _allocate(self, shape):
         d, s, b = self.device, self.slots, self.config.bins
@@ -283,10 +286,21 @@ class MeasureStage:
         if self._reach is None or self._reach[0].shape[0] != plane_count:
             self._reach = (wp.empty(plane_count, dtype=wp.int32, device=self.device),
                            *(wp.empty(plane_count, dtype=wp.float32, device=self.device) for _ in range(4)))
-        key = (points.ptr, region_labels.ptr, footprint_forward.ptr, planes.normals.ptr, planes.offsets.ptr,
-               planes.labels.ptr, ground.ptr, points.shape, self._reach[0].ptr)
+        key = self._key(points, region_labels, footprint_forward, planes, ground)
         self._graph.run(key, lambda: self._queue(points, region_labels, footprint_forward, planes, ground, pitch,
                                                  band_step))
+
+    def _key(self, points, region_labels, footprint_forward, planes, ground) -> tuple | None:
+        """What the graph's capture depends on; None before the buffers of this size and plane count exist."""
+        if points.shape != self._shape or self._reach is None or self._reach[0].shape[0] != planes.normals.shape[0]:
+            return None
+        return (points.ptr, region_labels.ptr, footprint_forward.ptr, planes.normals.ptr, planes.offsets.ptr,
+                planes.labels.ptr, ground.ptr, points.shape, self._reach[0].ptr)
+
+    def captures_next(self, points, region_labels, footprint_forward, planes, ground) -> bool:
+        """Whether ``launch`` with these buffers records the stage's graph: a CPU capture must run on its
+        own, with no other thread launching on the device meanwhile."""
+        return self._graph.captures(self._key(points, region_labels, footprint_forward, planes, ground))
 
     def _queue(self, points, region_labels, footprint_forward, planes, ground, pitch: float,
                band_step: float) -> None:

@@ -51,11 +51,12 @@ class PerceptionConfig:
     read the ground stage's buffers, and Warp's CPU kernels and scipy's FFT release Python's GIL, so
     on a 2-core CPU the measure stage's time is mostly hidden. Their ``timing_ms`` then overlap (each
     is its own stage's wall time; ``total`` the frame's). From the second frame of a size on, so the
-    kernels are loaded one thread at a time; CUDA queues both on one stream either way."""
+    kernels are loaded one thread at a time, and not on the frame that captures the measure stage's
+    graph (a CPU capture records every thread's launches); CUDA queues both on one stream either way."""
     graphs: bool = True
     """Replay the geometry and ground stages' launches as captured graphs (CUDA graphs, or Warp's
-    recorded operation stream on the CPU) from the second frame of a size on, and on CUDA the measure
-    stage's too (``MeasureStage``) and the colour windows' L0 smoothing (one graph for every size,
+    recorded operation stream on the CPU) from the second frame of a size on, the measure stage's too
+    (``MeasureStage``), and on CUDA the colour windows' L0 smoothing (one graph for every size,
     ``L0Buffers``): each of their ~110 launches costs tens of microseconds of Python otherwise. False
     launches every kernel each frame."""
     ground: GroundConfig = field(default_factory=GroundConfig)
@@ -242,7 +243,9 @@ class Perception:
         if self.device.is_cuda:
             launch_measure()
             lap("measure")
-        elif self.config.parallel_stages and self._warm_shape == frame.shape:
+        elif (self.config.parallel_stages and self._warm_shape == frame.shape
+              and not self.measure_stage.captures_next(self._points, candidates.labels, candidates.forward, planes,
+                                                       candidates.ground)):
             if self._measure_thread is None:
                 self._measure_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="exocross-measure")
             beside = self._measure_thread.submit(launch_measure)

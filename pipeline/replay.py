@@ -28,6 +28,11 @@ class LaunchGraph:
         self._graph = None
         self._ran_directly = False
 
+    def captures(self, key: Hashable) -> bool:
+        """Whether the next ``run`` with ``key`` records the graph. On the CPU a capture records every
+        launch on the device, whichever thread makes it, so it must not run beside another thread's."""
+        return self.enabled and key == self._key and self._ran_directly and self._graph is None
+
     def run(self, key: Hashable, launch: Callable[[], None]) -> None:
         """Queue ``launch``'s work for this frame."""
         if not self.enabled:

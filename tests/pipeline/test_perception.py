@@ -60,7 +60,7 @@ def test_graph_replay_matches_direct_launches(device):
         assert {k: got[k] for k in ("ground", "obstacles", "path")} == \
             {k: want[k] for k in ("ground", "obstacles", "path")}
     assert replayed.ground_stage._graph._graph is not None  # it did replay
-    assert (replayed.measure_stage._graph._graph is not None) == replayed.device.is_cuda
+    assert replayed.measure_stage._graph._graph is not None
 
 
 def test_one_l0_graph_smooths_windows_of_every_size(device):

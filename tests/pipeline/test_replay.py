@@ -28,9 +28,13 @@ def test_a_key_runs_directly_then_is_captured_then_replays(device):
         graph.run("size A", launch)
     assert len(calls) == 2
     np.testing.assert_array_equal(values.numpy(), 1.0 + 2.0 + 3.0 + 4.0)
+    assert not graph.captures("size B")  # a new key runs directly
     graph.run("size B", launch)
     assert len(calls) == 3
+    assert graph.captures("size B")
     graph.run("size B", launch)
     assert len(calls) == 4  # captured
+    assert not graph.captures("size B")
     graph.run("size B", launch)
     assert len(calls) == 4  # replayed
+    assert not LaunchGraph(device, enabled=False).captures("size B")
