@@ -20,7 +20,7 @@ from .regions import BORDER_BOTTOM, BORDER_LEFT, BORDER_RIGHT, BORDER_TOP, hole_
 from .render import render_floor_boxes
 from .render_scene import SceneGeomType, render_scene
 from .segmentation import PlaneBuffers, detect_planes
-from .similarity import SimilarityBuffers, ground_sample_boxes, similarity_histograms
+from .similarity import HistogramCues, SimilarityBuffers, ground_sample_boxes, similarity_histograms
 from .support import supported_labels
 
 __all__ = [
@@ -35,6 +35,7 @@ __all__ = [
     "Distortion",
     "GatherPlan",
     "GradientKernel",
+    "HistogramCues",
     "PlaneBuffers",
     "PlaneCoverage",
     "SceneGeomType",

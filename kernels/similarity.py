@@ -11,6 +11,8 @@ CUDA) and computes the depth gradient, its two angles and their bins where it co
 full-image gradient, angle or bin image is made.
 """
 
+from enum import IntFlag
+
 import numpy as np
 import warp as wp
 
@@ -38,6 +40,18 @@ def ground_sample_boxes(bbox: np.ndarray, *, margin: float, min_margin: int) -> 
     size = bbox[:, 2:] - bbox[:, :2] + 1
     grow = np.maximum((margin * size.astype(np.float32)).astype(np.int64), min_margin)
     return np.concatenate([bbox[:, :2] - grow, bbox[:, 2:] + grow], axis=1)
+
+
+class HistogramCues(IntFlag):
+    """Which of ``similarity_histograms``' histograms a pass counts: the two parts write disjoint
+    buffers, so they may run on two CPU threads at once, the shape part while the colour is smoothed."""
+
+    SHAPE = 1
+    """Gradient orientation, surface normal and elevation: they read depth only."""
+    COLOR = 2
+    """Colour: reads the colour bins."""
+    ALL = 3
+    """Both in one pass."""
 
 
 @wp.func
@@ -76,6 +90,7 @@ def _similarity_histograms_kernel(
     min_margin: int,
     min_elevation: float,
     sample_pixels: int,
+    cues: int,
     span: int,
     region_color_out: wp.array2d[wp.int32],
     region_orientation_out: wp.array2d[wp.int32],
@@ -111,7 +126,12 @@ def _similarity_histograms_kernel(
     first = span_first(t, span)
     j = wp.max(first, u0 - mu) - 1
     stop = wp.min(wp.min(first + span, region_labels.shape[1]), u1 + mu + 1)
-    with_color = color_slots[s] != 0
+    with_shape = (cues & 1) != 0
+    with_color = False
+    if (cues & 2) != 0:
+        with_color = color_slots[s] != 0
+    if not (with_shape or with_color):
+        return
     while j + 1 < stop:
         j += 1
         r = region_labels[i, j]
@@ -124,14 +144,17 @@ def _similarity_histograms_kernel(
         if with_color:
             cb = color_bins[wp.min(i / color_factor, color_bins.shape[0] - 1),
                             wp.min(j / color_factor, color_bins.shape[1] - 1)]
-        bins = gradient_angle_bins(sobel_gradient(points, i, j, side, centre, norm, stride), min_gradient,
-                                   orientation_edges, normal_edges)
-        ob = bins[0]
-        nb = bins[1]
+        ob = int(-1)
+        nb = int(-1)
+        if with_shape:
+            bins = gradient_angle_bins(sobel_gradient(points, i, j, side, centre, norm, stride), min_gradient,
+                                       orientation_edges, normal_edges)
+            ob = bins[0]
+            nb = bins[1]
         if in_region:
             _add_bins(region_color_out, region_orientation_out, region_normal_out, s, cb, ob, nb)
             p = points[i, j]
-            if g >= 0 and not is_nan(p[2]):
+            if with_shape and g >= 0 and not is_nan(p[2]):
                 # bin 0: valid depth near the ground plane; bin 1: standing off it (above or below)
                 height = wp.dot(plane_normals[g], p) + plane_offsets[g]
                 wp.atomic_add(region_elevation_out, s, wp.where(wp.abs(height) > min_elevation, 1, 0), 1)
@@ -159,9 +182,22 @@ class SimilarityBuffers:
         self.orientation_edges = wp.array(angle_bin_edges(-np.pi / 2, orientation_bins), dtype=wp.vec3, device=device)
         self.normal_edges = wp.array(angle_bin_edges(-np.pi, normal_bins), dtype=wp.vec3, device=device)
 
-    def clear(self) -> None:
-        """Zero every histogram (queued on the device: one memset)."""
-        self._histograms.zero_()
+    def clear(self, cues: HistogramCues = HistogramCues.ALL) -> None:
+        """Zero the histograms of ``cues`` (queued on the device: one memset for all of them)."""
+        if cues == HistogramCues.ALL:
+            self._histograms.zero_()
+            return
+        for histogram in self.of(cues):
+            histogram.zero_()
+
+    def of(self, cues: HistogramCues) -> tuple[wp.array, ...]:
+        """The histogram arrays that a pass counting ``cues`` writes, in ``all``'s order."""
+        if cues == HistogramCues.COLOR:
+            return self.region_color, self.ground_color
+        if cues == HistogramCues.SHAPE:
+            return (self.region_orientation, self.region_normal, self.ground_orientation, self.ground_normal,
+                    self.region_elevation)
+        return self.all()
 
     def all(self) -> tuple[wp.array, ...]:
         """The seven histogram arrays: region colour, orientation, normal; ground colour,
@@ -191,6 +227,7 @@ def similarity_histograms(
     min_margin: int = 8,
     min_elevation: float = 0.04,
     sample_pixels: int = 0,
+    cues: HistogramCues = HistogramCues.ALL,
 ) -> SimilarityBuffers:
     """Histograms of each candidate region and of the ground sample around it, in one pass.
 
@@ -223,9 +260,11 @@ def similarity_histograms(
             histogrammed on a grid of every k-th row and column from its corner, k =
             floor(sqrt(box pixels / sample_pixels)); 0 takes every pixel. The region's own pixels
             all count.
+        cues: The histograms counted (``HistogramCues``): the others are left as they are, so a
+            ``SHAPE`` pass and a ``COLOR`` pass, in any order, count what one ``ALL`` pass does.
 
     Returns:
-        ``buffers``, filled on the device (counts per slot and bin).
+        ``buffers``, filled on the device (counts per slot and bin), those of ``cues`` only.
     """
     dims: dict[str, int] = {}
     check_array("region_labels", region_labels, shape=("H", "W"), dtype=wp.int32, bindings=dims)
@@ -241,7 +280,7 @@ def similarity_histograms(
     if gradient_stride < 1:
         raise KernelError(f"gradient_stride: expected >= 1, got {gradient_stride}")
     outputs = buffers.all()
-    buffers.clear()
+    buffers.clear(cues)
     h, w = region_labels.shape
     span = row_span(device, w)
     side, centre, norm = stencil_weights(gradient_kernel)
@@ -249,6 +288,6 @@ def similarity_histograms(
               inputs=[region_labels, plane_labels, points, plane_normals, plane_offsets, ground, bbox, region_count,
                       color_bins, color_slots, int(color_factor), side, centre, norm, int(gradient_stride),
                       float(min_gradient), buffers.orientation_edges, buffers.normal_edges, float(margin),
-                      int(min_margin), float(min_elevation), int(sample_pixels), span],
+                      int(min_margin), float(min_elevation), int(sample_pixels), int(cues), span],
               outputs=list(outputs), device=device)
     return buffers

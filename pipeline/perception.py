@@ -47,10 +47,12 @@ class PerceptionConfig:
     max(2, round(fx / 85)) (3 at 424x240, 5 at 640x480, 7 at 1024x768 for a D435), so D4xx depth
     noise (about 4 mm at 1 m) tilts normals equally at every resolution."""
     parallel_stages: bool = True
-    """On the CPU, run the measure stage on a second thread while the similarity stage runs: both only
-    read the ground stage's buffers, and Warp's CPU kernels and scipy's FFT release Python's GIL, so
-    on a 2-core CPU the measure stage's time is mostly hidden. Their ``timing_ms`` then overlap (each
-    is its own stage's wall time; ``total`` the frame's). From the second frame of a size on, so the
+    """On the CPU, run the measure stage on a second thread while the similarity stage runs, and after it
+    the similarity stage's shape histograms (``SimilarityStage.launch_shape``) while the first thread
+    smooths the colour: they only read the ground stage's buffers, and Warp's CPU kernels and scipy's FFT
+    release Python's GIL, so on a 2-core CPU their time is mostly hidden. The stages' ``timing_ms`` then
+    overlap (``measure`` is the measure stage's wall time, ``similarity`` the first thread's; ``total``
+    the frame's). From the second frame of a size on, so the
     kernels are loaded one thread at a time, and not on the frame that captures the measure stage's
     graph (a CPU capture records every thread's launches); CUDA queues both on one stream either way."""
     graphs: bool = True
@@ -239,6 +241,14 @@ class Perception:
                                           candidates.ground, pitch, self._band_step)
             return (time.perf_counter() - measure_start) * 1000.0
 
+        def launch_beside() -> float:
+            """The measure stage, then the similarity stage's shape histograms: the second thread's work,
+            which reads depth only while the first smooths the colour. Returns the measure stage's ms."""
+            measure_ms = launch_measure()
+            self.similarity_stage.launch_shape(self._points, planes.labels, planes.normals, planes.offsets,
+                                               candidates, self._normal_stride)
+            return measure_ms
+
         beside = None
         if self.device.is_cuda:
             launch_measure()
@@ -248,11 +258,11 @@ class Perception:
                                                        candidates.ground)):
             if self._measure_thread is None:
                 self._measure_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="exocross-measure")
-            beside = self._measure_thread.submit(launch_measure)
+            beside = self._measure_thread.submit(launch_beside)
         try:
             self.similarity_stage.launch(self._points, frame.color, planes.labels, planes.normals, planes.offsets,
                                          candidates, self._normal_stride, boxes=self.ground_stage.boxes(ground_host),
-                                         boxes_ready=ground_ready)
+                                         boxes_ready=ground_ready, shape_histograms=beside is None)
             lap("similarity")
         finally:
             # the measure stage's launches end before anything else touches the frame's buffers

@@ -26,8 +26,8 @@ from functools import partial
 import numpy as np
 import warp as wp
 
-from exocross.kernels import (ColorNormalization, L0Buffers, SimilarityBuffers, channel_means, color_bin_indices,
-                              ground_sample_boxes, l0_smooth, normalize_color, similarity_histograms)
+from exocross.kernels import (ColorNormalization, HistogramCues, L0Buffers, SimilarityBuffers, channel_means,
+                              color_bin_indices, ground_sample_boxes, l0_smooth, normalize_color, similarity_histograms)
 
 from .errors import PipelineError, check_ranges
 from .replay import LaunchGraph
@@ -273,7 +273,8 @@ class SimilarityStage:
 
     def launch(self, points: wp.array, color: np.ndarray | None, plane_labels: wp.array, plane_normals: wp.array,
                plane_offsets: wp.array, candidates, default_stride: int,
-               boxes: tuple[np.ndarray, np.ndarray, np.ndarray], boxes_ready: wp.Event | None) -> None:
+               boxes: tuple[np.ndarray, np.ndarray, np.ndarray], boxes_ready: wp.Event | None,
+               shape_histograms: bool = True) -> None:
         """Queue the histograms of this frame's candidates.
 
         Args:
@@ -286,6 +287,8 @@ class SimilarityStage:
             boxes_ready: On CUDA, the event after which ``boxes`` hold this frame's values (their transfer
                 is queued, not done): waited for only when there are windows to plan, after the colour's
                 upload is queued. None on the CPU, where they are current.
+            shape_histograms: False leaves the shape histograms to ``launch_shape`` (on the CPU, on the
+                measure stage's thread while this one smooths the colour); the colour's are counted here.
         """
         if self.device.is_cuda and boxes_ready is None:
             raise PipelineError("similarity: on CUDA the boxes' transfer needs its event (boxes_ready)")
@@ -323,21 +326,37 @@ class SimilarityStage:
                 color_bin_indices(self._smoothed[:rows, :cols], bins_per_channel=c.color_bins_per_channel,
                                   out=self.color_bins[v0:v1, u0:u1])
         self._slots_host.numpy()[...] = slots
+        cues = HistogramCues.ALL if shape_histograms else HistogramCues.COLOR
 
         def histograms():
             if self._slots_host is not self.color_slots:
                 wp.copy(self.color_slots, self._slots_host)
-            similarity_histograms(candidates.labels, plane_labels, points, plane_normals, plane_offsets,
-                                  candidates.ground, candidates.bbox, candidates.count, self.color_bins,
-                                  self.color_slots, self.histograms, color_factor=self.color_factor,
-                                  gradient_stride=c.gradient_stride_px or default_stride,
-                                  min_gradient=c.min_gradient_m_per_px, margin=c.ground_margin,
-                                  min_margin=c.ground_min_margin_px, min_elevation=c.min_elevation_m,
-                                  sample_pixels=c.sample_pixels)
+            self._count(points, plane_labels, plane_normals, plane_offsets, candidates, default_stride, cues)
 
         key = (points.ptr, points.shape, plane_labels.ptr, plane_normals.ptr, plane_offsets.ptr, candidates.labels.ptr,
-               self.color_bins.ptr, default_stride)
+               self.color_bins.ptr, default_stride, cues)
         self._histogram_graph.run(key, histograms)
+
+    def launch_shape(self, points: wp.array, plane_labels: wp.array, plane_normals: wp.array, plane_offsets: wp.array,
+                     candidates, default_stride: int) -> None:
+        """Count the shape histograms (orientation, normal, elevation) that ``launch`` with
+        ``shape_histograms`` False leaves out, directly (no graph). They read no colour, so on the CPU they
+        run on a second thread while ``launch`` smooths the colour, writing buffers it does not touch;
+        the frame's buffers must be allocated (a frame of this size ran ``launch`` before). Arguments as
+        ``launch`` takes them."""
+        self._count(points, plane_labels, plane_normals, plane_offsets, candidates, default_stride,
+                    HistogramCues.SHAPE)
+
+    def _count(self, points, plane_labels, plane_normals, plane_offsets, candidates, default_stride: int,
+               cues: HistogramCues) -> None:
+        c = self.config
+        similarity_histograms(candidates.labels, plane_labels, points, plane_normals, plane_offsets,
+                              candidates.ground, candidates.bbox, candidates.count, self.color_bins,
+                              self.color_slots, self.histograms, color_factor=self.color_factor,
+                              gradient_stride=c.gradient_stride_px or default_stride,
+                              min_gradient=c.min_gradient_m_per_px, margin=c.ground_margin,
+                              min_margin=c.ground_min_margin_px, min_elevation=c.min_elevation_m,
+                              sample_pixels=c.sample_pixels, cues=cues)
 
     @property
     def readback(self) -> list[wp.array]:

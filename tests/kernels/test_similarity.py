@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from exocross.kernels import (ColorNormalization, SimilarityBuffers, channel_means, depth_gradients,
+from exocross.kernels import (ColorNormalization, HistogramCues, SimilarityBuffers, channel_means, depth_gradients,
                               ground_sample_boxes, normalize_color, similarity_histograms)
 
 
@@ -67,11 +67,13 @@ def _ref_histograms(region, plane, points, normal, offset, ground, bbox, count, 
     return out
 
 
-@pytest.mark.parametrize("stride, sample_pixels", [(1, 0), (3, 0), (1, 150)])
-def test_histograms_match_numpy(device, stride, sample_pixels):
+@pytest.mark.parametrize("stride, sample_pixels, split", [(1, 0, False), (3, 0, False), (1, 150, False),
+                                                         (3, 150, True)])
+def test_histograms_match_numpy(device, stride, sample_pixels, split):
     """Count region and ground-sample histograms of colour, depth-gradient orientation and normal
     angle, and elevation, like the NumPy reference chain; with ``sample_pixels`` the ground of the
-    large boxes on their grid."""
+    large boxes on their grid; ``split``: a colour pass, then a shape pass that leaves the colour's
+    counts as they are, count what one pass does."""
     rng = np.random.default_rng(20)
     h, w, slots = 60, 80, 4
     region = np.full((h, w), -1, np.int32)
@@ -95,13 +97,15 @@ def test_histograms_match_numpy(device, stride, sample_pixels):
     b = SimilarityBuffers(device, slots=slots, color_bins=8, orientation_bins=18, normal_bins=36)
     for arr in b.all():
         arr.fill_(7)  # poisoned: the call must zero them
-    similarity_histograms(
-        wp.array(region, device=device), wp.array(plane, device=device), wp.array(points, dtype=wp.vec3, device=device),
-        wp.array(normal[None], dtype=wp.vec3, device=device), wp.array([0.02], dtype=wp.float32, device=device),
-        wp.array([0], dtype=wp.int32, device=device), wp.array(bbox, device=device),
-        wp.array([6], dtype=wp.int32, device=device), wp.array(cbins, device=device),
-        wp.array(color_slots, device=device), b, color_factor=2, gradient_stride=stride, min_gradient=min_gradient,
-        margin=0.5, min_margin=4, min_elevation=0.04, sample_pixels=sample_pixels)
+    for cues in [HistogramCues.COLOR, HistogramCues.SHAPE] if split else [HistogramCues.ALL]:
+        similarity_histograms(
+            wp.array(region, device=device), wp.array(plane, device=device),
+            wp.array(points, dtype=wp.vec3, device=device), wp.array(normal[None], dtype=wp.vec3, device=device),
+            wp.array([0.02], dtype=wp.float32, device=device), wp.array([0], dtype=wp.int32, device=device),
+            wp.array(bbox, device=device), wp.array([6], dtype=wp.int32, device=device),
+            wp.array(cbins, device=device), wp.array(color_slots, device=device), b, color_factor=2,
+            gradient_stride=stride, min_gradient=min_gradient, margin=0.5, min_margin=4, min_elevation=0.04,
+            sample_pixels=sample_pixels, cues=cues)
     obins, nbins = _ref_angle_bins(points[..., 2].astype(np.float64), stride, min_gradient, 18, 36)
     want = _ref_histograms(region, plane, points.astype(np.float64), normal.astype(np.float64), 0.02, 0, bbox, 6,
                            cbins, color_slots, 2, obins, nbins, 0.5, 4, 0.04, slots, 8, 18, 36, sample_pixels)
