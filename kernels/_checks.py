@@ -2,6 +2,7 @@
 
 from collections.abc import Sequence
 
+import numpy as np
 import warp as wp
 
 from .errors import DeviceError, ShapeError
@@ -49,3 +50,19 @@ def output_array(name: str, out: wp.array | None, shape: tuple[int, ...], dtype,
     if out is None:
         return wp.zeros(shape, dtype=dtype, device=device)
     return check_array(name, out, shape=shape, dtype=dtype, device=device)
+
+
+def window_array(name: str, window: wp.array | None, shape: tuple[int, int], device) -> wp.array:
+    """A window (rows, cols, v0, u0) of a larger grid of ``shape`` (H, W) [px], shape (4,), int32, on
+    ``device``: ``window`` after checking it, or the whole grid when None. Its values are checked where
+    they can be read at once (on the CPU); on CUDA they are the device's at launch, and a window out of
+    the grid reads and writes out of bounds."""
+    if window is None:
+        return wp.array(np.array([shape[0], shape[1], 0, 0], np.int32), dtype=wp.int32, device=device)
+    check_array(name, window, shape=(4,), dtype=wp.int32, device=device)
+    if window.device.is_cpu:
+        rows, cols, v0, u0 = (int(v) for v in window.numpy())
+        if not (rows >= 1 and cols >= 1 and 0 <= v0 and v0 + rows <= shape[0] and 0 <= u0 and u0 + cols <= shape[1]):
+            raise ShapeError(f"{name}: expected rows, cols >= 1 and v0, u0 >= 0 inside a {shape[0]} x {shape[1]} grid, "
+                             f"got rows {rows}, cols {cols}, v0 {v0}, u0 {u0}")
+    return window

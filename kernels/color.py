@@ -16,7 +16,7 @@ import numpy as np
 import scipy.fft
 import warp as wp
 
-from ._checks import check_array, output_array
+from ._checks import check_array, output_array, window_array
 from ._launch import row_span, run_span, span_dim, span_first
 from .errors import KernelError
 
@@ -101,21 +101,28 @@ def _normalized(color: wp.array3d[wp.uint8], i: int, j: int, mode: int, grey_sca
 
 
 @wp.kernel
-def _normalize_color_kernel(color: wp.array3d[wp.uint8], mode: int, means: wp.array[float], factor: int, span: int,
-                            color_out: wp.array3d[float]):
+def _normalize_color_kernel(color: wp.array3d[wp.uint8], mode: int, means: wp.array[float], factor: int,
+                            window: wp.array[wp.int32], span: int, color_out: wp.array3d[float]):
+    # the window (rows, cols, v0, u0) of the reduced grid comes from the device, so a graph of this
+    # launch reduces any window of the image into the top-left of the same buffer
     i, s = wp.tid()
+    if i >= window[0]:
+        return
+    v = (window[2] + i) * factor
+    u0 = window[3]
     # grey world: each channel scaled so its image mean becomes 0.5 (a mean below 1 counts as 1)
     grey_scale = wp.vec3(0.5 / wp.max(means[0], 1.0), 0.5 / wp.max(means[1], 1.0), 0.5 / wp.max(means[2], 1.0))
     weight = 1.0 / float(factor * factor)
     first = span_first(s, span)
-    stop = wp.min(first + span, color_out.shape[1])
+    stop = wp.min(first + span, window[1])
     j = first - 1
     while j + 1 < stop:
         j += 1
+        u = (u0 + j) * factor
         acc = wp.vec3(0.0)
         for di in range(factor):
             for dj in range(factor):
-                acc += _normalized(color, i * factor + di, j * factor + dj, mode, grey_scale)
+                acc += _normalized(color, v + di, u + dj, mode, grey_scale)
         acc = acc * weight
         color_out[i, j, 0] = acc[0]
         color_out[i, j, 1] = acc[1]
@@ -123,7 +130,8 @@ def _normalize_color_kernel(color: wp.array3d[wp.uint8], mode: int, means: wp.ar
 
 
 def normalize_color(color: wp.array, *, mode: ColorNormalization = ColorNormalization.CHROMATICITY,
-                    factor: int = 1, means: wp.array | None = None, out: wp.array | None = None) -> wp.array:
+                    factor: int = 1, means: wp.array | None = None, out: wp.array | None = None,
+                    window: wp.array | None = None) -> wp.array:
     """Normalise an 8-bit RGB image against lighting, optionally reduced by a box filter.
 
     Args:
@@ -134,24 +142,35 @@ def normalize_color(color: wp.array, *, mode: ColorNormalization = ColorNormaliz
         means: Channel means of the whole image, shape (3,), float32 (``channel_means``), for
             ``GREY_WORLD``; None computes them from ``color``, which is right only when ``color`` is
             the whole image.
-        out: Buffer, shape (H // factor, W // factor, 3), float32.
+        out: Buffer, shape (H // factor, W // factor, 3), float32; with ``window``, any shape (R, C, 3)
+            that holds the window.
+        window: (rows, cols, v0, u0) of the reduced grid (H // factor, W // factor) [px], shape (4,),
+            int32, on the device: only its pixels are reduced, into the top-left rows x cols of ``out``
+            (the rest of ``out`` stays). Read at launch, so a captured graph reduces whatever window the
+            array holds when it replays (checked on the CPU only). None: the whole grid.
 
     Returns:
-        Normalised colour in [0, 1], shape (H // factor, W // factor, 3), float32, on ``color.device``.
-        Allocates only where no buffer is given.
+        Normalised colour in [0, 1], shape of ``out``, float32, on ``color.device``. Allocates only where
+        no buffer is given.
     """
     check_array("color", color, shape=("H", "W", 3), dtype=wp.uint8)
     if factor < 1:
         raise KernelError(f"factor: expected >= 1, got {factor}")
-    shape = (color.shape[0] // factor, color.shape[1] // factor, 3)
-    out = output_array("out", out, shape, wp.float32, color.device)
+    grid = (color.shape[0] // factor, color.shape[1] // factor)
+    if window is None:
+        out = output_array("out", out, (*grid, 3), wp.float32, color.device)
+    else:
+        check_array("out", out, shape=("R", "C", 3), dtype=wp.float32, device=color.device)
+    window = window_array("window", window, grid, color.device)
+    if window.device.is_cpu and not (window.numpy()[0] <= out.shape[0] and window.numpy()[1] <= out.shape[1]):
+        raise KernelError(f"window: {window.numpy()[:2].tolist()} rows and columns do not fit out {out.shape[:2]}")
     if means is None:
         means = channel_means(color) if mode == ColorNormalization.GREY_WORLD else wp.zeros(3, dtype=wp.float32,
                                                                                            device=color.device)
     check_array("means", means, shape=(3,), dtype=wp.float32, device=color.device)
-    span = row_span(color.device, shape[1])
-    wp.launch(_normalize_color_kernel, dim=span_dim(shape[0], shape[1], span),
-              inputs=[color, int(mode), means, int(factor), span], outputs=[out], device=color.device)
+    span = row_span(color.device, out.shape[1])
+    wp.launch(_normalize_color_kernel, dim=span_dim(out.shape[0], out.shape[1], span),
+              inputs=[color, int(mode), means, int(factor), window, span], outputs=[out], device=color.device)
     return out
 
 
@@ -514,23 +533,27 @@ class L0Buffers:
             several times slower on a loaded 2-core machine). With "basis" the smoothing is Warp
             launches only (59 with kappa 4) on the device's size, so a caller can capture it as one CUDA
             graph that smooths images of any size up to ``like``'s.
+        size: The array ``size`` is to be (e.g. the first two entries of a window (rows, cols, v0, u0)
+            that other launches of a graph read too); None: a new one.
 
     Attributes:
         size: The image size (rows, cols) that ``l0_smooth`` smooths, the top-left part of its arrays,
-            shape (2,), int32, on the device; ``like``'s until set (e.g. ``wp.copy`` from a pinned host
+            shape (2,), int32, on the device; ``like``'s until set where made here (e.g. ``wp.copy`` from a pinned host
             array before each smoothing, which a graph of it then reads). 1 <= rows <= H and 1 <= cols
             <= W: checked on the CPU; on CUDA it is on the device, and a size out of that range reads
             out of bounds.
     """
 
-    def __init__(self, like: wp.array, *, transform: str | None = None):
+    def __init__(self, like: wp.array, *, transform: str | None = None, size: wp.array | None = None):
         transform = transform or ("basis" if like.device.is_cuda else "fft")
         if transform not in ("basis", "fft") or (transform == "fft" and like.device.is_cuda):
             raise KernelError(f"transform: expected 'basis', or 'fft' on the CPU, got {transform!r} on {like.device}")
         self.shape = like.shape
         self.device = like.device
         self.transform = transform
-        self.size = wp.array(np.asarray(like.shape[:2], np.int32), dtype=wp.int32, device=like.device)
+        if size is None:
+            size = wp.array(np.asarray(like.shape[:2], np.int32), dtype=wp.int32, device=like.device)
+        self.size = check_array("size", size, shape=(2,), dtype=wp.int32, device=like.device)
         self.rhs = wp.empty(like.shape, dtype=wp.float32, device=like.device)
         self.solver = (_FourierBasisSolve if transform == "basis" else _FFTSolve)(like, self.size)
 

@@ -2,7 +2,7 @@
 
 import warp as wp
 
-from ._checks import check_array, output_array
+from ._checks import check_array, output_array, window_array
 from ._floats import is_nan
 from ._launch import row_span, run_span, span_dim, span_first
 from .errors import KernelError
@@ -53,37 +53,58 @@ def bin_indices(values: wp.array, *, lo: float, hi: float, bin_count: int,
 
 
 @wp.kernel
-def _color_bin_indices_kernel(color: wp.array3d[float], bins_per_channel: int, bins_out: wp.array2d[wp.int32]):
-    i, j = wp.tid()
-    index = int(0)
-    for c in range(3):
-        v = color[i, j, c]
-        if is_nan(v):
-            bins_out[i, j] = -1
-            return
-        b = wp.clamp(int(v * float(bins_per_channel)), 0, bins_per_channel - 1)
-        index = index * bins_per_channel + b
-    bins_out[i, j] = index
+def _color_bin_indices_kernel(color: wp.array3d[float], bins_per_channel: int, window: wp.array[wp.int32],
+                              span: int, bins_out: wp.array2d[wp.int32]):
+    # the window (rows, cols, v0, u0) comes from the device, so a graph of this launch bins any
+    # window's smoothed colour into its place
+    i, s = wp.tid()
+    if i >= window[0]:
+        return
+    v = window[2] + i
+    u0 = window[3]
+    first = span_first(s, span)
+    stop = wp.min(first + span, window[1])
+    j = first - 1
+    while j + 1 < stop:
+        j += 1
+        index = int(0)
+        for c in range(3):
+            value = color[i, j, c]
+            b = wp.clamp(int(value * float(bins_per_channel)), 0, bins_per_channel - 1)
+            index = wp.where(is_nan(value) or index < 0, -1, index * bins_per_channel + b)
+        bins_out[v, u0 + j] = index
 
 
-def color_bin_indices(color: wp.array, *, bins_per_channel: int, out: wp.array | None = None) -> wp.array:
+def color_bin_indices(color: wp.array, *, bins_per_channel: int, out: wp.array | None = None,
+                      window: wp.array | None = None) -> wp.array:
     """Joint colour bin of each pixel: (b0 * n + b1) * n + b2 with n = ``bins_per_channel``.
 
     Args:
         color: Three channels in [0, 1], shape (H, W, 3), float32; NaN marks invalid.
         bins_per_channel: Equal-width bins per channel (>= 1); values of exactly 1 go to the last.
-        out: Buffer, shape (H, W), int32.
+        out: Buffer, shape (H, W), int32; with ``window``, the larger grid (R, C) the window lies in.
+        window: (rows, cols, v0, u0) [px], shape (4,), int32, on the device: ``color``'s top-left rows x
+            cols are binned into ``out[v0:v0 + rows, u0:u0 + cols]`` (the rest of ``out`` stays). Read at
+            launch, so a captured graph bins whatever window the array holds when it replays (checked
+            on the CPU only). None: all of ``color`` into ``out``.
 
     Returns:
-        Bin per pixel in 0..n^3-1 (-1 invalid), shape (H, W), int32, on ``color.device``. Allocates only
-        when ``out`` is None.
+        Bin per pixel in 0..n^3-1 (-1 invalid), shape of ``out``, int32, on ``color.device``. Allocates
+        only when ``out`` is None.
     """
     check_array("color", color, shape=("H", "W", 3), dtype=wp.float32)
     if bins_per_channel < 1:
         raise KernelError(f"bins_per_channel: expected >= 1, got {bins_per_channel}")
-    out = output_array("out", out, color.shape[:2], wp.int32, color.device)
-    wp.launch(_color_bin_indices_kernel, dim=color.shape[:2], inputs=[color, int(bins_per_channel)],
-              outputs=[out], device=color.device)
+    if window is None:
+        out = output_array("out", out, color.shape[:2], wp.int32, color.device)
+    else:
+        check_array("out", out, shape=("R", "C"), dtype=wp.int32, device=color.device)
+    window = window_array("window", window, out.shape, color.device)
+    if window.device.is_cpu and not (window.numpy()[0] <= color.shape[0] and window.numpy()[1] <= color.shape[1]):
+        raise KernelError(f"window: {window.numpy()[:2].tolist()} rows and columns exceed color {color.shape[:2]}")
+    span = row_span(color.device, color.shape[1])
+    wp.launch(_color_bin_indices_kernel, dim=span_dim(color.shape[0], color.shape[1], span),
+              inputs=[color, int(bins_per_channel), window, span], outputs=[out], device=color.device)
     return out
 
 

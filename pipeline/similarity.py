@@ -21,7 +21,6 @@ valid pixels, so neither reaches ``elevation_threshold``.
 """
 
 from dataclasses import dataclass
-from functools import partial
 
 import numpy as np
 import warp as wp
@@ -244,11 +243,15 @@ class SimilarityStage:
         # walk met a new size: every few frames)
         self._reduced = wp.empty((*self.color_bins.shape, 3), dtype=wp.float32, device=self.device)
         self._smoothed = wp.empty_like(self._reduced)
-        self._l0 = L0Buffers(self._reduced)
+        # the window being smoothed, (rows, cols, v0, u0) of the reduced image on the device: its reduction,
+        # smoothing (its first two entries are the L0 size) and binning read it at launch, so one graph
+        # of the three serves every window of a frame size
+        self._window = wp.zeros(4, dtype=wp.int32, device=self.device)
+        self._l0 = L0Buffers(self._reduced, size=self._window[:2])
         self._l0_graph = LaunchGraph(self.device, enabled=self._graph and self.device.is_cuda)
-        # each window's size in a row of its own: the copies to the device run after the host moved on
-        self._window_sizes = wp.zeros((self.config.max_candidates, 2), dtype=wp.int32, device="cpu",
-                                      pinned=self.device.is_cuda)
+        # each window in a row of its own: the copies to the device run after the host moved on
+        self._window_rows = wp.zeros((self.config.max_candidates, 4), dtype=wp.int32, device="cpu",
+                                     pinned=self.device.is_cuda)
         self._shape = shape
 
     def _plan_color_windows(self, boxes) -> tuple[list[tuple[int, int, int, int]], np.ndarray]:
@@ -312,19 +315,18 @@ class SimilarityStage:
             if boxes_ready is not None and c.color_extent == "candidates":
                 wp.synchronize_event(boxes_ready)
             self.color_windows, slots = self._plan_color_windows(boxes)
-            f = self.color_factor
-            smooth = partial(l0_smooth, self._reduced, lam=c.l0_lambda, kappa=c.l0_kappa, out=self._smoothed,
-                             buffers=self._l0)
-            sizes = self._window_sizes.numpy()
+            def smooth_window():
+                normalize_color(self.color_u8, mode=mode, factor=self.color_factor, means=self.color_means,
+                                out=self._reduced, window=self._window)
+                l0_smooth(self._reduced, lam=c.l0_lambda, kappa=c.l0_kappa, out=self._smoothed, buffers=self._l0)
+                color_bin_indices(self._smoothed, bins_per_channel=c.color_bins_per_channel, out=self.color_bins,
+                                  window=self._window)
+
+            rows = self._window_rows.numpy()
             for k, (v0, u0, v1, u1) in enumerate(self.color_windows):
-                rows, cols = v1 - v0, u1 - u0
-                sizes[k] = (rows, cols)
-                wp.copy(self._l0.size, self._window_sizes[k])
-                normalize_color(self.color_u8[v0 * f:v1 * f, u0 * f:u1 * f], mode=mode, factor=f,
-                                means=self.color_means, out=self._reduced[:rows, :cols])
-                self._l0_graph.run((self._reduced.ptr, self._smoothed.ptr), smooth)
-                color_bin_indices(self._smoothed[:rows, :cols], bins_per_channel=c.color_bins_per_channel,
-                                  out=self.color_bins[v0:v1, u0:u1])
+                rows[k] = (v1 - v0, u1 - u0, v0, u0)
+                wp.copy(self._window, self._window_rows[k])
+                self._l0_graph.run((self._reduced.ptr, self.color_u8.ptr, self.color_bins.ptr, mode), smooth_window)
         self._slots_host.numpy()[...] = slots
         cues = HistogramCues.ALL if shape_histograms else HistogramCues.COLOR
 

@@ -50,6 +50,23 @@ def test_color_bins_match_numpy(device):
     np.testing.assert_array_equal(got, want)
 
 
+def test_color_bins_of_a_device_window_land_in_its_place(device):
+    """With a window (rows, cols, v0, u0), the top-left rows x cols of the colour are binned into
+    out[v0:v0 + rows, u0:u0 + cols] as the slice alone bins; the rest of out stays."""
+    c = np.random.default_rng(17).uniform(0, 1, (6, 9, 3)).astype(np.float32)
+    c[1, 2, 0] = np.nan
+    c[0, 3, 2] = np.nan
+    color = wp.array(c, device=device)
+    out = wp.full((10, 20), 99, dtype=wp.int32, device=device)
+    window = wp.array(np.array([5, 7, 3, 11], np.int32), device=device)
+    color_bin_indices(color, bins_per_channel=4, out=out, window=window)
+    want = np.full((10, 20), 99, np.int32)
+    want[3:8, 11:18] = color_bin_indices(wp.array(np.ascontiguousarray(c[:5, :7]), device=device),
+                                         bins_per_channel=4).numpy()
+    np.testing.assert_array_equal(out.numpy(), want)
+    assert want[4, 13] == -1 and want[3, 14] == -1
+
+
 def test_stats_match_numpy(device):
     """Give count, min, max, sum and mean per region like NumPy, skipping NaN; empty regions flagged."""
     rng = np.random.default_rng(15)

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 import warp as wp
 
-from exocross.kernels import (ColorNormalization, HistogramCues, SimilarityBuffers, channel_means, depth_gradients,
-                              ground_sample_boxes, normalize_color, similarity_histograms)
+from exocross.kernels import (ColorNormalization, HistogramCues, KernelError, SimilarityBuffers, channel_means,
+                              depth_gradients, ground_sample_boxes, normalize_color, similarity_histograms)
 
 
 def _ref_angle_bins(depth, stride, min_gradient, orientation_bins, normal_bins):
@@ -131,6 +131,29 @@ def test_reduced_window_matches_numpy(device):
     normalised = np.minimum(c * 0.5 / c.reshape(-1, 3).mean(0), 1.0)[5:17, 7:22]
     want = normalised.reshape(4, 3, 5, 3, 3).mean(axis=(1, 3))
     np.testing.assert_allclose(got, want, rtol=1e-5)
+
+
+def test_a_device_window_reduces_into_the_top_left_of_a_larger_buffer(device):
+    """With a window (rows, cols, v0, u0) of the reduced grid, the whole image's pixels of that window
+    are reduced into the buffer's top-left as a slice of the image gives them; the rest stays. On the
+    CPU a window outside the grid, or larger than the buffer, is refused."""
+    c = np.random.default_rng(29).integers(0, 256, (40, 50, 3)).astype(np.uint8)
+    image = wp.array(c, device=device)
+    means = channel_means(image)
+    out = wp.full((9, 12, 3), 7.0, dtype=wp.float32, device=device)
+    for rows, cols, v0, u0 in ((4, 5, 1, 2), (9, 12, 4, 4), (1, 1, 12, 15)):
+        window = wp.array(np.array([rows, cols, v0, u0], np.int32), device=device)
+        normalize_color(image, mode=ColorNormalization.GREY_WORLD, factor=3, means=means, out=out, window=window)
+        want = normalize_color(image[v0 * 3:(v0 + rows) * 3, u0 * 3:(u0 + cols) * 3],
+                               mode=ColorNormalization.GREY_WORLD, factor=3, means=means).numpy()
+        got = out.numpy()
+        np.testing.assert_array_equal(got[:rows, :cols], want)
+        if rows == 4:
+            assert (got[rows:] == 7.0).all() and (got[:, cols:] == 7.0).all()
+    if device == "cpu":
+        for bad in ((4, 5, 10, 0), (4, 5, 0, -1), (10, 5, 0, 0), (0, 5, 0, 0)):
+            with pytest.raises(KernelError, match="window"):
+                normalize_color(image, factor=3, out=out, window=wp.array(np.array(bad, np.int32), device=device))
 
 
 def test_grey_world_matches_numpy(device):
