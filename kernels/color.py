@@ -13,8 +13,9 @@ from collections import OrderedDict
 from enum import IntEnum
 
 import numpy as np
-import scipy.fft
 import warp as wp
+# scipy.fft's own pocketfft binding: scipy.fft.rfft2 and irfft2 end in its calls (``_rfft2``, ``_irfft2``)
+from scipy.fft._pocketfft import pypocketfft
 
 from ._checks import check_array, output_array, window_array
 from ._launch import row_span, run_span, span_dim, span_first
@@ -467,6 +468,19 @@ _FFT_SIZES_KEPT = 16
 """Image sizes whose spectral filters ``_FFTSolve`` keeps (the similarity stage's colour windows)."""
 
 
+def _rfft2(image: np.ndarray) -> np.ndarray:
+    """``scipy.fft.rfft2(image, axes=(0, 1))`` of a float32 (H, W, C) array: the pocketfft call it makes,
+    without the argument checks and backend dispatch around it (about 15 us a call, 0.3 ms of the 22
+    calls of a 424x240 frame's smoothing on the 2-core VM). Complex64, shape (H, W // 2 + 1, C)."""
+    return pypocketfft.r2c(image, (0, 1), True, 0, None, 1)  # forward, no scaling, one thread
+
+
+def _irfft2(spectrum: np.ndarray, cols: int) -> np.ndarray:
+    """``scipy.fft.irfft2(spectrum, s=(H, cols), axes=(0, 1))`` of a complex64 (H, cols // 2 + 1, C)
+    spectrum, as ``_rfft2`` calls pocketfft directly. Float32, shape (H, cols, C)."""
+    return pypocketfft.c2r(spectrum, (0, 1), cols, False, 2, None, 1)  # inverse, scaled by 1 / (H cols)
+
+
 class _FFTSolve:
     """The L0 solve through scipy.fft on the CPU, S = F^-1[F(rhs) / (1 + beta |F(D)|^2)], on the
     top-left ``size`` of the buffers, with the spectral filters made once per size and beta of a
@@ -478,6 +492,8 @@ class _FFTSolve:
         self._schedule: tuple[float, float, float] | None = None
         self._filters: OrderedDict[tuple[int, int], tuple[np.ndarray, dict[float, np.ndarray]]] = OrderedDict()
         self._active: tuple[int, int] = (like.shape[0], like.shape[1])
+        self._views_key: tuple | None = None
+        self._views: tuple[np.ndarray, np.ndarray] | None = None
 
     def begin(self, image: wp.array) -> None:
         """Take this smoothing's size (a CPU array: read at once)."""
@@ -513,9 +529,18 @@ class _FFTSolve:
     def solve(self, rhs: wp.array, out: wp.array, beta: float, schedule: tuple[float, float, float]) -> None:
         """out = (1 + beta D^T D)^-1 rhs, at once; ``rhs``, ``out``: (H, W) vec3 views of CPU memory."""
         rows, cols = self._active
-        spectrum = scipy.fft.rfft2(rhs.numpy()[:rows, :cols], axes=(0, 1))
+        rhs_host, out_host = self._host_views(rhs, out)
+        spectrum = _rfft2(rhs_host[:rows, :cols])
         spectrum *= self.filter(beta, schedule)
-        np.copyto(out.numpy()[:rows, :cols], scipy.fft.irfft2(spectrum, s=self._active, axes=(0, 1)))
+        np.copyto(out_host[:rows, :cols], _irfft2(spectrum, cols))
+
+    def _host_views(self, rhs: wp.array, out: wp.array) -> tuple[np.ndarray, np.ndarray]:
+        """NumPy views of ``rhs`` and ``out``, (H, W, 3) float32, made once for the arrays of a smoothing
+        (every solve of one takes the same two): ``wp.array.numpy`` costs microseconds a call."""
+        key = (rhs.ptr, rhs.shape, out.ptr, out.shape)
+        if key != self._views_key:
+            self._views_key, self._views = key, (rhs.numpy(), out.numpy())
+        return self._views
 
 
 class L0Buffers:

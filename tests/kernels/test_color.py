@@ -187,6 +187,27 @@ def test_l0_smooths_the_top_left_size_of_larger_buffers_as_an_image_of_that_size
         np.testing.assert_array_equal(out.numpy()[:rows, :cols], want)
 
 
+@pytest.mark.parametrize("shape", [(96, 120), (45, 61), (120, 212)])
+def test_the_direct_pocketfft_calls_are_scipy_fft_bit_for_bit(shape):
+    """The CPU solve's FFT pair, scipy.fft's pocketfft binding called directly, gives the bytes of
+    scipy.fft.rfft2 and irfft2 (which L0's results were made with), on the top-left window of a larger
+    buffer as the solve takes it."""
+    import scipy.fft
+
+    from exocross.kernels.color import _irfft2, _rfft2
+
+    rows, cols = shape
+    window = np.random.default_rng(29).random((120, 212, 3)).astype(np.float32)[:rows, :cols]
+    spectrum = _rfft2(window)
+    want = scipy.fft.rfft2(window, axes=(0, 1))
+    assert spectrum.dtype == want.dtype and spectrum.shape == want.shape
+    np.testing.assert_array_equal(spectrum, want)
+    back = _irfft2(spectrum, cols)
+    want_back = scipy.fft.irfft2(want, s=shape, axes=(0, 1))
+    assert back.dtype == want_back.dtype and back.shape == want_back.shape
+    np.testing.assert_array_equal(back, want_back)
+
+
 @pytest.mark.parametrize("shape", [(32, 48), (45, 61)])
 def test_l0_basis_solve_matches_the_fft_solve(shape):
     """The Fourier-basis solve (CUDA's, here on the CPU) smooths as the float64 reference does, closer
