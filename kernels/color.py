@@ -13,9 +13,8 @@ from collections import OrderedDict
 from enum import IntEnum
 
 import numpy as np
+import scipy.fft
 import warp as wp
-# scipy.fft's own pocketfft binding: scipy.fft.rfft2 and irfft2 end in its calls (``_rfft2``, ``_irfft2``)
-from scipy.fft._pocketfft import pypocketfft
 
 from ._checks import check_array, output_array, window_array
 from ._launch import row_span, run_span, span_dim, span_first
@@ -468,17 +467,41 @@ _FFT_SIZES_KEPT = 16
 """Image sizes whose spectral filters ``_FFTSolve`` keeps (the similarity stage's colour windows)."""
 
 
+def _direct_pocketfft():
+    """scipy.fft's own pocketfft binding (private: scipy.fft.rfft2 and irfft2 end in its ``r2c`` and
+    ``c2r``), if this scipy has it with the calls ``_rfft2`` and ``_irfft2`` make and they give the
+    public functions' bytes on a small image; None otherwise, and the public functions serve."""
+    try:
+        from scipy.fft._pocketfft import pypocketfft
+
+        image = np.random.default_rng(0).random((6, 10, 3)).astype(np.float32)
+        spectrum = pypocketfft.r2c(image, (0, 1), True, 0, None, 1)
+        back = pypocketfft.c2r(spectrum, (0, 1), 10, False, 2, None, 1)
+        same = (np.array_equal(spectrum, scipy.fft.rfft2(image, axes=(0, 1)))
+                and np.array_equal(back, scipy.fft.irfft2(spectrum, s=(6, 10), axes=(0, 1))))
+        return pypocketfft if same else None
+    except Exception:  # any failure of a private API means: use the public one
+        return None
+
+
+_POCKETFFT = _direct_pocketfft()
+
+
 def _rfft2(image: np.ndarray) -> np.ndarray:
-    """``scipy.fft.rfft2(image, axes=(0, 1))`` of a float32 (H, W, C) array: the pocketfft call it makes,
-    without the argument checks and backend dispatch around it (about 15 us a call, 0.3 ms of the 22
-    calls of a 424x240 frame's smoothing on the 2-core VM). Complex64, shape (H, W // 2 + 1, C)."""
-    return pypocketfft.r2c(image, (0, 1), True, 0, None, 1)  # forward, no scaling, one thread
+    """``scipy.fft.rfft2(image, axes=(0, 1))`` of a float32 (H, W, C) array: where it can, the pocketfft
+    call it makes, without the argument checks and backend dispatch around it (about 15 us a call, 0.3
+    ms of the 22 calls of a 424x240 frame's smoothing on the 2-core VM). Complex64, (H, W // 2 + 1, C)."""
+    if _POCKETFFT is None:
+        return scipy.fft.rfft2(image, axes=(0, 1))
+    return _POCKETFFT.r2c(image, (0, 1), True, 0, None, 1)  # forward, no scaling, one thread
 
 
 def _irfft2(spectrum: np.ndarray, cols: int) -> np.ndarray:
     """``scipy.fft.irfft2(spectrum, s=(H, cols), axes=(0, 1))`` of a complex64 (H, cols // 2 + 1, C)
-    spectrum, as ``_rfft2`` calls pocketfft directly. Float32, shape (H, cols, C)."""
-    return pypocketfft.c2r(spectrum, (0, 1), cols, False, 2, None, 1)  # inverse, scaled by 1 / (H cols)
+    spectrum, as ``_rfft2`` calls it. Float32, shape (H, cols, C)."""
+    if _POCKETFFT is None:
+        return scipy.fft.irfft2(spectrum, s=(spectrum.shape[0], cols), axes=(0, 1))
+    return _POCKETFFT.c2r(spectrum, (0, 1), cols, False, 2, None, 1)  # inverse, scaled by 1 / (H cols)
 
 
 class _FFTSolve:
