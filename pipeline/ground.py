@@ -273,8 +273,17 @@ class GroundStage:
         self._up_host.numpy()[0] = (0.0, 0.0, 0.0) if up is None else up
         wp.copy(self._up, self._up_host)
         self._t = t
-        key = (points.ptr, normals.ptr, points.shape, tuple(k), max_range)
-        self._graph.run(key, lambda: self._launch(points, normals, k, max_range))
+        self._graph.run(self._key(points, normals, k, max_range), lambda: self._launch(points, normals, k, max_range))
+
+    @staticmethod
+    def _key(points: wp.array, normals: wp.array, k: wp.vec4, max_range: float) -> tuple:
+        """What the graph's capture depends on."""
+        return points.ptr, normals.ptr, points.shape, tuple(k), max_range
+
+    def captures_next(self, points: wp.array, normals: wp.array, k: wp.vec4, max_range: float) -> bool:
+        """Whether ``launch`` with these arguments records the stage's graph: a CPU capture must run on its
+        own, with no other thread launching on the device meanwhile."""
+        return self._graph.captures(self._key(points, normals, k, max_range))
 
     def _launch(self, points: wp.array, normals: wp.array, k: wp.vec4, max_range: float) -> None:
         c = self.config

@@ -54,7 +54,11 @@ class PerceptionConfig:
     overlap (``measure`` is the measure stage's wall time, ``similarity`` the first thread's; ``total``
     the frame's). From the second frame of a size on, so the
     kernels are loaded one thread at a time, and not on the frame that captures the measure stage's
-    graph (a CPU capture records every thread's launches); CUDA queues both on one stream either way."""
+    graph (a CPU capture records every thread's launches); CUDA queues both on one stream either way.
+    Before them, while the first thread replays the geometry and ground stages' graphs, the second copies
+    the frame's colour, takes its grey-world means and normalises the whole reduced image
+    (``SimilarityStage.stage_color``), which the colour windows are then copied from: that needs no
+    stage's output (not on a frame where either graph captures)."""
     graphs: bool = True
     """Replay the geometry and ground stages' launches as captured graphs (CUDA graphs, or Warp's
     recorded operation stream on the CPU) from the second frame of a size on, the measure stage's too
@@ -120,7 +124,7 @@ class Perception:
         self._intrinsics: Intrinsics | None = None
         self._mirror = HostMirror(graph=self.config.graphs)
         self._stage_marks: list[wp.Event] = []
-        self._measure_thread: ThreadPoolExecutor | None = None
+        self._beside_thread: ThreadPoolExecutor | None = None
         self._warm_shape: tuple[int, int] | None = None   # a frame of this size ran every stage once
         self.last_ground: GroundResult | None = None
         self._color_seen = False
@@ -178,7 +182,17 @@ class Perception:
             normals_from_points(self._points, stride=self._normal_stride,
                                 sample_stride=self.config.ground.sample_stride, out=self._normals)
 
-        self._geometry_graph.run((self._points.ptr, self._intrinsics, frame.depth_scale), launch)
+        self._geometry_graph.run(self._geometry_key(frame), launch)
+
+    def _geometry_key(self, frame: Frame) -> tuple:
+        """What the geometry graph's capture depends on (the frame's buffers uploaded)."""
+        return self._points.ptr, self._intrinsics, frame.depth_scale
+
+    def _second_thread(self) -> ThreadPoolExecutor:
+        """The CPU's second thread of ``parallel_stages``, started on its first use."""
+        if self._beside_thread is None:
+            self._beside_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="exocross-beside")
+        return self._beside_thread
 
     def launch_ground(self, frame: Frame) -> np.ndarray | None:
         """Queue stage 1 (planes, ground, candidates) on the geometry; return the up vector used."""
@@ -218,10 +232,24 @@ class Perception:
             wp.record_event(self._stage_mark(0))
         self.upload(frame)
         lap("upload")
-        self.launch_geometry(frame)
-        lap("geometry")
-        up = self.launch_ground(frame)
-        lap("ground")
+        # the colour's copy and grey-world means need no stage's output: on a warm CPU frame they run on the
+        # second thread while this one replays the geometry and ground graphs (which release the GIL),
+        # unless one of them captures (a CPU capture records every thread's launches)
+        color_staging = None
+        if (self.device.is_cpu and self.config.parallel_stages and frame.color is not None
+                and self._warm_shape == frame.shape and not self._geometry_graph.captures(self._geometry_key(frame))
+                and not self.ground_stage.captures_next(self._points, self._normals, self._k, self.config.max_range_m)):
+            color_staging = self._second_thread().submit(self.similarity_stage.stage_color, frame.color,
+                                                          whole_image=True)
+        try:
+            self.launch_geometry(frame)
+            lap("geometry")
+            up = self.launch_ground(frame)
+            lap("ground")
+        finally:
+            # its buffers are the similarity stage's, which reads them next
+            if color_staging is not None:
+                color_staging.result()
         planes = self.ground_stage.planes
         candidates = self.ground_stage.candidates
         # the ground stage's outputs come back first, in a transfer of their own: they plan the colour
@@ -256,13 +284,12 @@ class Perception:
         elif (self.config.parallel_stages and self._warm_shape == frame.shape
               and not self.measure_stage.captures_next(self._points, candidates.labels, candidates.forward, planes,
                                                        candidates.ground)):
-            if self._measure_thread is None:
-                self._measure_thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="exocross-measure")
-            beside = self._measure_thread.submit(launch_beside)
+            beside = self._second_thread().submit(launch_beside)
         try:
             self.similarity_stage.launch(self._points, frame.color, planes.labels, planes.normals, planes.offsets,
                                          candidates, self._normal_stride, boxes=self.ground_stage.boxes(ground_host),
-                                         boxes_ready=ground_ready, shape_histograms=beside is None)
+                                         boxes_ready=ground_ready, shape_histograms=beside is None,
+                                         color_staged=color_staging is not None)
             lap("similarity")
         finally:
             # the measure stage's launches end before anything else touches the frame's buffers

@@ -21,6 +21,7 @@ valid pixels, so neither reaches ``elevation_threshold``.
 """
 
 from dataclasses import dataclass
+from functools import partial
 
 import numpy as np
 import warp as wp
@@ -248,6 +249,10 @@ class SimilarityStage:
         # of the three serves every window of a frame size
         self._window = wp.zeros(4, dtype=wp.int32, device=self.device)
         self._l0 = L0Buffers(self._reduced, size=self._window[:2])
+        # on the CPU, the whole reduced image normalised at once (``stage_color`` with ``whole_image``), which
+        # the windows are then copied from
+        self._reduced_image = wp.empty_like(self._reduced) if self.device.is_cpu else None
+        self._reduced_image_current = False  # it holds this frame's colour
         self._l0_graph = LaunchGraph(self.device, enabled=self._graph and self.device.is_cuda)
         # each window in a row of its own: the copies to the device run after the host moved on
         self._window_rows = wp.zeros((self.config.max_candidates, 4), dtype=wp.int32, device="cpu",
@@ -277,7 +282,7 @@ class SimilarityStage:
     def launch(self, points: wp.array, color: np.ndarray | None, plane_labels: wp.array, plane_normals: wp.array,
                plane_offsets: wp.array, candidates, default_stride: int,
                boxes: tuple[np.ndarray, np.ndarray, np.ndarray], boxes_ready: wp.Event | None,
-               shape_histograms: bool = True) -> None:
+               shape_histograms: bool = True, color_staged: bool = False) -> None:
         """Queue the histograms of this frame's candidates.
 
         Args:
@@ -292,6 +297,8 @@ class SimilarityStage:
                 upload is queued. None on the CPU, where they are current.
             shape_histograms: False leaves the shape histograms to ``launch_shape`` (on the CPU, on the
                 measure stage's thread while this one smooths the colour); the colour's are counted here.
+            color_staged: ``stage_color`` already ran on this frame's ``color`` (on the CPU, on the second
+                thread beside the ground stage).
         """
         if self.device.is_cuda and boxes_ready is None:
             raise PipelineError("similarity: on CUDA the boxes' transfer needs its event (boxes_ready)")
@@ -302,31 +309,31 @@ class SimilarityStage:
         self.color_windows = []
         slots = np.zeros(c.max_candidates, np.int32)
         if color is not None:
-            self._color_host.numpy()[...] = color
+            if not color_staged:
+                self.stage_color(color)
             mode = ColorNormalization[c.color_normalization.upper()]
-
-            def prepare_color():
-                if self._color_host is not self.color_u8:
-                    wp.copy(self.color_u8, self._color_host)  # asynchronous from pinned memory
-                if mode == ColorNormalization.GREY_WORLD:
-                    channel_means(self.color_u8, out=self.color_means, scratch=self._color_sums)
-
-            self._color_graph.run((self.color_u8.ptr, self.color_u8.shape, mode), prepare_color)
             if boxes_ready is not None and c.color_extent == "candidates":
                 wp.synchronize_event(boxes_ready)
             self.color_windows, slots = self._plan_color_windows(boxes)
-            def smooth_window():
-                normalize_color(self.color_u8, mode=mode, factor=self.color_factor, means=self.color_means,
-                                out=self._reduced, window=self._window)
+
+            def smooth_window(reduce: bool):
+                if reduce:
+                    normalize_color(self.color_u8, mode=mode, factor=self.color_factor, means=self.color_means,
+                                    out=self._reduced, window=self._window)
                 l0_smooth(self._reduced, lam=c.l0_lambda, kappa=c.l0_kappa, out=self._smoothed, buffers=self._l0)
                 color_bin_indices(self._smoothed, bins_per_channel=c.color_bins_per_channel, out=self.color_bins,
                                   window=self._window)
 
             rows = self._window_rows.numpy()
+            # on the CPU the staged whole reduced image holds each window's reduction: copied, not redone
+            copied = self._reduced_image_current
             for k, (v0, u0, v1, u1) in enumerate(self.color_windows):
                 rows[k] = (v1 - v0, u1 - u0, v0, u0)
                 wp.copy(self._window, self._window_rows[k])
-                self._l0_graph.run((self._reduced.ptr, self.color_u8.ptr, self.color_bins.ptr, mode), smooth_window)
+                if copied:
+                    np.copyto(self._reduced.numpy()[:v1 - v0, :u1 - u0], self._reduced_image.numpy()[v0:v1, u0:u1])
+                self._l0_graph.run((self._reduced.ptr, self.color_u8.ptr, self.color_bins.ptr, mode, copied),
+                                   partial(smooth_window, not copied))
         self._slots_host.numpy()[...] = slots
         cues = HistogramCues.ALL if shape_histograms else HistogramCues.COLOR
 
@@ -338,6 +345,37 @@ class SimilarityStage:
         key = (points.ptr, points.shape, plane_labels.ptr, plane_normals.ptr, plane_offsets.ptr, candidates.labels.ptr,
                self.color_bins.ptr, default_stride, cues)
         self._histogram_graph.run(key, histograms)
+
+    def stage_color(self, color: np.ndarray, whole_image: bool = False) -> None:
+        """Copy the frame's colour (H, W, 3) uint8 to the device and queue its grey-world channel means,
+        the part of ``launch``'s colour work that needs no other stage's output. On the CPU it may run on
+        a second thread beside the geometry and ground stages: it writes only ``color_u8`` (and its
+        staging copy), ``color_means``, their scratch sums and the whole reduced image, which no stage
+        before ``launch`` touches; the buffers of the frame's size must exist (a frame of this size ran
+        ``launch`` before).
+
+        Args:
+            color: The frame's colour, as ``launch`` takes it.
+            whole_image: Also normalise and reduce the whole image (CPU only), so that ``launch`` copies
+                each colour window from it instead of normalising the window: more work, worth it where
+                it is hidden beside another thread's.
+        """
+        if whole_image and self._reduced_image is None:
+            raise PipelineError("similarity: the whole reduced image is normalised on the CPU only")
+        self._color_host.numpy()[...] = color
+        mode = ColorNormalization[self.config.color_normalization.upper()]
+
+        def prepare_color():
+            if self._color_host is not self.color_u8:
+                wp.copy(self.color_u8, self._color_host)  # asynchronous from pinned memory
+            if mode == ColorNormalization.GREY_WORLD:
+                channel_means(self.color_u8, out=self.color_means, scratch=self._color_sums)
+
+        self._color_graph.run((self.color_u8.ptr, self.color_u8.shape, mode), prepare_color)
+        self._reduced_image_current = whole_image
+        if whole_image:
+            normalize_color(self.color_u8, mode=mode, factor=self.color_factor, means=self.color_means,
+                            out=self._reduced_image)
 
     def launch_shape(self, points: wp.array, plane_labels: wp.array, plane_normals: wp.array, plane_offsets: wp.array,
                      candidates, default_stride: int) -> None:

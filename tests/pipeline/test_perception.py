@@ -81,6 +81,31 @@ def test_one_l0_graph_smooths_windows_of_every_size(device):
     assert (replayed.similarity_stage._l0_graph._graph is not None) == replayed.device.is_cuda
 
 
+def test_parallel_stages_give_the_serial_results():
+    """On the CPU the second thread stages the colour beside the ground stage and runs the measure stage
+    and the shape histograms beside the colour's smoothing: frame after frame the results are those of
+    one thread, over a new frame size, a frame whose colour went missing (a fault), back to the first
+    size, and a source without colour."""
+    walk = DemoSceneConfig.walk(width=160, height=120, fx=96.0, fy=96.0, frame_count=5, seed=6)
+    frames = list(FrameSourceDemo(walk, device="cpu"))
+    other_size = dataclasses.replace(walk, width=128, height=96, fx=76.8, fy=76.8, frame_count=3)
+    sequence = (frames[:4] + [dataclasses.replace(frames[4], color=None)]
+                + list(FrameSourceDemo(other_size, device="cpu")) + frames)
+    colorless = [dataclasses.replace(frame, color=None) for frame in frames]
+    for run in (sequence, colorless):
+        parallel = Perception(PerceptionConfig(parallel_stages=True), device="cpu")
+        serial = Perception(PerceptionConfig(parallel_stages=False), device="cpu")
+        staged = 0
+        for frame in run:
+            got, want = parallel.process(frame).to_json(), serial.process(frame).to_json()
+            assert {k: got[k] for k in ("ground", "obstacles", "path")} == \
+                {k: want[k] for k in ("ground", "obstacles", "path")}
+            staged += frame.color is not None and parallel.similarity_stage._reduced_image_current
+        if run is sequence:
+            assert staged >= 4  # the staged path ran, on the warm frames of each size
+        assert not serial.similarity_stage._reduced_image_current
+
+
 def test_every_candidate_is_measured(device):
     """Give every candidate of noisy 424x240 demo frames its similarity: depth speckle must not fill
     the grid, and so the noise metric's candidate slots, with regions that keep no pixel."""
