@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # Issue 15 and 17 on the GPU machine in one call: CUDA benchmark per resolution, the CUDA tests (the
 # CPU-vs-CUDA determinism test among them), the L0 FFT capture probe and a profile of the frame
-# (bench/profile_frame.py), and the demo walk's per-frame latency (bench/walk_frame.py); results under
+# (bench/profile_frame.py), the basis products' row blocks (bench/basis_products.py), and the demo walk's
+# per-frame latency (bench/walk_frame.py); results under
 # $OUT (the bench's JSON files in one archive, bench_json.tgz: a call brings back a few files only).
-# PARTS picks some of "bench tests profile walk" (default all), TESTS the pytest paths (default tests),
+# PARTS picks some of "bench tests profile products walk" (default all), TESTS the pytest paths (default tests),
 # RESOLUTIONS the bench's; BASELINE_TREE (below) benchmarks older code beside the current.
 #
 # The GPU machine has no registry and takes 64 MiB a call, so three calls, back to back (warm ~30 s):
@@ -34,7 +35,7 @@ fi
 { nvidia-smi --query-gpu=name,driver_version,clocks.max.sm --format=csv; date -u +%FT%TZ
   python -c "import warp as wp; wp.init(); print('warp', wp.__version__, wp.get_cuda_devices())" 2>&1 | tail -1
   timeout 60 python bench/fft_capture_probe.py 2>&1 | tail -3; } | tee "$out/gpu.txt"
-parts=" ${PARTS:-bench tests profile walk} "
+parts=" ${PARTS:-bench tests profile products walk} "
 # BASELINE_TREE: a source tree of older code (git archive), benchmarked before the current code at the
 # resolutions in BASELINE_RESOLUTIONS on the same card, so the two can be compared
 trees=(current)
@@ -74,6 +75,11 @@ if [[ $parts == *" profile "* ]]; then
     echo "profile $resolution: exit $?" >> "$out/profile_$resolution.txt"
     head -1 "$out/profile_$resolution.txt"; tail -4 "$out/profile_$resolution.txt"
   done
+fi
+if [[ $parts == *" products "* ]]; then
+  timeout "${PRODUCTS_S:-150}" python bench/basis_products.py --device cuda:0 > "$out/products.txt" 2>&1
+  echo "products: exit $?" >> "$out/products.txt"
+  tail -5 "$out/products.txt"
 fi
 if [[ $parts == *" walk "* ]]; then
   for tree in "${trees[@]}"; do
