@@ -1,6 +1,7 @@
 """Argument checks shared by the wrappers: they run in Python, before any launch."""
 
 from collections.abc import Sequence
+from functools import lru_cache
 
 import numpy as np
 import warp as wp
@@ -52,13 +53,20 @@ def output_array(name: str, out: wp.array | None, shape: tuple[int, ...], dtype,
     return check_array(name, out, shape=shape, dtype=dtype, device=device)
 
 
+@lru_cache(maxsize=64)
+def _whole_grid_window(rows: int, cols: int, device: str) -> wp.array:
+    """The window (rows, cols, 0, 0) of a whole grid, made once per grid and device (its alias): a call
+    without a window allocates nothing (and stays capturable on CUDA once made)."""
+    return wp.array(np.array([rows, cols, 0, 0], np.int32), dtype=wp.int32, device=device)
+
+
 def window_array(name: str, window: wp.array | None, shape: tuple[int, int], device) -> wp.array:
     """A window (rows, cols, v0, u0) of a larger grid of ``shape`` (H, W) [px], shape (4,), int32, on
     ``device``: ``window`` after checking it, or the whole grid when None. Its values are checked where
     they can be read at once (on the CPU); on CUDA they are the device's at launch, and a window out of
     the grid reads and writes out of bounds."""
     if window is None:
-        return wp.array(np.array([shape[0], shape[1], 0, 0], np.int32), dtype=wp.int32, device=device)
+        return _whole_grid_window(shape[0], shape[1], wp.get_device(device).alias)
     check_array(name, window, shape=(4,), dtype=wp.int32, device=device)
     if window.device.is_cpu:
         rows, cols, v0, u0 = (int(v) for v in window.numpy())

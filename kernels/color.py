@@ -142,8 +142,8 @@ def normalize_color(color: wp.array, *, mode: ColorNormalization = ColorNormaliz
         means: Channel means of the whole image, shape (3,), float32 (``channel_means``), for
             ``GREY_WORLD``; None computes them from ``color``, which is right only when ``color`` is
             the whole image.
-        out: Buffer, shape (H // factor, W // factor, 3), float32; with ``window``, any shape (R, C, 3)
-            that holds the window.
+        out: Buffer, shape (H // factor, W // factor, 3), float32; with ``window`` (then required), any
+            shape (R, C, 3) that holds the window.
         window: (rows, cols, v0, u0) of the reduced grid (H // factor, W // factor) [px], shape (4,),
             int32, on the device: only its pixels are reduced, into the top-left rows x cols of ``out``
             (the rest of ``out`` stays). Read at launch, so a captured graph reduces whatever window the
@@ -586,10 +586,10 @@ class L0Buffers:
 
     Attributes:
         size: The image size (rows, cols) that ``l0_smooth`` smooths, the top-left part of its arrays,
-            shape (2,), int32, on the device; ``like``'s until set where made here (e.g. ``wp.copy`` from a pinned host
-            array before each smoothing, which a graph of it then reads). 1 <= rows <= H and 1 <= cols
-            <= W: checked on the CPU; on CUDA it is on the device, and a size out of that range reads
-            out of bounds.
+            shape (2,), int32, on the device: ``like``'s shape when made here, else what the caller's
+            array holds, until set (e.g. ``wp.copy`` from a pinned host array before each smoothing,
+            which a graph of it then reads). 1 <= rows <= H and 1 <= cols <= W: checked on the CPU; on
+            CUDA it is on the device, and a size out of that range reads out of bounds.
     """
 
     def __init__(self, like: wp.array, *, transform: str | None = None, size: wp.array | None = None):

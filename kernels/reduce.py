@@ -70,8 +70,10 @@ def _color_bin_indices_kernel(color: wp.array3d[float], bins_per_channel: int, w
         index = int(0)
         for c in range(3):
             value = color[i, j, c]
-            b = wp.clamp(int(value * float(bins_per_channel)), 0, bins_per_channel - 1)
-            index = wp.where(is_nan(value) or index < 0, -1, index * bins_per_channel + b)
+            invalid = is_nan(value)
+            # NaN is not converted to an integer (undefined in C++): it takes bin -1 below either way
+            b = wp.clamp(int(wp.where(invalid, 0.0, value) * float(bins_per_channel)), 0, bins_per_channel - 1)
+            index = wp.where(invalid or index < 0, -1, index * bins_per_channel + b)
         bins_out[v, u0 + j] = index
 
 
@@ -82,7 +84,8 @@ def color_bin_indices(color: wp.array, *, bins_per_channel: int, out: wp.array |
     Args:
         color: Three channels in [0, 1], shape (H, W, 3), float32; NaN marks invalid.
         bins_per_channel: Equal-width bins per channel (>= 1); values of exactly 1 go to the last.
-        out: Buffer, shape (H, W), int32; with ``window``, the larger grid (R, C) the window lies in.
+        out: Buffer, shape (H, W), int32; with ``window`` (then required), the larger grid (R, C) the
+            window lies in.
         window: (rows, cols, v0, u0) [px], shape (4,), int32, on the device: ``color``'s top-left rows x
             cols are binned into ``out[v0:v0 + rows, u0:u0 + cols]`` (the rest of ``out`` stays). Read at
             launch, so a captured graph bins whatever window the array holds when it replays (checked

@@ -183,7 +183,8 @@ class SimilarityBuffers:
         self.normal_edges = wp.array(angle_bin_edges(-np.pi, normal_bins), dtype=wp.vec3, device=device)
 
     def clear(self, cues: HistogramCues = HistogramCues.ALL) -> None:
-        """Zero the histograms of ``cues`` (queued on the device: one memset for all of them)."""
+        """Zero the histograms of ``cues`` (queued on the device: one memset for all of them, one per array
+        for a part)."""
         if cues == HistogramCues.ALL:
             self._histograms.zero_()
             return

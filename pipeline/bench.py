@@ -22,6 +22,7 @@ import json
 import platform
 import resource
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -51,6 +52,7 @@ class LaunchCounter:
     def __init__(self):
         self._graphs: dict[int, tuple[object, int]] = {}
         self._capturing: int | None = None
+        self._lock = threading.Lock()
         self.reset()
 
     def reset(self) -> None:
@@ -67,10 +69,11 @@ class LaunchCounter:
         saved = self._saved
 
         def launch(*args, **kwargs):
-            if self._capturing is not None:
-                self._capturing += 1
-            else:
-                self.launches += 1
+            with self._lock:  # the CPU's second thread launches too (``parallel_stages``)
+                if self._capturing is not None:
+                    self._capturing += 1
+                else:
+                    self.launches += 1
             return saved["launch"](*args, **kwargs)
 
         def capture_begin(*args, **kwargs):

@@ -2,7 +2,8 @@
 
 import math
 import time
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor, wait
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -101,6 +102,20 @@ class PerceptionConfig:
         from .settings import read_settings
 
         return read_settings(path).perception
+
+
+@contextmanager
+def _joined(work: Future | None):
+    """Run the block, then wait for ``work`` (the second thread's, or None) however the block ends. Its
+    exception is raised when the block raised none; the block's own exception is never replaced by it."""
+    try:
+        yield
+    except BaseException:
+        if work is not None:
+            wait([work])
+        raise
+    if work is not None:
+        work.result()
 
 
 class Perception:
@@ -232,24 +247,22 @@ class Perception:
             wp.record_event(self._stage_mark(0))
         self.upload(frame)
         lap("upload")
-        # the colour's copy and grey-world means need no stage's output: on a warm CPU frame they run on the
-        # second thread while this one replays the geometry and ground graphs (which release the GIL),
-        # unless one of them captures (a CPU capture records every thread's launches)
+        # the colour's copy, grey-world means and whole reduced image need no stage's output: on a warm CPU
+        # frame they run on the second thread while this one launches the geometry and ground stages (whose
+        # kernels and graph replays release the GIL), unless one of them captures (a CPU capture records
+        # every thread's launches)
         color_staging = None
         if (self.device.is_cpu and self.config.parallel_stages and frame.color is not None
-                and self._warm_shape == frame.shape and not self._geometry_graph.captures(self._geometry_key(frame))
+                and self._warm_shape == frame.shape and self.similarity_stage.allocated_for(frame.shape)
+                and not self._geometry_graph.captures(self._geometry_key(frame))
                 and not self.ground_stage.captures_next(self._points, self._normals, self._k, self.config.max_range_m)):
             color_staging = self._second_thread().submit(self.similarity_stage.stage_color, frame.color,
                                                           whole_image=True)
-        try:
+        with _joined(color_staging):  # its buffers are the similarity stage's, which reads them next
             self.launch_geometry(frame)
             lap("geometry")
             up = self.launch_ground(frame)
             lap("ground")
-        finally:
-            # its buffers are the similarity stage's, which reads them next
-            if color_staging is not None:
-                color_staging.result()
         planes = self.ground_stage.planes
         candidates = self.ground_stage.candidates
         # the ground stage's outputs come back first, in a transfer of their own: they plan the colour
@@ -282,18 +295,18 @@ class Perception:
             launch_measure()
             lap("measure")
         elif (self.config.parallel_stages and self._warm_shape == frame.shape
+              and self.similarity_stage.allocated_for(frame.shape)
               and not self.measure_stage.captures_next(self._points, candidates.labels, candidates.forward, planes,
                                                        candidates.ground)):
             beside = self._second_thread().submit(launch_beside)
-        try:
+        # the measure stage's launches end before anything else touches the frame's buffers
+        with _joined(beside):
             self.similarity_stage.launch(self._points, frame.color, planes.labels, planes.normals, planes.offsets,
                                          candidates, self._normal_stride, boxes=self.ground_stage.boxes(ground_host),
                                          boxes_ready=ground_ready, shape_histograms=beside is None,
                                          color_staged=color_staging is not None)
             lap("similarity")
-        finally:
-            # the measure stage's launches end before anything else touches the frame's buffers
-            measure_ms = beside.result() if beside is not None else None
+        measure_ms = beside.result() if beside is not None else None
         if measure_ms is not None:
             timing["measure"] = measure_ms
             stage_start = time.perf_counter()

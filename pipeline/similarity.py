@@ -202,9 +202,9 @@ class SimilarityStage:
     Args:
         config: Stage settings.
         device: Warp device.
-        graph: On CUDA, replay the L0 smoothing of every colour window as one CUDA graph (from the
-            second window of a frame size on, whatever the window's size), and the colour's upload and
-            the histogram pass.
+        graph: On CUDA, replay each colour window's reduction, L0 smoothing and binning as one CUDA graph
+            (from the second window of a frame size on, whatever the window's size), and the colour's
+            upload and the histogram pass.
     """
 
     def __init__(self, config: SimilarityConfig, *, device: wp.DeviceLike = None, graph: bool = True):
@@ -259,6 +259,11 @@ class SimilarityStage:
                                      pinned=self.device.is_cuda)
         self._shape = shape
 
+    def allocated_for(self, shape: tuple[int, int]) -> bool:
+        """Whether the stage's buffers are those of frames of ``shape`` (H, W) [px]: ``stage_color`` and
+        ``launch_shape`` write into them from a second thread, before ``launch`` could allocate."""
+        return self._shape == shape
+
     def _plan_color_windows(self, boxes) -> tuple[list[tuple[int, int, int, int]], np.ndarray]:
         """Windows of the reduced colour image to smooth, and the slots whose ground sample box they cover
         (``boxes``: as ``launch`` takes them)."""
@@ -305,6 +310,7 @@ class SimilarityStage:
         c = self.config
         if points.shape != self._shape:
             self._allocate(points.shape)
+            color_staged = False  # staged, if at all, into the buffers of another size
         self.has_color = color is not None
         self.color_windows = []
         slots = np.zeros(c.max_candidates, np.int32)
@@ -372,10 +378,11 @@ class SimilarityStage:
                 channel_means(self.color_u8, out=self.color_means, scratch=self._color_sums)
 
         self._color_graph.run((self.color_u8.ptr, self.color_u8.shape, mode), prepare_color)
-        self._reduced_image_current = whole_image
+        self._reduced_image_current = False
         if whole_image:
             normalize_color(self.color_u8, mode=mode, factor=self.color_factor, means=self.color_means,
                             out=self._reduced_image)
+            self._reduced_image_current = True
 
     def launch_shape(self, points: wp.array, plane_labels: wp.array, plane_normals: wp.array, plane_offsets: wp.array,
                      candidates, default_stride: int) -> None:

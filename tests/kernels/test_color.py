@@ -194,7 +194,10 @@ def test_the_direct_pocketfft_calls_are_scipy_fft_bit_for_bit(shape):
     buffer as the solve takes it."""
     import scipy.fft
 
-    from exocross.kernels.color import _irfft2, _rfft2
+    from exocross.kernels.color import _POCKETFFT, _irfft2, _rfft2
+
+    if _POCKETFFT is None:
+        pytest.skip("this scipy has no usable pocketfft binding: the solve calls scipy.fft itself")
 
     rows, cols = shape
     window = np.random.default_rng(29).random((120, 212, 3)).astype(np.float32)[:rows, :cols]
