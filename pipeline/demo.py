@@ -10,6 +10,7 @@ reading (gravity plus the camera's own acceleration) per frame.
 import math
 
 from collections.abc import Iterator
+from contextlib import nullcontext
 from dataclasses import dataclass
 
 import numpy as np
@@ -20,6 +21,7 @@ from exocross.kernels import render_floor_boxes
 from .errors import ConfigError
 from .frame import Frame, Intrinsics, Pose
 from .geometry import accel_from_rotation, quaternion_wxyz_from_matrix, world_from_camera
+from .replay import CPU_CAPTURE_LOCK
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -228,15 +230,17 @@ class FrameSourceDemo:
         position = c.camera_position(index)
         rotation = c.world_from_camera(index / c.fps)
         intr = self.intrinsics
-        render_floor_boxes(
-            self._box_min, self._box_max, self._box_color,
-            wp.vec4(intr.fx, intr.fy, intr.ppx, intr.ppy),
-            wp.mat33(*rotation.astype(np.float32).ravel()), wp.vec3(*position.astype(np.float32)),
-            shape=(c.height, c.width), floor_color=wp.vec3(*c.floor_color), dropout=wp.vec3(*c.dropout),
-            dropout_fill=c.dropout_fill, dropout_noise=c.dropout_noise,
-            noise_coeff=c.noise_coeff, depth_scale=c.depth_scale, max_range=c.max_range,
-            seed=c.seed * 100003 + index, depth_out=self._depth, color_out=self._color,
-        )
+        # a live runtime renders on its capture thread: not into a CPU graph that perception records meanwhile
+        with CPU_CAPTURE_LOCK if self._depth.device.is_cpu else nullcontext():
+            render_floor_boxes(
+                self._box_min, self._box_max, self._box_color,
+                wp.vec4(intr.fx, intr.fy, intr.ppx, intr.ppy),
+                wp.mat33(*rotation.astype(np.float32).ravel()), wp.vec3(*position.astype(np.float32)),
+                shape=(c.height, c.width), floor_color=wp.vec3(*c.floor_color), dropout=wp.vec3(*c.dropout),
+                dropout_fill=c.dropout_fill, dropout_noise=c.dropout_noise,
+                noise_coeff=c.noise_coeff, depth_scale=c.depth_scale, max_range=c.max_range,
+                seed=c.seed * 100003 + index, depth_out=self._depth, color_out=self._color,
+            )
         accel = accel_from_rotation(rotation) + rotation.T @ c.camera_acceleration(index)
         return Frame(index=index, t=index / c.fps, depth=self._depth.numpy().copy(), depth_scale=c.depth_scale,
                      intrinsics=intr, color=self._color.numpy().copy(), accel=accel,

@@ -1,8 +1,15 @@
 """Replay of a stage's launches as one captured graph, so their Python cost is paid once per frame size."""
 
+import threading
 from collections.abc import Callable, Hashable
 
 import warp as wp
+
+CPU_CAPTURE_LOCK = threading.RLock()
+"""Held while a graph records on the CPU: Warp's CPU capture records the launches of every thread, so
+code that launches CPU kernels on a thread of its own while perception runs (a live source's renderer,
+``FrameSourceDemo.render``) takes it around its launches, and they are neither recorded nor replayed
+(reentrant: a capture inside a capture on the same thread takes it again)."""
 
 
 class LaunchGraph:
@@ -45,7 +52,11 @@ class LaunchGraph:
             launch()
             return
         if self._graph is None:
-            with wp.ScopedCapture(device=self.device) as capture:
-                launch()
+            if self.device.is_cpu:
+                with CPU_CAPTURE_LOCK, wp.ScopedCapture(device=self.device) as capture:
+                    launch()
+            else:
+                with wp.ScopedCapture(device=self.device) as capture:
+                    launch()
             self._graph = capture.graph
         wp.capture_launch(self._graph)

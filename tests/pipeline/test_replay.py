@@ -38,3 +38,26 @@ def test_a_key_runs_directly_then_is_captured_then_replays(device):
     graph.run("size B", launch)
     assert len(calls) == 4  # replayed
     assert not LaunchGraph(device, enabled=False).captures("size B")
+
+
+def test_a_cpu_capture_keeps_the_demo_renderer_of_another_thread_out_of_its_graph():
+    """While a graph records on the CPU (``CPU_CAPTURE_LOCK`` held), a demo frame rendered on another
+    thread (a live runtime's capture thread) waits: its launches are not recorded, nor replayed later
+    into the source's buffers. It renders once the capture ends, the same frame as alone."""
+    import threading
+
+    from exocross.pipeline.demo import DemoSceneConfig, FrameSourceDemo
+    from exocross.pipeline.replay import CPU_CAPTURE_LOCK
+
+    source = FrameSourceDemo(DemoSceneConfig(width=64, height=48, fx=40.0, fy=40.0, frame_count=2), device="cpu")
+    alone = source.render(1)
+    rendered = []
+    with CPU_CAPTURE_LOCK:
+        renderer = threading.Thread(target=lambda: rendered.append(source.render(1)))
+        renderer.start()
+        renderer.join(timeout=0.5)
+        assert renderer.is_alive() and not rendered
+    renderer.join(timeout=30)
+    assert len(rendered) == 1
+    np.testing.assert_array_equal(rendered[0].depth, alone.depth)
+    np.testing.assert_array_equal(rendered[0].color, alone.color)
