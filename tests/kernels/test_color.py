@@ -297,3 +297,42 @@ def test_exception():
         l0_smooth(img, kappa=1.0)
     with pytest.raises(KernelError, match="alias"):
         l0_smooth(img, out=img)
+
+
+def test_one_graph_of_a_device_window_reduces_smooths_and_bins_every_window_as_slices_do():
+    """The similarity stage's per-window graph on the CPU: reduction, basis L0 smoothing and binning of
+    the window in a device array (its first two entries the L0 size), captured once and replayed for
+    windows of other sizes and places, gives the bins that the window's slice reduced, smoothed and
+    binned alone gives, in its place of the grid; the rest of the grid stays."""
+    from exocross.kernels import L0Buffers, channel_means, color_bin_indices
+
+    rng = np.random.default_rng(3)
+    factor, grid = 2, (45, 60)
+    color = wp.array(rng.integers(0, 256, (90, 120, 3)).astype(np.uint8), device="cpu")
+    means = channel_means(color)
+    reduced = wp.zeros((*grid, 3), dtype=wp.float32, device="cpu")
+    smoothed = wp.zeros_like(reduced)
+    window = wp.zeros(4, dtype=wp.int32, device="cpu")
+    buffers = L0Buffers(reduced, transform="basis", size=window[:2])
+    bins = wp.full(grid, -1, dtype=wp.int32, device="cpu")
+
+    def smooth_window():
+        normalize_color(color, mode=ColorNormalization.GREY_WORLD, factor=factor, means=means, out=reduced,
+                        window=window)
+        l0_smooth(reduced, lam=2e-2, kappa=4.0, out=smoothed, buffers=buffers)
+        color_bin_indices(smoothed, bins_per_channel=4, out=bins, window=window)
+
+    windows = [(20, 30, 0, 0), (45, 60, 0, 0), (7, 13, 38, 47), (1, 1, 44, 59), (33, 5, 3, 50)]
+    window.assign(np.array(windows[0], np.int32))
+    smooth_window()  # loads the modules, as a capture must not
+    with wp.ScopedCapture(device="cpu") as capture:
+        smooth_window()
+    want = np.full(grid, -1, np.int32)
+    for rows, cols, v0, u0 in windows:
+        window.assign(np.array([rows, cols, v0, u0], np.int32))
+        wp.capture_launch(capture.graph)
+        alone = normalize_color(color[v0 * factor:(v0 + rows) * factor, u0 * factor:(u0 + cols) * factor],
+                                mode=ColorNormalization.GREY_WORLD, factor=factor, means=means)
+        alone = l0_smooth(alone, lam=2e-2, kappa=4.0, buffers=L0Buffers(alone, transform="basis"))
+        want[v0:v0 + rows, u0:u0 + cols] = color_bin_indices(alone, bins_per_channel=4).numpy()
+        np.testing.assert_array_equal(bins.numpy(), want)
