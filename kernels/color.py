@@ -10,6 +10,7 @@ one block's shared memory, too small for the colour windows. On the CPU it runs 
 
 import math
 from collections import OrderedDict
+from functools import lru_cache
 from enum import IntEnum
 
 import numpy as np
@@ -278,113 +279,118 @@ def _fourier_basis_kernel(size: wp.array[wp.int32], axis: int, q: wp.array2d[flo
 
 
 # The products below keep four partial sums per output, and each thread computes one channel of one
-# column for PRODUCT_ROWS rows: a colour window's few thousand pixels give a GPU only a few warps per
-# SM, so each thread's chain of loads and index arithmetic, not the multiply-adds, sets the time, and
-# a row block shares each load of the other operand. On an H200 at 120x150 a product took 17-32 us
-# with a vec3 per thread and one sum, 15-18 us with a row per thread. Shared-memory tiles through
-# wp.tile_matmul (cuBLASDx) were no faster there (40-110 us for the four products of a solve against
-# 43 us, at 16-64 px tiles) and took about a minute to compile per tile size. Each output sums its
-# terms in the same order whatever the block, so the block changes no bit of the result.
+# column for a block of rows (PRODUCT_ROWS in the pipeline): a colour window's few thousand pixels give
+# a GPU only a few warps per SM, so each thread's chain of loads and index arithmetic, not the
+# multiply-adds, sets the time, and a row block shares each load of the other operand. On an H200 at
+# 120x150 a product took 17-32 us with a vec3 per thread and one sum, 15-18 us with a row per thread.
+# Shared-memory tiles through wp.tile_matmul (cuBLASDx) were no faster there (40-110 us for the four
+# products of a solve against 43 us, at 16-64 px tiles) and took about a minute to compile per tile
+# size. Each output sums its terms in the same order whatever the block, so the block changes no bit
+# of the result.
 
-PRODUCT_ROWS = wp.constant(4)
-"""Output rows per thread of the basis products."""
-
-_RowSums = wp.types.vector(length=PRODUCT_ROWS, dtype=float)
-_RowIndices = wp.types.vector(length=PRODUCT_ROWS, dtype=int)
+PRODUCT_ROWS = 4
+"""Output rows per thread of the pipeline's basis products."""
 
 
-def _product_dim(shape: tuple[int, ...]) -> tuple[int, int, int]:
-    """Launch shape of a basis product on (H, W, 3) buffers: a thread per block of PRODUCT_ROWS rows."""
-    return (shape[0] + PRODUCT_ROWS - 1) // PRODUCT_ROWS, shape[1], 3
+@lru_cache(maxsize=None)
+def _basis_products(rows_per_thread: int) -> tuple[wp.Kernel, wp.Kernel]:
+    """The left and right basis products with ``rows_per_thread`` output rows a thread (made once per
+    count; ``bench/basis_products.py`` compares counts). Launch them over ``_product_dim``."""
+    row_sums = wp.types.vector(length=rows_per_thread, dtype=float)
+    row_indices = wp.types.vector(length=rows_per_thread, dtype=int)
+
+    @wp.func
+    def block_rows(first: int, rows: int) -> row_indices:
+        """The rows first .. first + rows_per_thread - 1, those past the last (rows - 1) read as the last."""
+        indices = row_indices()
+        for r in range(rows_per_thread):
+            indices[r] = wp.min(first + r, rows - 1)
+        return indices
+
+    @wp.kernel(module="unique")
+    def _left_multiply_kernel(a: wp.array2d[float], x: wp.array3d[float], size: wp.array[wp.int32],
+                              out: wp.array3d[float]):
+        """out = a @ x over the rows, per channel, in the top-left size[0] x size[1]."""
+        block, j, c = wp.tid()
+        n = size[0]
+        first = block * rows_per_thread
+        if first >= n or j >= size[1]:
+            return
+        rows = block_rows(first, n)
+        acc0 = row_sums()
+        acc1 = row_sums()
+        acc2 = row_sums()
+        acc3 = row_sums()
+        k = int(0)
+        while k + 3 < n:
+            x0 = x[k, j, c]
+            x1 = x[k + 1, j, c]
+            x2 = x[k + 2, j, c]
+            x3 = x[k + 3, j, c]
+            for r in range(rows_per_thread):
+                acc0[r] += a[rows[r], k] * x0
+                acc1[r] += a[rows[r], k + 1] * x1
+                acc2[r] += a[rows[r], k + 2] * x2
+                acc3[r] += a[rows[r], k + 3] * x3
+            k += 4
+        while k < n:
+            x0 = x[k, j, c]
+            for r in range(rows_per_thread):
+                acc0[r] += a[rows[r], k] * x0
+            k += 1
+        for r in range(rows_per_thread):
+            if first + r < n:
+                out[first + r, j, c] = (acc0[r] + acc1[r]) + (acc2[r] + acc3[r])
+
+    @wp.kernel(module="unique")
+    def _right_multiply_kernel(x: wp.array3d[float], b: wp.array2d[float], row_eigenvalues: wp.array[float],
+                               column_eigenvalues: wp.array[float], beta: float, constant: wp.array[wp.vec3],
+                               size: wp.array[wp.int32], out: wp.array3d[float]):
+        """out = (x @ b) / (1 + beta (row_eigenvalues[i] + column_eigenvalues[j])) over the columns, per
+        channel, in the top-left size[0] x size[1] (beta 0: the product itself, divided by exactly 1); with
+        beta > 0, the constant mode (0, 0) is ``constant[0]``."""
+        block, j, c = wp.tid()
+        n = size[1]
+        first = block * rows_per_thread
+        if first >= size[0] or j >= n:
+            return
+        rows = block_rows(first, size[0])
+        acc0 = row_sums()
+        acc1 = row_sums()
+        acc2 = row_sums()
+        acc3 = row_sums()
+        k = int(0)
+        while k + 3 < n:
+            b0 = b[k, j]
+            b1 = b[k + 1, j]
+            b2 = b[k + 2, j]
+            b3 = b[k + 3, j]
+            for r in range(rows_per_thread):
+                acc0[r] += x[rows[r], k, c] * b0
+                acc1[r] += x[rows[r], k + 1, c] * b1
+                acc2[r] += x[rows[r], k + 2, c] * b2
+                acc3[r] += x[rows[r], k + 3, c] * b3
+            k += 4
+        while k < n:
+            b0 = b[k, j]
+            for r in range(rows_per_thread):
+                acc0[r] += x[rows[r], k, c] * b0
+            k += 1
+        for r in range(rows_per_thread):
+            i = first + r
+            if i < size[0]:
+                if beta > 0.0 and i == 0 and j == 0:
+                    out[i, j, c] = constant[0][c]
+                else:
+                    out[i, j, c] = ((acc0[r] + acc1[r]) + (acc2[r] + acc3[r])) / (
+                        1.0 + beta * (row_eigenvalues[i] + column_eigenvalues[j]))
+
+    return _left_multiply_kernel, _right_multiply_kernel
 
 
-@wp.func
-def _block_rows(first: int, rows: int) -> _RowIndices:
-    """The rows first .. first + PRODUCT_ROWS - 1, those past the last row (rows - 1) read as the last."""
-    indices = _RowIndices()
-    for r in range(PRODUCT_ROWS):
-        indices[r] = wp.min(first + r, rows - 1)
-    return indices
-
-
-@wp.kernel
-def _left_multiply_kernel(a: wp.array2d[float], x: wp.array3d[float], size: wp.array[wp.int32],
-                          out: wp.array3d[float]):
-    """out = a @ x over the rows, per channel, in the top-left size[0] x size[1]."""
-    block, j, c = wp.tid()
-    n = size[0]
-    first = block * PRODUCT_ROWS
-    if first >= n or j >= size[1]:
-        return
-    rows = _block_rows(first, n)
-    acc0 = _RowSums()
-    acc1 = _RowSums()
-    acc2 = _RowSums()
-    acc3 = _RowSums()
-    k = int(0)
-    while k + 3 < n:
-        x0 = x[k, j, c]
-        x1 = x[k + 1, j, c]
-        x2 = x[k + 2, j, c]
-        x3 = x[k + 3, j, c]
-        for r in range(PRODUCT_ROWS):
-            acc0[r] += a[rows[r], k] * x0
-            acc1[r] += a[rows[r], k + 1] * x1
-            acc2[r] += a[rows[r], k + 2] * x2
-            acc3[r] += a[rows[r], k + 3] * x3
-        k += 4
-    while k < n:
-        x0 = x[k, j, c]
-        for r in range(PRODUCT_ROWS):
-            acc0[r] += a[rows[r], k] * x0
-        k += 1
-    for r in range(PRODUCT_ROWS):
-        if first + r < n:
-            out[first + r, j, c] = (acc0[r] + acc1[r]) + (acc2[r] + acc3[r])
-
-
-@wp.kernel
-def _right_multiply_kernel(x: wp.array3d[float], b: wp.array2d[float], row_eigenvalues: wp.array[float],
-                           column_eigenvalues: wp.array[float], beta: float, constant: wp.array[wp.vec3],
-                           size: wp.array[wp.int32], out: wp.array3d[float]):
-    """out = (x @ b) / (1 + beta (row_eigenvalues[i] + column_eigenvalues[j])) over the columns, per
-    channel, in the top-left size[0] x size[1] (beta 0: the product itself, divided by exactly 1); with
-    beta > 0, the constant mode (0, 0) is ``constant[0]``."""
-    block, j, c = wp.tid()
-    n = size[1]
-    first = block * PRODUCT_ROWS
-    if first >= size[0] or j >= n:
-        return
-    rows = _block_rows(first, size[0])
-    acc0 = _RowSums()
-    acc1 = _RowSums()
-    acc2 = _RowSums()
-    acc3 = _RowSums()
-    k = int(0)
-    while k + 3 < n:
-        b0 = b[k, j]
-        b1 = b[k + 1, j]
-        b2 = b[k + 2, j]
-        b3 = b[k + 3, j]
-        for r in range(PRODUCT_ROWS):
-            acc0[r] += x[rows[r], k, c] * b0
-            acc1[r] += x[rows[r], k + 1, c] * b1
-            acc2[r] += x[rows[r], k + 2, c] * b2
-            acc3[r] += x[rows[r], k + 3, c] * b3
-        k += 4
-    while k < n:
-        b0 = b[k, j]
-        for r in range(PRODUCT_ROWS):
-            acc0[r] += x[rows[r], k, c] * b0
-        k += 1
-    for r in range(PRODUCT_ROWS):
-        i = first + r
-        if i < size[0]:
-            if beta > 0.0 and i == 0 and j == 0:
-                out[i, j, c] = constant[0][c]
-            else:
-                out[i, j, c] = ((acc0[r] + acc1[r]) + (acc2[r] + acc3[r])) / (
-                    1.0 + beta * (row_eigenvalues[i] + column_eigenvalues[j]))
+def _product_dim(shape: tuple[int, ...], rows_per_thread: int) -> tuple[int, int, int]:
+    """Launch shape of a basis product on (H, W, 3) buffers: a thread per block of ``rows_per_thread`` rows."""
+    return (shape[0] + rows_per_thread - 1) // rows_per_thread, shape[1], 3
 
 
 @wp.kernel
@@ -424,9 +430,11 @@ class _FourierBasisSolve:
     image about 1e-4 off in every pixel, since no eigenvalue damps that mode; it is summed once per
     smoothing, in float64, in a fixed order (each row, then the rows: the same bytes every run)."""
 
-    def __init__(self, like: wp.array, size: wp.array):
+    def __init__(self, like: wp.array, size: wp.array, rows_per_thread: int = PRODUCT_ROWS):
         rows, cols = like.shape[0], like.shape[1]
         device = like.device
+        self._products = _basis_products(rows_per_thread)
+        self._rows_per_thread = rows_per_thread
         self.q_rows, self.q_rows_t = (wp.zeros((rows, rows), dtype=float, device=device) for _ in range(2))
         self.q_cols, self.q_cols_t = (wp.zeros((cols, cols), dtype=float, device=device) for _ in range(2))
         self.row_eigenvalues = wp.zeros(rows, dtype=float, device=device)
@@ -452,15 +460,16 @@ class _FourierBasisSolve:
     def solve(self, rhs: wp.array, out: wp.array, beta: float, schedule: tuple[float, float, float]) -> None:
         """Queue out = (1 + beta D^T D)^-1 rhs; ``rhs``, ``out``: (H, W) vec3 views."""
         a, b = self._work
-        shape, device, size = _product_dim(a.shape), self.device, self.size
+        shape, device, size = _product_dim(a.shape, self._rows_per_thread), self.device, self.size
+        left, right = self._products
         rhs, out = _channels(rhs), _channels(out)
         eigenvalues = [self.row_eigenvalues, self.column_eigenvalues]
-        wp.launch(_left_multiply_kernel, dim=shape, inputs=[self.q_rows_t, rhs, size], outputs=[a], device=device)
-        wp.launch(_right_multiply_kernel, dim=shape, inputs=[a, self.q_cols, *eigenvalues, beta, self._constant, size],
-                  outputs=[b], device=device)
-        wp.launch(_left_multiply_kernel, dim=shape, inputs=[self.q_rows, b, size], outputs=[a], device=device)
-        wp.launch(_right_multiply_kernel, dim=shape,
-                  inputs=[a, self.q_cols_t, *eigenvalues, 0.0, self._constant, size], outputs=[out], device=device)
+        wp.launch(left, dim=shape, inputs=[self.q_rows_t, rhs, size], outputs=[a], device=device)
+        wp.launch(right, dim=shape, inputs=[a, self.q_cols, *eigenvalues, beta, self._constant, size], outputs=[b],
+                  device=device)
+        wp.launch(left, dim=shape, inputs=[self.q_rows, b, size], outputs=[a], device=device)
+        wp.launch(right, dim=shape, inputs=[a, self.q_cols_t, *eigenvalues, 0.0, self._constant, size], outputs=[out],
+                  device=device)
 
 
 _FFT_SIZES_KEPT = 16
