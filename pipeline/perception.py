@@ -53,10 +53,10 @@ class PerceptionConfig:
     smooths the colour: they only read the ground stage's buffers, and Warp's CPU kernels and scipy's FFT
     release Python's GIL, so on a 2-core CPU their time is mostly hidden. The stages' ``timing_ms`` then
     overlap (``measure`` is the measure stage's wall time, ``similarity`` the first thread's; ``total``
-    the frame's). From the second frame of a size on, so the
-    kernels are loaded one thread at a time, and not on the frame that captures the measure stage's
-    graph (a CPU capture records every thread's launches); CUDA queues both on one stream either way.
-    Before them, while the first thread replays the geometry and ground stages' graphs, the second copies
+    the frame's). From the second frame of a size on, so the kernels are loaded one thread at a time,
+    and not on the frame that captures the measure stage's graph (a CPU capture records every thread's
+    launches); CUDA queues both on one stream either way. Before them, while the first thread launches
+    the geometry and ground stages, the second copies
     the frame's colour, takes its grey-world means and normalises the whole reduced image
     (``SimilarityStage.stage_color``), which the colour windows are then copied from: that needs no
     stage's output (not on a frame where either graph captures)."""
@@ -203,6 +203,13 @@ class Perception:
         """What the geometry graph's capture depends on (the frame's buffers uploaded)."""
         return self._points.ptr, self._intrinsics, frame.depth_scale
 
+    def _second_thread_may_run(self, frame: Frame) -> bool:
+        """Whether ``parallel_stages`` work may run on the second thread for ``frame`` (besides no capture
+        meanwhile): a frame of its size ran every stage (the kernels are loaded), and the similarity
+        stage's buffers, which that work writes, are of its size."""
+        return (self.config.parallel_stages and self._warm_shape == frame.shape
+                and self.similarity_stage.allocated_for(frame.shape))
+
     def _second_thread(self) -> ThreadPoolExecutor:
         """The CPU's second thread of ``parallel_stages``, started on its first use."""
         if self._beside_thread is None:
@@ -252,8 +259,7 @@ class Perception:
         # kernels and graph replays release the GIL), unless one of them captures (a CPU capture records
         # every thread's launches)
         color_staging = None
-        if (self.device.is_cpu and self.config.parallel_stages and frame.color is not None
-                and self._warm_shape == frame.shape and self.similarity_stage.allocated_for(frame.shape)
+        if (self.device.is_cpu and frame.color is not None and self._second_thread_may_run(frame)
                 and not self._geometry_graph.captures(self._geometry_key(frame))
                 and not self.ground_stage.captures_next(self._points, self._normals, self._k, self.config.max_range_m)):
             color_staging = self._second_thread().submit(self.similarity_stage.stage_color, frame.color,
@@ -294,8 +300,7 @@ class Perception:
         if self.device.is_cuda:
             launch_measure()
             lap("measure")
-        elif (self.config.parallel_stages and self._warm_shape == frame.shape
-              and self.similarity_stage.allocated_for(frame.shape)
+        elif (self._second_thread_may_run(frame)
               and not self.measure_stage.captures_next(self._points, candidates.labels, candidates.forward, planes,
                                                        candidates.ground)):
             beside = self._second_thread().submit(launch_beside)

@@ -2,6 +2,7 @@
 
 import threading
 from collections.abc import Callable, Hashable
+from contextlib import nullcontext
 
 import warp as wp
 
@@ -52,11 +53,8 @@ class LaunchGraph:
             launch()
             return
         if self._graph is None:
-            if self.device.is_cpu:
-                with CPU_CAPTURE_LOCK, wp.ScopedCapture(device=self.device) as capture:
-                    launch()
-            else:
-                with wp.ScopedCapture(device=self.device) as capture:
-                    launch()
+            with CPU_CAPTURE_LOCK if self.device.is_cpu else nullcontext(), \
+                    wp.ScopedCapture(device=self.device) as capture:
+                launch()
             self._graph = capture.graph
         wp.capture_launch(self._graph)
