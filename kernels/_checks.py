@@ -60,11 +60,13 @@ def _whole_grid_window(rows: int, cols: int, device: str) -> wp.array:
     return wp.array(np.array([rows, cols, 0, 0], np.int32), dtype=wp.int32, device=device)
 
 
-def window_array(name: str, window: wp.array | None, shape: tuple[int, int], device) -> wp.array:
+def window_array(name: str, window: wp.array | None, shape: tuple[int, int], device,
+                 fits: tuple[str, tuple[int, ...]] | None = None) -> wp.array:
     """A window (rows, cols, v0, u0) of a larger grid of ``shape`` (H, W) [px], shape (4,), int32, on
     ``device``: ``window`` after checking it, or the whole grid when None. Its values are checked where
-    they can be read at once (on the CPU); on CUDA they are the device's at launch, and a window out of
-    the grid reads and writes out of bounds."""
+    they can be read at once (on the CPU): inside the grid, and with ``fits`` (a name and a shape) its
+    rows and columns no more than that array's first two axes. On CUDA they are the device's at launch,
+    and a window out of the grid reads and writes out of bounds."""
     if window is None:
         return _whole_grid_window(shape[0], shape[1], wp.get_device(device).alias)
     check_array(name, window, shape=(4,), dtype=wp.int32, device=device)
@@ -73,4 +75,6 @@ def window_array(name: str, window: wp.array | None, shape: tuple[int, int], dev
         if not (rows >= 1 and cols >= 1 and 0 <= v0 and v0 + rows <= shape[0] and 0 <= u0 and u0 + cols <= shape[1]):
             raise ShapeError(f"{name}: expected rows, cols >= 1 and v0, u0 >= 0 inside a {shape[0]} x {shape[1]} grid, "
                              f"got rows {rows}, cols {cols}, v0 {v0}, u0 {u0}")
+        if fits is not None and not (rows <= fits[1][0] and cols <= fits[1][1]):
+            raise ShapeError(f"{name}: {rows} rows and {cols} columns do not fit {fits[0]} {fits[1][:2]}")
     return window

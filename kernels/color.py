@@ -162,9 +162,7 @@ def normalize_color(color: wp.array, *, mode: ColorNormalization = ColorNormaliz
         out = output_array("out", out, (*grid, 3), wp.float32, color.device)
     else:
         check_array("out", out, shape=("R", "C", 3), dtype=wp.float32, device=color.device)
-    window = window_array("window", window, grid, color.device)
-    if window.device.is_cpu and not (window.numpy()[0] <= out.shape[0] and window.numpy()[1] <= out.shape[1]):
-        raise KernelError(f"window: {window.numpy()[:2].tolist()} rows and columns do not fit out {out.shape[:2]}")
+    window = window_array("window", window, grid, color.device, fits=("out", out.shape))
     if means is None:
         means = channel_means(color) if mode == ColorNormalization.GREY_WORLD else wp.zeros(3, dtype=wp.float32,
                                                                                            device=color.device)

@@ -102,9 +102,7 @@ def color_bin_indices(color: wp.array, *, bins_per_channel: int, out: wp.array |
         out = output_array("out", out, color.shape[:2], wp.int32, color.device)
     else:
         check_array("out", out, shape=("R", "C"), dtype=wp.int32, device=color.device)
-    window = window_array("window", window, out.shape, color.device)
-    if window.device.is_cpu and not (window.numpy()[0] <= color.shape[0] and window.numpy()[1] <= color.shape[1]):
-        raise KernelError(f"window: {window.numpy()[:2].tolist()} rows and columns exceed color {color.shape[:2]}")
+    window = window_array("window", window, out.shape, color.device, fits=("color", color.shape))
     span = row_span(color.device, color.shape[1])
     wp.launch(_color_bin_indices_kernel, dim=span_dim(color.shape[0], color.shape[1], span),
               inputs=[color, int(bins_per_channel), window, span], outputs=[out], device=color.device)
