@@ -214,6 +214,25 @@ class _Histograms:
         return bisect_right(cumulative, 0), bisect_left(cumulative, cumulative[-1])
 
 
+@dataclass(frozen=True)
+class SlotMeasurement:
+    """What ``MeasureStage.measure`` found for one candidate slot, for ``MeasureStage.annotate``.
+
+    Attributes:
+        entries: The candidate's measurement (SPEC section 3 keys), or with ``split`` its parts' at gaps
+            along x (``_bin_entry``'s, nearest first); empty when it is too short of depth to measure.
+        steps: Per entry, its parts cut at steps of the top (``_step_cuts``), or None where it is not cut.
+        split: The candidate is split at gaps into ``entries``.
+        footprint: Too short of depth: the near and far edge of its ground footprint [m], or None where
+            it has no footprint pixels either.
+    """
+
+    entries: tuple[dict, ...] = ()
+    steps: tuple[tuple[dict, ...] | None, ...] = ()
+    split: bool = False
+    footprint: tuple[float, float] | None = None
+
+
 def _median(values: np.ndarray) -> float:
     """``np.median`` of integers, shape (n,), n >= 1: the middle one or the mean of the middle two, without
     its general machinery (several times the sort's cost on a few hundred values)."""
@@ -347,37 +366,45 @@ class MeasureStage:
         out["bin_extents"] = tuple(host[4 * len(quantities) + 1:])
         return out
 
-    def annotate(self, candidates: list[dict], reduced: dict, camera_height: float) -> None:
-        """Add distances, lateral extent, width and height (SPEC section 3) to measured candidates,
-        and the footprint's distances and extent to obstacles too short of depth to measure; append
-        the farther parts of split candidates to ``candidates``."""
+    def measure(self, reduced: dict, slots: list[int], camera_height: float) -> dict[int, SlotMeasurement]:
+        """Measure candidate slots from ``read``'s reductions: numbers only, no candidate touched, so on CUDA
+        it runs while the device still smooths the colour (the similarity stage's ``is_obstacle``, which
+        ``annotate`` needs, comes back last).
+
+        Args:
+            reduced: ``read``'s reductions.
+            slots: The candidates' slots (``_region``); those numbered past ``slots`` are skipped.
+            camera_height: The camera's height above the ground [m] (the band method's heights).
+
+        Returns:
+            {slot: its measurement}, for ``annotate``.
+        """
         c = self.config
         exact = c.method == "exact"
         along, up = ("x", "z") if exact else ("band_d", "band_h")
         points = reduced["x"][0].tolist()
-        rows = [cand["_region"] for cand in candidates if cand["_region"] < self.slots]
+        rows = list(dict.fromkeys(r for r in slots if r < self.slots))
         # the cumulative histograms of the candidates that take each quantity's quantiles, in one NumPy call
         # a quantity: each quantile is then a bisection of a list, not a few NumPy calls
         measured = [r for r in rows if points[r] >= c.min_points]
         histograms = {q: _Histograms(reduced[q], measured) for q in dict.fromkeys(("y", along, up))}
         footprint = _Histograms(reduced[FOOTPRINT], [r for r in rows if points[r] < c.min_points])
         extents = reduced["bin_extents"]
-        steps: list[tuple[dict, tuple[int, int], int]] = []
-        for cand in list(candidates):
-            r = cand["_region"]
-            if r >= self.slots:
-                continue
+        out = {}
+        for r in rows:
             if points[r] < c.min_points:
-                if cand.get("is_obstacle") and footprint.count[r] > 0:
-                    self._annotate_footprint(cand, self._trimmed(footprint, r, c.footprint_trim_points),
-                                             self._trimmed(footprint, r, c.footprint_trim_points, from_far=True))
+                near_far = None
+                if footprint.count[r] > 0:
+                    near_far = (self._trimmed(footprint, r, c.footprint_trim_points),
+                                self._trimmed(footprint, r, c.footprint_trim_points, from_far=True))
+                out[r] = SlotMeasurement(footprint=near_far)
                 continue
             if exact:
                 parts = self._parts(histograms["x"], r)
                 if len(parts) > 1:
-                    self._annotate_parts(cand, candidates, parts, histograms["x"], extents, r)
-                    entries = [cand, *(p for p in candidates if p.get("split_from") == cand["id"])]
-                    steps += [(entry, part, r) for entry, part in zip(entries, parts)]
+                    out[r] = SlotMeasurement(
+                        entries=tuple(self._bin_entry(*part, histograms["x"], extents, r) for part in parts),
+                        steps=tuple(self._step_cuts(part, histograms["x"], extents, r) for part in parts), split=True)
                     continue
             y_lo = self._trimmed(histograms["y"], r, c.side_trim_points)
             y_hi = self._trimmed(histograms["y"], r, c.side_trim_points, from_far=True)
@@ -386,15 +413,39 @@ class MeasureStage:
             height = self._top_height(histograms[up], r)
             if not exact:
                 height = camera_height + height
-            cand.update({"distance_min_m": round(d_lo, 4), "distance_max_m": round(d_hi, 4),
-                         "lateral_min_m": round(y_lo, 4), "lateral_max_m": round(y_hi, 4),
-                         "width_m": round(y_hi - y_lo, 4), "height_m": round(height, 4),
-                         "measurement": c.method})
+            entry = {"distance_min_m": round(d_lo, 4), "distance_max_m": round(d_hi, 4),
+                     "lateral_min_m": round(y_lo, 4), "lateral_max_m": round(y_hi, 4),
+                     "width_m": round(y_hi - y_lo, 4), "height_m": round(height, 4), "measurement": c.method}
+            cuts = None
             if exact and (span := histograms["x"].occupied_span(r)) is not None:
-                steps.append((cand, span, r))
+                cuts = self._step_cuts(span, histograms["x"], extents, r)
+            out[r] = SlotMeasurement(entries=(entry,), steps=(cuts,))
+        return out
+
+    def annotate(self, candidates: list[dict], measurements: dict[int, SlotMeasurement]) -> None:
+        """Add ``measure``'s distances, lateral extent, width and height (SPEC section 3) to measured
+        candidates, and the footprint's distances and extent to obstacles too short of depth to measure
+        (after the similarity stage's ``is_obstacle``); append the farther parts of split candidates and
+        the parts of stepped ones to ``candidates``."""
+        steps: list[tuple[dict, tuple[dict, ...]]] = []
+        for cand in list(candidates):
+            m = measurements.get(cand["_region"])
+            if m is None:
+                continue
+            if not m.entries:
+                if cand.get("is_obstacle") and m.footprint is not None:
+                    self._annotate_footprint(cand, *m.footprint)
+                continue
+            if m.split:
+                self._annotate_parts(cand, candidates, m.entries)
+                entries = [cand, *(p for p in candidates if p.get("split_from") == cand["id"])]
+            else:
+                cand.update(m.entries[0])
+                entries = [cand]
+            steps += [(entry, cuts) for entry, cuts in zip(entries, m.steps) if cuts]
         # after every candidate and its gap parts, so that their ids do not depend on the step cuts
-        for entry, span, r in steps:
-            self._cut_steps(entry, candidates, span, histograms["x"], extents, r)
+        for whole, cuts in steps:
+            self._annotate_steps(whole, candidates, cuts)
 
     def _trimmed(self, histograms: _Histograms, r: int, points_before: int, from_far: bool = False) -> float:
         """Slot ``r``'s value with ``points_before`` (at 424x240) of its points before it (from the far end)
@@ -551,11 +602,10 @@ class MeasureStage:
                 "width_m": round(y_hi - y_lo, 4), "height_m": round(height, 4), "measurement": c.method,
                 "_lateral": (y_lo, y_hi), "_points": n}
 
-    def _annotate_parts(self, cand: dict, candidates: list[dict], parts: list[tuple[int, int]], x: _Histograms,
-                        extents: tuple[np.ndarray, ...], r: int) -> None:
-        """Measure each part of a candidate split at gaps (``_bin_entry``); the nearest keeps the
-        candidate's entry, the others are appended with ``split_from``."""
-        entries = [self._bin_entry(first, last, x, extents, r) for first, last in parts]
+    @staticmethod
+    def _annotate_parts(cand: dict, candidates: list[dict], entries: tuple[dict, ...]) -> None:
+        """Give the parts of a candidate split at gaps their measurements (``_bin_entry``'s, nearest first):
+        the nearest keeps the candidate's entry, the others are appended with ``split_from``."""
         border = cand["border"]
         for k, entry in enumerate(entries):
             if k == 0:
@@ -570,37 +620,43 @@ class MeasureStage:
             part.update({key: value for key, value in entry.items() if key != "_points" and (k > 0 or key != "_lateral")})
         cand["split_into"] = [p["id"] for p in candidates if p.get("split_from") == cand["id"]]
 
-    def _cut_steps(self, whole: dict, candidates: list[dict], span: tuple[int, int], x: _Histograms,
-                   extents: tuple[np.ndarray, ...], r: int) -> None:
-        """Cut a measured obstacle (candidate ``r``'s distance bins ``span``) where its top steps up onto
-        something wider (``_step_starts``). The parts are appended as obstacles of their own, measured
-        from their bins (``_bin_entry``), with ``merged_into`` the whole's id; the whole keeps its entry
-        and its measurement as one object, and gains ``merged_from`` (the parts) and ``merged_by:
-        "step"``: the path decision and the tracker take the whole, what touches is stepped over
-        together, and a cut that comes and goes between frames does not change what is tracked."""
+    def _step_cuts(self, span: tuple[int, int], x: _Histograms, extents: tuple[np.ndarray, ...],
+                   r: int) -> tuple[dict, ...] | None:
+        """Where a measured obstacle (candidate ``r``'s distance bins ``span``) is cut at steps of its top
+        up onto something wider (``_step_starts``): each part's ``_bin_entry``, nearest first, or None
+        where it is not cut."""
         first, last = span
         counts = x.histograms[r]
         occupied = first + np.flatnonzero(counts[first:last + 1])
         width = (x.hi[r] - x.lo[r]) / len(counts)
         if width <= 0.0 or occupied.size < 2:
-            return
+            return None
         # increasing and past ``first``: a start lies within a window before a step two windows on
         starts = self._step_starts(occupied, width, *(a[r] for a in extents))
         if not starts:
-            return
+            return None
         lasts = [int(occupied[occupied < b][-1]) for b in starts] + [last]
         ranges = self._join_small(x, r, list(zip([first, *starts], lasts)))
         if len(ranges) < 2:
-            return
+            return None
+        return tuple(self._bin_entry(a, b, x, extents, r) for a, b in ranges)
+
+    @staticmethod
+    def _annotate_steps(whole: dict, candidates: list[dict], cuts: tuple[dict, ...]) -> None:
+        """Append the parts of an obstacle cut at steps (``_step_cuts``) as obstacles of their own, with
+        ``merged_into`` the whole's id; the whole keeps its entry and its measurement as one object, and
+        gains ``merged_from`` (the parts) and ``merged_by: "step"``: the path decision and the tracker
+        take the whole, what touches is stepped over together, and a cut that comes and goes between
+        frames does not change what is tracked."""
         base = {k: v for k, v in whole.items() if k not in ("split_from", "split_into", "merged_into")}
         border = whole["border"]
         ids = []
-        for k, (a, b) in enumerate(ranges):
-            entry = self._bin_entry(a, b, x, extents, r)
+        for k, measured in enumerate(cuts):
+            entry = dict(measured)
             part = {**base, "id": len(candidates), "merged_into": whole["id"], "nearest_m": entry["distance_min_m"],
                     "pixel_count": entry.pop("_points")}
             part.update(entry)
-            part["border"] = [e for e in border if not (e == "far" and k < len(ranges) - 1 or e == "near" and k > 0)]
+            part["border"] = [e for e in border if not (e == "far" and k < len(cuts) - 1 or e == "near" and k > 0)]
             candidates.append(part)
             ids.append(part["id"])
         whole["merged_from"] = ids

@@ -35,6 +35,9 @@ _STAGES = ("upload", "geometry", "ground", "similarity", "measure", "readback")
 _GROUND_READBACK = "ground readback"
 """On CUDA, the span of the ground stage's own transfer, which ``readback`` includes."""
 
+_MEASURE_READBACK = "measure readback"
+"""On CUDA, the span of the measure stage's own transfer, which ``readback`` includes."""
+
 
 @dataclass(frozen=True, kw_only=True)
 class PerceptionConfig:
@@ -297,9 +300,16 @@ class Perception:
             return measure_ms
 
         beside = None
+        measure_host = measure_ready = None
         if self.device.is_cuda:
             launch_measure()
             lap("measure")
+            if up is not None:
+                # the measure stage's reductions come back in a transfer of their own too: the host measures
+                # the candidates from them while the device smooths the colour
+                measure_host = self._mirror.queue(self.measure_stage.readback)
+                lap(_MEASURE_READBACK)
+                measure_ready = marks[-1][1]
         elif (self._second_thread_may_run(frame)
               and not self.measure_stage.captures_next(self._points, candidates.labels, candidates.forward, planes,
                                                        candidates.ground)):
@@ -319,22 +329,28 @@ class Perception:
             launch_measure()
             lap("measure")
         self._warm_shape = frame.shape
-        # the other stages' outputs in one transfer: the measure stage's only when it ran
+        # the other stages' outputs in one transfer: the measure stage's only when it ran, and not yet
         similarity_arrays = self.similarity_stage.readback
-        host = self._mirror.queue(similarity_arrays + (self.measure_stage.readback if up is not None else []))
+        host = self._mirror.queue(similarity_arrays + (self.measure_stage.readback
+                                                       if up is not None and measure_host is None else []))
         if self.device.is_cuda:
             lap("readback")  # the transfer's end; the host's annotation after it is added to it
         if ground_ready is not None:
             wp.synchronize_event(ground_ready)  # done already where the similarity stage planned windows
         ground = self.ground_stage.read(up, ground_host)
+        measurements, reach = {}, None
+        if ground.ground is not None:
+            if measure_ready is not None:
+                wp.synchronize_event(measure_ready)
+            reduced = self.measure_stage.read(host[len(similarity_arrays):] if measure_host is None else measure_host)
+            measurements = self.measure_stage.measure(reduced, [c["_region"] for c in ground.candidates],
+                                                      ground.ground.offset)
+            reach = float(reduced["reach"][ground.ground.index])
         wp.synchronize_device(self.device)
         annotate_start = time.perf_counter()
         self.similarity_stage.annotate(ground.candidates, tuple(host[:len(similarity_arrays)]))
-        reach = None
         if ground.ground is not None:
-            reduced = self.measure_stage.read(host[len(similarity_arrays):])
-            self.measure_stage.annotate(ground.candidates, reduced, ground.ground.offset)
-            reach = float(reduced["reach"][ground.ground.index])
+            self.measure_stage.annotate(ground.candidates, measurements)
         self.last_ground = ground
         if self.device.is_cuda:
             previous, spans = self._stage_marks[0], {}
@@ -343,7 +359,8 @@ class Perception:
                 previous = mark
             # in the CPU's order: the stages' keys stay where readers of timing_ms have them
             timing.update({name: spans[name] for name in _STAGES})
-            timing["readback"] += spans[_GROUND_READBACK] + (time.perf_counter() - annotate_start) * 1000.0
+            timing["readback"] += (spans[_GROUND_READBACK] + spans.get(_MEASURE_READBACK, 0.0)
+                                   + (time.perf_counter() - annotate_start) * 1000.0)
         else:
             lap("readback")
         obstacles = [{**{k: v for k, v in c.items() if not k.startswith("_")},

@@ -169,6 +169,49 @@ def test_hard_cases(device, kind):
             assert not row["crossable"] and row["decision"] != "cross", row
 
 
+def test_measurements_wait_for_the_similarity_decision(device, monkeypatch):
+    """The pipeline measures the candidates (``MeasureStage.measure``, on CUDA while the device still
+    smooths the colour) from the reductions alone, before the similarity stage decides them; ``annotate``
+    then gives every measured candidate its numbers whatever its class, and places one without depth by
+    its footprint only when it was called an obstacle, as in the pipeline's result."""
+    import copy
+
+    from exocross.pipeline.measure import MeasureStage
+    from exocross.pipeline.similarity import SimilarityStage
+
+    calls = []
+
+    def spy(cls, name):
+        original = getattr(cls, name)
+
+        def call(stage, *args):
+            out = original(stage, *args)
+            calls.append((f"{cls.__name__}.{name}", stage, copy.deepcopy(args), out))
+            return out
+
+        monkeypatch.setattr(cls, name, call)
+
+    for cls, name in ((MeasureStage, "measure"), (MeasureStage, "annotate"), (SimilarityStage, "annotate")):
+        spy(cls, name)
+    (case,) = make_hard_cases(1, seed=40, kinds=("no_depth",))
+    result = Perception(device=device).process(case.frame()).to_json()
+    assert [name for name, *_ in calls] == ["MeasureStage.measure", "SimilarityStage.annotate", "MeasureStage.annotate"]
+    (_, stage, _, measurements), (_, _, (decided, _), _) = calls[:2]
+    (no_depth,) = [o for o in result["obstacles"] if o.get("height_unknown")]
+    (short,) = [c for c in decided if c["id"] == no_depth["id"]]
+    assert not measurements[short["_region"]].entries and measurements[short["_region"]].footprint is not None
+    for is_obstacle in (False, True):
+        candidates = copy.deepcopy(decided)
+        for cand in candidates:
+            cand["is_obstacle"] = is_obstacle
+        stage.annotate(candidates, measurements)
+        (placed,) = [c for c in candidates if c["id"] == no_depth["id"]]
+        assert placed.get("height_unknown", False) is is_obstacle
+        assert all("distance_min_m" in c for c in candidates if measurements[c["_region"]].entries)
+    keys = ("distance_min_m", "distance_max_m", "lateral_min_m", "lateral_max_m", "width_m")
+    assert {k: placed[k] for k in keys} == {k: no_depth[k] for k in keys}
+
+
 def test_foot_close_keeps_its_near_edge(device):
     """A shoe-sized box standing 3 cm before an obstacle (the paper's failure): the obstacle keeps its
     own near edge within 1 cm. The noisy and mixed points at the two facing edges fill most of the 3 cm
