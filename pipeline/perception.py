@@ -329,7 +329,8 @@ class Perception:
             launch_measure()
             lap("measure")
         self._warm_shape = frame.shape
-        # the other stages' outputs in one transfer: the measure stage's only when it ran, and not yet
+        # the other stages' outputs in one transfer: the measure stage's only when it ran and did not come back
+        # in a transfer of its own (CUDA)
         similarity_arrays = self.similarity_stage.readback
         host = self._mirror.queue(similarity_arrays + (self.measure_stage.readback
                                                        if up is not None and measure_host is None else []))
