@@ -6,9 +6,10 @@ The ground sample of a candidate is every ground inlier inside its bounding box 
 ``margin`` times its size (at least ``min_margin`` pixels) on each side: floor right next to the
 hole, so a lighting gradient across the floor changes both histograms alike.
 
-One pass visits only those boxes: each thread takes one candidate's row (or one pixel of it on
-CUDA) and computes the depth gradient, its two angles and their bins where it counts them, so no
-full-image gradient, angle or bin image is made.
+One pass visits only those boxes: each thread takes one candidate's row (or a run of 32 pixels of it
+on CUDA, ``run_span``) and computes the depth gradient, its two angles and their bins where it counts
+them, so no full-image gradient, angle or bin image is made; it adds each run of pixels with the same
+bin once.
 """
 
 from enum import IntFlag
@@ -18,7 +19,7 @@ import warp as wp
 
 from ._checks import check_array
 from ._floats import is_nan
-from ._launch import row_span, span_first
+from ._launch import run_span, span_first
 from ._storage import ArrayGroup
 from .errors import KernelError, ShapeError
 from .gradients import GradientKernel, angle_bin_edges, gradient_angle_bins, sobel_gradient, stencil_weights
@@ -55,15 +56,22 @@ class HistogramCues(IntFlag):
 
 
 @wp.func
-def _add_bins(color_out: wp.array2d[wp.int32], orientation_out: wp.array2d[wp.int32],
-              normal_out: wp.array2d[wp.int32], slot: int, cb: int, ob: int, nb: int):
-    """Count one pixel's colour, orientation and normal bins (-1: none) in a slot's histograms."""
-    if cb >= 0:
-        wp.atomic_add(color_out, slot, cb, 1)
-    if ob >= 0:
-        wp.atomic_add(orientation_out, slot, ob, 1)
-    if nb >= 0:
-        wp.atomic_add(normal_out, slot, nb, 1)
+def _run_key(bin: int, in_region: bool) -> int:
+    """A pixel's bin with where it counts (region or ground sample) in one key, -1 for no bin."""
+    if bin < 0:
+        return -1
+    return 2 * bin + wp.where(in_region, 1, 0)
+
+
+@wp.func
+def _add_run(region_out: wp.array2d[wp.int32], ground_out: wp.array2d[wp.int32], slot: int, key: int, count: int):
+    """Count a run of ``count`` pixels with one ``_run_key`` (-1: none) in a slot's histogram."""
+    if key < 0 or count == 0:
+        return
+    if key % 2 == 1:
+        wp.atomic_add(region_out, slot, key / 2, count)
+    else:
+        wp.atomic_add(ground_out, slot, key / 2, count)
 
 
 @wp.kernel
@@ -132,6 +140,17 @@ def _similarity_histograms_kernel(
         with_color = color_slots[s] != 0
     if not (with_shape or with_color):
         return
+    # runs of pixels with the same bin along the row, one atomic per run and histogram: a smooth surface
+    # keeps its orientation and normal bins for many pixels, and a thread per pixel queued each pixel's
+    # atomics on the same few bins of a slot
+    color_key = int(-1)
+    color_run = int(0)
+    orientation_key = int(-1)
+    orientation_run = int(0)
+    normal_key = int(-1)
+    normal_run = int(0)
+    elevation_bin = int(0)
+    elevation_run = int(0)
     while j + 1 < stop:
         j += 1
         r = region_labels[i, j]
@@ -140,26 +159,47 @@ def _similarity_histograms_kernel(
             continue  # another candidate, or not ground
         if not in_region and (not on_grid_row or (j - (u0 - mu)) % step != 0):
             continue
-        cb = int(-1)
         if with_color:
             cb = color_bins[wp.min(i / color_factor, color_bins.shape[0] - 1),
                             wp.min(j / color_factor, color_bins.shape[1] - 1)]
-        ob = int(-1)
-        nb = int(-1)
+            key = _run_key(cb, in_region)
+            if key != color_key:
+                _add_run(region_color_out, ground_color_out, s, color_key, color_run)
+                color_key = key
+                color_run = 0
+            color_run += 1
         if with_shape:
             bins = gradient_angle_bins(sobel_gradient(points, i, j, side, centre, norm, stride), min_gradient,
                                        orientation_edges, normal_edges)
-            ob = bins[0]
-            nb = bins[1]
-        if in_region:
-            _add_bins(region_color_out, region_orientation_out, region_normal_out, s, cb, ob, nb)
-            p = points[i, j]
-            if with_shape and g >= 0 and not is_nan(p[2]):
-                # bin 0: valid depth near the ground plane; bin 1: standing off it (above or below)
-                height = wp.dot(plane_normals[g], p) + plane_offsets[g]
-                wp.atomic_add(region_elevation_out, s, wp.where(wp.abs(height) > min_elevation, 1, 0), 1)
-        else:
-            _add_bins(ground_color_out, ground_orientation_out, ground_normal_out, s, cb, ob, nb)
+            key = _run_key(bins[0], in_region)
+            if key != orientation_key:
+                _add_run(region_orientation_out, ground_orientation_out, s, orientation_key, orientation_run)
+                orientation_key = key
+                orientation_run = 0
+            orientation_run += 1
+            key = _run_key(bins[1], in_region)
+            if key != normal_key:
+                _add_run(region_normal_out, ground_normal_out, s, normal_key, normal_run)
+                normal_key = key
+                normal_run = 0
+            normal_run += 1
+            if in_region and g >= 0:
+                p = points[i, j]
+                if not is_nan(p[2]):
+                    # bin 0: valid depth near the ground plane; bin 1: standing off it (above or below)
+                    height = wp.dot(plane_normals[g], p) + plane_offsets[g]
+                    elevation = wp.where(wp.abs(height) > min_elevation, 1, 0)
+                    if elevation != elevation_bin:
+                        if elevation_run > 0:
+                            wp.atomic_add(region_elevation_out, s, elevation_bin, elevation_run)
+                        elevation_bin = elevation
+                        elevation_run = 0
+                    elevation_run += 1
+    _add_run(region_color_out, ground_color_out, s, color_key, color_run)
+    _add_run(region_orientation_out, ground_orientation_out, s, orientation_key, orientation_run)
+    _add_run(region_normal_out, ground_normal_out, s, normal_key, normal_run)
+    if elevation_run > 0:
+        wp.atomic_add(region_elevation_out, s, elevation_bin, elevation_run)
 
 
 class SimilarityBuffers:
@@ -283,7 +323,7 @@ def similarity_histograms(
     outputs = buffers.all()
     buffers.clear(cues)
     h, w = region_labels.shape
-    span = row_span(device, w)
+    span = run_span(device, w)
     side, centre, norm = stencil_weights(gradient_kernel)
     wp.launch(_similarity_histograms_kernel, dim=(buffers.slots, h, (w + span - 1) // span),
               inputs=[region_labels, plane_labels, points, plane_normals, plane_offsets, ground, bbox, region_count,

@@ -67,13 +67,17 @@ def _ref_histograms(region, plane, points, normal, offset, ground, bbox, count, 
     return out
 
 
-@pytest.mark.parametrize("stride, sample_pixels, split", [(1, 0, False), (3, 0, False), (1, 150, False),
-                                                         (3, 150, True)])
-def test_histograms_match_numpy(device, stride, sample_pixels, split):
+@pytest.mark.parametrize("stride, sample_pixels, split, run_px", [(1, 0, False, None), (3, 0, False, None),
+                                                                  (1, 150, False, None), (3, 150, True, None),
+                                                                  (1, 0, False, 7), (3, 150, True, 7)])
+def test_histograms_match_numpy(device, stride, sample_pixels, split, run_px, monkeypatch):
     """Count region and ground-sample histograms of colour, depth-gradient orientation and normal
     angle, and elevation, like the NumPy reference chain; with ``sample_pixels`` the ground of the
     large boxes on their grid; ``split``: a colour pass, then a shape pass that leaves the colour's
-    counts as they are, count what one pass does."""
+    counts as they are, count what one pass does; ``run_px``: threads take runs of that many pixels
+    of a row (as CUDA's take 32) instead of the device's, whose counted runs end at their borders."""
+    if run_px is not None:
+        monkeypatch.setattr("exocross.kernels.similarity.run_span", lambda device, width: run_px)
     rng = np.random.default_rng(20)
     h, w, slots = 60, 80, 4
     region = np.full((h, w), -1, np.int32)
