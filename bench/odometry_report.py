@@ -8,7 +8,9 @@ positions after aligning the first frame (truth[0] @ estimate[0]^-1 @ estimate[k
 best rigid (SE(3), Horn / Umeyama without scale) alignment of the whole trajectory, per-frame
 relative translation and rotation errors, and the time per frame, for ``FrameOdometry``, for it
 without the keyframe adjustment (``window_keyframes=0``), without the adjustment's photometric
-terms (``window_photometric_weight=0``), for it with the ROS default Kinect intrinsics that TUM's own
+terms (``window_photometric_weight=0``), as a diagnostic without the adjustment but with every
+keyframe placed at its mocap pose (how far a frame measured against a map that agrees with the
+reference exactly still lands from it), for it with the ROS default Kinect intrinsics that TUM's own
 tools use instead of the recording's (a calibration sensitivity check, not a result) and, as the
 baseline measured in the same run, cv2.Odometry depth-only ICP (``OdometryAlgoType_COMMON``) chained
 frame to frame. A check that needs no ground truth comes with it: the median depth disagreement
@@ -53,15 +55,23 @@ def _matrix(pose) -> np.ndarray:
     return out
 
 
-def track_odometry(frames, config: OdometryConfig | None = None) -> tuple[list[np.ndarray], np.ndarray, int]:
+def track_odometry(frames, config: OdometryConfig | None = None,
+                   reference_map: list[np.ndarray] | None = None) -> tuple[list[np.ndarray], np.ndarray, int]:
     """world_T_camera per frame (the last pose held through lost frames), ms per frame (wall clock,
-    and CPU time of this process, which other jobs on the machine disturb less), lost count."""
+    and CPU time of this process, which other jobs on the machine disturb less), lost count.
+
+    ``reference_map``: a diagnostic, not a method: each frame's reference pose in the odometry's world
+    (the first frame's camera), at which a keyframe made from that frame is placed at once, so every
+    frame is measured against a map that agrees with the reference exactly (use it with
+    ``window_keyframes=0``, or the adjustment moves the keyframes again)."""
     odometry = FrameOdometry(config)
     poses, times, lost, last = [], [], 0, np.eye(4)
-    for frame in frames:
+    for k, frame in enumerate(frames):
         t0, cpu0 = time.perf_counter(), time.process_time()
         estimate = odometry.track(frame)
         times.append(((time.perf_counter() - t0) * 1000.0, (time.process_time() - cpu0) * 1000.0))
+        if reference_map is not None and estimate.keyframe:
+            odometry._keyframes[-1].world_T_camera = reference_map[k]  # the map's last keyframe: this frame's
         lost += estimate.lost
         last = _matrix(estimate.pose) if estimate.pose is not None else last
         poses.append(last)
@@ -149,6 +159,7 @@ def depth_disagreement(frames, poses, gap: int = DEPTH_CHECK_GAP) -> float:
 def tum_rows(realdata: Path) -> list[dict]:
     frames = list(FrameSourceRecording(realdata / "recordings" / "tum_fr1_rpy_desk"))
     truth = [_matrix(f.pose) for f in frames]
+    reference_map = [np.linalg.inv(truth[0]) @ t for t in truth]
     ros = dataclasses.replace(frames[0].intrinsics, **ROS_DEFAULT_INTRINSICS_320)
     methods = (("FrameOdometry", frames, track_odometry),
                ("FrameOdometry, no kf adjustment", frames,
@@ -157,6 +168,8 @@ def tum_rows(realdata: Path) -> list[dict]:
                 lambda f: track_odometry(f, OdometryConfig(window_photometric_weight=0.0))),
                ("FrameOdometry, ROS intrinsics (*)", [dataclasses.replace(f, intrinsics=ros) for f in frames],
                 track_odometry),
+               ("same as 2nd, on the mocap's map (**)", frames,
+                lambda f: track_odometry(f, OdometryConfig(window_keyframes=0), reference_map=reference_map)),
                ("cv2.Odometry depth COMMON f2f", frames, track_cv_icp))
     rows = []
     for method, inputs, track in methods:
@@ -232,6 +245,8 @@ def main() -> None:
                 print(f"{row['method']:36s} {'':>5s} {'':>11s} {'':>5s} {'':>22s} {'':>21s} {'':>21s} {'':>11s} "
                       f"{'':>6s} {'':>4s} {row['depth_dz_mm']:7.1f}")
         print("(*) not the recording's intrinsics: how much the calibration alone moves the result")
+        print("(**) a diagnostic: every keyframe placed at its mocap pose, so each frame is measured against a "
+              "map that agrees with the reference exactly")
     else:
         print(f"\n(no TUM recording under {args.realdata}; real-data rows skipped)")
     print("\nDemo walk (synthetic), FrameOdometry")
