@@ -4,7 +4,8 @@
 # (bench/profile_frame.py), the basis products' row blocks (bench/basis_products.py), and the demo walk's
 # per-frame latency (bench/walk_frame.py); results under
 # $OUT (the bench's JSON files in one archive, bench_json.tgz: a call brings back a few files only).
-# PARTS picks some of "bench tests profile products walk" (default all), TESTS the pytest paths (default tests),
+# PARTS picks some of "bench tests profile products walk spans" (default all but spans; spans: the profile's
+# device time at 640x480 for run spans of 4-32 px, SPANS), TESTS the pytest paths (default tests),
 # RESOLUTIONS the bench's; BASELINE_TREE (below) benchmarks older code beside the current.
 #
 # The GPU machine has no registry and takes 64 MiB a call, so three calls, back to back (warm ~30 s):
@@ -88,5 +89,12 @@ if [[ $parts == *" walk "* ]]; then
       > "/tmp/walk_$tree.txt" 2>&1
     echo "walk $tree: exit $?" >> "/tmp/walk_$tree.txt"
     { echo "== $tree"; cat "/tmp/walk_$tree.txt"; } | tee -a "$out/walk.txt"
+  done
+fi
+if [[ $parts == *" spans "* ]]; then
+  for span in ${SPANS:-4 8 16 32}; do
+    timeout "${PROFILE_S:-60}" python bench/profile_frame.py --device cuda:0 --resolution 640x480 --run-span "$span" \
+      --top 40 > "/tmp/spans_$span.txt" 2>&1
+    { echo "== run span $span px: exit $?"; grep -E "device time per frame|accumulate_stats|similarity_histograms|plane_moments|label_planes|peak_normal|same bytes" "/tmp/spans_$span.txt"; } | tee -a "$out/spans.txt"
   done
 fi

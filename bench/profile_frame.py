@@ -1,6 +1,6 @@
 """Where a perception frame's time goes on one device, and whether two fresh runs give the same bytes.
 
-    python bench/profile_frame.py [--device cuda:0] [--resolution 424x240] [--frames 20] [--top 25]
+    python bench/profile_frame.py [--device cuda:0] [--resolution 424x240] [--frames 20] [--top 25] [--run-span N]
 
 Renders the demo scene (as ``exocross bench`` does), warms a ``Perception`` up on it, then prints the
 median of each stage's ``timing_ms`` and a cProfile of ``frames`` more frames: the functions with the
@@ -9,7 +9,9 @@ host time in ``wp.synchronize_device`` is the GPU work the host waits for; the r
 CUDA it then times every Warp kernel and copy of the same frames on the device (``wp.timing_begin``,
 graphs off so each kernel is seen), per frame: what the GPU itself spends, torch's FFT aside.
 Last, the frames go through a second, fresh ``Perception`` and the JSON of both runs is compared:
-same device, same bytes is what SPEC promises (issue 17).
+same device, same bytes is what SPEC promises (issue 17). ``--run-span`` sets the pixels a CUDA thread
+takes in the kernels that add runs of pixels into a few shared slots (``RUN_SPAN_CUDA_PX``, 32): fewer
+give more threads to hide the loads' latency, more give fewer atomics on the same slots.
 """
 
 import argparse
@@ -21,6 +23,7 @@ import pstats
 import numpy as np
 import warp as wp
 
+from exocross.kernels import _launch
 from exocross.pipeline import DemoSceneConfig, FrameSourceDemo, Perception, PerceptionConfig
 
 
@@ -58,7 +61,10 @@ def main() -> None:
     parser.add_argument("--resolution", default="424x240", help="WIDTHxHEIGHT [px]")
     parser.add_argument("--frames", type=int, default=20)
     parser.add_argument("--top", type=int, default=25)
+    parser.add_argument("--run-span", type=int, help="pixels per CUDA thread of the run-span kernels [px]")
     args = parser.parse_args()
+    if args.run_span is not None:
+        _launch.RUN_SPAN_CUDA_PX = args.run_span  # read at each launch: every kernel of the frame takes it
     width, height = (int(v) for v in args.resolution.split("x"))
     wp.config.quiet = True
     wp.init()
