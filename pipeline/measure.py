@@ -366,14 +366,15 @@ class MeasureStage:
         out["bin_extents"] = tuple(host[4 * len(quantities) + 1:])
         return out
 
-    def measure(self, reduced: dict, slots: list[int], camera_height: float) -> dict[int, SlotMeasurement]:
+    def measure(self, reduced: dict, regions: list[int], camera_height: float) -> dict[int, SlotMeasurement]:
         """Measure candidate slots from ``read``'s reductions: numbers only, no candidate touched, so on CUDA
         it runs while the device still smooths the colour (the similarity stage's ``is_obstacle``, which
         ``annotate`` needs, comes back last).
 
         Args:
             reduced: ``read``'s reductions.
-            slots: The candidates' slots (``_region``); those numbered past ``slots`` are skipped.
+            regions: The candidates' slots (their ``_region``); those past the stage's ``slots`` are not
+                measured.
             camera_height: The camera's height above the ground [m] (the band method's heights).
 
         Returns:
@@ -383,7 +384,7 @@ class MeasureStage:
         exact = c.method == "exact"
         along, up = ("x", "z") if exact else ("band_d", "band_h")
         points = reduced["x"][0].tolist()
-        rows = list(dict.fromkeys(r for r in slots if r < self.slots))
+        rows = list(dict.fromkeys(r for r in regions if r < self.slots))
         # the cumulative histograms of the candidates that take each quantity's quantiles, in one NumPy call
         # a quantity: each quantile is then a bisection of a list, not a few NumPy calls
         measured = [r for r in rows if points[r] >= c.min_points]
