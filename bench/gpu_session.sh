@@ -4,8 +4,9 @@
 # (bench/profile_frame.py), the basis products' row blocks (bench/basis_products.py), and the demo walk's
 # per-frame latency (bench/walk_frame.py); results under
 # $OUT (the bench's JSON files in one archive, bench_json.tgz: a call brings back a few files only).
-# PARTS picks some of "bench tests profile products walk spans" (default all but spans; spans: the profile's
-# device time at 640x480 for run spans of 4-32 px, SPANS), TESTS the pytest paths (default tests),
+# PARTS picks some of "bench tests profile products walk spans settings" (default all but the last two;
+# spans: the profile's device time at 640x480 for run spans of 4-32 px, SPANS; settings: the bench at
+# 640x480 with L0 settings other than the defaults, whose decisions bench/similarity_report.py compares), TESTS the pytest paths (default tests),
 # RESOLUTIONS the bench's; BASELINE_TREE (below) benchmarks older code beside the current.
 #
 # The GPU machine has no registry and takes 64 MiB a call, so three calls, back to back (warm ~30 s):
@@ -96,5 +97,14 @@ if [[ $parts == *" spans "* ]]; then
     timeout "${PROFILE_S:-60}" python bench/profile_frame.py --device cuda:0 --resolution 640x480 --run-span "$span" \
       --top 40 > "/tmp/spans_$span.txt" 2>&1
     { echo "== run span $span px: exit $?"; grep -E "device time per frame|accumulate_stats|similarity_histograms|plane_moments|label_planes|peak_normal|same bytes" "/tmp/spans_$span.txt"; } | tee -a "$out/spans.txt"
+  done
+fi
+if [[ $parts == *" settings "* ]]; then
+  for setting in "l0_kappa = 8.0" "color_scale = 4" "l0_kappa = 8.0
+color_scale = 4"; do
+    printf '[similarity]\n%s\n' "$setting" > /tmp/setting.toml
+    timeout "${NEXT_S:-60}" "${exocross[@]}" bench --device cuda:0 --resolutions 640x480 --frames 5 --repeats 4 \
+      --config /tmp/setting.toml > /tmp/setting.txt 2>&1
+    { echo "== settings: ${setting//$'\n'/, }: exit $?"; grep -v "frame/s" /tmp/setting.txt | tail -8; } | tee -a "$out/settings.txt"
   done
 fi
