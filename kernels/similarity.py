@@ -74,6 +74,17 @@ def _add_run(region_out: wp.array2d[wp.int32], ground_out: wp.array2d[wp.int32],
         wp.atomic_add(ground_out, slot, key / 2, count)
 
 
+@wp.func
+def _extend_run(region_out: wp.array2d[wp.int32], ground_out: wp.array2d[wp.int32], slot: int, key: int,
+                run: wp.vec2i) -> wp.vec2i:
+    """The run (key, pixels) extended by a pixel with ``key``: where the key changes, the run so far is
+    counted in the slot's histogram and a new one starts."""
+    if key == run[0]:
+        return wp.vec2i(key, run[1] + 1)
+    _add_run(region_out, ground_out, slot, run[0], run[1])
+    return wp.vec2i(key, 1)
+
+
 @wp.kernel
 def _similarity_histograms_kernel(
     region_labels: wp.array2d[wp.int32],
@@ -143,14 +154,10 @@ def _similarity_histograms_kernel(
     # runs of pixels with the same bin along the row, one atomic per run and histogram: a smooth surface
     # keeps its orientation and normal bins for many pixels, and a thread per pixel queued each pixel's
     # atomics on the same few bins of a slot
-    color_key = int(-1)
-    color_run = int(0)
-    orientation_key = int(-1)
-    orientation_run = int(0)
-    normal_key = int(-1)
-    normal_run = int(0)
-    elevation_bin = int(0)
-    elevation_run = int(0)
+    color_run = wp.vec2i(-1, 0)
+    orientation_run = wp.vec2i(-1, 0)
+    normal_run = wp.vec2i(-1, 0)
+    elevation_run = wp.vec2i(-1, 0)
     while j + 1 < stop:
         j += 1
         r = region_labels[i, j]
@@ -162,44 +169,25 @@ def _similarity_histograms_kernel(
         if with_color:
             cb = color_bins[wp.min(i / color_factor, color_bins.shape[0] - 1),
                             wp.min(j / color_factor, color_bins.shape[1] - 1)]
-            key = _run_key(cb, in_region)
-            if key != color_key:
-                _add_run(region_color_out, ground_color_out, s, color_key, color_run)
-                color_key = key
-                color_run = 0
-            color_run += 1
+            color_run = _extend_run(region_color_out, ground_color_out, s, _run_key(cb, in_region), color_run)
         if with_shape:
             bins = gradient_angle_bins(sobel_gradient(points, i, j, side, centre, norm, stride), min_gradient,
                                        orientation_edges, normal_edges)
-            key = _run_key(bins[0], in_region)
-            if key != orientation_key:
-                _add_run(region_orientation_out, ground_orientation_out, s, orientation_key, orientation_run)
-                orientation_key = key
-                orientation_run = 0
-            orientation_run += 1
-            key = _run_key(bins[1], in_region)
-            if key != normal_key:
-                _add_run(region_normal_out, ground_normal_out, s, normal_key, normal_run)
-                normal_key = key
-                normal_run = 0
-            normal_run += 1
+            orientation_run = _extend_run(region_orientation_out, ground_orientation_out, s,
+                                          _run_key(bins[0], in_region), orientation_run)
+            normal_run = _extend_run(region_normal_out, ground_normal_out, s, _run_key(bins[1], in_region), normal_run)
             if in_region and g >= 0:
                 p = points[i, j]
                 if not is_nan(p[2]):
-                    # bin 0: valid depth near the ground plane; bin 1: standing off it (above or below)
+                    # bin 0: valid depth near the ground plane; bin 1: standing off it (above or below); region
+                    # pixels only, so both sides of the run are the region's histogram
                     height = wp.dot(plane_normals[g], p) + plane_offsets[g]
-                    elevation = wp.where(wp.abs(height) > min_elevation, 1, 0)
-                    if elevation != elevation_bin:
-                        if elevation_run > 0:
-                            wp.atomic_add(region_elevation_out, s, elevation_bin, elevation_run)
-                        elevation_bin = elevation
-                        elevation_run = 0
-                    elevation_run += 1
-    _add_run(region_color_out, ground_color_out, s, color_key, color_run)
-    _add_run(region_orientation_out, ground_orientation_out, s, orientation_key, orientation_run)
-    _add_run(region_normal_out, ground_normal_out, s, normal_key, normal_run)
-    if elevation_run > 0:
-        wp.atomic_add(region_elevation_out, s, elevation_bin, elevation_run)
+                    elevation = _run_key(wp.where(wp.abs(height) > min_elevation, 1, 0), True)
+                    elevation_run = _extend_run(region_elevation_out, region_elevation_out, s, elevation, elevation_run)
+    _add_run(region_color_out, ground_color_out, s, color_run[0], color_run[1])
+    _add_run(region_orientation_out, ground_orientation_out, s, orientation_run[0], orientation_run[1])
+    _add_run(region_normal_out, ground_normal_out, s, normal_run[0], normal_run[1])
+    _add_run(region_elevation_out, region_elevation_out, s, elevation_run[0], elevation_run[1])
 
 
 class SimilarityBuffers:
