@@ -12,8 +12,9 @@ from exocross.kernels.gather import WORD_BYTES, gatherable
 
 from .replay import LaunchGraph
 
-_PACKS_KEPT = 8
-"""Array lists whose packed buffers (and graphs) are kept: one per frame size and read-back."""
+_PACKS_KEPT = 12
+"""Array lists whose packed buffers (and graphs) are kept: one per frame size and read-back (a CUDA
+frame has three: the ground stage's, the measure stage's and the rest), for four frame sizes."""
 
 
 class _Pack:
