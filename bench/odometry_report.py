@@ -71,7 +71,9 @@ def track_odometry(frames, config: OdometryConfig | None = None,
         estimate = odometry.track(frame)
         times.append(((time.perf_counter() - t0) * 1000.0, (time.process_time() - cpu0) * 1000.0))
         if reference_map is not None and estimate.keyframe:
-            odometry._keyframes[-1].world_T_camera = reference_map[k]  # the map's last keyframe: this frame's
+            keyframe = odometry._keyframes[-1]  # the map's last keyframe: this frame's
+            keyframe.world_T_camera = reference_map[k]
+            keyframe.update_points()  # its features' world points move with it
         lost += estimate.lost
         last = _matrix(estimate.pose) if estimate.pose is not None else last
         poses.append(last)

@@ -329,11 +329,9 @@ class Perception:
             launch_measure()
             lap("measure")
         self._warm_shape = frame.shape
-        # the other stages' outputs in one transfer: the measure stage's only when it ran and did not come back
-        # in a transfer of its own (CUDA)
-        similarity_arrays = self.similarity_stage.readback
-        host = self._mirror.queue(similarity_arrays + (self.measure_stage.readback
-                                                       if up is not None and measure_host is None else []))
+        if up is not None and measure_host is None:  # on the CPU the reductions are read in place
+            measure_host = self._mirror.queue(self.measure_stage.readback)
+        host = self._mirror.queue(self.similarity_stage.readback)
         if self.device.is_cuda:
             lap("readback")  # the transfer's end; the host's annotation after it is added to it
         if ground_ready is not None:
@@ -343,13 +341,13 @@ class Perception:
         if ground.ground is not None:
             if measure_ready is not None:
                 wp.synchronize_event(measure_ready)
-            reduced = self.measure_stage.read(host[len(similarity_arrays):] if measure_host is None else measure_host)
+            reduced = self.measure_stage.read(measure_host)
             measurements = self.measure_stage.measure(reduced, [c["_region"] for c in ground.candidates],
                                                       ground.ground.offset)
             reach = float(reduced["reach"][ground.ground.index])
         wp.synchronize_device(self.device)
         annotate_start = time.perf_counter()
-        self.similarity_stage.annotate(ground.candidates, tuple(host[:len(similarity_arrays)]))
+        self.similarity_stage.annotate(ground.candidates, tuple(host))
         if ground.ground is not None:
             self.measure_stage.annotate(ground.candidates, measurements)
         self.last_ground = ground
