@@ -59,10 +59,9 @@ class PerceptionConfig:
     the frame's). From the second frame of a size on, so the kernels are loaded one thread at a time,
     and not on the frame that captures the measure stage's graph (a CPU capture records every thread's
     launches); CUDA queues both on one stream either way. Before them, while the first thread launches
-    the geometry and ground stages, the second copies
-    the frame's colour, takes its grey-world means and normalises the whole reduced image
-    (``SimilarityStage.stage_color``), which the colour windows are then copied from: that needs no
-    stage's output (not on a frame where either graph captures)."""
+    the geometry and ground stages, the second copies the frame's colour, takes its grey-world means and
+    normalises the whole reduced image (``SimilarityStage.stage_color``), which the colour windows are
+    then copied from: that needs no stage's output (not on a frame where either graph captures)."""
     graphs: bool = True
     """Replay the geometry and ground stages' launches as captured graphs (CUDA graphs, or Warp's
     recorded operation stream on the CPU) from the second frame of a size on, the measure stage's too
